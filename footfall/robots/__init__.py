@@ -1,0 +1,106 @@
+"""Robot descriptions: one TOML config per robot (joint map, limits, gains, stance, gait).
+
+``load_robot("hyq")`` returns a :class:`RobotConfig`. Descriptions sit at the bottom of the
+stack beside ``footfall.hal``: controllers, estimators and backends all read them.
+"""
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from footfall.hal.types import LEGS
+
+HERE = Path(__file__).parent
+ROBOTS = ("hyq", "pegasus")
+
+
+class UnknownRobot(ValueError):
+    pass
+
+
+@dataclass
+class GaitConfig:
+    step_length: float
+    swing_height: float
+    swing_time_min: float
+    swing_speed: float
+    shift_time: float
+    stability_margin: float
+    sequence: list
+
+    @property
+    def sequence_idx(self) -> list:
+        return [LEGS.index(s.upper()) for s in self.sequence]
+
+
+@dataclass
+class MotorConfig:
+    kt: float
+    resistance: float
+    gear_ratio: float
+    current_max: float
+
+
+@dataclass
+class RobotConfig:
+    name: str
+    urdf_path: Path
+    base_link: str
+    joint_names: list
+    foot_frames: list
+    foot_radius: float
+    leg_length: float
+    body_height: float
+    stance: np.ndarray  # (4, 2) nominal footholds in the base frame
+    kp: np.ndarray  # (12,)
+    kd: np.ndarray
+    swing_kp: np.ndarray
+    swing_kd: np.ndarray
+    tau_max: np.ndarray
+    friction: float
+    knee_sign: np.ndarray
+    gait: GaitConfig
+    motor: MotorConfig | None = None
+    sim: dict = field(default_factory=dict)
+    # filled from the URDF by RobotModel
+    q_min: np.ndarray | None = None
+    q_max: np.ndarray | None = None
+    dq_max: np.ndarray | None = None
+    mass: float = 0.0
+
+
+def _resolve_urdf(spec: str) -> Path:
+    if spec.startswith("example-robot-data:"):
+        try:
+            from example_robot_data import getModelPath  # type: ignore
+            base = Path(getModelPath(spec.split(":", 1)[1]))
+        except Exception:  # the PyPI wheel ships files only, no module
+            import sysconfig
+            base = Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix/share/example-robot-data/robots"
+        path = base / spec.split(":", 1)[1]
+        if not path.exists():
+            raise FileNotFoundError(f"URDF {path} not found: is example-robot-data installed?")
+        return path
+    return HERE / spec
+
+
+def load_robot(name: str) -> RobotConfig:
+    name = name.lower()
+    if name not in ROBOTS:
+        raise UnknownRobot(f"unknown robot '{name}'; valid robots: {', '.join(ROBOTS)}")
+    raw = tomllib.loads((HERE / f"{name}.toml").read_text())
+    per_leg = lambda v: np.tile(np.asarray(v, dtype=float), 4)  # noqa: E731
+    motor = MotorConfig(**raw["motor"]) if "motor" in raw else None
+    return RobotConfig(
+        name=raw["name"], urdf_path=_resolve_urdf(raw["urdf"]), base_link=raw["base_link"],
+        joint_names=list(raw["joint_names"]), foot_frames=list(raw["foot_frames"]),
+        foot_radius=float(raw["foot_radius"]), leg_length=float(raw["leg_length"]),
+        body_height=float(raw["body_height"]), stance=np.asarray(raw["stance"], dtype=float),
+        kp=per_leg(raw["kp"]), kd=per_leg(raw["kd"]), swing_kp=per_leg(raw["swing_kp"]),
+        swing_kd=per_leg(raw["swing_kd"]), tau_max=np.full(12, float(raw["tau_max"])),
+        friction=float(raw["friction"]), knee_sign=np.asarray(raw["knee_sign"], dtype=float),
+        gait=GaitConfig(**raw["gait"]), motor=motor, sim=raw.get("sim", {}),
+    )

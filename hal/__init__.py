@@ -1,0 +1,1 @@
+"""footfall.hal: device interfaces, the robot-level HAL object, bus drivers, safety at the edge."""
