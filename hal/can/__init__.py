@@ -1,0 +1,1 @@
+"""SocketCAN / python-can HAL: MIT-mode motors, IMU and load-cell nodes, bus manager."""

@@ -1,0 +1,1 @@
+"""EtherCAT-style cyclic drives: frames, master, CiA 402."""
