@@ -7,7 +7,7 @@ import numpy as np
 
 
 def quat_to_matrix(q) -> np.ndarray:
-    x, y, z, w = q
+    x, y, z, w = q.tolist() if isinstance(q, np.ndarray) else q
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
@@ -16,7 +16,7 @@ def quat_to_matrix(q) -> np.ndarray:
 
 
 def rpy_to_matrix(rpy) -> np.ndarray:
-    r, p, y = rpy
+    r, p, y = rpy.tolist() if isinstance(rpy, np.ndarray) else rpy
     cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
     return np.array([
         [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
@@ -53,13 +53,11 @@ def skew(v) -> np.ndarray:
 
 def rotation_error(R_des: np.ndarray, R: np.ndarray) -> np.ndarray:
     """World-frame rotation vector taking R to R_des (log map of R_des R^T)."""
-    E = R_des @ R.T
-    c = max(-1.0, min(1.0, 0.5 * (E[0, 0] + E[1, 1] + E[2, 2] - 1.0)))
+    (e00, e01, e02), (e10, e11, e12), (e20, e21, e22) = (R_des @ R.T).tolist()
+    c = max(-1.0, min(1.0, 0.5 * (e00 + e11 + e22 - 1.0)))
     angle = math.acos(c)
-    v = np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
-    if angle < 1e-6:
-        return 0.5 * v
-    return angle / (2.0 * math.sin(angle)) * v
+    k = 0.5 if angle < 1e-6 else angle / (2.0 * math.sin(angle))
+    return np.array([k * (e21 - e12), k * (e02 - e20), k * (e10 - e01)])
 
 
 def wrap_angle(a: float) -> float:

@@ -13,6 +13,28 @@ from . import RobotConfig
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
+def _solve3(A: np.ndarray, b: np.ndarray, det_min: float = 1e-6):
+    """Solve four 3x3 systems A x = b by the adjugate, in Python floats: (4, 3, 3), (4, 3) -> (4, 3).
+
+    For systems this small numpy's per-call overhead dominates (~14 us batched, ~50 us one by
+    one here); scalar arithmetic takes ~10 us. Returns None when a system is near singular.
+    """
+    out = []
+    for (row_a, row_b, row_c), (x, y, z) in zip(A.tolist(), b.tolist()):
+        a0, a1, a2 = row_a
+        b0, b1, b2 = row_b
+        c0, c1, c2 = row_c
+        i00, i01, i02 = b1 * c2 - b2 * c1, a2 * c1 - a1 * c2, a1 * b2 - a2 * b1
+        i10, i11, i12 = b2 * c0 - b0 * c2, a0 * c2 - a2 * c0, a2 * b0 - a0 * b2
+        i20, i21, i22 = b0 * c1 - b1 * c0, a1 * c0 - a0 * c1, a0 * b1 - a1 * b0
+        det = a0 * i00 + a1 * i10 + a2 * i20
+        if abs(det) < det_min:
+            return None
+        out.append(((i00 * x + i01 * y + i02 * z) / det, (i10 * x + i11 * y + i12 * z) / det,
+                    (i20 * x + i21 * y + i22 * z) / det))
+    return np.array(out)
+
+
 class RobotModel:
     def __init__(self, cfg: RobotConfig):
         self.cfg = cfg
@@ -35,6 +57,11 @@ class RobotModel:
         self._vs = [slice(int(self.iv[3 * k]), int(self.iv[3 * k]) + 3) for k in range(4)]
         self._qs = [slice(int(self.iq[3 * k]), int(self.iq[3 * k]) + 3) for k in range(4)]
         self._eye3 = np.eye(3)
+        self._Jik = np.zeros((4, 3, 3))
+        self._pik = np.zeros((4, 3))
+        self._iq_all = self.iq.copy()
+        self._qlo_all = m.lowerPositionLimit[self.iq].copy()
+        self._qhi_all = m.upperPositionLimit[self.iq].copy()
         self.q_min = m.lowerPositionLimit[self.iq].copy()
         self.q_max = m.upperPositionLimit[self.iq].copy()
         self.dq_max = m.velocityLimit[self.iv].copy()
@@ -83,38 +110,43 @@ class RobotModel:
 
     # ----------------------------------------------------------------- inverse kinematics
     def ik(self, feet_base: np.ndarray, q_init: np.ndarray, iters: int = 8, tol: float = 1e-4,
-           damping: float = 1e-4) -> tuple[np.ndarray, float]:
+           damping: float = 1e-4, trust_step: float = 0.0) -> tuple[np.ndarray, float]:
         """Joint angles putting each foot at ``feet_base`` (4, 3, base frame).
 
-        Damped Newton per leg, warm-started from ``q_init``, clipped to the joint limits.
-        Returns (q, worst foot error in m).
+        Damped Newton per leg (batched over the four legs), warm-started from ``q_init``,
+        clipped to the joint limits. Returns (q, worst foot error in m, measured after the last
+        step). With ``trust_step > 0``, a residual below it is corrected by one Newton step and
+        returned without re-measuring (tracking at 250 Hz, where the target moved by
+        millimetres since the last exact solution; the returned error is then NaN).
         """
         m, d, qf = self.model, self._ik_data, self._q_ik
-        qf[self.iq] = q_init
+        qf[self._iq_all] = q_init
+        J, pos, eye = self._Jik, self._pik, self._eye3
         err_max = np.inf
-        for _ in range(iters):
+        for it in range(iters + 1):
             pin.computeJointJacobians(m, d, qf)
             pin.updateFramePlacements(m, d)
-            err_max = 0.0
             for leg, fid in enumerate(self.foot_ids):
-                e = feet_base[leg] - d.oMf[fid].translation
-                en = float(e @ e)
-                err_max = max(err_max, en)
-                if en < tol * tol:
-                    continue
-                sl = slice(3 * leg, 3 * leg + 3)
-                J = pin.getFrameJacobian(m, d, fid, _LWA)[:3, self._vs[leg]]
-                dq = J.T @ np.linalg.solve(J @ J.T + damping * self._eye3, e)
-                idx = self._qs[leg]
-                qf[idx] = np.clip(qf[idx] + dq, self.q_min[sl], self.q_max[sl])
-            err_max = err_max ** 0.5
-            if err_max < tol:
+                pos[leg] = d.oMf[fid].translation
+            e = feet_base - pos
+            err_max = float(np.sqrt((e * e).sum(axis=1).max()))
+            if err_max < tol or it == iters:
                 break
-        else:
-            pin.framesForwardKinematics(m, d, qf)
-            err_max = max(float(np.linalg.norm(feet_base[leg] - d.oMf[fid].translation))
-                          for leg, fid in enumerate(self.foot_ids))
-        return qf[self.iq].copy(), err_max
+            trusted = err_max < trust_step
+            for leg, fid in enumerate(self.foot_ids):
+                J[leg] = pin.getFrameJacobian(m, d, fid, _LWA)[:3, self._vs[leg]]
+            dq = _solve3(J, e)  # Newton step
+            if dq is None:  # near a singularity: damped least squares, J^T (J J^T + l I)^-1 e
+                JJt = J @ J.transpose(0, 2, 1)
+                JJt += damping * eye
+                dq = np.einsum("lji,lj->li", J, np.linalg.solve(JJt, e[..., None])[..., 0])
+            qn = qf[self._iq_all] + dq.ravel()
+            np.clip(qn, self._qlo_all, self._qhi_all, out=qn)
+            qf[self._iq_all] = qn
+            if trusted:
+                err_max = float("nan")
+                break
+        return qf[self._iq_all], err_max
 
     def nominal_feet_base(self) -> np.ndarray:
         """(4, 3) nominal footholds in the base frame (stance x, y at -body_height)."""

@@ -1,0 +1,201 @@
+"""``footfall run``: build a robot, a world, a plan and the loop; walk; report.
+
+The report is a contract later work and checks rely on (see README, "Run report").
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from footfall.hal.spatial import quat_to_rpy
+from footfall.hal.types import BodyPose
+from footfall.robots import load_robot
+from footfall.robots.model import RobotModel
+
+from .scheduler import PlannerSlot, Scheduler, SteppedClock, WallClock
+
+BACKENDS = ("pybullet",)
+STATE_SOURCES = ("ground-truth",)
+VMC_MODES = ("lstsq", "qp")
+FALL_ANGLE = 0.5
+GOAL_TOLERANCE = 0.10
+
+
+class UserError(Exception):
+    """A mistake in the command line or the inputs: one clear message, exit code 2."""
+
+
+@dataclass
+class RunOptions:
+    robot: str = "hyq"
+    backend: str = "pybullet"
+    scenario: str = "flat"
+    goal: tuple | None = None  # (x, y) world; default: 1.5 m ahead of the start
+    duration: float = 60.0
+    seed: int = 0
+    vmc: str = "lstsq"
+    state: str = "ground-truth"
+    noise: bool = False
+    gui: bool = False
+    realtime: bool = False  # wall clock instead of the stepped one (pybullet only)
+    progress: bool = True
+    extra: dict = field(default_factory=dict)
+
+
+class GroundTruthEstimator:
+    """``--state ground-truth``: the simulator's truth as the RobotState (evaluation, until the EKF)."""
+
+    name = "ground-truth"
+
+    def __init__(self, sim):
+        self.sim = sim
+
+    def update(self, frame):
+        s = self.sim.ground_truth(feet=False)
+        s.q, s.dq = frame.joints.q, frame.joints.dq
+        return s
+
+
+def make_terrain(name: str, seed: int, cfg):
+    from footfall.sim_backends import terrain as T
+    if name == "flat":
+        return T.flat(seed=seed)
+    try:
+        from footfall.sim_backends import scenarios
+    except ImportError:
+        scenarios = None
+    valid = ("flat",) + tuple(s for s in getattr(scenarios, "SCENARIOS", ()) if s != "flat")
+    if scenarios is None or name not in valid:
+        raise UserError(f"unknown scenario '{name}'; valid scenarios: {', '.join(valid)}")
+    return scenarios.make_terrain(name, seed, cfg)
+
+
+def _check_choice(kind: str, value: str, valid) -> None:
+    if value not in valid:
+        raise UserError(f"unknown {kind} '{value}'; valid {kind}s: {', '.join(valid)}")
+
+
+def run(opt: RunOptions) -> dict:
+    _check_choice("backend", opt.backend, BACKENDS)
+    _check_choice("VMC mode", opt.vmc, VMC_MODES)
+    _check_choice("state source", opt.state, STATE_SOURCES)
+    try:
+        cfg = load_robot(opt.robot)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    model = RobotModel(cfg)
+    terrain = make_terrain(opt.scenario, opt.seed, cfg)
+    start = terrain.start
+    goal = np.asarray(opt.goal if opt.goal is not None else
+                      (terrain.goal if terrain.goal is not None else (start[0] + 1.5, start[1])), dtype=float)
+    if not terrain.true_map.contains(*goal):
+        x0, x1, y0, y1 = terrain.true_map.extent
+        raise UserError(f"goal ({goal[0]:.2f}, {goal[1]:.2f}) is outside the terrain "
+                        f"(x in [{x0:.2f}, {x1:.2f}], y in [{y0:.2f}, {y1:.2f}])")
+
+    from footfall.control.controller import Controller
+    from footfall.control.crawl import crawl_plan
+    from footfall.sim_backends.pybullet_backend import PybulletRobot, SimOptions
+
+    q0 = model.nominal_q()
+    sim = PybulletRobot(cfg, terrain, SimOptions(noise=opt.noise, seed=opt.seed, gui=opt.gui), q0=q0)
+    try:
+        return _walk(opt, cfg, model, sim, terrain, goal, q0, Controller, crawl_plan)
+    finally:
+        sim.close()
+
+
+def _walk(opt, cfg, model, sim, terrain, goal, q0, Controller, crawl_plan) -> dict:
+    ctl = Controller(model, vmc=opt.vmc)
+    est = GroundTruthEstimator(sim)
+    # settle on the ground at the nominal pose before planning from where the feet are
+    truth = sim.ground_truth()
+    com0 = truth.position + ctl.com_offset
+    start_body = BodyPose(np.array([com0[0], com0[1], truth.position[2] + ctl.com_offset[2]]), np.zeros(3))
+    plan = crawl_plan(truth.feet, start_body, goal, cfg.stance - ctl.com_offset[:2],
+                      cfg.gait, cfg.body_height)
+    ctl.traj.set_plan(plan, q0)
+    clock = WallClock() if opt.realtime else SteppedClock()
+    sched = Scheduler(sim, est, ctl, clock, PlannerSlot(inline=clock.stepped))
+
+    falls = {"n": 0, "reason": ""}
+    track = {"h_min": math.inf, "rp_max": 0.0, "start": truth.position[:2].copy()}
+
+    def on_traj(t, frame, state):
+        rp = quat_to_rpy(state.orientation)
+        track["rp_max"] = max(track["rp_max"], abs(rp[0]), abs(rp[1]))
+        h = state.position[2] - terrain.ground_height(state.position[0], state.position[1])
+        track["h_min"] = min(track["h_min"], h)
+        if not falls["n"]:
+            if abs(rp[0]) > FALL_ANGLE or abs(rp[1]) > FALL_ANGLE:
+                falls["n"], falls["reason"] = 1, f"fell: roll/pitch {max(abs(rp[0]), abs(rp[1])):.2f} rad > {FALL_ANGLE}"
+            elif sim.trunk_contact():
+                falls["n"], falls["reason"] = 1, "fell: trunk touched the ground"
+            if falls["n"]:
+                sched.stop_requested = True
+
+    sched.on_traj_tick = on_traj
+    t_wall = time.perf_counter()
+    settle = {"t": None}
+
+    def stop() -> bool:
+        if ctl.ref.done:
+            if settle["t"] is None:
+                settle["t"] = clock.now_ns
+            return clock.now_ns - settle["t"] > 500_000_000
+        return False
+
+    def progress(t_ns):
+        if not opt.progress:
+            return
+        pos = sim.ground_truth().position
+        d = float(np.linalg.norm(goal - pos[:2]))
+        sys.stderr.write(f"\r[footfall] t={t_ns * 1e-9:6.1f}s  x={pos[0]:+.2f} y={pos[1]:+.2f}  "
+                         f"to goal {d:.2f} m  state {ctl.traj.k}/{len(plan.states) - 1}   ")
+        sys.stderr.flush()
+
+    sched.run(opt.duration, stop=stop, progress=progress)
+    if opt.progress:
+        sys.stderr.write("\n")
+    wall = time.perf_counter() - t_wall
+    final = sim.ground_truth()
+    sim_time = sched.counts["1000Hz"] * 1e-3
+    com_final = final.position[:2]
+    dist_goal = float(np.linalg.norm(goal - com_final))
+    distance = float(np.linalg.norm(com_final - track["start"]))
+    success = falls["n"] == 0 and dist_goal <= GOAL_TOLERANCE and sim.fault_reasons == []
+    if falls["n"]:
+        reason = falls["reason"]
+    elif sim.fault_reasons:
+        reason = "safety: " + "; ".join(sim.fault_reasons)
+    elif dist_goal > GOAL_TOLERANCE:
+        reason = (f"time limit: {dist_goal:.2f} m from the goal after {sim_time:.1f} s"
+                  if not ctl.ref.done else f"plan finished {dist_goal:.2f} m from the goal")
+    else:
+        reason = "reached the goal"
+    steps = sum(1 for s in plan.states[1:ctl.traj.k + 1] if s.swing_leg is not None)
+    walk_time = (settle["t"] * 1e-9) if settle["t"] is not None else sim_time
+    report = {
+        "robot": cfg.name, "backend": opt.backend, "scenario": opt.scenario, "seed": opt.seed,
+        "vmc": opt.vmc, "state": opt.state,
+        "goal": [float(goal[0]), float(goal[1])],
+        "success": bool(success), "reason": reason,
+        "distance_m": round(distance, 4),
+        "goal_error_m": round(dist_goal, 4),
+        "avg_speed_cm_s": round(100 * distance / walk_time, 3) if walk_time > 0 else 0.0,
+        "sim_time_s": round(sim_time, 3), "wall_time_s": round(wall, 3),
+        "real_time_factor": round(sim_time / wall, 3) if wall > 0 else 0.0,
+        "falls": falls["n"],
+        "base_height_min_m": round(float(track["h_min"]), 4),
+        "max_roll_pitch_rad": round(float(track["rp_max"]), 4),
+        "steps": steps,
+        "control": {**sched.stats.summary(), "overruns": sched.overruns,
+                    "ticks_1khz": sched.counts["1000Hz"], "ticks_250hz": sched.counts["250Hz"],
+                    "ik_error_max_m": round(ctl.traj.ik_error_max, 5),
+                    "qp_failures": getattr(ctl.distributor, "failures", 0)},
+    }
+    return report

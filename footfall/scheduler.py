@@ -1,0 +1,207 @@
+"""One multi-rate loop: 1 kHz control, 250 Hz trajectories, an event-driven planner slot.
+
+The loop is read -> estimate -> (every 4th tick) reference -> control -> write, the same on
+every backend. Only the clock differs:
+
+- :class:`SteppedClock` (simulation): time advances by exactly one tick per loop; the backend's
+  ``write()`` steps the physics. Deterministic: tick counts per rate are exact.
+- :class:`WallClock` (hardware): absolute deadlines on ``time.perf_counter_ns``; a tick that
+  ends past its deadline is an overrun, counted, and the next deadline stays on the grid.
+
+The planner never runs on the control thread in wall-clock mode: :class:`PlannerSlot` runs
+requests on a worker thread and the loop polls for results at 250 Hz. In stepped mode it runs
+them inline, so simulations stay deterministic.
+"""
+from __future__ import annotations
+
+import gc
+import os
+import threading
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+
+import numpy as np
+
+TICK_NS = 1_000_000
+TRAJ_DIVIDER = 4  # 1 kHz / 4 = 250 Hz
+
+
+class SteppedClock:
+    stepped = True
+
+    def __init__(self, tick_ns: int = TICK_NS):
+        self.tick_ns = tick_ns
+        self.now_ns = 0
+
+    def start(self) -> None:
+        self.now_ns = 0
+
+    def wait_next(self) -> bool:
+        self.now_ns += self.tick_ns
+        return True  # never late
+
+
+class WallClock:
+    stepped = False
+
+    def __init__(self, tick_ns: int = TICK_NS, realtime: bool = False, cpu: int | None = None):
+        self.tick_ns = tick_ns
+        self.now_ns = 0
+        self.overruns = 0
+        self._t0 = 0
+        self._deadline = 0
+        if realtime:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+            except (AttributeError, PermissionError, OSError):
+                pass
+        if cpu is not None:
+            try:
+                os.sched_setaffinity(0, {cpu})
+            except (AttributeError, OSError):
+                pass
+
+    def start(self) -> None:
+        self._t0 = time.perf_counter_ns()
+        self._deadline = self._t0 + self.tick_ns
+        self.now_ns = 0
+
+    def wait_next(self) -> bool:
+        now = time.perf_counter_ns()
+        on_time = now <= self._deadline
+        if not on_time:
+            self.overruns += 1
+            missed = (now - self._deadline) // self.tick_ns
+            self._deadline += missed * self.tick_ns  # stay on the grid
+        else:
+            while True:
+                rem = self._deadline - time.perf_counter_ns()
+                if rem <= 0:
+                    break
+                if rem > 200_000:
+                    time.sleep((rem - 150_000) * 1e-9)
+        self.now_ns = self._deadline - self._t0
+        self._deadline += self.tick_ns
+        return on_time
+
+
+class PlannerSlot:
+    """Runs planning requests off the control thread (inline when the clock is stepped)."""
+
+    def __init__(self, inline: bool):
+        self.inline = inline
+        self._pool = None if inline else ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner")
+        self._pending: list[tuple[Future, object]] = []
+
+    def submit(self, fn, *args, on_done=None) -> Future:
+        if self.inline:
+            fut: Future = Future()
+            try:
+                fut.set_result(fn(*args))
+            except Exception as e:  # surfaced to the caller through the future
+                fut.set_exception(e)
+        else:
+            fut = self._pool.submit(fn, *args)
+        self._pending.append((fut, on_done))
+        return fut
+
+    def poll(self) -> None:
+        keep = []
+        for fut, cb in self._pending:
+            if fut.done():
+                if cb is not None:
+                    cb(fut.result())
+            else:
+                keep.append((fut, cb))
+        self._pending = keep
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+class TickStats:
+    """Per-tick cost, preallocated; p50/p99/max at the end."""
+
+    def __init__(self, capacity: int):
+        self.us = np.zeros(capacity)
+        self.n = 0
+
+    def add(self, us: float) -> None:
+        if self.n < len(self.us):
+            self.us[self.n] = us
+            self.n += 1
+
+    def summary(self) -> dict:
+        a = self.us[: self.n]
+        if not len(a):
+            return {"tick_us_p50": 0.0, "tick_us_p99": 0.0, "tick_us_max": 0.0}
+        return {"tick_us_p50": round(float(np.percentile(a, 50)), 1),
+                "tick_us_p99": round(float(np.percentile(a, 99)), 1),
+                "tick_us_max": round(float(a.max()), 1)}
+
+
+class Scheduler:
+    """Drives ``robot`` (a HAL object), ``estimator`` (frame -> RobotState) and ``controller``."""
+
+    def __init__(self, robot, estimator, controller, clock, planner: PlannerSlot | None = None,
+                 on_traj_tick=None, on_tick=None):
+        self.robot = robot
+        self.estimator = estimator
+        self.controller = controller
+        self.clock = clock
+        self.planner = planner or PlannerSlot(inline=getattr(clock, "stepped", True))
+        self.on_traj_tick = on_traj_tick  # called at 250 Hz with (stamp_ns, frame, state)
+        self.on_tick = on_tick  # called at 1 kHz after write, with (stamp_ns, frame, state, cmd)
+        self.counts = {"1000Hz": 0, "250Hz": 0}
+        self.stats: TickStats | None = None
+        self.stop_requested = False
+
+    def run(self, duration_s: float, stop=None, progress=None) -> None:
+        n_ticks = int(round(duration_s * 1e9 / self.clock.tick_ns))
+        self.stats = TickStats(n_ticks)
+        clock = self.clock
+        robot, est, ctl = self.robot, self.estimator, self.controller
+        perf = time.perf_counter_ns
+        gc.collect()
+        gc.freeze()
+        gc_was = gc.isenabled()
+        gc.disable()
+        clock.start()
+        try:
+            for tick in range(n_ticks):
+                t = clock.now_ns
+                frame = robot.read()
+                t0 = perf()
+                state = est.update(frame)
+                if tick % TRAJ_DIVIDER == 0:
+                    self.planner.poll()
+                    ctl.update_reference(t)
+                    self.counts["250Hz"] += 1
+                    if self.on_traj_tick is not None:
+                        self.on_traj_tick(t, frame, state)
+                cmd = ctl.tick(state, t)
+                self.stats.add((perf() - t0) * 1e-3)
+                robot.write(cmd)
+                self.counts["1000Hz"] += 1
+                if self.on_tick is not None:
+                    self.on_tick(t, frame, state, cmd)
+                if tick % 50 == 49:
+                    if tick % 1000 == 999:
+                        gc.collect(0)
+                        if progress is not None:
+                            progress(t)
+                    if stop is not None and stop():
+                        break
+                if self.stop_requested:
+                    break
+                clock.wait_next()
+        finally:
+            if gc_was:
+                gc.enable()
+            gc.unfreeze()
+            self.planner.close()
+
+    @property
+    def overruns(self) -> int:
+        return getattr(self.clock, "overruns", 0)

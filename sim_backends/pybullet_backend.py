@@ -1,0 +1,240 @@
+"""The pybullet backend: the HAL at 1 ms lock-step under torque control.
+
+``write()`` applies the command through the drive law (``hal.types.hybrid_torque``, as a
+PD-on-device drive would) and advances the physics by one step, so the simulated clock moves
+exactly one tick per command. ``read()`` returns what the robot's sensors see (joint encoders,
+IMU, foot load cells, with optional noise); the simulator's truth (base pose, twist, contacts,
+trunk collisions) is kept apart in :meth:`ground_truth` for evaluation and for
+``--state ground-truth``.
+"""
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pybullet as p
+
+from footfall.hal.interface import JointLimits, RobotInterface
+from footfall.hal.spatial import quat_to_matrix
+from footfall.hal.types import (ImuSample, JointCommand, JointStates, LoadCellSample, RobotState,
+                                SensorFrame, hybrid_torque)
+
+from .terrain import Terrain
+
+GRAVITY = 9.81
+
+
+@dataclass
+class SimOptions:
+    dt: float = 0.001
+    noise: bool = False  # sensor noise (IMU, encoders, load cells)
+    seed: int = 0
+    gui: bool = False
+    solver_iterations: int = 30
+    imu_gyro_std: float = 0.002  # rad/s per sample
+    imu_acc_std: float = 0.02  # m/s^2 per sample
+    encoder_std: float = 1e-4  # rad
+    load_cell_std: float = 2.0  # N
+
+
+def _sim_urdf(cfg) -> str:
+    """A copy of the robot's URDF that pybullet can load: package:// resolved, meshes as visuals only."""
+    src = Path(cfg.urdf_path)
+    text = src.read_text()
+    if "package://" not in text and "trunk_box" not in cfg.sim:
+        return str(src)
+    share = src
+    while share.name != "example-robot-data" and share.parent != share:
+        share = share.parent
+    text = text.replace("package://example-robot-data/", str(share) + "/")
+    # mesh collisions are slow and spiky in pybullet: drop them, give the trunk a box
+    text = re.sub(r"<collision>\s*<geometry>\s*<mesh[^>]*/>\s*</geometry>\s*</collision>", "", text)
+    text = re.sub(r"<collision>\s*<origin[^>]*/>\s*<geometry>\s*<mesh[^>]*/>\s*</geometry>\s*</collision>", "", text)
+    if "trunk_box" in cfg.sim:
+        bx, by, bz = cfg.sim["trunk_box"]
+        text = text.replace('<link name="trunk">',
+                            f'<link name="trunk">\n    <collision><geometry><box size="{bx} {by} {bz}"/></geometry></collision>', 1)
+    out = Path(tempfile.gettempdir()) / f"footfall_{cfg.name}_{os.getuid()}.urdf"
+    if not out.exists() or out.read_text() != text:
+        out.write_text(text)
+    return str(out)
+
+
+class PybulletRobot(RobotInterface):
+    """A robot in its own pybullet world (DIRECT unless ``gui``)."""
+
+    def __init__(self, cfg, terrain: Terrain, options: SimOptions | None = None,
+                 q0: np.ndarray | None = None):
+        self.cfg = cfg
+        self.opt = options or SimOptions()
+        self.terrain = terrain
+        super().__init__(JointLimits(cfg.q_min, cfg.q_max, cfg.tau_max, cfg.dq_max))
+        self.cid = p.connect(p.GUI if self.opt.gui else p.DIRECT)
+        c = self.cid
+        p.setGravity(0, 0, -GRAVITY, physicsClientId=c)
+        p.setTimeStep(self.opt.dt, physicsClientId=c)
+        p.setPhysicsEngineParameter(numSolverIterations=self.opt.solver_iterations, physicsClientId=c)
+        self.rng = np.random.default_rng(self.opt.seed)
+        self._build_world(terrain)
+        self.robot = p.loadURDF(_sim_urdf(cfg), [0, 0, 1.0], useFixedBase=False,
+                                flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
+        name_to_idx = {}
+        for j in range(p.getNumJoints(self.robot, physicsClientId=c)):
+            info = p.getJointInfo(self.robot, j, physicsClientId=c)
+            name_to_idx[info[1].decode()] = j
+            name_to_idx["link:" + info[12].decode()] = j
+        self.jidx = [name_to_idx[n] for n in cfg.joint_names]
+        self.foot_links = [name_to_idx["link:" + f] for f in cfg.foot_frames]
+        # the trunk: the base and whatever is welded to it (HyQ's base_link -> trunk)
+        self.trunk_links = {-1} | {j for j in range(p.getNumJoints(self.robot, physicsClientId=c))
+                                   if p.getJointInfo(self.robot, j, physicsClientId=c)[2] == p.JOINT_FIXED
+                                   and p.getJointInfo(self.robot, j, physicsClientId=c)[16] == -1}
+        # disable the default velocity motors so torque control is pure
+        p.setJointMotorControlArray(self.robot, self.jidx, p.VELOCITY_CONTROL,
+                                    forces=[0.0] * 12, physicsClientId=c)
+        for link in self.foot_links:
+            p.changeDynamics(self.robot, link, lateralFriction=cfg.friction, physicsClientId=c)
+        self.t_ns = 0
+        self._tau = np.zeros(12)
+        self._last_lin_vel = np.zeros(3)
+        self._removed: set[int] = set()
+        self._truth = None
+        if q0 is not None:
+            self.reset_pose(q0)
+
+    # ----------------------------------------------------------------- world
+    def _build_world(self, terrain: Terrain) -> None:
+        c = self.cid
+        if terrain.use_heightfield:
+            hm = terrain.true_map
+            nx, ny = hm.heights.shape
+            h = hm.heights
+            lo, hi = float(h.min()), float(h.max())
+            shape = p.createCollisionShape(
+                p.GEOM_HEIGHTFIELD, meshScale=[hm.resolution, hm.resolution, 1.0],
+                heightfieldData=h.T.ravel().tolist(), numHeightfieldRows=nx,
+                numHeightfieldColumns=ny, physicsClientId=c)
+            cx = hm.origin[0] + (nx - 1) * hm.resolution / 2
+            cy = hm.origin[1] + (ny - 1) * hm.resolution / 2
+            self.ground = p.createMultiBody(0, shape, basePosition=[cx, cy, (lo + hi) / 2], physicsClientId=c)
+        else:
+            shape = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c)
+            self.ground = p.createMultiBody(0, shape, physicsClientId=c)
+        p.changeDynamics(self.ground, -1, lateralFriction=1.0, physicsClientId=c)
+        self.box_ids = []
+        for b in terrain.boxes:
+            cs = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(b.half_extents), physicsClientId=c)
+            vs = -1
+            if self.opt.gui:
+                color = [0.6, 0.45, 0.3, 1] if b.perceived else [0.8, 0.2, 0.2, 1]
+                vs = p.createVisualShape(p.GEOM_BOX, halfExtents=list(b.half_extents), rgbaColor=color,
+                                         physicsClientId=c)
+            bid = p.createMultiBody(0, cs, vs, basePosition=list(b.center),
+                                    baseOrientation=p.getQuaternionFromEuler([0, 0, b.yaw]),
+                                    physicsClientId=c)
+            p.changeDynamics(bid, -1, lateralFriction=1.0, physicsClientId=c)
+            self.box_ids.append(bid)
+        self.world_ids = [self.ground] + self.box_ids
+
+    def remove_box(self, k: int) -> None:
+        if k not in self._removed:
+            p.removeBody(self.box_ids[k], physicsClientId=self.cid)
+            self.world_ids.remove(self.box_ids[k])
+            self._removed.add(k)
+
+    def reset_pose(self, q_joints: np.ndarray, position=None, orientation=(0, 0, 0, 1)) -> None:
+        """Put the robot at rest with joints ``q_joints`` and its feet on the ground."""
+        c = self.cid
+        for k, j in enumerate(self.jidx):
+            p.resetJointState(self.robot, j, float(q_joints[k]), 0.0, physicsClientId=c)
+        if position is None:
+            x, y = float(self.terrain.start[0]), float(self.terrain.start[1])
+            p.resetBasePositionAndOrientation(self.robot, [x, y, 2.0], orientation, physicsClientId=c)
+            feet_z = [p.getLinkState(self.robot, f, physicsClientId=c)[0] for f in self.foot_links]
+            ground = max(self.terrain.ground_height(fx, fy) for fx, fy, _ in feet_z)
+            lowest = min(fz for _, _, fz in feet_z)
+            position = [x, y, 2.0 - (lowest - ground) + self.cfg.foot_radius + 0.002]
+        p.resetBasePositionAndOrientation(self.robot, list(position), orientation, physicsClientId=c)
+        p.resetBaseVelocity(self.robot, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        self._truth = None
+
+    # ----------------------------------------------------------------- HAL
+    def _read(self) -> SensorFrame:
+        c, r = self.cid, self.robot
+        js = p.getJointStates(r, self.jidx, physicsClientId=c)
+        q = np.array([s[0] for s in js])
+        dq = np.array([s[1] for s in js])
+        pos, quat = p.getBasePositionAndOrientation(r, physicsClientId=c)
+        lin, ang = p.getBaseVelocity(r, physicsClientId=c)
+        R = quat_to_matrix(quat)
+        lin = np.asarray(lin)
+        acc_world = (lin - self._last_lin_vel) / self.opt.dt + np.array([0.0, 0.0, GRAVITY])
+        self._last_lin_vel = lin
+        gyro = R.T @ np.asarray(ang)
+        acc = R.T @ acc_world
+        forces = self._foot_forces()
+        # truth of this instant, kept apart from what the sensors report
+        self._truth = (np.asarray(pos), np.asarray(quat), lin, np.asarray(ang), q, dq, forces)
+        tau = self._tau.copy()
+        if self.opt.noise:
+            g = self.rng
+            q = q + g.normal(0, self.opt.encoder_std, 12)
+            gyro = gyro + g.normal(0, self.opt.imu_gyro_std, 3)
+            acc = acc + g.normal(0, self.opt.imu_acc_std, 3)
+            forces = forces + g.normal(0, self.opt.load_cell_std, 4)
+        t = self.t_ns
+        return SensorFrame(
+            stamp_ns=t,
+            joints=JointStates(q=q, dq=dq, tau=tau, stamp_ns=t),
+            imu=ImuSample(np.asarray(quat), gyro, acc, t),
+            load_cells=LoadCellSample(forces, "foot_force", t),
+        )
+
+    def _write(self, cmd: JointCommand) -> None:
+        c, r = self.cid, self.robot
+        if self._truth is None:  # lock-step: the state of the last read is the state now
+            self._read()
+        q, dq = self._truth[4], self._truth[5]
+        self._tau = hybrid_torque(cmd, q, dq, self.limits.tau_max)
+        p.setJointMotorControlArray(r, self.jidx, p.TORQUE_CONTROL, forces=self._tau.tolist(),
+                                    physicsClientId=c)
+        p.stepSimulation(physicsClientId=c)
+        self._truth = None
+        self.t_ns += int(round(self.opt.dt * 1e9))
+
+    def close(self) -> None:
+        try:
+            p.disconnect(physicsClientId=self.cid)
+        except p.error:
+            pass
+
+    # ----------------------------------------------------------------- truth (not HAL)
+    def _foot_forces(self) -> np.ndarray:
+        f = np.zeros(4)
+        for cp in p.getContactPoints(bodyA=self.robot, physicsClientId=self.cid):
+            link = cp[3]
+            if link in self.foot_links:
+                f[self.foot_links.index(link)] += cp[9]
+        return f
+
+    def ground_truth(self, feet: bool = True) -> RobotState:
+        """The simulator's truth now (from the last read's snapshot when nothing moved since)."""
+        if self._truth is None:
+            self._read()
+        pos, quat, lin, ang, q, dq, forces = self._truth
+        s = RobotState(pos, quat, lin, ang, q, dq, contacts=forces > 1.0, stamp_ns=self.t_ns)
+        if feet:
+            s.feet = np.array([p.getLinkState(self.robot, f, physicsClientId=self.cid)[0]
+                               for f in self.foot_links])
+        return s
+
+    def trunk_contact(self) -> bool:
+        """True when anything but a foot or a lower leg of the robot touches the world."""
+        for cp in p.getContactPoints(bodyA=self.robot, physicsClientId=self.cid):
+            if cp[3] in self.trunk_links:
+                return True
+        return False
