@@ -1,0 +1,454 @@
+"""The EtherCAT-style master: bring-up INIT -> PRE-OP -> SAFE-OP -> OP, process image, cyclic LRW.
+
+The segment is described up front (what an ENI file does for a commercial master):
+:func:`segment_for` lists the slaves of a robot (12 CiA 402 drives, an IMU, a load-cell box)
+with their identity and PDO layouts. :class:`Master` then
+
+1. counts the slaves (BRD of register 0x0000: the working counter is the number of slaves),
+   resets them to INIT, gives each a configured station address (APWR 0x0010), checks each one's
+   identity in its SII EEPROM (vendor id, product code) against the description;
+2. requests PRE-OP, writes the sync managers (SM2 outputs, SM3 inputs) and FMMUs that map each
+   slave's PDOs into one logical process image, requests SAFE-OP, starts the cyclic exchange and
+   requests OP; a slave that does not follow raises :class:`HalError` naming it, its state and its
+   AL status code;
+3. cycles: one frame = LRW over the whole process image + BRD of AL status (0x0130) + FPRD of the
+   reference clock's system time (0x0910). The LRW working counter must equal its expected value
+   (+1 per slave with inputs, +2 per slave with outputs) and the ORed AL status must read OP.
+   A lost frame (no reply within ``timeout_s``) or a wrong count is one fault; ``max_faults_in_row``
+   of them in a row trip the master (:attr:`Master.tripped`), and a slave seen leaving OP trips it
+   at once. The robot object above turns a trip into ``latch()``, i.e. damping.
+
+The hot path (:meth:`Master.exchange`) does no allocation beyond what the socket does: the frame
+is preallocated, outputs are written through numpy structured views onto its bytes, inputs are
+read through views onto the receive buffer.
+"""
+from __future__ import annotations
+
+import enum
+import struct
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from footfall.hal.interface import HalError
+
+from . import cia402
+from .cia402 import PdoEntry, PdoLayout
+from .frames import (MAX_FRAME, Cmd, CyclicFrame, Datagram, UdpTransport, auto_increment_address,
+                     decode_frame, encode_frame)
+
+# --------------------------------------------------------------------------- ESC registers
+REG_TYPE = 0x0000
+REG_STATION_ADDRESS = 0x0010
+REG_AL_CONTROL = 0x0120
+REG_AL_STATUS = 0x0130
+REG_AL_STATUS_CODE = 0x0134
+REG_SII_CONTROL = 0x0502  # u16 control/status, then u32 address at 0x0504, data at 0x0508
+REG_SII_ADDRESS = 0x0504
+REG_SII_DATA = 0x0508
+REG_FMMU = 0x0600  # 16 bytes per FMMU
+REG_SM = 0x0800  # 8 bytes per sync manager
+REG_DC_SYSTEM_TIME = 0x0910  # u64 ns
+ESC_MEMORY = 0x2000
+SM2_START = 0x1100  # process data outputs (master -> slave)
+SM3_START = 0x1400  # process data inputs (slave -> master)
+SII_READ = 0x0100
+SII_VENDOR_WORD = 0x0008  # SII words 8..11: vendor id, product code (u32 each)
+STATION_BASE = 0x1001
+LOGICAL_BASE = 0x00010000
+
+FMMU = struct.Struct("<IHBBHBBBxxx")  # log start, length, log start bit, log end bit, phys start, phys bit, type, activate
+SM = struct.Struct("<HHBBBB")  # phys start, length, control, status, activate, PDI control
+FMMU_READ = 1  # master reads: slave -> frame (inputs)
+FMMU_WRITE = 2  # master writes: frame -> slave (outputs)
+SM_CONTROL_OUT = 0x64  # buffered, ECAT writes, watchdog
+SM_CONTROL_IN = 0x20  # buffered, ECAT reads
+
+
+class AlState(enum.IntEnum):
+    INIT = 0x01
+    PRE_OP = 0x02
+    BOOT = 0x03
+    SAFE_OP = 0x04
+    OP = 0x08
+
+
+AL_ERROR = 0x10  # AL status bit 4: error indication; AL control bit 4: error acknowledge
+AL_STATE_NAMES = {1: "INIT", 2: "PRE-OP", 3: "BOOT", 4: "SAFE-OP", 8: "OP"}
+AL_STATUS_CODES = {
+    0x0000: "no error",
+    0x0001: "unspecified error",
+    0x0011: "invalid requested state change",
+    0x0012: "unknown requested state",
+    0x0016: "invalid mailbox configuration",
+    0x0017: "invalid sync manager configuration",
+    0x001B: "sync manager watchdog",
+    0x001D: "invalid output configuration",
+    0x001E: "invalid input configuration",
+    0x0030: "invalid DC SYNC configuration",
+}
+
+
+def al_state_name(status: int) -> str:
+    name = AL_STATE_NAMES.get(status & 0x0F, f"state 0x{status & 0x0F:X}")
+    return name + (" + ERROR" if status & AL_ERROR else "")
+
+
+def al_code_text(code: int) -> str:
+    return f"0x{code:04X} ({AL_STATUS_CODES.get(code, 'vendor specific')})"
+
+
+# --------------------------------------------------------------------------- segment description
+VENDOR_FOOTFALL = 0x00000F0F  # an unregistered id for the emulated devices
+PRODUCT_DRIVE = 0x00402001
+PRODUCT_IMU = 0x00000101
+PRODUCT_LOADCELL = 0x00000201
+
+IMU_TXPDO = PdoLayout(0x1A00, tuple(
+    [PdoEntry(0x6000, i + 1, f"q{'xyzw'[i]}", "f") for i in range(4)]
+    + [PdoEntry(0x6010, i + 1, f"w{'xyz'[i]}", "f") for i in range(3)]
+    + [PdoEntry(0x6020, i + 1, f"a{'xyz'[i]}", "f") for i in range(3)]
+    + [PdoEntry(0x6030, 1, "counter", "H"), PdoEntry(0x6030, 2, "status", "H")]))
+
+
+def loadcell_txpdo(n: int) -> PdoLayout:
+    return PdoLayout(0x1A00, tuple([PdoEntry(0x6000, i + 1, f"f{i}", "f") for i in range(n)]
+                                   + [PdoEntry(0x6010, 1, "status", "H")]))
+
+
+@dataclass(frozen=True)
+class SlaveDescription:
+    name: str
+    kind: str  # "drive", "imu", "loadcell"
+    product_code: int
+    rx: PdoLayout | None  # outputs (RxPDO)
+    tx: PdoLayout | None  # inputs (TxPDO)
+    vendor_id: int = VENDOR_FOOTFALL
+
+    @property
+    def out_size(self) -> int:
+        return self.rx.size if self.rx else 0
+
+    @property
+    def in_size(self) -> int:
+        return self.tx.size if self.tx else 0
+
+    @property
+    def expected_wkc(self) -> int:
+        return (1 if self.in_size else 0) + (2 if self.out_size else 0)
+
+
+def segment_for(cfg, n_load_cells: int = 4) -> list[SlaveDescription]:
+    """The slaves of a robot in wiring order: one drive per joint (canonical order), IMU, load cells."""
+    s = [SlaveDescription(n, "drive", PRODUCT_DRIVE, cia402.DRIVE_RXPDO, cia402.DRIVE_TXPDO)
+         for n in cfg.joint_names]
+    s.append(SlaveDescription("imu", "imu", PRODUCT_IMU, None, IMU_TXPDO))
+    s.append(SlaveDescription("load_cells", "loadcell", PRODUCT_LOADCELL, None, loadcell_txpdo(n_load_cells)))
+    return s
+
+
+@dataclass
+class Mapping:
+    """Where one slave's PDOs sit: logical addresses and byte offsets in the LRW data."""
+
+    out_logical: int
+    out_offset: int
+    in_logical: int
+    in_offset: int
+
+
+class ProcessImage:
+    """All outputs first, then all inputs, contiguous from :data:`LOGICAL_BASE`."""
+
+    def __init__(self, slaves: list[SlaveDescription], base: int = LOGICAL_BASE):
+        self.base = base
+        self.out_size = sum(s.out_size for s in slaves)
+        self.in_size = sum(s.in_size for s in slaves)
+        self.size = self.out_size + self.in_size
+        self.mappings: list[Mapping] = []
+        o, i = 0, self.out_size
+        for s in slaves:
+            self.mappings.append(Mapping(base + o, o, base + i, i))
+            o += s.out_size
+            i += s.in_size
+        self.expected_wkc = sum(s.expected_wkc for s in slaves)
+
+
+# --------------------------------------------------------------------------- master
+class Master:
+    """EtherCAT master over a :class:`UdpTransport` (or anything with send/recv_into/drain/close)."""
+
+    def __init__(self, slaves: list[SlaveDescription], transport=None, *, host: str = "127.0.0.1",
+                 port: int | None = None, timeout_s: float = 0.02, max_faults_in_row: int = 3,
+                 state_timeout_s: float = 2.0):
+        self.slaves = slaves
+        self.n = len(slaves)
+        self.timeout_s = timeout_s
+        self.max_faults_in_row = max_faults_in_row
+        self.state_timeout_s = state_timeout_s
+        if transport is None:
+            transport = UdpTransport(host, port) if port is not None else UdpTransport(host)
+        self.transport = transport
+        self.url = getattr(transport, "url", "the EtherCAT transport")
+        self.image = ProcessImage(slaves)
+        self.stations = [STATION_BASE + i for i in range(self.n)]
+        img = self.image
+        # cyclic frame: LRW (process image) + BRD AL status + FPRD reference clock system time
+        self.frame = CyclicFrame([
+            Datagram.logical_cmd(Cmd.LRW, img.base, length=img.size),
+            Datagram(Cmd.BRD, 0, 0, REG_AL_STATUS, length=2),
+            Datagram(Cmd.FPRD, 0, self.stations[0], REG_DC_SYSTEM_TIME, length=8),
+        ])
+        self.expected_wkc = (img.expected_wkc, self.n, 1)
+        self.rx = bytearray(MAX_FRAME)  # last accepted reply's inputs (the input views look here)
+        self._scratch = bytearray(MAX_FRAME)  # every reply lands here first
+        self._scratch_mv = memoryview(self._scratch)
+        self._txmv = self.frame.view[:self.frame.size]
+        self._lrw_data = self.frame.data_offset[0]
+        self._lrw_wkc, self._al_data, self._al_wkc = (self.frame.wkc_offset[0], self.frame.data_offset[1],
+                                                      self.frame.wkc_offset[1])
+        self._dc_data, self._dc_wkc = self.frame.data_offset[2], self.frame.wkc_offset[2]
+        self._u16 = struct.Struct("<H").unpack_from
+        self._u64 = struct.Struct("<Q").unpack_from
+        self.idx = 0
+        # views: outputs onto the transmit frame, inputs onto the receive buffer
+        self.out_views: list[np.ndarray | None] = []
+        self.in_views: list[np.ndarray | None] = []
+        for s, m in zip(slaves, img.mappings):
+            self.out_views.append(np.frombuffer(self.frame.buf, s.rx.dtype, 1, self._lrw_data + m.out_offset)
+                                  if s.rx else None)
+            self.in_views.append(np.frombuffer(self.rx, s.tx.dtype, 1, self._lrw_data + m.in_offset)
+                                 if s.tx else None)
+        self.inputs_valid = np.zeros(1, dtype=bool)
+        self._in_lo = self._lrw_data + img.out_size
+        self._in_hi = self._lrw_data + img.size
+        self._in_dst = memoryview(self.rx)[self._in_lo:self._in_hi]
+        # health
+        self.cycles = 0
+        self.lost_frames = 0
+        self.wkc_errors = 0
+        self.faults_in_row = 0
+        self.last_fault = ""
+        self.tripped: str | None = None
+        self.system_time_ns = 0
+        self.is_open = False
+
+    # ----------------------------------------------------------------- views for a group of slaves
+    def group_views(self, first: int, count: int):
+        """Structured (count,) views over consecutive slaves with identical layouts (e.g. the drives)."""
+        s0 = self.slaves[first]
+        for s in self.slaves[first:first + count]:
+            if s.rx != s0.rx or s.tx != s0.tx:
+                raise ValueError("group_views needs consecutive slaves with the same PDO layouts")
+        m = self.image.mappings[first]
+        out = (np.frombuffer(self.frame.buf, s0.rx.dtype, count, self._lrw_data + m.out_offset)
+               if s0.rx else None)
+        inp = (np.frombuffer(self.rx, s0.tx.dtype, count, self._lrw_data + m.in_offset)
+               if s0.tx else None)
+        return out, inp
+
+    def describe(self, i: int) -> str:
+        return f"slave {i} '{self.slaves[i].name}' (station 0x{self.stations[i]:04X})"
+
+    # ----------------------------------------------------------------- acyclic traffic
+    def _txrx(self, datagrams: list[Datagram], retries: int = 3) -> list[Datagram]:
+        self.idx = (self.idx + 1) & 0xFF
+        for d in datagrams:
+            d.idx = self.idx
+        raw = encode_frame(datagrams)
+        buf = bytearray(MAX_FRAME)
+        refused = False
+        for _ in range(retries):
+            self.transport.send(raw)
+            deadline = time.perf_counter() + max(self.timeout_s, 0.05)
+            while True:
+                n = self.transport.recv_into(buf, deadline - time.perf_counter())
+                if n < 0:
+                    refused = True
+                    break
+                if n == 0:
+                    break
+                try:
+                    reply = decode_frame(buf[:n])
+                except ValueError:
+                    continue
+                if reply and reply[0].idx == self.idx and len(reply) == len(datagrams):
+                    return reply
+        why = "connection refused: nothing listens there" if refused else f"no reply in {retries} tries"
+        raise HalError(f"EtherCAT segment at {self.url} does not answer ({why}); "
+                       f"is the emulator or the bus running?")
+
+    def _fp(self, cmd, i, reg, data=b"", length=None) -> Datagram:
+        return Datagram(cmd, 0, self.stations[i], reg, data, length=length)
+
+    def read_al_status(self) -> list[tuple[int, int]]:
+        """(AL status, AL status code) of every slave (one frame of FPRDs)."""
+        reply = self._txrx([self._fp(Cmd.FPRD, i, REG_AL_STATUS, length=6) for i in range(self.n)])
+        out = []
+        for d in reply:
+            if d.wkc != 1:
+                out.append((0, 0xFFFF))  # did not answer
+            else:
+                st, _, code = struct.unpack("<HHH", d.data)
+                out.append((st, code))
+        return out
+
+    def request_state(self, state: AlState, ack: bool = True, cyclic: bool = False) -> None:
+        """Ask every slave for ``state`` and wait for all of them; HalError names the laggards."""
+        value = int(state) | (AL_ERROR if ack else 0)
+        self._txrx([self._fp(Cmd.FPWR, i, REG_AL_CONTROL, struct.pack("<H", value)) for i in range(self.n)])
+        deadline = time.perf_counter() + self.state_timeout_s
+        while True:
+            if cyclic:
+                self.exchange(count_faults=False)
+            status = self.read_al_status()
+            bad = [(i, st, code) for i, (st, code) in enumerate(status) if st != int(state)]
+            if not bad:
+                return
+            errored = [b for b in bad if b[1] & AL_ERROR or b[2] == 0xFFFF]
+            if errored or time.perf_counter() > deadline:
+                lines = []
+                for i, st, code in (errored or bad):
+                    if code == 0xFFFF:
+                        lines.append(f"{self.describe(i)} does not answer")
+                    else:
+                        lines.append(f"{self.describe(i)} is in {al_state_name(st)}, AL status code "
+                                     f"{al_code_text(code)}")
+                raise HalError(f"EtherCAT: slaves did not reach {AL_STATE_NAMES[int(state)]}: "
+                               + "; ".join(lines))
+            time.sleep(0.001)
+
+    def open(self) -> None:
+        """Bring the segment to OP with the cyclic exchange running. Raises HalError."""
+        self.transport.drain()
+        n = self._txrx([Datagram(Cmd.BRD, 0, 0, REG_TYPE, length=1)])[0].wkc
+        if n != self.n:
+            names = ", ".join(s.name for s in self.slaves)
+            raise HalError(f"EtherCAT segment at {self.url} has {n} slaves, the description needs "
+                           f"{self.n} ({names})" + (f"; slave {n} '{self.slaves[n].name}' is the first missing"
+                                                    if n < self.n else ""))
+        self._txrx([Datagram(Cmd.BWR, 0, 0, REG_AL_CONTROL, struct.pack("<H", AlState.INIT | AL_ERROR)),
+                    Datagram(Cmd.BWR, 0, 0, REG_FMMU, bytes(3 * FMMU.size)),
+                    Datagram(Cmd.BWR, 0, 0, REG_SM, bytes(4 * SM.size))])
+        self._txrx([Datagram(Cmd.APWR, 0, auto_increment_address(i), REG_STATION_ADDRESS,
+                             struct.pack("<H", self.stations[i])) for i in range(self.n)])
+        # identity from the SII EEPROM: vendor id and product code (words 8..11)
+        self._txrx([self._fp(Cmd.FPWR, i, REG_SII_CONTROL, struct.pack("<HI", SII_READ, SII_VENDOR_WORD))
+                    for i in range(self.n)])
+        ident = self._txrx([self._fp(Cmd.FPRD, i, REG_SII_DATA, length=8) for i in range(self.n)])
+        for i, d in enumerate(ident):
+            vendor, product = struct.unpack("<II", d.data)
+            s = self.slaves[i]
+            if d.wkc != 1 or (vendor, product) != (s.vendor_id, s.product_code):
+                raise HalError(f"EtherCAT: {self.describe(i)} is vendor 0x{vendor:08X} product "
+                               f"0x{product:08X}; the description expects a {s.kind} (vendor "
+                               f"0x{s.vendor_id:08X} product 0x{s.product_code:08X})")
+        self.request_state(AlState.PRE_OP)
+        self._configure_mapping()
+        self.request_state(AlState.SAFE_OP)
+        self.prepare_outputs()
+        for _ in range(3):
+            self.exchange(count_faults=False)
+        self.request_state(AlState.OP, cyclic=True)
+        self.faults_in_row = 0
+        self.tripped = None
+        self.is_open = True
+
+    def prepare_outputs(self) -> None:
+        """Safe outputs before OP; a subclass or the robot fills them (drives: controlword 0)."""
+
+    def _configure_mapping(self) -> None:
+        dgs = []
+        for i, (s, m) in enumerate(zip(self.slaves, self.image.mappings)):
+            sm = bytearray(2 * SM.size)
+            fm = bytearray(2 * FMMU.size)
+            k = 0
+            if s.out_size:
+                SM.pack_into(sm, 0, SM2_START, s.out_size, SM_CONTROL_OUT, 0, 1, 0)
+                FMMU.pack_into(fm, 0, m.out_logical, s.out_size, 0, 7, SM2_START, 0, FMMU_WRITE, 1)
+                k = 1
+            if s.in_size:
+                SM.pack_into(sm, SM.size, SM3_START, s.in_size, SM_CONTROL_IN, 0, 1, 0)
+                FMMU.pack_into(fm, k * FMMU.size, m.in_logical, s.in_size, 0, 7, SM3_START, 0, FMMU_READ, 1)
+            dgs.append(self._fp(Cmd.FPWR, i, REG_SM + 2 * SM.size, bytes(sm)))
+            dgs.append(self._fp(Cmd.FPWR, i, REG_FMMU, bytes(fm)))
+        reply = self._txrx(dgs)
+        for k, d in enumerate(reply):
+            if d.wkc != 1:
+                raise HalError(f"EtherCAT: {self.describe(k // 2)} did not take its "
+                               f"{'sync manager' if k % 2 == 0 else 'FMMU'} configuration")
+
+    # ----------------------------------------------------------------- the cycle
+    def exchange(self, count_faults: bool = True) -> bool:
+        """One cyclic frame. True when the inputs are fresh and every check passed."""
+        self.cycles += 1
+        self.idx = idx = (self.idx + 1) & 0xFF
+        fr = self.frame
+        fr.set_index(idx)
+        tr = self.transport
+        tr.send(self._txmv)
+        rx = self._scratch
+        deadline = time.perf_counter() + self.timeout_s
+        size = fr.size
+        while True:
+            n = tr.recv_into(rx, deadline - time.perf_counter())
+            if n <= 0:
+                return self._fault(f"lost frame (no reply within {self.timeout_s * 1e3:.0f} ms)"
+                                   if n == 0 else "lost frame (segment refused)", count_faults, lost=True)
+            if n == size and rx[fr.idx_offset[0]] == idx:
+                break  # else: a late reply from an earlier cycle
+        u16 = self._u16
+        if u16(rx, self._al_data)[0] != AlState.OP or u16(rx, self._al_wkc)[0] != self.n:
+            if count_faults and self.is_open:
+                if self.tripped is None:
+                    self._diagnose_al()
+                return False
+        wkc = u16(rx, self._lrw_wkc)[0]
+        if wkc != self.expected_wkc[0]:
+            return self._fault(f"working counter {wkc}, expected {self.expected_wkc[0]}", count_faults)
+        self._in_dst[:] = self._scratch_mv[self._in_lo:self._in_hi]  # accept: inputs become current
+        if u16(rx, self._dc_wkc)[0] == 1:
+            self.system_time_ns = self._u64(rx, self._dc_data)[0]
+        self.inputs_valid[0] = True
+        self.faults_in_row = 0
+        return True
+
+    def _fault(self, what: str, count: bool, lost: bool = False) -> bool:
+        if not count:
+            return False
+        if lost:
+            self.lost_frames += 1
+        else:
+            self.wkc_errors += 1
+        self.faults_in_row += 1
+        self.last_fault = what
+        if self.faults_in_row >= self.max_faults_in_row and self.tripped is None:
+            self.tripped = (f"EtherCAT: {self.faults_in_row} faulty cycles in a row at cycle {self.cycles} "
+                            f"(last: {what})")
+        return False
+
+    def _diagnose_al(self) -> None:
+        """Some slave is not in OP: find which (acyclic frame) and trip naming it."""
+        try:
+            status = self.read_al_status()
+        except HalError as e:
+            self._fault(f"AL status not OP and the segment stopped answering ({e})", True)
+            return
+        lines = [f"{self.describe(i)} left OP: now {al_state_name(st)}, AL status code {al_code_text(code)}"
+                 if code != 0xFFFF else f"{self.describe(i)} does not answer"
+                 for i, (st, code) in enumerate(status) if st != AlState.OP]
+        self.faults_in_row += 1
+        self.last_fault = "; ".join(lines) or "AL status not OP"
+        if self.tripped is None:
+            self.tripped = "EtherCAT: " + self.last_fault
+
+    def close(self) -> None:
+        if self.is_open:
+            try:
+                self._txrx([Datagram(Cmd.BWR, 0, 0, REG_AL_CONTROL, struct.pack("<H", AlState.INIT))],
+                           retries=1)
+            except HalError:
+                pass
+        self.is_open = False
+        self.transport.close()

@@ -1,0 +1,718 @@
+"""An emulated EtherCAT segment: slaves that answer datagrams, driven by a physics RobotInterface.
+
+Each emulated slave has the parts of an EtherCAT slave controller (ESC) a master talks to:
+8 KiB of register/process memory, a configured station address (0x0010), the AL control/status
+registers (0x0120/0x0130/0x0134) with the INIT -> PRE-OP -> SAFE-OP -> OP state machine, an SII
+EEPROM holding its identity (read through 0x0502..0x050B), sync managers (0x0800) and FMMUs
+(0x0600) that map its PDOs into the logical process image, and the DC system time (0x0910).
+Datagrams are executed as the frame would pass the slaves in wiring order: auto-increment
+addressing (the slave that sees ADP 0 is addressed, each slave increments ADP), configured
+addressing (ADP = station address), broadcast, and logical addressing through the FMMUs; the
+working counter grows as a real ESC makes it grow (+1 read, +1 write for physical and broadcast
+commands; +1 read and +2 write per slave for logical ones).
+
+The drives run :class:`footfall.hal.ethercat.cia402.Cia402StateMachine`. On each frame that
+carries a logical write (the cyclic LRW) the segment makes one physics step, the lock-step
+contract of the simulator backends:
+
+1. every drive takes its RxPDO; drives in *Operation enabled* apply their mode's law (CST:
+   target torque + torque offset; CSP: PD on the drive), *Quick stop active* and *Fault reaction
+   active* brake (-kd dq), any other state gives zero torque;
+2. the torques go to the physics as a ``JointCommand`` with kp = kd = 0 and tau_ff = torques:
+   ``physics.write()`` advances it one step (1 ms), ``physics.read()`` returns the new SensorFrame;
+3. position, velocity, torque and statusword, the IMU sample and the load cells become the
+   TxPDOs, copied into the same returning frame; the DC system time is the frame's stamp.
+
+Run it in-process (:meth:`EmulatorServer.start`, a thread), as its own process
+(:func:`spawn_emulator`), or from the CLI through :func:`emulate_main`. Fault injection:
+:class:`FaultInjection` (drop a request or a reply, corrupt the LRW working counter, a slave
+leaving OP, a slave that stops answering, a slave refusing a state, a drive fault).
+"""
+from __future__ import annotations
+
+import inspect
+import multiprocessing
+import signal
+import socket
+import struct
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from footfall.hal.ethercat import cia402
+from footfall.hal.ethercat.cia402 import Cia402StateMachine
+from footfall.hal.ethercat.cia402 import State as DS
+from footfall.hal.ethercat.frames import (DATAGRAM_HEADER_SIZE, ETHERCAT_UDP_PORT, FLAG_MORE,
+                                          HEADER_SIZE, LEN_MASK, MAX_FRAME, Cmd)
+from footfall.hal.ethercat.master import (AL_ERROR, ESC_MEMORY, FMMU, FMMU_READ, FMMU_WRITE,
+                                          REG_AL_CONTROL, REG_AL_STATUS, REG_AL_STATUS_CODE,
+                                          REG_DC_SYSTEM_TIME, REG_FMMU, REG_SII_CONTROL,
+                                          REG_SII_DATA, REG_SM, REG_STATION_ADDRESS, SII_READ, SM,
+                                          SM2_START, SM3_START, AlState, SlaveDescription,
+                                          segment_for)
+from footfall.hal.interface import HalError, JointLimits, RobotInterface
+from footfall.hal.types import (ImuSample, JointCommand, JointStates, LoadCellSample, SensorFrame)
+
+_DG = struct.Struct("<BBHHHH")
+_U16 = struct.Struct("<H")
+_U64 = struct.Struct("<Q")
+_READS = frozenset((Cmd.APRD, Cmd.FPRD, Cmd.BRD, Cmd.APRW, Cmd.FPRW, Cmd.BRW, Cmd.ARMW, Cmd.FRMW))
+_WRITES = frozenset((Cmd.APWR, Cmd.FPWR, Cmd.BWR, Cmd.APRW, Cmd.FPRW, Cmd.BRW))
+_AP = frozenset((Cmd.APRD, Cmd.APWR, Cmd.APRW, Cmd.ARMW))
+_FP = frozenset((Cmd.FPRD, Cmd.FPWR, Cmd.FPRW, Cmd.FRMW))
+_B = frozenset((Cmd.BRD, Cmd.BWR, Cmd.BRW))
+_VALID_UP = {(1, 2), (2, 4), (4, 8)}  # INIT->PRE-OP, PRE-OP->SAFE-OP, SAFE-OP->OP
+
+
+# --------------------------------------------------------------------------- one slave
+class EmulatedSlave:
+    def __init__(self, desc: SlaveDescription, position: int):
+        self.desc = desc
+        self.position = position
+        self.mem = bytearray(ESC_MEMORY)
+        self.mv = memoryview(self.mem)
+        self.mem[0] = 0x11  # ESC type
+        self.station = 0
+        self.present = True
+        self.al_state = int(AlState.INIT)
+        self.al_error = False
+        self.al_code = 0
+        self.refuse: dict[int, int] = {}  # requested state -> AL status code given instead
+        self.outputs_seen = False
+        self.out_map: tuple | None = None  # (logical, length, phys)
+        self.in_map: tuple | None = None
+        eep = bytearray(128)
+        struct.pack_into("<II", eep, 2 * 0x0008, desc.vendor_id, desc.product_code)
+        struct.pack_into("<II", eep, 2 * 0x000C, 1, 1000 + position)  # revision, serial
+        self.eeprom = bytes(eep)
+        self._publish_al()
+
+    # -- ESC registers
+    def _publish_al(self) -> None:
+        _U16.pack_into(self.mem, REG_AL_STATUS, self.al_state | (AL_ERROR if self.al_error else 0))
+        _U16.pack_into(self.mem, REG_AL_STATUS_CODE, self.al_code)
+
+    def read(self, ado: int, n: int):
+        return self.mv[ado:ado + n]
+
+    def write(self, ado: int, data) -> None:
+        n = len(data)
+        if ado + n > ESC_MEMORY:
+            return
+        if ado <= REG_AL_STATUS < ado + n or ado <= REG_AL_STATUS_CODE < ado + n:
+            # AL status is read-only for the master: keep it while writing around it
+            keep = bytes(self.mem[REG_AL_STATUS:REG_AL_STATUS_CODE + 2])
+            self.mem[ado:ado + n] = data
+            self.mem[REG_AL_STATUS:REG_AL_STATUS_CODE + 2] = keep
+        else:
+            self.mem[ado:ado + n] = data
+        if ado <= REG_STATION_ADDRESS < ado + n:
+            self.station = _U16.unpack_from(self.mem, REG_STATION_ADDRESS)[0]
+        if ado <= REG_AL_CONTROL < ado + n:
+            self.al_control(_U16.unpack_from(self.mem, REG_AL_CONTROL)[0])
+        if ado <= REG_SII_CONTROL < ado + n:
+            ctrl, addr = struct.unpack_from("<HI", self.mem, REG_SII_CONTROL)
+            if ctrl & SII_READ:
+                a = 2 * addr
+                self.mem[REG_SII_DATA:REG_SII_DATA + 8] = self.eeprom[a:a + 8].ljust(8, b"\0")
+                _U16.pack_into(self.mem, REG_SII_CONTROL, ctrl & ~SII_READ)  # done, not busy
+
+    # -- AL state machine
+    def set_state(self, state: int, error: bool = False, code: int = 0) -> None:
+        old = self.al_state
+        self.al_state, self.al_error, self.al_code = state, error, code
+        if state < AlState.SAFE_OP:
+            self.out_map = self.in_map = None
+        if state == AlState.SAFE_OP and old != AlState.SAFE_OP:
+            self.outputs_seen = False
+        self._publish_al()
+        self.on_state(old, state)
+
+    def on_state(self, old: int, new: int) -> None:
+        """Application hook (the drives react to leaving OP)."""
+
+    def al_control(self, value: int) -> None:
+        req, ack = value & 0x0F, bool(value & AL_ERROR)
+        if self.al_error and not ack and req >= self.al_state:
+            return  # an error must be acknowledged before going up
+        if req not in (1, 2, 3, 4, 8):
+            self._refuse(0x0012)
+            return
+        cur = self.al_state
+        if req == cur:
+            if ack:
+                self.set_state(cur)
+            return
+        if req > cur and (cur, req) not in _VALID_UP:
+            self._refuse(0x0011)
+            return
+        if req in self.refuse:
+            self._refuse(self.refuse[req])
+            return
+        if req == AlState.SAFE_OP and cur == AlState.PRE_OP:
+            code = self._configure()
+            if code:
+                self._refuse(code)
+                return
+        if req == AlState.OP and self.desc.out_size and not self.outputs_seen:
+            self._refuse(0x001B)  # no valid outputs within the watchdog
+            return
+        self.set_state(req)
+
+    def _refuse(self, code: int) -> None:
+        self.al_error, self.al_code = True, code
+        self._publish_al()
+
+    def _configure(self) -> int:
+        """Check the SM and FMMU set-up against the PDO sizes (PRE-OP -> SAFE-OP). Returns an AL code."""
+        d = self.desc
+        sms = [SM.unpack_from(self.mem, REG_SM + k * SM.size) for k in range(4)]
+        fmmus = [FMMU.unpack_from(self.mem, REG_FMMU + k * FMMU.size) for k in range(3)]
+        self.out_map = self.in_map = None
+        if d.out_size:
+            start, length, _, _, act, _ = sms[2]
+            if not act or start != SM2_START or length != d.out_size:
+                return 0x001D
+            f = [x for x in fmmus if x[7] and x[6] == FMMU_WRITE and x[4] == SM2_START and x[1] == d.out_size]
+            if not f:
+                return 0x001D
+            self.out_map = (f[0][0], d.out_size, SM2_START)
+        if d.in_size:
+            start, length, _, _, act, _ = sms[3]
+            if not act or start != SM3_START or length != d.in_size:
+                return 0x001E
+            f = [x for x in fmmus if x[7] and x[6] == FMMU_READ and x[4] == SM3_START and x[1] == d.in_size]
+            if not f:
+                return 0x001E
+            self.in_map = (f[0][0], d.in_size, SM3_START)
+        return 0
+
+    # -- cyclic application: called once per cycle by the segment
+    def sync_outputs(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> None:
+        """Read RxPDO, set this slave's share of ``tau``."""
+
+    def sync_inputs(self, frame: SensorFrame) -> None:
+        """Write the TxPDO from the new sensor frame."""
+
+
+class EmulatedDrive(EmulatedSlave):
+    """A CiA 402 servo drive on joint ``joint``."""
+
+    def __init__(self, desc, position, joint: int, tau_max: float,
+                 rated_torque: float = cia402.DEFAULT_RATED_TORQUE, brake_kd: float = 10.0,
+                 quick_stop_option: int = 2):
+        super().__init__(desc, position)
+        self.joint = joint
+        self.tau_max = float(tau_max)
+        self.rated = float(rated_torque)
+        self.brake_kd = brake_kd
+        self.sm402 = Cia402StateMachine(quick_stop_option)
+        self.mode = cia402.MODE_CST
+        self._rx = desc.rx.struct
+        self._tx = desc.tx.struct
+        self._state_cycles = 0
+        self._last_state = self.sm402.state
+        self.torque_cmd = 0.0
+
+    def on_state(self, old, new):
+        if old == AlState.OP and new != AlState.OP and self.sm402.state in (DS.OPERATION_ENABLED,
+                                                                          DS.QUICK_STOP_ACTIVE):
+            self.sm402.fault(cia402.ERR_COMMUNICATION)
+
+    def sync_outputs(self, q, dq, tau):
+        j = self.joint
+        if self.al_state == AlState.OP:
+            cw, mode, tt, tp, vo, to, kp, kd = self._rx.unpack_from(self.mem, SM2_START)
+        else:
+            cw, mode, tt, tp, vo, to, kp, kd = 0, self.mode, 0, 0, 0, 0, 0, 0
+        if mode in (cia402.MODE_CST, cia402.MODE_CSP):
+            self.mode = mode
+        sm = self.sm402
+        stopped = abs(dq[j]) < 0.05 or self._state_cycles > 300
+        state = sm.step(cw, stopped)
+        if state != self._last_state:
+            self._last_state, self._state_cycles = state, 0
+        else:
+            self._state_cycles += 1
+        if state == DS.OPERATION_ENABLED:
+            per_mille = self.rated * cia402.TORQUE_PER_MILLE
+            if self.mode == cia402.MODE_CSP:
+                t = (kp * cia402.KP_UNIT * (tp * cia402.POSITION_UNIT - q[j])
+                     + kd * cia402.KD_UNIT * (vo * cia402.VELOCITY_UNIT - dq[j]) + to * per_mille)
+            else:
+                t = (tt + to) * per_mille
+        elif state in (DS.QUICK_STOP_ACTIVE, DS.FAULT_REACTION_ACTIVE):
+            t = -self.brake_kd * dq[j]
+        else:
+            t = 0.0
+        t = min(max(t, -self.tau_max), self.tau_max)
+        self.torque_cmd = t
+        tau[j] = t
+
+    def sync_inputs(self, frame):
+        j = self.joint
+        js = frame.joints
+        tq = int(round(js.tau[j] / (self.rated * cia402.TORQUE_PER_MILLE)))
+        self._tx.pack_into(self.mem, SM3_START, self.sm402.statusword, self.mode,
+                           _i32(js.q[j] / cia402.POSITION_UNIT), _i32(js.dq[j] / cia402.VELOCITY_UNIT),
+                           min(max(tq, -32768), 32767), self.sm402.error_code)
+
+
+def _i32(x: float) -> int:
+    v = int(round(x))
+    return min(max(v, -0x80000000), 0x7FFFFFFF)
+
+
+class EmulatedImu(EmulatedSlave):
+    def __init__(self, desc, position):
+        super().__init__(desc, position)
+        self._tx = desc.tx.struct
+        self.counter = 0
+
+    def sync_inputs(self, frame):
+        imu = frame.imu
+        o, w, a = imu.orientation, imu.angular_velocity, imu.linear_acceleration
+        self.counter = (self.counter + 1) & 0xFFFF
+        self._tx.pack_into(self.mem, SM3_START, o[0], o[1], o[2], o[3], w[0], w[1], w[2],
+                           a[0], a[1], a[2], self.counter, 0)
+
+
+class EmulatedLoadCells(EmulatedSlave):
+    def __init__(self, desc, position):
+        super().__init__(desc, position)
+        self._tx = desc.tx.struct
+        self.n = len(desc.tx.entries) - 1
+
+    def sync_inputs(self, frame):
+        v = frame.load_cells.values
+        self._tx.pack_into(self.mem, SM3_START, *[float(v[i]) if i < len(v) else 0.0 for i in range(self.n)], 0)
+
+
+# --------------------------------------------------------------------------- fault injection
+@dataclass
+class FaultInjection:
+    """Hooks a test (or the CLI) sets; each count is consumed frame by frame."""
+
+    drop_requests: int = 0  # frames swallowed before any slave sees them (no physics step)
+    drop_replies: int = 0  # frames processed (physics steps) but never returned
+    corrupt_wkc: int = 0  # cyclic frames whose LRW working counter is altered
+    wkc_delta: int = -1
+    log: list = field(default_factory=list)
+
+
+# --------------------------------------------------------------------------- the segment
+class EmulatedSegment:
+    """The slaves in wiring order plus the physics that drives them."""
+
+    def __init__(self, slaves: list[EmulatedSlave], physics: RobotInterface, n_joints: int = 12):
+        self.slaves = slaves
+        self.physics = physics
+        self.drives = [s for s in slaves if isinstance(s, EmulatedDrive)]
+        self.faults = FaultInjection()
+        self._cmd = JointCommand()
+        self._tau = np.zeros(n_joints)
+        self.frame = physics.read()
+        self.frames = 0
+        self.steps = 0
+        self._q = self.frame.joints.q
+        self._dq = self.frame.joints.dq
+        self._publish(self.frame)
+
+    @classmethod
+    def for_robot(cls, cfg, physics: RobotInterface, **drive_kw) -> "EmulatedSegment":
+        slaves: list[EmulatedSlave] = []
+        j = 0
+        for i, d in enumerate(segment_for(cfg)):
+            if d.kind == "drive":
+                slaves.append(EmulatedDrive(d, i, j, cfg.tau_max[j], **drive_kw))
+                j += 1
+            elif d.kind == "imu":
+                slaves.append(EmulatedImu(d, i))
+            else:
+                slaves.append(EmulatedLoadCells(d, i))
+        return cls(slaves, physics, n_joints=len(cfg.joint_names))
+
+    # -- hooks
+    def leave_op(self, i: int, state: int = AlState.SAFE_OP, code: int = 0x001B) -> None:
+        """Slave ``i`` drops out of OP on its own (e.g. its watchdog), with an error."""
+        self.slaves[i].set_state(int(state), True, code)
+
+    def unplug(self, i: int, present: bool = False) -> None:
+        """Slave ``i`` stops answering (its datagrams pass it untouched)."""
+        self.slaves[i].present = present
+
+    def refuse_state(self, i: int, state: int, code: int = 0x0001) -> None:
+        self.slaves[i].refuse[int(state)] = code
+
+    def drive_fault(self, i: int, error_code: int = cia402.ERR_OVERCURRENT) -> None:
+        self.slaves[i].sm402.fault(error_code)
+
+    def inject(self, name: str, *args):
+        """One entry point for the hooks (the process mode sends these names over a pipe)."""
+        if hasattr(self.faults, name) and not callable(getattr(self.faults, name)):
+            setattr(self.faults, name, args[0])
+            return None
+        if name in ("leave_op", "unplug", "refuse_state", "drive_fault"):
+            return getattr(self, name)(*args)
+        raise ValueError(f"unknown fault injection '{name}'")
+
+    # -- the cycle
+    def _sync(self) -> None:
+        q, dq, tau = self._q, self._dq, self._tau
+        for s in self.slaves:
+            s.sync_outputs(q, dq, tau)
+        cmd = self._cmd
+        cmd.tau_ff[:] = tau
+        cmd.kp[:] = 0.0
+        cmd.kd[:] = 0.0
+        self.physics.write(cmd)
+        f = self.physics.read()
+        self.frame = f
+        self._q, self._dq = f.joints.q, f.joints.dq
+        self.steps += 1
+        self._publish(f)
+
+    def _publish(self, f: SensorFrame) -> None:
+        t = int(f.stamp_ns)
+        for s in self.slaves:
+            s.sync_inputs(f)
+            _U64.pack_into(s.mem, REG_DC_SYSTEM_TIME, t & 0xFFFFFFFFFFFFFFFF)
+
+    def process(self, buf: bytearray, n: int) -> int:
+        """Execute the frame in ``buf[:n]`` in place; returns the reply length (0: no reply)."""
+        self.frames += 1
+        fi = self.faults
+        if fi.drop_requests > 0:
+            fi.drop_requests -= 1
+            return 0
+        if n < HEADER_SIZE + DATAGRAM_HEADER_SIZE + 2:
+            return 0
+        h = _U16.unpack_from(buf, 0)[0]
+        if h >> 12 != 1 or HEADER_SIZE + (h & LEN_MASK) > n:
+            return 0
+        end = HEADER_SIZE + (h & LEN_MASK)
+        off = HEADER_SIZE
+        synced = False
+        lrw_wkc_off = -1
+        slaves = self.slaves
+        mv = memoryview(buf)
+        while off + 12 <= end:
+            cmd, idx, adp, ado, lf, irq = _DG.unpack_from(buf, off)
+            ln = lf & LEN_MASK
+            d0 = off + DATAGRAM_HEADER_SIZE
+            w_off = d0 + ln
+            if w_off + 2 > end:
+                return 0
+            wkc = _U16.unpack_from(buf, w_off)[0]
+            if cmd == Cmd.LRW or cmd == Cmd.LWR or cmd == Cmd.LRD:
+                addr = adp | (ado << 16)
+                hi_a = addr + ln
+                if cmd != Cmd.LRD:
+                    for s in slaves:
+                        m = s.out_map
+                        if m is None or not s.present:
+                            continue
+                        lo, hi = max(addr, m[0]), min(hi_a, m[0] + m[1])
+                        if lo < hi:
+                            p = m[2] + lo - m[0]
+                            s.mem[p:p + hi - lo] = mv[d0 + lo - addr:d0 + hi - addr]
+                            s.outputs_seen = True
+                            wkc += 2
+                    if not synced:
+                        self._sync()
+                        synced = True
+                if cmd != Cmd.LWR:
+                    for s in slaves:
+                        m = s.in_map
+                        if m is None or not s.present:
+                            continue
+                        lo, hi = max(addr, m[0]), min(hi_a, m[0] + m[1])
+                        if lo < hi:
+                            p = m[2] + lo - m[0]
+                            buf[d0 + lo - addr:d0 + hi - addr] = s.mv[p:p + hi - lo]
+                            wkc += 1
+                lrw_wkc_off = w_off
+            elif cmd in _B:
+                if cmd != Cmd.BWR and ln:
+                    acc = int.from_bytes(mv[d0:w_off], "little")
+                data = bytes(mv[d0:w_off]) if cmd != Cmd.BRD else None
+                for s in slaves:
+                    if not s.present:
+                        continue
+                    if cmd != Cmd.BWR:
+                        acc |= int.from_bytes(s.read(ado, ln), "little")
+                        wkc += 1
+                    if data is not None:
+                        s.write(ado, data)
+                        wkc += 1
+                if cmd != Cmd.BWR and ln:
+                    buf[d0:w_off] = acc.to_bytes(ln, "little")
+            elif cmd in _AP or cmd in _FP:
+                auto = cmd in _AP
+                for s in slaves:
+                    if not s.present:
+                        continue
+                    hit = (adp == 0) if auto else (adp == s.station)
+                    if auto:
+                        adp = (adp + 1) & 0xFFFF
+                    if not hit:
+                        continue
+                    if cmd in _READS:
+                        rd = bytes(s.read(ado, ln))
+                        wkc += 1
+                    if cmd in _WRITES:
+                        s.write(ado, bytes(mv[d0:w_off]))
+                        wkc += 1
+                    if cmd in _READS:
+                        buf[d0:w_off] = rd
+                    if not auto:
+                        break
+                if auto:
+                    _U16.pack_into(buf, off + 2, adp)
+            _U16.pack_into(buf, w_off, wkc & 0xFFFF)
+            off = w_off + 2
+            if not lf & FLAG_MORE:
+                break
+        if lrw_wkc_off >= 0 and fi.corrupt_wkc > 0:
+            fi.corrupt_wkc -= 1
+            w = _U16.unpack_from(buf, lrw_wkc_off)[0]
+            _U16.pack_into(buf, lrw_wkc_off, (w + fi.wkc_delta) & 0xFFFF)
+        if fi.drop_replies > 0:
+            fi.drop_replies -= 1
+            return 0
+        return n
+
+
+# --------------------------------------------------------------------------- transport (server)
+class EmulatorServer:
+    """Serves a segment on UDP: every datagram received is a frame, answered to its sender."""
+
+    def __init__(self, segment: EmulatedSegment, host: str = "127.0.0.1", port: int = ETHERCAT_UDP_PORT):
+        self.segment = segment
+        try:
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 18)
+            self.sock.bind((host, port))
+        except (OSError, OverflowError) as e:
+            raise HalError(f"EtherCAT emulator cannot serve udp://{host}:{port}: {e}") from None
+        self.host, self.port = self.sock.getsockname()[:2]
+        self.sock.settimeout(0.1)
+        self._stop = False
+        self._thread = None
+        self.proc_ns = np.zeros(4096, dtype=np.int64)  # ring of per-frame processing times
+        self.n_frames = 0
+
+    def serve(self, control=None) -> None:
+        buf = bytearray(MAX_FRAME)
+        mv = memoryview(buf)
+        sock, seg, ring = self.sock, self.segment, self.proc_ns
+        clock = time.perf_counter_ns
+        while not self._stop:
+            if control is not None and control.poll():
+                self._control(control)
+            try:
+                n, addr = sock.recvfrom_into(buf)
+            except socket.timeout:
+                continue
+            except OSError:
+                if self._stop:
+                    break
+                raise
+            t0 = clock()
+            m = seg.process(buf, n)
+            if m:
+                try:
+                    sock.sendto(mv[:m], addr)
+                except OSError:
+                    pass
+            ring[self.n_frames & 4095] = clock() - t0
+            self.n_frames += 1
+
+    def _control(self, conn) -> None:
+        try:
+            name, args = conn.recv()
+        except EOFError:
+            self._stop = True
+            return
+        try:
+            if name == "stop":
+                self._stop = True
+                result = None
+            elif name == "stats":
+                result = self.stats()
+            else:
+                result = self.segment.inject(name, *args)
+            conn.send(("ok", result))
+        except Exception as e:  # a bad hook name must not kill the segment
+            conn.send(("error", str(e)))
+
+    def stats(self) -> dict:
+        k = min(self.n_frames, len(self.proc_ns))
+        v = np.sort(self.proc_ns[:k]) / 1e3 if k else np.zeros(1)
+        return {"frames": self.n_frames, "steps": self.segment.steps,
+                "process_median_us": float(np.median(v)), "process_p99_us": float(np.percentile(v, 99))}
+
+    def start(self) -> "EmulatorServer":
+        """Serve in a daemon thread of this process."""
+        import threading
+        self._thread = threading.Thread(target=self.serve, name="ethercat-emulator", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop = True
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        self.sock.close()
+
+
+# --------------------------------------------------------------------------- entry points
+def _make_physics(physics_factory, cfg) -> RobotInterface:
+    try:
+        takes_arg = bool(inspect.signature(physics_factory).parameters)
+    except (TypeError, ValueError):
+        takes_arg = True
+    return physics_factory(cfg) if takes_arg else physics_factory()
+
+
+def emulate_main(robot_name: str, physics_factory, host: str = "127.0.0.1",
+                 port: int = ETHERCAT_UDP_PORT, *, ready=None, control=None, quiet: bool = False,
+                 **drive_kw) -> int:
+    """Serve the emulated segment of ``robot_name`` until interrupted (the CLI's ``emulate``).
+
+    ``physics_factory(cfg) -> RobotInterface`` (or a no-argument callable) builds the physics.
+    ``ready``: a multiprocessing Connection that receives the bound port once serving;
+    ``control``: a Connection carrying ``(hook name, args)`` fault injections. Raises
+    :class:`HalError` when the address cannot be bound; returns 0 on SIGINT/SIGTERM.
+    """
+    from footfall.robots import load_robot
+    cfg = load_robot(robot_name)
+    physics = _make_physics(physics_factory, cfg)
+    seg = EmulatedSegment.for_robot(cfg, physics, **drive_kw)
+    try:
+        server = EmulatorServer(seg, host, port)
+    except HalError as e:
+        if ready is not None:
+            ready.send(("error", str(e)))
+        raise
+    if not quiet:
+        print(f"footfall emulate: {cfg.name} EtherCAT segment ({len(seg.slaves)} slaves: "
+              f"{len(seg.drives)} CiA 402 drives, IMU, load cells) on udp://{server.host}:{server.port}",
+              flush=True)
+    if ready is not None:
+        ready.send(("ok", server.port))
+
+    def _term(*_):
+        server._stop = True
+    try:
+        signal.signal(signal.SIGTERM, _term)
+    except ValueError:  # not the main thread
+        pass
+    try:
+        server.serve(control)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.sock.close()
+        try:
+            physics.close()
+        except Exception:
+            pass
+    return 0
+
+
+def _child(robot_name, physics_factory, host, port, ready, control, drive_kw):
+    try:
+        sys.exit(emulate_main(robot_name, physics_factory, host, port, ready=ready, control=control,
+                              quiet=True, **drive_kw))
+    except HalError:
+        sys.exit(2)
+
+
+class EmulatorProcess:
+    """Handle on an emulator running in its own process."""
+
+    def __init__(self, proc, port: int, control):
+        self.proc, self.port, self._control = proc, port, control
+
+    def inject(self, name: str, *args):
+        self._control.send((name, args))
+        status, result = self._control.recv()
+        if status != "ok":
+            raise ValueError(result)
+        return result
+
+    def stats(self) -> dict:
+        return self.inject("stats")
+
+    def stop(self, timeout: float = 5.0) -> None:
+        if self.proc.is_alive():
+            try:
+                self._control.send(("stop", ()))
+            except (BrokenPipeError, OSError):
+                pass
+            self.proc.join(timeout)
+            if self.proc.is_alive():
+                self.proc.terminate()
+                self.proc.join(timeout)
+
+
+def spawn_emulator(robot_name: str, physics_factory, host: str = "127.0.0.1", port: int = 0,
+                   timeout: float = 60.0, start_method: str = "spawn", **drive_kw) -> EmulatorProcess:
+    """Start :func:`emulate_main` in a new process; returns once it serves (port 0: any free port).
+
+    ``physics_factory`` must be picklable (a module-level function).
+    """
+    ctx = multiprocessing.get_context(start_method)
+    r_parent, r_child = ctx.Pipe(duplex=False)
+    c_parent, c_child = ctx.Pipe()
+    proc = ctx.Process(target=_child, name=f"footfall-emulate-{robot_name}", daemon=True,
+                       args=(robot_name, physics_factory, host, port, r_child, c_child, drive_kw))
+    proc.start()
+    if not r_parent.poll(timeout):
+        proc.terminate()
+        raise HalError(f"EtherCAT emulator for {robot_name} did not start within {timeout:.0f} s")
+    status, value = r_parent.recv()
+    if status != "ok":
+        proc.join(2.0)
+        raise HalError(value)
+    return EmulatorProcess(proc, int(value), c_parent)
+
+
+# --------------------------------------------------------------------------- a trivial physics
+class IntegratorPhysics(RobotInterface):
+    """Each joint a rotor of inertia ``inertia`` (tau = I ddq), 1 ms steps; still IMU, constant load.
+
+    Cheap stand-in physics for benchmarks and bring-up (``footfall emulate --physics integrator``).
+    """
+
+    def __init__(self, cfg=None, inertia: float = 0.05, dt: float = 0.001, q0=None):
+        n = len(cfg.joint_names) if cfg is not None else 12
+        big = np.full(n, 1e3)
+        super().__init__(JointLimits(-big, big, np.full(n, 1e3), big), check_joint_limits=False)
+        self.dt, self.inertia = dt, inertia
+        self.q = np.zeros(n) if q0 is None else np.array(q0, float)
+        self.dq = np.zeros(n)
+        self.tau = np.zeros(n)
+        self.t_ns = 0
+
+    def _write(self, cmd: JointCommand) -> None:
+        from footfall.hal.types import hybrid_torque
+        self.tau = hybrid_torque(cmd, self.q, self.dq, self.limits.tau_max)
+        self.dq += self.tau / self.inertia * self.dt
+        self.q += self.dq * self.dt
+        self.t_ns += int(self.dt * 1e9)
+
+    def _read(self) -> SensorFrame:
+        return SensorFrame(self.t_ns, JointStates(q=self.q.copy(), dq=self.dq.copy(), tau=self.tau.copy(),
+                                                  stamp_ns=self.t_ns),
+                           ImuSample(stamp_ns=self.t_ns),
+                           LoadCellSample(values=np.full(4, 213.0), stamp_ns=self.t_ns))
+
+
+def integrator_physics(cfg=None) -> IntegratorPhysics:
+    """Module-level factory (picklable) for :func:`spawn_emulator` and the CLI."""
+    return IntegratorPhysics(cfg)
