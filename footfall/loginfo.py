@@ -1,0 +1,87 @@
+"""``footfall info run.mcap``: channels, message counts, rates and duration of a log.
+
+Reads the file sequentially (``footfall.hal.replay.iter_messages``), so a file cut short by a
+killed run is read up to its last complete chunk; a file that is not MCAP, is corrupt or holds
+no complete chunk raises ``LogError`` with one message.
+"""
+from __future__ import annotations
+
+import sys
+
+from footfall.hal.replay import LogError, ReadStatus, iter_messages
+
+__all__ = ["LogError", "info", "format_info", "main"]
+
+
+def info(path, strict: bool = False) -> dict:
+    """Summary of a log. ``strict``: a truncated file raises LogError instead of being read
+    up to its last complete chunk (then ``truncated`` is True and ``note`` says what was lost)."""
+    st = ReadStatus()
+    chans: dict[int, dict] = {}
+    t_min = t_max = None
+    n = 0
+    for c, t, data in iter_messages(path, status=st):
+        d = chans.get(c.id)
+        if d is None:
+            d = chans[c.id] = {"topic": c.topic, "schema": c.schema_name, "schema_encoding": c.schema_encoding,
+                               "message_encoding": c.message_encoding, "count": 0, "bytes": 0,
+                               "first_ns": t, "last_ns": t}
+        d["count"] += 1
+        d["bytes"] += len(data)
+        if t < d["first_ns"]:
+            d["first_ns"] = t
+        if t > d["last_ns"]:
+            d["last_ns"] = t
+        n += 1
+        t_min = t if t_min is None or t < t_min else t_min
+        t_max = t if t_max is None or t > t_max else t_max
+    if strict and st.truncated:
+        raise LogError(f"{path}: {st.note}")
+    duration = 0.0 if t_min is None else (t_max - t_min) * 1e-9
+    channels = []
+    for d in sorted(chans.values(), key=lambda d: d["topic"]):
+        span = (d["last_ns"] - d["first_ns"]) * 1e-9
+        d["rate_hz"] = (d["count"] - 1) / span if d["count"] > 1 and span > 0 else 0.0
+        channels.append(d)
+    return {"path": str(path), "size_bytes": st.size, "bytes_read": st.bytes_read,
+            "complete": st.complete, "truncated": st.truncated, "note": st.note,
+            "library": st.library, "profile": st.profile, "metadata": st.metadata,
+            "chunks": st.chunks, "messages": n, "start_ns": t_min, "end_ns": t_max,
+            "duration_s": duration, "channels": channels}
+
+
+def format_info(d: dict) -> str:
+    lines = [f"{d['path']}: {d['size_bytes']} bytes, {d['chunks']} chunks, {d['messages']} messages, "
+             f"{d['duration_s']:.3f} s" + ("" if d["complete"] else "  [TRUNCATED]")]
+    if d.get("library"):
+        lines.append(f"written by {d['library']}")
+    for name, md in d.get("metadata", {}).items():
+        lines.append(f"metadata {name}: " + ", ".join(f"{k}={v}" for k, v in md.items()))
+    w = max([len(c["topic"]) for c in d["channels"]] + [5])
+    sw = max([len(c["schema"]) for c in d["channels"]] + [6])
+    lines.append(f"{'topic':<{w}}  {'schema':<{sw}}  {'count':>8}  {'rate Hz':>9}")
+    for c in d["channels"]:
+        lines.append(f"{c['topic']:<{w}}  {c['schema']:<{sw}}  {c['count']:>8}  {c['rate_hz']:>9.1f}")
+    if d["truncated"]:
+        lines.append(f"warning: {d['note']}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    """Print the summary. Exit 0 for a complete file, 3 for a truncated one read up to its last
+    complete chunk, 1 (one message on stderr) for a file that cannot be read."""
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 1:
+        print("usage: footfall info LOG.mcap", file=sys.stderr)
+        return 2
+    try:
+        d = info(argv[0])
+    except LogError as e:
+        print(f"footfall info: {e}", file=sys.stderr)
+        return 1
+    print(format_info(d))
+    return 3 if d["truncated"] else 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
