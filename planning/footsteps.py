@@ -1,0 +1,247 @@
+"""Footstep planner (Winkler et al., HyQ, section III.D).
+
+A virtual CoG moves along the body path by the step length ``d``. For each CoG position the
+four nominal footholds are computed and, leg after leg in the swing sequence, the cell of lowest
+
+    c_f = w31 c_t + w32 c_bias + w33 c_supp + w34 c_roll,pitch
+
+inside the square search area around the nominal foothold is chosen: ``c_t`` the terrain cost,
+``c_bias`` the distance from the area's centre, ``c_supp`` the smallness (inscribed radius) of
+the support triangle the next swing will stand on if this foothold is taken, ``c_roll,pitch``
+the roll and pitch the four *chosen* feet would impose. Cells out of leg reach (height
+difference to the other feet over ``max_step``) are excluded.
+
+The swing sequence is left when that avoids an over-extended leg pair (a long front step
+waits until the hind leg of that side has come forward) or when another leg still due in this
+cycle stands on a clearly bigger support triangle than the sequence's leg. A step shorter than
+``min_step`` (5 cm) is skipped and the next leg in the cycle is evaluated.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from footfall.hal.types import HeightMap
+
+from .terrain_cost import CostMap, _fill_nan
+
+FRONT = (0, 1)
+LEFT = (0, 2)
+
+
+@dataclass
+class FootstepParams:
+    step_length: float | None = None  # None: robot gait.step_length
+    search_half: float = 0.08  # half side of the square search area [m]
+    w_terrain: float = 1.0  # w31
+    w_bias: float = 1.0  # w32
+    w_support: float = 0.5  # w33
+    w_rollpitch: float = 1.0  # w34
+    rollpitch_ref: float = np.deg2rad(20.0)
+    roll_gain: float = 3.0  # roll costs this much more than pitch
+    w_rise: float = 1.0  # penalty for a step changing the foot height by more than rise_free
+    rise_free: float = 0.25  # fraction of the leg length a step may rise or drop for free
+    rise_ref: float = 0.02  # each rise_ref above rise_free costs w_rise [m]
+    min_step: float = 0.05  # skip steps shorter than this [m]
+    max_step: float | None = None  # reach: height difference to the other feet; None: 0.5 leg
+    reorder: bool = True
+    overextension: float = 1.45  # front-hind distance / nominal that counts as over-extended
+    triangle_gain: float = 1.25  # another leg's triangle must be this much bigger to swap
+    yaw_blend: float = 0.5  # path length over which the start yaw turns into the path's [m]
+    max_cycles: int = 400
+
+
+@dataclass
+class Step:
+    leg: int
+    target: np.ndarray  # (3,) world foothold
+    cog: np.ndarray  # (2,) virtual CoG it was chosen for
+    yaw: float
+    cost: float
+
+
+def wrap(a):
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+class PathSampler:
+    """Position and yaw along a polyline by arc length."""
+
+    def __init__(self, path: np.ndarray, start_yaw: float, yaw_blend: float = 0.5):
+        self.path = np.asarray(path, float)
+        seg = np.linalg.norm(np.diff(self.path, axis=0), axis=1) if len(self.path) > 1 else np.zeros(0)
+        self.s = np.concatenate([[0.0], np.cumsum(seg)])
+        self.length = float(self.s[-1])
+        self.start_yaw = float(start_yaw)
+        self.yaw_blend = yaw_blend
+
+    def pos(self, s: float) -> np.ndarray:
+        s = min(max(s, 0.0), self.length)
+        return np.array([np.interp(s, self.s, self.path[:, 0]), np.interp(s, self.s, self.path[:, 1])])
+
+    def tangent_yaw(self, s: float, h: float = 0.15) -> float:
+        if self.length < 1e-6:
+            return self.start_yaw
+        a, b = self.pos(max(0.0, s - h)), self.pos(min(self.length, s + h))
+        d = b - a
+        return math.atan2(d[1], d[0]) if np.hypot(*d) > 1e-6 else self.start_yaw
+
+    def yaw(self, s: float) -> float:
+        t = self.tangent_yaw(s)
+        blend = 1.0 if self.yaw_blend <= 0 else min(1.0, s / self.yaw_blend)
+        return float(self.start_yaw + blend * wrap(t - self.start_yaw))
+
+
+def inradius(a, b, c):
+    """Inscribed-circle radius of triangles (broadcast over leading axes of (…, 2) points)."""
+    ab, bc, ca = b - a, c - b, a - c
+    area = 0.5 * np.abs(ab[..., 0] * (-ca[..., 1]) - ab[..., 1] * (-ca[..., 0]))
+    per = np.linalg.norm(ab, axis=-1) + np.linalg.norm(bc, axis=-1) + np.linalg.norm(ca, axis=-1)
+    return 2.0 * area / np.maximum(per, 1e-9)
+
+
+def contact_heights(height_map: HeightMap, foot_radius: float) -> np.ndarray:
+    """Height a foot sphere rests at: the highest cell under its footprint."""
+    h, _ = _fill_nan(np.asarray(height_map.heights, float))
+    r = int(round(foot_radius / height_map.resolution))
+    if r < 1:
+        return h
+    g = np.arange(-r, r + 1)
+    disk = (g[:, None] ** 2 + g[None, :] ** 2) <= r * r
+    return ndimage.maximum_filter(h, footprint=disk, mode="nearest")
+
+
+class FootholdSearch:
+    """Chooses footholds on a map; shared by the initial planner and the re-planner."""
+
+    def __init__(self, height_map: HeightMap, cost_map: CostMap, stance_xy: np.ndarray, leg_length: float,
+                 foot_radius: float, params: FootstepParams):
+        self.hm = height_map
+        self.cost = cost_map.cost
+        self.res = float(height_map.resolution)
+        self.origin = height_map.origin
+        self.hc = contact_heights(height_map, foot_radius)
+        self.foot_z = float(foot_radius)  # foot frame = sphere centre, one radius above ground
+        self.stance = np.asarray(stance_xy, float)
+        self.p = params
+        self.max_step = params.max_step if params.max_step is not None else 0.5 * leg_length
+        self.rise_free = params.rise_free * leg_length
+        self.width = float(np.mean(np.abs(self.stance[[0, 2], 1] - self.stance[[1, 3], 1])))
+        self.length = float(np.mean(np.abs(self.stance[[0, 1], 0] - self.stance[[2, 3], 0])))
+        others = lambda l: [k for k in range(4) if k != l]  # noqa: E731
+        self.r_nominal = float(np.mean([inradius(*[self.stance[k] for k in others(l)]) for l in range(4)]))
+
+    def nominal(self, cog: np.ndarray, yaw: float) -> np.ndarray:
+        c, s = math.cos(yaw), math.sin(yaw)
+        R = np.array([[c, -s], [s, c]])
+        return cog + self.stance @ R.T
+
+    def ground(self, xy: np.ndarray) -> np.ndarray:
+        xy = np.atleast_2d(xy)
+        i, j = self.hm.index(xy[:, 0], xy[:, 1])
+        return self.hc[i, j] + self.foot_z
+
+    def best(self, leg: int, centre: np.ndarray, feet: np.ndarray, next_leg: int | None):
+        """(foothold (3,), cost) of the cheapest cell around ``centre``; None if none is usable."""
+        nx, ny = self.cost.shape
+        k = max(1, int(round(self.p.search_half / self.res)))
+        ic = int(round((centre[0] - self.origin[0]) / self.res))
+        jc = int(round((centre[1] - self.origin[1]) / self.res))
+        i0, i1 = max(0, ic - k), min(nx, ic + k + 1)
+        j0, j1 = max(0, jc - k), min(ny, jc + k + 1)
+        if i0 >= i1 or j0 >= j1:
+            return None, math.inf
+        X = (self.origin[0] + np.arange(i0, i1) * self.res)[:, None] * np.ones((1, j1 - j0))
+        Y = np.ones((i1 - i0, 1)) * (self.origin[1] + np.arange(j0, j1) * self.res)[None, :]
+        Z = self.hc[i0:i1, j0:j1] + self.foot_z
+        ct = self.cost[i0:i1, j0:j1]
+        bias = np.hypot(X - centre[0], Y - centre[1]) / self.p.search_half
+        cand = np.stack([X, Y], axis=-1)
+        # support triangle of the next swing, with this leg on the candidate
+        if next_leg is None or next_leg == leg:
+            supp = np.zeros_like(X)
+        else:
+            pts = [cand if m == leg else np.broadcast_to(feet[m, :2], cand.shape)
+                   for m in range(4) if m != next_leg]
+            r = inradius(*pts)
+            supp = np.clip(1.0 - r / max(self.r_nominal, 1e-6), 0.0, 1.0)
+        # roll / pitch the four chosen feet impose
+        z = [Z if m == leg else feet[m, 2] for m in range(4)]
+        roll = np.arctan2(0.5 * (z[0] + z[2] - z[1] - z[3]), self.width)
+        pitch = np.arctan2(0.5 * (z[0] + z[1] - z[2] - z[3]), self.length)
+        rp = (self.p.roll_gain * np.abs(roll) + np.abs(pitch)) / self.p.rollpitch_ref
+        rise = np.maximum(np.abs(Z - feet[leg, 2]) - self.rise_free, 0.0) / self.p.rise_ref
+        cf = (self.p.w_terrain * ct + self.p.w_bias * bias + self.p.w_support * supp
+              + self.p.w_rollpitch * rp + self.p.w_rise * rise)
+        zref = np.mean([feet[m, 2] for m in range(4) if m != leg])
+        cf = np.where(np.abs(Z - zref) <= self.max_step, cf, np.inf)
+        a = int(np.argmin(cf))
+        if not np.isfinite(cf.flat[a]):
+            return None, math.inf
+        ai, aj = np.unravel_index(a, cf.shape)
+        return np.array([X[ai, aj], Y[ai, aj], Z[ai, aj]]), float(cf.flat[a])
+
+
+def _support_radius(feet: np.ndarray, swing: int) -> float:
+    return float(inradius(*[feet[m, :2] for m in range(4) if m != swing]))
+
+
+def plan_footsteps(search: FootholdSearch, path: np.ndarray, start_feet: np.ndarray, start_yaw: float,
+                   sequence: list, step_length: float, margin: float):
+    """Sequence of :class:`Step` from ``start_feet`` along ``path`` to the stance at its end."""
+    p = search.p
+    sampler = PathSampler(path, start_yaw, p.yaw_blend)
+    feet = np.array(start_feet, float)
+    steps: list[Step] = []
+    d = max(1e-3, float(step_length))
+    n_cycles = int(math.ceil(sampler.length / d)) + 1
+    if n_cycles > p.max_cycles:
+        n_cycles = p.max_cycles
+    r_min = margin + 0.03
+    for k in range(n_cycles + 1):
+        s = min(k * d, sampler.length)
+        cog, yaw = sampler.pos(s), sampler.yaw(s)
+        nominal = search.nominal(cog, yaw)
+        remaining = list(sequence)
+        while remaining:
+            leg = remaining[0]
+            if p.reorder and len(remaining) > 1:
+                leg = _choose_leg(search, feet, nominal, remaining, yaw, r_min)
+            remaining.remove(leg)
+            nxt = remaining[0] if remaining else sequence[0]
+            f, c = search.best(leg, nominal[leg], feet, nxt)
+            if f is None:
+                continue
+            if np.hypot(*(f[:2] - feet[leg, :2])) < p.min_step and abs(f[2] - feet[leg, 2]) < p.min_step:
+                continue
+            feet[leg] = f
+            steps.append(Step(leg, f.copy(), cog.copy(), yaw, c))
+        if s >= sampler.length:
+            break
+    return steps
+
+
+def _choose_leg(search: FootholdSearch, feet: np.ndarray, nominal: np.ndarray, remaining: list,
+                yaw: float, r_min: float) -> int:
+    leg = remaining[0]
+    p = search.p
+    # a long front step waits for the hind leg of the same side (avoids over-extension)
+    if leg in FRONT:
+        hind = leg + 2
+        if hind in remaining:
+            c, s = math.cos(yaw), math.sin(yaw)
+            fwd = np.array([c, s])
+            reach = float((nominal[leg] - feet[hind, :2]) @ fwd)
+            if reach > p.overextension * search.length:
+                return hind
+    # otherwise prefer a clearly bigger support triangle when the sequence's one is small
+    r_leg = _support_radius(feet, leg)
+    if r_leg < r_min:
+        radii = {m: _support_radius(feet, m) for m in remaining}
+        best = max(radii, key=radii.get)
+        if radii[best] > p.triangle_gain * r_leg and radii[best] >= r_min:
+            return best
+    return leg

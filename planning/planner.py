@@ -1,0 +1,237 @@
+"""The initial planner of Winkler et al. (HyQ, section III), chained, and the local re-planner.
+
+``plan(height_map, robot_cfg, start_xyyaw, goal_xy, options) -> Plan``:
+height map -> terrain cost -> body cost + Dijkstra/A* body path -> footsteps -> body poses.
+
+The Plan alternates a body-shift state (``swing_leg`` None: the CoG moves into the shrunk
+support triangle of the three feet that stay) and a swing state (one foot moves; the body holds
+the shift's pose, so the CoG stays inside that triangle during the whole swing). It starts with
+the start stance (duration 0) and ends with a shift to the centre of the final stance.
+
+``replan_from(plan, index, leg, foot, robot_cfg)`` is the fast local re-plan after a contact
+event (early or late touchdown): the sensed foothold replaces the planned one until that leg
+swings again, and the following CoG positions, heights and attitudes are recomputed.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, is_dataclass
+
+import numpy as np
+
+from footfall.hal.types import HeightMap, Plan, State
+
+from .body_path import BodyPathParams, PlanningError, plan_body_path
+from .body_pose import BodyPoseParams, body_pose, shift_target
+from .footsteps import FootholdSearch, FootstepParams, plan_footsteps
+from .terrain_cost import CostMap, TerrainCostParams, terrain_cost
+
+__all__ = ["PlanningError", "PlannerOptions", "plan", "plan_with_info", "replan_from"]
+
+
+@dataclass
+class PlannerOptions:
+    terrain: TerrainCostParams = field(default_factory=TerrainCostParams)
+    body_path: BodyPathParams = field(default_factory=BodyPathParams)
+    footsteps: FootstepParams = field(default_factory=FootstepParams)
+    body_pose: BodyPoseParams = field(default_factory=BodyPoseParams)
+    shift_speed: float = 0.5  # a shift longer than shift_speed * shift_time takes longer [m/s]
+    outward: float = 0.08  # apex lateral offset for steps up onto high ground [m]
+    outward_rise: float = 0.10  # ... when the target is this fraction of leg length above the start
+    algorithm: str | None = None  # shortcut for body_path.algorithm ("dijkstra" | "astar")
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "PlannerOptions":
+        """Flat or nested dict: {"algorithm": "astar", "footsteps": {"search_half": 0.1}, ...}."""
+        o = cls()
+        for k, v in (d or {}).items():
+            if not hasattr(o, k):
+                raise ValueError(f"unknown planner option '{k}'")
+            cur = getattr(o, k)
+            if is_dataclass(cur) and isinstance(v, dict):
+                names = {f.name for f in fields(cur)}
+                for kk, vv in v.items():
+                    if kk not in names:
+                        raise ValueError(f"unknown planner option '{k}.{kk}'")
+                    setattr(cur, kk, vv)
+            else:
+                setattr(o, k, v)
+        return o
+
+
+def _options(options) -> PlannerOptions:
+    if options is None:
+        return PlannerOptions()
+    if isinstance(options, PlannerOptions):
+        return options
+    if isinstance(options, dict):
+        return PlannerOptions.from_dict(options)
+    raise TypeError("options must be a PlannerOptions, a dict or None")
+
+
+def _margin(robot_cfg, o: PlannerOptions) -> float:
+    m = o.body_pose.margin
+    return float(robot_cfg.gait.stability_margin if m is None else m)
+
+
+def swing_duration(gait, a: np.ndarray, b: np.ndarray) -> float:
+    return float(gait.swing_time_min + np.linalg.norm(b - a) / gait.swing_speed)
+
+
+def shift_duration(gait, a: np.ndarray, b: np.ndarray, shift_speed: float) -> float:
+    d = float(np.hypot(*(b[:2] - a[:2])))
+    return float(max(gait.shift_time, d / max(shift_speed, 1e-6)))
+
+
+def _swing_state(robot_cfg, o: PlannerOptions, prev: np.ndarray, stance: np.ndarray, leg: int,
+                 body) -> State:
+    g = robot_cfg.gait
+    rise = stance[leg, 2] - prev[leg, 2]
+    outward = o.outward if rise > o.outward_rise * robot_cfg.leg_length else 0.0
+    return State(stance=stance, body=body.copy(), swing_leg=leg,
+                 duration=swing_duration(g, prev[leg], stance[leg]),
+                 clearance=float(g.swing_height), outward=float(outward))
+
+
+def _pose_states(robot_cfg, o: PlannerOptions, stances: list, legs: list, margin: float, info: dict,
+                 prev_body):
+    """States for stances[0] -> stances[1] -> ... where legs[i] reaches stances[i + 1]."""
+    bp = o.body_pose
+    states = []
+    for i, leg in enumerate(legs):
+        cur, nxt = stances[i], stances[i + 1]
+        q, m, fits = shift_target(cur, leg, nxt, margin, bp.alphas)
+        if not fits:
+            info["margin_violations"] += 1
+            info["worst_margin"] = min(info["worst_margin"], m)
+        body = body_pose(cur, q, robot_cfg.body_height, bp.max_tilt, bp.com_offset)
+        dur = shift_duration(robot_cfg.gait, prev_body.position, body.position, o.shift_speed)
+        states.append(State(stance=cur.copy(), body=body, swing_leg=None, duration=dur,
+                            clearance=float(robot_cfg.gait.swing_height)))
+        states.append(_swing_state(robot_cfg, o, cur, nxt, leg, body))
+        prev_body = body
+    return states
+
+
+def plan_with_info(height_map: HeightMap, robot_cfg, start_xyyaw, goal_xy, options=None,
+                   cost_map: CostMap | None = None) -> tuple[Plan, dict]:
+    """:func:`plan`, plus what was computed on the way (cost maps, footsteps, timings)."""
+    import time
+
+    o = _options(options)
+    if o.algorithm is not None:
+        o.body_path.algorithm = o.algorithm
+    t0 = time.perf_counter()
+    start = np.asarray(start_xyyaw, float).reshape(-1)
+    if start.size == 2:
+        start = np.array([start[0], start[1], 0.0])
+    goal = np.asarray(goal_xy, float).reshape(-1)[:2]
+    if cost_map is None:
+        cost_map = terrain_cost(height_map, o.terrain)
+    t1 = time.perf_counter()
+    stance_xy = np.asarray(robot_cfg.stance, float)
+    path, bmap = plan_body_path(height_map, cost_map, stance_xy, robot_cfg.leg_length, start[:2], goal,
+                                o.body_path)
+    t2 = time.perf_counter()
+    search = FootholdSearch(height_map, cost_map, stance_xy, robot_cfg.leg_length, robot_cfg.foot_radius,
+                            o.footsteps)
+    c, s = math.cos(start[2]), math.sin(start[2])
+    feet0_xy = start[:2] + stance_xy @ np.array([[c, -s], [s, c]]).T
+    feet0 = np.column_stack([feet0_xy, search.ground(feet0_xy)])
+    margin = _margin(robot_cfg, o)
+    d = o.footsteps.step_length if o.footsteps.step_length is not None else robot_cfg.gait.step_length
+    steps = plan_footsteps(search, path, feet0, start[2], robot_cfg.gait.sequence_idx, d, margin)
+    t3 = time.perf_counter()
+    stances = [feet0]
+    for st in steps:
+        f = stances[-1].copy()
+        f[st.leg] = st.target
+        stances.append(f)
+    info = {"margin_violations": 0, "worst_margin": math.inf}
+    body0 = body_pose(feet0, start[:2], robot_cfg.body_height, o.body_pose.max_tilt, o.body_pose.com_offset)
+    body0.rpy[2] = start[2]
+    states = [State(stance=feet0.copy(), body=body0, swing_leg=None, duration=0.0,
+                    clearance=float(robot_cfg.gait.swing_height))]
+    states += _pose_states(robot_cfg, o, stances, [st.leg for st in steps], margin, info,
+                           body0)
+    last = stances[-1]
+    final = body_pose(last, last[:, :2].mean(axis=0), robot_cfg.body_height, o.body_pose.max_tilt,
+                      o.body_pose.com_offset)
+    states.append(State(stance=last.copy(), body=final, swing_leg=None,
+                        duration=shift_duration(robot_cfg.gait, states[-1].body.position, final.position,
+                                                o.shift_speed),
+                        clearance=float(robot_cfg.gait.swing_height)))
+    t4 = time.perf_counter()
+    plan_ = Plan(states=states, goal=goal.copy(), body_path=path)
+    info.update(cost_map=cost_map, body_cost_map=bmap, steps=steps, margin=margin,
+                times={"terrain_cost": t1 - t0, "body_path": t2 - t1, "footsteps": t3 - t2,
+                       "body_pose": t4 - t3, "total": t4 - t0})
+    return plan_, info
+
+
+def plan(height_map: HeightMap, robot_cfg, start_xyyaw, goal_xy, options=None) -> Plan:
+    """A whole :class:`Plan` from ``start_xyyaw`` (x, y, yaw) to ``goal_xy`` over ``height_map``.
+
+    Raises :class:`PlanningError` (a ValueError) with one clear message when the start or the
+    goal is off the map or the goal cannot be reached.
+    """
+    return plan_with_info(height_map, robot_cfg, start_xyyaw, goal_xy, options)[0]
+
+
+def replan_from(plan_: Plan, index: int, leg: int, foot, robot_cfg, options=None) -> Plan:
+    """Local re-plan after a contact event of ``leg`` during (or at the end of) state ``index``.
+
+    ``foot`` is the sensed foothold: a (3,) world position, or a height (float) that replaces
+    the planned foothold's z. The foothold is substituted in every state from ``index`` until
+    the leg swings again; the body poses (CoG targets, height, roll, pitch) of the shift and
+    swing states after ``index`` up to and including that next swing, and that swing's duration,
+    are recomputed. States before ``index`` and the body of state ``index`` itself are kept.
+    Returns a new Plan (the input is not modified); takes well under a millisecond.
+    """
+    o = _options(options)
+    states = list(plan_.states)
+    n = len(states)
+    if not 0 <= index < n:
+        raise IndexError(f"state index {index} outside the plan (0..{n - 1})")
+    old = states[index].stance[leg]
+    if np.ndim(foot) == 0:
+        new = old.copy()
+        new[2] = float(foot)
+    else:
+        new = np.asarray(foot, float).reshape(3).copy()
+    margin = _margin(robot_cfg, o)
+    bp = o.body_pose
+    # substitute the foothold until the leg swings again
+    end = n - 1
+    for j in range(index, n):
+        if j > index and states[j].swing_leg == leg:
+            end = j
+            break
+        s = states[j]
+        st = s.stance.copy()
+        st[leg] = new
+        states[j] = State(st, s.body, s.swing_leg, s.duration, s.clearance, s.outward)
+    # recompute the bodies after index
+    j = index + 1
+    while j <= end:
+        s = states[j]
+        if s.swing_leg is None and j + 1 < n and states[j + 1].swing_leg is not None:
+            nxt = states[j + 1]
+            q, _, _ = shift_target(s.stance, nxt.swing_leg, nxt.stance, margin, bp.alphas)
+            body = body_pose(s.stance, q, robot_cfg.body_height, bp.max_tilt, bp.com_offset)
+            states[j] = State(s.stance, body, None, s.duration, s.clearance, s.outward)
+            prev = states[j + 1]
+            if j + 1 == end:  # the leg's next swing starts from the sensed foothold
+                sw = _swing_state(robot_cfg, o, s.stance, prev.stance, prev.swing_leg, body)
+            else:
+                sw = State(prev.stance, body.copy(), prev.swing_leg, prev.duration, prev.clearance,
+                           prev.outward)
+            states[j + 1] = sw
+            j += 2
+            continue
+        if s.swing_leg is None and j == n - 1:  # the final shift to the stance's centre
+            body = body_pose(s.stance, s.stance[:, :2].mean(axis=0), robot_cfg.body_height, bp.max_tilt,
+                             bp.com_offset)
+            states[j] = State(s.stance, body, None, s.duration, s.clearance, s.outward)
+        j += 1
+    return Plan(states=states, goal=plan_.goal, body_path=plan_.body_path)

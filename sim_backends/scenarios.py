@@ -1,0 +1,298 @@
+"""The test courses of Winkler et al. (Table I) and a few more, randomised by seed.
+
+``make_terrain(name, seed, robot_cfg)`` returns a :class:`~footfall.sim_backends.terrain.Terrain`
+whose ``boxes`` the simulator builds, whose ``true_map`` is the ground with everything on it,
+and whose ``planner_map`` is the 1 cm map "made offline": the perceived boxes only, plus
+Gaussian perception noise (``NOISE`` m). The seed moves the objects, changes their sizes and
+perturbs the start pose; every course has a suggested ``goal``.
+
+- ``flat``: :func:`~footfall.sim_backends.terrain.flat` (no goal: the built-in crawl walks it).
+- ``obstacles``: flat ground with random wood planks and stones up to 20 % of the leg length
+  high, all unperceived (absent from the planner's map).
+- ``stepping-stones``: two pallets 1.2 m apart joined by sparse stones 0.08 m lower than the
+  pallets; two stones are removed (``removals``) once the front legs have passed them.
+- ``pallet``: one 1.2 x 0.8 x 0.15 m pallet across the course; the goal is beyond it.
+- ``two-pallets``: a second pallet stacked on the first, offset 0.4 m along the course (two
+  0.15 m steps); the goal is on the top pallet.
+- ``stairs``: steps of run 0.30 m and rise 0.08 m up to a landing (the goal).
+
+The pallet courses are corridors just wide enough that the body path must cross the pallet
+rather than walk round it (beyond the map the simulator's ground plane continues).
+
+``load_terrain_file(path, resolution=None, origin=None, scale=None)`` reads a user's height map:
+``.npy`` (heights in m, with ``resolution`` and ``origin`` given or in a sidecar ``.json``), ``.npz``
+(arrays ``heights``, ``resolution``, optional ``origin``) or a grey-scale ``.png`` (``scale`` m for
+white, ``resolution`` from the arguments or the sidecar). Anything unreadable raises ValueError.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from footfall.hal.types import HeightMap
+
+from .terrain import Box, Removal, Terrain, boxes_to_map, flat
+
+SCENARIOS = ("flat", "obstacles", "stepping-stones", "pallet", "two-pallets", "stairs")
+RESOLUTION = 0.01
+NOISE = 0.003  # perception noise of the offline map, standard deviation [m]
+PALLET = (1.2, 0.8, 0.15)  # length along the course, width, height [m]
+CORRIDOR = 0.04  # map margin beside the pallets [m]: the course is a walkway
+
+_DEFAULT_LEG = 0.75
+_DEFAULT_HALF_WIDTH = 0.33
+
+
+def _robot_dims(robot_cfg) -> tuple[float, float, float]:
+    """(leg length, half stance width, half stance length) of the robot (HyQ's when None)."""
+    if robot_cfg is None:
+        return _DEFAULT_LEG, _DEFAULT_HALF_WIDTH, 0.3735
+    st = np.asarray(robot_cfg.stance, float)
+    return float(robot_cfg.leg_length), float(np.max(np.abs(st[:, 1]))), float(np.max(np.abs(st[:, 0])))
+
+
+def _grid(x0: float, x1: float, half_y: float, res: float = RESOLUTION) -> HeightMap:
+    nx = int(round((x1 - x0) / res)) + 1
+    ny = int(round(2 * half_y / res)) + 1
+    return HeightMap(np.zeros((nx, ny)), res, (x0, -half_y))
+
+
+def _finish(name: str, base: HeightMap, boxes: list, start, goal, seed: int, rng, removals=()) -> Terrain:
+    true_h = boxes_to_map(base, boxes)
+    perceived = boxes_to_map(base, boxes, perceived_only=True)
+    noisy = perceived + rng.normal(0.0, NOISE, perceived.shape)
+    true_map = HeightMap(true_h, base.resolution, base.origin)
+    planner_map = HeightMap(noisy, base.resolution, base.origin, variance=np.full(noisy.shape, NOISE ** 2))
+    return Terrain(name, true_map, planner_map, boxes=list(boxes), start=np.asarray(start, float),
+                   goal=np.asarray(goal, float), removals=list(removals), seed=seed)
+
+
+def _start(rng, x: float = 0.0, y: float = 0.0) -> np.ndarray:
+    return np.array([x + rng.uniform(-0.05, 0.05), y + rng.uniform(-0.05, 0.05), rng.uniform(-0.1, 0.1)])
+
+
+def _slab(name: str, x0: float, x1: float, y0: float, y1: float, z0: float, z1: float, yaw: float = 0.0,
+          perceived: bool = True) -> Box:
+    return Box(np.array([(x0 + x1) / 2, (y0 + y1) / 2, (z0 + z1) / 2]),
+               np.array([(x1 - x0) / 2, (y1 - y0) / 2, (z1 - z0) / 2]), yaw, perceived, name)
+
+
+# --------------------------------------------------------------------------- courses
+def obstacles(seed: int = 0, robot_cfg=None) -> Terrain:
+    rng = np.random.default_rng(seed)
+    leg, hw, _ = _robot_dims(robot_cfg)
+    base = _grid(-1.0, 4.5, max(1.25, hw + 0.9))
+    start = _start(rng)
+    goal = np.array([3.0 + rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2)])
+    boxes = []
+    for n in range(int(rng.integers(8, 15))):
+        h = rng.uniform(0.02, 0.20 * leg)
+        if rng.random() < 0.5:  # a wood plank
+            half = np.array([rng.uniform(0.05, 0.25), rng.uniform(0.03, 0.10), h / 2])
+            kind = "wood"
+        else:  # a stone
+            a = rng.uniform(0.03, 0.08)
+            half = np.array([a, a * rng.uniform(0.7, 1.3), h / 2])
+            kind = "stone"
+        c = np.array([rng.uniform(0.7, 2.8), rng.uniform(-0.6, 0.6), h / 2])
+        boxes.append(Box(c, half, float(rng.uniform(-np.pi, np.pi)), perceived=False, name=f"{kind}{n}"))
+    return _finish("obstacles", base, boxes, start, goal, seed, rng)
+
+
+def pallet(seed: int = 0, robot_cfg=None) -> Terrain:
+    rng = np.random.default_rng(seed)
+    _, hw, _ = _robot_dims(robot_cfg)
+    L, W, H = PALLET
+    half_y = W / 2 + CORRIDOR
+    x0 = 1.0 + rng.uniform(-0.1, 0.1)
+    y0 = rng.uniform(-0.04, 0.04)
+    base = _grid(-1.0, x0 + L + 1.8, half_y)
+    p = Box(np.array([x0 + L / 2, y0, H / 2]), np.array([L / 2, W / 2, H / 2]), float(rng.uniform(-0.03, 0.03)),
+            name="pallet")
+    goal = np.array([x0 + L + 1.0, y0])
+    return _finish("pallet", base, [p], _start(rng), goal, seed, rng)
+
+
+def two_pallets(seed: int = 0, robot_cfg=None) -> Terrain:
+    rng = np.random.default_rng(seed)
+    _, hw, hl = _robot_dims(robot_cfg)
+    L, W, H = PALLET
+    half_y = W / 2 + CORRIDOR
+    x0 = 1.0 + rng.uniform(-0.1, 0.1)
+    y0 = rng.uniform(-0.04, 0.04)
+    off = 0.4
+    base = _grid(-1.0, x0 + off + L + 1.0, half_y)
+    bottom = Box(np.array([x0 + L / 2, y0, H / 2]), np.array([L / 2, W / 2, H / 2]), name="pallet")
+    top = Box(np.array([x0 + off + L / 2, y0, 1.5 * H]), np.array([L / 2, W / 2, H / 2]), name="pallet-top")
+    # on the top pallet, all four feet on it
+    goal = np.array([x0 + off + L / 2 + min(0.1, L / 2 - hl - 0.12), y0])
+    return _finish("two-pallets", base, [bottom, top], _start(rng), goal, seed, rng)
+
+
+def stepping_stones(seed: int = 0, robot_cfg=None) -> Terrain:
+    rng = np.random.default_rng(seed)
+    _, hw, hl = _robot_dims(robot_cfg)
+    L, W, H = PALLET
+    gap = 1.2
+    drop = 0.08
+    xa = -L / 2  # the robot starts in the middle of the first pallet
+    xb = xa + L + gap
+    half_y = W / 2 + CORRIDOR  # just past the pallets: the floor beside the stones is no walkway
+    base = _grid(-1.0, xb + L + 0.4, half_y)
+    boxes = [_slab("pallet-a", xa, xa + L, -W / 2, W / 2, 0.0, H),
+             _slab("pallet-b", xb, xb + L, -W / 2, W / 2, 0.0, H)]
+    top = H - drop
+    stones = []
+    # two sparse rows under the feet's tracks, plus a few strays
+    for side in (1.0, -1.0):
+        x = xa + L + rng.uniform(0.06, 0.12)
+        while x < xb - 0.08:
+            a = rng.uniform(0.06, 0.085)
+            cx = x + a
+            if cx + a > xb - 0.02:
+                break
+            cy = side * min(hw + rng.uniform(-0.05, 0.03), half_y - a)
+            stones.append(_slab("stone", cx - a, cx + a, cy - a, cy + a, 0.0, top,
+                                float(rng.uniform(-0.3, 0.3))))
+            x = cx + a + rng.uniform(0.05, 0.11)
+    for _ in range(int(rng.integers(2, 5))):
+        a = rng.uniform(0.05, 0.08)
+        cx, cy = rng.uniform(xa + L + 0.1, xb - 0.1), rng.uniform(-hw + 0.12, hw - 0.12)
+        stones.append(_slab("stone", cx - a, cx + a, cy - a, cy + a, 0.0, top, float(rng.uniform(-0.5, 0.5))))
+    for n, s in enumerate(stones):
+        s.name = f"stone{n}"
+    boxes += stones
+    # remove one stone of each row among the first ones, after the front feet passed them
+    removals = []
+    for side in (1.0, -1.0):
+        row = [k for k, b in enumerate(boxes) if b.name.startswith("stone") and b.center[1] * side > hw / 2]
+        row.sort(key=lambda k: boxes[k].center[0])
+        if len(row) >= 3:
+            k = row[1 + int(rng.integers(0, min(2, len(row) - 2)))]
+            removals.append(Removal(box=k, after_x=float(boxes[k].center[0] - hl + 0.12)))
+    start = _start(rng, x=xa + L / 2)
+    goal = np.array([xb + L / 2, rng.uniform(-0.05, 0.05)])
+    return _finish("stepping-stones", base, boxes, start, goal, seed, rng, removals)
+
+
+def stairs(seed: int = 0, robot_cfg=None) -> Terrain:
+    rng = np.random.default_rng(seed)
+    _, hw, hl = _robot_dims(robot_cfg)
+    run, rise = 0.30, 0.08
+    n = int(rng.integers(4, 7))
+    x0 = 0.8 + rng.uniform(-0.1, 0.1)
+    width = 2 * (hw + 0.3)
+    landing = max(1.5, 2 * hl + 0.6)
+    half_y = width / 2 + 0.2
+    base = _grid(-1.0, x0 + n * run + landing + 0.3, half_y)
+    boxes = []
+    for k in range(n):
+        x1 = x0 + (k + 1) * run if k < n - 1 else x0 + k * run + landing
+        boxes.append(_slab(f"step{k}", x0 + k * run, x1, -width / 2, width / 2, 0.0, (k + 1) * rise))
+    goal = np.array([x0 + (n - 1) * run + landing / 2, rng.uniform(-0.05, 0.05)])
+    return _finish("stairs", base, boxes, _start(rng), goal, seed, rng)
+
+
+_BUILDERS = {"obstacles": obstacles, "stepping-stones": stepping_stones, "pallet": pallet,
+             "two-pallets": two_pallets, "stairs": stairs}
+
+
+def make_terrain(name: str, seed: int = 0, robot_cfg=None) -> Terrain:
+    """The course ``name`` (one of :data:`SCENARIOS`) randomised by ``seed``."""
+    key = name.lower().replace("_", "-")
+    if key == "flat":
+        t = flat(seed=seed)
+        t.planner_map = HeightMap(t.planner_map.heights + np.random.default_rng(seed).normal(
+            0.0, NOISE, t.planner_map.heights.shape), t.planner_map.resolution, t.planner_map.origin)
+        return t
+    if key not in _BUILDERS:
+        raise ValueError(f"unknown scenario '{name}'; valid scenarios: {', '.join(SCENARIOS)}")
+    return _BUILDERS[key](seed, robot_cfg)
+
+
+# --------------------------------------------------------------------------- user files
+def _sidecar(path: Path) -> dict:
+    for cand in (path.with_suffix(".json"), path.with_name(path.name + ".json")):
+        if cand.exists():
+            try:
+                d = json.loads(cand.read_text())
+            except (OSError, json.JSONDecodeError) as e:
+                raise ValueError(f"terrain sidecar {cand}: not valid JSON ({e})") from None
+            if not isinstance(d, dict):
+                raise ValueError(f"terrain sidecar {cand}: expected a JSON object")
+            return d
+    return {}
+
+
+def load_terrain_file(path, resolution: float | None = None, origin=None, scale: float | None = None) -> Terrain:
+    """A :class:`Terrain` from a height-map file (see the module doc for the formats).
+
+    The map is both the simulator's ground (``use_heightfield``) and the planner's map; the
+    start is 0.6 m inside the low-x edge, the goal 0.6 m inside the high-x edge, both centred.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"terrain file {p}: not found")
+    side = _sidecar(p)
+    suffix = p.suffix.lower()
+    try:
+        if suffix == ".npz":
+            with np.load(p, allow_pickle=False) as z:
+                if "heights" not in z:
+                    raise ValueError(f"terrain file {p}: an .npz needs an array 'heights' "
+                                     f"(found {', '.join(z.files) or 'nothing'})")
+                heights = np.asarray(z["heights"], float)
+                if resolution is None and "resolution" in z:
+                    resolution = float(z["resolution"])
+                if origin is None and "origin" in z:
+                    origin = tuple(np.asarray(z["origin"], float).reshape(-1)[:2])
+        elif suffix == ".npy":
+            heights = np.asarray(np.load(p, allow_pickle=False), float)
+        elif suffix == ".png":
+            import matplotlib.image as mpimg
+            img = np.asarray(mpimg.imread(str(p)), float)
+            if img.ndim == 3:
+                img = img[..., :3].mean(axis=2)
+            if scale is None:
+                scale = side.get("scale")
+            if scale is None:
+                raise ValueError(f"terrain file {p}: a PNG needs a scale (metres for white), "
+                                 "as an argument or in a sidecar .json")
+            # image rows run top to bottom = +y to -y; columns = +x: make (x, y) indexing
+            heights = img[::-1, :].T * float(scale)
+        else:
+            raise ValueError(f"terrain file {p}: unsupported format '{p.suffix}' (use .npy, .npz or .png)")
+    except ValueError as e:
+        if str(e).startswith("terrain file"):
+            raise
+        raise ValueError(f"terrain file {p}: cannot read it ({e})") from None
+    except (OSError, EOFError, SyntaxError, KeyError) as e:
+        raise ValueError(f"terrain file {p}: cannot read it ({e})") from None
+    if resolution is None:
+        resolution = side.get("resolution")
+    if origin is None:
+        origin = side.get("origin")
+    if resolution is None:
+        raise ValueError(f"terrain file {p}: resolution unknown: pass it, or store it in the .npz or "
+                         "a sidecar .json ({\"resolution\": 0.01, \"origin\": [x, y]})")
+    resolution = float(resolution)
+    if heights.ndim != 2 or min(heights.shape) < 2:
+        raise ValueError(f"terrain file {p}: expected a 2-D height grid, got shape {heights.shape}")
+    if not np.isfinite(heights).all():
+        raise ValueError(f"terrain file {p}: heights contain NaN or infinite values")
+    if not (resolution > 0):
+        raise ValueError(f"terrain file {p}: resolution must be positive, got {resolution}")
+    nx, ny = heights.shape
+    if origin is None:
+        origin = (0.0, -(ny - 1) * resolution / 2)
+    origin = tuple(float(v) for v in np.asarray(origin, float).reshape(-1)[:2])
+    hm = HeightMap(heights, resolution, origin)
+    x0, x1, y0, y1 = hm.extent
+    yc = (y0 + y1) / 2
+    inset = min(0.6, (x1 - x0) / 4)
+    start = np.array([x0 + inset, yc, 0.0])
+    goal = np.array([x1 - inset, yc])
+    return Terrain(f"file:{p.name}", hm, HeightMap(heights.copy(), resolution, origin), start=start, goal=goal,
+                   use_heightfield=True)
