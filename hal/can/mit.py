@@ -1,0 +1,269 @@
+"""MIT-mode motor protocol (MIT Mini Cheetah actuator, CubeMars AK series): frames bit-exact.
+
+Command (host -> motor, CAN id = motor id, 8 bytes, big-endian bit fields)::
+
+    byte  0       1       2       3         4       5       6         7
+          p[15:8] p[7:0]  v[11:4] v[3:0]kp[11:8] kp[7:0] kd[11:4] kd[3:0]t[11:8] t[7:0]
+
+Reply (motor -> host, CAN id = the master id, motor id in byte 0)::
+
+    "mit"      6 bytes: id, p[15:8], p[7:0], v[11:4], v[3:0]t[11:8], t[7:0]   (Ben Katz firmware)
+    "cubemars" 8 bytes: the same + temperature (degC + 40) + error code      (AK series)
+
+Every float becomes an unsigned integer the way the reference firmware does it, in single
+precision: clamp to [min, max] (the master's ``fminf(fmaxf(...))``), then
+``(int)((x - min) * (float)((1 << bits) - 1) / span)`` -- truncation, not rounding; back again
+``(float)u * span / (float)((1 << bits) - 1) + min``. The functions here use numpy float32 so the
+integers are the ones an STM32 with a single-precision FPU computes.
+
+Special frames (same CAN id as commands): seven 0xFF then 0xFC enter motor mode, 0xFD exit
+motor mode, 0xFE set the current position as zero. A motor answers every frame addressed to it
+(special ones included) with one reply.
+
+Ranges differ per motor model and firmware; they are configuration (:data:`MODELS`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+F32 = np.float32
+
+P_BITS, V_BITS, KP_BITS, KD_BITS, T_BITS = 16, 12, 12, 12, 12
+
+ENTER_MOTOR_MODE = bytes([0xFF] * 7 + [0xFC])
+EXIT_MOTOR_MODE = bytes([0xFF] * 7 + [0xFD])
+SET_ZERO = bytes([0xFF] * 7 + [0xFE])
+SPECIAL = {ENTER_MOTOR_MODE: "enter", EXIT_MOTOR_MODE: "exit", SET_ZERO: "zero"}
+
+REPLY_LEN = {"mit": 6, "cubemars": 8}
+TEMP_OFFSET = 40  # cubemars: byte 6 = temperature [degC] + 40
+
+# CubeMars error codes (byte 7 of the reply)
+ERROR_CODES = {
+    0: "no fault",
+    1: "motor over-temperature",
+    2: "over-current",
+    3: "over-voltage",
+    4: "under-voltage",
+    5: "encoder fault",
+    6: "MOSFET over-temperature",
+    7: "motor stall",
+}
+
+
+@dataclass(frozen=True)
+class MotorModel:
+    """Ranges of the MIT-mode fields for one motor model / firmware (output shaft units)."""
+
+    name: str
+    p_min: float
+    p_max: float
+    v_min: float
+    v_max: float
+    kp_min: float
+    kp_max: float
+    kd_min: float
+    kd_max: float
+    t_min: float
+    t_max: float
+    reply: str = "cubemars"  # reply layout: "mit" (6 bytes) or "cubemars" (8 bytes)
+
+    @property
+    def reply_len(self) -> int:
+        return REPLY_LEN[self.reply]
+
+    def lsb(self) -> dict:
+        """One least significant bit of each field."""
+        return {"p": (self.p_max - self.p_min) / ((1 << P_BITS) - 1),
+                "v": (self.v_max - self.v_min) / ((1 << V_BITS) - 1),
+                "kp": (self.kp_max - self.kp_min) / ((1 << KP_BITS) - 1),
+                "kd": (self.kd_max - self.kd_min) / ((1 << KD_BITS) - 1),
+                "t": (self.t_max - self.t_min) / ((1 << T_BITS) - 1)}
+
+
+def _sym(name, p, v, kp, kd, t, reply="cubemars"):
+    return MotorModel(name, -p, p, -v, v, 0.0, kp, 0.0, kd, -t, t, reply)
+
+
+# Values from the vendors' MIT-mode documentation / firmware defaults. Check them against the
+# firmware actually flashed: they are exactly the kind of thing that changes between versions.
+MODELS: dict[str, MotorModel] = {
+    "mini-cheetah": _sym("mini-cheetah", 12.5, 65.0, 500.0, 5.0, 18.0, reply="mit"),
+    "ak80-9": _sym("ak80-9", 12.5, 50.0, 500.0, 5.0, 18.0),
+    "ak10-9": _sym("ak10-9", 12.5, 50.0, 500.0, 5.0, 65.0),
+    "ak80-64": _sym("ak80-64", 12.5, 8.0, 500.0, 5.0, 144.0),
+    # HyQ-scale: a hypothetical MIT-mode drive sized for HyQ's joints (150 N m, 12 rad/s,
+    # kp up to 1000, kd up to 50), so the 87 kg robot can use the same protocol.
+    "hyq-scale": _sym("hyq-scale", 12.5, 30.0, 1000.0, 50.0, 200.0),
+}
+
+
+def get_model(name: str) -> MotorModel:
+    try:
+        return MODELS[name.lower()]
+    except KeyError:
+        raise ValueError(f"unknown motor model '{name}'; known: {', '.join(MODELS)}") from None
+
+
+# --------------------------------------------------------------------------- scalar reference
+def _f32(x) -> F32:
+    return F32(x)
+
+
+def float_to_uint(x: float, x_min: float, x_max: float, bits: int, clamp: bool = True) -> int:
+    """The firmware's ``float_to_uint`` (single precision, truncating), with the master's clamp."""
+    x, lo, hi = _f32(x), _f32(x_min), _f32(x_max)
+    if clamp:  # fminf(fmaxf(min, x), max): a NaN becomes min
+        x = lo if np.isnan(x) else min(max(lo, x), hi)
+    span = F32(hi - lo)
+    return int(F32(F32(F32(x - lo) * F32((1 << bits) - 1)) / span))
+
+
+def uint_to_float(u: int, x_min: float, x_max: float, bits: int) -> float:
+    lo, hi = _f32(x_min), _f32(x_max)
+    span = F32(hi - lo)
+    return float(F32(F32(F32(F32(u) * span) / F32((1 << bits) - 1)) + lo))
+
+
+def pack_command(model: MotorModel, p: float, v: float, kp: float, kd: float, t: float) -> bytes:
+    """One command frame's 8 data bytes (reference implementation; the hot path is vectorized)."""
+    m = model
+    pi = float_to_uint(p, m.p_min, m.p_max, P_BITS)
+    vi = float_to_uint(v, m.v_min, m.v_max, V_BITS)
+    kpi = float_to_uint(kp, m.kp_min, m.kp_max, KP_BITS)
+    kdi = float_to_uint(kd, m.kd_min, m.kd_max, KD_BITS)
+    ti = float_to_uint(t, m.t_min, m.t_max, T_BITS)
+    return bytes([pi >> 8, pi & 0xFF, vi >> 4, ((vi & 0xF) << 4) | (kpi >> 8), kpi & 0xFF,
+                  kdi >> 4, ((kdi & 0xF) << 4) | (ti >> 8), ti & 0xFF])
+
+
+def unpack_command(model: MotorModel, data: bytes) -> tuple:
+    """Motor side: (p, v, kp, kd, t) from a command frame (as the motor firmware decodes it)."""
+    m = model
+    pi = (data[0] << 8) | data[1]
+    vi = (data[2] << 4) | (data[3] >> 4)
+    kpi = ((data[3] & 0xF) << 8) | data[4]
+    kdi = (data[5] << 4) | (data[6] >> 4)
+    ti = ((data[6] & 0xF) << 8) | data[7]
+    return (uint_to_float(pi, m.p_min, m.p_max, P_BITS), uint_to_float(vi, m.v_min, m.v_max, V_BITS),
+            uint_to_float(kpi, m.kp_min, m.kp_max, KP_BITS), uint_to_float(kdi, m.kd_min, m.kd_max, KD_BITS),
+            uint_to_float(ti, m.t_min, m.t_max, T_BITS))
+
+
+def pack_reply(model: MotorModel, motor_id: int, p: float, v: float, t: float,
+               temperature: float = 25.0, error: int = 0) -> bytes:
+    """Motor side: one reply. Values are clamped (the firmware would overflow the bit field)."""
+    m = model
+    pi = float_to_uint(p, m.p_min, m.p_max, P_BITS)
+    vi = float_to_uint(v, m.v_min, m.v_max, V_BITS)
+    ti = float_to_uint(t, m.t_min, m.t_max, T_BITS)
+    out = [motor_id & 0xFF, pi >> 8, pi & 0xFF, vi >> 4, ((vi & 0xF) << 4) | (ti >> 8), ti & 0xFF]
+    if m.reply == "cubemars":
+        out += [int(min(max(round(temperature) + TEMP_OFFSET, 0), 255)), error & 0xFF]
+    return bytes(out)
+
+
+def unpack_reply(model: MotorModel, data: bytes) -> tuple:
+    """Host side: (motor_id, p, v, t, temperature, error) from one reply."""
+    m = model
+    pi = (data[1] << 8) | data[2]
+    vi = (data[3] << 4) | (data[4] >> 4)
+    ti = ((data[4] & 0xF) << 8) | data[5]
+    temp, err = (data[6] - TEMP_OFFSET, data[7]) if m.reply == "cubemars" and len(data) >= 8 else (25.0, 0)
+    return (data[0], uint_to_float(pi, m.p_min, m.p_max, P_BITS), uint_to_float(vi, m.v_min, m.v_max, V_BITS),
+            uint_to_float(ti, m.t_min, m.t_max, T_BITS), float(temp), int(err))
+
+
+# --------------------------------------------------------------------------- vectorized (hot path)
+class Ranges:
+    """Per-joint field ranges as float32 arrays, for vectorized encode/decode of many motors."""
+
+    def __init__(self, models: list[MotorModel]):
+        def col(a):
+            return np.array([getattr(m, a) for m in models], dtype=F32)
+        self.n = len(models)
+        self.lo = {f: col(f + "_min") for f in ("p", "v", "kp", "kd", "t")}
+        self.hi = {f: col(f + "_max") for f in ("p", "v", "kp", "kd", "t")}
+        self.span = {f: (self.hi[f] - self.lo[f]).astype(F32) for f in self.lo}
+        bits = {"p": P_BITS, "v": V_BITS, "kp": KP_BITS, "kd": KD_BITS, "t": T_BITS}
+        self.full = {f: F32((1 << b) - 1) for f, b in bits.items()}
+        self._x = np.zeros(self.n, dtype=F32)
+        self._u = {f: np.zeros(self.n, dtype=np.int64) for f in self.lo}
+        self._buf = np.zeros((self.n, 8), dtype=np.uint8)
+
+    def to_uint(self, field: str, x: np.ndarray) -> np.ndarray:
+        """clamp, then (x - min) * (2^bits - 1) / span, truncated; float32 throughout."""
+        t = self._x
+        t[:] = x  # float64 -> float32 (round to nearest, as the C caller's float argument)
+        np.fmax(t, self.lo[field], out=t)  # fmaxf: a NaN becomes the bound, as in C
+        np.fmin(t, self.hi[field], out=t)
+        np.subtract(t, self.lo[field], out=t)
+        np.multiply(t, self.full[field], out=t)
+        np.divide(t, self.span[field], out=t)
+        u = self._u[field]
+        u[:] = t  # truncation toward zero; t >= 0 after the clamp
+        return u
+
+    def to_float(self, field: str, u: np.ndarray, out: np.ndarray) -> np.ndarray:
+        t = u.astype(F32)
+        np.multiply(t, self.span[field], out=t)
+        np.divide(t, self.full[field], out=t)
+        np.add(t, self.lo[field], out=t)
+        out[:] = t
+        return out
+
+    def pack_commands(self, p, v, kp, kd, t) -> bytes:
+        """All motors' command payloads, 8 bytes each, concatenated."""
+        b = self._buf
+        pi = self.to_uint("p", p)
+        b[:, 0] = pi >> 8
+        b[:, 1] = pi & 0xFF
+        vi = self.to_uint("v", v)
+        kpi = self.to_uint("kp", kp)
+        b[:, 2] = vi >> 4
+        b[:, 3] = ((vi & 0xF) << 4) | (kpi >> 8)
+        b[:, 4] = kpi & 0xFF
+        kdi = self.to_uint("kd", kd)
+        ti = self.to_uint("t", t)
+        b[:, 5] = kdi >> 4
+        b[:, 6] = ((kdi & 0xF) << 4) | (ti >> 8)
+        b[:, 7] = ti & 0xFF
+        return b.tobytes()
+
+    def pack_replies(self, ids, p, v, t, temp, err) -> bytes:
+        """Motor side: all motors' reply payloads as (n, 8) rows (cubemars layout; a "mit" motor
+        sends only the first 6 bytes of its row). Values are clamped to the field ranges."""
+        b = self._buf
+        b[:, 0] = ids
+        pi = self.to_uint("p", p)
+        b[:, 1] = pi >> 8
+        b[:, 2] = pi & 0xFF
+        vi = self.to_uint("v", v)
+        ti = self.to_uint("t", t)
+        b[:, 3] = vi >> 4
+        b[:, 4] = ((vi & 0xF) << 4) | (ti >> 8)
+        b[:, 5] = ti & 0xFF
+        b[:, 6] = np.clip(np.rint(temp) + TEMP_OFFSET, 0, 255)
+        b[:, 7] = err
+        return b.tobytes()
+
+    def unpack_replies(self, raw: np.ndarray, p_out, v_out, t_out, temp_out=None, err_out=None):
+        """Decode an (n, 8) uint8 array of reply payloads (row j = joint j) into the outputs."""
+        r = raw.astype(np.int32)
+        self.to_float("p", (r[:, 1] << 8) | r[:, 2], p_out)
+        self.to_float("v", (r[:, 3] << 4) | (r[:, 4] >> 4), v_out)
+        self.to_float("t", ((r[:, 4] & 0xF) << 8) | r[:, 5], t_out)
+        if temp_out is not None:
+            temp_out[:] = r[:, 6] - TEMP_OFFSET
+        if err_out is not None:
+            err_out[:] = r[:, 7]
+
+
+def special_kind(data) -> str | None:
+    """'enter' / 'exit' / 'zero' for a special frame, else None."""
+    if len(data) != 8 or data[0] != 0xFF:
+        return None
+    return SPECIAL.get(bytes(data))
+
