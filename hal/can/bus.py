@@ -1,0 +1,498 @@
+"""BusManager: several python-can buses as one 12-motor MIT-mode cycle.
+
+One cycle: drain what is left from the last one (late replies), pack all commands (vectorized),
+send each on its motor's bus, then :meth:`BusManager.gather` the replies against a deadline and
+decode them (vectorized). Every frame seen is accounted:
+
+- ``missing``: a motor that did not answer before the deadline; ``late``: a reply that came
+  after its cycle's deadline (found when the next cycle starts);
+- ``malformed``: wrong length, remote or error frames; ``unknown``: an id nobody configured
+  (or a reply carrying a motor id that is not on that bus); ``duplicate``: a second reply from
+  one motor in one cycle;
+- ``foreign``: a command frame this process did not send -- a second commander on the bus;
+- bus load per bus from every frame's bit length at the configured bitrate and control period
+  (``load_nominal`` without stuff bits, ``load_worst`` with worst-case stuffing, and with
+  ``exact_bits`` on, the exact stuffing of the frames actually sent).
+
+The hot path allocates nothing beyond what python-can allocates per frame, and logs nothing.
+"""
+from __future__ import annotations
+
+import errno
+import select
+import time
+
+import numpy as np
+
+from footfall.hal.interface import HalError
+from footfall.hal.types import CommandMode, JointCommand, N_JOINTS, N_LEGS
+
+from . import mit, nodes
+from .config import CanConfig
+
+# ------------------------------------------------------------------------- frame bit lengths
+# classic CAN, standard id: SOF 1, id 11, RTR 1, IDE 1, r0 1, DLC 4, data 8n, CRC 15 (stuffed
+# region 34 + 8n), then CRC delim 1, ACK 2, EOF 7, intermission 3.
+NOMINAL_BITS = [47 + 8 * n for n in range(9)]
+WORST_BITS = [47 + 8 * n + (34 + 8 * n - 1) // 4 for n in range(9)]
+NOMINAL_BITS_EXT = [67 + 8 * n for n in range(9)]
+WORST_BITS_EXT = [67 + 8 * n + (54 + 8 * n - 1) // 4 for n in range(9)]
+
+
+def frame_bits(dlc: int, extended: bool = False) -> tuple:
+    """(nominal, worst-case) bits on the wire of one classic data frame, interframe space included."""
+    dlc = min(dlc, 8)
+    if extended:
+        return NOMINAL_BITS_EXT[dlc], WORST_BITS_EXT[dlc]
+    return NOMINAL_BITS[dlc], WORST_BITS[dlc]
+
+
+def _crc15(bits) -> int:
+    crc = 0
+    for b in bits:
+        nxt = b ^ ((crc >> 14) & 1)
+        crc = (crc << 1) & 0x7FFF
+        if nxt:
+            crc ^= 0x4599
+    return crc
+
+
+def frame_bits_exact(arbitration_id: int, data, extended: bool = False) -> int:
+    """Exact bits of one classic data frame: CRC-15 computed, stuff bits counted, IFS included."""
+    n = len(data)
+    bits = [0]
+    if extended:
+        bits += [(arbitration_id >> (28 - i)) & 1 for i in range(11)] + [1, 1]  # SRR, IDE
+        bits += [(arbitration_id >> (17 - i)) & 1 for i in range(18)] + [0, 0, 0]  # RTR r1 r0
+    else:
+        bits += [(arbitration_id >> (10 - i)) & 1 for i in range(11)] + [0, 0, 0]
+    bits += [(n >> (3 - i)) & 1 for i in range(4)]
+    for byte in data:
+        bits += [(byte >> (7 - i)) & 1 for i in range(8)]
+    crc = _crc15(bits)
+    bits += [(crc >> (14 - i)) & 1 for i in range(15)]
+    stuff, run, last = 0, 0, None
+    for b in bits:
+        if b == last:
+            run += 1
+        else:
+            last, run = b, 1
+        if run == 5:
+            stuff += 1
+            last, run = 1 - b, 1  # the stuff bit starts a new run
+    return len(bits) + stuff + 13
+
+
+# ------------------------------------------------------------------------- opening buses
+def _vcan_help(channel: str) -> str:
+    return (f"create it with `sudo ip link add dev {channel} type vcan; sudo ip link set {channel} up` "
+            f"(kernel module vcan), or use a real interface")
+
+
+def open_bus(cfg: CanConfig, b: int):
+    """python-can Bus for bus ``b``; a missing interface/channel raises HalError saying how to fix it."""
+    import can
+
+    kw = cfg.bus_args(b)
+    ch = cfg.channels[b]
+    try:
+        return can.Bus(**kw)
+    except OSError as e:
+        if cfg.interface == "socketcan":
+            if e.errno == errno.EAFNOSUPPORT:
+                raise HalError(
+                    f"SocketCAN is not available on this kernel (no AF_CAN, errno {e.errno}) so CAN "
+                    f"channel '{ch}' cannot be opened. On a Linux box with CAN support: `sudo modprobe vcan; "
+                    f"sudo ip link add dev {ch} type vcan; sudo ip link set {ch} up`. Without SocketCAN use "
+                    f"--backend can-udp (python-can udp_multicast) or --backend can-virtual.") from None
+            if e.errno == errno.ENODEV:
+                raise HalError(f"CAN interface '{ch}' not found: {_vcan_help(ch)}") from None
+            if e.errno == errno.ENETDOWN:
+                raise HalError(f"CAN interface '{ch}' is down: `sudo ip link set {ch} up`") from None
+        raise HalError(f"cannot open CAN bus '{ch}' on interface {cfg.interface}: {e}") from None
+    except can.CanInterfaceNotImplementedError as e:
+        raise HalError(f"python-can interface '{cfg.interface}' is not available: {e}") from None
+    except can.CanInitializationError as e:
+        cause = e.__cause__
+        hint = _vcan_help(ch) if cfg.interface == "socketcan" else "check the channel and the network"
+        raise HalError(f"cannot open CAN bus '{ch}' ({cfg.interface}): {e}"
+                       f"{f' ({cause})' if cause else ''}; {hint}") from None
+    except RuntimeError as e:  # udp_multicast without msgpack
+        if "msgpack" in str(e):
+            raise HalError("python-can's udp_multicast interface needs msgpack: `pip install msgpack`") from None
+        raise HalError(f"cannot open CAN bus '{ch}' ({cfg.interface}): {e}") from None
+
+
+def wait_any(buses, timeout: float) -> None:
+    """Block until one of the buses has a frame or ``timeout`` passes (select where possible)."""
+    if timeout <= 0:
+        return
+    fds = []
+    for bus in buses:
+        try:
+            fd = bus.fileno()
+        except (NotImplementedError, AttributeError):
+            fd = -1
+        if fd is None or fd < 0:
+            fds = None
+            break
+        fds.append(fd)
+    if fds:
+        select.select(fds, [], [], timeout)
+    else:
+        time.sleep(min(timeout, 50e-6))
+
+
+# ------------------------------------------------------------------------- bus manager
+class BusState:
+    """One bus: its python-can object, lookups and counters."""
+
+    __slots__ = ("index", "channel", "bus", "joints", "reply_map", "cmd_ids", "sensor", "echo",
+                 "echo_pending", "tx", "rx", "bits_nom", "bits_worst", "bits_exact", "missing", "late",
+                 "malformed", "unknown", "foreign", "duplicate", "echoes", "last_foreign_id")
+
+    COUNTERS = ("tx", "rx", "bits_nom", "bits_worst", "bits_exact", "missing", "late", "malformed",
+                "unknown", "foreign", "duplicate", "echoes")
+
+    def __init__(self, index, channel, bus, joints, echo):
+        self.index, self.channel, self.bus, self.joints, self.echo = index, channel, bus, joints, echo
+        self.reply_map, self.cmd_ids, self.sensor, self.echo_pending = {}, {}, {}, {}
+        self.last_foreign_id = -1
+        self.reset()
+
+    def reset(self):
+        for c in self.COUNTERS:
+            setattr(self, c, 0)
+
+
+class BusManager:
+    """All buses of one robot; the host side of the MIT-mode cycle."""
+
+    def __init__(self, cfg: CanConfig, buses=None, peer=None, log_path=None):
+        import can
+
+        cfg.validate()
+        self.cfg = cfg
+        self.peer = peer  # an in-process emulator: .poll() is called after each send
+        self.models = cfg.models()
+        self.ranges = mit.Ranges(self.models)
+        n = N_JOINTS
+        self._owned = buses is None
+        if buses is None:
+            buses = []
+            try:
+                for b in range(cfg.n_buses):
+                    buses.append(open_bus(cfg, b))
+            except HalError:
+                for bus in buses:
+                    bus.shutdown()
+                raise
+        echo = cfg.interface == "udp_multicast"  # multicast loops our own frames back to us
+        self.buses = [BusState(b, cfg.channels[b], buses[b], cfg.joints_on_bus(b), echo)
+                      for b in range(cfg.n_buses)]
+        self.bus_of_joint = np.asarray(cfg.bus_of_joint, dtype=int)
+        self.direction = np.asarray(cfg.direction, dtype=float)
+        self.offset = np.asarray(cfg.offset, dtype=float)
+        self.reply_len = np.array([m.reply_len for m in self.models])
+        self.has_temp = np.array([m.reply == "cubemars" for m in self.models])
+        for bs in self.buses:
+            for j in bs.joints:
+                bs.reply_map[int(cfg.motor_id[j])] = j
+                bs.cmd_ids[int(cfg.motor_id[j])] = j
+        ids = cfg.imu_ids()
+        imu_bus = self.buses[cfg.imu_bus]
+        for kind, aid in ids.items():
+            imu_bus.sensor[aid] = (kind, 0)
+        for leg in range(N_LEGS):
+            self.buses[int(cfg.loadcell_bus[leg])].sensor[cfg.loadcell_id(leg)] = ("load", leg)
+        # preallocated command frames, sent interleaved across the buses
+        self._msgs = [can.Message(arbitration_id=int(cfg.motor_id[j]), data=bytearray(8),
+                                  is_extended_id=False, channel=cfg.channels[self.bus_of_joint[j]])
+                      for j in range(n)]
+        per_bus = [bs.joints for bs in self.buses]
+        order = []
+        for k in range(max(len(p) for p in per_bus)):
+            order += [p[k] for p in per_bus if k < len(p)]
+        self._order = [(j, self.buses[self.bus_of_joint[j]], self._msgs[j], 8 * j) for j in order]
+        # command scratch
+        self._p = np.zeros(n)
+        self._v = np.zeros(n)
+        self._t = np.zeros(n)
+        self._zeros = np.zeros(n)
+        kd_damp = np.full(n, cfg.damping_kd)
+        self._damp_raw = self.ranges.pack_commands(self._zeros, self._zeros, self._zeros, kd_damp, self._zeros)
+        self._off_raw = self.ranges.pack_commands(self._zeros, self._zeros, self._zeros, self._zeros, self._zeros)
+        # reply scratch: row j = joint j's last payload
+        self._rows = np.zeros((n, 8), dtype=np.uint8)
+        self._rowbuf = memoryview(self._rows).cast("B")
+        self.got = np.zeros(n, dtype=bool)
+        self.n_got = 0
+        self.miss_run = np.zeros(n, dtype=np.int64)  # consecutive cycles without a reply
+        self._pm, self._vm, self._tm = np.zeros(n), np.zeros(n), np.zeros(n)
+        self._temp, self._err = np.zeros(n), np.zeros(n, dtype=np.int32)
+        # decoded state (joint space)
+        self.q = np.zeros(n)
+        self.dq = np.zeros(n)
+        self.tau = np.zeros(n)
+        self.temperature = np.full(n, 25.0)
+        self.error = np.zeros(n, dtype=np.int32)
+        self.imu_quat = np.array([0.0, 0.0, 0.0, 1.0])
+        self.imu_gyro = np.zeros(3)
+        self.imu_accel = np.array([0.0, 0.0, 9.81])
+        self.imu_status = 0
+        self.imu_seen = 0  # frames received
+        self.load = np.zeros(N_LEGS)
+        self.load_status = np.zeros(N_LEGS, dtype=np.int32)
+        self.cycles = 0
+        self.t_sent = 0.0
+        self.exact_bits = False
+        self._log = None
+        if log_path is not None:
+            self._log = can.Logger(str(log_path))  # .log (candump), .asc, .blf, ... by suffix
+
+    # ----------------------------------------------------------------- frames in
+    def _account(self, bs: BusState, msg) -> None:
+        d = msg.dlc if msg.dlc <= 8 else 8
+        if msg.is_extended_id:
+            bs.bits_nom += NOMINAL_BITS_EXT[d]
+            bs.bits_worst += WORST_BITS_EXT[d]
+        else:
+            bs.bits_nom += NOMINAL_BITS[d]
+            bs.bits_worst += WORST_BITS[d]
+        if self.exact_bits:
+            bs.bits_exact += frame_bits_exact(msg.arbitration_id, msg.data, msg.is_extended_id)
+
+    def _handle(self, bs: BusState, msg, gathering: bool) -> None:
+        bs.rx += 1
+        if self._log is not None:
+            self._log(msg)
+        aid = msg.arbitration_id
+        data = msg.data
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+            self._account(bs, msg)
+            if msg.is_extended_id and not (msg.is_error_frame or msg.is_remote_frame):
+                bs.unknown += 1
+            else:
+                bs.malformed += 1
+            return
+        if aid == self.cfg.master_id:
+            self._account(bs, msg)
+            if not data:
+                bs.malformed += 1
+                return
+            j = bs.reply_map.get(data[0])
+            if j is None:
+                bs.unknown += 1
+                return
+            if len(data) != self.reply_len[j]:
+                bs.malformed += 1
+                return
+            if not gathering:
+                bs.late += 1
+                return
+            if self.got[j]:
+                bs.duplicate += 1
+                return
+            self.got[j] = True
+            self.n_got += 1
+            o = 8 * j
+            self._rowbuf[o:o + len(data)] = data
+            return
+        j = bs.cmd_ids.get(aid)
+        if j is not None:
+            if bs.echo:
+                pend = bs.echo_pending.get(aid)
+                if pend is not None and pend == data:
+                    del bs.echo_pending[aid]
+                    bs.echoes += 1
+                    bs.rx -= 1
+                    return  # our own frame, looped back by multicast: already accounted on send
+            self._account(bs, msg)
+            bs.foreign += 1
+            bs.last_foreign_id = aid
+            return
+        self._account(bs, msg)
+        s = bs.sensor.get(aid)
+        if s is None:
+            bs.unknown += 1
+            return
+        kind, leg = s
+        n = len(data)
+        if kind == "load":
+            if n != nodes.LOADCELL_DLC:
+                bs.malformed += 1
+                return
+            f, _, st = nodes.unpack_force(data)
+            self.load[leg] = f
+            self.load_status[leg] = st
+            return
+        if n != nodes.IMU_DLC:
+            bs.malformed += 1
+            return
+        self.imu_seen += 1
+        if kind == "gyro":
+            _, self.imu_status = nodes.unpack_vec3(data, nodes.GYRO_SCALE, self.imu_gyro)
+        elif kind == "accel":
+            _, self.imu_status = nodes.unpack_vec3(data, nodes.ACCEL_SCALE, self.imu_accel)
+        else:
+            nodes.unpack_quat(data, self.imu_quat)
+
+    def drain(self, gathering: bool = False) -> int:
+        """Handle every frame already waiting, without blocking."""
+        k = 0
+        for bs in self.buses:
+            recv = bs.bus.recv
+            while True:
+                msg = recv(0.0)
+                if msg is None:
+                    break
+                self._handle(bs, msg, gathering)
+                k += 1
+        return k
+
+    # ----------------------------------------------------------------- frames out
+    def _send_raw(self, raw: bytes, joints=None) -> None:
+        log = self._log
+        now = time.time() if log is not None else 0.0
+        for j, bs, m, o in self._order:
+            if joints is not None and not joints[j]:
+                continue
+            m.data[:] = raw[o:o + 8]
+            bs.bus.send(m)
+            bs.tx += 1
+            bs.bits_nom += 111
+            bs.bits_worst += 135
+            if self.exact_bits:
+                bs.bits_exact += frame_bits_exact(m.arbitration_id, m.data)
+            if bs.echo:
+                bs.echo_pending[m.arbitration_id] = raw[o:o + 8]
+            if log is not None:
+                m.timestamp = now
+                log(m)
+
+    def _begin(self) -> None:
+        self.drain(gathering=False)  # whatever is still queued belongs to an earlier cycle
+        for bs in self.buses:
+            if bs.echo_pending:
+                bs.echo_pending.clear()
+        self.got[:] = False
+        self.n_got = 0
+
+    def send_commands(self, cmd: JointCommand) -> None:
+        """Pack and send one command per motor (mode DAMPING / OFF become kp=0 frames)."""
+        self._begin()
+        if cmd.mode == CommandMode.NORMAL:
+            d = self.direction
+            np.subtract(cmd.q_des, self.offset, out=self._p)
+            np.multiply(self._p, d, out=self._p)
+            np.multiply(cmd.dq_des, d, out=self._v)
+            np.multiply(cmd.tau_ff, d, out=self._t)
+            raw = self.ranges.pack_commands(self._p, self._v, cmd.kp, cmd.kd, self._t)
+        elif cmd.mode == CommandMode.DAMPING:
+            raw = self._damp_raw
+        else:
+            raw = self._off_raw
+        self._send_raw(raw)
+        self.cycles += 1
+        self.t_sent = time.perf_counter()
+        if self.peer is not None:
+            self.peer.poll()
+
+    def send_special(self, kind: str, joints=None) -> None:
+        """Send enter / exit / zero frames to the given joints (all by default)."""
+        payload = {"enter": mit.ENTER_MOTOR_MODE, "exit": mit.EXIT_MOTOR_MODE, "zero": mit.SET_ZERO}[kind]
+        self._begin()
+        mask = None if joints is None else np.isin(np.arange(N_JOINTS), joints)
+        self._send_raw(payload * N_JOINTS, mask)
+        self.t_sent = time.perf_counter()
+        if self.peer is not None:
+            self.peer.poll()
+
+    # ----------------------------------------------------------------- replies
+    def gather(self, timeout_s: float | None = None, expected=None) -> bool:
+        """Collect replies until every motor answered or the deadline passes; decode them.
+
+        Returns True when all expected motors answered. The deadline counts from the send.
+        """
+        if timeout_s is None:
+            timeout_s = 0.0 if self.peer is not None else self.cfg.reply_timeout_s
+        n_exp = N_JOINTS if expected is None else int(np.count_nonzero(expected))
+        deadline = self.t_sent + timeout_s
+        buses = [bs.bus for bs in self.buses]
+        while True:
+            self.drain(gathering=True)
+            if self.n_got >= n_exp:
+                break
+            rem = deadline - time.perf_counter()
+            if rem <= 0:
+                break
+            if len(buses) == 1:
+                msg = buses[0].recv(rem)
+                if msg is not None:
+                    self._handle(self.buses[0], msg, True)
+            else:
+                wait_any(buses, rem)
+        self._finish(expected)
+        return self.n_got >= n_exp
+
+    def _finish(self, expected) -> None:
+        got = self.got
+        if self.n_got < N_JOINTS:
+            miss = ~got if expected is None else (~got & expected)
+            if miss.any():
+                for bs in self.buses:
+                    bs.missing += int(np.count_nonzero(miss[bs.joints]))
+            self.miss_run[miss] += 1
+        self.miss_run[got] = 0
+        if self.n_got == 0:
+            return
+        self.ranges.unpack_replies(self._rows, self._pm, self._vm, self._tm, self._temp, self._err)
+        d = self.direction
+        np.copyto(self.q, d * self._pm + self.offset, where=got)
+        np.copyto(self.dq, d * self._vm, where=got)
+        np.copyto(self.tau, d * self._tm, where=got)
+        m = got & self.has_temp
+        np.copyto(self.temperature, self._temp, where=m)
+        np.copyto(self.error, self._err, where=m)
+
+    # ----------------------------------------------------------------- reports
+    def reset_stats(self) -> None:
+        for bs in self.buses:
+            bs.reset()
+        self.cycles = 0
+
+    def bus_load(self) -> list:
+        """Per bus: load at the configured bitrate and control period, from the counted frames."""
+        out = []
+        c = max(self.cycles, 1)
+        cap = self.cfg.bitrate * self.cfg.period_s * c
+        for bs in self.buses:
+            d = {"bus": bs.index, "channel": bs.channel, "frames_per_cycle": (bs.tx + bs.rx) / c,
+                 "load_nominal": bs.bits_nom / cap, "load_worst": bs.bits_worst / cap}
+            if bs.bits_exact:
+                d["load_exact"] = bs.bits_exact / cap
+            out.append(d)
+        return out
+
+    def stats(self) -> dict:
+        per_bus = []
+        for bs, load in zip(self.buses, self.bus_load()):
+            d = {c: getattr(bs, c) for c in BusState.COUNTERS}
+            d.update(load)
+            per_bus.append(d)
+        tot = {c: sum(p[c] for p in per_bus) for c in ("tx", "rx", "missing", "late", "malformed",
+                                                        "unknown", "foreign", "duplicate")}
+        return {"cycles": self.cycles, "interface": self.cfg.interface, "bitrate": self.cfg.bitrate,
+                "per_bus": per_bus, **tot}
+
+    def close(self) -> None:
+        if self._log is not None:
+            self._log.stop()
+            self._log = None
+        if self._owned:
+            for bs in self.buses:
+                try:
+                    bs.bus.shutdown()
+                except Exception:  # pragma: no cover
+                    pass
+            self._owned = False
