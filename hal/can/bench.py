@@ -1,0 +1,194 @@
+"""``footfall bench can``: host-side cost of one 12-motor MIT cycle and bus load per bus.
+
+One cycle = CanRobot.write (clamp, encode, send 12 frames) + CanRobot.read (receive and decode
+12 replies and the sensor frames, build the SensorFrame). The devices are the emulator driven
+by a trivial physics, so the figure is the host's, not pybullet's:
+
+- ``virtual``: emulator in the same process; the time spent inside the emulator's poll is
+  subtracted, so ``host_us`` is the host's share only.
+- ``udp_multicast``: emulator in its own process; ``host_us`` is the host thread's CPU time of a
+  cycle, ``round_trip_us`` the wall time from the first send to the last reply decoded
+  (includes the emulator process and the loopback).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from footfall.hal.interface import JointLimits
+from footfall.hal.types import JointCommand
+
+
+class _TimedPeer:
+    def __init__(self, emu):
+        self.emu = emu
+        self.spent = 0.0
+
+    def poll(self):
+        t = time.perf_counter()
+        self.emu.poll()
+        self.spent += time.perf_counter() - t
+
+
+def _limits():
+    return JointLimits(q_min=np.full(12, -3.0), q_max=np.full(12, 3.0), tau_max=np.full(12, 60.0),
+                       dq_max=np.full(12, 20.0))
+
+
+def _command(k: int) -> JointCommand:
+    a = 0.3 * np.sin(0.01 * k + np.arange(12))
+    return JointCommand(q_des=a, dq_des=0.1 * a, kp=np.full(12, 60.0), kd=np.full(12, 2.0), tau_ff=5 * a)
+
+
+def _summary(x) -> dict:
+    x = np.asarray(x) * 1e6
+    return {"median_us": float(np.median(x)), "p99_us": float(np.percentile(x, 99)), "mean_us": float(x.mean())}
+
+
+def _load(robot) -> list:
+    return [{"channel": b["channel"], "load_nominal": b["load_nominal"], "load_worst": b["load_worst"],
+             "load_exact": b.get("load_exact"), "frames_per_cycle": b["frames_per_cycle"]}
+            for b in robot.bus.bus_load()]
+
+
+def _exact_load(robot, cmds, n=100):
+    robot.bus.reset_stats()
+    robot.bus.exact_bits = True
+    for k in range(n):
+        robot.write(cmds[k % len(cmds)].copy())
+        robot.read()
+    robot.bus.exact_bits = False
+    return _load(robot)
+
+
+def bench_virtual(cycles: int, robot_name: str = "pegasus") -> dict:
+    from footfall.hal.can.config import can_config
+    from footfall.hal.can.robot import CanRobot
+    from footfall.sim_backends.can_emulator import Emulator, IntegratorPhysics
+
+    tag = f"bench-{time.monotonic_ns()}"
+    cfg = can_config(robot_name, interface="virtual", channels=[f"{tag}-{i}" for i in range(4)])
+    emu = Emulator(cfg, IntegratorPhysics())
+    peer = _TimedPeer(emu)
+    robot = CanRobot(cfg, _limits(), peer=peer)
+    cmds = [_command(k) for k in range(64)]
+    try:
+        for k in range(200):  # warm-up
+            robot.write(cmds[k % 64].copy())
+            robot.read()
+        robot.bus.reset_stats()
+        host = np.empty(cycles)
+        for k in range(cycles):
+            c = cmds[k % 64].copy()
+            peer.spent = 0.0
+            t0 = time.perf_counter()
+            robot.write(c)
+            robot.read()
+            host[k] = time.perf_counter() - t0 - peer.spent
+        out = {"interface": "virtual", "cycles": cycles, "host": _summary(host),
+               "missing": robot.bus.stats()["missing"]}
+        out["bus_load"] = _exact_load(robot, cmds)
+        return out
+    finally:
+        robot.close()
+        emu.close()
+
+
+def bench_udp(cycles: int, robot_name: str = "pegasus", port: int | None = None) -> dict:
+    from footfall.hal.can.config import can_config
+    from footfall.hal.can.robot import CanRobot
+    port = port or 45000 + (time.monotonic_ns() // 1000) % 2000 * 4
+    cfg = can_config(robot_name, interface="udp_multicast", udp_port=port, reply_timeout_s=0.02)
+    proc, stop = _spawn_udp(cfg)  # the child gets this very config (same ports)
+    robot = None
+    try:
+        robot = CanRobot(cfg, _limits(), start_timeout_s=10.0)
+        cmds = [_command(k) for k in range(64)]
+        for k in range(200):
+            robot.write(cmds[k % 64].copy())
+            robot.read()
+        robot.bus.reset_stats()
+        host = np.empty(cycles)
+        rtt = np.empty(cycles)
+        for k in range(cycles):
+            c = cmds[k % 64].copy()
+            c0 = time.thread_time()
+            t0 = time.perf_counter()
+            robot.write(c)
+            robot.read()
+            rtt[k] = time.perf_counter() - t0
+            host[k] = time.thread_time() - c0
+        s = robot.bus.stats()
+        out = {"interface": "udp_multicast", "cycles": cycles, "host": _summary(host),
+               "round_trip": _summary(rtt), "missing": s["missing"], "late": s["late"]}
+        out["bus_load"] = _exact_load(robot, cmds)
+        return out
+    finally:
+        if robot is not None:
+            robot.close()
+        stop.set()
+        proc.join(2.0)
+        if proc.is_alive():
+            proc.kill()
+
+
+def _udp_child(cfg, stop):
+    from footfall.sim_backends.can_emulator import Emulator, IntegratorPhysics
+
+    emu = Emulator(cfg, IntegratorPhysics(), free_run=False)
+    try:
+        emu.run_forever(stop)
+    finally:
+        emu.close()
+
+
+def _spawn_udp(cfg):
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("fork")
+    stop = ctx.Event()
+    proc = ctx.Process(target=_udp_child, args=(cfg, stop), daemon=True)
+    proc.start()
+    return proc, stop
+
+
+def run_bench(cycles: int = 2000, robot: str = "pegasus", interfaces=("virtual", "udp_multicast"),
+              verbose: bool = True) -> dict:
+    """Measure and print; returns {"virtual": {...}, "udp_multicast": {...}}."""
+    res = {}
+    for itf in interfaces:
+        try:
+            res[itf] = bench_virtual(cycles, robot) if itf == "virtual" else bench_udp(cycles, robot)
+        except Exception as e:  # a bench row that cannot run says why instead of aborting
+            res[itf] = {"interface": itf, "error": f"{type(e).__name__}: {e}"}
+    if verbose:
+        print(format_bench(res))
+    return res
+
+
+def format_bench(res: dict) -> str:
+    lines = ["footfall bench can: one 12-motor MIT-mode cycle (write + read), host side"]
+    for itf, r in res.items():
+        if "error" in r:
+            lines.append(f"  {itf:14s} not run: {r['error']}")
+            continue
+        h = r["host"]
+        s = f"  {itf:14s} host median {h['median_us']:7.1f} us  p99 {h['p99_us']:7.1f} us"
+        if "round_trip" in r:
+            rt = r["round_trip"]
+            s += f"   (round trip incl. emulator process: median {rt['median_us']:.0f} us, p99 {rt['p99_us']:.0f} us)"
+        lines.append(s + f"   [{r['cycles']} cycles, {r['missing']} missing replies]")
+    r = next((r for r in res.values() if "bus_load" in r), None)
+    if r is not None:
+        lines.append("  bus load at 1 Mbit/s, 1 kHz (nominal / exact stuffing / worst-case stuffing):")
+        for b in r["bus_load"]:
+            ex = b["load_exact"]
+            lines.append(f"    {b['channel']:>16s}: {100 * b['load_nominal']:5.1f} % / "
+                         f"{'-' if ex is None else f'{100 * ex:5.1f}'} % / {100 * b['load_worst']:5.1f} %"
+                         f"   ({b['frames_per_cycle']:.0f} frames per cycle)")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    run_bench()
