@@ -60,6 +60,14 @@ class GroundTruthEstimator:
         return s
 
 
+def scenario_names() -> tuple:
+    try:
+        from footfall.sim_backends import scenarios
+    except ImportError:
+        return ("flat",)
+    return ("flat",) + tuple(s for s in scenarios.SCENARIOS if s != "flat")
+
+
 def make_terrain(name: str, seed: int, cfg):
     from footfall.sim_backends import terrain as T
     if name == "flat":
@@ -123,7 +131,12 @@ def _walk(opt, cfg, model, sim, terrain, goal, q0, Controller, crawl_plan) -> di
     sched = Scheduler(sim, est, ctl, clock, PlannerSlot(inline=clock.stepped))
 
     falls = {"n": 0, "reason": ""}
-    track = {"h_min": math.inf, "rp_max": 0.0, "start": truth.position[:2].copy()}
+    from footfall.hal.spatial import quat_to_matrix
+
+    def cog_xy(state):
+        return (state.position + quat_to_matrix(state.orientation) @ ctl.com_offset)[:2]
+
+    track = {"h_min": math.inf, "rp_max": 0.0, "start": cog_xy(truth)}
 
     def on_traj(t, frame, state):
         rp = quat_to_rpy(state.orientation)
@@ -149,22 +162,24 @@ def _walk(opt, cfg, model, sim, terrain, goal, q0, Controller, crawl_plan) -> di
             return clock.now_ns - settle["t"] > 500_000_000
         return False
 
+    tty = sys.stderr.isatty()
+
     def progress(t_ns):
-        if not opt.progress:
+        if not opt.progress or (not tty and (t_ns // 1_000_000_000) % 5 != 4):
             return
-        pos = sim.ground_truth().position
-        d = float(np.linalg.norm(goal - pos[:2]))
-        sys.stderr.write(f"\r[footfall] t={t_ns * 1e-9:6.1f}s  x={pos[0]:+.2f} y={pos[1]:+.2f}  "
-                         f"to goal {d:.2f} m  state {ctl.traj.k}/{len(plan.states) - 1}   ")
+        pos = sim.ground_truth(feet=False).position
+        d = float(np.linalg.norm(goal - cog_xy(sim.ground_truth(feet=False))))
+        sys.stderr.write(f"{chr(13) if tty else ''}[footfall] t={t_ns * 1e-9:6.1f}s  x={pos[0]:+.2f} y={pos[1]:+.2f}  "
+                         f"to goal {d:.2f} m  state {ctl.traj.k}/{len(plan.states) - 1}   {'' if tty else chr(10)}")
         sys.stderr.flush()
 
     sched.run(opt.duration, stop=stop, progress=progress)
-    if opt.progress:
+    if opt.progress and tty:
         sys.stderr.write("\n")
     wall = time.perf_counter() - t_wall
-    final = sim.ground_truth()
+    final = sim.ground_truth(feet=False)
     sim_time = sched.counts["1000Hz"] * 1e-3
-    com_final = final.position[:2]
+    com_final = cog_xy(final)
     dist_goal = float(np.linalg.norm(goal - com_final))
     distance = float(np.linalg.norm(com_final - track["start"]))
     success = falls["n"] == 0 and dist_goal <= GOAL_TOLERANCE and sim.fault_reasons == []

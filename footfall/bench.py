@@ -1,0 +1,98 @@
+"""``footfall bench control``: what each part of a 1 kHz tick costs, and the closed-loop RTF.
+
+Walks the robot for a few simulated seconds (ground-truth state), keeps the states it saw,
+then times each part of the tick on those states: VMC with lstsq and with the QP, the joint
+PD, IK, the 250 Hz trajectory update, and the whole controller tick (estimate + reference on
+every 4th tick + VMC + PD, no physics). Prints median and p99 of each, and the real-time
+factor of the closed loop with physics.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+
+def _stats(us) -> dict:
+    a = np.asarray(us)
+    return {"median_us": round(float(np.median(a)), 1), "p99_us": round(float(np.percentile(a, 99)), 1)}
+
+
+def bench_control(robot: str = "hyq", seconds: float = 10.0, vmc=None, out=print) -> dict:
+    from footfall.control.controller import Controller
+    from footfall.control.crawl import crawl_plan
+    from footfall.hal.types import BodyPose, hybrid_torque
+    from footfall.robots import load_robot
+    from footfall.robots.model import RobotModel
+    from footfall.runner import GroundTruthEstimator
+    from footfall.scheduler import Scheduler, SteppedClock
+    from footfall.sim_backends.pybullet_backend import PybulletRobot
+    from footfall.sim_backends.terrain import flat
+
+    cfg = load_robot(robot)
+    model = RobotModel(cfg)
+    q0 = model.nominal_q()
+    results = {"robot": robot, "parts": {}}
+    states = []
+    for mode in ("lstsq", "qp"):
+        sim = PybulletRobot(cfg, flat(), q0=q0)
+        ctl = Controller(model, vmc=mode)
+        truth = sim.ground_truth()
+        body = BodyPose(truth.position + ctl.com_offset, np.zeros(3))
+        plan = crawl_plan(truth.feet, body, np.array([truth.position[0] + 3.0, 0.0]),
+                          cfg.stance - ctl.com_offset[:2], cfg.gait, cfg.body_height)
+        ctl.traj.set_plan(plan, q0)
+        keep = [] if mode == "lstsq" else None
+
+        def on_tick(t, frame, state, cmd, keep=keep):
+            if keep is not None and len(keep) < 5000:
+                keep.append((t, state, ctl.ref.stance.copy()))
+
+        sched = Scheduler(sim, GroundTruthEstimator(sim), ctl, SteppedClock(), on_tick=on_tick)
+        t0 = time.perf_counter()
+        sched.run(seconds)
+        wall = time.perf_counter() - t0
+        sim_t = sched.counts["1000Hz"] * 1e-3
+        results[f"closed_loop_{mode}"] = {**sched.stats.summary(), "real_time_factor": round(sim_t / wall, 2)}
+        if keep is not None:
+            states = keep
+        sim.close()
+
+    # per-part timings on the recorded states
+    perf = time.perf_counter_ns
+    parts = {k: [] for k in ("vmc_lstsq", "vmc_qp", "pd", "ik", "trajectory_250hz", "tick_1khz")}
+    ctl_l = Controller(model, vmc="lstsq")
+    ctl_q = Controller(model, vmc="qp")
+    for c in (ctl_l, ctl_q):
+        c.traj.set_plan(plan, q0)
+    tau_max = cfg.tau_max
+    for i, (t, state, stance) in enumerate(states):
+        for c, key in ((ctl_l, "vmc_lstsq"), (ctl_q, "vmc_qp")):
+            model.update(state.position, state.orientation, state.q)
+            a = perf()
+            c.tick(state, t)
+            parts[key].append((perf() - a) * 1e-3)
+        cmd = ctl_l.cmd
+        a = perf()
+        hybrid_torque(cmd, state.q, state.dq, tau_max)
+        parts["pd"].append((perf() - a) * 1e-3)
+        if i % 4 == 0:
+            fb = model.nominal_feet_base()
+            fb[:, 0] += 0.01 * np.sin(i * 1e-3)
+            a = perf()
+            model.ik(fb, q0, trust_step=5e-3)
+            parts["ik"].append((perf() - a) * 1e-3)
+            a = perf()
+            ctl_l.update_reference(t)
+            parts["trajectory_250hz"].append((perf() - a) * 1e-3)
+    results["parts"] = {k: _stats(v) for k, v in parts.items() if v}
+    out(f"footfall bench control ({robot}, {len(states)} recorded ticks)")
+    out(f"  {'part':<22}{'median us':>10}{'p99 us':>10}")
+    for k, v in results["parts"].items():
+        out(f"  {k:<22}{v['median_us']:>10.1f}{v['p99_us']:>10.1f}")
+    for mode in ("lstsq", "qp"):
+        r = results[f"closed_loop_{mode}"]
+        out(f"  whole tick, closed loop ({mode}, no physics): p50 {r['tick_us_p50']:.1f} us, "
+            f"p99 {r['tick_us_p99']:.1f} us, max {r['tick_us_max']:.1f} us;  real-time factor {r['real_time_factor']:.2f}")
+    out("  targets: whole tick p99 <= 300 us, closed-loop real-time factor >= 2")
+    return results
