@@ -53,7 +53,8 @@ from footfall.hal.ethercat.master import (AL_ERROR, ESC_MEMORY, FMMU, FMMU_READ,
                                           SM2_START, SM3_START, AlState, SlaveDescription,
                                           segment_for)
 from footfall.hal.interface import HalError, JointLimits, RobotInterface
-from footfall.hal.types import (ImuSample, JointCommand, JointStates, LoadCellSample, SensorFrame)
+from footfall.hal.types import (CommandMode, ImuSample, JointCommand, JointStates, LoadCellSample,
+                                SensorFrame, hybrid_torque)
 
 _DG = struct.Struct("<BBHHHH")
 _U16 = struct.Struct("<H")
@@ -80,6 +81,7 @@ class EmulatedSlave:
         self.al_error = False
         self.al_code = 0
         self.refuse: dict[int, int] = {}  # requested state -> AL status code given instead
+        self.on_change = lambda: None  # the segment's cache invalidation
         self.outputs_seen = False
         self.out_map: tuple | None = None  # (logical, length, phys)
         self.in_map: tuple | None = None
@@ -91,7 +93,8 @@ class EmulatedSlave:
 
     # -- ESC registers
     def _publish_al(self) -> None:
-        _U16.pack_into(self.mem, REG_AL_STATUS, self.al_state | (AL_ERROR if self.al_error else 0))
+        self.al_word = self.al_state | (AL_ERROR if self.al_error else 0)
+        _U16.pack_into(self.mem, REG_AL_STATUS, self.al_word)
         _U16.pack_into(self.mem, REG_AL_STATUS_CODE, self.al_code)
 
     def read(self, ado: int, n: int):
@@ -128,6 +131,7 @@ class EmulatedSlave:
         if state == AlState.SAFE_OP and old != AlState.SAFE_OP:
             self.outputs_seen = False
         self._publish_al()
+        self.on_change()
         self.on_state(old, state)
 
     def on_state(self, old: int, new: int) -> None:
@@ -171,6 +175,7 @@ class EmulatedSlave:
         sms = [SM.unpack_from(self.mem, REG_SM + k * SM.size) for k in range(4)]
         fmmus = [FMMU.unpack_from(self.mem, REG_FMMU + k * FMMU.size) for k in range(3)]
         self.out_map = self.in_map = None
+        self.on_change()
         if d.out_size:
             start, length, _, _, act, _ = sms[2]
             if not act or start != SM2_START or length != d.out_size:
@@ -215,6 +220,7 @@ class EmulatedDrive(EmulatedSlave):
         self._state_cycles = 0
         self._last_state = self.sm402.state
         self.torque_cmd = 0.0
+        self._per_mille = self.rated * cia402.TORQUE_PER_MILLE
 
     def on_state(self, old, new):
         if old == AlState.OP and new != AlState.OP and self.sm402.state in (DS.OPERATION_ENABLED,
@@ -222,47 +228,179 @@ class EmulatedDrive(EmulatedSlave):
             self.sm402.fault(cia402.ERR_COMMUNICATION)
 
     def sync_outputs(self, q, dq, tau):
+        """``q``, ``dq``: lists of floats; sets ``tau[joint]`` (a list)."""
         j = self.joint
-        if self.al_state == AlState.OP:
+        if self.al_state == 8:
             cw, mode, tt, tp, vo, to, kp, kd = self._rx.unpack_from(self.mem, SM2_START)
+            if mode != self.mode and mode in (cia402.MODE_CST, cia402.MODE_CSP):
+                self.mode = mode
         else:
-            cw, mode, tt, tp, vo, to, kp, kd = 0, self.mode, 0, 0, 0, 0, 0, 0
-        if mode in (cia402.MODE_CST, cia402.MODE_CSP):
-            self.mode = mode
+            cw = tt = tp = vo = to = kp = kd = 0
         sm = self.sm402
-        stopped = abs(dq[j]) < 0.05 or self._state_cycles > 300
-        state = sm.step(cw, stopped)
-        if state != self._last_state:
+        v = dq[j]
+        state = sm.step(cw, -0.05 < v < 0.05 or self._state_cycles > 300)
+        if state is not self._last_state:
             self._last_state, self._state_cycles = state, 0
         else:
             self._state_cycles += 1
-        if state == DS.OPERATION_ENABLED:
-            per_mille = self.rated * cia402.TORQUE_PER_MILLE
+        if state is DS.OPERATION_ENABLED:
             if self.mode == cia402.MODE_CSP:
                 t = (kp * cia402.KP_UNIT * (tp * cia402.POSITION_UNIT - q[j])
-                     + kd * cia402.KD_UNIT * (vo * cia402.VELOCITY_UNIT - dq[j]) + to * per_mille)
+                     + kd * cia402.KD_UNIT * (vo * cia402.VELOCITY_UNIT - v) + to * self._per_mille)
             else:
-                t = (tt + to) * per_mille
-        elif state in (DS.QUICK_STOP_ACTIVE, DS.FAULT_REACTION_ACTIVE):
-            t = -self.brake_kd * dq[j]
+                t = (tt + to) * self._per_mille
+        elif state is DS.QUICK_STOP_ACTIVE or state is DS.FAULT_REACTION_ACTIVE:
+            t = -self.brake_kd * v
         else:
             t = 0.0
-        t = min(max(t, -self.tau_max), self.tau_max)
+        tmax = self.tau_max
+        t = tmax if t > tmax else (-tmax if t < -tmax else t)
         self.torque_cmd = t
         tau[j] = t
 
-    def sync_inputs(self, frame):
+    def sync_inputs_fast(self, qi: list, vi: list, ti: list) -> None:
+        """TxPDO from pre-scaled integer lists (the segment converts all drives at once)."""
         j = self.joint
+        sm = self.sm402
+        self._tx.pack_into(self.mem, SM3_START, sm.statusword, self.mode, qi[j], vi[j], ti[j], sm.error_code)
+
+    def sync_inputs(self, frame):
         js = frame.joints
-        tq = int(round(js.tau[j] / (self.rated * cia402.TORQUE_PER_MILLE)))
-        self._tx.pack_into(self.mem, SM3_START, self.sm402.statusword, self.mode,
-                           _i32(js.q[j] / cia402.POSITION_UNIT), _i32(js.dq[j] / cia402.VELOCITY_UNIT),
-                           min(max(tq, -32768), 32767), self.sm402.error_code)
+        qi, vi, ti = _scaled(js, self._per_mille)
+        self.sync_inputs_fast(qi, vi, ti)
 
 
-def _i32(x: float) -> int:
-    v = int(round(x))
-    return min(max(v, -0x80000000), 0x7FFFFFFF)
+class _Scaler:
+    """q, dq, tau of all joints to the drives' integer units in one pass (3 lists)."""
+
+    def __init__(self, n: int, per_mille: float):
+        self.buf = np.zeros((3, n))
+        self.fac = np.array([[1.0 / cia402.POSITION_UNIT], [1.0 / cia402.VELOCITY_UNIT], [1.0 / per_mille]])
+        self.hi = np.array([[2.0 ** 31 - 1], [2.0 ** 31 - 1], [32767.0]])
+        self.lo = np.array([[-2.0 ** 31], [-2.0 ** 31], [-32768.0]])
+
+    def __call__(self, js: JointStates):
+        b = self.buf
+        b[0] = js.q
+        b[1] = js.dq
+        b[2] = js.tau
+        b *= self.fac
+        np.rint(b, out=b)
+        np.minimum(b, self.hi, out=b)
+        np.maximum(b, self.lo, out=b)
+        return b.astype(np.int64).tolist()
+
+    def scaled(self, js: JointStates) -> np.ndarray:
+        """Like calling it, but the (3, n) float array (integral values), no lists."""
+        b = self.buf
+        b[0] = js.q
+        b[1] = js.dq
+        b[2] = js.tau
+        b *= self.fac
+        np.rint(b, out=b)
+        np.minimum(b, self.hi, out=b)
+        np.maximum(b, self.lo, out=b)
+        return b
+
+
+class _DriveBlock:
+    """The drives of a segment handled together: their RxPDO/TxPDO as strided structured views
+    over the segment's RAM (one record per ESC), the CiA 402 machines stepped in a short loop,
+    the mode laws evaluated on arrays. Same behaviour as :meth:`EmulatedDrive.sync_outputs`."""
+
+    def __init__(self, drives, ram: bytearray, first: int):
+        self.drives = drives
+        n = len(drives)
+        d0 = drives[0]
+        rxd, txd = d0.desc.rx.dtype, d0.desc.tx.dtype
+
+        def strided(dt, phys):
+            spec = {"names": list(dt.names), "formats": [dt.fields[k][0] for k in dt.names],
+                    "offsets": [dt.fields[k][1] for k in dt.names], "itemsize": ESC_MEMORY}
+            return np.ndarray((n,), np.dtype(spec), buffer=ram, offset=first * ESC_MEMORY + phys)
+        self.rx = strided(rxd, SM2_START)
+        self.tx = strided(txd, SM3_START)
+        r, t = self.rx, self.tx
+        self.cw, self.mode_in, self.tt, self.tp = r["controlword"], r["mode"], r["target_torque"], r["target_position"]
+        self.vo, self.to, self.kp, self.kd = r["velocity_offset"], r["torque_offset"], r["kp"], r["kd"]
+        self.sw, self.mode_out, self.pos, self.vel, self.tq, self.err = (t["statusword"], t["mode_display"],
+                                                                        t["position"], t["velocity"], t["torque"],
+                                                                        t["error_code"])
+        self.pm = d0._per_mille
+        self.tau_max = np.array([d.tau_max for d in drives])
+        self.brake_kd = np.array([d.brake_kd for d in drives])
+        self.modes = np.full(n, cia402.MODE_CST, dtype=np.int8)
+        self.active = np.zeros(n)  # 1.0 where the drive applies its mode law
+        self.brake = np.zeros(n)  # 1.0 where it brakes
+        self.csp = np.zeros(n, dtype=bool)
+        self.op = np.zeros(n, dtype=bool)
+        self.t1 = np.zeros(n)
+        self.t2 = np.zeros(n)
+        self._enabled, self._braking = DS.OPERATION_ENABLED, (DS.QUICK_STOP_ACTIVE, DS.FAULT_REACTION_ACTIVE)
+
+    def outputs(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> None:
+        drives = self.drives
+        cws = self.cw.tolist()
+        moving = (np.abs(dq) >= 0.05).tolist()
+        act, brk = self.active, self.brake
+        en, braking = self._enabled, self._braking
+        op = self.op
+        for k, d in enumerate(drives):
+            if d.al_state == 8:
+                cw = cws[k]
+                op[k] = True
+            else:
+                cw = 0
+                op[k] = False
+            state = d.sm402.step(cw, not moving[k] or d._state_cycles > 300)
+            if state is not d._last_state:
+                d._last_state, d._state_cycles = state, 0
+            else:
+                d._state_cycles += 1
+            a = 1.0 if state is en else 0.0
+            b = 1.0 if state in braking else 0.0
+            if act[k] != a:
+                act[k] = a
+            if brk[k] != b:
+                brk[k] = b
+        m = self.mode_in
+        if (m != self.modes).any():
+            ok = ((m == cia402.MODE_CST) | (m == cia402.MODE_CSP)) & op
+            np.copyto(self.modes, m, where=ok)
+            np.equal(self.modes, cia402.MODE_CSP, out=self.csp)
+            for k, d in enumerate(drives):
+                d.mode = int(self.modes[k])
+        t1, t2 = self.t1, self.t2
+        # CST: (target torque + torque offset) * per mille
+        np.add(self.tt, self.to, out=t1)
+        t1 *= self.pm
+        if self.csp.any():
+            np.multiply(self.tp, cia402.POSITION_UNIT, out=t2)
+            t2 -= q
+            t2 *= self.kp
+            t2 *= cia402.KP_UNIT
+            csp = t2 + self.kd * cia402.KD_UNIT * (self.vo * cia402.VELOCITY_UNIT - dq) + self.to * self.pm
+            np.copyto(t1, csp, where=self.csp)
+        t1 *= act
+        np.multiply(self.brake_kd, dq, out=t2)
+        t2 *= brk
+        t1 -= t2
+        np.minimum(t1, self.tau_max, out=t1)
+        np.negative(self.tau_max, out=t2)
+        np.maximum(t1, t2, out=tau)
+
+    def inputs(self, scaled: np.ndarray) -> None:
+        drives = self.drives
+        self.sw[:] = [d.sm402._sw for d in drives]
+        self.err[:] = [d.sm402.error_code for d in drives]
+        self.mode_out[:] = self.modes
+        self.pos[:] = scaled[0]
+        self.vel[:] = scaled[1]
+        self.tq[:] = scaled[2]
+
+
+def _scaled(js: JointStates, per_mille: float):
+    return _Scaler(len(js.q), per_mille)(js)
 
 
 class EmulatedImu(EmulatedSlave):
@@ -310,6 +448,29 @@ class EmulatedSegment:
         self.slaves = slaves
         self.physics = physics
         self.drives = [s for s in slaves if isinstance(s, EmulatedDrive)]
+        self.others = [s for s in slaves if not isinstance(s, EmulatedDrive)]
+        if len({d._per_mille for d in self.drives}) > 1:
+            raise ValueError("the emulated drives of one segment share one rated torque")
+        self._taul = [0.0] * n_joints
+        if self.drives:
+            self._scaler = _Scaler(n_joints, self.drives[0]._per_mille)
+        self._version = 0  # bumped whenever a slave's state, mapping or presence changes
+        self._plans: dict = {}
+        self._plans_version = -1
+        # all slaves' ESC memories in one block, so the drives' PDOs can be seen as strided arrays
+        self.ram = bytearray(ESC_MEMORY * len(slaves))
+        ram = memoryview(self.ram)
+        for k, sl in enumerate(slaves):
+            sl.on_change = self._bump
+            m = ram[k * ESC_MEMORY:(k + 1) * ESC_MEMORY]
+            m[:] = sl.mem
+            sl.mem = sl.mv = m
+        self._vector = None
+        pos = [slaves.index(d) for d in self.drives]
+        joints = [d.joint for d in self.drives]
+        if self.drives and pos == list(range(pos[0], pos[0] + len(pos))) and joints == list(range(len(joints))) \
+                and len({(d.desc.rx, d.desc.tx) for d in self.drives}) == 1:
+            self._vector = _DriveBlock(self.drives, self.ram, pos[0])
         self.faults = FaultInjection()
         self._cmd = JointCommand()
         self._tau = np.zeros(n_joints)
@@ -334,6 +495,41 @@ class EmulatedSegment:
                 slaves.append(EmulatedLoadCells(d, i))
         return cls(slaves, physics, n_joints=len(cfg.joint_names))
 
+    def _bump(self) -> None:
+        self._version += 1
+
+    def _plan(self, cmd: int, addr: int, ln: int, d0: int):
+        """Copies a logical datagram makes (cached until a slave changes): outputs, inputs, wkc."""
+        if self._plans_version != self._version:
+            self._plans.clear()
+            self._plans_version = self._version
+        key = (cmd, addr, ln, d0)
+        plan = self._plans.get(key)
+        if plan is not None:
+            return plan
+        outs, ins, wkc = [], [], 0
+        end = addr + ln
+        for s in self.slaves:
+            if not s.present:
+                continue
+            m = s.out_map
+            if m is not None and cmd != Cmd.LRD:
+                lo, hi = max(addr, m[0]), min(end, m[0] + m[1])
+                if lo < hi:
+                    p = m[2] + lo - m[0]
+                    outs.append((s, s.mem, p, p + hi - lo, d0 + lo - addr, d0 + hi - addr))
+                    wkc += 2
+            m = s.in_map
+            if m is not None and cmd != Cmd.LWR:
+                lo, hi = max(addr, m[0]), min(end, m[0] + m[1])
+                if lo < hi:
+                    p = m[2] + lo - m[0]
+                    ins.append((s.mv[p:p + hi - lo], d0 + lo - addr, d0 + hi - addr))
+                    wkc += 1
+        plan = (outs, ins, wkc)
+        self._plans[key] = plan
+        return plan
+
     # -- hooks
     def leave_op(self, i: int, state: int = AlState.SAFE_OP, code: int = 0x001B) -> None:
         """Slave ``i`` drops out of OP on its own (e.g. its watchdog), with an error."""
@@ -342,6 +538,7 @@ class EmulatedSegment:
     def unplug(self, i: int, present: bool = False) -> None:
         """Slave ``i`` stops answering (its datagrams pass it untouched)."""
         self.slaves[i].present = present
+        self._bump()
 
     def refuse_state(self, i: int, state: int, code: int = 0x0001) -> None:
         self.slaves[i].refuse[int(state)] = code
@@ -360,13 +557,17 @@ class EmulatedSegment:
 
     # -- the cycle
     def _sync(self) -> None:
-        q, dq, tau = self._q, self._dq, self._tau
-        for s in self.slaves:
-            s.sync_outputs(q, dq, tau)
         cmd = self._cmd
-        cmd.tau_ff[:] = tau
-        cmd.kp[:] = 0.0
-        cmd.kd[:] = 0.0
+        if self._vector is not None:
+            self._vector.outputs(self._q, self._dq, cmd.tau_ff)
+        else:
+            ql, dql = self._q.tolist(), self._dq.tolist()
+            tau = self._taul
+            for s in self.drives:
+                s.sync_outputs(ql, dql, tau)
+            cmd.tau_ff[:] = tau
+        cmd.kp.fill(0.0)
+        cmd.kd.fill(0.0)
         self.physics.write(cmd)
         f = self.physics.read()
         self.frame = f
@@ -375,10 +576,17 @@ class EmulatedSegment:
         self._publish(f)
 
     def _publish(self, f: SensorFrame) -> None:
-        t = int(f.stamp_ns)
-        for s in self.slaves:
+        t = int(f.stamp_ns) & 0xFFFFFFFFFFFFFFFF
+        if self._vector is not None:
+            self._vector.inputs(self._scaler.scaled(f.joints))
+        elif self.drives:
+            qi, vi, ti = self._scaler(f.joints)
+            for d in self.drives:
+                d.sync_inputs_fast(qi, vi, ti)
+        for s in self.others:
             s.sync_inputs(f)
-            _U64.pack_into(s.mem, REG_DC_SYSTEM_TIME, t & 0xFFFFFFFFFFFFFFFF)
+        for s in self.slaves:
+            _U64.pack_into(s.mem, REG_DC_SYSTEM_TIME, t)
 
     def process(self, buf: bytearray, n: int) -> int:
         """Execute the frame in ``buf[:n]`` in place; returns the reply length (0: no reply)."""
@@ -407,33 +615,24 @@ class EmulatedSegment:
                 return 0
             wkc = _U16.unpack_from(buf, w_off)[0]
             if cmd == Cmd.LRW or cmd == Cmd.LWR or cmd == Cmd.LRD:
-                addr = adp | (ado << 16)
-                hi_a = addr + ln
-                if cmd != Cmd.LRD:
-                    for s in slaves:
-                        m = s.out_map
-                        if m is None or not s.present:
-                            continue
-                        lo, hi = max(addr, m[0]), min(hi_a, m[0] + m[1])
-                        if lo < hi:
-                            p = m[2] + lo - m[0]
-                            s.mem[p:p + hi - lo] = mv[d0 + lo - addr:d0 + hi - addr]
-                            s.outputs_seen = True
-                            wkc += 2
-                    if not synced:
-                        self._sync()
-                        synced = True
-                if cmd != Cmd.LWR:
-                    for s in slaves:
-                        m = s.in_map
-                        if m is None or not s.present:
-                            continue
-                        lo, hi = max(addr, m[0]), min(hi_a, m[0] + m[1])
-                        if lo < hi:
-                            p = m[2] + lo - m[0]
-                            buf[d0 + lo - addr:d0 + hi - addr] = s.mv[p:p + hi - lo]
-                            wkc += 1
+                outs, ins, add = self._plan(cmd, adp | (ado << 16), ln, d0)
+                for s, mem, p0, p1, f0, f1 in outs:
+                    mem[p0:p1] = mv[f0:f1]
+                    s.outputs_seen = True
+                if cmd != Cmd.LRD and not synced:
+                    self._sync()
+                    synced = True
+                for view, f0, f1 in ins:
+                    buf[f0:f1] = view
+                wkc += add
                 lrw_wkc_off = w_off
+            elif cmd == Cmd.BRD and ado == REG_AL_STATUS and ln == 2:
+                acc = _U16.unpack_from(buf, d0)[0]
+                for s in slaves:
+                    if s.present:
+                        acc |= s.al_word
+                        wkc += 1
+                _U16.pack_into(buf, d0, acc)
             elif cmd in _B:
                 if cmd != Cmd.BWR and ln:
                     acc = int.from_bytes(mv[d0:w_off], "little")
@@ -698,19 +897,29 @@ class IntegratorPhysics(RobotInterface):
         self.dq = np.zeros(n)
         self.tau = np.zeros(n)
         self.t_ns = 0
+        # constant parts of the frame, shared (read-only by contract of this stand-in)
+        self._temp, self._fault = np.full(n, 25.0), np.zeros(n, dtype=np.int32)
+        self._quat, self._zero3, self._g = np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), np.array([0.0, 0.0, 9.81])
+        self._load = np.full(4, 213.0)
+
+    def clamp(self, cmd: JointCommand) -> JointCommand:
+        return cmd  # limits are wide open: skip the five np.clip calls
 
     def _write(self, cmd: JointCommand) -> None:
-        from footfall.hal.types import hybrid_torque
-        self.tau = hybrid_torque(cmd, self.q, self.dq, self.limits.tau_max)
+        if cmd.mode == CommandMode.NORMAL:
+            self.tau = cmd.tau_ff + cmd.kp * (cmd.q_des - self.q) + cmd.kd * (cmd.dq_des - self.dq)
+        else:
+            self.tau = hybrid_torque(cmd, self.q, self.dq, self.limits.tau_max)
         self.dq += self.tau / self.inertia * self.dt
         self.q += self.dq * self.dt
         self.t_ns += int(self.dt * 1e9)
 
     def _read(self) -> SensorFrame:
-        return SensorFrame(self.t_ns, JointStates(q=self.q.copy(), dq=self.dq.copy(), tau=self.tau.copy(),
-                                                  stamp_ns=self.t_ns),
-                           ImuSample(stamp_ns=self.t_ns),
-                           LoadCellSample(values=np.full(4, 213.0), stamp_ns=self.t_ns))
+        t = self.t_ns
+        return SensorFrame(t, JointStates(self.q.copy(), self.dq.copy(), self.tau.copy(), self._temp,
+                                          self._fault, t),
+                           ImuSample(self._quat, self._zero3, self._g, t),
+                           LoadCellSample(self._load, "foot_force", t))
 
 
 def integrator_physics(cfg=None) -> IntegratorPhysics:

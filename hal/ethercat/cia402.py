@@ -218,6 +218,8 @@ class Cia402StateMachine:
         self.error_code = 0  # 0x603F
         self.last_transition: int | None = 0
         self.history: list[int] = []  # transition numbers taken (for tests and reports)
+        self._steady = False  # last step changed nothing and no internal event is pending
+        self._sw = statusword(self.state)
 
     def _fire(self, trigger) -> bool:
         t = lookup(self.state, trigger)
@@ -226,6 +228,8 @@ class Cia402StateMachine:
         if t.number == 16 and not 5 <= self.quick_stop_option <= 8:
             return False
         self.state = t.target
+        self._sw = statusword(t.target)
+        self._steady = False
         self.last_transition = t.number
         self.history.append(t.number)
         return True
@@ -242,6 +246,8 @@ class Cia402StateMachine:
 
         ``stopped``: the motion has come to rest (ends fault reaction and quick stop).
         """
+        if self._steady and controlword == self.previous_cw:
+            return self.state  # the common cyclic case: same command, nothing to do
         s = self.state
         if s == State.NOT_READY_TO_SWITCH_ON:
             self._self_test -= 1
@@ -261,12 +267,14 @@ class Cia402StateMachine:
         fired = self._fire(cmd)
         if (not fired and s == State.QUICK_STOP_ACTIVE and stopped
                 and 1 <= self.quick_stop_option <= 4):
-            self._fire(Event.QUICK_STOP_DONE)
+            fired = self._fire(Event.QUICK_STOP_DONE)
+        if not fired and self.state != State.QUICK_STOP_ACTIVE:
+            self._steady = True
         return self.state
 
     @property
     def statusword(self) -> int:
-        return statusword(self.state)
+        return self._sw
 
 
 def next_controlword(state: State | None, previous: int) -> int:

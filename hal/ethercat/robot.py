@@ -82,7 +82,10 @@ class EthercatRobot(RobotInterface):
         self.dq = np.zeros(nj)
         self.tau = np.zeros(nj)
         self._buf = np.zeros(nj)
-        self._damp = JointCommand(mode=CommandMode.DAMPING)
+        self._swm = np.zeros(nj, dtype=np.uint16)
+        self._temperature = np.full(nj, 25.0)
+        self._neg_dq_max = -np.asarray(self.limits.dq_max, float)
+        self._neg_tau_max = -np.asarray(self.limits.tau_max, float)
         self._enabled_once = False
         self._reported: set = set()
         self.enable_cycles = enable_cycles
@@ -147,6 +150,17 @@ class EthercatRobot(RobotInterface):
         super().clear_faults()
 
     # ----------------------------------------------------------------- cycle
+    def clamp(self, cmd: JointCommand) -> JointCommand:
+        """The base class's clamp, in place, with maximum/minimum (np.clip is ~5x slower on 12 values)."""
+        lim = self.limits
+        mx, mn = np.maximum, np.minimum
+        mn(mx(cmd.q_des, lim.q_min, out=cmd.q_des), lim.q_max, out=cmd.q_des)
+        mn(mx(cmd.dq_des, self._neg_dq_max, out=cmd.dq_des), lim.dq_max, out=cmd.dq_des)
+        mn(mx(cmd.kp, 0.0, out=cmd.kp), lim.kp_max, out=cmd.kp)
+        mn(mx(cmd.kd, 0.0, out=cmd.kd), lim.kd_max, out=cmd.kd)
+        mn(mx(cmd.tau_ff, self._neg_tau_max, out=cmd.tau_ff), lim.tau_max, out=cmd.tau_ff)
+        return cmd
+
     def _unpack(self) -> None:
         np.multiply(self._pos, cia402.POSITION_UNIT, out=self.q)
         np.multiply(self._vel, cia402.VELOCITY_UNIT, out=self.dq)
@@ -198,10 +212,11 @@ class EthercatRobot(RobotInterface):
         if m.tripped is not None:
             faults.append(m.tripped)
         if self._enabled_once:
-            sw = self._sw
-            if (sw & 0x6F != 0x27).any():  # someone is not in Operation enabled
-                for j in np.flatnonzero(sw & 0x6F != 0x27):
-                    s = cia402.state_from_statusword(int(sw[j]))
+            swm = self._swm
+            np.bitwise_and(self._sw, 0x6F, out=swm)
+            if (swm != 0x27).any():  # someone is not in Operation enabled
+                for j in np.flatnonzero(swm != 0x27):
+                    s = cia402.state_from_statusword(int(self._sw[j]))
                     name = cia402.STATE_NAMES.get(s, "an undefined state") if s is not None else "an undefined state"
                     faults.append(f"drive {j} '{self.cfg.joint_names[j]}' in {name}"
                                   + (f", error code 0x{int(self._err[j]):04X}" if self._err[j] else ""))
@@ -209,8 +224,8 @@ class EthercatRobot(RobotInterface):
         imu = self.imu_in.astype(float)
         frame = SensorFrame(
             stamp_ns=t,
-            joints=JointStates(q=self.q.copy(), dq=self.dq.copy(), tau=self.tau.copy(),
-                               fault=self._err.astype(np.int32), stamp_ns=t),
+            joints=JointStates(self.q.copy(), self.dq.copy(), self.tau.copy(), self._temperature.copy(),
+                               self._err.astype(np.int32), t),
             imu=ImuSample(imu[0:4], imu[4:7], imu[7:10], t),
             load_cells=LoadCellSample(self.lc_in.astype(float), stamp_ns=t),
             faults=faults,
