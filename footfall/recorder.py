@@ -60,12 +60,13 @@ import numpy as np
 
 # --------------------------------------------------------------------------- ring layout
 K_FRAME, K_COMMAND, K_STATE, K_REFERENCE, K_TIMING, K_ARRAY = 1, 2, 3, 4, 5, 6
-HDR_W = 8  # int64 header columns: kind, stamp_ns, n_floats, a0..a4
+HDR_W = 9  # int64 header columns: kind, stamp_ns, n_floats, a0..a4, payload offset (virtual)
 CTRL_W = 8  # write_seq, read_seq, closing, dropped, n_names
 C_WRITE, C_READ, C_CLOSING, C_DROPPED = 0, 1, 2, 3
 NAME_SLOTS, NAME_BYTES = 1024, 128
 DEFAULT_SLOTS = 1 << 14  # ~2.7 s at six records per 1 kHz tick
-DEFAULT_WIDTH = 128
+DEFAULT_WIDTH = 1024  # most floats one record (or one log_tick) puts in the ring
+FLOATS_PER_SLOT = 64  # payload ring size = n_slots * FLOATS_PER_SLOT floats
 
 FLUSH_WALL_S = 1.0
 FLUSH_LOG_NS = 1_000_000_000
@@ -82,7 +83,7 @@ def _layout(n_slots: int, width: int):
     off_names = off_names_len + NAME_SLOTS * 8
     off_hdr = off_names + NAME_SLOTS * NAME_BYTES
     off_pay = off_hdr + n_slots * HDR_W * 8
-    size = off_pay + n_slots * width * 8
+    size = off_pay + n_slots * FLOATS_PER_SLOT * 8
     return off_ctrl, off_names_len, off_names, off_hdr, off_pay, size
 
 
@@ -93,11 +94,22 @@ def _views(mm, n_slots: int, width: int):
     names = np.frombuffer(mm, dtype=np.uint8, count=NAME_SLOTS * NAME_BYTES,
                           offset=o_n).reshape(NAME_SLOTS, NAME_BYTES)
     hdr = np.frombuffer(mm, dtype=np.int64, count=n_slots * HDR_W, offset=o_hdr).reshape(n_slots, HDR_W)
-    pay = np.frombuffer(mm, dtype=np.float64, count=n_slots * width, offset=o_pay).reshape(n_slots, width)
+    pay = np.frombuffer(mm, dtype=np.float64, count=n_slots * FLOATS_PER_SLOT, offset=o_pay)
     return ctrl, names_len, names, hdr, pay
 
 
 _STOP = object()
+_HDR_BYTES = HDR_W * 8
+_HDR1 = struct.Struct(f"<{HDR_W}q")
+_HDR_STRUCTS: dict = {}
+
+
+def _hdr_struct(k: int) -> struct.Struct:
+    st = _HDR_STRUCTS.get(k)
+    if st is None:
+        st = _HDR_STRUCTS[k] = struct.Struct(f"<{HDR_W * k}q")
+    return st
+
 _concat = np.concatenate.__wrapped__ if hasattr(np.concatenate, '__wrapped__') else np.concatenate
 _DTYPE_CODE = {"f": 0, "i": 1, "u": 1, "b": 2}
 
@@ -139,8 +151,11 @@ class Recorder:
         _touch[::mmap.PAGESIZE] = 0  # fault every page in now, not in the control loop
         del _touch
         self._ctrl, self._names_len, self._names, self._hdr, self._pay = _views(self._mm, self._n, self._w)
+        self._o_hdr = _layout(self._n, self._w)[3]
         self._name_ids: dict[str, int] = {}
         self._seq = 0
+        self._v = 0  # virtual payload offset of the next record
+        self._p = self._n * FLOATS_PER_SLOT
         self._block = bool(block_when_full)
         self._dropped = 0
         self._n_slow = 0
@@ -187,17 +202,6 @@ class Recorder:
         return self._closed
 
     # ------------------------------------------------------------------ hot path helpers
-    def _slot(self):
-        """Next free ring slot, or None when the ring is full and the record was dropped."""
-        seq = self._seq
-        if seq - int(self._ctrl[C_READ]) >= self._n and self._full(seq):
-            return None
-        return seq % self._n
-
-    def _commit(self):
-        self._seq += 1
-        self._ctrl[C_WRITE] = self._seq
-
     def _name_id(self, name: str) -> int:
         i = self._name_ids.get(name)
         if i is None:
@@ -210,50 +214,74 @@ class Recorder:
             self._name_ids[name] = i
         return i
 
-    def _put_record(self, header: tuple, arrays: tuple, n: int) -> None:
-        if n > self._w:  # too wide for the ring: copy and send the record the slow way
-            self._put_slow(("record", header, np.concatenate(arrays).astype(np.float64)))
-            return
-        seq = self._seq
-        if seq - int(self._ctrl[C_READ]) >= self._n and self._full(seq):
-            return
-        slot = seq % self._n
-        _concat(arrays, out=self._pay[slot, :n])
-        self._hdr[slot] = header
-        self._seq = seq = seq + 1
-        self._ctrl[C_WRITE] = seq
+    def _reserve(self, k: int, n: int):
+        """Room for k records holding n floats: (seq, virtual offset), or None (dropped)."""
+        N, P = self._n, self._p
+        while True:
+            seq, v = self._seq, self._v
+            phys = v % P
+            if phys + n > P:  # never split a block: skip the tail of the ring
+                v += P - phys
+            r = int(self._ctrl[C_READ])
+            if seq + k - r <= N and (r == seq or v + n - int(self._hdr[r % N, 8]) <= P):
+                return seq, v
+            if not self._block or self._proc.poll() is not None:
+                self._dropped += k
+                self._ctrl[C_DROPPED] = self._dropped
+                return None
+            time.sleep(0.0005)
 
-    def _full(self, seq) -> bool:
-        """The ring is full: wait for the writer when blocking, else count a drop."""
-        if self._block:
-            while seq - int(self._ctrl[C_READ]) >= self._n:
-                if self._proc.poll() is not None:
-                    self._block = False
-                    break
-                time.sleep(0.0005)
+    def _emit(self, headers: list, arrays, n: int) -> None:
+        """Copy ``arrays`` (n floats) into the ring as the records ``headers`` describe."""
+        k = len(headers)
+        if n > self._w:  # too wide for the ring: copy and send the records the slow way
+            flat = np.concatenate(arrays).astype(np.float64)
+            o = 0
+            for h in headers:
+                self._put_slow(("record", h, flat[o:o + h[2]].copy()))
+                o += h[2]
+            return
+        got = self._reserve(k, n)
+        if got is None:
+            return
+        seq, v = got
+        phys = v % self._p
+        _concat(arrays, out=self._pay[phys:phys + n])
+        s0 = seq % self._n
+        if k == 1:
+            _HDR1.pack_into(self._mm, self._o_hdr + s0 * _HDR_BYTES, *headers[0], v)
+        else:
+            rows = []
+            for h in headers:
+                rows.extend(h)
+                rows.append(v)
+                v += h[2]
+            if s0 + k <= self._n:
+                _hdr_struct(k).pack_into(self._mm, self._o_hdr + s0 * _HDR_BYTES, *rows)
             else:
-                return False
-        self._dropped += 1
-        self._ctrl[C_DROPPED] = self._dropped
-        return True
+                for i in range(k):
+                    _HDR1.pack_into(self._mm, self._o_hdr + ((seq + i) % self._n) * _HDR_BYTES,
+                                    *rows[i * HDR_W:(i + 1) * HDR_W])
+        self._v = v + (n if k == 1 else 0)
+        self._seq = seq = seq + k
+        self._ctrl[C_WRITE] = seq
 
     def _put_slow(self, item) -> None:
         self._n_slow += 1
         self._slow.put(item)
 
     # ------------------------------------------------------------------ hot path
-    def log_frame(self, frame) -> None:
-        """One SensorFrame (all joints, IMU, load cells; scans and faults go the slow way)."""
-        if self._closed:
-            return
+    # Each _pk_* returns (header, arrays, n): the 8 header integers, the arrays to copy, floats.
+    def _pk_frame(self, frame):
         j, imu, lc = frame.joints, frame.imu, frame.load_cells
         nj, nl = j.q.shape[0], lc.values.shape[0]
-        kind_id = self._name_id(lc.kind)
         n = 5 * nj + 10 + nl
-        self._put_record((K_FRAME, frame.stamp_ns, n, j.stamp_ns, imu.stamp_ns, lc.stamp_ns, kind_id,
-                          (nj << 16) | nl),
-                         (j.q, j.dq, j.tau, j.temperature, j.fault, imu.orientation,
-                          imu.angular_velocity, imu.linear_acceleration, lc.values), n)
+        return ((K_FRAME, frame.stamp_ns, n, j.stamp_ns, imu.stamp_ns, lc.stamp_ns, self._name_id(lc.kind),
+                 (nj << 16) | nl),
+                (j.q, j.dq, j.tau, j.temperature, j.fault, imu.orientation, imu.angular_velocity,
+                 imu.linear_acceleration, lc.values), n)
+
+    def _frame_extras(self, frame):
         if frame.scans:
             self._put_slow(("scans", frame.stamp_ns, [
                 (np.array(s.angles, dtype=float), np.array(s.ranges, dtype=float),
@@ -262,63 +290,118 @@ class Recorder:
         if frame.faults:
             self._put_slow(("faults", frame.stamp_ns, [str(f) for f in frame.faults]))
 
+    def _pk_command(self, cmd, tau_fb, tau_total):
+        nj = cmd.q_des.shape[0]
+        flags = 0
+        if tau_fb is None and tau_total is None:
+            arrays = (cmd.q_des, cmd.dq_des, cmd.kp, cmd.kd, cmd.tau_ff)
+        else:
+            arrays = [cmd.q_des, cmd.dq_des, cmd.kp, cmd.kd, cmd.tau_ff]
+            if tau_fb is not None:
+                arrays.append(tau_fb)
+                flags |= 1
+            if tau_total is not None:
+                arrays.append(tau_total)
+                flags |= 2
+        return (K_COMMAND, cmd.stamp_ns, nj * len(arrays), int(cmd.mode), nj, flags, 0, 0), arrays, nj * len(arrays)
+
+    def _pk_state(self, name, state):
+        nj = state.q.shape[0]
+        nf = state.feet.shape[0]
+        cov = state.covariance
+        if cov is None:
+            ncov = 0
+            arrays = (state.position, state.orientation, state.linear_velocity, state.angular_velocity,
+                      state.q, state.dq, state.feet.reshape(-1), state.contacts)
+        else:
+            d = cov.diagonal() if cov.ndim == 2 else cov.reshape(-1)
+            ncov = d.shape[0]
+            arrays = (state.position, state.orientation, state.linear_velocity, state.angular_velocity,
+                      state.q, state.dq, state.feet.reshape(-1), state.contacts, d)
+        n = 13 + 2 * nj + 4 * nf + ncov
+        return (K_STATE, state.stamp_ns, n, self._name_id(name), nj, nf, ncov, 0), arrays, n
+
+    def _pk_reference(self, ref):
+        nj, nl = ref.q_des.shape[0], ref.stance.shape[0]
+        n = 12 + 7 * nl + 2 * nj + 1
+        return ((K_REFERENCE, ref.stamp_ns, n, int(ref.swing_leg), int(ref.state_index), int(bool(ref.done)), nj, nl),
+                (ref.base_position, ref.base_rpy, ref.base_velocity, ref.base_angular_velocity,
+                 ref.feet.reshape(-1), ref.feet_velocity.reshape(-1), ref.stance, ref.q_des, ref.dq_des,
+                 (float(ref.swing_phase),)), n)
+
+    def log_frame(self, frame) -> None:
+        """One SensorFrame (all joints, IMU, load cells; scans and faults go the slow way)."""
+        if self._closed:
+            return
+        h, a, n = self._pk_frame(frame)
+        self._emit([h], a, n)
+        self._frame_extras(frame)
+
     def log_command(self, cmd, tau_fb=None, tau_total=None) -> None:
         """A JointCommand and, when known, its feedback part and the total torque applied."""
         if self._closed:
             return
-        nj = cmd.q_des.shape[0]
-        arrays = [cmd.q_des, cmd.dq_des, cmd.kp, cmd.kd, cmd.tau_ff]
-        flags = 0
-        if tau_fb is not None:
-            arrays.append(tau_fb)
-            flags |= 1
-        if tau_total is not None:
-            arrays.append(tau_total)
-            flags |= 2
-        n = nj * len(arrays)
-        self._put_record((K_COMMAND, cmd.stamp_ns, n, int(cmd.mode), nj, flags, 0, 0), tuple(arrays), n)
+        h, a, n = self._pk_command(cmd, tau_fb, tau_total)
+        self._emit([h], a, n)
 
     def log_state(self, name: str, state) -> None:
         """A RobotState under ``name`` ("estimate", "truth", ...). Covariance: its diagonal."""
         if self._closed:
             return
-        nj = state.q.shape[0]
-        nf = state.feet.shape[0]
-        arrays = [state.position, state.orientation, state.linear_velocity, state.angular_velocity,
-                  state.q, state.dq, state.feet.reshape(-1), state.contacts]
-        ncov = 0
-        if state.covariance is not None:
-            cov = state.covariance
-            d = cov.diagonal() if cov.ndim == 2 else cov.reshape(-1)
-            arrays.append(d)
-            ncov = d.shape[0]
-        n = 13 + 2 * nj + 4 * nf + ncov
-        self._put_record((K_STATE, state.stamp_ns, n, self._name_id(name), nj, nf, ncov, 0),
-                         tuple(arrays), n)
+        h, a, n = self._pk_state(name, state)
+        self._emit([h], a, n)
 
     def log_reference(self, ref) -> None:
         if self._closed:
             return
-        nj, nl = ref.q_des.shape[0], ref.stance.shape[0]
-        n = 12 + 7 * nl + 2 * nj + 1
-        self._put_record((K_REFERENCE, ref.stamp_ns, n, int(ref.swing_leg), int(ref.state_index),
-                          int(bool(ref.done)), nj, nl),
-                         (ref.base_position, ref.base_rpy, ref.base_velocity, ref.base_angular_velocity,
-                          ref.feet.reshape(-1), ref.feet_velocity.reshape(-1), ref.stance, ref.q_des,
-                          ref.dq_des, (float(ref.swing_phase),)), n)
+        h, a, n = self._pk_reference(ref)
+        self._emit([h], a, n)
 
     def log_timing(self, stamp_ns: int, tick_us: float, late_us: float = 0.0) -> None:
         """How long a tick's work took [us] and how late it started against its deadline [us]."""
         if self._closed:
             return
-        slot = self._slot()
-        if slot is None:
+        self._emit([(K_TIMING, stamp_ns, 2, 0, 0, 0, 0, 0)], ((tick_us, late_us),), 2)
+
+    def log_tick(self, frame=None, command=None, tau_fb=None, tau_total=None, states=None, reference=None,
+                 stamp_ns=None, tick_us=None, late_us: float = 0.0) -> None:
+        """Everything one control tick produced, in one ring copy (the cheapest way to log).
+
+        ``states``: {name: RobotState}, e.g. {"estimate": est, "truth": truth}. ``tick_us``
+        (with ``stamp_ns``, default the frame's stamp) logs a timing record."""
+        if self._closed:
             return
-        row = self._pay[slot]
-        row[0] = tick_us
-        row[1] = late_us
-        self._hdr[slot] = (K_TIMING, stamp_ns, 2, 0, 0, 0, 0, 0)
-        self._commit()
+        hs, arrays, n = [], [], 0
+        if frame is not None:
+            h, a, k = self._pk_frame(frame)
+            hs.append(h)
+            arrays.extend(a)
+            n += k
+        if command is not None:
+            h, a, k = self._pk_command(command, tau_fb, tau_total)
+            hs.append(h)
+            arrays.extend(a)
+            n += k
+        if states:
+            for name, st in states.items():
+                h, a, k = self._pk_state(name, st)
+                hs.append(h)
+                arrays.extend(a)
+                n += k
+        if reference is not None:
+            h, a, k = self._pk_reference(reference)
+            hs.append(h)
+            arrays.extend(a)
+            n += k
+        if tick_us is not None:
+            s = stamp_ns if stamp_ns is not None else (frame.stamp_ns if frame is not None else 0)
+            hs.append((K_TIMING, s, 2, 0, 0, 0, 0, 0))
+            arrays.append((tick_us, late_us))
+            n += 2
+        if hs:
+            self._emit(hs, arrays, n)
+        if frame is not None:
+            self._frame_extras(frame)
 
     def log_array(self, topic: str, stamp_ns: int, array) -> None:
         """Any numeric array (up to 2-D) on its own topic, as ``footfall.Array``."""
@@ -326,15 +409,14 @@ class Recorder:
             return
         a = np.asarray(array)
         code = _DTYPE_CODE.get(a.dtype.kind, 0)
-        shape = a.shape if a.ndim <= 2 else None
-        flat = a.reshape(-1)
-        n = flat.shape[0]
-        if shape is None or n > self._w:
+        if a.ndim > 2:
             self._put_slow(("array", topic, int(stamp_ns), np.array(a, copy=True)))
             return
-        s0 = shape[0] if len(shape) > 0 else 0
-        s1 = shape[1] if len(shape) > 1 else 0
-        self._put_record((K_ARRAY, stamp_ns, n, self._name_id(topic), a.ndim, s0, s1, code), (flat,), n)
+        s0 = a.shape[0] if a.ndim > 0 else 0
+        s1 = a.shape[1] if a.ndim > 1 else 0
+        flat = a.reshape(-1)
+        self._emit([(K_ARRAY, stamp_ns, flat.shape[0], self._name_id(topic), a.ndim, s0, s1, code)], (flat,),
+                   flat.shape[0])
 
     # ------------------------------------------------------------------ rarer things
     def log_plan(self, plan, stamp_ns: int) -> None:
@@ -931,6 +1013,7 @@ def _child_main(argv) -> int:
     mm = mmap.mmap(fd_mem, size)
     os.close(fd_mem)
     ctrl, names_len, names, hdr, pay = _views(mm, n_slots, width)
+    n_pay = n_slots * FLOATS_PER_SLOT
     cache: dict[int, str] = {}
 
     def name_of(i):
@@ -950,8 +1033,9 @@ def _child_main(argv) -> int:
         while r < wseq:
             hi = min(wseq, r + 512)
             for seq in range(r, hi):
-                s = seq % n_slots
-                w.record(hdr[s].copy(), pay[s].copy(), name_of)
+                h = hdr[seq % n_slots].copy()
+                o = int(h[8]) % n_pay
+                w.record(h, pay[o:o + int(h[2])].copy(), name_of)
             r = hi
             ctrl[C_READ] = r
 

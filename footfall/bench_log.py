@@ -1,0 +1,166 @@
+"""``footfall bench log``: what logging every frame costs a 1 kHz loop.
+
+A synthetic loop runs at 1 kHz (absolute deadlines). Each tick does a fixed amount of
+controller-like numpy work (``work_us``, calibrated at start; ~400 us is what a HyQ tick costs
+here: pybullet step, EKF, VMC QP) and, in the logging blocks, logs what the real loop logs: the
+sensor frame, the joint command with its feedback and total torques, the estimate, the truth,
+the reference and the tick timing. Blocks with and without logging alternate (0.5 s each) so
+that background load hits both alike. Reported: tick cost (work + log calls) median and p99
+for each, their ratio, and the cost of the log calls alone.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from footfall.hal.types import (ImuSample, JointCommand, JointStates, LoadCellSample, Reference, RobotState,
+                                SensorFrame)
+from footfall.recorder import Recorder
+
+
+def _workload():
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((18, 18)) / 6.0
+    x = rng.standard_normal(18)
+
+    def step(n):
+        y = x
+        for _ in range(n):
+            y = a @ y
+            y = y / (np.linalg.norm(y) + 1e-9)
+        return y
+    return step
+
+
+def _calibrate(step, work_us: float) -> int:
+    n = 50
+    for _ in range(3):
+        t = time.perf_counter()
+        for _ in range(20):
+            step(n)
+        per = (time.perf_counter() - t) / (20 * n) * 1e6
+    return max(1, int(work_us / per))
+
+
+def _stats(v) -> dict:
+    v = np.asarray(v, dtype=float) / 1e3
+    if not len(v):
+        return {"n": 0, "median_us": float("nan"), "p99_us": float("nan")}
+    return {"n": int(len(v)), "median_us": float(np.median(v)), "p99_us": float(np.percentile(v, 99)),
+            "max_us": float(v.max())}
+
+
+def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1e-3, block_s: float = 0.5,
+              log_path=None, keep_log: bool = False, fused: bool = True) -> dict:
+    """Run ``seconds`` of each variant (alternating blocks); return the figures.
+
+    ``fused``: log with one ``log_tick`` call per tick (the recommended way) instead of six
+    separate ``log_*`` calls."""
+    step = _workload()
+    n_work = _calibrate(step, work_us)
+    tmpdir = None
+    if log_path is None:
+        tmpdir = tempfile.mkdtemp(prefix="footfall-bench-")
+        log_path = os.path.join(tmpdir, "bench.mcap")
+    frame = SensorFrame(0, JointStates(), ImuSample(), LoadCellSample())
+    cmd = JointCommand(kp=np.full(12, 300.0), kd=np.full(12, 10.0))
+    est, truth, ref = RobotState(covariance=np.eye(27) * 1e-3), RobotState(), Reference()
+    tau_fb, tau_total = np.zeros(12), np.zeros(12)
+    states = {"estimate": est, "truth": truth}
+    ticks = {False: [], True: []}
+    log_calls = []
+    rec = Recorder(log_path, metadata={"bench": "log"}, handle_signals=False)
+    try:
+        n_blocks = max(2, int(round(2 * seconds / block_s)))
+        per_block = int(round(block_s / period_s))
+        k = 0
+        nxt = time.perf_counter()
+        last_tick_us = 0.0
+        for b in range(n_blocks):
+            logging = bool(b % 2)
+            for _ in range(per_block):
+                nxt += period_s
+                t_a = time.perf_counter_ns()
+                ns = k * 1_000_000
+                # fake sensing and control: fill the same arrays a real loop fills
+                y = step(n_work)
+                frame.stamp_ns = frame.joints.stamp_ns = frame.imu.stamp_ns = frame.load_cells.stamp_ns = ns
+                frame.joints.q[:] = y[:12]
+                frame.joints.dq[:] = y[6:]
+                np.multiply(y[:12], 3.0, out=frame.joints.tau)
+                cmd.stamp_ns = est.stamp_ns = truth.stamp_ns = ref.stamp_ns = ns
+                np.subtract(cmd.q_des, frame.joints.q, out=tau_fb)
+                tau_fb *= cmd.kp
+                np.add(tau_fb, cmd.tau_ff, out=tau_total)
+                est.position[:] = y[:3]
+                truth.position[:] = y[3:6]
+                if logging:
+                    t_l = time.perf_counter_ns()
+                    if fused:
+                        rec.log_tick(frame, cmd, tau_fb, tau_total, states, ref, tick_us=last_tick_us)
+                    else:
+                        rec.log_frame(frame)
+                        rec.log_state("estimate", est)
+                        rec.log_state("truth", truth)
+                        rec.log_reference(ref)
+                        rec.log_command(cmd, tau_fb, tau_total)
+                        rec.log_timing(ns, last_tick_us)
+                    log_calls.append(time.perf_counter_ns() - t_l)
+                t_b = time.perf_counter_ns()
+                ticks[logging].append(t_b - t_a)
+                last_tick_us = (t_b - t_a) / 1e3
+                k += 1
+                d = nxt - time.perf_counter()
+                if d > 0:
+                    time.sleep(d)
+                elif d < -0.05:  # far behind (a loaded machine): re-anchor, don't burst
+                    nxt = time.perf_counter()
+        rec_stats = rec.stats()
+    finally:
+        summary = rec.close()
+    size = os.path.getsize(log_path)
+    if tmpdir is not None and not keep_log:
+        os.remove(log_path)
+        os.rmdir(tmpdir)
+    wo, wi = _stats(ticks[False]), _stats(ticks[True])
+    res = {"seconds_each": seconds, "fused": fused, "work_us": work_us, "without": wo, "with": wi,
+           "log_calls": _stats(log_calls),
+           "median_ratio": wi["median_us"] / wo["median_us"], "p99_ratio": wi["p99_us"] / wo["p99_us"],
+           "dropped": rec_stats["dropped"], "records": rec_stats["records"],
+           "messages": (summary or {}).get("messages"), "log_bytes": size,
+           "log_path": str(log_path) if keep_log or tmpdir is None else None}
+    res["ok"] = bool(res["p99_ratio"] <= 1.10 and res["dropped"] == 0)
+    return res
+
+
+def format_bench(r: dict) -> str:
+    return "\n".join([
+        f"1 kHz loop, {r['work_us']:.0f} us of work per tick, {r['seconds_each']:.1f} s with and without logging",
+        f"  without logging: median {r['without']['median_us']:7.1f} us   p99 {r['without']['p99_us']:7.1f} us",
+        f"  with logging:    median {r['with']['median_us']:7.1f} us   p99 {r['with']['p99_us']:7.1f} us",
+        f"  log calls alone: median {r['log_calls']['median_us']:7.1f} us   p99 {r['log_calls']['p99_us']:7.1f} us"
+        f"  (6 records per tick, {'one log_tick call' if r.get('fused') else 'six log_* calls'})",
+        f"  p99 ratio {r['p99_ratio']:.3f}  median ratio {r['median_ratio']:.3f}  dropped {r['dropped']}  "
+        f"messages {r['messages']}  file {r['log_bytes'] / 1e6:.1f} MB",
+        "  PASS: logging adds <= 10 % at p99" if r["ok"] else "  FAIL: logging adds more than 10 % at p99 (or dropped)",
+    ])
+
+
+def main(argv=None) -> int:
+    import argparse
+    ap = argparse.ArgumentParser(prog="footfall bench log")
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--work-us", type=float, default=400.0)
+    ap.add_argument("--separate-calls", action="store_true", help="six log_* calls instead of log_tick")
+    a = ap.parse_args(argv)
+    r = run_bench(a.seconds, a.work_us, fused=not a.separate_calls)
+    print(format_bench(r))
+    return 0 if r["ok"] else 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
