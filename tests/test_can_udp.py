@@ -1,0 +1,57 @@
+"""The same robot over python-can's ``udp_multicast`` bus, the emulator in its own process."""
+import os
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("msgpack", reason="python-can's udp_multicast needs msgpack")
+
+from footfall.hal.can.config import can_config  # noqa: E402
+from footfall.hal.can.robot import CanRobot  # noqa: E402
+from footfall.hal.interface import JointLimits  # noqa: E402
+from footfall.hal.types import JointCommand  # noqa: E402
+from footfall.sim_backends.can_emulator import IntegratorPhysics, spawn_emulator  # noqa: E402
+
+
+def _channels():
+    # own ports per run: other test runs on this host must not share our "buses"
+    base = 47000 + (os.getpid() * 8 + time.monotonic_ns() // 1_000_000) % 8000
+    return [f"239.74.163.2@{base + i}" for i in range(4)]
+
+
+def test_udp_multicast_round_trip_and_emulator_killed():
+    channels = _channels()
+    proc, stop = spawn_emulator("pegasus", channels, "udp_multicast",
+                                physics_factory=lambda: IntegratorPhysics(inertia=0.05), free_run=False)
+    cfg = can_config("pegasus", interface="udp_multicast", channels=channels, reply_timeout_s=0.02)
+    lim = JointLimits(q_min=np.full(12, -3.0), q_max=np.full(12, 3.0), tau_max=np.full(12, 60.0),
+                      dq_max=np.full(12, 20.0))
+    rob = None
+    try:
+        rob = CanRobot(cfg, lim, start_timeout_s=20.0)
+        cmd = JointCommand(q_des=np.full(12, 0.3), kp=np.full(12, 60.0), kd=np.full(12, 2.0))
+        for _ in range(300):
+            rob.write(cmd.copy())
+            f = rob.read()
+        assert np.allclose(f.joints.q, 0.3, atol=0.01)
+        s = rob.stats()
+        assert not rob.has_error, rob.fault_reasons
+        assert s["foreign"] == 0  # our own frames, looped back by multicast, are not a second commander
+        assert s["missing"] <= 30  # a loaded machine may miss a deadline now and then
+        assert sum(b["echoes"] for b in s["per_bus"]) > 0
+        proc.kill()  # the device side dies mid-run
+        proc.join(5)
+        last = int(rob.last_reply_cycle.max())
+        for _ in range(15):
+            rob.write(cmd.copy())
+            rob.read()
+        assert rob.has_error and any("no reply" in r for r in rob.fault_reasons)
+        assert rob.damping_since_cycle - last <= 10
+    finally:
+        if rob is not None:
+            rob.close()
+        stop.set()
+        proc.join(2)
+        if proc.is_alive():
+            proc.kill()
