@@ -4,8 +4,10 @@ Before every swing an intermediate (body-shift) state moves the CoG into the sup
 of the three stance feet, shrunk by a safety margin. The CoG target lies between the triangle's
 centre and the mean of the next stance's feet (``alpha`` of the way: less backward motion); where
 that point is outside the shrunk triangle the finder re-plans more conservatively (smaller
-``alpha``, then the triangle's incentre, the point furthest from all edges). The body height is
-the feet's mean height plus the robot's body height; the pitch follows the front/hind height
+``alpha``, then the triangle's incentre, the point furthest from all edges); among the points
+that fit, one that keeps every foot within ``reach`` of its nominal foothold is preferred. The
+body height is the feet's mean height plus the robot's body height (the planner takes the lower
+of the stance before and after the swing, so the body lowers before a step down); the pitch follows the front/hind height
 difference, the roll the left/right one, the yaw the hind-to-front direction of the feet.
 """
 from __future__ import annotations
@@ -23,6 +25,7 @@ LEFT, RIGHT, FRONT, HIND = (0, 2), (1, 3), (0, 1), (2, 3)
 @dataclass
 class BodyPoseParams:
     margin: float | None = None  # safety margin [m]; None: robot gait.stability_margin
+    reach: float | None = 0.25  # preferred max foot excursion from its nominal foothold [m]
     alphas: tuple = (0.5, 0.35, 0.2, 0.0)  # from triangle centre towards the next stance's mean
     max_tilt: float = 0.35  # |roll|, |pitch| clamp [rad]
     com_offset: tuple = (0.0, 0.0)  # CoG minus base origin, base frame x, y [m]
@@ -59,19 +62,48 @@ def incentre(tri: np.ndarray) -> np.ndarray:
 
 
 def shift_target(stance: np.ndarray, swing_leg: int, next_stance: np.ndarray, margin: float,
-                 alphas=(0.5, 0.35, 0.2, 0.0)) -> tuple[np.ndarray, float, bool]:
-    """CoG (x, y) for the shift before ``swing_leg`` swings; (point, its margin, fits)."""
+                 alphas=(0.5, 0.35, 0.2, 0.0), stance_xy: np.ndarray | None = None,
+                 reach: float | None = None) -> tuple[np.ndarray, float, bool]:
+    """CoG (x, y) for the shift before ``swing_leg`` swings; (point, its margin, fits).
+
+    Candidates lie from the triangle's centre towards the next stance's mean (``alphas`` in
+    order of preference), then the incentre. With ``stance_xy`` (nominal footholds, base frame)
+    and ``reach``, a candidate that keeps every foot -- the swing target included -- within
+    ``reach`` of its nominal foothold is preferred; where none does, the one that fits the
+    margin with the least excursion is taken (further forward or back along the same line).
+    """
     tri = stance[[m for m in range(4) if m != swing_leg], :2]
     centre = tri.mean(axis=0)
     goal = next_stance[:, :2].mean(axis=0)
-    for a in alphas:
-        q = centre + a * (goal - centre)
-        m = support_margin(tri, q)
-        if m >= margin:
+    cands = [centre + a * (goal - centre) for a in alphas]
+    if stance_xy is not None and reach is not None:
+        cands += [centre + a * (goal - centre) for a in (0.65, 0.8, 1.0, 1.2)]
+    cands.append(incentre(tri))
+    margins = [support_margin(tri, q) for q in cands]
+    if stance_xy is None or reach is None:
+        for q, m in zip(cands, margins):
+            if m >= margin:
+                return q, m, True
+        return cands[-1], margins[-1], margins[-1] >= margin
+    feet = np.vstack([stance[:, :2], next_stance[swing_leg, :2]])
+    legs = [0, 1, 2, 3, swing_leg]
+    keep = list(range(5))  # the swing foot's start and target must both be in reach
+    d = next_stance[[0, 1], :2].mean(axis=0) - next_stance[[2, 3], :2].mean(axis=0)
+    yaw = math.atan2(d[1], d[0])
+    c, s = math.cos(yaw), math.sin(yaw)
+    nom = np.asarray(stance_xy, float)[legs] @ np.array([[c, -s], [s, c]]).T
+    best, best_exc = None, math.inf
+    for q, m in zip(cands, margins):
+        if m < margin:
+            continue
+        exc = float(np.max(np.linalg.norm(feet[keep] - (q + nom[keep]), axis=1)))
+        if exc <= reach:
             return q, m, True
-    q = incentre(tri)
-    m = support_margin(tri, q)
-    return q, m, m >= margin
+        if exc < best_exc:
+            best, best_exc = (q, m), exc
+    if best is not None:
+        return best[0], best[1], True
+    return cands[-1], margins[-1], margins[-1] >= margin
 
 
 def body_pose(stance: np.ndarray, cog_xy: np.ndarray, body_height: float, max_tilt: float = 0.35,

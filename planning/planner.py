@@ -83,6 +83,16 @@ def shift_duration(gait, a: np.ndarray, b: np.ndarray, shift_speed: float) -> fl
     return float(max(gait.shift_time, d / max(shift_speed, 1e-6)))
 
 
+def _shift_body(cur: np.ndarray, nxt: np.ndarray, q: np.ndarray, robot_cfg, bp: BodyPoseParams):
+    """Body for a shift (and the swing after it): reachable for both the stance it starts
+    from and the one the swing leads to -- the lower of the two heights, the mean attitude."""
+    a = body_pose(cur, q, robot_cfg.body_height, bp.max_tilt, bp.com_offset)
+    b = body_pose(nxt, q, robot_cfg.body_height, bp.max_tilt, bp.com_offset)
+    a.position[2] = min(a.position[2], b.position[2])
+    a.rpy[:2] = 0.5 * (a.rpy[:2] + b.rpy[:2])
+    return a
+
+
 def _swing_state(robot_cfg, o: PlannerOptions, prev: np.ndarray, stance: np.ndarray, leg: int,
                  body) -> State:
     g = robot_cfg.gait
@@ -100,11 +110,11 @@ def _pose_states(robot_cfg, o: PlannerOptions, stances: list, legs: list, margin
     states = []
     for i, leg in enumerate(legs):
         cur, nxt = stances[i], stances[i + 1]
-        q, m, fits = shift_target(cur, leg, nxt, margin, bp.alphas)
+        q, m, fits = shift_target(cur, leg, nxt, margin, bp.alphas, robot_cfg.stance, bp.reach)
         if not fits:
             info["margin_violations"] += 1
             info["worst_margin"] = min(info["worst_margin"], m)
-        body = body_pose(cur, q, robot_cfg.body_height, bp.max_tilt, bp.com_offset)
+        body = _shift_body(cur, nxt, q, robot_cfg, bp)
         dur = shift_duration(robot_cfg.gait, prev_body.position, body.position, o.shift_speed)
         states.append(State(stance=cur.copy(), body=body, swing_leg=None, duration=dur,
                             clearance=float(robot_cfg.gait.swing_height)))
@@ -217,8 +227,9 @@ def replan_from(plan_: Plan, index: int, leg: int, foot, robot_cfg, options=None
         s = states[j]
         if s.swing_leg is None and j + 1 < n and states[j + 1].swing_leg is not None:
             nxt = states[j + 1]
-            q, _, _ = shift_target(s.stance, nxt.swing_leg, nxt.stance, margin, bp.alphas)
-            body = body_pose(s.stance, q, robot_cfg.body_height, bp.max_tilt, bp.com_offset)
+            q, _, _ = shift_target(s.stance, nxt.swing_leg, nxt.stance, margin, bp.alphas, robot_cfg.stance,
+                                   bp.reach)
+            body = _shift_body(s.stance, nxt.stance, q, robot_cfg, bp)
             states[j] = State(s.stance, body, None, s.duration, s.clearance, s.outward)
             prev = states[j + 1]
             if j + 1 == end:  # the leg's next swing starts from the sensed foothold

@@ -67,9 +67,12 @@ def test_pallet_plan_reaches_goal_and_climbs(cfg, pallet_plans):
                 assert s.clearance == cfg.gait.swing_height
                 rise = s.stance[s.swing_leg, 2] - prev[2]
                 assert s.outward == (0.08 if rise > 0.1 * cfg.leg_length else 0.0)
-            # body height and attitude follow the feet
-            assert s.body.position[2] == pytest.approx(s.stance[:, 2].mean() + cfg.body_height, abs=1e-9) \
-                or s.swing_leg is not None
+            # body height and attitude follow the feet of the stance the next swing leads to
+            if s.swing_leg is None:
+                z = s.stance[:, 2].mean()
+                if i + 1 < len(p.states):
+                    z = min(z, p.states[i + 1].stance[:, 2].mean())
+                assert s.body.position[2] == pytest.approx(z + cfg.body_height, abs=1e-9)
         ups = [s for s in p.states if s.outward > 0]
         assert len(ups) >= 2  # the front legs step up with the outward swing
         pitches = np.array([s.body.rpy[1] for s in p.states])
@@ -119,7 +122,8 @@ def test_replan_after_early_contact(cfg, pallet_plans):
         if s.swing_leg is not None:
             assert support_margin(_tri(q.states[k - 1].stance, s.swing_leg), s.body.position[:2]) >= margin - 1e-9
         else:
-            assert s.body.position[2] == pytest.approx(s.stance[:, 2].mean() + cfg.body_height)
+            z = min(s.stance[:, 2].mean(), q.states[k + 1].stance[:, 2].mean())
+            assert s.body.position[2] == pytest.approx(z + cfg.body_height)
     # a height only also works
     q2 = replan_from(p, i, leg, float(sensed[2]), cfg)
     assert np.allclose(q2.states[i].stance[leg], sensed)
