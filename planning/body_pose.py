@@ -52,6 +52,19 @@ def support_margin(tri: np.ndarray, p: np.ndarray) -> float:
     return float(edge_distances(tri, p).min())
 
 
+def _margins(tri: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Vectorised :func:`support_margin` of points (n, 2)."""
+    a, b, c = tri
+    sgn = 1.0 if (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]) >= 0 else -1.0
+    u = np.array([a, b, c])
+    e = np.array([b - a, c - b, a - c])
+    L = np.linalg.norm(e, axis=1)
+    L = np.where(L < 1e-12, np.nan, L)
+    d = sgn * (e[None, :, 0] * (pts[:, None, 1] - u[None, :, 1])
+               - e[None, :, 1] * (pts[:, None, 0] - u[None, :, 0])) / L[None, :]
+    return np.nan_to_num(d, nan=-np.inf).min(axis=1)
+
+
 def incentre(tri: np.ndarray) -> np.ndarray:
     a, b, c = tri
     la, lb, lc = np.linalg.norm(b - c), np.linalg.norm(c - a), np.linalg.norm(a - b)
@@ -79,12 +92,12 @@ def shift_target(stance: np.ndarray, swing_leg: int, next_stance: np.ndarray, ma
     if stance_xy is not None and reach is not None:
         cands += [centre + a * (goal - centre) for a in (0.65, 0.8, 1.0, 1.2)]
     cands.append(incentre(tri))
-    margins = [support_margin(tri, q) for q in cands]
+    cands = np.array(cands)
+    margins = _margins(tri, cands)
     if stance_xy is None or reach is None:
-        for q, m in zip(cands, margins):
-            if m >= margin:
-                return q, m, True
-        return cands[-1], margins[-1], margins[-1] >= margin
+        ok = np.flatnonzero(margins >= margin)
+        k = int(ok[0]) if ok.size else len(cands) - 1
+        return cands[k].copy(), float(margins[k]), bool(margins[k] >= margin)
     feet = np.vstack([stance[:, :2], next_stance[swing_leg, :2]])
     legs = [0, 1, 2, 3, swing_leg]
     keep = list(range(5))  # the swing foot's start and target must both be in reach
@@ -92,18 +105,13 @@ def shift_target(stance: np.ndarray, swing_leg: int, next_stance: np.ndarray, ma
     yaw = math.atan2(d[1], d[0])
     c, s = math.cos(yaw), math.sin(yaw)
     nom = np.asarray(stance_xy, float)[legs] @ np.array([[c, -s], [s, c]]).T
-    best, best_exc = None, math.inf
-    for q, m in zip(cands, margins):
-        if m < margin:
-            continue
-        exc = float(np.max(np.linalg.norm(feet[keep] - (q + nom[keep]), axis=1)))
-        if exc <= reach:
-            return q, m, True
-        if exc < best_exc:
-            best, best_exc = (q, m), exc
-    if best is not None:
-        return best[0], best[1], True
-    return cands[-1], margins[-1], margins[-1] >= margin
+    exc = np.linalg.norm(feet[keep][None] - (cands[:, None, :] + nom[keep][None]), axis=2).max(axis=1)
+    ok = margins >= margin
+    if ok.any():
+        first = np.flatnonzero(ok & (exc <= reach))
+        k = int(first[0]) if first.size else int(np.flatnonzero(ok)[np.argmin(exc[ok])])
+        return cands[k].copy(), float(margins[k]), True
+    return cands[-1].copy(), float(margins[-1]), False
 
 
 def body_pose(stance: np.ndarray, cog_xy: np.ndarray, body_height: float, max_tilt: float = 0.35,
