@@ -160,3 +160,21 @@ def test_python_can_configuration_is_followed(monkeypatch):
     monkeypatch.setenv("CAN_CHANNEL", "x0,x1,x2,x3")
     cfg = can_config("pegasus")
     assert cfg.interface == "virtual" and cfg.channels == ["x0", "x1", "x2", "x3"]
+
+
+def test_vectorized_replies_match_reference_bit_for_bit():
+    m = mit.get_model("ak10-9")
+    rg = mit.Ranges([m] * 12)
+    rng = np.random.default_rng(5)
+    ids = np.arange(1, 13)
+    p, v, t = rng.uniform(-13, 13, 12), rng.uniform(-55, 55, 12), rng.uniform(-70, 70, 12)
+    temp, err = rng.uniform(20, 90, 12), rng.integers(0, 8, 12)
+    raw = rg.pack_replies(ids, p, v, t, temp, err)
+    for j in range(12):
+        assert raw[8 * j:8 * j + 8] == mit.pack_reply(m, int(ids[j]), p[j], v[j], t[j], temp[j], int(err[j]))
+    rows = np.frombuffer(raw, dtype=np.uint8).reshape(12, 8).copy()
+    po, vo, to, te, er = (np.zeros(12) for _ in range(5))
+    rg.unpack_replies(rows, po, vo, to, te, er)
+    for j in range(12):
+        ref = mit.unpack_reply(m, raw[8 * j:8 * j + 8])
+        assert (po[j], vo[j], to[j], te[j], er[j]) == ref[1:]

@@ -371,7 +371,8 @@ class BusManager:
                 log(m)
 
     def _begin(self) -> None:
-        self.drain(gathering=False)  # whatever is still queued belongs to an earlier cycle
+        if self.peer is None:  # in process, the last gather took everything the devices sent
+            self.drain(gathering=False)  # whatever is still queued belongs to an earlier cycle
         for bs in self.buses:
             if bs.echo_pending:
                 bs.echo_pending.clear()

@@ -192,6 +192,19 @@ class Ranges:
         self._x = np.zeros(self.n, dtype=F32)
         self._u = {f: np.zeros(self.n, dtype=np.int64) for f in self.lo}
         self._buf = np.zeros((self.n, 8), dtype=np.uint8)
+        cf = ("p", "v", "kp", "kd", "t")
+        self._lo5 = np.stack([self.lo[f] for f in cf])
+        self._hi5 = np.stack([self.hi[f] for f in cf])
+        self._span5 = np.stack([self.span[f] for f in cf])
+        self._full5 = np.array([[self.full[f]] for f in cf], dtype=F32)
+        self._X = np.zeros((5, self.n), dtype=F32)
+        self._U = np.zeros((5, self.n), dtype=np.uint64)
+        self._W = np.zeros(self.n, dtype=np.uint64)
+        rf = ("p", "v", "t")
+        self._rlo = np.stack([self.lo[f] for f in rf])
+        self._rspan = np.stack([self.span[f] for f in rf])
+        self._rfull = np.array([[self.full[f]] for f in rf], dtype=F32)
+        self._R = np.zeros((3, self.n), dtype=F32)
 
     def to_uint(self, field: str, x: np.ndarray) -> np.ndarray:
         """clamp, then (x - min) * (2^bits - 1) / span, truncated; float32 throughout."""
@@ -215,25 +228,33 @@ class Ranges:
         return out
 
     def pack_commands(self, p, v, kp, kd, t) -> bytes:
-        """All motors' command payloads, 8 bytes each, concatenated."""
-        b = self._buf
-        pi = self.to_uint("p", p)
-        b[:, 0] = pi >> 8
-        b[:, 1] = pi & 0xFF
-        vi = self.to_uint("v", v)
-        kpi = self.to_uint("kp", kp)
-        b[:, 2] = vi >> 4
-        b[:, 3] = ((vi & 0xF) << 4) | (kpi >> 8)
-        b[:, 4] = kpi & 0xFF
-        kdi = self.to_uint("kd", kd)
-        ti = self.to_uint("t", t)
-        b[:, 5] = kdi >> 4
-        b[:, 6] = ((kdi & 0xF) << 4) | (ti >> 8)
-        b[:, 7] = ti & 0xFF
-        return b.tobytes()
+        """All motors' command payloads, 8 bytes each, concatenated.
+
+        The five fields fill exactly 64 bits (16+12+12+12+12), so each frame is one big-endian
+        uint64; the firmware arithmetic runs once on a (5, n) float32 block."""
+        X = self._X
+        X[0] = p
+        X[1] = v
+        X[2] = kp
+        X[3] = kd
+        X[4] = t
+        np.fmax(X, self._lo5, out=X)  # fmaxf: a NaN becomes the bound, as in C
+        np.fmin(X, self._hi5, out=X)
+        np.subtract(X, self._lo5, out=X)
+        np.multiply(X, self._full5, out=X)
+        np.divide(X, self._span5, out=X)
+        U = self._U
+        U[:] = X  # truncation toward zero (X >= 0)
+        W = self._W
+        np.left_shift(U[0], 48, out=W)
+        W |= U[1] << 36
+        W |= U[2] << 24
+        W |= U[3] << 12
+        W |= U[4]
+        return W.astype(">u8").tobytes()
 
     def pack_replies(self, ids, p, v, t, temp, err) -> bytes:
-        """Motor side: all motors' reply payloads as (n, 8) rows (cubemars layout; a "mit" motor
+        """Motor side: all motors' reply payloads as 8-byte rows (cubemars layout; a "mit" motor
         sends only the first 6 bytes of its row). Values are clamped to the field ranges."""
         b = self._buf
         b[:, 0] = ids
@@ -251,14 +272,22 @@ class Ranges:
 
     def unpack_replies(self, raw: np.ndarray, p_out, v_out, t_out, temp_out=None, err_out=None):
         """Decode an (n, 8) uint8 array of reply payloads (row j = joint j) into the outputs."""
-        r = raw.astype(np.int32)
-        self.to_float("p", (r[:, 1] << 8) | r[:, 2], p_out)
-        self.to_float("v", (r[:, 3] << 4) | (r[:, 4] >> 4), v_out)
-        self.to_float("t", ((r[:, 4] & 0xF) << 8) | r[:, 5], t_out)
+        W = raw.view(">u8")[:, 0].astype(np.uint64)
+        R = self._R
+        R[0] = (W >> np.uint64(40)) & np.uint64(0xFFFF)
+        R[1] = (W >> np.uint64(28)) & np.uint64(0xFFF)
+        R[2] = (W >> np.uint64(16)) & np.uint64(0xFFF)
+        np.multiply(R, self._rspan, out=R)
+        np.divide(R, self._rfull, out=R)
+        np.add(R, self._rlo, out=R)
+        p_out[:] = R[0]
+        v_out[:] = R[1]
+        t_out[:] = R[2]
         if temp_out is not None:
-            temp_out[:] = r[:, 6] - TEMP_OFFSET
+            temp_out[:] = (W >> np.uint64(8)) & np.uint64(0xFF)
+            temp_out -= TEMP_OFFSET
         if err_out is not None:
-            err_out[:] = r[:, 7]
+            err_out[:] = W & np.uint64(0xFF)
 
 
 def special_kind(data) -> str | None:
