@@ -65,9 +65,9 @@ def run_bench(cycles: int = 2000, robot: str = "hyq", in_process: bool = False, 
             r.clamp(cmd)
             r.pack(cmd)
             t1 = clock()
-            ok = m.exchange()
+            m.exchange()
             t2 = clock()
-            if ok:
+            if m.fresh:
                 r._unpack()
             r.read()
             t3 = clock()

@@ -232,6 +232,7 @@ class Master:
         self.last_fault = ""
         self.tripped: str | None = None
         self.system_time_ns = 0
+        self.fresh = False  # the last exchange brought new inputs (even if it also tripped)
         self.is_open = False
 
     # ----------------------------------------------------------------- views for a group of slaves
@@ -381,8 +382,9 @@ class Master:
 
     # ----------------------------------------------------------------- the cycle
     def exchange(self, count_faults: bool = True) -> bool:
-        """One cyclic frame. True when the inputs are fresh and every check passed."""
+        """One cyclic frame. True when every check passed; :attr:`fresh` when the inputs were taken."""
         self.cycles += 1
+        self.fresh = False
         self.idx = idx = (self.idx + 1) & 0xFF
         fr = self.frame
         fr.set_index(idx)
@@ -399,11 +401,9 @@ class Master:
             if n == size and rx[fr.idx_offset[0]] == idx:
                 break  # else: a late reply from an earlier cycle
         u16 = self._u16
-        if u16(rx, self._al_data)[0] != AlState.OP or u16(rx, self._al_wkc)[0] != self.n:
-            if count_faults and self.is_open:
-                if self.tripped is None:
-                    self._diagnose_al()
-                return False
+        al_ok = u16(rx, self._al_data)[0] == AlState.OP and u16(rx, self._al_wkc)[0] == self.n
+        if not al_ok and count_faults and self.is_open and self.tripped is None:
+            self._diagnose_al()  # trips at once, naming the slave; its inputs still count below
         wkc = u16(rx, self._lrw_wkc)[0]
         if wkc != self.expected_wkc[0]:
             return self._fault(f"working counter {wkc}, expected {self.expected_wkc[0]}", count_faults)
@@ -411,8 +411,10 @@ class Master:
         if u16(rx, self._dc_wkc)[0] == 1:
             self.system_time_ns = self._u64(rx, self._dc_data)[0]
         self.inputs_valid[0] = True
-        self.faults_in_row = 0
-        return True
+        self.fresh = True
+        if al_ok:
+            self.faults_in_row = 0
+        return al_ok
 
     def _fault(self, what: str, count: bool, lost: bool = False) -> bool:
         if not count:

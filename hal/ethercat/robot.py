@@ -129,7 +129,8 @@ class EthercatRobot(RobotInterface):
                 self._cw[j] = cia402.next_controlword(s, int(self._cw[j]))
             self._mode_out[:] = self.mode_code
             m.exchange(count_faults=False)
-            self._unpack()
+            if m.fresh:
+                self._unpack()
         bad = [f"drive {j} '{self.cfg.joint_names[j]}' stays in "
                f"{cia402.STATE_NAMES.get(s, 'an undefined state') if s is not None else 'an undefined state'}"
                f" (statusword 0x{int(self._sw[j]):04X}, error code 0x{int(self._err[j]):04X})"
@@ -203,7 +204,9 @@ class EthercatRobot(RobotInterface):
 
     def _write(self, cmd: JointCommand) -> None:
         self.pack(cmd)
-        if self.master.exchange():
+        m = self.master
+        m.exchange()
+        if m.fresh:
             self._unpack()
 
     def _read(self) -> SensorFrame:
