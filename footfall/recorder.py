@@ -761,7 +761,8 @@ class _Writer:
         self.schema_ids: dict[str, int] = {}
         self.channels: dict[str, int] = {}
         self.seq: dict[int, int] = {}
-        self.chunk_t0: int | None = None
+        self.chunk_lo: int | None = None
+        self.chunk_hi: int | None = None
         self.last_flush = time.monotonic()
         self.n_messages = 0
         self.n_chunks_flushed = 0
@@ -783,14 +784,17 @@ class _Writer:
     def put(self, topic: str, schema: str, stamp: int, msg: dict) -> None:
         cid = self.channel(topic, schema)
         t = max(int(stamp), 0)
+        if self.chunk_lo is None:
+            self.chunk_lo = self.chunk_hi = t
+        elif max(self.chunk_hi, t) - min(self.chunk_lo, t) > FLUSH_LOG_NS:
+            self.flush()  # keep every chunk within one second of log time
+            self.chunk_lo = self.chunk_hi = t
+        else:
+            self.chunk_lo, self.chunk_hi = min(self.chunk_lo, t), max(self.chunk_hi, t)
         self.seq[cid] += 1
         self.w.add_message(cid, log_time=t, data=json.dumps(msg, separators=(",", ":")).encode(),
                            publish_time=t, sequence=self.seq[cid])
         self.n_messages += 1
-        if self.chunk_t0 is None:
-            self.chunk_t0 = t
-        elif abs(t - self.chunk_t0) >= FLUSH_LOG_NS:
-            self.flush()
 
     def maybe_flush(self):
         if time.monotonic() - self.last_flush >= self.flush_s:
@@ -799,7 +803,7 @@ class _Writer:
     def flush(self):
         self.w.flush()
         self._stream.flush()
-        self.chunk_t0 = None
+        self.chunk_lo = self.chunk_hi = None
         self.last_flush = time.monotonic()
         self.n_chunks_flushed += 1
 

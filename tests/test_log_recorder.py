@@ -1,0 +1,291 @@
+"""Recorder -> MCAP, read back with mcap's own reader, every JSON message checked against its schema."""
+from __future__ import annotations
+
+import base64
+import json
+import math
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from footfall.hal.types import (BodyPose, HeightMap, ImuSample, JointCommand, JointStates, LidarScan,
+                                LoadCellSample, Plan, Reference, RobotState, SensorFrame, State)
+from footfall.recorder import SCHEMAS, Recorder
+
+try:
+    import jsonschema
+except ImportError:  # the lead adds jsonschema to the test extras; until then a small validator
+    jsonschema = None
+
+
+# ------------------------------------------------------------------ a small JSON-schema validator
+_TYPES = {"object": dict, "array": list, "string": str, "boolean": bool, "null": type(None)}
+
+
+def _is(v, t):
+    if t == "number":
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+    if t == "integer":
+        return isinstance(v, int) and not isinstance(v, bool)
+    return isinstance(v, _TYPES[t])
+
+
+def mini_validate(v, s, path="$"):
+    """The subset of JSON Schema the footfall and foxglove schemas use."""
+    if "anyOf" in s:
+        errs = []
+        for sub in s["anyOf"]:
+            try:
+                mini_validate(v, sub, path)
+                break
+            except AssertionError as e:
+                errs.append(str(e))
+        else:
+            raise AssertionError(f"{path}: matches none of anyOf: {errs}")
+    if "oneOf" in s:
+        ok = 0
+        for sub in s["oneOf"]:
+            try:
+                mini_validate(v, sub, path)
+                ok += 1
+            except AssertionError:
+                pass
+        assert ok == 1, f"{path}: {v!r} matches {ok} of oneOf"
+    if "const" in s:
+        assert v == s["const"] and type(v) is type(s["const"]), f"{path}: {v!r} != const {s['const']!r}"
+    if "enum" in s:
+        assert v in s["enum"], f"{path}: {v!r} not in {s['enum']}"
+    if "type" in s:
+        ts = s["type"] if isinstance(s["type"], list) else [s["type"]]
+        assert any(_is(v, t) for t in ts), f"{path}: {v!r} is not {ts}"
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        if "minimum" in s:
+            assert v >= s["minimum"], f"{path}: {v} < {s['minimum']}"
+        if "maximum" in s:
+            assert v <= s["maximum"], f"{path}: {v} > {s['maximum']}"
+    if isinstance(v, dict):
+        for k in s.get("required", []):
+            assert k in v, f"{path}: missing required {k!r}"
+        for k, sub in s.get("properties", {}).items():
+            if k in v:
+                mini_validate(v[k], sub, f"{path}.{k}")
+    if isinstance(v, list) and "items" in s:
+        for i, x in enumerate(v):
+            mini_validate(x, s["items"], f"{path}[{i}]")
+
+
+def validate(msg, schema):
+    if jsonschema is not None:
+        jsonschema.validate(msg, schema)
+    else:
+        mini_validate(msg, schema)
+
+
+def test_mini_validator_rejects_bad_messages():
+    s = SCHEMAS["foxglove.FrameTransform"]
+    good = {"timestamp": {"sec": 1, "nsec": 2}, "parent_frame_id": "world", "child_frame_id": "base",
+            "translation": {"x": 0, "y": 0, "z": 0.5}, "rotation": {"x": 0, "y": 0, "z": 0, "w": 1.0}}
+    validate(good, s)
+    for bad in ({**good, "translation": {"x": 0, "y": 0}}, {**good, "timestamp": {"sec": -1, "nsec": 0}},
+                {**good, "child_frame_id": 3}):
+        with pytest.raises(Exception):
+            validate(bad, s)
+
+
+# ------------------------------------------------------------------ synthetic data
+def synthetic_frame(i: int) -> SensorFrame:
+    rng = np.random.default_rng(i)
+    ns = 1_000_000 * i + 17
+    f = SensorFrame(ns, JointStates(q=rng.standard_normal(12), dq=rng.standard_normal(12) * 1e-7,
+                                    tau=rng.standard_normal(12) * 50, temperature=np.full(12, 25.0) + i * 1e-3,
+                                    fault=np.arange(12, dtype=np.int32) * (i % 3), stamp_ns=ns - 3),
+                    ImuSample(orientation=rng.standard_normal(4), angular_velocity=rng.standard_normal(3),
+                              linear_acceleration=rng.standard_normal(3) + [0, 0, 9.81], stamp_ns=ns - 2),
+                    LoadCellSample(values=rng.random(4) * 400, stamp_ns=ns - 1))
+    f.joints.q[0] = 1 / 3  # needs all 17 digits
+    if i % 100 == 7:
+        f.scans = [LidarScan(np.linspace(-1, 1, 5), np.array([1.0, np.inf, 2.5, np.nan, 30.0]),
+                             np.array([0.1, 0.0, 0.6]), np.array([0.0, 0.0, 0.0, 1.0]), 30.0, ns - 5)]
+    if i % 250 == 11:
+        f.faults = [f"joint 3 over temperature at {i}"]
+    return f
+
+
+def synthetic_state(i: int, bias=0.0) -> RobotState:
+    ns = 1_000_000 * i + 17
+    t = i * 1e-3
+    s = RobotState(position=np.array([0.2 * t, 0.01 * math.sin(t), 0.55 + 0.01 * math.sin(5 * t) + bias]),
+                   orientation=np.array([0.0, 0.0, math.sin(t / 20), math.cos(t / 20)]), stamp_ns=ns)
+    s.feet = np.array([[0.35, 0.2, 0], [0.35, -0.2, 0], [-0.35, 0.2, 0], [-0.35, -0.2, 0]]) + [0.2 * t, 0, 0]
+    s.contacts = np.array([(i // 250 + k) % 4 != 0 for k in range(4)])
+    return s
+
+
+def synthetic_command(i: int):
+    ns = 1_000_000 * i + 17
+    t = i * 1e-3
+    c = JointCommand(q_des=np.full(12, 0.1 * t), kp=np.full(12, 300.0), kd=np.full(12, 10.0),
+                     tau_ff=np.sin(t + np.arange(12)) * 20, stamp_ns=ns)
+    fb = np.cos(t + np.arange(12)) * 5
+    return c, fb, c.tau_ff + fb
+
+
+def synthetic_reference(i: int) -> Reference:
+    r = Reference(stamp_ns=1_000_000 * i + 17)
+    leg = (i // 250) % 4
+    r.swing_leg = leg if (i % 250) < 150 else -1
+    r.stance = np.ones(4, dtype=bool)
+    if r.swing_leg >= 0:
+        r.stance[leg] = False
+    r.swing_phase = (i % 250) / 150 if r.swing_leg >= 0 else 0.0
+    return r
+
+
+def synthetic_plan() -> Plan:
+    feet = np.array([[0.35, 0.2, 0], [0.35, -0.2, 0], [-0.35, 0.2, 0], [-0.35, -0.2, 0]])
+    states = [State(feet.copy(), BodyPose(np.array([0, 0, 0.55]), np.zeros(3)))]
+    for k in range(8):
+        st = states[-1].stance.copy()
+        leg = [2, 0, 3, 1][k % 4]
+        st[leg, 0] += 0.15
+        states.append(State(st, BodyPose(np.array([0.04 * k, 0, 0.55]), np.zeros(3)), swing_leg=leg))
+    return Plan(states, goal=np.array([1.0, 0.0]), body_path=np.array([[0, 0], [0.5, 0.01], [1.0, 0.0]]))
+
+
+def write_log(path, n=1200, fused=True, extras=True):
+    rec = Recorder(path, metadata={"robot": "hyq", "mass_kg": 86.8}, handle_signals=False, block_when_full=True)
+    for i in range(n):
+        f = synthetic_frame(i)
+        c, fb, tot = synthetic_command(i)
+        est, tru, ref = synthetic_state(i, 0.002), synthetic_state(i), synthetic_reference(i)
+        if fused:
+            rec.log_tick(f, c, fb, tot, {"estimate": est, "truth": tru}, ref, tick_us=300.0 + i % 7)
+        else:
+            rec.log_frame(f)
+            rec.log_command(c, fb, tot)
+            rec.log_state("estimate", est)
+            rec.log_state("truth", tru)
+            rec.log_reference(ref)
+            rec.log_timing(f.stamp_ns, 300.0 + i % 7)
+        if extras:
+            rec.log_array("/motor/power", f.stamp_ns, np.full(12, 20.0 + (i % 250) * 0.1))
+            if i == 5:
+                plan = synthetic_plan()
+                rec.log_plan(plan, f.stamp_ns)
+                plan.states[1].stance[:] = 99.0  # a later edit must not change the log
+                hm = HeightMap(np.arange(12.0).reshape(3, 4) * 0.01, 0.05, (1.0, -0.1), variance=np.full((3, 4), 1e-4))
+                rec.log_map("height", hm, f.stamp_ns)
+                rec.log_event("touchdown", f.stamp_ns, leg=2, early=True, pos=np.array([0.1, 0.2, np.nan]))
+                rec.log_array("/debug/big", f.stamp_ns, np.arange(3000.0))
+                rec.log_array("/debug/cube", f.stamp_ns, np.ones((2, 2, 2)))
+    rec.close()
+    return rec
+
+
+@pytest.fixture(scope="module")
+def log_path(tmp_path_factory):
+    p = tmp_path_factory.mktemp("log") / "run.mcap"
+    rec = write_log(p)
+    assert rec.summary["dropped"] == 0
+    return p
+
+
+def read_all(path):
+    out = {}
+    with open(path, "rb") as f:
+        r = make_reader(f)
+        for schema, channel, message in r.iter_messages():
+            out.setdefault(channel.topic, []).append((schema, channel, message))
+    return out
+
+
+def test_every_message_valid_against_its_schema(log_path):
+    msgs = read_all(log_path)
+    schemas_seen = set()
+    for topic, rows in msgs.items():
+        for schema, channel, message in rows:
+            assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+            assert schema.name in SCHEMAS
+            assert json.loads(schema.data) == SCHEMAS[schema.name]
+            validate(json.loads(message.data), json.loads(schema.data))
+            schemas_seen.add(schema.name)
+    assert {"foxglove.FrameTransform", "foxglove.PoseInFrame", "foxglove.Grid", "foxglove.SceneUpdate"} <= schemas_seen
+    assert len(msgs["/hal/frame"]) == len(msgs["/control/command"]) == len(msgs["/state/estimate"]) == 1200
+    assert len(msgs["/tf"]) == 2400 and len(msgs["/timing"]) == 1200 and len(msgs["/motor/power"]) == 1200
+
+
+def test_values_round_trip(log_path):
+    msgs = read_all(log_path)
+    for k in (0, 7, 1111, 1199):
+        f = synthetic_frame(k)
+        _, _, m = msgs["/hal/frame"][k]
+        d = json.loads(m.data)
+        assert m.log_time == f.stamp_ns == d["stamp_ns"]
+        assert d["joints"]["q"] == f.joints.q.tolist()  # exact float64
+        assert d["joints"]["fault"] == f.joints.fault.tolist()
+        assert d["imu"]["stamp_ns"] == f.imu.stamp_ns
+        c, fb, tot = synthetic_command(k)
+        d = json.loads(msgs["/control/command"][k][2].data)
+        assert d["tau_fb"] == fb.tolist() and d["tau_total"] == tot.tolist() and d["kp"] == c.kp.tolist()
+    # scans keep inf and nan
+    scans = [json.loads(m.data) for _, _, m in msgs["/hal/scan"]]
+    assert len(scans) == 12 and scans[0]["ranges"] == [1.0, "Infinity", 2.5, "NaN", 30.0]
+    # the plan as it was when logged
+    plan = json.loads(msgs["/planning/plan"][0][2].data)
+    assert plan["stances"][1] == synthetic_plan().states[1].stance.tolist()
+    fh = json.loads(msgs["/planning/footholds"][0][2].data)
+    assert len(fh["entities"][0]["spheres"]) == 8
+    # the grid decodes to the height map (x along columns, y along rows)
+    g = json.loads(msgs["/map/height"][0][2].data)
+    cells = np.frombuffer(base64.b64decode(g["data"]), dtype="<f8").reshape(4, 3, 2)
+    assert np.array_equal(cells[..., 0].T, np.arange(12.0).reshape(3, 4) * 0.01)
+    assert g["column_count"] == 3 and g["row_stride"] == 48 and g["cell_stride"] == 16
+    assert g["pose"]["position"]["x"] == pytest.approx(0.975)
+    ev = json.loads(msgs["/events"][0][2].data)
+    assert ev["kind"] == "touchdown" and ev["fields"] == {"leg": 2, "early": True, "pos": [0.1, 0.2, "NaN"]}
+    big = json.loads(msgs["/debug/big"][0][2].data)
+    assert big["data"] == np.arange(3000.0).tolist()
+    cube = json.loads(msgs["/debug/cube"][0][2].data)
+    assert cube["shape"] == [2, 2, 2]
+
+
+def test_separate_calls_equal_fused(tmp_path):
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    write_log(a, n=150, fused=True, extras=False)
+    write_log(b, n=150, fused=False, extras=False)
+    ma, mb = read_all(a), read_all(b)
+    assert ma.keys() == mb.keys()
+    for t in ma:
+        assert [m.data for _, _, m in ma[t]] == [m.data for _, _, m in mb[t]], t
+
+
+def test_chunks_hold_at_most_a_second(log_path):
+    with open(log_path, "rb") as f:
+        summ = make_reader(f).get_summary()
+    spans = [(c.message_end_time - c.message_start_time) * 1e-9 for c in summ.chunk_indexes]
+    assert len(spans) >= 2 and max(spans) <= 1.0
+    assert summ.statistics.message_count > 12000
+
+
+def test_log_calls_after_close_are_ignored(tmp_path):
+    rec = Recorder(tmp_path / "x.mcap", handle_signals=False)
+    rec.close()
+    rec.log_frame(synthetic_frame(0))
+    rec.log_event("late", 1)
+    assert rec.close() is rec.summary
+
+
+def test_bad_path_is_one_clear_error(tmp_path):
+    from footfall.recorder import RecorderError
+    with pytest.raises(RecorderError, match="cannot open log file"):
+        Recorder(tmp_path / "no" / "such" / "dir.mcap", handle_signals=False)
+
+
+def test_full_ring_drops_and_counts(tmp_path):
+    rec = Recorder(tmp_path / "d.mcap", handle_signals=False, n_slots=64)
+    f = synthetic_frame(1)
+    for _ in range(5000):
+        rec.log_frame(f)
+    s = rec.close()
+    assert rec.stats()["dropped"] > 0 and s["dropped"] == rec.stats()["dropped"]
