@@ -85,7 +85,7 @@ class QpDistributor:
     name = "qp"
 
     def __init__(self, mu: float, fz_max: float, tau_max: np.ndarray, fz_min: float = 5.0,
-                 weights=(1.0, 1.0, 1.0, 20.0, 20.0, 20.0), regularization: float = 1e-4):
+                 weights=(1.0, 1.0, 1.0, 20.0, 20.0, 20.0), regularization: float = 1e-3):
         import osqp
 
         self.mu, self.fz_min, self.fz_max = mu, fz_min, fz_max
@@ -149,7 +149,7 @@ class QpDistributor:
                 l[r0:r0 + 3] = 0.0
                 u[r0:r0 + 3] = 0.0
         self.solver.update(q=q, l=l, u=u, Px=P[self._Pr, self._Pc], Ax=C[self._Cr, self._Cc])
-        res = self.solver.solve()
+        res = self.solver.solve(raise_error=False)
         if res.info.status_val not in (1, 2) or res.x is None or not np.all(np.isfinite(res.x)):
             self.failures += 1
             return self.fallback.solve(W, r, stance)

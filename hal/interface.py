@@ -45,6 +45,8 @@ class RobotInterface(ABC):
         self.check_joint_limits = check_joint_limits
         self._latched: list[str] = []
         self._damping = JointCommand(mode=CommandMode.DAMPING)
+        self._neg_dq_max = -np.asarray(limits.dq_max, dtype=float)
+        self._neg_tau_max = -np.asarray(limits.tau_max, dtype=float)
         self.n_writes = 0
 
     # -- what a backend implements
@@ -84,11 +86,12 @@ class RobotInterface(ABC):
     def clamp(self, cmd: JointCommand) -> JointCommand:
         """Clamp in place to the configured limits (no allocation on the hot path)."""
         lim = self.limits
-        np.clip(cmd.q_des, lim.q_min, lim.q_max, out=cmd.q_des)
-        np.clip(cmd.dq_des, -lim.dq_max, lim.dq_max, out=cmd.dq_des)
-        np.clip(cmd.kp, 0.0, lim.kp_max, out=cmd.kp)
-        np.clip(cmd.kd, 0.0, lim.kd_max, out=cmd.kd)
-        np.clip(cmd.tau_ff, -lim.tau_max, lim.tau_max, out=cmd.tau_ff)
+        # np.minimum/np.maximum with out= cost a fraction of np.clip's Python wrapper
+        for x, lo, hi in ((cmd.q_des, lim.q_min, lim.q_max), (cmd.dq_des, self._neg_dq_max, lim.dq_max),
+                          (cmd.kp, 0.0, lim.kp_max), (cmd.kd, 0.0, lim.kd_max),
+                          (cmd.tau_ff, self._neg_tau_max, lim.tau_max)):
+            np.maximum(x, lo, out=x)
+            np.minimum(x, hi, out=x)
         return cmd
 
     # -- safety

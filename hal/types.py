@@ -111,7 +111,9 @@ def hybrid_torque(cmd: JointCommand, q: np.ndarray, dq: np.ndarray, tau_max: np.
         tau = -damping_kd * dq
     else:
         tau = np.zeros_like(q)
-    return np.clip(tau, -tau_max, tau_max)
+    np.minimum(tau, tau_max, out=tau)
+    np.maximum(tau, -tau_max, out=tau)
+    return tau
 
 
 # --------------------------------------------------------------------------- estimates

@@ -51,9 +51,16 @@ def _sim_urdf(cfg) -> str:
     while share.name != "example-robot-data" and share.parent != share:
         share = share.parent
     text = text.replace("package://example-robot-data/", str(share) + "/")
+    # placeholder inertias (1e-6 everywhere) are not positive definite: pybullet warns per link
+    text = text.replace('ixx="1e-6" ixy="1e-6" ixz="1e-6" iyy="1e-6" iyz="1e-6" izz="1e-6"',
+                        'ixx="1e-6" ixy="0" ixz="0" iyy="1e-6" iyz="0" izz="1e-6"')
     # mesh collisions are slow and spiky in pybullet: drop them, give the trunk a box
     text = re.sub(r"<collision>\s*<geometry>\s*<mesh[^>]*/>\s*</geometry>\s*</collision>", "", text)
     text = re.sub(r"<collision>\s*<origin[^>]*/>\s*<geometry>\s*<mesh[^>]*/>\s*</geometry>\s*</collision>", "", text)
+    # the shank cylinder reaches the foot sphere's centre, so its rim touches the ground when the
+    # shank leans: stop it 6 cm short of the foot, which then is the only contact
+    text = text.replace('<origin rpy="0 -1.57079632679  0" xyz="0.173 0 0"/>\n      <geometry>\n        <cylinder length="0.346" radius="0.02"/>',
+                        '<origin rpy="0 -1.57079632679  0" xyz="0.143 0 0"/>\n      <geometry>\n        <cylinder length="0.286" radius="0.02"/>')
     if "trunk_box" in cfg.sim:
         bx, by, bz = cfg.sim["trunk_box"]
         text = text.replace('<link name="trunk">',

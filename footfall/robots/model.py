@@ -141,7 +141,8 @@ class RobotModel:
                 JJt += damping * eye
                 dq = np.einsum("lji,lj->li", J, np.linalg.solve(JJt, e[..., None])[..., 0])
             qn = qf[self._iq_all] + dq.ravel()
-            np.clip(qn, self._qlo_all, self._qhi_all, out=qn)
+            np.maximum(qn, self._qlo_all, out=qn)
+            np.minimum(qn, self._qhi_all, out=qn)
             qf[self._iq_all] = qn
             if trusted:
                 err_max = float("nan")

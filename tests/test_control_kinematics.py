@@ -1,0 +1,60 @@
+"""Kinematics: IK round trips, swing trajectories' end points and clearance."""
+import numpy as np
+import pytest
+
+from footfall.control.swing import swing_point
+
+
+@pytest.mark.parametrize("robot", ["hyq", "pegasus"])
+def test_ik_round_trip(robot, request):
+    model = request.getfixturevalue(robot)
+    q0 = model.nominal_q()
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        target = model.nominal_feet_base() + rng.uniform(-0.06, 0.06, size=(4, 3))
+        q, err = model.ik(target, q0)
+        assert err < 1e-4
+        assert np.allclose(model.feet_in_base(q), target, atol=1e-4)
+        assert np.all(q >= model.q_min - 1e-9) and np.all(q <= model.q_max + 1e-9)
+
+
+def test_nominal_stance_matches_config(hyq, pegasus):
+    for m in (hyq, pegasus):
+        feet = m.feet_in_base(m.nominal_q())
+        assert np.allclose(feet[:, :2], m.cfg.stance, atol=1e-4)
+        assert np.allclose(feet[:, 2], -m.cfg.body_height, atol=1e-4)
+
+
+def test_pegasus_description_matches_the_paper(pegasus):
+    assert pegasus.mass == pytest.approx(35.2, abs=0.05)
+    feet = pegasus.feet_in_base(pegasus.nominal_q())
+    assert np.ptp(feet[:, 0]) == pytest.approx(0.8, abs=1e-3)
+    assert np.ptp(feet[:, 1]) == pytest.approx(0.4, abs=1e-3)
+
+
+def test_swing_end_points_and_clearance():
+    p0 = np.array([0.0, 0.3, 0.0])
+    p1 = np.array([0.25, 0.3, 0.05])
+    a, va = swing_point(p0, p1, 0.0, 0.08)
+    b, vb = swing_point(p0, p1, 1.0, 0.08)
+    assert np.allclose(a, p0) and np.allclose(b, p1)
+    assert np.allclose(va, 0) and np.allclose(vb, 0)
+    zs = [swing_point(p0, p1, s, 0.08)[0][2] for s in np.linspace(0, 1, 101)]
+    assert max(zs) == pytest.approx(0.05 + 0.08)
+    # over the middle of the step the foot is above both end points by the clearance
+    mid = [swing_point(p0, p1, s, 0.08)[0] for s in np.linspace(0.4, 0.6, 5)]
+    assert all(m[2] == pytest.approx(0.13) for m in mid)
+
+
+def test_swing_velocity_is_derivative_of_position():
+    p0, p1 = np.array([0.0, 0.2, 0.0]), np.array([0.2, 0.25, 0.1])
+    for s in (0.1, 0.3, 0.5, 0.7, 0.9):
+        h = 1e-6
+        num = (swing_point(p0, p1, s + h, 0.06, 0.08, 1)[0] - swing_point(p0, p1, s - h, 0.06, 0.08, 1)[0]) / (2 * h)
+        assert np.allclose(num, swing_point(p0, p1, s, 0.06, 0.08, 1)[1], atol=1e-4)
+
+
+def test_outward_swing_moves_away_from_the_body():
+    p0, p1 = np.array([0.0, -0.3, 0.0]), np.array([0.2, -0.3, 0.15])
+    mid = swing_point(p0, p1, 0.5, 0.06, outward=0.08, side=-1.0)[0]
+    assert mid[1] == pytest.approx(-0.38)

@@ -1,0 +1,66 @@
+"""The pybullet backend implements the HAL: it reads back what it was set to."""
+import numpy as np
+import pytest
+
+from footfall.hal.types import CommandMode, JointCommand
+
+
+@pytest.fixture()
+def sim(hyq):
+    from footfall.sim_backends.pybullet_backend import PybulletRobot
+    from footfall.sim_backends.terrain import flat
+    r = PybulletRobot(hyq.cfg, flat(), q0=hyq.nominal_q())
+    yield r
+    r.close()
+
+
+def test_reads_back_the_pose_it_was_set_to(sim, hyq):
+    q = hyq.nominal_q() + 0.05
+    sim.reset_pose(q, position=[0.3, -0.2, 1.0], orientation=(0, 0, np.sin(0.2), np.cos(0.2)))
+    frame = sim.read()
+    assert np.allclose(frame.joints.q, q, atol=1e-9)
+    assert np.allclose(frame.imu.orientation, [0, 0, np.sin(0.2), np.cos(0.2)], atol=1e-9)
+    truth = sim.ground_truth()
+    assert np.allclose(truth.position, [0.3, -0.2, 1.0])
+
+
+def test_applied_torque_is_the_hybrid_law_clamped(sim, hyq):
+    frame = sim.read()
+    cmd = JointCommand(q_des=frame.joints.q + 0.1, kp=np.full(12, 100.0), kd=np.zeros(12),
+                       tau_ff=np.full(12, 1.0))
+    cmd.tau_ff[0] = 1e4  # far beyond the 150 N m limit: the HAL clamps it
+    sim.write(cmd)
+    tau = sim.read().joints.tau
+    assert tau[0] == pytest.approx(150.0)
+    assert np.allclose(tau[1:], 1.0 + 100.0 * 0.1, atol=1e-6)
+
+
+def test_one_write_is_one_millisecond(sim):
+    t0 = sim.read().stamp_ns
+    for _ in range(5):
+        sim.write(JointCommand(mode=CommandMode.DAMPING))
+    assert sim.read().stamp_ns - t0 == 5_000_000
+
+
+def test_stands_and_feels_its_weight(sim, hyq):
+    q0 = hyq.nominal_q()
+    cmd = JointCommand(q_des=q0.copy(), kp=np.full(12, 300.0), kd=np.full(12, 10.0))
+    for _ in range(1500):
+        sim.read()
+        sim.write(cmd.copy())
+    f = sim.read()
+    assert not sim.trunk_contact()
+    assert f.load_cells.values.sum() == pytest.approx(hyq.mass * 9.81, rel=0.15)
+    assert f.imu.linear_acceleration[2] == pytest.approx(9.81, abs=0.3)
+    assert sim.ground_truth().contacts.all()
+
+
+def test_joint_far_outside_its_limits_latches_damping(sim, hyq):
+    q = hyq.nominal_q()
+    q[2] = hyq.q_max[2] + 0.5
+    sim.reset_pose(q, position=[0, 0, 1.0])
+    sim.read()
+    assert sim.has_error and "joint 2" in sim.fault_reasons[0]
+    sim.write(JointCommand(q_des=q, kp=np.full(12, 300.0)))
+    # damping: torque opposes velocity only, here zero velocity -> zero torque
+    assert np.allclose(sim.read().joints.tau, 0.0)
