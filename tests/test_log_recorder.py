@@ -133,12 +133,12 @@ def synthetic_command(i: int):
 
 def synthetic_reference(i: int) -> Reference:
     r = Reference(stamp_ns=1_000_000 * i + 17)
-    leg = (i // 250) % 4
-    r.swing_leg = leg if (i % 250) < 150 else -1
+    k = i % 250  # a 250-tick gait cycle: legs 0..3 swing 60 ticks each, then 10 ticks of 4 stance
+    r.swing_leg = k // 60 if k < 240 else -1
     r.stance = np.ones(4, dtype=bool)
     if r.swing_leg >= 0:
-        r.stance[leg] = False
-    r.swing_phase = (i % 250) / 150 if r.swing_leg >= 0 else 0.0
+        r.stance[r.swing_leg] = False
+    r.swing_phase = (k % 60) / 60 if r.swing_leg >= 0 else 0.0
     return r
 
 
