@@ -334,66 +334,92 @@ class _DriveBlock:
         self.brake = np.zeros(n)  # 1.0 where it brakes
         self.csp = np.zeros(n, dtype=bool)
         self.op = np.zeros(n, dtype=bool)
+        self.neg_tau_max = -self.tau_max
+        self.all_active = False
+        self.any_brake = False
+        self.any_csp = False
+        self._cws = None
+        self._version = -2
+        self._status_dirty = True
+        self._sw_list = [d.sm402._sw for d in drives]
+        self._err_list = [d.sm402.error_code for d in drives]
         self.t1 = np.zeros(n)
         self.t2 = np.zeros(n)
         self._enabled, self._braking = DS.OPERATION_ENABLED, (DS.QUICK_STOP_ACTIVE, DS.FAULT_REACTION_ACTIVE)
 
-    def outputs(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> None:
+    def outputs(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, version: int = -1) -> None:
         drives = self.drives
         cws = self.cw.tolist()
-        moving = (np.abs(dq) >= 0.05).tolist()
-        act, brk = self.active, self.brake
-        en, braking = self._enabled, self._braking
-        op = self.op
-        for k, d in enumerate(drives):
-            if d.al_state == 8:
-                cw = cws[k]
-                op[k] = True
-            else:
-                cw = 0
-                op[k] = False
-            state = d.sm402.step(cw, not moving[k] or d._state_cycles > 300)
-            if state is not d._last_state:
-                d._last_state, d._state_cycles = state, 0
-            else:
-                d._state_cycles += 1
-            a = 1.0 if state is en else 0.0
-            b = 1.0 if state in braking else 0.0
-            if act[k] != a:
-                act[k] = a
-            if brk[k] != b:
-                brk[k] = b
-        m = self.mode_in
-        if (m != self.modes).any():
-            ok = ((m == cia402.MODE_CST) | (m == cia402.MODE_CSP)) & op
-            np.copyto(self.modes, m, where=ok)
-            np.equal(self.modes, cia402.MODE_CSP, out=self.csp)
-            for k, d in enumerate(drives):
-                d.mode = int(self.modes[k])
+        # the common cycle: same controlwords, no AL change, every drive machine steady
+        steady = (version == self._version and cws == self._cws
+                  and all(d.sm402._steady for d in drives))
+        if not steady:
+            self._step(cws, dq, version)
         t1, t2 = self.t1, self.t2
         # CST: (target torque + torque offset) * per mille
         np.add(self.tt, self.to, out=t1)
         t1 *= self.pm
-        if self.csp.any():
+        if self.any_csp:
             np.multiply(self.tp, cia402.POSITION_UNIT, out=t2)
             t2 -= q
             t2 *= self.kp
             t2 *= cia402.KP_UNIT
             csp = t2 + self.kd * cia402.KD_UNIT * (self.vo * cia402.VELOCITY_UNIT - dq) + self.to * self.pm
             np.copyto(t1, csp, where=self.csp)
-        t1 *= act
-        np.multiply(self.brake_kd, dq, out=t2)
-        t2 *= brk
-        t1 -= t2
+        if not self.all_active:
+            t1 *= self.active
+        if self.any_brake:
+            np.multiply(self.brake_kd, dq, out=t2)
+            t2 *= self.brake
+            t1 -= t2
         np.minimum(t1, self.tau_max, out=t1)
-        np.negative(self.tau_max, out=t2)
-        np.maximum(t1, t2, out=tau)
+        np.maximum(t1, self.neg_tau_max, out=tau)
+
+    def _step(self, cws: list, dq: np.ndarray, version: int) -> None:
+        drives = self.drives
+        moving = (np.abs(dq) >= 0.05).tolist()
+        en, braking = self._enabled, self._braking
+        act, brk, op = [0.0] * len(drives), [0.0] * len(drives), [False] * len(drives)
+        for k, d in enumerate(drives):
+            if d.al_state == 8:
+                cw = cws[k]
+                op[k] = True
+            else:
+                cw = 0
+            state = d.sm402.step(cw, not moving[k] or d._state_cycles > 300)
+            if state is not d._last_state:
+                d._last_state, d._state_cycles = state, 0
+            else:
+                d._state_cycles += 1
+            if state is en:
+                act[k] = 1.0
+            elif state in braking:
+                brk[k] = 1.0
+        self.active[:] = act
+        self.brake[:] = brk
+        self.op[:] = op
+        self.all_active = all(act)
+        self.any_brake = any(brk)
+        m = self.mode_in
+        if (m != self.modes).any():
+            ok = ((m == cia402.MODE_CST) | (m == cia402.MODE_CSP)) & self.op
+            np.copyto(self.modes, m, where=ok)
+            np.equal(self.modes, cia402.MODE_CSP, out=self.csp)
+            self.any_csp = bool(self.csp.any())
+            for k, d in enumerate(drives):
+                d.mode = int(self.modes[k])
+        self._cws = cws
+        self._version = version
+        self._sw_list = [d.sm402._sw for d in drives]
+        self._err_list = [d.sm402.error_code for d in drives]
+        self._status_dirty = True
 
     def inputs(self, scaled: np.ndarray) -> None:
-        drives = self.drives
-        self.sw[:] = [d.sm402._sw for d in drives]
-        self.err[:] = [d.sm402.error_code for d in drives]
-        self.mode_out[:] = self.modes
+        if self._status_dirty:
+            self.sw[:] = self._sw_list
+            self.err[:] = self._err_list
+            self.mode_out[:] = self.modes
+            self._status_dirty = False
         self.pos[:] = scaled[0]
         self.vel[:] = scaled[1]
         self.tq[:] = scaled[2]
@@ -559,16 +585,14 @@ class EmulatedSegment:
     def _sync(self) -> None:
         cmd = self._cmd
         if self._vector is not None:
-            self._vector.outputs(self._q, self._dq, cmd.tau_ff)
+            self._vector.outputs(self._q, self._dq, cmd.tau_ff, self._version)
         else:
             ql, dql = self._q.tolist(), self._dq.tolist()
             tau = self._taul
             for s in self.drives:
                 s.sync_outputs(ql, dql, tau)
             cmd.tau_ff[:] = tau
-        cmd.kp.fill(0.0)
-        cmd.kd.fill(0.0)
-        self.physics.write(cmd)
+        self.physics.write(cmd)  # kp = kd = 0 (set once: clamping keeps them 0)
         f = self.physics.read()
         self.frame = f
         self._q, self._dq = f.joints.q, f.joints.dq
@@ -721,12 +745,12 @@ class EmulatorServer:
                 raise
             t0 = clock()
             m = seg.process(buf, n)
+            ring[self.n_frames & 4095] = clock() - t0  # before sendto: the master may take the CPU then
             if m:
                 try:
                     sock.sendto(mv[:m], addr)
                 except OSError:
                     pass
-            ring[self.n_frames & 4095] = clock() - t0
             self.n_frames += 1
 
     def _control(self, conn) -> None:

@@ -51,7 +51,7 @@ def run_bench(cycles: int = 2000, robot: str = "hyq", in_process: bool = False, 
     t_total = np.zeros(cycles, np.int64)
     try:
         r = EthercatRobot(cfg, host, port, mode=mode, limits=limits, timeout_s=0.05,
-                          max_faults_in_row=10 ** 9, check_joint_limits=False)
+                          max_faults_in_row=10 ** 9)
         cmd = JointCommand(q_des=np.full(nj, 0.3), kp=np.full(nj, 30.0), kd=np.full(nj, 2.0),
                            tau_ff=np.full(nj, 1.0))
         warm = min(200, cycles)

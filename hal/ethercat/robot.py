@@ -78,11 +78,11 @@ class EthercatRobot(RobotInterface):
         # preallocated working arrays
         self.rated = float(rated_torque)
         self._per_mille = 1.0 / (self.rated * cia402.TORQUE_PER_MILLE)
-        self.q = np.zeros(nj)
-        self.dq = np.zeros(nj)
-        self.tau = np.zeros(nj)
+        self._qdt = np.zeros((3, nj))  # measured q, dq, tau (rows), copied once per read
+        self.q, self.dq, self.tau = self._qdt[0], self._qdt[1], self._qdt[2]
         self._buf = np.zeros(nj)
         self._swm = np.zeros(nj, dtype=np.uint16)
+        self._sw_ok = np.full(nj, 0x27, dtype=np.uint16).tobytes()  # Operation enabled, masked
         self._temperature = np.full(nj, 25.0)
         self._neg_dq_max = -np.asarray(self.limits.dq_max, float)
         self._neg_tau_max = -np.asarray(self.limits.tau_max, float)
@@ -217,7 +217,7 @@ class EthercatRobot(RobotInterface):
         if self._enabled_once:
             swm = self._swm
             np.bitwise_and(self._sw, 0x6F, out=swm)
-            if (swm != 0x27).any():  # someone is not in Operation enabled
+            if swm.tobytes() != self._sw_ok:  # someone is not in Operation enabled
                 for j in np.flatnonzero(swm != 0x27):
                     s = cia402.state_from_statusword(int(self._sw[j]))
                     name = cia402.STATE_NAMES.get(s, "an undefined state") if s is not None else "an undefined state"
@@ -225,9 +225,10 @@ class EthercatRobot(RobotInterface):
                                   + (f", error code 0x{int(self._err[j]):04X}" if self._err[j] else ""))
         t = int(m.system_time_ns)
         imu = self.imu_in.astype(float)
+        qdt = self._qdt.copy()
         frame = SensorFrame(
             stamp_ns=t,
-            joints=JointStates(self.q.copy(), self.dq.copy(), self.tau.copy(), self._temperature.copy(),
+            joints=JointStates(qdt[0], qdt[1], qdt[2], self._temperature.copy(),
                                self._err.astype(np.int32), t),
             imu=ImuSample(imu[0:4], imu[4:7], imu[7:10], t),
             load_cells=LoadCellSample(self.lc_in.astype(float), stamp_ns=t),
