@@ -20,7 +20,6 @@ the drives.
 """
 from __future__ import annotations
 
-import time
 
 import numpy as np
 
