@@ -52,6 +52,11 @@ class TrajectoryGenerator:
     def prolong(self, seconds: float) -> None:
         self.extra_time += seconds
 
+    def finish_segment(self) -> None:
+        """End the current segment now (the next update starts the following state)."""
+        self.held = False
+        self.seg_t = self.current.duration + self.extra_time
+
     @property
     def current(self):
         return self.plan.states[self.k]

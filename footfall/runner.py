@@ -21,6 +21,7 @@ from .scheduler import PlannerSlot, Scheduler, SteppedClock, WallClock
 BACKENDS = ("pybullet",)
 STATE_SOURCES = ("ground-truth",)
 VMC_MODES = ("lstsq", "qp")
+PLANNERS = ("crawl", "paper")
 FALL_ANGLE = 0.5
 GOAL_TOLERANCE = 0.10
 
@@ -42,8 +43,35 @@ class RunOptions:
     noise: bool = False
     gui: bool = False
     realtime: bool = False  # wall clock instead of the stepped one (pybullet only)
+    planner: str | None = None  # "crawl" | "paper"; default: paper when the scenario has a goal
     progress: bool = True
     extra: dict = field(default_factory=dict)
+
+
+def _paper_plan(opt, cfg, terrain, truth, start_body, goal):
+    """The paper's planner on the offline map; the first state is where the robot really stands."""
+    import time as _time
+
+    from footfall.planning.planner import plan as paper_plan
+    from footfall.planning.planner import replan_from
+
+    t0 = _time.perf_counter()
+    start = np.array([start_body.position[0], start_body.position[1], float(terrain.start[2])])
+    try:
+        plan = paper_plan(terrain.planner_map, cfg, start, goal, opt.extra.get("planner_options"))
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    # start from where the feet really are: substitute each leg's foothold until its first swing
+    # and let the planner recompute the body poses in between
+    for leg in range(4):
+        plan = replan_from(plan, 0, leg, truth.feet[leg], cfg)
+    plan.states[0].body = start_body.copy()
+    info = {"plan_time_s": round(_time.perf_counter() - t0, 4), "states": len(plan.states)}
+
+    def replan(p, index, leg, foot):
+        return replan_from(p, index, leg, foot, cfg)
+
+    return plan, replan, info
 
 
 class GroundTruthEstimator:
@@ -97,6 +125,9 @@ def run(opt: RunOptions) -> dict:
         raise UserError(str(e)) from None
     model = RobotModel(cfg)
     terrain = make_terrain(opt.scenario, opt.seed, cfg)
+    if opt.planner is None:
+        opt.planner = "paper" if terrain.goal is not None else "crawl"
+    _check_choice("planner", opt.planner, PLANNERS)
     start = terrain.start
     goal = np.asarray(opt.goal if opt.goal is not None else
                       (terrain.goal if terrain.goal is not None else (start[0] + 1.5, start[1])), dtype=float)
@@ -123,10 +154,18 @@ def _walk(opt, cfg, model, sim, terrain, goal, q0, Controller, crawl_plan) -> di
     # settle on the ground at the nominal pose before planning from where the feet are
     truth = sim.ground_truth()
     com0 = truth.position + ctl.com_offset
-    start_body = BodyPose(np.array([com0[0], com0[1], truth.position[2] + ctl.com_offset[2]]), np.zeros(3))
-    plan = crawl_plan(truth.feet, start_body, goal, cfg.stance - ctl.com_offset[:2],
-                      cfg.gait, cfg.body_height)
+    start_body = BodyPose(np.array([com0[0], com0[1], truth.position[2] + ctl.com_offset[2]]),
+                          np.array([0.0, 0.0, quat_to_rpy(truth.orientation)[2]]))
+    planner_info = {}
+    if opt.planner == "crawl":
+        plan = crawl_plan(truth.feet, start_body, goal, cfg.stance - ctl.com_offset[:2],
+                          cfg.gait, cfg.body_height)
+        replan = None
+    else:
+        plan, replan, planner_info = _paper_plan(opt, cfg, terrain, truth, start_body, goal)
     ctl.traj.set_plan(plan, q0)
+    from footfall.control.adaptation import FootholdAdaptation
+    adapt = FootholdAdaptation(ctl.traj, model, model.mass * 9.81, replan=replan)
     clock = WallClock() if opt.realtime else SteppedClock()
     sched = Scheduler(sim, est, ctl, clock, PlannerSlot(inline=clock.stepped))
 
@@ -138,7 +177,16 @@ def _walk(opt, cfg, model, sim, terrain, goal, q0, Controller, crawl_plan) -> di
 
     track = {"h_min": math.inf, "rp_max": 0.0, "start": cog_xy(truth)}
 
+    removals = list(terrain.removals)
+
     def on_traj(t, frame, state):
+        adapt.update(frame, model.feet, t)
+        if removals:
+            x = cog_xy(state)[0]
+            for rm in list(removals):
+                if x > rm.after_x:
+                    sim.remove_box(rm.box)
+                    removals.remove(rm)
         rp = quat_to_rpy(state.orientation)
         track["rp_max"] = max(track["rp_max"], abs(rp[0]), abs(rp[1]))
         h = state.position[2] - terrain.ground_height(state.position[0], state.position[1])
@@ -208,6 +256,8 @@ def _walk(opt, cfg, model, sim, terrain, goal, q0, Controller, crawl_plan) -> di
         "base_height_min_m": round(float(track["h_min"]), 4),
         "max_roll_pitch_rad": round(float(track["rp_max"]), 4),
         "steps": steps,
+        "planner": opt.planner, **({"plan": planner_info} if planner_info else {}),
+        "events": dict(adapt.events),
         "control": {**sched.stats.summary(), "overruns": sched.overruns,
                     "ticks_1khz": sched.counts["1000Hz"], "ticks_250hz": sched.counts["250Hz"],
                     "ik_error_max_m": round(ctl.traj.ik_error_max, 5),

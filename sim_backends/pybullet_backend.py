@@ -153,9 +153,11 @@ class PybulletRobot(RobotInterface):
             self.world_ids.remove(self.box_ids[k])
             self._removed.add(k)
 
-    def reset_pose(self, q_joints: np.ndarray, position=None, orientation=(0, 0, 0, 1)) -> None:
-        """Put the robot at rest with joints ``q_joints`` and its feet on the ground."""
+    def reset_pose(self, q_joints: np.ndarray, position=None, orientation=None) -> None:
+        """Put the robot at rest with joints ``q_joints``; by default at the terrain's start, feet on the ground."""
         c = self.cid
+        if orientation is None:
+            orientation = p.getQuaternionFromEuler([0.0, 0.0, float(self.terrain.start[2])])
         for k, j in enumerate(self.jidx):
             p.resetJointState(self.robot, j, float(q_joints[k]), 0.0, physicsClientId=c)
         if position is None:

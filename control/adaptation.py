@@ -1,0 +1,123 @@
+"""Force-based foothold adaptation (the paper's section IV.B), at 250 Hz.
+
+The swing foot's force comes from its load cell (or from joint torques through the leg
+Jacobian, for robots that sense torque). Two events edit the running plan:
+
+- **early contact**: the foot meets ground during the second half of its swing, above its
+  target. The swing stops there; the sensed foothold replaces the planned one in the following
+  states, and the following CoG positions, orientations and swing trajectories are re-planned
+  (through the planner's ``replan_from`` when one is given, else the foothold alone changes).
+- **late contact**: no force when the swing has ended. The target is lowered by ``probe_step``
+  (2 cm) and the swing is prolonged, repeatedly, until the foot feels ground or ``probe_max``
+  is reached. The sensed foothold then goes through the same re-plan.
+
+Every event is counted for the run report (``events``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class AdaptationParams:
+    force_on: float = 0.08  # contact when the foot force exceeds this fraction of the weight
+    early_phase: float = 0.55  # contacts before this swing phase are ignored (lift-off)
+    early_margin: float = 0.01  # early only when the foot is this much above its target [m]
+    probe_step: float = 0.02  # lower the target by this much per probe [m]
+    probe_time: float = 0.15  # prolong the swing by this much per probe [s]
+    probe_max: float = 0.16  # give up lowering beyond this [m]
+
+
+class FootholdAdaptation:
+    def __init__(self, traj, model, weight_n: float, replan=None, params: AdaptationParams | None = None):
+        self.traj = traj
+        self.model = model
+        self.p = params or AdaptationParams()
+        self.threshold = self.p.force_on * weight_n
+        self.replan = replan  # callable(plan, index, leg, foot_xyz) -> Plan, or None
+        self.events = {"early_contacts": 0, "late_contacts": 0, "replans": 0, "probes": 0}
+        self.log: list[dict] = []
+        self._probe_depth = 0.0
+        self._probing_k = -1
+
+    def foot_forces(self, frame) -> np.ndarray:
+        lc = frame.load_cells
+        if lc.kind == "foot_force":
+            return lc.values
+        # joint torques -> foot force through the leg Jacobian: f = -J^-T tau (legs' own weight ignored)
+        J = self.model.foot_jacobians
+        tau = frame.joints.tau
+        f = np.zeros(4)
+        for i in range(4):
+            try:
+                f[i] = np.linalg.norm(np.linalg.solve(J[i].T, -tau[3 * i:3 * i + 3]))
+            except np.linalg.LinAlgError:
+                f[i] = 0.0
+        return f
+
+    def update(self, frame, feet_world: np.ndarray, stamp_ns: int) -> None:
+        tr = self.traj
+        if tr.plan is None or tr.ref.done:
+            return
+        s1 = tr.current
+        leg = s1.swing_leg
+        if leg is None:
+            return
+        phase = tr.seg_t / s1.duration if s1.duration > 0 else 1.0
+        force = self.foot_forces(frame)[leg]
+        target = s1.stance[leg]
+        foot = feet_world[leg]
+        touching = force > self.threshold
+        if tr.extra_time > 0.0 or phase >= 1.0:
+            # at or past the end of the swing
+            if touching:
+                if self._probing_k == tr.k:
+                    self._accept(leg, foot, stamp_ns, "late")
+                return
+            if self._probing_k != tr.k:
+                self._probing_k = tr.k
+                self._probe_depth = 0.0
+                self.events["late_contacts"] += 1
+                self.log.append({"t_ns": stamp_ns, "kind": "late", "leg": leg, "state": tr.k})
+            if self._probe_depth + self.p.probe_step <= self.p.probe_max + 1e-9 and \
+                    tr.seg_t >= s1.duration + tr.extra_time - tr.dt:
+                self._probe_depth += self.p.probe_step
+                self.events["probes"] += 1
+                self._set_foothold(leg, target - np.array([0.0, 0.0, self.p.probe_step]), from_k=tr.k)
+                tr.prolong(self.p.probe_time)
+            return
+        if touching and phase >= self.p.early_phase and foot[2] > target[2] + self.p.early_margin:
+            self.events["early_contacts"] += 1
+            self.log.append({"t_ns": stamp_ns, "kind": "early", "leg": leg, "state": tr.k,
+                             "height_error_m": float(foot[2] - target[2])})
+            self._accept(leg, foot, stamp_ns, "early")
+
+    # ------------------------------------------------------------------ plan edits
+    def _set_foothold(self, leg: int, foot: np.ndarray, from_k: int) -> None:
+        states = self.traj.plan.states
+        for j in range(from_k, len(states)):
+            if j > from_k and states[j].swing_leg == leg:
+                break
+            states[j].stance = states[j].stance.copy()
+            states[j].stance[leg] = foot
+
+    def _accept(self, leg: int, foot: np.ndarray, stamp_ns: int, kind: str) -> None:
+        tr = self.traj
+        k = tr.k
+        foot = np.array(foot, dtype=float)
+        self._probing_k = -1
+        self._probe_depth = 0.0
+        if self.replan is not None:
+            try:
+                new = self.replan(tr.plan, k, leg, foot)
+                tr.plan.states[k + 1:] = new.states[k + 1:]
+                self._set_foothold(leg, foot, from_k=k)
+                self.events["replans"] += 1
+            except Exception as e:  # a failed local re-plan keeps the old poses: say so in the log
+                self.log.append({"t_ns": stamp_ns, "kind": "replan_failed", "leg": leg, "error": str(e)})
+                self._set_foothold(leg, foot, from_k=k)
+        else:
+            self._set_foothold(leg, foot, from_k=k)
+        tr.finish_segment()
