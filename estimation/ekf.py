@@ -68,6 +68,7 @@ class EkfParams:
     init_roll_pitch: float = 0.02
     init_yaw: float = 0.01
     # robustness
+    jacobian_force_tau: float = 0.05  # s: low-pass of the specific force used in the Jacobian
     jacobian_every: int = 10  # ticks between leg-Jacobian refreshes (they only shape the noise)
     gate: bool = True  # Mahalanobis gating of the kinematic update
     reanchor_after: int = 50  # consecutive gated ticks of a stance foot before re-anchoring it
@@ -260,6 +261,8 @@ class Ekf:
         self._mask = np.zeros((N_LEGS, 1))
         self._eye3 = np.eye(3)
         self._n_sym = 0
+        self._f_lp = [0.0, 0.0, 9.81]
+        self._f_alpha = min(1.0, pm.dt_nominal / max(pm.jacobian_force_tau, 1e-9))
         self._any_gated = False
         self.last_nis: float = 0.0
 
@@ -315,6 +318,7 @@ class Ekf:
         self._leg_ok[:] = True
         self._q_stance = None
         self._use_key = None
+        self._f_lp = [0.0, 0.0, 9.81]  # world specific force of a robot at rest
         return self
 
     # ------------------------------------------------------------------ the tick
@@ -440,7 +444,15 @@ class Ekf:
         nw = w * dqw - x * dqx - y * dqy - z * dqz
         n = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz + nw * nw)
         self.quat[:] = (nx * n, ny * n, nz * n, nw * n)
-        # F: dv/dtheta = -[R a]x dt, dv/dba = -R dt, dtheta/dbg = -R dt (world-frame error)
+        # F: dv/dtheta = -[R a]x dt, dv/dba = -R dt, dtheta/dbg = -R dt (world-frame error).
+        # The specific force in dv/dtheta is low-passed: sample-to-sample accelerometer noise in
+        # the Jacobian rotates the (roll/pitch, accel-bias) unobservable direction every tick,
+        # and the filter would gain information it does not have (overconfident roll/pitch).
+        al = self._f_alpha
+        fl = self._f_lp
+        fx = fl[0] = fl[0] + al * (fx - fl[0])
+        fy = fl[1] = fl[1] + al * (fy - fl[1])
+        fz = fl[2] = fl[2] + al * (fz - fl[2])
         m = -dt
         mr = [m * r00, m * r01, m * r02, m * r10, m * r11, m * r12, m * r20, m * r21, m * r22]
         # -[f]x dt: rows (0, -fz, fy), (fz, 0, -fx), (-fy, fx, 0) times -dt
