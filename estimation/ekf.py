@@ -23,7 +23,7 @@ cross-covariances set from the pose's (the foot's old state is forgotten).
 The covariance step exploits the structure (only the p, v, theta rows of F differ from the
 identity); the update is a dense 27 x m one on preallocated buffers. ``backend="filterpy"``
 runs the same error-state update through ``filterpy.kalman.update`` (Joseph form), which is the
-reference the fast path is tested against; it is about three times slower.
+reference the fast path is tested against (it allocates per call and is slower).
 
 Bad input is never propagated: an IMU sample with a NaN / inf or beyond the sensor's range is
 replaced by the last good one, a leg whose joint angles are non-finite or far outside their
@@ -33,7 +33,7 @@ limits is not used, a frame whose time stamp does not advance is skipped; each i
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

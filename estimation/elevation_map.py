@@ -18,7 +18,6 @@ or the side of an obstacle), anything else is fused by the scalar Kalman update
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
