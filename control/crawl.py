@@ -14,6 +14,10 @@ from footfall.hal.types import BodyPose, Plan, State
 from .swing import swing_duration
 
 
+def _cross2(a, b) -> float:
+    return float(a[0] * b[1] - a[1] * b[0])
+
+
 def shrink_triangle(tri: np.ndarray, margin: float) -> np.ndarray:
     """Move each edge of a 2D triangle inward by ``margin`` (returns the smaller triangle)."""
     tri = np.asarray(tri, dtype=float)[:, :2]
@@ -23,7 +27,7 @@ def shrink_triangle(tri: np.ndarray, margin: float) -> np.ndarray:
     b = np.linalg.norm(tri[0] - tri[2])
     cc = np.linalg.norm(tri[0] - tri[1])
     per = a + b + cc
-    area = 0.5 * abs(np.cross(tri[1] - tri[0], tri[2] - tri[0]))
+    area = 0.5 * abs(_cross2(tri[1] - tri[0], tri[2] - tri[0]))
     if per == 0 or area == 0:
         return np.repeat(c[None], 3, axis=0)
     inc = (a * tri[0] + b * tri[1] + cc * tri[2]) / per
@@ -35,11 +39,11 @@ def shrink_triangle(tri: np.ndarray, margin: float) -> np.ndarray:
 def inside_triangle(p: np.ndarray, tri: np.ndarray, margin: float = 0.0) -> bool:
     """Whether the 2D point ``p`` lies at least ``margin`` inside the triangle."""
     t = tri[:, :2]
-    sign = np.sign(np.cross(t[1] - t[0], t[2] - t[0]))
+    sign = np.sign(_cross2(t[1] - t[0], t[2] - t[0]))
     for i in range(3):
         a, b = t[i], t[(i + 1) % 3]
         e = b - a
-        d = sign * np.cross(e, p[:2] - a) / np.linalg.norm(e)
+        d = sign * _cross2(e, p[:2] - a) / np.linalg.norm(e)
         if d < margin - 1e-9:
             return False
     return True

@@ -74,7 +74,8 @@ def cmd_run(args) -> int:
     opt = RunOptions(robot=args.robot, backend=args.backend, scenario=args.scenario,
                      goal=tuple(args.goal) if args.goal else None, duration=args.duration,
                      seed=args.seed, vmc=args.vmc, state=args.state, noise=args.noise, gui=args.gui,
-                     realtime=args.realtime, progress=not args.quiet)
+                     realtime=args.realtime, progress=not args.quiet,
+                     channels=args.channels.split(",") if args.channels else None, can_log=args.can_log)
     with _quiet_native_output():
         report = run(opt)
     _write_report(report, args.report)
@@ -116,6 +117,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--noise", action="store_true", help="sensor noise on IMU, encoders, load cells")
     r.add_argument("--gui", action="store_true", help="pybullet GUI (needs a display)")
     r.add_argument("--realtime", action="store_true", help="wall clock with deadlines instead of lock-step")
+    r.add_argument("--channels", help="CAN channels, comma-separated (default: one bus per leg)")
+    r.add_argument("--can-log", metavar="FILE", help="record raw CAN traffic (.log candump, .asc, .blf)")
     r.add_argument("--report", metavar="FILE.json")
     r.add_argument("--quiet", action="store_true", help="no progress line")
     r.set_defaults(func=cmd_run)

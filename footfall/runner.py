@@ -18,7 +18,7 @@ from footfall.robots.model import RobotModel
 
 from .scheduler import PlannerSlot, Scheduler, SteppedClock, WallClock
 
-BACKENDS = ("pybullet",)
+from .backends import BACKENDS, make_backend
 STATE_SOURCES = ("ground-truth",)
 VMC_MODES = ("lstsq", "qp")
 PLANNERS = ("crawl", "paper")
@@ -43,6 +43,8 @@ class RunOptions:
     noise: bool = False
     gui: bool = False
     realtime: bool = False  # wall clock instead of the stepped one (pybullet only)
+    channels: list | None = None  # CAN channels (default: one bus per leg, from the CAN config)
+    can_log: str | None = None  # raw CAN traffic, writer chosen by suffix (.log, .asc, .blf)
     planner: str | None = None  # "crawl" | "paper"; default: paper when the scenario has a goal
     progress: bool = True
     extra: dict = field(default_factory=dict)
@@ -75,15 +77,15 @@ def _paper_plan(opt, cfg, terrain, truth, start_body, goal):
 
 
 class GroundTruthEstimator:
-    """``--state ground-truth``: the simulator's truth as the RobotState (evaluation, until the EKF)."""
+    """``--state ground-truth``: the simulator's truth as the RobotState (joints from the HAL frame)."""
 
     name = "ground-truth"
 
-    def __init__(self, sim):
-        self.sim = sim
+    def __init__(self, sim_or_truth):
+        self.truth = getattr(sim_or_truth, "ground_truth", sim_or_truth)
 
     def update(self, frame):
-        s = self.sim.ground_truth(feet=False)
+        s = self.truth(feet=False)
         s.q, s.dq = frame.joints.q, frame.joints.dq
         return s
 
@@ -138,21 +140,24 @@ def run(opt: RunOptions) -> dict:
 
     from footfall.control.controller import Controller
     from footfall.control.crawl import crawl_plan
-    from footfall.sim_backends.pybullet_backend import PybulletRobot, SimOptions
+    from footfall.sim_backends.pybullet_backend import SimOptions
 
     q0 = model.nominal_q()
-    sim = PybulletRobot(cfg, terrain, SimOptions(noise=opt.noise, seed=opt.seed, gui=opt.gui), q0=q0)
+    backend = make_backend(opt.backend, cfg, terrain, SimOptions(noise=opt.noise, seed=opt.seed, gui=opt.gui),
+                           q0, channels=opt.channels, can_log=opt.can_log, stepped=not opt.realtime,
+                           emulator=opt.extra.get("emulator"))
     try:
-        return _walk(opt, cfg, model, sim, terrain, goal, q0, Controller, crawl_plan)
+        return _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan)
     finally:
-        sim.close()
+        backend.close()
 
 
-def _walk(opt, cfg, model, sim, terrain, goal, q0, Controller, crawl_plan) -> dict:
+def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -> dict:
     ctl = Controller(model, vmc=opt.vmc)
-    est = GroundTruthEstimator(sim)
-    # settle on the ground at the nominal pose before planning from where the feet are
-    truth = sim.ground_truth()
+    hal = backend.hal
+    est = GroundTruthEstimator(backend.truth)
+    hal.read()  # the first frame (bus backends: devices answered, truth published)
+    truth = backend.truth()
     com0 = truth.position + ctl.com_offset
     start_body = BodyPose(np.array([com0[0], com0[1], truth.position[2] + ctl.com_offset[2]]),
                           np.array([0.0, 0.0, quat_to_rpy(truth.orientation)[2]]))
@@ -167,7 +172,7 @@ def _walk(opt, cfg, model, sim, terrain, goal, q0, Controller, crawl_plan) -> di
     from footfall.control.adaptation import FootholdAdaptation
     adapt = FootholdAdaptation(ctl.traj, model, model.mass * 9.81, replan=replan)
     clock = WallClock() if opt.realtime else SteppedClock()
-    sched = Scheduler(sim, est, ctl, clock, PlannerSlot(inline=clock.stepped))
+    sched = Scheduler(hal, est, ctl, clock, PlannerSlot(inline=clock.stepped))
 
     falls = {"n": 0, "reason": ""}
     from footfall.hal.spatial import quat_to_matrix
@@ -177,16 +182,8 @@ def _walk(opt, cfg, model, sim, terrain, goal, q0, Controller, crawl_plan) -> di
 
     track = {"h_min": math.inf, "rp_max": 0.0, "start": cog_xy(truth)}
 
-    removals = list(terrain.removals)
-
     def on_traj(t, frame, state):
         adapt.update(frame, model.feet, t)
-        if removals:
-            x = cog_xy(state)[0]
-            for rm in list(removals):
-                if x > rm.after_x:
-                    sim.remove_box(rm.box)
-                    removals.remove(rm)
         rp = quat_to_rpy(state.orientation)
         track["rp_max"] = max(track["rp_max"], abs(rp[0]), abs(rp[1]))
         h = state.position[2] - terrain.ground_height(state.position[0], state.position[1])
@@ -194,7 +191,7 @@ def _walk(opt, cfg, model, sim, terrain, goal, q0, Controller, crawl_plan) -> di
         if not falls["n"]:
             if abs(rp[0]) > FALL_ANGLE or abs(rp[1]) > FALL_ANGLE:
                 falls["n"], falls["reason"] = 1, f"fell: roll/pitch {max(abs(rp[0]), abs(rp[1])):.2f} rad > {FALL_ANGLE}"
-            elif sim.trunk_contact():
+            elif backend.trunk_contact():
                 falls["n"], falls["reason"] = 1, "fell: trunk touched the ground"
             if falls["n"]:
                 sched.stop_requested = True
@@ -215,8 +212,9 @@ def _walk(opt, cfg, model, sim, terrain, goal, q0, Controller, crawl_plan) -> di
     def progress(t_ns):
         if not opt.progress or (not tty and (t_ns // 1_000_000_000) % 5 != 4):
             return
-        pos = sim.ground_truth(feet=False).position
-        d = float(np.linalg.norm(goal - cog_xy(sim.ground_truth(feet=False))))
+        cur = backend.truth(feet=False)
+        pos = cur.position
+        d = float(np.linalg.norm(goal - cog_xy(cur)))
         sys.stderr.write(f"{chr(13) if tty else ''}[footfall] t={t_ns * 1e-9:6.1f}s  x={pos[0]:+.2f} y={pos[1]:+.2f}  "
                          f"to goal {d:.2f} m  state {ctl.traj.k}/{len(plan.states) - 1}   {'' if tty else chr(10)}")
         sys.stderr.flush()
@@ -225,16 +223,16 @@ def _walk(opt, cfg, model, sim, terrain, goal, q0, Controller, crawl_plan) -> di
     if opt.progress and tty:
         sys.stderr.write("\n")
     wall = time.perf_counter() - t_wall
-    final = sim.ground_truth(feet=False)
+    final = backend.truth(feet=False)
     sim_time = sched.counts["1000Hz"] * 1e-3
     com_final = cog_xy(final)
     dist_goal = float(np.linalg.norm(goal - com_final))
     distance = float(np.linalg.norm(com_final - track["start"]))
-    success = falls["n"] == 0 and dist_goal <= GOAL_TOLERANCE and sim.fault_reasons == []
+    success = falls["n"] == 0 and dist_goal <= GOAL_TOLERANCE and hal.fault_reasons == []
     if falls["n"]:
         reason = falls["reason"]
-    elif sim.fault_reasons:
-        reason = "safety: " + "; ".join(sim.fault_reasons)
+    elif hal.fault_reasons:
+        reason = "safety: " + "; ".join(hal.fault_reasons)
     elif dist_goal > GOAL_TOLERANCE:
         reason = (f"time limit: {dist_goal:.2f} m from the goal after {sim_time:.1f} s"
                   if not ctl.ref.done else f"plan finished {dist_goal:.2f} m from the goal")
@@ -258,6 +256,7 @@ def _walk(opt, cfg, model, sim, terrain, goal, q0, Controller, crawl_plan) -> di
         "steps": steps,
         "planner": opt.planner, **({"plan": planner_info} if planner_info else {}),
         "events": dict(adapt.events),
+        **({"bus": backend.stats()} if backend.stats else {}),
         "control": {**sched.stats.summary(), "overruns": sched.overruns,
                     "ticks_1khz": sched.counts["1000Hz"], "ticks_250hz": sched.counts["250Hz"],
                     "ik_error_max_m": round(ctl.traj.ik_error_max, 5),

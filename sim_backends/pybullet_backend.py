@@ -110,6 +110,8 @@ class PybulletRobot(RobotInterface):
         self._last_lin_vel = np.zeros(3)
         self._removed: set[int] = set()
         self._truth = None
+        self._pending_removals = list(terrain.removals)
+        self.truth_link = None  # set by a runner in another process (footfall.backends.TruthLink)
         if q0 is not None:
             self.reset_pose(q0)
 
@@ -214,6 +216,21 @@ class PybulletRobot(RobotInterface):
         p.stepSimulation(physicsClientId=c)
         self._truth = None
         self.t_ns += int(round(self.opt.dt * 1e9))
+        if self._pending_removals or self.truth_link is not None:
+            self._after_step()
+
+    def _after_step(self) -> None:
+        """Scripted world changes (removed stepping stones) and truth for another process."""
+        if self.t_ns % 4_000_000 == 0 and self._pending_removals:
+            x = p.getBasePositionAndOrientation(self.robot, physicsClientId=self.cid)[0][0]
+            for rm in list(self._pending_removals):
+                if x > rm.after_x:
+                    self.remove_box(rm.box)
+                    self._pending_removals.remove(rm)
+        if self.truth_link is not None:
+            s = self.ground_truth()
+            self.truth_link.publish(s.position, s.orientation, s.linear_velocity, s.angular_velocity,
+                                    s.contacts, self.trunk_contact(), self.t_ns, s.feet)
 
     def close(self) -> None:
         try:

@@ -1,0 +1,154 @@
+"""Which HAL the controller talks to, and where the simulator's truth comes from.
+
+Every backend walks the same controller through a :class:`RobotInterface`; only this table
+differs:
+
+| backend        | HAL object                 | devices / physics                                  |
+| -------------- | -------------------------- | -------------------------------------------------- |
+| `pybullet`     | the pybullet robot itself  | this process                                       |
+| `can-virtual`  | `CanRobot` (python-can `virtual`) | CAN emulator + pybullet in this process     |
+| `can-udp`      | `CanRobot` (`udp_multicast`) | emulator + pybullet in their own process         |
+| `socketcan`    | `CanRobot` (`socketcan`)   | emulator + pybullet in their own process           |
+| `ethercat-udp` | `EthercatRobot` (UDP 0x88A4) | emulated segment + pybullet in a thread          |
+
+The simulator's truth (for evaluation and ``--state ground-truth``) never travels through the
+HAL: in-process it is read from the simulator object, from another process through a small
+shared-memory block the simulator publishes after each physics step (:class:`TruthLink`).
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from footfall.hal.types import RobotState
+
+BACKENDS = ("pybullet", "can-virtual", "can-udp", "socketcan", "ethercat-udp")
+
+_N_TRUTH = 3 + 4 + 3 + 3 + 4 + 1 + 1 + 12
+
+
+class TruthLink:
+    """The simulator's truth in shared memory: written by the physics process, read by the runner."""
+
+    def __init__(self, ctx=None):
+        ctx = ctx or mp.get_context("fork")
+        self._arr = ctx.RawArray("d", _N_TRUTH)
+        self._np = None
+
+    @property
+    def buf(self) -> np.ndarray:
+        if self._np is None:
+            self._np = np.frombuffer(self._arr, dtype=float)
+        return self._np
+
+    def publish(self, pos, quat, lin, ang, contacts, trunk: bool, t_ns: int, feet) -> None:
+        b = self.buf
+        b[0:3], b[3:7], b[7:10], b[10:13] = pos, quat, lin, ang
+        b[13:17] = contacts
+        b[17] = 1.0 if trunk else 0.0
+        b[18] = t_ns
+        b[19:31] = np.asarray(feet).ravel()
+
+    def state(self) -> RobotState:
+        b = self.buf.copy()
+        return RobotState(b[0:3], b[3:7], b[7:10], b[10:13], feet=b[19:31].reshape(4, 3),
+                          contacts=b[13:17] > 0.5, stamp_ns=int(b[18]))
+
+    def trunk_contact(self) -> bool:
+        return bool(self.buf[17] > 0.5)
+
+
+@dataclass
+class Backend:
+    hal: object  # RobotInterface the scheduler reads and writes
+    truth: object  # callable(feet: bool) -> RobotState
+    trunk_contact: object  # callable() -> bool
+    closers: list = field(default_factory=list)
+    stats: object = None  # callable() -> dict, bus counters for the report
+    sim: object = None  # the in-process simulator, when there is one
+
+    def close(self) -> None:
+        for c in reversed(self.closers):
+            try:
+                c()
+            except Exception:  # closing must not hide the run's outcome
+                pass
+
+
+def _sim_factory(cfg, terrain, sim_options, q0, link=None):
+    def make(*_args):
+        from footfall.sim_backends.pybullet_backend import PybulletRobot
+        sim = PybulletRobot(cfg, terrain, sim_options, q0=q0)
+        if link is not None:
+            sim.truth_link = link
+            sim._after_step()  # publish the initial pose before any command arrives
+        return sim
+    return make
+
+
+def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_log=None,
+                 stepped: bool = True, emulator: dict | None = None) -> Backend:
+    """Build the named backend. ``stepped``: lock-step simulation, where the emulated devices
+    step the physics only when a whole command set has arrived (no wall-clock time-outs).
+    ``emulator``: keyword arguments for the device emulator (fault injection, e.g. drop_reply_prob)."""
+    emulator = dict(emulator or {})
+    if name not in BACKENDS:
+        from footfall.runner import UserError
+        raise UserError(f"unknown backend '{name}'; valid backends: {', '.join(BACKENDS)}")
+    make_sim = _sim_factory(cfg, terrain, sim_options, q0)
+    if name == "pybullet":
+        sim = make_sim()
+        return Backend(sim, sim.ground_truth, sim.trunk_contact, [sim.close], sim=sim)
+
+    if name == "can-virtual":
+        from footfall.hal.can.config import can_config
+        from footfall.hal.can.robot import CanRobot
+        from footfall.sim_backends.can_emulator import Emulator
+        sim = make_sim()
+        ccfg = can_config(cfg.name, "virtual", channels)
+        emu = Emulator(ccfg, sim, cfg.motor, **emulator)
+        hal = CanRobot(ccfg, peer=emu, log_path=can_log)
+        return Backend(hal, sim.ground_truth, sim.trunk_contact, [sim.close, emu.close, hal.close],
+                       stats=hal.stats, sim=sim)
+
+    if name in ("can-udp", "socketcan"):
+        from footfall.hal.can.config import can_config
+        from footfall.hal.can.robot import CanRobot
+        from footfall.sim_backends.can_emulator import spawn_emulator
+        interface = "udp_multicast" if name == "can-udp" else "socketcan"
+        ccfg = can_config(cfg.name, interface, channels, reply_timeout_s=0.05)
+        link = TruthLink()
+        lockstep = {"free_run": False, "gather_timeout_s": 0.05} if stepped else {}
+        lockstep.update(emulator)
+        proc, stop = spawn_emulator(cfg.name, ccfg.channels, interface,
+                                    physics_factory=_sim_factory(cfg, terrain, sim_options, q0, link), **lockstep)
+
+        def stop_emulator():
+            stop.set()
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.kill()
+
+        try:
+            hal = CanRobot(ccfg, start_timeout_s=30.0, log_path=can_log)
+        except Exception:
+            stop_emulator()
+            raise
+        return Backend(hal, lambda feet=True: link.state(), link.trunk_contact, [stop_emulator, hal.close],
+                       stats=hal.stats)
+
+    # ethercat-udp
+    from footfall.hal.ethercat.robot import EthercatRobot
+    from footfall.sim_backends.ethercat_emulator import EmulatedSegment, EmulatorServer
+    sim = make_sim()
+    seg = EmulatedSegment.for_robot(cfg, sim)
+    srv = EmulatorServer(seg, "127.0.0.1", 0).start()
+    try:
+        hal = EthercatRobot(cfg, "127.0.0.1", srv.port)
+    except Exception:
+        srv.stop()
+        sim.close()
+        raise
+    return Backend(hal, sim.ground_truth, sim.trunk_contact, [sim.close, srv.stop, hal.close], sim=sim)
