@@ -112,9 +112,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--duration", type=float, default=60.0, help="time limit, simulated seconds")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--vmc", default="lstsq", choices=VMC_MODES, help="foot-force distribution")
-    r.add_argument("--state", default="ground-truth", choices=STATE_SOURCES,
+    r.add_argument("--state", default="ekf", choices=STATE_SOURCES,
                    help="where the controller's robot state comes from")
-    r.add_argument("--noise", action="store_true", help="sensor noise on IMU, encoders, load cells")
+    r.add_argument("--no-noise", dest="noise", action="store_false", default=True,
+                   help="ideal sensors (default: IMU noise and bias drift, encoder quantisation, load-cell noise)")
     r.add_argument("--gui", action="store_true", help="pybullet GUI (needs a display)")
     r.add_argument("--realtime", action="store_true", help="wall clock with deadlines instead of lock-step")
     r.add_argument("--channels", help="CAN channels, comma-separated (default: one bus per leg)")
@@ -136,6 +137,8 @@ def main(argv=None) -> int:
     from footfall.hal.interface import HalError
     from footfall.runner import UserError
 
+    with _quiet_native_output():  # pybullet announces its build time on import
+        import pybullet  # noqa: F401
     ap = build_parser()
     args = ap.parse_args(argv)
     try:

@@ -12,14 +12,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from footfall.hal.spatial import quat_to_rpy
-from footfall.hal.types import BodyPose
+from footfall.hal.types import BodyPose, RobotState
 from footfall.robots import load_robot
 from footfall.robots.model import RobotModel
 
 from .scheduler import PlannerSlot, Scheduler, SteppedClock, WallClock
 
 from .backends import BACKENDS, make_backend
-STATE_SOURCES = ("ground-truth",)
+STATE_SOURCES = ("ekf", "ground-truth")
 VMC_MODES = ("lstsq", "qp")
 PLANNERS = ("crawl", "paper")
 FALL_ANGLE = 0.5
@@ -39,8 +39,8 @@ class RunOptions:
     duration: float = 60.0
     seed: int = 0
     vmc: str = "lstsq"
-    state: str = "ground-truth"
-    noise: bool = False
+    state: str = "ekf"
+    noise: bool | None = None  # sensor noise; default on (honest sensors), off with --no-noise
     gui: bool = False
     realtime: bool = False  # wall clock instead of the stepped one (pybullet only)
     channels: list | None = None  # CAN channels (default: one bus per leg, from the CAN config)
@@ -74,6 +74,27 @@ def _paper_plan(opt, cfg, terrain, truth, start_body, goal):
         return replan_from(p, index, leg, foot, cfg)
 
     return plan, replan, info
+
+
+class EkfEstimator:
+    """``--state ekf``: IMU + leg-odometry error-state EKF with contact detection."""
+
+    name = "ekf"
+
+    def __init__(self, model, first_truth: RobotState):
+        from footfall.estimation.contact import ContactDetector, ContactParams
+        from footfall.estimation.ekf import Ekf, EkfParams
+        from footfall.sim_backends.sensors import SensorNoise
+
+        noise = SensorNoise.for_robot(model.cfg.name)
+        self.ekf = Ekf(model, EkfParams.from_sensor_noise(noise))
+        self.ekf.reset(first_truth)
+        self.contacts = ContactDetector(model, ContactParams.for_robot(model.cfg))
+        self.state = RobotState()
+
+    def update(self, frame):
+        c = self.contacts.update(frame, orientation=self.ekf.quat)
+        return self.ekf.update(frame, c, out=self.state)
 
 
 class GroundTruthEstimator:
@@ -127,6 +148,8 @@ def run(opt: RunOptions) -> dict:
         raise UserError(str(e)) from None
     model = RobotModel(cfg)
     terrain = make_terrain(opt.scenario, opt.seed, cfg)
+    if opt.noise is None:
+        opt.noise = True
     if opt.planner is None:
         opt.planner = "paper" if terrain.goal is not None else "crawl"
     _check_choice("planner", opt.planner, PLANNERS)
@@ -155,9 +178,18 @@ def run(opt: RunOptions) -> dict:
 def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -> dict:
     ctl = Controller(model, vmc=opt.vmc)
     hal = backend.hal
-    est = GroundTruthEstimator(backend.truth)
-    hal.read()  # the first frame (bus backends: devices answered, truth published)
+    first = hal.read()  # the first frame (bus backends: devices answered, truth published)
     truth = backend.truth()
+    if opt.state == "ekf":
+        # the estimator starts where the robot stands (as a robot is started on hardware)
+        start = backend.truth(feet=False)
+        start.q, start.dq = first.joints.q, first.joints.dq
+        est = EkfEstimator(model, start)
+        from footfall.estimation.metrics import EstimatorRecorder
+        est_rec = EstimatorRecorder(every=1)
+    else:
+        est = GroundTruthEstimator(backend.truth)
+        est_rec = None
     com0 = truth.position + ctl.com_offset
     start_body = BodyPose(np.array([com0[0], com0[1], truth.position[2] + ctl.com_offset[2]]),
                           np.array([0.0, 0.0, quat_to_rpy(truth.orientation)[2]]))
@@ -184,6 +216,10 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
 
     def on_traj(t, frame, state):
         adapt.update(frame, model.feet, t)
+        if est_rec is not None:
+            real = backend.truth(feet=False)
+            est_rec.add(state, real)
+            state = real  # falls and heights are judged on the truth
         rp = quat_to_rpy(state.orientation)
         track["rp_max"] = max(track["rp_max"], abs(rp[0]), abs(rp[1]))
         h = state.position[2] - terrain.ground_height(state.position[0], state.position[1])
@@ -256,6 +292,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
         "steps": steps,
         "planner": opt.planner, **({"plan": planner_info} if planner_info else {}),
         "events": dict(adapt.events),
+        **({"estimator": est_rec.report(counters=est.ekf.report())} if est_rec is not None else {}),
         **({"bus": backend.stats()} if backend.stats else {}),
         "control": {**sched.stats.summary(), "overruns": sched.overruns,
                     "ticks_1khz": sched.counts["1000Hz"], "ticks_250hz": sched.counts["250Hz"],

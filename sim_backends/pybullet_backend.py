@@ -31,14 +31,10 @@ GRAVITY = 9.81
 @dataclass
 class SimOptions:
     dt: float = 0.001
-    noise: bool = False  # sensor noise (IMU, encoders, load cells)
+    noise: bool = False  # sensor noise per robot (sim_backends.sensors.SensorNoise.for_robot)
     seed: int = 0
     gui: bool = False
     solver_iterations: int = 30
-    imu_gyro_std: float = 0.002  # rad/s per sample
-    imu_acc_std: float = 0.02  # m/s^2 per sample
-    encoder_std: float = 1e-4  # rad
-    load_cell_std: float = 2.0  # N
 
 
 def _sim_urdf(cfg) -> str:
@@ -85,7 +81,10 @@ class PybulletRobot(RobotInterface):
         p.setGravity(0, 0, -GRAVITY, physicsClientId=c)
         p.setTimeStep(self.opt.dt, physicsClientId=c)
         p.setPhysicsEngineParameter(numSolverIterations=self.opt.solver_iterations, physicsClientId=c)
-        self.rng = np.random.default_rng(self.opt.seed)
+        self.sensors = None
+        if self.opt.noise:  # honest sensors: IMU noise density + bias random walk, encoder quantisation, load-cell noise
+            from .sensors import SensorNoise, SensorSuite
+            self.sensors = SensorSuite(SensorNoise.for_robot(cfg.name), seed=self.opt.seed)
         self._build_world(terrain)
         self.robot = p.loadURDF(_sim_urdf(cfg), [0, 0, 1.0], useFixedBase=False,
                                 flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
@@ -191,19 +190,16 @@ class PybulletRobot(RobotInterface):
         # truth of this instant, kept apart from what the sensors report
         self._truth = (np.asarray(pos), np.asarray(quat), lin, np.asarray(ang), q, dq, forces)
         tau = self._tau.copy()
-        if self.opt.noise:
-            g = self.rng
-            q = q + g.normal(0, self.opt.encoder_std, 12)
-            gyro = gyro + g.normal(0, self.opt.imu_gyro_std, 3)
-            acc = acc + g.normal(0, self.opt.imu_acc_std, 3)
-            forces = forces + g.normal(0, self.opt.load_cell_std, 4)
         t = self.t_ns
-        return SensorFrame(
+        frame = SensorFrame(
             stamp_ns=t,
-            joints=JointStates(q=q, dq=dq, tau=tau, stamp_ns=t),
+            joints=JointStates(q=q.copy(), dq=dq.copy(), tau=tau, stamp_ns=t),
             imu=ImuSample(np.asarray(quat), gyro, acc, t),
-            load_cells=LoadCellSample(forces, "foot_force", t),
+            load_cells=LoadCellSample(forces.copy(), "foot_force", t),
         )
+        if self.sensors is not None:
+            self.sensors.apply(frame, self.opt.dt)
+        return frame
 
     def _write(self, cmd: JointCommand) -> None:
         c, r = self.cid, self.robot
