@@ -1,0 +1,239 @@
+"""``footfall trials``: seeded runs of one course in parallel processes, a Table I-style summary.
+
+``run_trials(robot, scenario, trials, seed, workers)`` runs ``footfall.runner.run`` for the seeds
+``seed, seed + 1, ..., seed + trials - 1``, each in its own worker process (``spawn`` context:
+pybullet and pinocchio state is never shared, and the result for a seed does not depend on the
+worker count or on the order the runs finish in). A progress bar goes to stderr. The report:
+
+    {"robot", "scenario", "trials", "seed", "workers", "success_rate" (0-1),
+     "avg_speed_cm_s" (mean over the successful trials), "avg_speed_all_cm_s", "paper": {...} | None,
+     "wall_time_s", "table" (markdown), "runs": [{"seed", "outcome", "reason", "report"}, ...]}
+
+``ray_address`` (``--ray [ADDRESS]``) spreads the same runs over a Ray cluster instead (the
+optional extra ``footfall[ray]``); ray is imported only then.
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import sys
+import time
+import traceback
+
+# Winkler et al., Table I: success rate and average speed on each course
+PAPER = {
+    "obstacles": {"label": "flat ground, unperceived obstacles", "success_rate": 0.80, "speed_cm_s": 1.83},
+    "flat": {"label": "flat ground, unperceived obstacles", "success_rate": 0.80, "speed_cm_s": 1.83},
+    "stepping-stones": {"label": "stepping stones", "success_rate": 0.70, "speed_cm_s": 1.70},
+    "pallet": {"label": "pallet", "success_rate": 0.90, "speed_cm_s": 2.11},
+    "two-pallets": {"label": "two pallets", "success_rate": 0.80, "speed_cm_s": 1.76},
+}
+
+
+class TrialsError(Exception):
+    """A user mistake (bad counts, ray missing): one clear message."""
+
+
+def _one(args: tuple) -> dict:
+    """Worker body: one seeded run; never raises (a crash is an outcome of its own)."""
+    robot, scenario, seed, duration, extra, goal = args
+    try:
+        import contextlib
+
+        from footfall.runner import RunOptions, run
+
+        opt = RunOptions(robot=robot, scenario=scenario, seed=seed, progress=False,
+                         goal=tuple(goal) if goal is not None else None, extra=dict(extra or {}))
+        if duration is not None:
+            opt.duration = duration
+        with open(os.devnull, "w") as null, contextlib.redirect_stdout(null):
+            rep = run(opt)
+        outcome = "success" if rep.get("success") else "failure"
+        return {"seed": seed, "outcome": outcome, "reason": rep.get("reason", ""), "report": rep}
+    except Exception as e:  # noqa: BLE001 - reported per trial
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        return {"seed": seed, "outcome": "error", "reason": f"{type(e).__name__}: {msg}",
+                "report": None, "traceback": traceback.format_exc(limit=5)}
+
+
+def _quiet_worker() -> None:
+    """pybullet's importer writes to fd 1 in each worker: keep the parent's terminal clean."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, 1)
+        os.close(devnull)
+    except OSError:
+        pass
+
+
+class _Bar:
+    def __init__(self, total: int, label: str, enabled: bool):
+        self.total, self.label, self.enabled = total, label, enabled
+        self.done = self.ok = 0
+        self.t0 = time.perf_counter()
+        self.tty = sys.stderr.isatty()
+        self.draw()
+
+    def step(self, success: bool) -> None:
+        self.done += 1
+        self.ok += int(success)
+        self.draw()
+
+    def draw(self) -> None:
+        if not self.enabled:
+            return
+        n = 30
+        filled = int(n * self.done / max(1, self.total))
+        el = time.perf_counter() - self.t0
+        eta = el / self.done * (self.total - self.done) if self.done else float("nan")
+        line = (f"[footfall] {self.label} [{'#' * filled}{'.' * (n - filled)}] {self.done}/{self.total}"
+                f"  ok {self.ok}  {el:5.0f}s elapsed" + (f", ~{eta:.0f}s left" if self.done else ""))
+        if self.tty:
+            sys.stderr.write("\r" + line + ("\n" if self.done == self.total else ""))
+        else:
+            sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+
+def _run_local(jobs: list, workers: int, bar: _Bar) -> list:
+    results = []
+    if workers <= 1:
+        for j in jobs:
+            r = _one(j)
+            results.append(r)
+            bar.step(r["outcome"] == "success")
+        return results
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(processes=workers, initializer=_quiet_worker, maxtasksperchild=1) as pool:
+        for r in pool.imap_unordered(_one, jobs):
+            results.append(r)
+            bar.step(r["outcome"] == "success")
+    return results
+
+
+def _run_ray(jobs: list, address: str | None, bar: _Bar) -> list:
+    try:
+        import ray
+    except ImportError:
+        raise TrialsError("--ray needs the optional extra: pip install 'footfall[ray]' (or pip install ray)") from None
+    try:
+        if not ray.is_initialized():
+            ray.init(address=address or None, ignore_reinit_error=True, log_to_driver=False)
+    except Exception as e:  # noqa: BLE001
+        raise TrialsError(f"cannot connect to the Ray cluster{' at ' + address if address else ''}: {e}") from None
+    remote = ray.remote(_one)
+    pending = [remote.remote(j) for j in jobs]
+    results = []
+    while pending:
+        ready, pending = ray.wait(pending, num_returns=1)
+        r = ray.get(ready[0])
+        results.append(r)
+        bar.step(r["outcome"] == "success")
+    return results
+
+
+def table(report: dict) -> str:
+    """Markdown, Table I style: the paper's figures beside ours."""
+    sc = report["scenario"]
+    p = report.get("paper")
+    ours_sr = f"{100 * report['success_rate']:.0f} % ({report['successes']}/{report['trials']})"
+    ours_v = f"{report['avg_speed_cm_s']:.2f}"
+    paper_sr = f"{100 * p['success_rate']:.0f} %" if p else "-"
+    paper_v = f"{p['speed_cm_s']:.2f}" if p else "-"
+    label = p["label"] if p else sc
+    return ("| terrain | success (paper) | success (footfall) | speed cm/s (paper) | speed cm/s (footfall) |\n"
+            "| --- | --- | --- | --- | --- |\n"
+            f"| {label} (`{sc}`, {report['robot']}) | {paper_sr} | {ours_sr} | {paper_v} | {ours_v} |")
+
+
+DURATION = 150.0  # simulated seconds per run: 3.2 m at 3.4 cm/s is 94 s
+
+
+def run_trials(robot: str, scenario: str, trials: int, seed: int = 0, workers: int = 1,
+               ray_address: str | None = None, progress: bool = True, duration: float | None = DURATION,
+               extra: dict | None = None, use_ray: bool | None = None, goal=None) -> dict:
+    """Run ``trials`` seeded runs (seeds ``seed`` ...) and return the report (see module doc).
+
+    ``ray_address`` given (or ``use_ray``) runs them on Ray; an empty address means a local
+    Ray instance / the cluster in ``RAY_ADDRESS``. ``duration`` is the run time limit (simulated
+    seconds), ``goal`` an (x, y) replacing the course's own.
+    """
+    if trials < 1:
+        raise TrialsError(f"--trials must be at least 1, got {trials}")
+    if workers < 1:
+        raise TrialsError(f"--workers must be at least 1, got {workers}")
+    from footfall.robots import ROBOTS
+    from footfall.runner import scenario_names
+    if robot not in ROBOTS:
+        raise TrialsError(f"unknown robot '{robot}'; valid robots: {', '.join(ROBOTS)}")
+    if scenario not in scenario_names():
+        raise TrialsError(f"unknown scenario '{scenario}'; valid scenarios: {', '.join(scenario_names())}")
+    jobs = [(robot, scenario, seed + i, duration, extra, goal) for i in range(trials)]
+    t0 = time.perf_counter()
+    bar = _Bar(trials, f"{robot} {scenario}", progress)
+    if use_ray or ray_address is not None:
+        results = _run_ray(jobs, ray_address, bar)
+    else:
+        results = _run_local(jobs, min(workers, trials), bar)
+    results.sort(key=lambda r: r["seed"])
+    ok = [r for r in results if r["outcome"] == "success"]
+    speeds = [r["report"]["avg_speed_cm_s"] if r["report"] else 0.0 for r in results]
+    ok_speeds = [r["report"]["avg_speed_cm_s"] for r in ok]
+    report = {
+        "robot": robot, "scenario": scenario, "trials": trials, "seed": seed,
+        "workers": workers, "backend": "ray" if (use_ray or ray_address is not None) else "local",
+        "successes": len(ok),
+        "success_rate": round(len(ok) / trials, 4),
+        # Table I's speed is that of the crossings: the mean over the successful trials
+        "avg_speed_cm_s": round(sum(ok_speeds) / len(ok_speeds), 3) if ok_speeds else 0.0,
+        "avg_speed_all_cm_s": round(sum(speeds) / len(speeds), 3),
+        "paper": PAPER.get(scenario),
+        "wall_time_s": round(time.perf_counter() - t0, 2),
+        "runs": results,
+    }
+    report["table"] = table(report)
+    return report
+
+
+def main(argv=None) -> int:
+    """Stand-alone entry (``python -m footfall.trials``) until ``footfall trials`` is wired in."""
+    import argparse
+    import json
+    from pathlib import Path
+
+    ap = argparse.ArgumentParser(prog="footfall trials", description=__doc__.splitlines()[0])
+    add_arguments(ap)
+    args = ap.parse_args(argv)
+    try:
+        rep = run_trials(args.robot, args.scenario, args.trials, args.seed, args.workers,
+                         ray_address=args.ray if args.ray is not None else None,
+                         progress=not args.quiet, duration=args.duration)
+    except TrialsError as e:
+        sys.stderr.write(f"footfall trials: error: {e}\n")
+        return 2
+    print(rep["table"])
+    if args.report:
+        p = Path(args.report)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(json.dumps(rep, indent=2) + "\n")
+    return 0
+
+
+def add_arguments(ap) -> None:
+    """The ``footfall trials`` options (shared with the CLI)."""
+    from footfall.robots import ROBOTS
+    from footfall.runner import scenario_names
+    ap.add_argument("--robot", default="hyq", choices=ROBOTS)
+    ap.add_argument("--scenario", default="pallet", choices=scenario_names())
+    ap.add_argument("--trials", type=int, default=20)
+    ap.add_argument("--seed", type=int, default=0, help="first seed; trial i uses seed + i")
+    ap.add_argument("--workers", type=int, default=max(1, os.cpu_count() or 1))
+    ap.add_argument("--duration", type=float, default=DURATION, help="time limit per run, simulated seconds")
+    ap.add_argument("--report", metavar="FILE.json")
+    ap.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+                    help="run on a Ray cluster (optional extra footfall[ray]); no address: local/RAY_ADDRESS")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,47 @@
+"""footfall trials: seeded runs in worker processes, the Table I-style report."""
+import json
+
+import pytest
+
+from footfall.trials import PAPER, TrialsError, run_trials
+
+
+def test_two_short_trials_in_two_workers():
+    rep = run_trials("hyq", "flat", trials=2, seed=3, workers=2, progress=False, duration=12.0,
+                     goal=(0.30, 0.0))
+    json.dumps(rep)  # the report is plain JSON
+    assert rep["trials"] == 2 and rep["workers"] == 2 and rep["backend"] == "local"
+    assert 0.0 <= rep["success_rate"] <= 1.0
+    assert rep["success_rate"] == rep["successes"] / 2
+    assert [r["seed"] for r in rep["runs"]] == [3, 4]
+    for r in rep["runs"]:
+        assert set(r) >= {"seed", "outcome", "reason", "report"}
+        assert r["outcome"] in ("success", "failure", "error")
+        assert r["report"]["seed"] == r["seed"]
+        assert r["report"]["scenario"] == "flat"
+        assert isinstance(r["reason"], str) and r["reason"]
+    assert rep["successes"] == 2, [r["reason"] for r in rep["runs"]]
+    assert rep["avg_speed_cm_s"] > 0
+    assert rep["paper"] == PAPER["flat"]
+    assert "| terrain |" in rep["table"] and "80 %" in rep["table"] and "1.83" in rep["table"]
+
+
+def test_bad_arguments_are_one_clear_error():
+    with pytest.raises(TrialsError, match="trials"):
+        run_trials("hyq", "pallet", trials=0, progress=False)
+    with pytest.raises(TrialsError, match="unknown scenario"):
+        run_trials("hyq", "moon", trials=1, progress=False)
+
+
+def test_ray_missing_is_a_clear_error(monkeypatch):
+    import builtins
+    real = builtins.__import__
+
+    def no_ray(name, *a, **k):
+        if name == "ray":
+            raise ImportError("no ray")
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(builtins, "__import__", no_ray)
+    with pytest.raises(TrialsError, match=r"footfall\[ray\]"):
+        run_trials("hyq", "flat", trials=1, progress=False, ray_address="")
