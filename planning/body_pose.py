@@ -24,7 +24,8 @@ LEFT, RIGHT, FRONT, HIND = (0, 2), (1, 3), (0, 1), (2, 3)
 
 @dataclass
 class BodyPoseParams:
-    margin: float | None = None  # safety margin [m]; None: robot gait.stability_margin
+    margin: float | None = None  # safety margin [m]; None: see margin_width
+    margin_width: float = 0.21  # None margin: max(gait.stability_margin, this * stance half width)
     reach: float | None = 0.25  # preferred max foot excursion from its nominal foothold [m]
     alphas: tuple = (0.5, 0.35, 0.2, 0.0)  # from triangle centre towards the next stance's mean
     max_tilt: float = 0.35  # |roll|, |pitch| clamp [rad]

@@ -35,7 +35,7 @@ class PlannerOptions:
     body_path: BodyPathParams = field(default_factory=BodyPathParams)
     footsteps: FootstepParams = field(default_factory=FootstepParams)
     body_pose: BodyPoseParams = field(default_factory=BodyPoseParams)
-    shift_speed: float = 0.5  # a shift longer than shift_speed * shift_time takes longer [m/s]
+    shift_speed: float = 0.2  # a shift longer than shift_speed * shift_time takes longer [m/s]
     outward: float = 0.08  # apex lateral offset for steps up onto high ground [m]
     outward_rise: float = 0.10  # ... when the target is this fraction of leg length above the start
     algorithm: str | None = None  # shortcut for body_path.algorithm ("dijkstra" | "astar")
@@ -70,8 +70,14 @@ def _options(options) -> PlannerOptions:
 
 
 def _margin(robot_cfg, o: PlannerOptions) -> float:
+    """Safety margin of the CoG inside the support triangle: the option, else the robot's gait
+    margin but at least ``margin_width`` of the stance's half width (HyQ: 0.07 m; with less the
+    least-norm force split leaves the third foot nearly unloaded and it slides)."""
     m = o.body_pose.margin
-    return float(robot_cfg.gait.stability_margin if m is None else m)
+    if m is not None:
+        return float(m)
+    half_width = float(np.max(np.abs(np.asarray(robot_cfg.stance, float)[:, 1])))
+    return float(max(robot_cfg.gait.stability_margin, o.body_pose.margin_width * half_width))
 
 
 def swing_duration(gait, a: np.ndarray, b: np.ndarray) -> float:
