@@ -22,15 +22,34 @@ from .trajectory import TrajectoryGenerator
 from .vmc import VmcGains, feedforward_torques, make_distributor, virtual_wrench
 
 
+def _friction_clamp(f: np.ndarray, mu: float) -> None:
+    """In place: no foot pulls on the ground (f_z >= 0) and none asks more tangential force than
+    friction gives (|f_xy| <= mu f_z). The least-norm split has neither bound; a lightly loaded
+    stance foot would otherwise slide, or its leg lift off under the feed-forward torque."""
+    fz = f[:, 2]
+    np.maximum(fz, 0.0, out=fz)
+    t = np.hypot(f[:, 0], f[:, 1])
+    lim = mu * fz
+    over = t > lim
+    if over.any():
+        s = np.where(over, lim / np.maximum(t, 1e-9), 1.0)
+        f[:, 0] *= s
+        f[:, 1] *= s
+
+
+def com_offset(model) -> np.ndarray:
+    """The CoG in the base frame at the nominal stance (the VMC and the plans regulate the CoG)."""
+    model.update(np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]), model.nominal_q())
+    return model.com()
+
+
 class Controller:
     def __init__(self, model, vmc: str = "lstsq", gains: VmcGains | None = None, fz_max: float | None = None):
         self.model = model
         cfg = model.cfg
         self.cfg = cfg
         self.mass = model.mass
-        q0 = model.nominal_q()
-        model.update(np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]), q0)
-        self.com_offset = model.com()  # CoG in the base frame at the nominal stance
+        self.com_offset = com_offset(model)
         self.gains = gains or VmcGains()
         self.vmc_mode = vmc
         self.distributor = make_distributor(vmc, cfg.friction * 0.8, fz_max or 1.5 * self.mass * 9.81, cfg.tau_max)
@@ -48,6 +67,7 @@ class Controller:
         self._swing_kd = cfg.swing_kd
         self._leg_mask = np.zeros(12, dtype=bool)
         self._r = np.zeros((4, 3))
+        self._mu = cfg.friction * 0.8
 
     # ------------------------------------------------------------------ 250 Hz
     def update_reference(self, stamp_ns: int) -> None:
@@ -81,6 +101,8 @@ class Controller:
         np.subtract(m.feet, com, out=self._r)
         J = m.foot_jacobians
         f = self.distributor.solve(W, self._r, ref.stance, J)
+        if self.vmc_mode == "lstsq":
+            _friction_clamp(f, self._mu)
         self.forces[:] = f
         feedforward_torques(f, J, ref.stance, self.tau_ff)
         if not ref.stance.all():
