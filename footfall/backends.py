@@ -88,6 +88,20 @@ def _sim_factory(cfg, terrain, sim_options, q0, link=None):
     return make
 
 
+def sim_physics_factory(robot: str, scenario: str = "flat", seed: int = 0):
+    """For ``footfall emulate``: builds the pybullet world the emulated devices are driven by."""
+    def make(*_args):
+        from footfall.robots import load_robot
+        from footfall.robots.model import RobotModel
+        from footfall.runner import make_terrain
+        from footfall.sim_backends.pybullet_backend import PybulletRobot, SimOptions
+        cfg = load_robot(robot)
+        model = RobotModel(cfg)
+        return PybulletRobot(cfg, make_terrain(scenario, seed, cfg), SimOptions(noise=True, seed=seed),
+                             q0=model.nominal_q())
+    return make
+
+
 def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_log=None,
                  stepped: bool = True, emulator: dict | None = None) -> Backend:
     """Build the named backend. ``stepped``: lock-step simulation, where the emulated devices

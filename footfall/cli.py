@@ -17,33 +17,40 @@ from footfall.robots import ROBOTS
 EXIT_USER = 2
 
 
+@contextlib.contextmanager
 def _quiet_native_output():
-    """pybullet's C++ importer prints warnings on fd 1/2; keep the terminal for our own lines."""
-
-    @contextlib.contextmanager
-    def cm():
-        if os.environ.get("FOOTFALL_VERBOSE"):
-            yield
-            return
-        sys.stdout.flush()
-        sys.stderr.flush()
-        saved = os.dup(1)
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, 1)
-        try:
-            yield
-        finally:
-            sys.stdout.flush()
-            try:  # flush C stdio too, or its buffer reaches the terminal at exit
-                import ctypes
-                ctypes.CDLL(None).fflush(None)
-            except OSError:
-                pass
-            os.dup2(saved, 1)
-            os.close(saved)
-            os.close(devnull)
-
-    return cm()
+    """Silence what C++ libraries print on fd 1 and 2 (pybullet's build banner, URDF importer
+    warnings) while Python's own stdout and stderr keep reaching the terminal."""
+    if os.environ.get("FOOTFALL_VERBOSE"):
+        yield
+        return
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    old = sys.stdout, sys.stderr
+    py_out = os.fdopen(os.dup(saved[0]), "w", buffering=1)
+    py_err = os.fdopen(os.dup(saved[1]), "w", buffering=1)
+    os.dup2(devnull, 1)
+    os.dup2(devnull, 2)
+    sys.stdout, sys.stderr = py_out, py_err
+    try:
+        yield
+    finally:
+        py_out.flush()
+        py_err.flush()
+        try:  # flush C stdio too, or its buffer reaches the terminal at exit
+            import ctypes
+            ctypes.CDLL(None).fflush(None)
+        except OSError:
+            pass
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        sys.stdout, sys.stderr = old
+        py_out.close()
+        py_err.close()
+        for fd in saved + [devnull]:
+            os.close(fd)
 
 
 def _write_report(report: dict, path: str | None) -> None:
@@ -75,7 +82,8 @@ def cmd_run(args) -> int:
                      goal=tuple(args.goal) if args.goal else None, duration=args.duration,
                      seed=args.seed, vmc=args.vmc, state=args.state, noise=args.noise, gui=args.gui,
                      realtime=args.realtime, progress=not args.quiet,
-                     channels=args.channels.split(",") if args.channels else None, can_log=args.can_log)
+                     channels=args.channels.split(",") if args.channels else None, can_log=args.can_log,
+                     log=args.log)
     with _quiet_native_output():
         report = run(opt)
     _write_report(report, args.report)
@@ -86,14 +94,83 @@ def cmd_run(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    if args.target == "control":
-        from footfall.bench import bench_control
-        with _quiet_native_output():
-            res = bench_control(robot=args.robot, seconds=args.seconds, vmc=None)
-        if args.report:
-            _write_report(res, args.report)
-        return 0
-    raise SystemExit(f"footfall bench: unknown target '{args.target}'")
+    t = args.target
+    with _quiet_native_output() if t == "control" else contextlib.nullcontext():
+        if t == "control":
+            from footfall.bench import bench_control
+            res = bench_control(robot=args.robot or "hyq", seconds=args.seconds)
+        elif t == "can":
+            from footfall.hal.can.bench import run_bench
+            res = run_bench(cycles=args.cycles, robot=args.robot or "pegasus")
+        elif t == "ethercat":
+            from footfall.hal.ethercat.bench import run_bench
+            res = run_bench(cycles=args.cycles, robot="hyq")
+        elif t == "log":
+            from footfall.bench_log import main as log_main
+            return log_main(["--seconds", str(args.seconds)])
+        elif t == "estimator":
+            from footfall.estimation.bench import run_bench
+            res = run_bench(robot=args.robot or "hyq")
+        elif t == "plan":
+            from footfall.planning.bench import run_bench
+            res = run_bench(robot=args.robot or "hyq")
+        else:  # foothold
+            from footfall.planning.bench_foothold import run_bench
+            res = run_bench()
+    if args.report:
+        _write_report(res, args.report)
+    return 0
+
+
+def cmd_replay(args) -> int:
+    from footfall.replay import replay
+    return replay(args.log, check=args.check, start=args.start, end=args.end, rate=args.rate,
+                  progress=not args.quiet)
+
+
+def cmd_info(args) -> int:
+    from footfall.loginfo import main as info_main
+    return info_main([args.log])
+
+
+def cmd_plot(args) -> int:
+    from footfall.plots import main as plot_main
+    return plot_main([args.log, "--out", args.out, "--knee", args.knee])
+
+
+def cmd_emulate(args) -> int:
+    from footfall.backends import sim_physics_factory
+    factory = sim_physics_factory(args.robot, args.scenario, args.seed)
+    if args.transport == "ethercat-udp":
+        from footfall.sim_backends.ethercat_emulator import emulate_main
+        return emulate_main(args.robot, factory, host=args.host, port=args.port)
+    from footfall.sim_backends.can_emulator import emulate_main
+    channels = args.channels.split(",") if args.channels else None
+    interface = {"can-udp": "udp_multicast", "socketcan": "socketcan", "can": None}[args.transport]
+    emulate_main(args.robot, channels, interface, factory)
+    return 0
+
+
+def cmd_plan(args) -> int:
+    from footfall.planner_cli import plan_main
+    with _quiet_native_output():
+        return plan_main(args)
+
+
+def cmd_trials(args) -> int:
+    try:
+        from footfall.trials import main_args
+    except ImportError as e:
+        raise SystemExit(f"footfall trials: not available ({e})")
+    with _quiet_native_output():
+        return main_args(args)
+
+
+def cmd_foothold(args) -> int:
+    from footfall.planning import foothold_cli
+    fn = {"dataset": foothold_cli.main_dataset, "train": foothold_cli.main_train,
+          "eval": foothold_cli.main_eval}[args.action]
+    return fn(args.rest)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -120,16 +197,79 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--realtime", action="store_true", help="wall clock with deadlines instead of lock-step")
     r.add_argument("--channels", help="CAN channels, comma-separated (default: one bus per leg)")
     r.add_argument("--can-log", metavar="FILE", help="record raw CAN traffic (.log candump, .asc, .blf)")
+    r.add_argument("--log", metavar="RUN.mcap", help="record the run to MCAP (opens in Foxglove; footfall replay)")
     r.add_argument("--report", metavar="FILE.json")
     r.add_argument("--quiet", action="store_true", help="no progress line")
     r.set_defaults(func=cmd_run)
 
-    b = sub.add_parser("bench", help="print timing figures")
-    b.add_argument("target", choices=["control"])
-    b.add_argument("--robot", default="hyq", choices=ROBOTS)
-    b.add_argument("--seconds", type=float, default=10.0, help="simulated seconds of walking to time")
+    b = sub.add_parser("bench", help="print timing figures (median and p99)")
+    b.add_argument("target", choices=["control", "can", "ethercat", "log", "estimator", "plan", "foothold"])
+    b.add_argument("--robot", default=None, choices=ROBOTS)
+    b.add_argument("--seconds", type=float, default=10.0, help="seconds to time (control: simulated walking)")
+    b.add_argument("--cycles", type=int, default=2000, help="bus cycles to time (can, ethercat)")
     b.add_argument("--report", metavar="FILE.json")
     b.set_defaults(func=cmd_bench)
+
+    rp = sub.add_parser("replay", help="feed a log through estimation and control again")
+    rp.add_argument("log")
+    rp.add_argument("--check", action="store_true", help="compare with the recorded outputs; exit 1 on a deviation")
+    rp.add_argument("--start", type=float, help="seconds after the first frame")
+    rp.add_argument("--end", type=float, help="seconds after the first frame")
+    rp.add_argument("--rate", type=float, default=0.0, help="1 = recorded speed, 0 = as fast as possible")
+    rp.add_argument("--quiet", action="store_true")
+    rp.set_defaults(func=cmd_replay)
+
+    i = sub.add_parser("info", help="channels, counts, rates and duration of a log")
+    i.add_argument("log")
+    i.set_defaults(func=cmd_info)
+
+    pl = sub.add_parser("plot", help="PNG plots of a log (torques, height, path, ticks, COT)")
+    pl.add_argument("log")
+    pl.add_argument("--out", default="plots")
+    pl.add_argument("--knee", default="LF", choices=["LF", "RF", "LH", "RH"])
+    pl.set_defaults(func=cmd_plot)
+
+    e = sub.add_parser("emulate", help="run a robot's emulated devices (driven by pybullet) on a bus")
+    e.add_argument("--robot", default="pegasus", choices=ROBOTS)
+    e.add_argument("--transport", default="can", choices=["can", "can-udp", "socketcan", "ethercat-udp"],
+                   help="can: python-can's configured interface (or udp_multicast)")
+    e.add_argument("--channels", help="comma-separated CAN channels (default: one per leg)")
+    e.add_argument("--host", default="127.0.0.1")
+    e.add_argument("--port", type=int, default=34980, help="EtherCAT UDP port (0x88A4)")
+    e.add_argument("--scenario", default="flat", choices=scenario_names())
+    e.add_argument("--seed", type=int, default=0)
+    e.set_defaults(func=cmd_emulate)
+
+    p = sub.add_parser("plan", help="plan a path over a terrain (cost map, body path, footholds)")
+    p.add_argument("--robot", default="hyq", choices=ROBOTS)
+    p.add_argument("--scenario", default="pallet", choices=scenario_names())
+    p.add_argument("--terrain", metavar="FILE", help="height map .npy/.npz/.png instead of a scenario")
+    p.add_argument("--resolution", type=float, help="terrain file: cell size [m]")
+    p.add_argument("--scale", type=float, help="terrain PNG: metres per grey level step")
+    p.add_argument("--goal", nargs=2, type=float, metavar=("X", "Y"))
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--algorithm", default="dijkstra", choices=["dijkstra", "astar"])
+    p.add_argument("--out", metavar="PLAN.json")
+    p.add_argument("--plot", metavar="PLAN.png")
+    p.set_defaults(func=cmd_plan)
+
+    t = sub.add_parser("trials", help="seeded trials in parallel, a Table I-style result")
+    t.add_argument("--robot", default="hyq", choices=ROBOTS)
+    t.add_argument("--scenario", default="pallet", choices=scenario_names())
+    t.add_argument("--trials", type=int, default=10)
+    t.add_argument("--seed", type=int, default=0, help="first seed; trial i uses seed + i")
+    t.add_argument("--workers", type=int, default=2)
+    t.add_argument("--vmc", default="lstsq", choices=VMC_MODES)
+    t.add_argument("--state", default="ekf", choices=STATE_SOURCES)
+    t.add_argument("--duration", type=float, default=120.0)
+    t.add_argument("--ray", nargs="?", const="auto", metavar="ADDRESS", help="spread trials over a Ray cluster")
+    t.add_argument("--report", metavar="TABLE.json")
+    t.set_defaults(func=cmd_trials)
+
+    f = sub.add_parser("foothold", help="the CNN foothold classifier: dataset, train, eval")
+    f.add_argument("action", choices=["dataset", "train", "eval"])
+    f.add_argument("rest", nargs=argparse.REMAINDER, help="options of the action (see footfall foothold ACTION -h)")
+    f.set_defaults(func=cmd_foothold)
     return ap
 
 
@@ -143,7 +283,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     try:
         return args.func(args)
-    except (UserError, HalError, FileNotFoundError) as e:
+    except (UserError, HalError, FileNotFoundError, ValueError) as e:
         print(f"footfall {args.command}: error: {e}", file=sys.stderr)
         return EXIT_USER
     except KeyboardInterrupt:

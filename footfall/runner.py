@@ -43,6 +43,7 @@ class RunOptions:
     noise: bool | None = None  # sensor noise; default on (honest sensors), off with --no-noise
     gui: bool = False
     realtime: bool = False  # wall clock instead of the stepped one (pybullet only)
+    log: str | None = None  # MCAP file recording every frame, command, estimate, plan and event
     channels: list | None = None  # CAN channels (default: one bus per leg, from the CAN config)
     can_log: str | None = None  # raw CAN traffic, writer chosen by suffix (.log, .asc, .blf)
     planner: str | None = None  # "crawl" | "paper"; default: paper when the scenario has a goal
@@ -76,39 +77,7 @@ def _paper_plan(opt, cfg, terrain, truth, start_body, goal):
     return plan, replan, info
 
 
-class EkfEstimator:
-    """``--state ekf``: IMU + leg-odometry error-state EKF with contact detection."""
-
-    name = "ekf"
-
-    def __init__(self, model, first_truth: RobotState):
-        from footfall.estimation.contact import ContactDetector, ContactParams
-        from footfall.estimation.ekf import Ekf, EkfParams
-        from footfall.sim_backends.sensors import SensorNoise
-
-        noise = SensorNoise.for_robot(model.cfg.name)
-        self.ekf = Ekf(model, EkfParams.from_sensor_noise(noise))
-        self.ekf.reset(first_truth)
-        self.contacts = ContactDetector(model, ContactParams.for_robot(model.cfg))
-        self.state = RobotState()
-
-    def update(self, frame):
-        c = self.contacts.update(frame, orientation=self.ekf.quat)
-        return self.ekf.update(frame, c, out=self.state)
-
-
-class GroundTruthEstimator:
-    """``--state ground-truth``: the simulator's truth as the RobotState (joints from the HAL frame)."""
-
-    name = "ground-truth"
-
-    def __init__(self, sim_or_truth):
-        self.truth = getattr(sim_or_truth, "ground_truth", sim_or_truth)
-
-    def update(self, frame):
-        s = self.truth(feet=False)
-        s.q, s.dq = frame.joints.q, frame.joints.dq
-        return s
+from .session import EkfEstimator, GroundTruthEstimator, Session, plan_to_dict, state_to_dict  # noqa: E402
 
 
 def scenario_names() -> tuple:
@@ -176,7 +145,7 @@ def run(opt: RunOptions) -> dict:
 
 
 def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -> dict:
-    ctl = Controller(model, vmc=opt.vmc)
+    from footfall.control.controller import com_offset
     hal = backend.hal
     first = hal.read()  # the first frame (bus backends: devices answered, truth published)
     truth = backend.truth()
@@ -190,36 +159,52 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
     else:
         est = GroundTruthEstimator(backend.truth)
         est_rec = None
-    com0 = truth.position + ctl.com_offset
-    start_body = BodyPose(np.array([com0[0], com0[1], truth.position[2] + ctl.com_offset[2]]),
+    off = com_offset(model)
+    com0 = truth.position + off
+    start_body = BodyPose(np.array([com0[0], com0[1], truth.position[2] + off[2]]),
                           np.array([0.0, 0.0, quat_to_rpy(truth.orientation)[2]]))
     planner_info = {}
     if opt.planner == "crawl":
-        plan = crawl_plan(truth.feet, start_body, goal, cfg.stance - ctl.com_offset[:2],
-                          cfg.gait, cfg.body_height)
+        plan = crawl_plan(truth.feet, start_body, goal, cfg.stance - off[:2], cfg.gait, cfg.body_height)
         replan = None
     else:
         plan, replan, planner_info = _paper_plan(opt, cfg, terrain, truth, start_body, goal)
-    ctl.traj.set_plan(plan, q0)
-    from footfall.control.adaptation import FootholdAdaptation
-    adapt = FootholdAdaptation(ctl.traj, model, model.mass * 9.81, replan=replan)
+    session = Session(model, opt.vmc, plan, est, replan=replan)
+    ctl, adapt = session.controller, session.adaptation
+    rec = None
+    if opt.log:
+        from footfall.recorder import Recorder, RecorderError
+        meta = {"robot": cfg.name, "mass_kg": f"{model.mass:.4f}", "vmc": opt.vmc, "state": opt.state,
+                "planner": opt.planner, "scenario": opt.scenario, "seed": str(opt.seed), "backend": opt.backend}
+        try:
+            rec = Recorder(opt.log, metadata=meta, block_when_full=not opt.realtime)
+        except RecorderError as e:
+            raise UserError(str(e)) from None
+        session.recorder = rec
+        rec.log_event("session_start", 0, plan=plan_to_dict(plan),
+                      start=state_to_dict(start) if opt.state == "ekf" else None)
+        rec.log_plan(plan, 0)
+        rec.log_map("planner", terrain.planner_map, 0)
     clock = WallClock() if opt.realtime else SteppedClock()
-    sched = Scheduler(hal, est, ctl, clock, PlannerSlot(inline=clock.stepped))
+    sched = Scheduler(hal, est, ctl, clock, PlannerSlot(inline=clock.stepped),
+                      on_tick=session.on_tick if rec is not None else None)
 
     falls = {"n": 0, "reason": ""}
     from footfall.hal.spatial import quat_to_matrix
 
     def cog_xy(state):
-        return (state.position + quat_to_matrix(state.orientation) @ ctl.com_offset)[:2]
+        return (state.position + quat_to_matrix(state.orientation) @ off)[:2]
 
     track = {"h_min": math.inf, "rp_max": 0.0, "start": cog_xy(truth)}
 
     def on_traj(t, frame, state):
-        adapt.update(frame, model.feet, t)
+        session.on_traj_tick(t, frame, state)
         if est_rec is not None:
             real = backend.truth(feet=False)
             est_rec.add(state, real)
             state = real  # falls and heights are judged on the truth
+        if rec is not None:
+            rec.log_state("truth", state)
         rp = quat_to_rpy(state.orientation)
         track["rp_max"] = max(track["rp_max"], abs(rp[0]), abs(rp[1]))
         h = state.position[2] - terrain.ground_height(state.position[0], state.position[1])
@@ -255,7 +240,11 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
                          f"to goal {d:.2f} m  state {ctl.traj.k}/{len(plan.states) - 1}   {'' if tty else chr(10)}")
         sys.stderr.flush()
 
-    sched.run(opt.duration, stop=stop, progress=progress)
+    try:
+        sched.run(opt.duration, stop=stop, progress=progress)
+    finally:
+        if rec is not None:
+            rec.close()
     if opt.progress and tty:
         sys.stderr.write("\n")
     wall = time.perf_counter() - t_wall

@@ -1,0 +1,130 @@
+"""``footfall replay RUN.mcap``: feed a log's sensor frames through estimation and control again.
+
+The session (plan, estimator start, VMC mode, planner) is rebuilt from the log's
+``session_start`` event and metadata, and run by the same scheduler over a
+:class:`footfall.hal.replay.ReplayRobot`. With ``--check`` the replayed estimator output and
+joint commands are compared with the recorded ones; the largest deviation per channel is
+printed and the exit code is 1 when one exceeds its tolerance (estimate: exact; commands 1e-9).
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+from footfall.hal.replay import LogError, ReadStatus, ReplayEnded, ReplayRobot, iter_messages
+
+
+def _session_start(path: str) -> tuple[dict, dict]:
+    status = ReadStatus()
+    start = None
+    for _c, _t, data in iter_messages(path, {"/events"}, status):
+        m = json.loads(data)
+        if m.get("kind") == "session_start":
+            start = m.get("fields", {})
+            break
+    meta = status.metadata.get("footfall", {})
+    if start is None or not meta:
+        raise LogError(f"{path}: no footfall session in this log (was it written by `footfall run --log`?)")
+    return meta, start
+
+
+def replay(path: str, check: bool = False, start: float | None = None, end: float | None = None,
+           rate: float = 0.0, progress: bool = True) -> int:
+    from footfall.replay_check import DEFAULT_TOLERANCES, OutputCollector, compare, format_result, recorded_outputs
+    from footfall.robots import load_robot
+    from footfall.robots.model import RobotModel
+    from footfall.scheduler import Scheduler, SteppedClock, WallClock
+
+    from .session import EkfEstimator, Session, plan_from_dict, state_from_dict
+
+    meta, begin = _session_start(path)
+    cfg = load_robot(meta["robot"])
+    model = RobotModel(cfg)
+    plan = plan_from_dict(begin["plan"])
+    hal = ReplayRobot(path, start=start, end=end, rate=rate)
+    if meta.get("state") == "ekf":
+        if start:
+            raise LogError("--start needs the estimator's state at that time; replay EKF logs from the beginning")
+        est = EkfEstimator(model, state_from_dict(begin["start"]))
+    else:
+        est = _RecordedState(path)
+    replan = None
+    if meta.get("planner") == "paper":
+        from footfall.planning.planner import replan_from
+
+        def replan(p, index, leg, foot):
+            return replan_from(p, index, leg, foot, cfg)
+
+    session = Session(model, meta.get("vmc", "lstsq"), plan, est, replan=replan)
+    out = OutputCollector()
+    ctl = session.controller
+
+    def on_tick(t, frame, state, cmd):
+        out.add_command(cmd, ctl.tau_fb, ctl.tau_ff + ctl.tau_fb, stamp_ns=frame.stamp_ns)
+        out.add_state("estimate", state, stamp_ns=frame.stamp_ns)
+
+    clock = SteppedClock() if rate == 0 else WallClock()
+    sched = Scheduler(_Restamped(hal), est, ctl, clock, on_tick=on_tick)
+    sched.on_traj_tick = session.on_traj_tick
+    n = len(hal.frames)
+    t0 = time.perf_counter()
+
+    def prog(_t):
+        if progress:
+            sys.stderr.write(f"\r[footfall replay] {hal.index}/{n} frames")
+            sys.stderr.flush()
+
+    try:
+        sched.run(n * 1e-3, progress=prog)
+    except ReplayEnded:
+        pass
+    if progress:
+        sys.stderr.write(f"\r[footfall replay] {hal.index}/{n} frames in {time.perf_counter() - t0:.1f} s\n")
+    if not check:
+        print(f"replayed {hal.index} frames of {path}")
+        return 0
+    first, last = hal.frames[0].stamp_ns, hal.frames[min(hal.index, n) - 1].stamp_ns
+    rec = recorded_outputs(path, start_ns=first, end_ns=last)
+    res = compare(rec, out.outputs(), DEFAULT_TOLERANCES)
+    print(format_result(res))
+    return res.exit_code
+
+
+class _Restamped:
+    """The scheduler stamps ticks from its clock; a replay keeps the recorded stamps instead."""
+
+    def __init__(self, hal):
+        self.hal = hal
+        self._frame = None
+
+    def read(self):
+        self._frame = self.hal.read()
+        return self._frame
+
+    def write(self, cmd):
+        self.hal.write(cmd)
+
+    def __getattr__(self, k):
+        return getattr(self.hal, k)
+
+
+class _RecordedState:
+    """For logs made with ``--state ground-truth``: the recorded estimate is the state source."""
+
+    def __init__(self, path):
+        from footfall.hal.replay import num_array
+        from footfall.hal.types import RobotState
+        self.by_stamp = {}
+        for _c, _t, data in iter_messages(path, {"/state/estimate"}):
+            m = json.loads(data)
+            self.by_stamp[int(m["stamp_ns"])] = RobotState(
+                num_array(m["position"]), num_array(m["orientation"]), num_array(m["linear_velocity"]),
+                num_array(m["angular_velocity"]), num_array(m["q"]), num_array(m["dq"]),
+                stamp_ns=int(m["stamp_ns"]))
+
+    def update(self, frame):
+        s = self.by_stamp.get(int(frame.stamp_ns))
+        if s is None:
+            raise LogError(f"no recorded state at t={frame.stamp_ns} ns")
+        return s

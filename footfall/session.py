@@ -1,0 +1,117 @@
+"""One controller session: estimator + controller + foothold adaptation over a given plan.
+
+The runner (live, on any backend) and the replay (from a log) build their sessions here, so a
+replay runs exactly the code the run did. A session is deterministic given the plan, the
+estimator's start state and the sensor frames.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from footfall.hal.types import BodyPose, Plan, RobotState, State
+
+
+class EkfEstimator:
+    """``--state ekf``: IMU + leg-odometry error-state EKF with contact detection."""
+
+    name = "ekf"
+
+    def __init__(self, model, first_truth: RobotState):
+        from footfall.estimation.contact import ContactDetector, ContactParams
+        from footfall.estimation.ekf import Ekf, EkfParams
+        from footfall.sim_backends.sensors import SensorNoise
+
+        noise = SensorNoise.for_robot(model.cfg.name)
+        self.ekf = Ekf(model, EkfParams.from_sensor_noise(noise))
+        self.ekf.reset(first_truth)
+        self.contacts = ContactDetector(model, ContactParams.for_robot(model.cfg))
+        self.state = RobotState()
+
+    def update(self, frame):
+        c = self.contacts.update(frame, orientation=self.ekf.quat)
+        return self.ekf.update(frame, c, out=self.state)
+
+
+class GroundTruthEstimator:
+    """``--state ground-truth``: the simulator's truth as the RobotState (joints from the HAL frame)."""
+
+    name = "ground-truth"
+
+    def __init__(self, sim_or_truth):
+        self.truth = getattr(sim_or_truth, "ground_truth", sim_or_truth)
+
+    def update(self, frame):
+        s = self.truth(feet=False)
+        s.q, s.dq = frame.joints.q, frame.joints.dq
+        return s
+
+
+class Session:
+    def __init__(self, model, vmc: str, plan: Plan, estimator, replan=None):
+        from footfall.control.adaptation import FootholdAdaptation
+        from footfall.control.controller import Controller
+
+        self.model = model
+        self.controller = Controller(model, vmc=vmc)
+        self.controller.traj.set_plan(plan, model.nominal_q())
+        self.estimator = estimator
+        self.adaptation = FootholdAdaptation(self.controller.traj, model, model.mass * 9.81, replan=replan)
+        self.recorder = None
+        self._tau_total = np.zeros(12)
+        self._events_seen = 0
+
+    def on_traj_tick(self, t_ns, frame, state) -> None:
+        """250 Hz, after the reference update: foothold adaptation (edits the running plan)."""
+        self.adaptation.update(frame, self.model.feet, t_ns)
+        if self.recorder is not None:
+            log = self.adaptation.log
+            while self._events_seen < len(log):
+                ev = dict(log[self._events_seen])
+                self.recorder.log_event(ev.pop("kind"), ev.pop("t_ns"), **ev)
+                self._events_seen += 1
+
+    def on_tick(self, t_ns, frame, state, cmd) -> None:
+        """1 kHz, after the write: hand the tick to the recorder (a copy into its ring, no encoding)."""
+        rec = self.recorder
+        if rec is None:
+            return
+        ctl = self.controller
+        np.add(ctl.tau_ff, ctl.tau_fb, out=self._tau_total)
+        rec.log_tick(frame, cmd, ctl.tau_fb, self._tau_total, {"estimate": state}, ctl.ref)
+
+
+# ----------------------------------------------------------------------------- plans as data
+def plan_to_dict(plan: Plan) -> dict:
+    return {
+        "states": [{"stance": s.stance.tolist(), "body_position": s.body.position.tolist(),
+                    "body_rpy": s.body.rpy.tolist(), "swing_leg": s.swing_leg, "duration": s.duration,
+                    "clearance": s.clearance, "outward": s.outward} for s in plan.states],
+        "goal": None if plan.goal is None else np.asarray(plan.goal, dtype=float).tolist(),
+        "body_path": None if plan.body_path is None else np.asarray(plan.body_path, dtype=float).tolist(),
+    }
+
+
+def plan_from_dict(d: dict) -> Plan:
+    try:
+        states = [State(np.array(s["stance"], dtype=float),
+                        BodyPose(np.array(s["body_position"], dtype=float), np.array(s["body_rpy"], dtype=float)),
+                        None if s["swing_leg"] is None else int(s["swing_leg"]), float(s["duration"]),
+                        float(s["clearance"]), float(s["outward"])) for s in d["states"]]
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"not a footfall plan: {e}") from None
+    goal = None if d.get("goal") is None else np.array(d["goal"], dtype=float)
+    path = None if d.get("body_path") is None else np.array(d["body_path"], dtype=float)
+    return Plan(states, goal=goal, body_path=path)
+
+
+def state_to_dict(s: RobotState) -> dict:
+    return {"position": s.position.tolist(), "orientation": s.orientation.tolist(),
+            "linear_velocity": s.linear_velocity.tolist(), "angular_velocity": s.angular_velocity.tolist(),
+            "q": np.asarray(s.q).tolist(), "dq": np.asarray(s.dq).tolist(), "feet": np.asarray(s.feet).tolist(),
+            "contacts": np.asarray(s.contacts, dtype=bool).tolist(), "stamp_ns": int(s.stamp_ns)}
+
+
+def state_from_dict(d: dict) -> RobotState:
+    return RobotState(np.array(d["position"]), np.array(d["orientation"]), np.array(d["linear_velocity"]),
+                      np.array(d["angular_velocity"]), np.array(d["q"]), np.array(d["dq"]),
+                      np.array(d["feet"]), np.array(d["contacts"], dtype=bool), stamp_ns=int(d["stamp_ns"]))
