@@ -26,7 +26,9 @@ class AdaptationParams:
     early_phase: float = 0.55  # contacts before this swing phase are ignored (lift-off)
     early_margin: float = 0.01  # early only when the foot is this much above its target [m]
     probe_step: float = 0.02  # lower the target by this much per probe [m]
-    probe_time: float = 0.15  # prolong the swing by this much per probe [s]
+    probe_time: float = 0.10  # prolong the swing by this much per probe [s]
+    force_touch: float = 0.03  # at the end of a swing this fraction of the weight is ground
+    late_margin: float = 0.01  # a late contact: ground found this much below the plan [m]
     probe_max: float = 0.16  # give up lowering beyond this [m]
 
 
@@ -36,6 +38,8 @@ class FootholdAdaptation:
         self.model = model
         self.p = params or AdaptationParams()
         self.threshold = self.p.force_on * weight_n
+        self.touch_threshold = self.p.force_touch * weight_n
+        self._planned_z = 0.0
         self.replan = replan  # callable(plan, index, leg, foot_xyz) -> Plan, or None
         self.events = {"early_contacts": 0, "late_contacts": 0, "replans": 0, "probes": 0}
         self.log: list[dict] = []
@@ -69,26 +73,30 @@ class FootholdAdaptation:
         force = self.foot_forces(frame)[leg]
         target = s1.stance[leg]
         foot = feet_world[leg]
-        touching = force > self.threshold
-        if tr.extra_time > 0.0 or phase >= 1.0:
-            # at or past the end of the swing
-            if touching:
+        # the trajectory generator leaves this swing at its next update: decide now
+        last = tr.seg_t + tr.dt >= s1.duration + tr.extra_time - 1e-9
+        if tr.extra_time > 0.0 or last:
+            # at the end of the swing, or probing below it: a lighter touch counts as ground
+            if force > self.touch_threshold:
                 if self._probing_k == tr.k:
                     self._accept(leg, foot, stamp_ns, "late")
+                return
+            if not last:
                 return
             if self._probing_k != tr.k:
                 self._probing_k = tr.k
                 self._probe_depth = 0.0
-                self.events["late_contacts"] += 1
-                self.log.append({"t_ns": stamp_ns, "kind": "late", "leg": leg, "state": tr.k})
-            if self._probe_depth + self.p.probe_step <= self.p.probe_max + 1e-9 and \
-                    tr.seg_t >= s1.duration + tr.extra_time - tr.dt:
+                self._planned_z = float(target[2]) + 0.0
+            if self._probe_depth + self.p.probe_step <= self.p.probe_max + 1e-9:
                 self._probe_depth += self.p.probe_step
                 self.events["probes"] += 1
                 self._set_foothold(leg, target - np.array([0.0, 0.0, self.p.probe_step]), from_k=tr.k)
                 tr.prolong(self.p.probe_time)
+            else:  # nothing within probe_max: stand on what the leg found and go on
+                self.log.append({"t_ns": stamp_ns, "kind": "late_unresolved", "leg": leg, "state": tr.k})
+                self._probing_k = -1
             return
-        if touching and phase >= self.p.early_phase and foot[2] > target[2] + self.p.early_margin:
+        if force > self.threshold and phase >= self.p.early_phase and foot[2] > target[2] + self.p.early_margin:
             self.events["early_contacts"] += 1
             self.log.append({"t_ns": stamp_ns, "kind": "early", "leg": leg, "state": tr.k,
                              "height_error_m": float(foot[2] - target[2])})
@@ -109,6 +117,15 @@ class FootholdAdaptation:
         foot = np.array(foot, dtype=float)
         self._probing_k = -1
         self._probe_depth = 0.0
+        if kind == "late":
+            if self._planned_z - foot[2] < self.p.late_margin:
+                # the ground was where the plan had it (the foot just had not pressed yet)
+                self._set_foothold(leg, foot, from_k=k)
+                tr.finish_segment()
+                return
+            self.events["late_contacts"] += 1
+            self.log.append({"t_ns": stamp_ns, "kind": "late", "leg": leg, "state": k,
+                             "height_error_m": float(foot[2] - self._planned_z)})
         if self.replan is not None:
             try:
                 new = self.replan(tr.plan, k, leg, foot)

@@ -36,7 +36,7 @@ class TrialsError(Exception):
 
 def _one(args: tuple) -> dict:
     """Worker body: one seeded run; never raises (a crash is an outcome of its own)."""
-    robot, scenario, seed, duration, extra, goal = args
+    robot, scenario, seed, duration, extra, goal, options = args
     try:
         import contextlib
 
@@ -44,6 +44,8 @@ def _one(args: tuple) -> dict:
 
         opt = RunOptions(robot=robot, scenario=scenario, seed=seed, progress=False,
                          goal=tuple(goal) if goal is not None else None, extra=dict(extra or {}))
+        for k, v in (options or {}).items():  # vmc, state, noise: RunOptions fields
+            setattr(opt, k, v)
         if duration is not None:
             opt.duration = duration
         with open(os.devnull, "w") as null, contextlib.redirect_stdout(null):
@@ -151,12 +153,14 @@ DURATION = 150.0  # simulated seconds per run: 3.2 m at 3.4 cm/s is 94 s
 
 def run_trials(robot: str, scenario: str, trials: int, seed: int = 0, workers: int = 1,
                ray_address: str | None = None, progress: bool = True, duration: float | None = DURATION,
-               extra: dict | None = None, use_ray: bool | None = None, goal=None) -> dict:
+               extra: dict | None = None, use_ray: bool | None = None, goal=None,
+               vmc: str | None = None, state: str | None = None, noise: bool | None = None) -> dict:
     """Run ``trials`` seeded runs (seeds ``seed`` ...) and return the report (see module doc).
 
     ``ray_address`` given (or ``use_ray``) runs them on Ray; an empty address means a local
     Ray instance / the cluster in ``RAY_ADDRESS``. ``duration`` is the run time limit (simulated
-    seconds), ``goal`` an (x, y) replacing the course's own.
+    seconds), ``goal`` an (x, y) replacing the course's own; ``vmc``, ``state``, ``noise`` the
+    run options of that name (None: ``footfall run``'s defaults).
     """
     if trials < 1:
         raise TrialsError(f"--trials must be at least 1, got {trials}")
@@ -168,7 +172,12 @@ def run_trials(robot: str, scenario: str, trials: int, seed: int = 0, workers: i
         raise TrialsError(f"unknown robot '{robot}'; valid robots: {', '.join(ROBOTS)}")
     if scenario not in scenario_names():
         raise TrialsError(f"unknown scenario '{scenario}'; valid scenarios: {', '.join(scenario_names())}")
-    jobs = [(robot, scenario, seed + i, duration, extra, goal) for i in range(trials)]
+    from dataclasses import fields
+
+    from footfall.runner import RunOptions
+    known = {f.name for f in fields(RunOptions)}
+    options = {k: v for k, v in (("vmc", vmc), ("state", state), ("noise", noise)) if v is not None and k in known}
+    jobs = [(robot, scenario, seed + i, duration, extra, goal, options) for i in range(trials)]
     t0 = time.perf_counter()
     bar = _Bar(trials, f"{robot} {scenario}", progress)
     if use_ray or ray_address is not None:
@@ -182,6 +191,7 @@ def run_trials(robot: str, scenario: str, trials: int, seed: int = 0, workers: i
     report = {
         "robot": robot, "scenario": scenario, "trials": trials, "seed": seed,
         "workers": workers, "backend": "ray" if (use_ray or ray_address is not None) else "local",
+        "options": {"duration_s": duration, **options},
         "successes": len(ok),
         "success_rate": round(len(ok) / trials, 4),
         # Table I's speed is that of the crossings: the mean over the successful trials
@@ -195,28 +205,39 @@ def run_trials(robot: str, scenario: str, trials: int, seed: int = 0, workers: i
     return report
 
 
-def main(argv=None) -> int:
-    """Stand-alone entry (``python -m footfall.trials``) until ``footfall trials`` is wired in."""
-    import argparse
+def main_args(args) -> int:
+    """``footfall trials`` from parsed arguments (robot, scenario, trials, seed, workers and,
+    when present, duration, vmc, state, noise, ray, report, quiet): prints the table, writes the
+    JSON report; a user mistake is one line on stderr and exit code 2."""
     import json
     from pathlib import Path
 
-    ap = argparse.ArgumentParser(prog="footfall trials", description=__doc__.splitlines()[0])
-    add_arguments(ap)
-    args = ap.parse_args(argv)
+    g = lambda name, default=None: getattr(args, name, default)  # noqa: E731
     try:
         rep = run_trials(args.robot, args.scenario, args.trials, args.seed, args.workers,
-                         ray_address=args.ray if args.ray is not None else None,
-                         progress=not args.quiet, duration=args.duration)
+                         ray_address=g("ray"), progress=not g("quiet", False),
+                         duration=g("duration") if g("duration") is not None else DURATION,
+                         vmc=g("vmc"), state=g("state"), noise=g("noise"))
     except TrialsError as e:
         sys.stderr.write(f"footfall trials: error: {e}\n")
         return 2
     print(rep["table"])
-    if args.report:
-        p = Path(args.report)
+    if g("report"):
+        p = Path(g("report"))
         p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(json.dumps(rep, indent=2) + "\n")
+        tmp = p.with_suffix(p.suffix + ".tmp")
+        tmp.write_text(json.dumps(rep, indent=2) + "\n")
+        tmp.replace(p)
     return 0
+
+
+def main(argv=None) -> int:
+    """Stand-alone entry: ``python -m footfall.trials --scenario pallet --trials 20 --workers 2``."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="footfall trials", description=__doc__.splitlines()[0])
+    add_arguments(ap)
+    return main_args(ap.parse_args(argv))
 
 
 def add_arguments(ap) -> None:
@@ -230,6 +251,8 @@ def add_arguments(ap) -> None:
     ap.add_argument("--workers", type=int, default=max(1, os.cpu_count() or 1))
     ap.add_argument("--duration", type=float, default=DURATION, help="time limit per run, simulated seconds")
     ap.add_argument("--report", metavar="FILE.json")
+    ap.add_argument("--vmc", default=None, help="foot-force distribution (default: footfall run's)")
+    ap.add_argument("--state", default=None, help="state source (default: footfall run's)")
     ap.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
                     help="run on a Ray cluster (optional extra footfall[ray]); no address: local/RAY_ADDRESS")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
