@@ -33,6 +33,7 @@ class TrajectoryGenerator:
         self.ik_error_max = 0.0
         self._side = np.array([1.0, -1.0, 1.0, -1.0])
         self.held = False
+        self._fresh = True
         self.extra_time = 0.0  # time added to the current segment (late contact)
         self.ik_trust_step = 5e-3  # see RobotModel.ik
 
@@ -42,6 +43,7 @@ class TrajectoryGenerator:
         self.seg_t = 0.0
         self.extra_time = 0.0
         self._q_prev = np.array(q_now, dtype=float)
+        self._fresh = True  # no joint velocity from the first sample (q_now is not an IK solution)
         self.ref.done = len(plan.states) < 2
 
     # ---------------------------------------------------------------- plan edits
@@ -117,7 +119,11 @@ class TrajectoryGenerator:
         q, err = self.model.ik(feet_base, self._q_prev, trust_step=self.ik_trust_step)
         if err == err:  # measured (not a trusted single step)
             self.ik_error_max = max(self.ik_error_max, err)
-        ref.dq_des[:] = (q - self._q_prev) / self.dt
+        if self._fresh:
+            ref.dq_des[:] = 0.0
+            self._fresh = False
+        else:
+            ref.dq_des[:] = (q - self._q_prev) / self.dt
         ref.q_des[:] = q
         self._q_prev = q
         return ref

@@ -96,3 +96,33 @@ def bench_control(robot: str = "hyq", seconds: float = 10.0, vmc=None, out=print
             f"p99 {r['tick_us_p99']:.1f} us, max {r['tick_us_max']:.1f} us;  real-time factor {r['real_time_factor']:.2f}")
     out("  targets: whole tick p99 <= 300 us, closed-loop real-time factor >= 2")
     return results
+
+
+def bench_log(robot: str = "hyq", seconds: float = 60.0, out=print) -> dict:
+    """The same walk with and without ``--log``: tick p50/p99 of each, and what the log holds."""
+    import os
+    import tempfile
+
+    from footfall.loginfo import info
+    from footfall.runner import RunOptions, run
+
+    goal = (seconds * 0.05, 0.0)  # ~5 cm/s: the walk lasts about ``seconds``
+    res = {"robot": robot, "seconds": seconds}
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "bench.mcap")
+        for name, log in (("without_log", None), ("with_log", path)):
+            r = run(RunOptions(robot=robot, goal=goal, duration=seconds + 5, progress=False, log=log))
+            res[name] = {k: r["control"][k] for k in ("tick_us_p50", "tick_us_p99", "tick_us_max")}
+            res[name]["sim_time_s"] = r["sim_time_s"]
+        i = info(path)
+        res["log"] = {"bytes": i.get("size_bytes"), "messages": i.get("messages"),
+                      "channels": {c["topic"]: round(c["rate_hz"], 1) for c in i["channels"]}}
+    a, b = res["without_log"], res["with_log"]
+    res["p99_ratio"] = round(b["tick_us_p99"] / a["tick_us_p99"], 3) if a["tick_us_p99"] else None
+    out(f"footfall bench log ({robot}, {a['sim_time_s']:.0f} s walk each)")
+    out(f"  without --log: tick p50 {a['tick_us_p50']:.0f} us, p99 {a['tick_us_p99']:.0f} us")
+    out(f"  with --log:    tick p50 {b['tick_us_p50']:.0f} us, p99 {b['tick_us_p99']:.0f} us "
+        f"(p99 x{res['p99_ratio']}; target within 10 %)")
+    out(f"  log: {res['log']['messages']} messages, {res['log']['bytes'] / 1e6:.1f} MB; "
+        + ", ".join(f"{k} {v} Hz" for k, v in res["log"]["channels"].items() if v >= 100))
+    return res

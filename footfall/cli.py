@@ -106,8 +106,9 @@ def cmd_bench(args) -> int:
             from footfall.hal.ethercat.bench import run_bench
             res = run_bench(cycles=args.cycles, robot="hyq")
         elif t == "log":
-            from footfall.bench_log import main as log_main
-            return log_main(["--seconds", str(args.seconds)])
+            from footfall.bench import bench_log
+            with _quiet_native_output():
+                res = bench_log(robot=args.robot or "hyq", seconds=args.seconds if args.seconds != 10.0 else 60.0)
         elif t == "estimator":
             from footfall.estimation.bench import run_bench
             res = run_bench(robot=args.robot or "hyq")
@@ -289,6 +290,12 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print(f"footfall {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into head & co.
+        try:
+            sys.stdout = open(os.devnull, "w")
+        except OSError:
+            pass
+        return 0
 
 
 if __name__ == "__main__":

@@ -42,7 +42,10 @@ def replay(path: str, check: bool = False, start: float | None = None, end: floa
     cfg = load_robot(meta["robot"])
     model = RobotModel(cfg)
     plan = plan_from_dict(begin["plan"])
-    hal = ReplayRobot(path, start=start, end=end, rate=rate)
+    from footfall.hal.interface import JointLimits
+    # the recorded commands were clamped by the live HAL: clamp the replayed ones the same way
+    limits = JointLimits(model.q_min, model.q_max, cfg.tau_max, model.dq_max)
+    hal = ReplayRobot(path, start=start, end=end, rate=rate, limits=limits, check_joint_limits=False)
     if meta.get("state") == "ekf":
         if start:
             raise LogError("--start needs the estimator's state at that time; replay EKF logs from the beginning")

@@ -188,6 +188,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
     clock = WallClock() if opt.realtime else SteppedClock()
     sched = Scheduler(hal, est, ctl, clock, PlannerSlot(inline=clock.stepped),
                       on_tick=session.on_tick if rec is not None else None)
+    session.scheduler = sched
 
     falls = {"n": 0, "reason": ""}
     from footfall.hal.spatial import quat_to_matrix

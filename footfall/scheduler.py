@@ -181,11 +181,14 @@ class Scheduler:
                     if self.on_traj_tick is not None:
                         self.on_traj_tick(t, frame, state)
                 cmd = ctl.tick(state, t)
-                self.stats.add((perf() - t0) * 1e-3)
+                t1 = perf()
                 robot.write(cmd)
                 self.counts["1000Hz"] += 1
                 if self.on_tick is not None:
+                    t2 = perf()
                     self.on_tick(t, frame, state, cmd)
+                    t1 += perf() - t2  # the tick's cost includes handing it to the recorder
+                self.stats.add((t1 - t0) * 1e-3)
                 if tick % 50 == 49:
                     if tick % 1000 == 999:
                         gc.collect(0)

@@ -57,6 +57,7 @@ class Session:
         self.estimator = estimator
         self.adaptation = FootholdAdaptation(self.controller.traj, model, model.mass * 9.81, replan=replan)
         self.recorder = None
+        self.scheduler = None  # set by whoever runs the session: its tick stats go to /timing
         self._tau_total = np.zeros(12)
         self._events_seen = 0
 
@@ -77,7 +78,10 @@ class Session:
             return
         ctl = self.controller
         np.add(ctl.tau_ff, ctl.tau_fb, out=self._tau_total)
-        rec.log_tick(frame, cmd, ctl.tau_fb, self._tau_total, {"estimate": state}, ctl.ref)
+        st = self.scheduler.stats if self.scheduler is not None else None
+        tick_us = float(st.us[st.n - 1]) if st is not None and st.n else None
+        rec.log_tick(frame, cmd, ctl.tau_fb, self._tau_total, {"estimate": state}, ctl.ref,
+                     stamp_ns=frame.stamp_ns, tick_us=tick_us)
 
 
 # ----------------------------------------------------------------------------- plans as data
