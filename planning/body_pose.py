@@ -75,6 +75,9 @@ def incentre(tri: np.ndarray) -> np.ndarray:
     return (la * a + lb * b + lc * c) / s
 
 
+_EXTRA_ALPHAS = (0.65, 0.8, 1.0, 1.2)
+
+
 def shift_target(stance: np.ndarray, swing_leg: int, next_stance: np.ndarray, margin: float,
                  alphas=(0.5, 0.35, 0.2, 0.0), stance_xy: np.ndarray | None = None,
                  reach: float | None = None) -> tuple[np.ndarray, float, bool]:
@@ -85,53 +88,84 @@ def shift_target(stance: np.ndarray, swing_leg: int, next_stance: np.ndarray, ma
     and ``reach``, a candidate that keeps every foot -- the swing target included -- within
     ``reach`` of its nominal foothold is preferred; where none does, the one that fits the
     margin with the least excursion is taken (further forward or back along the same line).
+
+    Plain-float arithmetic: a dozen candidates and three edges, run several times per re-plan
+    (inside one 250 Hz tick), where numpy's per-call cost would dominate.
     """
-    tri = stance[[m for m in range(4) if m != swing_leg], :2]
-    centre = tri.mean(axis=0)
-    goal = next_stance[:, :2].mean(axis=0)
-    cands = [centre + a * (goal - centre) for a in alphas]
-    if stance_xy is not None and reach is not None:
-        cands += [centre + a * (goal - centre) for a in (0.65, 0.8, 1.0, 1.2)]
-    cands.append(incentre(tri))
-    cands = np.array(cands)
-    margins = _margins(tri, cands)
-    if stance_xy is None or reach is None:
-        ok = np.flatnonzero(margins >= margin)
-        k = int(ok[0]) if ok.size else len(cands) - 1
-        return cands[k].copy(), float(margins[k]), bool(margins[k] >= margin)
-    feet = np.vstack([stance[:, :2], next_stance[swing_leg, :2]])
-    legs = [0, 1, 2, 3, swing_leg]
-    keep = list(range(5))  # the swing foot's start and target must both be in reach
-    d = next_stance[[0, 1], :2].mean(axis=0) - next_stance[[2, 3], :2].mean(axis=0)
-    yaw = math.atan2(d[1], d[0])
+    st = np.asarray(stance, float)[:, :2].tolist()
+    nx = np.asarray(next_stance, float)[:, :2].tolist()
+    tri = [st[m] for m in range(4) if m != swing_leg]
+    (ax, ay), (bx, by), (cx, cy) = tri
+    ox, oy = (ax + bx + cx) / 3.0, (ay + by + cy) / 3.0
+    gx, gy = sum(p[0] for p in nx) / 4.0, sum(p[1] for p in nx) / 4.0
+    use_reach = stance_xy is not None and reach is not None
+    al = tuple(alphas) + (_EXTRA_ALPHAS if use_reach else ())
+    cands = [(ox + a * (gx - ox), oy + a * (gy - oy)) for a in al]
+    la, lb, lc = math.hypot(bx - cx, by - cy), math.hypot(cx - ax, cy - ay), math.hypot(ax - bx, ay - by)
+    per = la + lb + lc
+    cands.append(((la * ax + lb * bx + lc * cx) / per, (la * ay + lb * by + lc * cy) / per) if per > 1e-12
+                 else (ax, ay))
+    # signed distances to the three edges (> 0 inside)
+    sgn = 1.0 if (bx - ax) * (cy - ay) - (by - ay) * (cx - ax) >= 0 else -1.0
+    edges = []
+    for (ux, uy), (vx, vy) in (((ax, ay), (bx, by)), ((bx, by), (cx, cy)), ((cx, cy), (ax, ay))):
+        ex, ey = vx - ux, vy - uy
+        L = math.hypot(ex, ey)
+        edges.append(None if L < 1e-12 else (ux, uy, sgn * ex / L, sgn * ey / L))
+
+    def fit(px, py):
+        m = math.inf
+        for e in edges:
+            if e is None:
+                return -math.inf
+            d = e[2] * (py - e[1]) - e[3] * (px - e[0])
+            if d < m:
+                m = d
+        return m
+
+    margins = [fit(px, py) for px, py in cands]
+    if not use_reach:
+        k = next((i for i, m in enumerate(margins) if m >= margin), len(cands) - 1)
+        return np.array(cands[k]), float(margins[k]), bool(margins[k] >= margin)
+    if not any(m >= margin for m in margins):
+        return np.array(cands[-1]), float(margins[-1]), False
+    dx = 0.5 * (nx[0][0] + nx[1][0] - nx[2][0] - nx[3][0])
+    dy = 0.5 * (nx[0][1] + nx[1][1] - nx[2][1] - nx[3][1])
+    yaw = math.atan2(dy, dx)
     c, s = math.cos(yaw), math.sin(yaw)
-    nom = np.asarray(stance_xy, float)[legs] @ np.array([[c, -s], [s, c]]).T
-    exc = np.linalg.norm(feet[keep][None] - (cands[:, None, :] + nom[keep][None]), axis=2).max(axis=1)
-    ok = margins >= margin
-    if ok.any():
-        first = np.flatnonzero(ok & (exc <= reach))
-        k = int(first[0]) if first.size else int(np.flatnonzero(ok)[np.argmin(exc[ok])])
-        return cands[k].copy(), float(margins[k]), True
-    return cands[-1].copy(), float(margins[-1]), False
+    nom = np.asarray(stance_xy, float).tolist()
+    rel = []  # each foot minus its nominal offset: where that foot alone would put the CoG
+    for leg, (fx, fy) in zip((0, 1, 2, 3, swing_leg), st + [nx[swing_leg]]):
+        qx, qy = nom[leg]
+        rel.append((fx - (c * qx - s * qy), fy - (s * qx + c * qy)))
+    best, best_exc = -1, math.inf
+    for i, ((px, py), m) in enumerate(zip(cands, margins)):
+        if m < margin:
+            continue
+        exc = max(math.hypot(rx - px, ry - py) for rx, ry in rel)
+        if exc <= reach:
+            return np.array(cands[i]), float(m), True
+        if exc < best_exc:
+            best, best_exc = i, exc
+    return np.array(cands[best]), float(margins[best]), True
 
 
 def body_pose(stance: np.ndarray, cog_xy: np.ndarray, body_height: float, max_tilt: float = 0.35,
               com_offset=(0.0, 0.0)) -> BodyPose:
     """Base pose whose CoG projects on ``cog_xy``, height and attitude from the feet."""
-    z = stance[:, 2]
-    front, hind = stance[list(FRONT)].mean(axis=0), stance[list(HIND)].mean(axis=0)
-    left, right = stance[list(LEFT)].mean(axis=0), stance[list(RIGHT)].mean(axis=0)
-    d = front[:2] - hind[:2]
-    yaw = math.atan2(d[1], d[0])
-    length = max(1e-3, math.hypot(d[0], d[1]))
-    w = left[:2] - right[:2]
-    width = max(1e-3, math.hypot(w[0], w[1]))
-    pitch = -math.atan2(front[2] - hind[2], length)  # nose up (front higher) is negative pitch
-    roll = math.atan2(left[2] - right[2], width)
+    # scalar arithmetic: this runs several times per re-plan, where numpy's per-call cost dominates
+    (x0, y0, z0), (x1, y1, z1), (x2, y2, z2), (x3, y3, z3) = np.asarray(stance, float).tolist()
+    dx, dy = 0.5 * (x0 + x1 - x2 - x3), 0.5 * (y0 + y1 - y2 - y3)  # hind -> front (LF RF vs LH RH)
+    wx, wy = 0.5 * (x0 + x2 - x1 - x3), 0.5 * (y0 + y2 - y1 - y3)  # right -> left (LF LH vs RF RH)
+    yaw = math.atan2(dy, dx)
+    length = max(1e-3, math.hypot(dx, dy))
+    width = max(1e-3, math.hypot(wx, wy))
+    pitch = -math.atan2(0.5 * (z0 + z1 - z2 - z3), length)  # nose up (front higher) is negative pitch
+    roll = math.atan2(0.5 * (z0 + z2 - z1 - z3), width)
     pitch = min(max(pitch, -max_tilt), max_tilt)
     roll = min(max(roll, -max_tilt), max_tilt)
     c, s = math.cos(yaw), math.sin(yaw)
     ox, oy = com_offset
-    pos = np.array([cog_xy[0] - (c * ox - s * oy), cog_xy[1] - (s * ox + c * oy),
-                    float(z.mean()) + body_height])
+    cx, cy = float(cog_xy[0]), float(cog_xy[1])
+    pos = np.array([cx - (c * ox - s * oy), cy - (s * ox + c * oy), 0.25 * (z0 + z1 + z2 + z3) + body_height])
     return BodyPose(pos, np.array([roll, pitch, yaw]))
