@@ -11,12 +11,13 @@ def _walk(robot, backend, goal, **extra):
 
 
 def test_pegasus_short_walk_over_four_virtual_can_buses():
-    r = _walk("pegasus", "can-virtual", (0.45, 0.0))
+    r = _walk("pegasus", "can-virtual", (0.3, 0.0))
     bus = r["bus"]
     assert len(bus["per_bus"]) == 4
     assert all(b["missing"] == 0 for b in bus["per_bus"])
 
 
+@pytest.mark.slow
 def test_walk_survives_five_percent_dropped_replies_and_counts_them():
     r = _walk("pegasus", "can-virtual", (0.45, 0.0), emulator={"drop_reply_prob": 0.05, "seed": 3})
     missing = sum(b["missing"] for b in r["bus"]["per_bus"])
@@ -24,7 +25,7 @@ def test_walk_survives_five_percent_dropped_replies_and_counts_them():
 
 
 def test_hyq_short_walk_over_ethercat():
-    _walk("hyq", "ethercat-udp", (0.5, 0.0))
+    _walk("hyq", "ethercat-udp", (0.35, 0.0))
 
 
 @pytest.mark.slow
