@@ -134,15 +134,15 @@ def test_twelve_motor_cycle_over_four_vcan_buses_reaches_the_commanded_position(
         assert bm.got.all(), f"motors did not answer enter-motor-mode: {np.flatnonzero(~bm.got)}"
         bm.reset_stats()
         # distinct targets per joint: a mix-up of buses or motor ids shows as a wrong joint position
-        target = np.linspace(-0.6, 0.6, 12)
-        cmd = JointCommand(q_des=target, kp=np.full(12, 60.0), kd=np.full(12, 2.0))
-        n = 400
+        target = np.linspace(-0.3, 0.3, 12)
+        cmd = JointCommand(q_des=target, kp=np.full(12, 100.0), kd=np.full(12, 4.5))
+        n = 200  # 0.2 s of device time: settled (omega_n 45 rad/s, critically damped); ~0.1 s a cycle under TCG
         complete = 0
         for _ in range(n):
             bm.send_commands(cmd)
             complete += bm.gather()
         assert np.allclose(bm.q, target, atol=0.01), np.round(bm.q - target, 4)
-        assert np.all(np.abs(bm.dq) < 0.2)
+        assert np.all(np.abs(bm.dq) < 0.1)
         s = bm.stats()
         assert s["cycles"] == n
         assert s["missing"] <= n * 12 // 100, s  # a slow (emulated) machine may miss a deadline now and then

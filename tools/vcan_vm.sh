@@ -30,7 +30,8 @@ options:
   -- ARGS        passed to pytest instead of the default selection (the test files
                  that use the socketcan mark)
 environment: FOOTFALL_VCAN_VM_CACHE (cache dir, default \${XDG_CACHE_HOME:-\$HOME/.cache}/footfall-vcan-vm),
-             FOOTFALL_VCAN_VM_SMP (vCPUs, default 2), FOOTFALL_VCAN_VM_MEM (MiB, default 2048)
+             FOOTFALL_VCAN_VM_SMP (vCPUs, default 2), FOOTFALL_VCAN_VM_MEM (MiB, default 2048),
+             FOOTFALL_VCAN_VM_CMD (debugging: a shell command run in the guest, in the repo, instead of pytest)
 EOF
 }
 
@@ -146,6 +147,13 @@ if [ "$MODE" != vm ]; then
   CREATED=()
 fi
 
+# ------------------------------------------------------------------------------ VM: one at a time
+exec 9>"$CACHE/lock"
+if ! flock -n 9; then
+  say "another vcan_vm run holds $CACHE/lock: waiting for it (one VM at a time)"
+  flock -w "$TIMEOUT" 9 || die "still locked after ${TIMEOUT}s: $CACHE/lock"
+fi
+
 # ------------------------------------------------------------------------------ VM: tools
 need_pkgs=()
 command -v qemu-system-x86_64 >/dev/null 2>&1 || need_pkgs+=(qemu-system-x86)
@@ -207,7 +215,7 @@ mount -t proc proc /proc
 mount -t sysfs sys /sys
 mount -t devtmpfs dev /dev 2>/dev/null
 exec >/dev/console 2>&1 </dev/null
-log() { echo "vcan-vm guest: $*"; }
+log() { echo "vcan-vm guest [$(cut -d" " -f1 /proc/uptime) s]: $*"; }
 fail() { log "$*"; echo "vcan-vm guest: $*" >>/job/guest.log 2>/dev/null; sync; poweroff -f; reboot -f; }
 while read -r m; do
   [ -n "$m" ] || continue
@@ -289,8 +297,8 @@ if [ ! -e "$INITRD" ]; then
     mod_cat "${e#*:}" >"$WORK/lib/modules/${e%%:*}.ko"
     echo "${e%%:*}" >>"$WORK/modules.list"
   done
-  (cd "$WORK" && find . | "$BUSYBOX" cpio -o -H newc 2>/dev/null | gzip -1) >"$INITRD.tmp"
-  mv "$INITRD.tmp" "$INITRD"
+  (cd "$WORK" && find . | "$BUSYBOX" cpio -o -H newc 2>/dev/null | gzip -1) >"$INITRD.tmp.$$"
+  mv "$INITRD.tmp.$$" "$INITRD"
   say "initramfs: modules $(tr '\n' ' ' <"$WORK/modules.list")"
   rm -rf "$WORK"
   # older initramfs images of this cache are stale now
@@ -299,23 +307,25 @@ fi
 
 # ------------------------------------------------------------------------------ VM: the job
 JOB=$(mktemp -d "$CACHE/job.XXXXXX")
-QPID=
-cleanup_vm() {
-  [ -z "$QPID" ] || kill "$QPID" 2>/dev/null || true
-  rm -rf "$JOB"
-}
-trap cleanup_vm EXIT
+trap 'rm -rf "$JOB"' EXIT
 {
   echo '#!/bin/bash'
   echo 'export PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin'
   echo 'export HOME=/tmp/home LANG=C.UTF-8 PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 MPLCONFIGDIR=/tmp/mpl'
+  # every file access is a 9p round trip under emulation: skip pytest's scan of all installed
+  # distributions for plugins (about 20 s); PYTEST_DISABLE_PLUGIN_AUTOLOAD= (empty) turns it back on
+  printf 'export PYTEST_DISABLE_PLUGIN_AUTOLOAD=%q\n' "${PYTEST_DISABLE_PLUGIN_AUTOLOAD-1}"
   printf 'export VIRTUAL_ENV=%q FOOTFALL_VCAN_VM=1\n' "$VENV"
   [ -z "${FOOTFALL_RUN_SLOW:-}" ] || printf 'export FOOTFALL_RUN_SLOW=%q\n' "$FOOTFALL_RUN_SLOW"
   echo 'mkdir -p "$HOME" "$MPLCONFIGDIR"'
   printf 'cd %q || { echo "no repository at %q"; echo 2 >/tmp/job/rc; exit 2; }\n' "$REPO" "$REPO"
-  printf '{ %q -m pytest' "$PY"
-  printf ' %q' "${PYTEST_ARGS[@]}"
-  echo '; echo $? >/tmp/job/rc; } 2>&1 | tee /tmp/job/pytest.log'
+  if [ -n "${FOOTFALL_VCAN_VM_CMD:-}" ]; then  # debugging: any command instead of pytest
+    printf '{ /bin/bash -c %q; echo $? >/tmp/job/rc; } 2>&1 | tee /tmp/job/pytest.log\n' "$FOOTFALL_VCAN_VM_CMD"
+  else
+    printf '{ %q -m pytest' "$PY"
+    printf ' %q' "${PYTEST_ARGS[@]}"
+    echo '; echo $? >/tmp/job/rc; } 2>&1 | tee /tmp/job/pytest.log'
+  fi
 } >"$JOB/cmd.sh"
 
 BIOSDIR=/usr/share/seabios
@@ -325,7 +335,7 @@ MEM=${FOOTFALL_VCAN_VM_MEM:-2048}
 CONSOLE=$CACHE/last-console.log
 say "booting $KPKG under qemu TCG ($SMP vCPU, $MEM MiB, limit ${TIMEOUT}s): host root read-only over 9p, python $PY"
 QEMU=(qemu-system-x86_64 -L "$BIOSDIR" -L /usr/share/qemu
-  -machine pc,accel=tcg -cpu max -smp "$SMP" -m "$MEM"
+  -machine pc -accel tcg,thread=multi -cpu max -smp "$SMP" -m "$MEM"
   -nodefaults -no-user-config -display none -serial stdio -monitor none -no-reboot
   -kernel "$VMLINUZ" -initrd "$INITRD"
   -append "console=ttyS0 quiet loglevel=3 panic=-1 random.trust_cpu=on rdinit=/init"
