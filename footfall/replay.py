@@ -39,6 +39,9 @@ def replay(path: str, check: bool = False, start: float | None = None, end: floa
     from .session import EkfEstimator, Session, plan_from_dict, state_from_dict
 
     meta, begin = _session_start(path)
+    if begin.get("replayable") is False:
+        raise LogError(f"{path}: this run mapped with the lidar before walking; its estimator state at the "
+                       f"walk's start is not in the log, so it cannot be replayed exactly")
     cfg = load_robot(meta["robot"])
     model = RobotModel(cfg)
     plan = plan_from_dict(begin["plan"])

@@ -43,6 +43,7 @@ class RunOptions:
     noise: bool | None = None  # sensor noise; default on (honest sensors), off with --no-noise
     gui: bool = False
     realtime: bool = False  # wall clock instead of the stepped one (pybullet only)
+    map: str = "offline"  # "offline": the terrain's map with perception noise; "lidar": mapped by the robot
     log: str | None = None  # MCAP file recording every frame, command, estimate, plan and event
     channels: list | None = None  # CAN channels (default: one bus per leg, from the CAN config)
     can_log: str | None = None  # raw CAN traffic, writer chosen by suffix (.log, .asc, .blf)
@@ -78,6 +79,49 @@ def _paper_plan(opt, cfg, terrain, truth, start_body, goal):
 
 
 from .session import EkfEstimator, GroundTruthEstimator, Session, plan_to_dict, state_to_dict  # noqa: E402
+
+
+def _lidar_survey(opt, model, backend, est, terrain, truth, start_body):
+    """Stand still for one lidar rotation and fuse every scan into a height map at the estimated pose.
+
+    Returns the map for the planner (small holes filled) and its accuracy against the terrain.
+    """
+    from footfall.estimation.elevation_map import ElevationMapParams, ElevationMapper
+    from footfall.hal.types import Plan, State
+
+    sim = backend.sim
+    lidar = sim.enable_lidar(seed=opt.seed)
+    stand = Plan([State(truth.feet.copy(), start_body.copy(), None, 0.0),
+                  State(truth.feet.copy(), start_body.copy(), None, lidar.params.spin_period_s + 0.1)])
+    session = Session(model, opt.vmc, stand, est)
+    mapper = ElevationMapper.like(terrain.true_map, ElevationMapParams(resolution=terrain.true_map.resolution))
+    points = [0]
+
+    def on_tick(t, frame, state, cmd):
+        for scan in frame.scans:
+            points[0] += mapper.add_scan(scan, base_pose=(state.position, state.orientation),
+                                         base_cov=state.covariance)
+
+    sched = Scheduler(backend.hal, est, session.controller, SteppedClock(), on_tick=on_tick)
+    sched.on_traj_tick = session.on_traj_tick
+    sched.run(lidar.params.spin_period_s + 0.1)
+    raw = mapper.height_map()
+    seen = np.isfinite(raw.heights)
+    err = raw.heights[seen] - terrain.true_map.heights[seen]
+    near = seen.copy()  # the region the robot will walk: within 3 m ahead, inside the map
+    xs = raw.origin[0] + np.arange(raw.heights.shape[0]) * raw.resolution
+    near &= ((xs > start_body.position[0]) & (xs < start_body.position[0] + 3.0))[:, None]
+    err_near = raw.heights[near] - terrain.true_map.heights[near]
+    hm = mapper.height_map(fill_holes=3)
+    info = {"source": "lidar", "scans": lidar.n_scans, "points": int(points[0]),
+            "observed_cells": int(seen.sum()), "coverage": round(float(seen.mean()), 4),
+            "rms_height_error_m": round(float(np.sqrt(np.mean(err ** 2))), 5) if err.size else None,
+            "rms_height_error_ahead_m": round(float(np.sqrt(np.mean(err_near ** 2))), 5) if err_near.size else None,
+            "cast_time_ms_per_scan": round(1e3 * lidar.cast_time_s / max(lidar.n_scans, 1), 2)}
+    if opt.progress:
+        sys.stderr.write(f"[footfall] lidar map: {info['scans']} scans, coverage {info['coverage']:.0%}, "
+                         f"RMS height error {info['rms_height_error_m']} m\n")
+    return hm, info
 
 
 def scenario_names() -> tuple:
@@ -164,6 +208,20 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
     start_body = BodyPose(np.array([com0[0], com0[1], truth.position[2] + off[2]]),
                           np.array([0.0, 0.0, quat_to_rpy(truth.orientation)[2]]))
     planner_info = {}
+    map_info = None
+    if opt.map == "lidar":
+        if backend.sim is None:
+            raise UserError(f"--map lidar needs a simulator in this process (backend pybullet, can-virtual "
+                            f"or ethercat-udp), not {opt.backend}")
+        hm, map_info = _lidar_survey(opt, model, backend, est, terrain, truth, start_body)
+        from dataclasses import replace as _replace
+        terrain = _replace(terrain, planner_map=hm)
+        truth = backend.truth()
+        com0 = truth.position + off
+        start_body = BodyPose(np.array([com0[0], com0[1], truth.position[2] + off[2]]),
+                              np.array([0.0, 0.0, quat_to_rpy(truth.orientation)[2]]))
+        if opt.planner == "crawl":
+            opt.planner = "paper"  # the point of mapping is to plan on the map
     if opt.planner == "crawl":
         plan = crawl_plan(truth.feet, start_body, goal, cfg.stance - off[:2], cfg.gait, cfg.body_height)
         replan = None
@@ -182,7 +240,8 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
             raise UserError(str(e)) from None
         session.recorder = rec
         rec.log_event("session_start", 0, plan=plan_to_dict(plan),
-                      start=state_to_dict(start) if opt.state == "ekf" else None)
+                      start=state_to_dict(start) if opt.state == "ekf" else None,
+                      replayable=map_info is None)
         rec.log_plan(plan, 0)
         rec.log_map("planner", terrain.planner_map, 0)
     clock = WallClock() if opt.realtime else SteppedClock()
@@ -283,6 +342,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
         "planner": opt.planner, **({"plan": planner_info} if planner_info else {}),
         "events": dict(adapt.events),
         **({"estimator": est_rec.report(counters=est.ekf.report())} if est_rec is not None else {}),
+        **({"map": map_info} if map_info is not None else {}),
         **({"bus": backend.stats()} if backend.stats else {}),
         "control": {**sched.stats.summary(), "overruns": sched.overruns,
                     "ticks_1khz": sched.counts["1000Hz"], "ticks_250hz": sched.counts["250Hz"],

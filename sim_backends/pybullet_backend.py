@@ -110,6 +110,7 @@ class PybulletRobot(RobotInterface):
         self._removed: set[int] = set()
         self._truth = None
         self._pending_removals = list(terrain.removals)
+        self.lidar = None
         self.truth_link = None  # set by a runner in another process (footfall.backends.TruthLink)
         if q0 is not None:
             self.reset_pose(q0)
@@ -172,6 +173,22 @@ class PybulletRobot(RobotInterface):
         p.resetBaseVelocity(self.robot, [0, 0, 0], [0, 0, 0], physicsClientId=c)
         self._truth = None
 
+    def enable_lidar(self, mount_in_base=((0.45, 0.0, 0.12), (0.0, 0.0, 0.0, 1.0)), seed: int = 0):
+        """Mount a rotating 2D lidar (Hokuyo UTM-30LX-like, spinning about the robot's x axis)."""
+        from .lidar import RotatingLidar
+
+        mp, mq = np.asarray(mount_in_base[0], dtype=float), np.asarray(mount_in_base[1], dtype=float)
+
+        def mount_world():
+            pos, quat = p.getBasePositionAndOrientation(self.robot, physicsClientId=self.cid)
+            R = quat_to_matrix(quat)
+            qw = p.multiplyTransforms(pos, quat, mp.tolist(), mq.tolist())[1]
+            return np.asarray(pos) + R @ mp, np.asarray(qw)
+
+        self.lidar = RotatingLidar(self.cid, mount_world, seed=seed, ignore_bodies=(self.robot,),
+                                   frame="base", mount_in_base=(mp, mq), start_ns=self.t_ns)
+        return self.lidar
+
     # ----------------------------------------------------------------- HAL
     def _read(self) -> SensorFrame:
         c, r = self.cid, self.robot
@@ -199,6 +216,8 @@ class PybulletRobot(RobotInterface):
         )
         if self.sensors is not None:
             self.sensors.apply(frame, self.opt.dt)
+        if self.lidar is not None:
+            frame.scans.extend(self.lidar.step(t))
         return frame
 
     def _write(self, cmd: JointCommand) -> None:
