@@ -112,11 +112,18 @@ def _lidar_survey(opt, model, backend, est, terrain, truth, start_body):
     xs = raw.origin[0] + np.arange(raw.heights.shape[0]) * raw.resolution
     near &= ((xs > start_body.position[0]) & (xs < start_body.position[0] + 3.0))[:, None]
     err_near = raw.heights[near] - terrain.true_map.heights[near]
+    from scipy import ndimage
+    th = terrain.true_map.heights
+    edge = ndimage.binary_dilation(np.abs(ndimage.sobel(th, 0)) + np.abs(ndimage.sobel(th, 1)) > 0.01, iterations=2)
+    err_flat = raw.heights[seen & ~edge] - th[seen & ~edge]
+    err_edge = raw.heights[seen & edge] - th[seen & edge]
     hm = mapper.height_map(fill_holes=3)
     info = {"source": "lidar", "scans": lidar.n_scans, "points": int(points[0]),
             "observed_cells": int(seen.sum()), "coverage": round(float(seen.mean()), 4),
             "rms_height_error_m": round(float(np.sqrt(np.mean(err ** 2))), 5) if err.size else None,
             "rms_height_error_ahead_m": round(float(np.sqrt(np.mean(err_near ** 2))), 5) if err_near.size else None,
+            "rms_height_error_off_edges_m": round(float(np.sqrt(np.mean(err_flat ** 2))), 5) if err_flat.size else None,
+            "rms_height_error_at_edges_m": round(float(np.sqrt(np.mean(err_edge ** 2))), 5) if err_edge.size else None,
             "cast_time_ms_per_scan": round(1e3 * lidar.cast_time_s / max(lidar.n_scans, 1), 2)}
     if opt.progress:
         sys.stderr.write(f"[footfall] lidar map: {info['scans']} scans, coverage {info['coverage']:.0%}, "
