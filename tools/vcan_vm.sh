@@ -17,7 +17,7 @@ say() { echo "$PROG: $*"; }
 die() { echo "$PROG: error: $*" >&2; echo "$PROG: SocketCAN tests NOT run ($*)"; exit 2; }
 
 usage() {
-  sed -n '2,13p' "$0" | sed 's/^# \{0,1\}//'
+  sed -n '2,12p' "$0" | sed 's/^# \{0,1\}//'
   cat <<EOF
 
 options:
@@ -83,7 +83,11 @@ PYTEST_ARGS=(-p no:cacheprovider "${PYTEST_ARGS[@]}")
 # ------------------------------------------------------------------------------ summary
 finish() {  # finish WHERE RC LOGFILE
   local where=$1 rc=$2 log=$3 line
-  line=$(grep -E '(passed|failed|error|skipped|deselected|no tests ran)' "$log" 2>/dev/null | grep -E ' in [0-9.]+s' | tail -1 | sed -E 's/^=+ //; s/ =+$//')
+  if [ -n "${FOOTFALL_VCAN_VM_CMD:-}" ]; then
+    say "FOOTFALL_VCAN_VM_CMD on real vcan ($where): exit $rc; $(( $(date +%s) - T0 )) s in all; log $log"
+    exit "$rc"
+  fi
+  line=$(grep -E '(passed|failed|error|skipped|deselected|no tests ran)' "$log" 2>/dev/null | grep -E ' in [0-9.]+s' | tail -1 | sed -E 's/^=+ //; s/ =+$//' || true)
   [ -n "$line" ] || line="no pytest summary (see $log)"
   if [ "$rc" = 0 ] && grep -qE '^SKIPPED' "$log"; then
     say "the SocketCAN tests were skipped on real vcan ($where): that is a failure here"
@@ -130,7 +134,11 @@ run_native() {
   trap cleanup_native EXIT
   say "kernel $(uname -r) has AF_CAN: running natively on vcan0..vcan3 with $PY"
   set +e
-  (cd "$REPO" && PYTHONDONTWRITEBYTECODE=1 "$PY" -m pytest "${PYTEST_ARGS[@]}") 2>&1 | tee "$log"
+  if [ -n "${FOOTFALL_VCAN_VM_CMD:-}" ]; then
+    (cd "$REPO" && /bin/bash -c "$FOOTFALL_VCAN_VM_CMD") 2>&1 | tee "$log"
+  else
+    (cd "$REPO" && PYTHONDONTWRITEBYTECODE=1 "$PY" -m pytest "${PYTEST_ARGS[@]}") 2>&1 | tee "$log"
+  fi
   rc=${PIPESTATUS[0]}
   set -e
   finish "native, kernel $(uname -r)" "$rc" "$log"
@@ -182,7 +190,7 @@ if [ -z "$KPKG" ] && ! ls "$CACHE"/kernel/*/.complete >/dev/null 2>&1; then
   KPKG=$(kpkg_current || true)
 fi
 if [ -z "$KPKG" ]; then  # no package lists: take the newest kernel already in the cache
-  KPKG=$(ls -t "$CACHE"/kernel/*/.complete 2>/dev/null | head -1 | xargs -r dirname | xargs -r basename)
+  KPKG=$(ls -t "$CACHE"/kernel/*/.complete 2>/dev/null | head -1 | xargs -r dirname | xargs -r basename || true)
   [ -n "$KPKG" ] || die "cannot find linux-image-amd64's kernel package (apt-cache) and none is cached"
 fi
 KDIR=$CACHE/kernel/$KPKG
@@ -196,7 +204,7 @@ if [ ! -e "$KDIR/.complete" ]; then
   rm -rf "$KDIR/deb"
   touch "$KDIR/.complete"
 fi
-VMLINUZ=$(ls "$KDIR"/root/boot/vmlinuz-* 2>/dev/null | head -1)
+VMLINUZ=$(ls "$KDIR"/root/boot/vmlinuz-* 2>/dev/null | head -1 || true)
 [ -n "$VMLINUZ" ] || die "no vmlinuz in $KDIR"
 KVER=${VMLINUZ##*/vmlinuz-}
 MODDIR=$KDIR/root/lib/modules/$KVER
@@ -279,7 +287,7 @@ mod_add() {  # depth first: dependencies before the module
   if mod_builtin "$m"; then return 0; fi
   f=$(mod_file "$m")
   if [ -z "$f" ]; then say "module $m: not in kernel $KVER, skipped"; return 0; fi
-  deps=$(mod_cat "$f" | tr '\0' '\n' | sed -n 's/^depends=//p' | head -1 | tr ',' ' ')
+  deps=$(mod_cat "$f" | tr '\0' '\n' | sed -n 's/^depends=//p' | head -1 | tr ',' ' ' || true)
   for dep in $deps; do mod_add "$dep"; done
   MOD_ORDER+=("$key:$f")
 }
