@@ -76,9 +76,11 @@ class _Bar:
         self.tty = sys.stderr.isatty()
         self.draw()
 
-    def step(self, success: bool) -> None:
+    def step(self, success: bool, note: str = "") -> None:
         self.done += 1
         self.ok += int(success)
+        if self.enabled and note:
+            sys.stderr.write(("\r" if self.tty else "") + f"[footfall]   {note}" + ("\033[K" if self.tty else "") + "\n")
         self.draw()
 
     def draw(self) -> None:
@@ -97,19 +99,25 @@ class _Bar:
         sys.stderr.flush()
 
 
+def _note(r: dict) -> str:
+    rep = r.get("report") or {}
+    v = f", {rep['avg_speed_cm_s']:.2f} cm/s" if "avg_speed_cm_s" in rep else ""
+    return f"seed {r['seed']}: {r['outcome']} - {r['reason']}{v}"
+
+
 def _run_local(jobs: list, workers: int, bar: _Bar) -> list:
     results = []
     if workers <= 1:
         for j in jobs:
             r = _one(j)
             results.append(r)
-            bar.step(r["outcome"] == "success")
+            bar.step(r["outcome"] == "success", _note(r))
         return results
     ctx = mp.get_context("spawn")
     with ctx.Pool(processes=workers, initializer=_quiet_worker, maxtasksperchild=1) as pool:
         for r in pool.imap_unordered(_one, jobs):
             results.append(r)
-            bar.step(r["outcome"] == "success")
+            bar.step(r["outcome"] == "success", _note(r))
     return results
 
 
@@ -130,7 +138,7 @@ def _run_ray(jobs: list, address: str | None, bar: _Bar) -> list:
         ready, pending = ray.wait(pending, num_returns=1)
         r = ray.get(ready[0])
         results.append(r)
-        bar.step(r["outcome"] == "success")
+        bar.step(r["outcome"] == "success", _note(r))
     return results
 
 

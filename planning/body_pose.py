@@ -29,6 +29,11 @@ class BodyPoseParams:
     reach: float | None = 0.25  # preferred max foot excursion from its nominal foothold [m]
     alphas: tuple = (0.5, 0.35, 0.2, 0.0)  # from triangle centre towards the next stance's mean
     max_tilt: float = 0.35  # |roll|, |pitch| clamp [rad]
+    # kinematic reachability (closed-form IK, planning.kinematics): a shift whose body leaves a
+    # joint of a stance foot or of the swing target closer than this to its limit [rad] is
+    # re-planned (other CoG points in the shrunk triangle, a lower or higher body); None: off
+    joint_margin: float | None = 0.05
+    height_steps: tuple = (0.0, -0.03, 0.03, -0.06)  # body height variants tried for reach [m]
     com_offset: tuple = (0.0, 0.0)  # CoG minus base origin, base frame x, y [m]
 
 
@@ -169,3 +174,17 @@ def body_pose(stance: np.ndarray, cog_xy: np.ndarray, body_height: float, max_ti
     cx, cy = float(cog_xy[0]), float(cog_xy[1])
     pos = np.array([cx - (c * ox - s * oy), cy - (s * ox + c * oy), 0.25 * (z0 + z1 + z2 + z3) + body_height])
     return BodyPose(pos, np.array([roll, pitch, yaw]))
+
+
+def reach_candidates(stance: np.ndarray, swing_leg: int, next_stance: np.ndarray,
+                     alphas=np.linspace(-0.2, 1.2, 15)) -> tuple[np.ndarray, np.ndarray]:
+    """CoG points for a shift when reach decides: along the centre -> next-stance-mean line and
+    from there halfway to the incentre; (points (n, 2), their margins in the triangle (n,))."""
+    stance = np.asarray(stance, float)
+    tri = stance[[m for m in range(4) if m != swing_leg], :2]
+    centre = tri.mean(axis=0)
+    goal = np.asarray(next_stance, float)[:, :2].mean(axis=0)
+    line = centre + np.asarray(alphas, float)[:, None] * (goal - centre)
+    inc = incentre(tri)
+    pts = np.vstack([line, 0.5 * (line + inc), inc[None]])
+    return pts, _margins(tri, pts)

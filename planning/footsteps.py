@@ -46,6 +46,12 @@ class FootstepParams:
     rise_free: float = 0.25  # fraction of the leg length a step may rise or drop for free
     rise_ref: float = 0.02  # each rise_ref above rise_free costs w_rise [m]
     min_step: float = 0.05  # skip steps shorter than this [m]
+    # stride limit (reach): a foot moves at most max_stride, less when it changes height by more
+    # than stride_free -- stride_drop metres of stride per metre of height (a leg reaching down
+    # off a pallet or up onto one is stretched, so it reaches less far forward); None: no limit
+    max_stride: float | None = None  # e.g. 0.30 (off: it unbalances the stances on the pallet)
+    stride_free: float = 0.03
+    stride_drop: float = 0.6
     max_step: float | None = None  # reach: height difference to the other feet; None: 0.5 leg
     reorder: bool = True
     overextension: float = 1.45  # front-hind distance / nominal that counts as over-extended
@@ -144,8 +150,10 @@ class FootholdSearch:
         i, j = self.hm.index(xy[:, 0], xy[:, 1])
         return self.hc[i, j] + self.foot_z
 
-    def best(self, leg: int, centre: np.ndarray, feet: np.ndarray, next_leg: int | None):
-        """(foothold (3,), cost) of the cheapest cell around ``centre``; None if none is usable."""
+    def best(self, leg: int, centre: np.ndarray, feet: np.ndarray, next_leg: int | None,
+             stride: bool = False):
+        """(foothold (3,), cost) of the cheapest cell around ``centre``; None if none is usable.
+        With ``stride``, cells beyond the stride limit from the leg's current foot are excluded."""
         nx, ny = self.cost.shape
         k = max(1, int(round(self.p.search_half / self.res)))
         ic = int(round((centre[0] - self.origin[0]) / self.res))
@@ -178,6 +186,9 @@ class FootholdSearch:
               + self.p.w_rollpitch * rp + self.p.w_rise * rise)
         zref = np.mean([feet[m, 2] for m in range(4) if m != leg])
         cf = np.where(np.abs(Z - zref) <= self.max_step, cf, np.inf)
+        if stride and self.p.max_stride is not None:
+            lim = self.p.max_stride - self.p.stride_drop * np.maximum(np.abs(Z - feet[leg, 2]) - self.p.stride_free, 0.0)
+            cf = np.where(np.hypot(X - feet[leg, 0], Y - feet[leg, 1]) <= lim, cf, np.inf)
         a = int(np.argmin(cf))
         if not np.isfinite(cf.flat[a]):
             return None, math.inf
@@ -212,7 +223,10 @@ def plan_footsteps(search: FootholdSearch, path: np.ndarray, start_feet: np.ndar
                 leg = _choose_leg(search, feet, nominal, remaining, yaw, r_min)
             remaining.remove(leg)
             nxt = remaining[0] if remaining else sequence[0]
-            f, c = search.best(leg, nominal[leg], feet, nxt)
+            f, c = search.best(leg, nominal[leg], feet, nxt, stride=True)
+            if f is None and p.max_stride is not None:  # out of stride: search nearer the foot
+                f, c = search.best(leg, feet[leg, :2] + 0.6 * (nominal[leg] - feet[leg, :2]), feet, nxt,
+                                   stride=True)
             if f is None:
                 continue
             if np.hypot(*(f[:2] - feet[leg, :2])) < p.min_step and abs(f[2] - feet[leg, 2]) < p.min_step:

@@ -22,7 +22,8 @@ import numpy as np
 from footfall.hal.types import HeightMap, Plan, State
 
 from .body_path import BodyPathParams, PlanningError, plan_body_path
-from .body_pose import BodyPoseParams, body_pose, shift_target
+from .body_pose import BodyPoseParams, body_pose, reach_candidates, shift_target
+from .kinematics import leg_kinematics
 from .footsteps import FootholdSearch, FootstepParams, plan_footsteps
 from .terrain_cost import CostMap, TerrainCostParams, terrain_cost
 
@@ -39,6 +40,7 @@ class PlannerOptions:
     outward: float = 0.08  # apex lateral offset for steps up onto high ground [m]
     outward_rise: float = 0.10  # ... when the target is this fraction of leg length above the start
     algorithm: str | None = None  # shortcut for body_path.algorithm ("dijkstra" | "astar")
+    goal_snap: float = 0.05  # the final CoG goes onto the goal when within this of the stance centre
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "PlannerOptions":
@@ -99,6 +101,55 @@ def _shift_body(cur: np.ndarray, nxt: np.ndarray, q: np.ndarray, robot_cfg, bp: 
     return a
 
 
+def _reach(lk, cur: np.ndarray, nxt: np.ndarray, bodies: list) -> np.ndarray:
+    """Worst joint margin over the stance before and after the swing, for each body."""
+    C = np.array([b.position for b in bodies])
+    P = np.array([b.rpy for b in bodies])
+    a = lk.joint_margin(np.broadcast_to(cur, (len(bodies), 4, 3)), C, P).min(axis=1)
+    b = lk.joint_margin(np.broadcast_to(nxt, (len(bodies), 4, 3)), C, P).min(axis=1)
+    return np.minimum(a, b)
+
+
+def _shift(cur: np.ndarray, leg: int, nxt: np.ndarray, margin: float, robot_cfg, bp: BodyPoseParams,
+           info: dict | None = None):
+    """(CoG xy, stability margin, fits, body) of the shift before ``leg`` swings from ``cur`` to
+    ``nxt``. With ``bp.joint_margin`` set, a body that would put a joint near its limit (or a foot
+    out of reach) is replaced by the reachable one of most margin among other CoG points of the
+    shrunk triangle and body heights; stability first, reach second."""
+    q, m, fits = shift_target(cur, leg, nxt, margin, bp.alphas, robot_cfg.stance, bp.reach)
+    body = _shift_body(cur, nxt, q, robot_cfg, bp)
+    jm_min = bp.joint_margin
+    lk = leg_kinematics(robot_cfg) if jm_min is not None else None
+    if lk is None:
+        return q, m, fits, body
+    jm = float(_reach(lk, cur, nxt, [body])[0])
+    if jm >= jm_min:
+        return q, m, fits, body
+    pts, margins = reach_candidates(cur, leg, nxt)
+    keep = margins >= min(margin, m)
+    if not keep.any():
+        return q, m, fits, body
+    pts, margins = pts[keep], margins[keep]
+    bodies, meta = [], []
+    for dz in bp.height_steps:
+        for p_, mg in zip(pts, margins):
+            b = _shift_body(cur, nxt, p_, robot_cfg, bp)
+            b.position[2] += dz
+            bodies.append(b)
+            meta.append((p_, float(mg)))
+    r = _reach(lk, cur, nxt, bodies)
+    # the closest-to-preferred reachable point: least CoG and height change from the first choice
+    cost = np.array([np.hypot(*(p_ - q)) for p_, _ in meta]) + \
+        np.array([abs(b.position[2] - body.position[2]) for b in bodies])
+    ok = np.flatnonzero(r >= jm_min)
+    k = int(ok[np.argmin(cost[ok])]) if ok.size else int(np.argmax(r))
+    if r[k] <= jm:
+        return q, m, fits, body
+    if info is not None:
+        info["reach_replans"] = info.get("reach_replans", 0) + 1
+    return meta[k][0].copy(), meta[k][1], meta[k][1] >= margin, bodies[k]
+
+
 def _swing_state(robot_cfg, o: PlannerOptions, prev: np.ndarray, stance: np.ndarray, leg: int,
                  body) -> State:
     g = robot_cfg.gait
@@ -116,11 +167,10 @@ def _pose_states(robot_cfg, o: PlannerOptions, stances: list, legs: list, margin
     states = []
     for i, leg in enumerate(legs):
         cur, nxt = stances[i], stances[i + 1]
-        q, m, fits = shift_target(cur, leg, nxt, margin, bp.alphas, robot_cfg.stance, bp.reach)
+        q, m, fits, body = _shift(cur, leg, nxt, margin, robot_cfg, bp, info)
         if not fits:
             info["margin_violations"] += 1
             info["worst_margin"] = min(info["worst_margin"], m)
-        body = _shift_body(cur, nxt, q, robot_cfg, bp)
         dur = shift_duration(robot_cfg.gait, prev_body.position, body.position, o.shift_speed)
         states.append(State(stance=cur.copy(), body=body, swing_leg=None, duration=dur,
                             clearance=float(robot_cfg.gait.swing_height)))
@@ -171,7 +221,10 @@ def plan_with_info(height_map: HeightMap, robot_cfg, start_xyyaw, goal_xy, optio
     states += _pose_states(robot_cfg, o, stances, [st.leg for st in steps], margin, info,
                            body0)
     last = stances[-1]
-    final = body_pose(last, last[:, :2].mean(axis=0), robot_cfg.body_height, o.body_pose.max_tilt,
+    # the final CoG on the goal itself when that is near the stance's centre (it normally is)
+    centre = last[:, :2].mean(axis=0)
+    end_xy = goal if np.hypot(*(goal - centre)) <= o.goal_snap else centre
+    final = body_pose(last, end_xy, robot_cfg.body_height, o.body_pose.max_tilt,
                       o.body_pose.com_offset)
     states.append(State(stance=last.copy(), body=final, swing_leg=None,
                         duration=shift_duration(robot_cfg.gait, states[-1].body.position, final.position,
@@ -233,9 +286,7 @@ def replan_from(plan_: Plan, index: int, leg: int, foot, robot_cfg, options=None
         s = states[j]
         if s.swing_leg is None and j + 1 < n and states[j + 1].swing_leg is not None:
             nxt = states[j + 1]
-            q, _, _ = shift_target(s.stance, nxt.swing_leg, nxt.stance, margin, bp.alphas, robot_cfg.stance,
-                                   bp.reach)
-            body = _shift_body(s.stance, nxt.stance, q, robot_cfg, bp)
+            _, _, _, body = _shift(s.stance, nxt.swing_leg, nxt.stance, margin, robot_cfg, bp)
             states[j] = State(s.stance, body, None, s.duration, s.clearance, s.outward)
             prev = states[j + 1]
             if j + 1 == end:  # the leg's next swing starts from the sensed foothold
@@ -246,9 +297,11 @@ def replan_from(plan_: Plan, index: int, leg: int, foot, robot_cfg, options=None
             states[j + 1] = sw
             j += 2
             continue
-        if s.swing_leg is None and j == n - 1:  # the final shift to the stance's centre
-            body = body_pose(s.stance, s.stance[:, :2].mean(axis=0), robot_cfg.body_height, bp.max_tilt,
-                             bp.com_offset)
+        if s.swing_leg is None and j == n - 1:  # the final shift: to the goal, or the stance's centre
+            centre = s.stance[:, :2].mean(axis=0)
+            g = plan_.goal
+            end_xy = g[:2] if g is not None and np.hypot(*(np.asarray(g[:2]) - centre)) <= o.goal_snap else centre
+            body = body_pose(s.stance, end_xy, robot_cfg.body_height, bp.max_tilt, bp.com_offset)
             states[j] = State(s.stance, body, None, s.duration, s.clearance, s.outward)
         j += 1
     return Plan(states=states, goal=plan_.goal, body_path=plan_.body_path)

@@ -6,7 +6,7 @@ import pytest
 
 from footfall.hal.types import HeightMap, Plan
 from footfall.planning.body_path import PlanningError
-from footfall.planning.body_pose import edge_distances, shift_target, support_margin
+from footfall.planning.body_pose import BodyPoseParams, edge_distances, shift_target, support_margin
 from footfall.planning.planner import PlannerOptions, plan, plan_with_info, replan_from
 from footfall.robots import load_robot
 from footfall.sim_backends.scenarios import make_terrain
@@ -72,7 +72,9 @@ def test_pallet_plan_reaches_goal_and_climbs(cfg, pallet_plans):
                 z = s.stance[:, 2].mean()
                 if i + 1 < len(p.states):
                     z = min(z, p.states[i + 1].stance[:, 2].mean())
-                assert s.body.position[2] == pytest.approx(z + cfg.body_height, abs=1e-9)
+                # (or one of the reach check's height variants where a joint would be at its limit)
+                dz = s.body.position[2] - (z + cfg.body_height)
+                assert min(abs(dz - h) for h in BodyPoseParams().height_steps) < 1e-9
         ups = [s for s in p.states if s.outward > 0]
         assert len(ups) >= 2  # the front legs step up with the outward swing
         pitches = np.array([s.body.rpy[1] for s in p.states])

@@ -1,0 +1,133 @@
+"""Leg reachability for the planner: closed-form inverse kinematics of HAA-HFE-KFE legs.
+
+The body pose finder asks, for many candidate body poses, whether every foot can be reached
+and how far each joint stays from its limits. Pinocchio's iterative IK (~0.3 ms a call) is too
+slow for that; HyQ-like legs (HAA about the base x axis, then HFE and KFE about parallel axes
+with no lateral offset) have a closed form, vectorised here over any number of poses.
+
+:func:`leg_kinematics` builds one from a robot description (geometry read from the URDF through
+:class:`footfall.robots.model.RobotModel`, checked against pinocchio's forward kinematics) and
+returns None for legs of another structure: callers then skip the check.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+
+@dataclass
+class LegKinematics:
+    hips: np.ndarray  # (4, 3) HAA joint positions in the base frame
+    offset: float  # HAA axis to HFE axis, along the leg's "down" direction [m]
+    thigh: float  # HFE to KFE [m]
+    shank: float  # KFE to the foot frame (sphere centre) [m]
+    haa_sign: np.ndarray  # (4,) q_haa = haa_sign * roll angle of the leg plane
+    knee_sign: np.ndarray  # (4,) sign of the knee angle
+    q_min: np.ndarray  # (4, 3)
+    q_max: np.ndarray  # (4, 3)
+    com_offset: np.ndarray  # (3,) CoG in the base frame at the nominal stance
+
+    def ik(self, feet_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Joint angles (..., 4, 3) for feet (..., 4, 3) in the base frame, and a reach flag
+        (..., 4): False where the foot is beyond the stretched leg or inside the folded one."""
+        d = np.asarray(feet_base, float) - self.hips
+        dy, dz = d[..., 1], d[..., 2]
+        a = np.arctan2(-dy, dz)
+        down = dy * np.sin(a) - dz * np.cos(a)
+        a = np.where(down < 0.0, a + math.pi, a)
+        a = (a + math.pi) % (2.0 * math.pi) - math.pi
+        down = np.abs(down)
+        x, z = d[..., 0], down - self.offset
+        L1, L2 = self.thigh, self.shank
+        c = (x * x + z * z - L1 * L1 - L2 * L2) / (2.0 * L1 * L2)
+        ok = np.abs(c) <= 1.0
+        k = np.arccos(np.clip(c, -1.0, 1.0))
+        beta = np.arctan2(L2 * np.sin(k), L1 + L2 * np.cos(k))
+        phi = np.arctan2(x, z)
+        q = np.empty(d.shape)
+        q[..., 0] = -self.haa_sign * a
+        q[..., 1] = -(phi + self.knee_sign * beta)
+        q[..., 2] = self.knee_sign * k
+        return q, ok
+
+    def joint_margin(self, feet_world: np.ndarray, cog: np.ndarray, rpy: np.ndarray) -> np.ndarray:
+        """Smallest distance of any joint to its limit [rad], per leg (..., 4), for feet
+        (..., 4, 3) in the world and a body whose CoG is at ``cog`` (..., 3) with attitude
+        ``rpy`` (..., 3). Negative: beyond a limit; -inf: out of reach."""
+        feet_world = np.asarray(feet_world, float)
+        cog = np.asarray(cog, float)
+        rpy = np.asarray(rpy, float)
+        R = _rpy_matrix(rpy)  # (..., 3, 3) base -> world
+        base = cog - np.einsum("...ij,j->...i", R, self.com_offset)
+        rel = feet_world - base[..., None, :]
+        fb = np.einsum("...ji,...lj->...li", R, rel)  # R^T (foot - base)
+        q, ok = self.ik(fb)
+        m = np.minimum(q - self.q_min, self.q_max - q).min(axis=-1)
+        return np.where(ok, m, -np.inf)
+
+
+def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:
+    r, p, y = rpy[..., 0], rpy[..., 1], rpy[..., 2]
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    R = np.empty(rpy.shape[:-1] + (3, 3))
+    R[..., 0, 0] = cy * cp
+    R[..., 0, 1] = cy * sp * sr - sy * cr
+    R[..., 0, 2] = cy * sp * cr + sy * sr
+    R[..., 1, 0] = sy * cp
+    R[..., 1, 1] = sy * sp * sr + cy * cr
+    R[..., 1, 2] = sy * sp * cr - cy * sr
+    R[..., 2, 0] = -sp
+    R[..., 2, 1] = cp * sr
+    R[..., 2, 2] = cp * cr
+    return R
+
+
+@lru_cache(maxsize=8)
+def _build(urdf: str, name: str, knee_sign: tuple) -> LegKinematics | None:
+    from footfall.robots import load_robot
+    from footfall.robots.model import RobotModel
+
+    try:
+        cfg = load_robot(name)
+        model = RobotModel(cfg)
+    except Exception:  # noqa: BLE001 - no model, no check
+        return None
+    m = model.model
+    try:
+        hips, lengths = [], []
+        for leg in range(4):
+            jh, jf, jk = (m.getJointId(n) for n in cfg.joint_names[3 * leg:3 * leg + 3])
+            hips.append(m.jointPlacements[jh].translation.copy())
+            lengths.append((float(np.linalg.norm(m.jointPlacements[jf].translation)),
+                            float(np.linalg.norm(m.jointPlacements[jk].translation)),
+                            float(np.linalg.norm(m.frames[model.foot_ids[leg]].placement.translation))))
+        off, l1, l2 = np.mean(lengths, axis=0)
+        q0 = model.nominal_q()
+        model.update(np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]), q0)
+        com = model.com()
+        lk = LegKinematics(np.array(hips), off, l1, l2, np.ones(4), np.asarray(knee_sign, float),
+                           model.q_min.reshape(4, 3).copy(), model.q_max.reshape(4, 3).copy(), com)
+        # the sign of HAA: fit on the nominal stance, then check the closed form on random poses
+        fb = model.feet_in_base(q0)
+        q, _ = lk.ik(fb)
+        lk.haa_sign = np.where(np.sign(q[:, 0]) == np.sign(q0.reshape(4, 3)[:, 0]), 1.0, -1.0)
+        rng = np.random.default_rng(0)
+        for _ in range(8):
+            qr = np.clip(q0 + rng.uniform(-0.3, 0.3, 12), model.q_min, model.q_max)  # legs below the hips
+            q, ok = lk.ik(model.feet_in_base(qr))
+            if not ok.all() or np.abs(q - qr.reshape(4, 3)).max() > 1e-6:
+                return None
+        return lk
+    except Exception:  # noqa: BLE001 - another leg structure
+        return None
+
+
+def leg_kinematics(robot_cfg) -> LegKinematics | None:
+    """Closed-form leg kinematics of ``robot_cfg`` (cached), or None where it does not apply."""
+    try:
+        return _build(str(robot_cfg.urdf_path), robot_cfg.name, tuple(float(k) for k in robot_cfg.knee_sign))
+    except Exception:  # noqa: BLE001
+        return None

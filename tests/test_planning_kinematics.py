@@ -1,0 +1,58 @@
+"""Closed-form leg IK of the planner's reachability check, against pinocchio."""
+import numpy as np
+import pytest
+
+from footfall.hal.spatial import rpy_to_matrix
+from footfall.planning.body_pose import BodyPoseParams
+from footfall.planning.kinematics import leg_kinematics
+from footfall.planning.planner import _reach, _shift
+from footfall.robots import load_robot
+
+
+@pytest.fixture(scope="module")
+def lk():
+    k = leg_kinematics(load_robot("hyq"))
+    assert k is not None
+    return k
+
+
+def test_closed_form_ik_inverts_pinocchio_fk(hyq, lk):
+    rng = np.random.default_rng(0)
+    q0 = hyq.nominal_q()
+    for _ in range(50):
+        q = np.clip(q0 + rng.uniform(-0.5, 0.5, 12), hyq.q_min, hyq.q_max)
+        qi, ok = lk.ik(hyq.feet_in_base(q))
+        assert ok.all()
+        np.testing.assert_allclose(qi.ravel(), q, atol=1e-7)
+
+
+def test_joint_margin_in_the_world(hyq, lk):
+    from scipy.spatial.transform import Rotation
+    q0 = hyq.nominal_q()
+    rpy, cog = np.array([0.1, -0.2, 0.4]), np.array([1.0, 0.2, 0.7])
+    R = rpy_to_matrix(rpy)
+    hyq.update(cog - R @ lk.com_offset, Rotation.from_matrix(R).as_quat(), q0)
+    m = lk.joint_margin(hyq.feet.copy(), cog, rpy)
+    np.testing.assert_allclose(m, np.minimum(q0 - hyq.q_min, hyq.q_max - q0).reshape(4, 3).min(axis=1), atol=1e-7)
+    far = hyq.feet.copy()
+    far[0, 0] += 0.8  # beyond the stretched leg
+    assert lk.joint_margin(far, cog, rpy)[0] == -np.inf
+
+
+def test_shift_keeps_joints_off_their_limits(lk):
+    """A hind foot far behind: the first-choice CoG would over-stretch it; the shift re-plans."""
+    cfg = load_robot("hyq")
+    st = np.array([[0.42, 0.33, 0.02], [0.42, -0.33, 0.02], [-0.42, 0.33, 0.02], [-0.42, -0.33, 0.02]])
+    cur = st.copy()
+    cur[0, 0] += 0.26
+    cur[1, 0] += 0.26
+    cur[3, 0] -= 0.12  # RH left behind
+    nxt = cur.copy()
+    nxt[2, 0] += 0.30  # LH swings forward
+    bp = BodyPoseParams(joint_margin=0.05, margin=0.07)
+    off = BodyPoseParams(joint_margin=None, margin=0.07)
+    _, _, _, b_off = _shift(cur, 2, nxt, 0.07, cfg, off)
+    _, _, fits, b_on = _shift(cur, 2, nxt, 0.07, cfg, bp)
+    r_off, r_on = _reach(lk, cur, nxt, [b_off])[0], _reach(lk, cur, nxt, [b_on])[0]
+    assert r_on >= min(0.05, r_off) - 1e-9
+    assert fits
