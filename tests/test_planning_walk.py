@@ -13,7 +13,10 @@ DURATION = 150.0
 
 
 def _walk(scenario, seed):
-    r = run(RunOptions(robot="hyq", scenario=scenario, seed=seed, duration=DURATION, progress=False))
+    # the simulator's truth as the state: these tests are about the plan and its adaptation, not
+    # the estimator's drift (which alone can leave the robot > 10 cm from the goal over 3 m)
+    r = run(RunOptions(robot="hyq", scenario=scenario, seed=seed, duration=DURATION, progress=False,
+                       state="ground-truth"))
     assert r["planner"] == "paper"
     return r
 
