@@ -7,8 +7,9 @@ Input: the 32 x 32 stitched map of the four feet's submaps (see
 one per leg (LF, RF, LH, RH), each class a cell of that leg's 8 x 30 search region. The four
 heads are stored as one 512 -> 4 x 240 linear layer (the same arithmetic, one matrix product).
 
-``train(dataset_dir, out_ckpt, epochs, seed)`` trains with Adam on the sum of the four
-cross-entropies, holds out whole terrains (15 % of the dataset's terrain instances) for the
+``train(dataset_dir, out_ckpt, epochs, seed)`` trains with AdamW (cosine learning rate) on the
+sum of the four cross-entropies (``mix > 0`` spreads that fraction of each target as a Gaussian
+around the label cell; tried at 0.5: 1 point worse held-out, so off by default), holds out whole terrains (15 % of the dataset's terrain instances) for the
 metrics, and writes a checkpoint after every epoch (the best held-out one is kept at
 ``out_ckpt``). ``evaluate(ckpt, dataset_dir)`` reports, per leg, the fraction of predicted
 footholds within 2 cm of the label (the done-when metric), the exact-cell accuracy, and the
@@ -43,7 +44,7 @@ class FootholdNet(nn.Module):
     def __init__(self):
         super().__init__()
         self.conv1 = nn.Conv2d(1, 4, kernel_size=5, padding=2)
-        self.conv2 = nn.Conv2d(4, 8, kernel_size=4, padding="same")
+        self.conv2 = nn.Conv2d(4, 8, kernel_size=4)  # "same" padding (1, 2) done in forward
         self.pool = nn.MaxPool2d(2)
         self.drop = nn.Dropout(0.2)  # training only
         self.heads = nn.Linear(8 * (INPUT // 4) ** 2, 4 * N_CLASSES)
@@ -53,13 +54,29 @@ class FootholdNet(nn.Module):
         if x.dim() == 3:
             x = x.unsqueeze(1)
         x = self.pool(torch.relu(self.conv1(x)))
-        x = self.pool(torch.relu(self.conv2(x)))
+        x = self.pool(torch.relu(self.conv2(nn.functional.pad(x, (1, 2, 1, 2)))))
         return self.heads(self.drop(x.flatten(1))).view(-1, 4, N_CLASSES)
 
 
 def loss_fn(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
     """Sum over the four legs of the mean cross-entropy."""
     return nn.functional.cross_entropy(logits.reshape(-1, N_CLASSES), labels.reshape(-1).long()) * 4
+
+
+def soft_targets(sigma_cells: float = 1.0, mix: float = 0.5) -> torch.Tensor:
+    """(240, 240) training targets: ``1 - mix`` on the label cell plus ``mix`` spread as a
+    Gaussian of ``sigma_cells`` over the leg's search region (a near miss is a small error:
+    the metric counts footholds within 2 cm)."""
+    d2 = ((OFFSETS[:, None, :] - OFFSETS[None, :, :]) ** 2).sum(-1) / (0.01 ** 2)
+    g = np.exp(-0.5 * d2 / max(sigma_cells, 1e-6) ** 2)
+    g /= g.sum(axis=1, keepdims=True)
+    t = (1.0 - mix) * np.eye(N_CLASSES) + mix * g
+    return torch.from_numpy(t.astype(np.float32))
+
+
+def soft_loss(logits: torch.Tensor, labels: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+    logp = torch.log_softmax(logits.reshape(-1, N_CLASSES), dim=1)
+    return -(targets[labels.reshape(-1).long()] * logp).sum(dim=1).mean() * 4
 
 
 # --------------------------------------------------------------------------- checkpoints
@@ -96,6 +113,23 @@ def load_checkpoint(path) -> tuple:
 
 
 # --------------------------------------------------------------------------- selector
+def _mkldnn_off():
+    """oneDNN's convolution costs ~100 us of set-up on a 1 x 32 x 32 input; the plain kernels
+    ~40 us. Switched off around the single-image forward pass only (private torch API, so
+    guarded: without it the default kernels run)."""
+    try:
+        prev = torch._C._get_mkldnn_enabled()
+        torch._C._set_mkldnn_enabled(False)
+        return prev
+    except AttributeError:  # pragma: no cover
+        return None
+
+
+def _mkldnn_restore(prev) -> None:
+    if prev is not None:
+        torch._C._set_mkldnn_enabled(prev)
+
+
 class CnnFootholdSelector:
     """``select(submaps) -> (4, 2)`` offsets [m] (dx forward, dy lateral) from the nominal footholds."""
 
@@ -120,7 +154,7 @@ class CnnFootholdSelector:
     def _logits(self, x: torch.Tensor) -> torch.Tensor:
         F = torch.nn.functional
         y = F.max_pool2d(F.relu(F.conv2d(x, self._w1, self._b1, padding=2)), 2)
-        y = F.max_pool2d(F.relu(F.conv2d(y, self._w2, self._b2, padding="same")), 2)
+        y = F.max_pool2d(F.relu(F.conv2d(F.pad(y, (1, 2, 1, 2)), self._w2, self._b2)), 2)
         return F.linear(y.flatten(1), self._wh, self._bh)
 
     def select_classes(self, submaps) -> np.ndarray:
@@ -131,14 +165,17 @@ class CnnFootholdSelector:
             a = stitch(a)  # NaN handling in the general path
             self._x[0, 0] = a
         else:
-            flat = a.reshape(4, -1)
-            ref = float(np.median(flat, axis=1).mean())
+            ref = float(a.mean())
             rel = self._x[0, 0, :, self._pad:self._pad + SUB_COLS]
             np.subtract(a.reshape(4 * SUB_ROWS, SUB_COLS), ref, out=rel)
             rel *= 1.0 / HEIGHT_SCALE
             np.clip(rel, -HEIGHT_CLIP, HEIGHT_CLIP, out=rel)
-        with torch.inference_mode():
-            out = self._logits(self._xt).view(4, N_CLASSES).argmax(dim=1)
+        prev = _mkldnn_off()
+        try:
+            with torch.inference_mode():
+                out = self._logits(self._xt).view(4, N_CLASSES).argmax(dim=1)
+        finally:
+            _mkldnn_restore(prev)
         return out.numpy()
 
     def select(self, submaps) -> np.ndarray:
@@ -198,7 +235,8 @@ def _split(groups: np.ndarray, seed: int, held_out: float = 0.15) -> tuple:
 
 # --------------------------------------------------------------------------- training
 def train(dataset_dir, out_ckpt, epochs: int = 30, seed: int = 0, progress: bool = True,
-          batch_size: int = 128, lr: float = 3e-3, threads: int = 1, log=None) -> dict:
+          batch_size: int = 128, lr: float = 3e-3, threads: int = 1, log=None, weight_decay: float = 0.0,
+          sigma_cells: float = 1.0, mix: float = 0.0) -> dict:
     """Train a :class:`FootholdNet`; returns the held-out metrics of the best epoch.
 
     ``out_ckpt`` gets the best held-out checkpoint; ``<out_ckpt>.last.pt`` the latest epoch's.
@@ -212,7 +250,8 @@ def train(dataset_dir, out_ckpt, epochs: int = 30, seed: int = 0, progress: bool
     xt, yt = torch.from_numpy(x_all[tr]), torch.from_numpy(y_all[tr])
     xv, yv = x_all[va], y_all[va]
     net = FootholdNet()
-    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=weight_decay)
+    targets = soft_targets(sigma_cells, mix)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, epochs))
     gen = torch.Generator().manual_seed(int(seed))
     kind_names = data["manifest"].get("kinds")
@@ -229,10 +268,10 @@ def train(dataset_dir, out_ckpt, epochs: int = 30, seed: int = 0, progress: bool
         for b in range(n_batches):
             idx = perm[b * batch_size:(b + 1) * batch_size]
             opt.zero_grad()
-            loss = loss_fn(net(xt[idx]), yt[idx])
+            loss = soft_loss(net(xt[idx]), yt[idx], targets)
             loss.backward()
             opt.step()
-            total += float(loss) * len(idx)
+            total += float(loss.detach()) * len(idx)
         sched.step()
         net.eval()
         sel = CnnFootholdSelector(net)

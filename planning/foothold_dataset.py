@@ -9,7 +9,7 @@ offset in the robot's heading frame::
 
 Four submaps (leg order LF, RF, LH, RH) are an array (4, 8, 30); class ``row * 30 + col`` in
 0..239 names a cell. :func:`stitch` stacks them into the (32, 30) map and pads one column each
-side to the CNN's 32 x 32 input, heights relative to the mean of the four submaps' medians.
+side to the CNN's 32 x 32 input, heights relative to the mean of the four submaps.
 
 **Labels** (:func:`label_submaps`), from the submaps alone so that the label is a function of
 the CNN's input:
@@ -129,25 +129,34 @@ def extract_submaps(height_map: HeightMap, nominal_xy, yaw: float = 0.0) -> np.n
 
 
 def reference_height(submaps: np.ndarray) -> float:
-    med = np.nanmedian(np.asarray(submaps, float).reshape(4, -1), axis=1)
-    med = med[np.isfinite(med)]
-    return float(np.mean(med)) if med.size else 0.0
+    """Mean height of the four submaps (NaN cells ignored): the zero of the CNN input."""
+    a = np.asarray(submaps, float)
+    v = float(np.nanmean(a)) if np.isfinite(a).any() else 0.0
+    return v
 
 
 def stitch(submaps: np.ndarray) -> np.ndarray:
-    """(32, 32) float32 CNN input from (4, 8, 30) heights (or (N, 4, 8, 30) -> (N, 32, 32))."""
-    a = np.asarray(submaps, float)
+    """(32, 32) float32 CNN input from (4, 8, 30) heights (or (N, 4, 8, 30) -> (N, 32, 32)).
+
+    Heights relative to the mean of the four submaps, in units of 10 cm, clipped to +-3
+    (unknown cells: -3, a hole); the submaps stacked LF, RF, LH, RH into 32 rows x 30 columns
+    and one zero column padded on each side.
+    """
+    a = np.asarray(submaps, np.float32)
     batched = a.ndim == 4
     if not batched:
         a = a[None]
     if a.shape[1:] != (4, SUB_ROWS, SUB_COLS):
         raise ValueError(f"submaps must be (4, {SUB_ROWS}, {SUB_COLS}), got {a.shape[1:]}")
-    med = np.nanmedian(a.reshape(len(a), 4, -1), axis=2) if np.isnan(a).any() else \
-        np.median(a.reshape(len(a), 4, -1), axis=2)
-    ref = np.nanmean(med, axis=1) if np.isnan(med).any() else med.mean(axis=1)
-    ref = np.where(np.isfinite(ref), ref, 0.0)
+    flat = a.reshape(len(a), -1)
+    if np.isfinite(a).all():
+        ref = flat.mean(axis=1)
+    else:
+        with np.errstate(all="ignore"):
+            ref = np.nanmean(np.where(np.isfinite(flat), flat, np.nan), axis=1)
+        ref = np.where(np.isfinite(ref), ref, 0.0)
     rel = (a - ref[:, None, None, None]) / HEIGHT_SCALE
-    rel = np.nan_to_num(rel, nan=-HEIGHT_CLIP)
+    rel = np.nan_to_num(rel, nan=-HEIGHT_CLIP, posinf=HEIGHT_CLIP, neginf=-HEIGHT_CLIP)
     np.clip(rel, -HEIGHT_CLIP, HEIGHT_CLIP, out=rel)
     out = np.zeros((len(a), INPUT, INPUT), np.float32)
     pad = (INPUT - SUB_COLS) // 2

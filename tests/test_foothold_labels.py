@@ -71,7 +71,7 @@ def test_stitch_and_extract():
     assert np.allclose(sub[0], 0.08) and np.allclose(sub[2], 0.0)
     x = fd.stitch(sub)
     assert x.shape == (32, 32) and x.dtype == np.float32
-    assert np.allclose(x[:, 0], 0) and np.allclose(x[:8, 1:31], 0.4) and np.allclose(x[16:24, 1:31], -0.4)
+    assert np.allclose(x[:, 0], 0) and np.allclose(x[:8, 1:31], 0.4) and np.allclose(x[16:24, 1:31], -0.4)  # mean 0.04
     assert fd.stitch(np.stack([sub, sub])).shape == (2, 32, 32)
 
 

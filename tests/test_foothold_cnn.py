@@ -1,0 +1,106 @@
+"""The foothold CNN: shapes, a training step, checkpoints, and the shipped checkpoint's metric."""
+import numpy as np
+import pytest
+import torch
+
+from footfall.planning import foothold_dataset as fd
+from footfall.planning.foothold_cnn import (SHIPPED, CnnFootholdSelector, FootholdNet, evaluate, load_checkpoint,
+                                            loss_fn, metrics, save_checkpoint)
+
+torch.set_num_threads(1)
+
+HELD_OUT_SEED = 20260613  # a fixed-seed held-out set, never used for training
+
+
+def test_network_shapes():
+    net = FootholdNet()
+    assert net(torch.zeros(5, 32, 32)).shape == (5, 4, 240)
+    assert net(torch.zeros(2, 1, 32, 32)).shape == (2, 4, 240)
+    assert net.conv1.weight.shape == (4, 1, 5, 5) and net.conv2.weight.shape == (8, 4, 4, 4)
+    sel = CnnFootholdSelector(net)
+    sub = np.random.default_rng(0).normal(0, 0.02, (4, 8, 30))
+    off = sel.select(sub)
+    assert off.shape == (4, 2) and np.all(np.abs(off[:, 0]) <= 0.15) and np.all(np.abs(off[:, 1]) <= 0.04)
+    with torch.inference_mode():  # the selector's fast path is the module's arithmetic
+        ref = net(torch.from_numpy(fd.stitch(sub)[None])).argmax(dim=2).numpy()[0]
+    assert np.array_equal(sel.select_classes(sub), ref)
+    with pytest.raises(ValueError, match="submaps must be"):
+        sel.select(np.zeros((4, 30, 8)))
+
+
+def test_a_training_step_lowers_the_loss():
+    torch.manual_seed(0)
+    d = fd.generate(64, 3, per_terrain=16)
+    x, y = torch.from_numpy(fd.stitch(d["submaps"])), torch.from_numpy(d["labels"].astype(np.int64))
+    net = FootholdNet().eval()  # no dropout: compare like with like
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    with torch.no_grad():
+        before = float(loss_fn(net(x), y))
+    for _ in range(5):
+        opt.zero_grad()
+        loss_fn(net(x), y).backward()
+        opt.step()
+    with torch.no_grad():
+        after = float(loss_fn(net(x), y))
+    assert after < before
+
+
+def test_metrics_by_hand():
+    nom = fd.NOMINAL_CLASS
+    labels = np.array([[nom, nom, nom + 2, nom + 3]])
+    pred = np.array([[nom, nom + 30, nom, nom]])  # 0, 1 cm (one row), 2 cm, 3 cm off
+    m = metrics(pred, labels)
+    assert m["within_2cm"] == pytest.approx(0.75) and m["exact"] == pytest.approx(0.25)
+    assert m["nominal_within_2cm"] == pytest.approx(0.75) and m["hard_within_2cm"] == 0.0
+
+
+def test_corrupt_checkpoints_give_a_clear_error(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"\x00garbage" * 100)
+    with pytest.raises(ValueError, match="cannot read"):
+        CnnFootholdSelector.load(bad)
+    good = tmp_path / "good.pt"
+    save_checkpoint(FootholdNet(), good, {"epoch": 0})
+    raw = good.read_bytes()
+    (tmp_path / "cut.pt").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(ValueError, match="foothold checkpoint"):
+        load_checkpoint(tmp_path / "cut.pt")
+    torch.save({"weights": 1}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="not a footfall-foothold-cnn"):
+        load_checkpoint(tmp_path / "other.pt")
+    sd = FootholdNet().state_dict()
+    sd["heads.weight"] = torch.zeros(3, 3)
+    torch.save({"format": "footfall-foothold-cnn/1", "state_dict": sd}, tmp_path / "shape.pt")
+    with pytest.raises(ValueError, match="do not fit"):
+        load_checkpoint(tmp_path / "shape.pt")
+    with pytest.raises(ValueError, match="not found"):
+        load_checkpoint(tmp_path / "none.pt")
+
+
+def test_train_writes_checkpoints(tmp_path):
+    fd.build_dataset(48, 9, tmp_path / "d", progress=False, per_terrain=8)
+    m = train_small(tmp_path)
+    assert (tmp_path / "c.pt").is_file() and (tmp_path / "c.last.pt").is_file()
+    assert 0.0 <= m["within_2cm"] <= 1.0 and m["held_out_samples"] > 0
+    sel = CnnFootholdSelector.load(tmp_path / "c.pt")
+    assert sel.meta["epoch"] >= 1
+
+
+def train_small(tmp_path):
+    from footfall.planning.foothold_cnn import train
+    return train(tmp_path / "d", tmp_path / "c.pt", epochs=2, seed=0, progress=False, batch_size=16)
+
+
+@pytest.fixture(scope="module")
+def held_out():
+    return fd.generate(300, HELD_OUT_SEED, per_terrain=10)  # 30 terrain instances
+
+
+def test_shipped_checkpoint_meets_the_2cm_metric(held_out):
+    assert SHIPPED.is_file(), "planning/foothold_cnn.pt is not shipped"
+    sel = CnnFootholdSelector.load()
+    held_out["manifest"] = {"kinds": held_out["kinds"]}
+    m = evaluate(data=held_out, selector=sel)
+    assert m["within_2cm"] >= 0.90, m
+    # and it does better than always answering the nominal foothold
+    assert m["within_2cm"] > m["nominal_within_2cm"]
