@@ -18,6 +18,12 @@ same for the trivial "always the nominal foothold" predictor for comparison.
 :class:`CnnFootholdSelector` ``.load(path=None)`` (the shipped ``foothold_cnn.pt`` by default)
 ``.select(submaps (4, 8, 30)) -> (4, 2)`` forward/lateral offsets [m] from the nominal
 footholds, the interface of :class:`~footfall.planning.foothold_dataset.HeuristicFootholdSelector`.
+
+The shipped ``foothold_cnn.pt`` (2 MB): ``footfall foothold dataset --samples 40000 --seed 1``,
+``footfall foothold train --epochs 16 --seed 0`` (34,013 training samples, about 5 minutes on
+one thread of a busy 2-core machine). Measured on its held-out terrains (5,987 samples, 23,948
+legs): 89.0 % of legs within 2 cm of the label (the nominal foothold alone: 81.3 %; stairs
+99.5 %); on fresh fixed-seed sets 90.7-92.4 %. Hardest: block fields, stepping stones, ramps.
 """
 from __future__ import annotations
 

@@ -110,3 +110,20 @@ def test_dataset_cli(tmp_path, capsys):
     assert main_eval(["--data", str(tmp_path / "d"), "--checkpoint", str(tmp_path / "bad.pt")]) == 2
     assert "error: foothold checkpoint" in capsys.readouterr().err
     assert main_train(["--data", str(tmp_path / "missing"), "--out", str(tmp_path / "x.pt"), "--quiet"]) == 2
+
+
+def test_select_footholds_on_a_map():
+    from footfall.hal.types import HeightMap
+    from footfall.planning.stance import EFFICIENT
+    h = np.zeros((300, 200))
+    h[140:147, :] = -0.2  # a ditch under the front feet's nominal footholds (x = 0.40..0.46)
+    hm = HeightMap(h, 0.01, (-1.0, -1.0))
+    sel = fd.make_selector("heuristic")
+    f = fd.select_footholds(hm, (0.0, 0.0), 0.0, sel)
+    nominal = EFFICIENT.world_footholds((0.0, 0.0))
+    assert f.shape == (4, 3) and np.allclose(f[2:, :2], nominal[2:]) and np.allclose(f[:, 2], 0.0)
+    assert np.all((f[:2, 0] < 0.38) | (f[:2, 0] > 0.48))  # front feet clear of the ditch and its rim
+    with pytest.raises(ValueError, match="unknown foothold selector"):
+        fd.make_selector("oracle")
+    cnn = fd.make_selector("cnn")
+    assert cnn.select(fd.extract_submaps(hm, nominal, 0.0)).shape == (4, 2)
