@@ -43,6 +43,7 @@ class RunOptions:
     noise: bool | None = None  # sensor noise; default on (honest sensors), off with --no-noise
     gui: bool = False
     realtime: bool = False  # wall clock instead of the stepped one (pybullet only)
+    stance: str | None = None  # "efficient" | "baseline" (Pegasus paper); default: the robot config's
     map: str = "offline"  # "offline": the terrain's map with perception noise; "lidar": mapped by the robot
     log: str | None = None  # MCAP file recording every frame, command, estimate, plan and event
     channels: list | None = None  # CAN channels (default: one bus per leg, from the CAN config)
@@ -166,6 +167,12 @@ def run(opt: RunOptions) -> dict:
         cfg = load_robot(opt.robot)
     except ValueError as e:
         raise UserError(str(e)) from None
+    if opt.stance:
+        from footfall.planning.stance import apply_stance
+        try:
+            cfg = apply_stance(cfg, opt.stance)
+        except (KeyError, ValueError) as e:
+            raise UserError(f"unknown stance '{opt.stance}': {e}") from None
     model = RobotModel(cfg)
     terrain = make_terrain(opt.scenario, opt.seed, cfg)
     if opt.noise is None:
@@ -251,9 +258,21 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
                       replayable=map_info is None)
         rec.log_plan(plan, 0)
         rec.log_map("planner", terrain.planner_map, 0)
+    meter = None
+    if cfg.motor is not None:  # electric robot: energy and cost of transport per gait cycle
+        from footfall.estimation.energy import EnergyMeter
+        meter = EnergyMeter.for_robot(cfg, mass=model.mass)
+    cycle = {"k": -1}
+
+    def on_tick(t, frame, state, cmd):
+        if meter is not None:
+            meter.add(frame.joints.tau, frame.joints.dq)
+        if rec is not None:
+            session.on_tick(t, frame, state, cmd)
+
     clock = WallClock() if opt.realtime else SteppedClock()
     sched = Scheduler(hal, est, ctl, clock, PlannerSlot(inline=clock.stepped),
-                      on_tick=session.on_tick if rec is not None else None)
+                      on_tick=on_tick if (rec is not None or meter is not None) else None)
     session.scheduler = sched
 
     falls = {"n": 0, "reason": ""}
@@ -270,8 +289,17 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
             real = backend.truth(feet=False)
             est_rec.add(state, real)
             state = real  # falls and heights are judged on the truth
+        if meter is not None and ctl.traj.k != cycle["k"]:
+            cycle["k"] = ctl.traj.k
+            if ctl.traj.current.swing_leg == 3:  # a gait cycle starts with each RH swing
+                meter.mark_cycle(cog_xy(state))
         if rec is not None:
             rec.log_state("truth", state)
+            if meter is not None:
+                from footfall.estimation.energy import motor_current
+                i = motor_current(frame.joints.tau, meter.motor)
+                watts = meter.motor.resistance * i * i + np.maximum(frame.joints.tau * frame.joints.dq, 0.0)
+                rec.log_array("/motor/power", t, watts)
         rp = quat_to_rpy(state.orientation)
         track["rp_max"] = max(track["rp_max"], abs(rp[0]), abs(rp[1]))
         h = state.position[2] - terrain.ground_height(state.position[0], state.position[1])
@@ -350,6 +378,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
         "events": dict(adapt.events),
         **({"estimator": est_rec.report(counters=est.ekf.report())} if est_rec is not None else {}),
         **({"map": map_info} if map_info is not None else {}),
+        **({"cot": meter.report(com_final)} if meter is not None else {}),
         **({"bus": backend.stats()} if backend.stats else {}),
         "control": {**sched.stats.summary(), "overruns": sched.overruns,
                     "ticks_1khz": sched.counts["1000Hz"], "ticks_250hz": sched.counts["250Hz"],
