@@ -83,7 +83,7 @@ def cmd_run(args) -> int:
                      seed=args.seed, vmc=args.vmc, state=args.state, noise=args.noise, gui=args.gui,
                      realtime=args.realtime, progress=not args.quiet,
                      channels=args.channels.split(",") if args.channels else None, can_log=args.can_log,
-                     log=args.log, map=args.map, stance=args.stance)
+                     log=args.log, map=args.map, stance=args.stance, foothold=args.foothold)
     with _quiet_native_output():
         report = run(opt)
     _write_report(report, args.report)
@@ -200,6 +200,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--can-log", metavar="FILE", help="record raw CAN traffic (.log candump, .asc, .blf)")
     r.add_argument("--stance", choices=["efficient", "baseline"],
                    help="Pegasus paper's nominal stance (default: the robot config's)")
+    r.add_argument("--foothold", choices=["planner", "cnn", "heuristic"], default=None,
+                   help="footholds from the planner's search (default), or refined by the CNN / its labeller")
     r.add_argument("--map", default="offline", choices=["offline", "lidar"],
                    help="planner's map: the offline one, or one lidar rotation at the start")
     r.add_argument("--log", metavar="RUN.mcap", help="record the run to MCAP (opens in Foxglove; footfall replay)")

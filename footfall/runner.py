@@ -43,6 +43,7 @@ class RunOptions:
     noise: bool | None = None  # sensor noise; default on (honest sensors), off with --no-noise
     gui: bool = False
     realtime: bool = False  # wall clock instead of the stepped one (pybullet only)
+    foothold: str | None = None  # "cnn" | "heuristic": refine the planner's footholds (Pegasus paper)
     stance: str | None = None  # "efficient" | "baseline" (Pegasus paper); default: the robot config's
     map: str = "offline"  # "offline": the terrain's map with perception noise; "lidar": mapped by the robot
     log: str | None = None  # MCAP file recording every frame, command, estimate, plan and event
@@ -66,6 +67,13 @@ def _paper_plan(opt, cfg, terrain, truth, start_body, goal):
         plan = paper_plan(terrain.planner_map, cfg, start, goal, opt.extra.get("planner_options"))
     except ValueError as e:
         raise UserError(str(e)) from None
+    kind = opt.foothold or opt.extra.get("foothold")
+    if kind and kind != "planner":
+        try:
+            from footfall.planning.foothold_refine import refine_plan
+        except ImportError as e:
+            raise UserError(f"--foothold {kind}: the foothold selector is not available ({e})") from None
+        plan = refine_plan(plan, terrain.planner_map, cfg, kind)
     # start from where the feet really are: substitute each leg's foothold until its first swing
     # and let the planner recompute the body poses in between
     for leg in range(4):
