@@ -13,6 +13,8 @@ All arrays are preallocated; a tick allocates only what numpy's small solves do.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from footfall.hal.spatial import quat_to_matrix, rpy_to_matrix
@@ -25,16 +27,21 @@ from .vmc import VmcGains, feedforward_torques, make_distributor, virtual_wrench
 def _friction_clamp(f: np.ndarray, mu: float) -> None:
     """In place: no foot pulls on the ground (f_z >= 0) and none asks more tangential force than
     friction gives (|f_xy| <= mu f_z). The least-norm split has neither bound; a lightly loaded
-    stance foot would otherwise slide, or its leg lift off under the feed-forward torque."""
-    fz = f[:, 2]
-    np.maximum(fz, 0.0, out=fz)
-    t = np.hypot(f[:, 0], f[:, 1])
-    lim = mu * fz
-    over = t > lim
-    if over.any():
-        s = np.where(over, lim / np.maximum(t, 1e-9), 1.0)
-        f[:, 0] *= s
-        f[:, 1] *= s
+    stance foot would otherwise slide, or its leg lift off under the feed-forward torque.
+    Plain floats: for four 3-vectors numpy's per-call overhead would cost ten times more."""
+    rows = f.tolist()
+    changed = False
+    for i, (fx, fy, fz) in enumerate(rows):
+        if fz < 0.0:
+            fz, changed = 0.0, True
+        t = math.hypot(fx, fy)
+        lim = mu * fz
+        if t > lim:
+            k = lim / t if t > 1e-9 else 0.0
+            fx, fy, changed = fx * k, fy * k, True
+        rows[i] = (fx, fy, fz)
+    if changed:
+        f[:] = rows
 
 
 def com_offset(model) -> np.ndarray:
