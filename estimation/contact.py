@@ -80,18 +80,31 @@ class ContactDetector:
         t[:] = tau
         if self.params.use_gravity:
             t -= m.gravity_torques()
-        J = m.foot_jacobians  # (4, 3, 3)
-        tl = t.reshape(N_LEGS, 3, 1)
-        # f = -J^-T tau  <=>  J^T f = -tau
-        try:
-            f = -np.linalg.solve(J.transpose(0, 2, 1), tl)[:, :, 0]
-        except np.linalg.LinAlgError:
-            f = np.full((N_LEGS, 3), np.nan)
-        cmax = self.params.jacobian_cond_max
-        if cmax:
-            bad = np.linalg.cond(J) > cmax
-            f[bad] = np.nan
-        self.forces[:] = f
+        # f = -J^-T tau  <=>  J^T f = -tau, four 3x3 systems by the adjugate in Python floats
+        # (numpy's solve + cond cost ~60 us per tick here for 36 numbers; this takes ~10 us).
+        # A leg whose Jacobian is near singular (Frobenius condition number above
+        # ``jacobian_cond_max``) gets NaN forces and keeps its previous contact state.
+        cmax = self.params.jacobian_cond_max or float("inf")
+        f = self.forces
+        nan = float("nan")
+        for leg, (Jl, tau_l) in enumerate(zip(m.foot_jacobians.tolist(), t.reshape(N_LEGS, 3).tolist())):
+            (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = Jl  # rows of J; A = J^T has them as columns
+            # adjugate of A = J^T (A[i][j] = J[j][i])
+            i00, i01, i02 = b1 * c2 - b2 * c1, b2 * c0 - b0 * c2, b0 * c1 - b1 * c0
+            i10, i11, i12 = a2 * c1 - a1 * c2, a0 * c2 - a2 * c0, a1 * c0 - a0 * c1
+            i20, i21, i22 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+            det = a0 * i00 + b0 * i10 + c0 * i20
+            na = a0 * a0 + a1 * a1 + a2 * a2 + b0 * b0 + b1 * b1 + b2 * b2 + c0 * c0 + c1 * c1 + c2 * c2
+            ni = (i00 * i00 + i01 * i01 + i02 * i02 + i10 * i10 + i11 * i11 + i12 * i12
+                  + i20 * i20 + i21 * i21 + i22 * i22)
+            if det == 0.0 or (na * ni) ** 0.5 / abs(det) > cmax:
+                f[leg, 0] = f[leg, 1] = f[leg, 2] = nan
+                continue
+            x, y, z = tau_l
+            k = -1.0 / det
+            f[leg, 0] = (i00 * x + i01 * y + i02 * z) * k
+            f[leg, 1] = (i10 * x + i11 * y + i12 * z) * k
+            f[leg, 2] = (i20 * x + i21 * y + i22 * z) * k
         return self.forces
 
     def normal_forces(self, frame: SensorFrame, orientation=None) -> np.ndarray:
