@@ -222,7 +222,8 @@ def run_filter(model, truth: Truth, noise, params: EkfParams | None = None, seed
     from footfall.sim_backends.sensors import SensorSuite
 
     sensors = SensorSuite(noise, seed)
-    params = params or EkfParams.from_sensor_noise(noise)
+    # the synthetic trajectories hold the foot centres fixed (point feet): no rolling offset
+    params = params or EkfParams.from_sensor_noise(noise, rolling_foot=False)
     ekf = ekf or Ekf(model, params)
     start = truth.state(0)
     if init_error:

@@ -76,6 +76,10 @@ class EkfParams:
     dt_nominal: float = 1e-3
     dt_max: float = 0.05  # a longer gap is counted; the prediction still spans it
     output_covariance: bool = True
+    # a spherical foot rolls as the shank turns over a stance foot: its centre moves r * (shank
+    # rotation) although the contact does not slip (~4 % of the distance walked on HyQ, r/leg).
+    # The filter's foot states are the rolling-corrected points; False: the foot centres.
+    rolling_foot: bool = True
 
     @classmethod
     def from_sensor_noise(cls, noise, **overrides) -> "EkfParams":
@@ -208,7 +212,12 @@ class Ekf:
         self._dq = np.zeros(12)
         self._leg_ok = np.ones(N_LEGS, dtype=bool)
         # kinematics
-        self._fb = np.zeros((N_LEGS, 3))
+        self._fb = np.zeros((N_LEGS, 3))  # foot centres, base frame
+        self._fm = np.zeros((N_LEGS, 3))  # the measured point: centre less the rolling offset
+        self._roll_w = np.zeros((N_LEGS, 3))  # rolling offset, world axes
+        self._knee_ids = [robot_model.model.frames[f].parentJoint for f in self._foot_ids]
+        self._knees = np.zeros((N_LEGS, 3))
+        self._rfoot = float(getattr(robot_model.cfg, "foot_radius", 0.0) or 0.0) if pm.rolling_foot else 0.0
         self._J = np.zeros((N_LEGS, 3, 3))
         self._JJt = np.zeros((N_LEGS, 3, 3))
         self._j_age = 10 ** 9
@@ -306,7 +315,7 @@ class Ekf:
             if covariance is None and contacts[leg]:
                 self._anchor(leg)
             else:
-                self.feet[leg] = self.p + self.R @ self._fb[leg]
+                self.feet[leg] = self.p + self.R @ self._fm[leg]
         if covariance is not None:
             self.feet[:] = state.feet
         self.stance[:] = contacts
@@ -496,6 +505,22 @@ class Ekf:
             pin.framesForwardKinematics(M, D, qp)
         for leg, fid in enumerate(self._foot_ids):
             fb[leg] = oMf[fid].translation
+        fm = self._fm
+        if self._rfoot > 0.0:
+            # shank direction (knee -> foot) in world axes; its pitch th (about y) and roll al
+            # (about x) from the vertical; a ball turned by (al, th, 0) has its centre moved by
+            # r * (th, -al, 0) relative to the ground point it rolls on
+            oMi, kn = self._pd.oMi, self._knees
+            for leg, jid in enumerate(self._knee_ids):
+                kn[leg] = oMi[jid].translation
+            dw = (fb - kn) @ self.R.T
+            rw = self._roll_w
+            rw[:, 0] = np.arctan2(-dw[:, 0], -dw[:, 2])
+            rw[:, 1] = -np.arctan2(dw[:, 1], -dw[:, 2])
+            rw[:, :2] *= self._rfoot
+            np.subtract(fb, rw @ self.R, out=fm)  # R^T r_w, row-wise
+        else:
+            fm[:] = fb
 
     def _leg_noise_world(self, leg: int) -> np.ndarray:
         pm = self.params
@@ -507,7 +532,7 @@ class Ekf:
     def _anchor(self, leg: int) -> None:
         """f_leg = p + R z; covariance and cross-covariances from the pose's."""
         P, R = self.P, self.R
-        rz = R @ self._fb[leg]
+        rz = R @ self._fm[leg]
         self.feet[leg] = self.p + rz
         A = np.zeros((3, 3))
         _skew_into(A, 0, 0, -rz[0], -rz[1], -rz[2])  # d f / d dtheta = -[R z]x
@@ -539,7 +564,7 @@ class Ekf:
             d *= self._mask
         np.dot(self._L, self._d12, out=self._hth)
         H[:, ITH:ITH + 3] = self._hth.reshape(12, 3)
-        np.dot(self._fb, self.R.T, out=self._y4)  # R z_i
+        np.dot(self._fm, self.R.T, out=self._y4)  # R z_i
         self._y4 -= d
         if not all_used:
             self._y4 *= self._mask
@@ -669,6 +694,8 @@ class Ekf:
             out.contacts[:] = self.stance
             out.covariance = cov
             out.stamp_ns = self._stamp or 0
+        if self._rfoot > 0.0:  # the foot centres: the filter's points plus the rolling offset
+            out.feet += self._roll_w
         st = self._st
         if not (st[0] and st[1] and st[2] and st[3]):  # swing feet from the kinematics
             for leg in range(N_LEGS):

@@ -256,6 +256,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--goal", nargs=2, type=float, metavar=("X", "Y"))
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--algorithm", default="dijkstra", choices=["dijkstra", "astar"])
+    p.add_argument("--foothold", default="planner", choices=["planner", "cnn", "heuristic"],
+                   help="footholds from the planner's search, the CNN or its labeller")
+    p.add_argument("--stance", choices=["efficient", "baseline"], help="Pegasus paper's nominal stance")
     p.add_argument("--out", metavar="PLAN.json")
     p.add_argument("--plot", metavar="PLAN.png")
     p.set_defaults(func=cmd_plan)

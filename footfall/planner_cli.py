@@ -15,6 +15,9 @@ def plan_main(args) -> int:
     from .session import plan_to_dict
 
     cfg = load_robot(args.robot)
+    if getattr(args, "stance", None):
+        from footfall.planning.stance import apply_stance
+        cfg = apply_stance(cfg, args.stance)
     if args.terrain:
         from footfall.sim_backends.scenarios import load_terrain_file
         try:
@@ -26,13 +29,18 @@ def plan_main(args) -> int:
     goal = np.asarray(args.goal if args.goal else
                       (terrain.goal if terrain.goal is not None else terrain.start[:2] + [1.5, 0.0]), dtype=float)
     try:
-        plan, info = plan_with_info(terrain.planner_map, cfg, terrain.start, goal, {"algorithm": args.algorithm})
+        plan, info = plan_with_info(terrain.planner_map, cfg, terrain.start, goal, {"algorithm": args.algorithm,
+                                                                                  "foothold": args.foothold})
     except (PlanningError, ValueError) as e:
         raise UserError(str(e)) from None
     swings = sum(1 for s in plan.states if s.swing_leg is not None)
     timing = {k: round(float(v), 4) for k, v in info.get("times", {}).items() if np.isscalar(v)}
     print(f"{cfg.name} on {args.terrain or args.scenario}: {len(plan.states)} states, {swings} steps, "
           f"{plan.duration:.1f} s planned; " + ", ".join(f"{k} {v}" for k, v in timing.items()))
+    if "foothold" in info:
+        f = info["foothold"]
+        print(f"  footholds by the {f['selector']} selector: {f['picks']} picked, {f['fallbacks']} left to "
+              f"the planner's search (unusable picks), {1e3 * f['select_time_s']:.1f} ms selecting")
     if args.out:
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)

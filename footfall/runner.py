@@ -58,28 +58,29 @@ def _paper_plan(opt, cfg, terrain, truth, start_body, goal):
     """The paper's planner on the offline map; the first state is where the robot really stands."""
     import time as _time
 
-    from footfall.planning.planner import plan as paper_plan
     from footfall.planning.planner import replan_from
 
     t0 = _time.perf_counter()
     start = np.array([start_body.position[0], start_body.position[1], float(terrain.start[2])])
+    options = dict(opt.extra.get("planner_options") or {})
+    kind = opt.foothold or opt.extra.get("foothold")
+    if kind:
+        options["foothold"] = kind
     try:
-        plan = paper_plan(terrain.planner_map, cfg, start, goal, opt.extra.get("planner_options"))
+        from footfall.planning.planner import plan_with_info
+        plan, pinfo = plan_with_info(terrain.planner_map, cfg, start, goal, options)
     except ValueError as e:
         raise UserError(str(e)) from None
-    kind = opt.foothold or opt.extra.get("foothold")
-    if kind and kind != "planner":
-        try:
-            from footfall.planning.foothold_refine import refine_plan
-        except ImportError as e:
-            raise UserError(f"--foothold {kind}: the foothold selector is not available ({e})") from None
-        plan = refine_plan(plan, terrain.planner_map, cfg, kind)
     # start from where the feet really are: substitute each leg's foothold until its first swing
     # and let the planner recompute the body poses in between
     for leg in range(4):
         plan = replan_from(plan, 0, leg, truth.feet[leg], cfg)
     plan.states[0].body = start_body.copy()
     info = {"plan_time_s": round(_time.perf_counter() - t0, 4), "states": len(plan.states)}
+    if "foothold" in pinfo:
+        f = pinfo["foothold"]
+        info["foothold"] = {"selector": f["selector"], "picks": f["picks"], "fallbacks": f["fallbacks"],
+                            "select_ms": round(1e3 * f["select_time_s"], 2)}
 
     def replan(p, index, leg, foot):
         return replan_from(p, index, leg, foot, cfg)

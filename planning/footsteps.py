@@ -58,6 +58,8 @@ class FootstepParams:
     triangle_gain: float = 1.25  # another leg's triangle must be this much bigger to swap
     yaw_blend: float = 0.5  # path length over which the start yaw turns into the path's [m]
     max_cycles: int = 400
+    selector_cost_max: float = 10.0  # a selector pick on a costlier cell (a step edge: 6-17 with the
+    # default weights; flat cells 1-4) falls back to the search
 
 
 @dataclass
@@ -150,6 +152,20 @@ class FootholdSearch:
         i, j = self.hm.index(xy[:, 0], xy[:, 1])
         return self.hc[i, j] + self.foot_z
 
+    def at(self, leg: int, xy, feet: np.ndarray, cost_max: float) -> np.ndarray | None:
+        """The foothold (3,) on the cell at ``xy`` when it is usable: on the map, within reach of
+        the other feet (``max_step``) and of terrain cost at most ``cost_max``; else None."""
+        nx, ny = self.cost.shape
+        i = int(round((xy[0] - self.origin[0]) / self.res))
+        j = int(round((xy[1] - self.origin[1]) / self.res))
+        if not (0 <= i < nx and 0 <= j < ny):
+            return None
+        z = float(self.hc[i, j] + self.foot_z)
+        zref = float(np.mean([feet[m, 2] for m in range(4) if m != leg]))
+        if abs(z - zref) > self.max_step or not float(self.cost[i, j]) <= cost_max:
+            return None
+        return np.array([self.origin[0] + i * self.res, self.origin[1] + j * self.res, z])
+
     def best(self, leg: int, centre: np.ndarray, feet: np.ndarray, next_leg: int | None,
              stride: bool = False):
         """(foothold (3,), cost) of the cheapest cell around ``centre``; None if none is usable.
@@ -201,9 +217,22 @@ def _support_radius(feet: np.ndarray, swing: int) -> float:
 
 
 def plan_footsteps(search: FootholdSearch, path: np.ndarray, start_feet: np.ndarray, start_yaw: float,
-                   sequence: list, step_length: float, margin: float):
-    """Sequence of :class:`Step` from ``start_feet`` along ``path`` to the stance at its end."""
+                   sequence: list, step_length: float, margin: float, selector=None,
+                   stats: dict | None = None):
+    """Sequence of :class:`Step` from ``start_feet`` along ``path`` to the stance at its end.
+
+    ``selector`` (optional; the Pegasus paper's CNN or its labeller, see
+    :mod:`footfall.planning.foothold_dataset`) replaces the cost-based cell choice: at each
+    virtual CoG it picks the four footholds from the elevation submaps around the nominal ones
+    (``select(submaps (4, 8, 30)) -> (4, 2)`` offsets in the heading frame). A pick the planner
+    cannot use (off the map, out of reach, or on a cell costlier than ``selector_cost_max``)
+    falls back to the cost-based search; ``stats`` counts ``picks`` and ``fallbacks``.
+    """
     p = search.p
+    if stats is not None:
+        stats.setdefault("picks", 0)
+        stats.setdefault("fallbacks", 0)
+        stats.setdefault("select_time_s", 0.0)
     sampler = PathSampler(path, start_yaw, p.yaw_blend)
     feet = np.array(start_feet, float)
     steps: list[Step] = []
@@ -216,6 +245,17 @@ def plan_footsteps(search: FootholdSearch, path: np.ndarray, start_feet: np.ndar
         s = min(k * d, sampler.length)
         cog, yaw = sampler.pos(s), sampler.yaw(s)
         nominal = search.nominal(cog, yaw)
+        picks = None
+        if selector is not None:
+            import time
+
+            from .foothold_dataset import extract_submaps
+            t0 = time.perf_counter()
+            off = np.asarray(selector.select(extract_submaps(search.hm, nominal, yaw)), float)
+            c_, s_ = math.cos(yaw), math.sin(yaw)
+            picks = nominal + off @ np.array([[c_, -s_], [s_, c_]]).T
+            if stats is not None:
+                stats["select_time_s"] += time.perf_counter() - t0
         remaining = list(sequence)
         while remaining:
             leg = remaining[0]
@@ -223,7 +263,13 @@ def plan_footsteps(search: FootholdSearch, path: np.ndarray, start_feet: np.ndar
                 leg = _choose_leg(search, feet, nominal, remaining, yaw, r_min)
             remaining.remove(leg)
             nxt = remaining[0] if remaining else sequence[0]
-            f, c = search.best(leg, nominal[leg], feet, nxt, stride=True)
+            f = None
+            if picks is not None:
+                f, c = search.at(leg, picks[leg], feet, p.selector_cost_max), 0.0
+                if stats is not None:
+                    stats["picks" if f is not None else "fallbacks"] += 1
+            if f is None:
+                f, c = search.best(leg, nominal[leg], feet, nxt, stride=True)
             if f is None and p.max_stride is not None:  # out of stride: search nearer the foot
                 f, c = search.best(leg, feet[leg, :2] + 0.6 * (nominal[leg] - feet[leg, :2]), feet, nxt,
                                    stride=True)

@@ -41,6 +41,10 @@ class PlannerOptions:
     outward_rise: float = 0.10  # ... when the target is this fraction of leg length above the start
     algorithm: str | None = None  # shortcut for body_path.algorithm ("dijkstra" | "astar")
     goal_snap: float = 0.05  # the final CoG goes onto the goal when within this of the stance centre
+    # footholds: "planner" (the cost-based search, Winkler et al.), or the Pegasus paper's
+    # selectors "cnn" (the shipped checkpoint) / "heuristic" (its labeller), or any object with
+    # ``select(submaps (4, 8, 30)) -> (4, 2)`` (see foothold_dataset)
+    foothold: object = "planner"
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "PlannerOptions":
@@ -187,6 +191,7 @@ def plan_with_info(height_map: HeightMap, robot_cfg, start_xyyaw, goal_xy, optio
     o = _options(options)
     if o.algorithm is not None:
         o.body_path.algorithm = o.algorithm
+    selector, fstats = _selector(o.foothold), {}  # (loading a checkpoint is not planning time)
     t0 = time.perf_counter()
     start = np.asarray(start_xyyaw, float).reshape(-1)
     if start.size == 2:
@@ -206,7 +211,8 @@ def plan_with_info(height_map: HeightMap, robot_cfg, start_xyyaw, goal_xy, optio
     feet0 = np.column_stack([feet0_xy, search.ground(feet0_xy)])
     margin = _margin(robot_cfg, o)
     d = o.footsteps.step_length if o.footsteps.step_length is not None else robot_cfg.gait.step_length
-    steps = plan_footsteps(search, path, feet0, start[2], robot_cfg.gait.sequence_idx, d, margin)
+    steps = plan_footsteps(search, path, feet0, start[2], robot_cfg.gait.sequence_idx, d, margin,
+                           selector=selector, stats=fstats)
     t3 = time.perf_counter()
     stances = [feet0]
     for st in steps:
@@ -232,10 +238,29 @@ def plan_with_info(height_map: HeightMap, robot_cfg, start_xyyaw, goal_xy, optio
                         clearance=float(robot_cfg.gait.swing_height)))
     t4 = time.perf_counter()
     plan_ = Plan(states=states, goal=goal.copy(), body_path=path)
+    if selector is not None:
+        info["foothold"] = {"selector": getattr(selector, "name", type(selector).__name__),
+                            "picks": fstats["picks"], "fallbacks": fstats["fallbacks"],
+                            "select_time_s": fstats["select_time_s"]}
     info.update(cost_map=cost_map, body_cost_map=bmap, steps=steps, margin=margin,
                 times={"terrain_cost": t1 - t0, "body_path": t2 - t1, "footsteps": t3 - t2,
                        "body_pose": t4 - t3, "total": t4 - t0})
     return plan_, info
+
+
+def _selector(foothold):
+    """The foothold selector an option names (None for the planner's own search)."""
+    if foothold is None or (isinstance(foothold, str) and foothold == "planner"):
+        return None
+    if isinstance(foothold, str):
+        from .foothold_dataset import make_selector
+        try:
+            return make_selector(foothold)
+        except ValueError as e:
+            raise ValueError(f"{e}, planner") from None
+    if not hasattr(foothold, "select"):
+        raise TypeError("foothold must be 'planner', 'cnn', 'heuristic' or an object with select()")
+    return foothold
 
 
 def plan(height_map: HeightMap, robot_cfg, start_xyyaw, goal_xy, options=None) -> Plan:

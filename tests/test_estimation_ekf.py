@@ -42,7 +42,8 @@ def _params(noise):
     return EkfParams.from_sensor_noise(noise, gyro_bias_init=noise.gyro_bias_init,
                                        accel_bias_init=noise.accel_bias_init,
                                        sigma_kinematics=1e-4, foot_stance_rw=1e-4,
-                                       init_roll_pitch=2e-3, init_yaw=2e-3, init_velocity=0.01)
+                                       init_roll_pitch=2e-3, init_yaw=2e-3, init_velocity=0.01,
+                                       rolling_foot=False)  # synthetic feet: fixed centres
 
 
 @pytest.fixture(scope="module")
@@ -98,7 +99,7 @@ def test_walk_accuracy(runs, truth):
 def test_standing_still_60s_drift_below_1cm(model):
     truth = standing_truth(model, duration=60.0)
     noise = SensorNoise.tactical()
-    params = EkfParams.from_sensor_noise(noise)  # default (conservative) leg-model noise
+    params = EkfParams.from_sensor_noise(noise, rolling_foot=False)  # default leg-model noise
     r = run_filter(model, truth, noise, params, seed=7, nees_every=0)
     drift = np.linalg.norm(r.est_p - truth.p, axis=1)
     assert drift.max() < 0.01, drift.max()
@@ -158,7 +159,7 @@ def test_filterpy_backend_matches_fast_path(model):
     noise = SensorNoise.tactical()
     fast = run_filter(model, truth, noise, seed=1, nees_every=0)
     ref = run_filter(model, truth, noise, seed=1, nees_every=0,
-                     ekf=Ekf(model, EkfParams.from_sensor_noise(noise), backend="filterpy"))
+                     ekf=Ekf(model, EkfParams.from_sensor_noise(noise, rolling_foot=False), backend="filterpy"))
     np.testing.assert_allclose(fast.est_p, ref.est_p, atol=1e-7)
     np.testing.assert_allclose(fast.est_v, ref.est_v, atol=1e-6)
     np.testing.assert_allclose(fast.ekf.P, ref.ekf.P, atol=1e-9, rtol=1e-5)

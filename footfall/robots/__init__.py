@@ -65,6 +65,14 @@ class RobotConfig:
     gait: GaitConfig
     motor: MotorConfig | None = None
     sim: dict = field(default_factory=dict)
+    # [ik] (optional): "max_step" [rad] caps one Newton step of a leg, "active_set" (bool) re-solves
+    # a leg whose step would leave a joint's range with that joint held at its limit -- a target
+    # beyond the stretched leg then gives the leg pointing at it instead of Newton steps flipping
+    # between the limits. Absent: plain Newton clipped to the limits (HyQ).
+    ik: dict = field(default_factory=dict)
+    # [planning] (optional): "reach_margin" [m] keeps planned feet this much inside the leg's reach
+    # at its knee stop (the planner's joint-margin check then sees the knee limit there).
+    planning: dict = field(default_factory=dict)
     # filled from the URDF by RobotModel
     q_min: np.ndarray | None = None
     q_max: np.ndarray | None = None
@@ -103,4 +111,5 @@ def load_robot(name: str) -> RobotConfig:
         swing_kd=per_leg(raw["swing_kd"]), tau_max=np.full(12, float(raw["tau_max"])),
         friction=float(raw["friction"]), knee_sign=np.asarray(raw["knee_sign"], dtype=float),
         gait=GaitConfig(**raw["gait"]), motor=motor, sim=raw.get("sim", {}),
+        ik=raw.get("ik", {}), planning=raw.get("planning", {}),
     )

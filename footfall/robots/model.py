@@ -67,6 +67,9 @@ class RobotModel:
         self.dq_max = m.velocityLimit[self.iv].copy()
         self.mass = float(pin.computeTotalMass(m))
         cfg.q_min, cfg.q_max, cfg.dq_max, cfg.mass = self.q_min, self.q_max, self.dq_max, self.mass
+        ik_cfg = getattr(cfg, "ik", None) or {}
+        self._ik_max_step = float(ik_cfg["max_step"]) if ik_cfg.get("max_step") is not None else None
+        self._ik_active_set = bool(ik_cfg.get("active_set", False))
         self.q = pin.neutral(m)
         self._q_ik = pin.neutral(m)
         self._feet = np.zeros((4, 3))
@@ -140,6 +143,8 @@ class RobotModel:
                 JJt = J @ J.transpose(0, 2, 1)
                 JJt += damping * eye
                 dq = np.einsum("lji,lj->li", J, np.linalg.solve(JJt, e[..., None])[..., 0])
+            if self._ik_max_step is not None or self._ik_active_set:
+                dq = self._limit_step(J, e, dq, qf[self._iq_all])
             qn = qf[self._iq_all] + dq.ravel()
             np.maximum(qn, self._qlo_all, out=qn)
             np.minimum(qn, self._qhi_all, out=qn)
@@ -148,6 +153,47 @@ class RobotModel:
                 err_max = float("nan")
                 break
         return qf[self._iq_all], err_max
+
+    def _limit_step(self, J: np.ndarray, e: np.ndarray, dq: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """The configured ``[ik]`` safeguards on one Newton step ``dq`` (4, 3) from ``q`` (12,).
+
+        Active set: a leg whose step would carry a joint past its limit is re-solved by least
+        squares over its other joints, that joint moved just to its limit. Then each leg's step
+        is scaled to at most ``max_step``. Only legs that need it are touched: a reachable target
+        away from the limits gets the plain Newton step."""
+        lo, hi = self._qlo_all, self._qhi_all
+        out = dq
+        if self._ik_active_set:
+            qn = q + dq.ravel()
+            bad = ((qn < lo) | (qn > hi)).reshape(4, 3)
+            if bad.any():
+                out = dq.copy()
+                for leg in np.flatnonzero(bad.any(axis=1)):
+                    sl = slice(3 * leg, 3 * leg + 3)
+                    d = out[leg]
+                    fixed = bad[leg].copy()
+                    for _ in range(3):
+                        d = np.where(fixed, np.clip(q[sl] + d, lo[sl], hi[sl]) - q[sl], d)
+                        free = ~fixed
+                        if not free.any():
+                            break
+                        r = e[leg] - J[leg][:, fixed] @ d[fixed]
+                        d_free = np.linalg.lstsq(J[leg][:, free], r, rcond=None)[0]
+                        d = d.copy()
+                        d[free] = d_free
+                        qn_leg = q[sl] + d
+                        newly = free & ((qn_leg < lo[sl]) | (qn_leg > hi[sl]))
+                        if not newly.any():
+                            break
+                        fixed |= newly
+                    out[leg] = d
+        if self._ik_max_step is not None:
+            big = np.abs(out).max(axis=1)
+            over = big > self._ik_max_step
+            if over.any():
+                out = out.copy() if out is dq else out
+                out[over] *= (self._ik_max_step / big[over])[:, None]
+        return out
 
     def nominal_feet_base(self) -> np.ndarray:
         """(4, 3) nominal footholds in the base frame (stance x, y at -body_height)."""

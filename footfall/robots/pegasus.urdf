@@ -16,7 +16,7 @@
     <inertial><origin xyz="0 0 -0.135"/><mass value="0.9"/><inertia ixx="0.005608" ixy="0" ixz="0" iyy="0.005608" iyz="0" izz="0.000281"/></inertial>
     <visual><origin xyz="0 0 -0.135"/><geometry><cylinder length="0.27" radius="0.025"/></geometry></visual>
   </link>
-  <joint name="lf_kfe_joint" type="revolute"><parent link="lf_thigh"/><child link="lf_shank"/><origin xyz="0 0 -0.27"/><axis xyz="0 1 0"/><limit lower="-2.7" upper="2.7" effort="60.0" velocity="10.0"/></joint>
+  <joint name="lf_kfe_joint" type="revolute"><parent link="lf_thigh"/><child link="lf_shank"/><origin xyz="0 0 -0.27"/><axis xyz="0 1 0"/><limit lower="-2.7" upper="-0.15" effort="60.0" velocity="10.0"/></joint>
   <link name="lf_shank">
     <inertial><origin xyz="0 0 -0.135"/><mass value="0.55"/><inertia ixx="0.003386" ixy="0" ixz="0" iyy="0.003386" iyz="0" izz="0.000089"/></inertial>
     <visual><origin xyz="0 0 -0.135"/><geometry><cylinder length="0.27" radius="0.018"/></geometry></visual>
@@ -39,7 +39,7 @@
     <inertial><origin xyz="0 0 -0.135"/><mass value="0.9"/><inertia ixx="0.005608" ixy="0" ixz="0" iyy="0.005608" iyz="0" izz="0.000281"/></inertial>
     <visual><origin xyz="0 0 -0.135"/><geometry><cylinder length="0.27" radius="0.025"/></geometry></visual>
   </link>
-  <joint name="rf_kfe_joint" type="revolute"><parent link="rf_thigh"/><child link="rf_shank"/><origin xyz="0 0 -0.27"/><axis xyz="0 1 0"/><limit lower="-2.7" upper="2.7" effort="60.0" velocity="10.0"/></joint>
+  <joint name="rf_kfe_joint" type="revolute"><parent link="rf_thigh"/><child link="rf_shank"/><origin xyz="0 0 -0.27"/><axis xyz="0 1 0"/><limit lower="-2.7" upper="-0.15" effort="60.0" velocity="10.0"/></joint>
   <link name="rf_shank">
     <inertial><origin xyz="0 0 -0.135"/><mass value="0.55"/><inertia ixx="0.003386" ixy="0" ixz="0" iyy="0.003386" iyz="0" izz="0.000089"/></inertial>
     <visual><origin xyz="0 0 -0.135"/><geometry><cylinder length="0.27" radius="0.018"/></geometry></visual>
@@ -62,7 +62,7 @@
     <inertial><origin xyz="0 0 -0.135"/><mass value="0.9"/><inertia ixx="0.005608" ixy="0" ixz="0" iyy="0.005608" iyz="0" izz="0.000281"/></inertial>
     <visual><origin xyz="0 0 -0.135"/><geometry><cylinder length="0.27" radius="0.025"/></geometry></visual>
   </link>
-  <joint name="lh_kfe_joint" type="revolute"><parent link="lh_thigh"/><child link="lh_shank"/><origin xyz="0 0 -0.27"/><axis xyz="0 1 0"/><limit lower="-2.7" upper="2.7" effort="60.0" velocity="10.0"/></joint>
+  <joint name="lh_kfe_joint" type="revolute"><parent link="lh_thigh"/><child link="lh_shank"/><origin xyz="0 0 -0.27"/><axis xyz="0 1 0"/><limit lower="0.15" upper="2.7" effort="60.0" velocity="10.0"/></joint>
   <link name="lh_shank">
     <inertial><origin xyz="0 0 -0.135"/><mass value="0.55"/><inertia ixx="0.003386" ixy="0" ixz="0" iyy="0.003386" iyz="0" izz="0.000089"/></inertial>
     <visual><origin xyz="0 0 -0.135"/><geometry><cylinder length="0.27" radius="0.018"/></geometry></visual>
@@ -85,7 +85,7 @@
     <inertial><origin xyz="0 0 -0.135"/><mass value="0.9"/><inertia ixx="0.005608" ixy="0" ixz="0" iyy="0.005608" iyz="0" izz="0.000281"/></inertial>
     <visual><origin xyz="0 0 -0.135"/><geometry><cylinder length="0.27" radius="0.025"/></geometry></visual>
   </link>
-  <joint name="rh_kfe_joint" type="revolute"><parent link="rh_thigh"/><child link="rh_shank"/><origin xyz="0 0 -0.27"/><axis xyz="0 1 0"/><limit lower="-2.7" upper="2.7" effort="60.0" velocity="10.0"/></joint>
+  <joint name="rh_kfe_joint" type="revolute"><parent link="rh_thigh"/><child link="rh_shank"/><origin xyz="0 0 -0.27"/><axis xyz="0 1 0"/><limit lower="0.15" upper="2.7" effort="60.0" velocity="10.0"/></joint>
   <link name="rh_shank">
     <inertial><origin xyz="0 0 -0.135"/><mass value="0.55"/><inertia ixx="0.003386" ixy="0" ixz="0" iyy="0.003386" iyz="0" izz="0.000089"/></inertial>
     <visual><origin xyz="0 0 -0.135"/><geometry><cylinder length="0.27" radius="0.018"/></geometry></visual>

@@ -6,6 +6,10 @@ Choices made here (documented in pegasus.toml): hips at x = +-0.40 m, y = +-0.12
 hip link puts the thigh joint at y = +-0.20 m so the nominal feet are 0.4 m apart; thigh and
 shank 0.27 m each (0.54 m stretched, so 0.48 m is reached with the knee nearly straight).
 Masses: trunk 27.0 kg, per leg hip 0.60 + thigh 0.90 + shank 0.55 kg -> 35.2 kg in all.
+Knee stops: each knee bends one way only (front knees negative, hind knees positive, as
+``knee_sign`` in pegasus.toml) and stops KNEE_STOP short of straight, like HyQ's knees (0.35 rad):
+without the stop the IK of a nearly stretched leg flips the knee through straight, and the
+planner's reach check (joint margins) cannot see the singularity.
 
 Run ``python -m footfall.robots.pegasus_urdf`` to rewrite ``pegasus.urdf``.
 """
@@ -18,6 +22,7 @@ HIP_X, HIP_Y, HIP_LINK, THIGH, SHANK, FOOT_R = 0.40, 0.12, 0.08, 0.27, 0.27, 0.0
 M_TRUNK, M_HIP, M_THIGH, M_SHANK = 27.0, 0.60, 0.90, 0.55
 TRUNK = (0.80, 0.30, 0.14)
 EFFORT, VELOCITY = 60.0, 10.0
+KNEE_STOP, KNEE_MAX = 0.15, 2.7  # knee range [rad] from straight, bent the leg's way
 
 
 def _box_inertia(m, x, y, z):
@@ -43,6 +48,7 @@ def urdf() -> str:
            '  </link>\n']
     for name, sx, sy in LEGS:
         hx, hy = HIP_X * sx, HIP_Y * sy
+        k_lo, k_hi = (-KNEE_MAX, -KNEE_STOP) if sx > 0 else (KNEE_STOP, KNEE_MAX)
         out.append(
             f'  <joint name="{name}_haa_joint" type="revolute"><parent link="base_link"/><child link="{name}_hip"/>'
             f'<origin xyz="{hx} {hy} 0"/><axis xyz="1 0 0"/>'
@@ -56,7 +62,7 @@ def urdf() -> str:
             + f'    <visual><origin xyz="0 0 {-THIGH / 2}"/><geometry><cylinder length="{THIGH}" radius="0.025"/></geometry></visual>\n  </link>\n'
             f'  <joint name="{name}_kfe_joint" type="revolute"><parent link="{name}_thigh"/><child link="{name}_shank"/>'
             f'<origin xyz="0 0 {-THIGH}"/><axis xyz="0 1 0"/>'
-            f'<limit lower="-2.7" upper="2.7" effort="{EFFORT}" velocity="{VELOCITY}"/></joint>\n'
+            f'<limit lower="{k_lo}" upper="{k_hi}" effort="{EFFORT}" velocity="{VELOCITY}"/></joint>\n'
             f'  <link name="{name}_shank">\n' + _inertial(M_SHANK, *_rod_inertia(M_SHANK, SHANK, 0.018), f"0 0 {-SHANK / 2}")
             + f'    <visual><origin xyz="0 0 {-SHANK / 2}"/><geometry><cylinder length="{SHANK}" radius="0.018"/></geometry></visual>\n'
             f'    <collision><origin xyz="0 0 {-SHANK / 2 + 0.03}"/><geometry><cylinder length="{SHANK - 0.08}" radius="0.018"/></geometry></collision>\n  </link>\n'
