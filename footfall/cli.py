@@ -274,6 +274,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--duration", type=float, default=120.0)
     t.add_argument("--ray", nargs="?", const="auto", metavar="ADDRESS", help="spread trials over a Ray cluster")
     t.add_argument("--report", metavar="TABLE.json")
+    from footfall.trials import add_pegasus_arguments
+    add_pegasus_arguments(t)
     t.set_defaults(func=cmd_trials)
 
     f = sub.add_parser("foothold", help="the CNN foothold classifier: dataset, train, eval")

@@ -290,7 +290,8 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
     def cog_xy(state):
         return (state.position + quat_to_matrix(state.orientation) @ off)[:2]
 
-    track = {"h_min": math.inf, "rp_max": 0.0, "start": cog_xy(truth)}
+    track = {"h_min": math.inf, "rp_max": 0.0, "start": cog_xy(truth), "level": 0, "n": 0}
+    rise = float(terrain.meta.get("rise", 0.0)) if terrain.meta else 0.0
 
     def on_traj(t, frame, state):
         session.on_traj_tick(t, frame, state)
@@ -309,6 +310,11 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
                 i = motor_current(frame.joints.tau, meter.motor)
                 watts = meter.motor.resistance * i * i + np.maximum(frame.joints.tau * frame.joints.dq, 0.0)
                 rec.log_array("/motor/power", t, watts)
+        track["n"] += 1
+        if rise > 0.0 and track["n"] % 25 == 0:  # stairs: the highest step all four feet stood on
+            feet = backend.truth().feet
+            low = min(terrain.ground_height(f[0], f[1]) for f in feet)
+            track["level"] = max(track["level"], int(math.floor(low / rise + 0.5)))
         rp = quat_to_rpy(state.orientation)
         track["rp_max"] = max(track["rp_max"], abs(rp[0]), abs(rp[1]))
         h = state.position[2] - terrain.ground_height(state.position[0], state.position[1])
@@ -383,6 +389,8 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
         "base_height_min_m": round(float(track["h_min"]), 4),
         "max_roll_pitch_rad": round(float(track["rp_max"]), 4),
         "steps": steps,
+        **({"stairs": {"steps_climbed": track["level"], "steps_total": int(terrain.meta.get("steps", 0)),
+                       "rise_m": rise}} if rise > 0.0 else {}),
         "planner": opt.planner, **({"plan": planner_info} if planner_info else {}),
         "events": dict(adapt.events),
         **({"estimator": est_rec.report(counters=est.ekf.report())} if est_rec is not None else {}),

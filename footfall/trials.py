@@ -151,9 +151,16 @@ def table(report: dict) -> str:
     paper_sr = f"{100 * p['success_rate']:.0f} %" if p else "-"
     paper_v = f"{p['speed_cm_s']:.2f}" if p else "-"
     label = p["label"] if p else sc
-    return ("| terrain | success (paper) | success (footfall) | speed cm/s (paper) | speed cm/s (footfall) |\n"
-            "| --- | --- | --- | --- | --- |\n"
-            f"| {label} (`{sc}`, {report['robot']}) | {paper_sr} | {ours_sr} | {paper_v} | {ours_v} |")
+    out = ("| terrain | success (paper) | success (footfall) | speed cm/s (paper) | speed cm/s (footfall) |\n"
+           "| --- | --- | --- | --- | --- |\n"
+           f"| {label} (`{sc}`, {report['robot']}) | {paper_sr} | {ours_sr} | {paper_v} | {ours_v} |")
+    if "stairs" in report:
+        st = report["stairs"]
+        out += (f"\n\nclimbed at least {st['min_steps']} steps: {st['climbed_min_steps']}/{report['trials']} "
+                f"(steps per trial: {st['steps_climbed']})")
+    if report.get("cot", {}).get("average") is not None:
+        out += f"\ncost of transport, mean over the trials: {report['cot']['average']:.3f}"
+    return out
 
 
 DURATION = 150.0  # simulated seconds per run: 3.2 m at 3.4 cm/s is 94 s
@@ -162,7 +169,8 @@ DURATION = 150.0  # simulated seconds per run: 3.2 m at 3.4 cm/s is 94 s
 def run_trials(robot: str, scenario: str, trials: int, seed: int = 0, workers: int = 1,
                ray_address: str | None = None, progress: bool = True, duration: float | None = DURATION,
                extra: dict | None = None, use_ray: bool | None = None, goal=None,
-               vmc: str | None = None, state: str | None = None, noise: bool | None = None) -> dict:
+               vmc: str | None = None, state: str | None = None, noise: bool | None = None,
+               stance: str | None = None, foothold: str | None = None, label: str | None = None) -> dict:
     """Run ``trials`` seeded runs (seeds ``seed`` ...) and return the report (see module doc).
 
     ``ray_address`` given (or ``use_ray``) runs them on Ray; an empty address means a local
@@ -184,10 +192,11 @@ def run_trials(robot: str, scenario: str, trials: int, seed: int = 0, workers: i
 
     from footfall.runner import RunOptions
     known = {f.name for f in fields(RunOptions)}
-    options = {k: v for k, v in (("vmc", vmc), ("state", state), ("noise", noise)) if v is not None and k in known}
+    options = {k: v for k, v in (("vmc", vmc), ("state", state), ("noise", noise), ("stance", stance),
+                                 ("foothold", foothold)) if v is not None and k in known}
     jobs = [(robot, scenario, seed + i, duration, extra, goal, options) for i in range(trials)]
     t0 = time.perf_counter()
-    bar = _Bar(trials, f"{robot} {scenario}", progress)
+    bar = _Bar(trials, label or f"{robot} {scenario}", progress)
     if use_ray or ray_address is not None:
         results = _run_ray(jobs, ray_address, bar)
     else:
@@ -209,8 +218,95 @@ def run_trials(robot: str, scenario: str, trials: int, seed: int = 0, workers: i
         "wall_time_s": round(time.perf_counter() - t0, 2),
         "runs": results,
     }
+    stairs = [r["report"]["stairs"] for r in results if r["report"] and "stairs" in r["report"]]
+    if stairs:
+        climbed = [st["steps_climbed"] for st in stairs] + [0] * (trials - len(stairs))
+        report["stairs"] = {"steps_climbed": climbed, "min_steps": STAIRS_MIN_STEPS,
+                            "climbed_min_steps": sum(c >= STAIRS_MIN_STEPS for c in climbed)}
+    cots = [r["report"]["cot"] for r in results if r["report"] and r["report"].get("cot")]
+    if cots:
+        avgs = [c["average"] for c in cots if c.get("average") is not None]
+        report["cot"] = {"average": round(sum(avgs) / len(avgs), 4) if avgs else None,
+                         "per_trial": [round(a, 4) for a in avgs],
+                         "per_cycle": [c.get("per_cycle", []) for c in cots]}
     report["table"] = table(report)
     return report
+
+
+STAIRS_MIN_STEPS = 4  # the Pegasus issue's bar: at least four steps climbed
+# Chen et al.: average cost of transport on the stairs, energy-efficient stance vs not
+PAPER_COT = {"efficient": 8.947, "baseline": 9.561, "reduction_pct": 6.42}
+
+
+def compare_stances(robot: str, scenario: str, trials: int, seed: int = 0, workers: int = 1,
+                    progress: bool = True, plot: str | None = None, **kw) -> dict:
+    """The same seeds with the energy-efficient and the baseline stance: cost of transport of
+    each, the reduction, the paper's figures beside ours, and a Fig. 9-like plot of the COT per
+    gait cycle (``plot``: a PNG path)."""
+    reps = {}
+    for st in ("efficient", "baseline"):
+        reps[st] = run_trials(robot, scenario, trials, seed, workers, progress=progress, stance=st,
+                              label=f"{robot} {scenario} {st}", **kw)
+    ce, cb = (reps[k].get("cot", {}).get("average") for k in ("efficient", "baseline"))
+    red = round(100.0 * (cb - ce) / cb, 2) if ce is not None and cb else None
+    out = {"robot": robot, "scenario": scenario, "trials": trials, "seed": seed,
+           "efficient": reps["efficient"], "baseline": reps["baseline"],
+           "cot": {"efficient": ce, "baseline": cb, "reduction_pct": red}, "paper": PAPER_COT}
+    out["table"] = stance_table(out)
+    if plot:
+        plot_cot_cycles(out, plot)
+        out["plot"] = str(plot)
+    return out
+
+
+def stance_table(cmp: dict) -> str:
+    rows = ["| stance | climbed >= 4 steps | reached the landing | COT (paper) | COT (footfall) |",
+            "| --- | --- | --- | --- | --- |"]
+    for st in ("efficient", "baseline"):
+        r = cmp[st]
+        n = r["trials"]
+        climbed = r.get("stairs", {}).get("climbed_min_steps")
+        cot = r.get("cot", {}).get("average")
+        rows.append(f"| {st} | {'-' if climbed is None else f'{climbed}/{n}'} | {r['successes']}/{n} | "
+                    f"{PAPER_COT[st]:.3f} | {'-' if cot is None else f'{cot:.3f}'} |")
+    red = cmp["cot"]["reduction_pct"]
+    rows.append(f"| reduction | | | {PAPER_COT['reduction_pct']:.2f} % | "
+                f"{'-' if red is None else f'{red:.2f} %'} |")
+    return "\n".join(rows)
+
+
+def plot_cot_cycles(cmp: dict, path) -> None:
+    """COT per gait cycle, mean (and spread) over the trials, both stances (cf. the paper's Fig. 9)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from pathlib import Path
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for st, colour in (("efficient", "tab:green"), ("baseline", "tab:red")):
+        per = [c for c in cmp[st].get("cot", {}).get("per_cycle", []) if c]
+        if not per:
+            continue
+        n = max(len(c) for c in per)
+        a = np.full((len(per), n), np.nan)
+        for i, c in enumerate(per):
+            a[i, :len(c)] = c
+        k = np.arange(1, n + 1)
+        mean = np.nanmean(a, axis=0)
+        ax.plot(k, mean, "o-", color=colour,
+                label=f"{st}: mean {cmp['cot'][st]:.2f}" if cmp["cot"][st] is not None else st)
+        ax.fill_between(k, np.nanmin(a, axis=0), np.nanmax(a, axis=0), color=colour, alpha=0.15)
+        ax.axhline(PAPER_COT[st], color=colour, ls="--", lw=0.8, label=f"paper {st}: {PAPER_COT[st]}")
+    ax.set_xlabel("gait cycle")
+    ax.set_ylabel("cost of transport")
+    ax.set_title(f"{cmp['robot']} on {cmp['scenario']}: COT per gait cycle ({cmp['trials']} trials)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def main_args(args) -> int:
@@ -222,14 +318,24 @@ def main_args(args) -> int:
 
     g = lambda name, default=None: getattr(args, name, default)  # noqa: E731
     try:
-        rep = run_trials(args.robot, args.scenario, args.trials, args.seed, args.workers,
-                         ray_address=g("ray"), progress=not g("quiet", False),
-                         duration=g("duration") if g("duration") is not None else DURATION,
-                         vmc=g("vmc"), state=g("state"), noise=g("noise"))
+        kw = dict(duration=g("duration") if g("duration") is not None else DURATION,
+                  vmc=g("vmc"), state=g("state"), noise=g("noise"), foothold=g("foothold"))
+        if g("compare_stances"):
+            if g("stance"):
+                raise TrialsError("--compare-stances runs both stances; leave out --stance")
+            rep = compare_stances(args.robot, args.scenario, args.trials, args.seed, args.workers,
+                                  progress=not g("quiet", False), plot=g("plot"), ray_address=g("ray"), **kw)
+        else:
+            if g("plot"):
+                raise TrialsError("--plot draws the COT per gait cycle of --compare-stances; add that flag")
+            rep = run_trials(args.robot, args.scenario, args.trials, args.seed, args.workers,
+                             ray_address=g("ray"), progress=not g("quiet", False), stance=g("stance"), **kw)
     except TrialsError as e:
         sys.stderr.write(f"footfall trials: error: {e}\n")
         return 2
     print(rep["table"])
+    if rep.get("plot"):
+        print(f"COT per gait cycle plotted to {rep['plot']}")
     if g("report"):
         p = Path(g("report"))
         p.parent.mkdir(parents=True, exist_ok=True)
@@ -264,6 +370,18 @@ def add_arguments(ap) -> None:
     ap.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
                     help="run on a Ray cluster (optional extra footfall[ray]); no address: local/RAY_ADDRESS")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_pegasus_arguments(ap)
+
+
+def add_pegasus_arguments(ap) -> None:
+    """Options of the Pegasus paper's experiments (stance, footholds, COT comparison)."""
+    ap.add_argument("--stance", choices=["efficient", "baseline"], default=None,
+                    help="Pegasus paper's nominal stance (default: the robot config's)")
+    ap.add_argument("--foothold", choices=["planner", "cnn", "heuristic"], default=None,
+                    help="footholds from the planner's search (default), the CNN or its labeller")
+    ap.add_argument("--compare-stances", action="store_true",
+                    help="run the seeds with the efficient and the baseline stance; print the COT of each")
+    ap.add_argument("--plot", metavar="COT.png", help="with --compare-stances: COT per gait cycle (Fig. 9)")
 
 
 if __name__ == "__main__":

@@ -226,7 +226,8 @@ def plan_footsteps(search: FootholdSearch, path: np.ndarray, start_feet: np.ndar
     virtual CoG it picks the four footholds from the elevation submaps around the nominal ones
     (``select(submaps (4, 8, 30)) -> (4, 2)`` offsets in the heading frame). A pick the planner
     cannot use (off the map, out of reach, or on a cell costlier than ``selector_cost_max``)
-    falls back to the cost-based search; ``stats`` counts ``picks`` and ``fallbacks``.
+    falls back to the cost-based search; ``stats`` counts ``picks`` (steps taken on a pick) and
+    ``fallbacks`` (unusable picks).
     """
     p = search.p
     if stats is not None:
@@ -266,8 +267,9 @@ def plan_footsteps(search: FootholdSearch, path: np.ndarray, start_feet: np.ndar
             f = None
             if picks is not None:
                 f, c = search.at(leg, picks[leg], feet, p.selector_cost_max), 0.0
-                if stats is not None:
-                    stats["picks" if f is not None else "fallbacks"] += 1
+                if stats is not None and f is None:
+                    stats["fallbacks"] += 1
+            picked = f is not None
             if f is None:
                 f, c = search.best(leg, nominal[leg], feet, nxt, stride=True)
             if f is None and p.max_stride is not None:  # out of stride: search nearer the foot
@@ -279,6 +281,8 @@ def plan_footsteps(search: FootholdSearch, path: np.ndarray, start_feet: np.ndar
                 continue
             feet[leg] = f
             steps.append(Step(leg, f.copy(), cog.copy(), yaw, c))
+            if picked and stats is not None:
+                stats["picks"] += 1
         if s >= sampler.length:
             break
     return steps

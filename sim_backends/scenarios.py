@@ -192,7 +192,9 @@ def stairs(seed: int = 0, robot_cfg=None) -> Terrain:
         x1 = x0 + (k + 1) * run if k < n - 1 else x0 + k * run + landing
         boxes.append(_slab(f"step{k}", x0 + k * run, x1, -width / 2, width / 2, 0.0, (k + 1) * rise))
     goal = np.array([x0 + (n - 1) * run + landing / 2, rng.uniform(-0.05, 0.05)])
-    return _finish("stairs", base, boxes, _start(rng), goal, seed, rng)
+    t = _finish("stairs", base, boxes, _start(rng), goal, seed, rng)
+    t.meta = {"rise": rise, "run": run, "steps": n, "x0": x0}
+    return t
 
 
 _BUILDERS = {"obstacles": obstacles, "stepping-stones": stepping_stones, "pallet": pallet,

@@ -43,6 +43,7 @@ class Terrain:
     removals: list = field(default_factory=list)
     use_heightfield: bool = False
     seed: int = 0
+    meta: dict = field(default_factory=dict)  # course facts for the report (stairs: rise, steps)
 
     def ground_height(self, x: float, y: float) -> float:
         return float(self.true_map.height(x, y))
