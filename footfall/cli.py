@@ -187,7 +187,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scenario", default="flat", choices=scenario_names())
     r.add_argument("--goal", nargs=2, type=float, metavar=("X", "Y"),
                    help="goal in world x, y [m] (default: the scenario's, or 1.5 m ahead)")
-    r.add_argument("--duration", type=float, default=60.0, help="time limit, simulated seconds")
+    r.add_argument("--duration", type=float, default=None,
+                   help="time limit, simulated seconds (default: 60, or 1.5 x the plan's duration + 10 when longer)")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--vmc", default="lstsq", choices=VMC_MODES, help="foot-force distribution")
     r.add_argument("--state", default="ekf", choices=STATE_SOURCES,
@@ -271,7 +272,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--workers", type=int, default=2)
     t.add_argument("--vmc", default="lstsq", choices=VMC_MODES)
     t.add_argument("--state", default="ekf", choices=STATE_SOURCES)
-    t.add_argument("--duration", type=float, default=120.0)
+    t.add_argument("--duration", type=float, default=None,
+                   help="time limit per run, simulated seconds (default: as footfall run)")
     t.add_argument("--ray", nargs="?", const="auto", metavar="ADDRESS", help="spread trials over a Ray cluster")
     t.add_argument("--report", metavar="TABLE.json")
     from footfall.trials import add_pegasus_arguments

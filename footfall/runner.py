@@ -36,7 +36,7 @@ class RunOptions:
     backend: str = "pybullet"
     scenario: str = "flat"
     goal: tuple | None = None  # (x, y) world; default: 1.5 m ahead of the start
-    duration: float = 60.0
+    duration: float | None = None  # time limit [s]; None: 60, or 1.5 x the plan's duration + 10 s
     seed: int = 0
     vmc: str = "lstsq"
     state: str = "ekf"
@@ -339,6 +339,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
         return False
 
     tty = sys.stderr.isatty()
+    limit = opt.duration if opt.duration is not None else max(60.0, 1.5 * plan.duration + 10.0)
 
     def progress(t_ns):
         if not opt.progress or (not tty and (t_ns // 1_000_000_000) % 5 != 4):
@@ -351,7 +352,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
         sys.stderr.flush()
 
     try:
-        sched.run(opt.duration, stop=stop, progress=progress)
+        sched.run(limit, stop=stop, progress=progress)
     finally:
         if rec is not None:
             rec.close()

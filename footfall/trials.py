@@ -163,7 +163,7 @@ def table(report: dict) -> str:
     return out
 
 
-DURATION = 150.0  # simulated seconds per run: 3.2 m at 3.4 cm/s is 94 s
+DURATION = None  # time limit per run: None is footfall run's (60 s, or 1.5 x the plan's duration + 10 s)
 
 
 def run_trials(robot: str, scenario: str, trials: int, seed: int = 0, workers: int = 1,
@@ -363,7 +363,8 @@ def add_arguments(ap) -> None:
     ap.add_argument("--trials", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0, help="first seed; trial i uses seed + i")
     ap.add_argument("--workers", type=int, default=max(1, os.cpu_count() or 1))
-    ap.add_argument("--duration", type=float, default=DURATION, help="time limit per run, simulated seconds")
+    ap.add_argument("--duration", type=float, default=DURATION,
+                    help="time limit per run, simulated seconds (default: as footfall run)")
     ap.add_argument("--report", metavar="FILE.json")
     ap.add_argument("--vmc", default=None, help="foot-force distribution (default: footfall run's)")
     ap.add_argument("--state", default=None, help="state source (default: footfall run's)")
