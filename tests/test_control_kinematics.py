@@ -58,3 +58,45 @@ def test_outward_swing_moves_away_from_the_body():
     p0, p1 = np.array([0.0, -0.3, 0.0]), np.array([0.2, -0.3, 0.15])
     mid = swing_point(p0, p1, 0.5, 0.06, outward=0.08, side=-1.0)[0]
     assert mid[1] == pytest.approx(-0.38)
+
+
+def test_pegasus_knees_bend_one_way(pegasus):
+    """Each knee stops short of straight on the side it bends (front negative, hind positive):
+    the IK cannot flip a nearly stretched knee through straight."""
+    sign = pegasus.cfg.knee_sign
+    kmin, kmax = pegasus.q_min[2::3], pegasus.q_max[2::3]
+    assert np.all(np.where(sign < 0, kmax, -kmin) <= -0.1)
+    q0 = pegasus.nominal_q()
+    assert np.all(np.sign(q0[2::3]) == sign)
+
+
+def test_pegasus_cog_on_the_base_origin(pegasus):
+    """The config's body height is the COG height the planner walks at (pegasus_urdf.py)."""
+    from footfall.control.controller import com_offset
+    assert np.allclose(com_offset(pegasus), 0.0, atol=1e-3)
+
+
+def test_pegasus_ik_beyond_reach_points_the_stretched_leg(pegasus):
+    """A target moving down past the stretched leg ([ik] active_set, max_step): the knee stays
+    at its stop, the leg keeps pointing at the target, no step jumps between the limits."""
+    feet = pegasus.feet_in_base(pegasus.nominal_q())
+    target = feet.copy()
+    target[1] = [0.55, -0.2, -0.46]
+    prev, err = pegasus.ik(target, pegasus.nominal_q(), iters=50)
+    assert err < 1e-4
+    stop = pegasus.q_max[5]  # RF knee, bends negative
+    for z in np.linspace(-0.46, -0.62, 33):
+        target = feet.copy()
+        target[1] = [0.55, -0.2, z]
+        q, err = pegasus.ik(target, prev, trust_step=5e-3)
+        assert np.abs(q - prev).max() < 0.35
+        prev = q
+    assert q[5] == pytest.approx(stop, abs=0.01)
+    leg = pegasus.feet_in_base(q)[1] - np.array([0.4, -0.2, 0.0])
+    want = np.array([0.15, 0.0, -0.62])
+    cos = leg @ want / np.linalg.norm(leg) / np.linalg.norm(want)
+    assert cos > 0.999
+
+
+def test_ik_safeguards_are_off_without_config(hyq):
+    assert hyq._ik_max_step is None and not hyq._ik_active_set

@@ -56,3 +56,35 @@ def test_shift_keeps_joints_off_their_limits(lk):
     r_off, r_on = _reach(lk, cur, nxt, [b_off])[0], _reach(lk, cur, nxt, [b_on])[0]
     assert r_on >= min(0.05, r_off) - 1e-9
     assert fits
+
+
+def test_pegasus_closed_form_with_a_lateral_hip_link(pegasus):
+    """Pegasus's HFE sits beside the HAA axis (hip link along y): the closed form covers it."""
+    lk = leg_kinematics(load_robot("pegasus"))
+    assert lk is not None and lk.lateral is not None
+    rng = np.random.default_rng(1)
+    q0 = pegasus.nominal_q()
+    for _ in range(50):
+        q = np.clip(q0 + rng.uniform(-0.4, 0.4, 12), pegasus.q_min, pegasus.q_max)
+        qi, ok = lk.ik(pegasus.feet_in_base(q))
+        assert ok.all()
+        np.testing.assert_allclose(qi.ravel(), q, atol=1e-7)
+
+
+def test_pegasus_reach_margin_moves_the_knee_limit(pegasus):
+    """[planning] reach_margin: the planner's knee limit near straight is where the leg is that
+    much shorter than at its stop (0.05 rad of knee margin there is ~2 mm of leg)."""
+    cfg = load_robot("pegasus")
+    lk = leg_kinematics(cfg)
+    L1, L2 = lk.thigh, lk.shank
+    length = lambda k: np.sqrt(L1 * L1 + L2 * L2 + 2 * L1 * L2 * np.cos(k))  # noqa: E731
+    stop = -pegasus.q_max[2]  # LF knee stop (bends negative)
+    plan_knee = -lk.q_max[0, 2]
+    assert length(stop) - length(plan_knee) == pytest.approx(cfg.planning["reach_margin"], abs=1e-9)
+    assert lk.q_min[2, 2] == pytest.approx(plan_knee)
+
+
+def test_hyq_planning_limits_are_the_urdf_limits(hyq, lk):
+    np.testing.assert_array_equal(lk.q_min.ravel(), hyq.q_min)
+    np.testing.assert_array_equal(lk.q_max.ravel(), hyq.q_max)
+    assert lk.lateral is None
