@@ -45,6 +45,8 @@ class PlannerOptions:
     # selectors "cnn" (the shipped checkpoint) / "heuristic" (its labeller), or any object with
     # ``select(submaps (4, 8, 30)) -> (4, 2)`` (see foothold_dataset)
     foothold: object = "planner"
+    # a swing target no body reaches is pulled back to these fractions of the step, farthest first
+    shorten_steps: tuple = (0.9, 0.8, 0.7, 0.6, 0.5)
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "PlannerOptions":
@@ -164,14 +166,55 @@ def _swing_state(robot_cfg, o: PlannerOptions, prev: np.ndarray, stance: np.ndar
                  clearance=float(g.swing_height), outward=float(outward))
 
 
+def _shorten_step(robot_cfg, o: PlannerOptions, stances: list, legs: list, i: int, margin: float,
+                  search, info: dict | None):
+    """When no body reaches the swing target of ``legs[i]`` (a joint beyond its limit, or the leg
+    straight and still short, e.g. a long stride down off a pallet), pull the target back along the step towards
+    the foot's start, to the farthest usable cell that a body reaches; the new foothold replaces
+    the old one in the stances until the leg swings again. Returns the shift (q, m, fits, body)."""
+    bp = o.body_pose
+    leg = legs[i]
+    cur, nxt = stances[i], stances[i + 1]
+    q, m, fits, body = _shift(cur, leg, nxt, margin, robot_cfg, bp, info)
+    if bp.joint_margin is None or search is None:
+        return q, m, fits, body
+    lk = leg_kinematics(robot_cfg)
+    jm = float(lk.joint_margin(nxt[None], body.position[None], body.rpy[None])[0, leg])
+    if jm >= 0.0:
+        return q, m, fits, body
+    start, target = cur[leg], nxt[leg]
+    for a in o.shorten_steps:
+        xy = start[:2] + a * (target[:2] - start[:2])
+        f = search.at(leg, xy, nxt, search.p.selector_cost_max)
+        if f is None:
+            continue
+        cand = nxt.copy()
+        cand[leg] = f
+        q2, m2, fits2, body2 = _shift(cur, leg, cand, margin, robot_cfg, bp, None)
+        jm2 = float(lk.joint_margin(cand[None], body2.position[None], body2.rpy[None])[0, leg])
+        if jm2 < 0.0:
+            continue
+        for j in range(i + 1, len(stances)):  # until the leg swings again
+            if j > i + 1 and legs[j - 1] == leg:
+                break
+            stances[j] = stances[j].copy()
+            stances[j][leg] = f
+        if info is not None:
+            info["shortened_steps"] = info.get("shortened_steps", 0) + 1
+        return q2, m2, fits2, body2
+    if info is not None:
+        info["unreachable_steps"] = info.get("unreachable_steps", 0) + 1
+    return q, m, fits, body
+
+
 def _pose_states(robot_cfg, o: PlannerOptions, stances: list, legs: list, margin: float, info: dict,
-                 prev_body):
+                 prev_body, search=None):
     """States for stances[0] -> stances[1] -> ... where legs[i] reaches stances[i + 1]."""
     bp = o.body_pose
     states = []
     for i, leg in enumerate(legs):
+        q, m, fits, body = _shorten_step(robot_cfg, o, stances, legs, i, margin, search, info)
         cur, nxt = stances[i], stances[i + 1]
-        q, m, fits, body = _shift(cur, leg, nxt, margin, robot_cfg, bp, info)
         if not fits:
             info["margin_violations"] += 1
             info["worst_margin"] = min(info["worst_margin"], m)
@@ -225,7 +268,7 @@ def plan_with_info(height_map: HeightMap, robot_cfg, start_xyyaw, goal_xy, optio
     states = [State(stance=feet0.copy(), body=body0, swing_leg=None, duration=0.0,
                     clearance=float(robot_cfg.gait.swing_height))]
     states += _pose_states(robot_cfg, o, stances, [st.leg for st in steps], margin, info,
-                           body0)
+                           body0, search)
     last = stances[-1]
     # the final CoG on the goal itself when that is near the stance's centre (it normally is)
     centre = last[:, :2].mean(axis=0)
