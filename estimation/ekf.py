@@ -217,6 +217,8 @@ class Ekf:
         self._roll_w = np.zeros((N_LEGS, 3))  # rolling offset, world axes
         self._knee_ids = [robot_model.model.frames[f].parentJoint for f in self._foot_ids]
         self._knees = np.zeros((N_LEGS, 3))
+        self._shank = np.zeros((N_LEGS, 3))  # knee -> foot, world axes
+        self._roll_b = np.zeros((N_LEGS, 3))
         self._rfoot = float(getattr(robot_model.cfg, "foot_radius", 0.0) or 0.0) if pm.rolling_foot else 0.0
         self._J = np.zeros((N_LEGS, 3, 3))
         self._JJt = np.zeros((N_LEGS, 3, 3))
@@ -513,12 +515,14 @@ class Ekf:
             oMi, kn = self._pd.oMi, self._knees
             for leg, jid in enumerate(self._knee_ids):
                 kn[leg] = oMi[jid].translation
-            dw = (fb - kn) @ self.R.T
-            rw = self._roll_w
-            rw[:, 0] = np.arctan2(-dw[:, 0], -dw[:, 2])
-            rw[:, 1] = -np.arctan2(dw[:, 1], -dw[:, 2])
+            dw, rw = self._shank, self._roll_w
+            np.subtract(kn, fb, out=kn)  # foot -> knee (the negated shank d), world axes below:
+            np.dot(kn, self.R.T, out=dw)  # th = atan2(-dx, -dz), -al = atan2(-dy, -dz)
+            np.arctan2(dw[:, 0], dw[:, 2], out=rw[:, 0])
+            np.arctan2(dw[:, 1], dw[:, 2], out=rw[:, 1])
             rw[:, :2] *= self._rfoot
-            np.subtract(fb, rw @ self.R, out=fm)  # R^T r_w, row-wise
+            np.dot(rw, self.R, out=self._roll_b)  # R^T r_w, row-wise
+            np.subtract(fb, self._roll_b, out=fm)
         else:
             fm[:] = fb
 

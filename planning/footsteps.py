@@ -19,6 +19,7 @@ cycle stands on a clearly bigger support triangle than the sequence's leg. A ste
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -230,6 +231,8 @@ def plan_footsteps(search: FootholdSearch, path: np.ndarray, start_feet: np.ndar
     ``fallbacks`` (unusable picks).
     """
     p = search.p
+    if selector is not None:
+        from .foothold_dataset import extract_submaps
     if stats is not None:
         stats.setdefault("picks", 0)
         stats.setdefault("fallbacks", 0)
@@ -248,9 +251,6 @@ def plan_footsteps(search: FootholdSearch, path: np.ndarray, start_feet: np.ndar
         nominal = search.nominal(cog, yaw)
         picks = None
         if selector is not None:
-            import time
-
-            from .foothold_dataset import extract_submaps
             t0 = time.perf_counter()
             off = np.asarray(selector.select(extract_submaps(search.hm, nominal, yaw)), float)
             c_, s_ = math.cos(yaw), math.sin(yaw)

@@ -16,14 +16,19 @@ def lk():
     return k
 
 
-def test_closed_form_ik_inverts_pinocchio_fk(hyq, lk):
-    rng = np.random.default_rng(0)
-    q0 = hyq.nominal_q()
-    for _ in range(50):
-        q = np.clip(q0 + rng.uniform(-0.5, 0.5, 12), hyq.q_min, hyq.q_max)
-        qi, ok = lk.ik(hyq.feet_in_base(q))
+def _assert_ik_round_trip(model, lk, spread, seed, n=50):
+    """Random joint angles near the nominal stance -> pinocchio FK -> closed-form IK -> the same angles."""
+    rng = np.random.default_rng(seed)
+    q0 = model.nominal_q()
+    for _ in range(n):
+        q = np.clip(q0 + rng.uniform(-spread, spread, 12), model.q_min, model.q_max)
+        qi, ok = lk.ik(model.feet_in_base(q))
         assert ok.all()
         np.testing.assert_allclose(qi.ravel(), q, atol=1e-7)
+
+
+def test_closed_form_ik_inverts_pinocchio_fk(hyq, lk):
+    _assert_ik_round_trip(hyq, lk, 0.5, seed=0)
 
 
 def test_joint_margin_in_the_world(hyq, lk):
@@ -62,13 +67,7 @@ def test_pegasus_closed_form_with_a_lateral_hip_link(pegasus):
     """Pegasus's HFE sits beside the HAA axis (hip link along y): the closed form covers it."""
     lk = leg_kinematics(load_robot("pegasus"))
     assert lk is not None and lk.lateral is not None
-    rng = np.random.default_rng(1)
-    q0 = pegasus.nominal_q()
-    for _ in range(50):
-        q = np.clip(q0 + rng.uniform(-0.4, 0.4, 12), pegasus.q_min, pegasus.q_max)
-        qi, ok = lk.ik(pegasus.feet_in_base(q))
-        assert ok.all()
-        np.testing.assert_allclose(qi.ravel(), q, atol=1e-7)
+    _assert_ik_round_trip(pegasus, lk, 0.4, seed=1)
 
 
 def test_pegasus_reach_margin_moves_the_knee_limit(pegasus):
