@@ -40,7 +40,10 @@ def test_socketcan_round_trip_with_emulator_process():
 
     proc, stop = spawn_emulator("pegasus", CHANNELS, "socketcan",
                                 physics_factory=lambda: IntegratorPhysics(), free_run=False)
-    cfg = can_config("pegasus", interface="socketcan", channels=CHANNELS, reply_timeout_s=0.05)
+    # generous deadlines: under qemu TCG (tools/vcan_vm.sh) the emulator process can stall for
+    # hundreds of ms; this test is about the frames on a real kernel bus, not the latency
+    cfg = can_config("pegasus", interface="socketcan", channels=CHANNELS, reply_timeout_s=0.2,
+                     max_missed_cycles=50)
     lim = JointLimits(q_min=np.full(12, -3.0), q_max=np.full(12, 3.0), tau_max=np.full(12, 60.0),
                       dq_max=np.full(12, 20.0))
     rob = None
@@ -52,7 +55,8 @@ def test_socketcan_round_trip_with_emulator_process():
             f = rob.read()
         assert np.allclose(f.joints.q, 0.3, atol=0.01)
         s = rob.stats()
-        assert s["foreign"] == 0 and s["malformed"] == 0 and not rob.has_error
+        assert s["foreign"] == 0 and s["malformed"] == 0, s
+        assert not rob.has_error, s
     finally:
         if rob is not None:
             rob.close()
