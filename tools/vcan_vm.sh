@@ -155,6 +155,13 @@ if [ "$MODE" != vm ]; then
   CREATED=()
 fi
 
+# the guest sees the host root read-only but mounts fresh /tmp, /dev/shm and /run of its own
+for d in "$REPO" "$VENV"; do
+  case "$d/" in
+    /tmp/*|/dev/shm/*|/run/*) die "$d is under /tmp, /dev/shm or /run, which the VM replaces with its own empty mounts: put the checkout and its venv elsewhere (or use --native on a kernel with AF_CAN)" ;;
+  esac
+done
+
 # ------------------------------------------------------------------------------ VM: one at a time
 exec 9>"$CACHE/lock"
 if ! flock -n 9; then
