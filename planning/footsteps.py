@@ -59,6 +59,13 @@ class FootstepParams:
     triangle_gain: float = 1.25  # another leg's triangle must be this much bigger to swap
     yaw_blend: float = 0.5  # path length over which the start yaw turns into the path's [m]
     max_cycles: int = 400
+    # a foot near a high step's edge clips the face on the way down or slides off the corner (HyQ
+    # on the pallet): a cell within edge_clearance of a height change above edge_height costs
+    # w_edge more and is never taken as a pick or a shortened step. Lower steps (stepping stones
+    # 7 cm, stairs 8 cm) are left to the terrain cost.
+    edge_clearance: float = 0.06  # [m] from the foot centre
+    edge_height: float = 0.10  # [m]
+    w_edge: float = 20.0
     selector_cost_max: float = 10.0  # a selector pick on a costlier cell (a step edge: 6-17 with the
     # default weights; flat cells 1-4) falls back to the search
 
@@ -123,6 +130,19 @@ def contact_heights(height_map: HeightMap, foot_radius: float) -> np.ndarray:
     return ndimage.maximum_filter(h, footprint=disk, mode="nearest")
 
 
+def near_edges(height_map: HeightMap, clearance: float, height: float) -> np.ndarray:
+    """(nx, ny) bool: cells within ``clearance`` of a height change larger than ``height``."""
+    h, _ = _fill_nan(np.asarray(height_map.heights, float))
+    r = int(round(clearance / height_map.resolution))
+    if r < 1 or not np.isfinite(height):
+        return np.zeros(h.shape, dtype=bool)
+    g = np.arange(-r, r + 1)
+    disk = (g[:, None] ** 2 + g[None, :] ** 2) <= r * r
+    hi = ndimage.maximum_filter(h, footprint=disk, mode="nearest")
+    lo = ndimage.minimum_filter(h, footprint=disk, mode="nearest")
+    return (hi - lo) > height
+
+
 class FootholdSearch:
     """Chooses footholds on a map; shared by the initial planner and the re-planner."""
 
@@ -133,6 +153,7 @@ class FootholdSearch:
         self.res = float(height_map.resolution)
         self.origin = height_map.origin
         self.hc = contact_heights(height_map, foot_radius)
+        self.edge = near_edges(height_map, params.edge_clearance, params.edge_height)
         self.foot_z = float(foot_radius)  # foot frame = sphere centre, one radius above ground
         self.stance = np.asarray(stance_xy, float)
         self.p = params
@@ -155,7 +176,8 @@ class FootholdSearch:
 
     def at(self, leg: int, xy, feet: np.ndarray, cost_max: float) -> np.ndarray | None:
         """The foothold (3,) on the cell at ``xy`` when it is usable: on the map, within reach of
-        the other feet (``max_step``) and of terrain cost at most ``cost_max``; else None."""
+        the other feet (``max_step``), of terrain cost at most ``cost_max`` and clear of high
+        step edges; else None."""
         nx, ny = self.cost.shape
         i = int(round((xy[0] - self.origin[0]) / self.res))
         j = int(round((xy[1] - self.origin[1]) / self.res))
@@ -163,7 +185,7 @@ class FootholdSearch:
             return None
         z = float(self.hc[i, j] + self.foot_z)
         zref = float(np.mean([feet[m, 2] for m in range(4) if m != leg]))
-        if abs(z - zref) > self.max_step or not float(self.cost[i, j]) <= cost_max:
+        if abs(z - zref) > self.max_step or not float(self.cost[i, j]) <= cost_max or self.edge[i, j]:
             return None
         return np.array([self.origin[0] + i * self.res, self.origin[1] + j * self.res, z])
 
@@ -200,7 +222,7 @@ class FootholdSearch:
         rp = (self.p.roll_gain * np.abs(roll) + np.abs(pitch)) / self.p.rollpitch_ref
         rise = np.maximum(np.abs(Z - feet[leg, 2]) - self.rise_free, 0.0) / self.p.rise_ref
         cf = (self.p.w_terrain * ct + self.p.w_bias * bias + self.p.w_support * supp
-              + self.p.w_rollpitch * rp + self.p.w_rise * rise)
+              + self.p.w_rollpitch * rp + self.p.w_rise * rise + self.p.w_edge * self.edge[i0:i1, j0:j1])
         zref = np.mean([feet[m, 2] for m in range(4) if m != leg])
         cf = np.where(np.abs(Z - zref) <= self.max_step, cf, np.inf)
         if stride and self.p.max_stride is not None:

@@ -46,7 +46,7 @@ class PlannerOptions:
     # ``select(submaps (4, 8, 30)) -> (4, 2)`` (see foothold_dataset)
     foothold: object = "planner"
     # a swing target no body reaches is pulled back to these fractions of the step, farthest first
-    shorten_steps: tuple = (0.9, 0.8, 0.7, 0.6, 0.5)
+    shorten_steps: tuple = (0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3)
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "PlannerOptions":

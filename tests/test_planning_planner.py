@@ -193,3 +193,31 @@ def test_a_stride_no_body_reaches_is_pulled_back(cfg):
     assert np.allclose(stances[2][0], new)  # the later stance stands on the new foothold
     jm = leg_kinematics(cfg).joint_margin(stances[1][None], body.position[None], body.rpy[None])[0, 0]
     assert jm >= 0.0
+
+
+def test_footholds_keep_clear_of_the_pallet_edges(pallet_plans):
+    """No swing target within 6 cm of the pallet's 15 cm edge (a foot there clips the face on the
+    way down or slides off the corner), judged on the true terrain."""
+    for t, p, _ in pallet_plans:
+        hm = t.true_map
+        w = int(round(0.06 / hm.resolution))
+        for s in p.states:
+            if s.swing_leg is None:
+                continue
+            f = s.stance[s.swing_leg]
+            i, j = hm.index(f[0], f[1])
+            patch = hm.heights[max(i - w, 0):i + w + 1, max(j - w, 0):j + w + 1]
+            assert patch.max() - patch.min() < 0.10, (s.swing_leg, f)
+
+
+def test_near_edges_marks_both_sides_of_a_high_step_only():
+    from footfall.hal.types import HeightMap
+    from footfall.planning.footsteps import near_edges
+
+    h = np.zeros((100, 40))
+    h[50:, :] = 0.15  # a 15 cm step at x = 0.50 m
+    h[:, 30:] += 0.08 * (np.arange(100)[:, None] < 20)  # an 8 cm one at y = 0.30 m, x < 0.20 m
+    e = near_edges(HeightMap(h, 0.01, (0.0, 0.0)), 0.06, 0.10)
+    assert e[45, 10] and e[55, 10]  # 5 cm either side of the high step
+    assert not e[43, 10] and not e[57, 10]  # 7 cm away
+    assert not e[10, 30]  # the low step is the terrain cost's business
