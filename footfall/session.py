@@ -22,7 +22,13 @@ class EkfEstimator:
         from footfall.sim_backends.sensors import SensorNoise
 
         noise = SensorNoise.for_robot(model.cfg.name)
-        self.ekf = Ekf(model, EkfParams.from_sensor_noise(noise))
+        over = dict(getattr(model.cfg, "estimation", {}) or {})
+        known = set(EkfParams.__dataclass_fields__)
+        bad = sorted(set(over) - known)
+        if bad:
+            raise ValueError(f"{model.cfg.name} config [estimation]: unknown key(s) {', '.join(bad)}; "
+                             f"known: {', '.join(sorted(known))}")
+        self.ekf = Ekf(model, EkfParams.from_sensor_noise(noise, **over))
         self.ekf.reset(first_truth)
         self.contacts = ContactDetector(model, ContactParams.for_robot(model.cfg))
         self.state = RobotState()

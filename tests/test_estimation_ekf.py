@@ -179,3 +179,19 @@ def test_bench_reports_cost():
     res = run_bench(duration=0.5, verbose=False)
     assert res["median_us"] > 0 and res["p99_us"] >= res["median_us"]
     assert {"median_us", "p99_us", "mean_us", "ticks", "meets_target"} <= set(res)
+
+
+def test_robot_config_estimation_overrides_reach_the_filter_and_bad_keys_are_named():
+    from dataclasses import replace
+
+    from footfall.robots import load_robot
+    from footfall.robots.model import RobotModel
+    from footfall.hal.types import RobotState
+    from footfall.session import EkfEstimator
+
+    model = RobotModel(load_robot("pegasus"))
+    s = RobotState(q=model.nominal_q(), dq=np.zeros(12))
+    assert EkfEstimator(model, s).ekf.params.sigma_kinematics == model.cfg.estimation["sigma_kinematics"]
+    model.cfg = replace(model.cfg, estimation={"sigma_kinematic": 0.01})
+    with pytest.raises(ValueError, match="sigma_kinematic"):
+        EkfEstimator(model, s)

@@ -73,6 +73,8 @@ class RobotConfig:
     # [planning] (optional): "reach_margin" [m] keeps planned feet this much inside the leg's reach
     # at its knee stop (the planner's joint-margin check then sees the knee limit there).
     planning: dict = field(default_factory=dict)
+    # [estimation] (optional): overrides of estimation.ekf.EkfParams fields for this robot
+    estimation: dict = field(default_factory=dict)
     # filled from the URDF by RobotModel
     q_min: np.ndarray | None = None
     q_max: np.ndarray | None = None
@@ -111,5 +113,5 @@ def load_robot(name: str) -> RobotConfig:
         swing_kd=per_leg(raw["swing_kd"]), tau_max=np.full(12, float(raw["tau_max"])),
         friction=float(raw["friction"]), knee_sign=np.asarray(raw["knee_sign"], dtype=float),
         gait=GaitConfig(**raw["gait"]), motor=motor, sim=raw.get("sim", {}),
-        ik=raw.get("ik", {}), planning=raw.get("planning", {}),
+        ik=raw.get("ik", {}), planning=raw.get("planning", {}), estimation=raw.get("estimation", {}),
     )
