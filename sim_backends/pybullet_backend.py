@@ -107,6 +107,8 @@ class PybulletRobot(RobotInterface):
         self.t_ns = 0
         self._tau = np.zeros(12)
         self._last_lin_vel = np.zeros(3)
+        self._acc_world = np.array([0.0, 0.0, GRAVITY])
+        self._acc_t_ns = -1
         self._removed: set[int] = set()
         self._truth = None
         self._pending_removals = list(terrain.removals)
@@ -172,6 +174,8 @@ class PybulletRobot(RobotInterface):
         p.resetBasePositionAndOrientation(self.robot, list(position), orientation, physicsClientId=c)
         p.resetBaseVelocity(self.robot, [0, 0, 0], [0, 0, 0], physicsClientId=c)
         self._truth = None
+        self._last_lin_vel = np.zeros(3)  # at rest: the next frame's specific force is gravity
+        self._acc_world = np.array([0.0, 0.0, GRAVITY])
 
     def enable_lidar(self, mount_in_base=((0.45, 0.0, 0.12), (0.0, 0.0, 0.0, 1.0)), seed: int = 0):
         """Mount a rotating 2D lidar (Hokuyo UTM-30LX-like, spinning about the robot's x axis)."""
@@ -190,22 +194,30 @@ class PybulletRobot(RobotInterface):
         return self.lidar
 
     # ----------------------------------------------------------------- HAL
-    def _read(self) -> SensorFrame:
+    def _snapshot(self) -> tuple:
+        """The truth of this instant (pose, velocities, joints, foot forces), kept apart from
+        what the sensors report; the specific force is differenced once per physics step."""
         c, r = self.cid, self.robot
         js = p.getJointStates(r, self.jidx, physicsClientId=c)
         q = np.array([s[0] for s in js])
         dq = np.array([s[1] for s in js])
         pos, quat = p.getBasePositionAndOrientation(r, physicsClientId=c)
         lin, ang = p.getBaseVelocity(r, physicsClientId=c)
-        R = quat_to_matrix(quat)
         lin = np.asarray(lin)
-        acc_world = (lin - self._last_lin_vel) / self.opt.dt + np.array([0.0, 0.0, GRAVITY])
-        self._last_lin_vel = lin
-        gyro = R.T @ np.asarray(ang)
-        acc = R.T @ acc_world
-        forces = self._foot_forces()
-        # truth of this instant, kept apart from what the sensors report
-        self._truth = (np.asarray(pos), np.asarray(quat), lin, np.asarray(ang), q, dq, forces)
+        if self._acc_t_ns != self.t_ns:  # a new step: difference the velocity once (a second
+            # read of the same instant -- the truth published to another process, then the
+            # HAL frame -- must not see zero acceleration)
+            self._acc_world = (lin - self._last_lin_vel) / self.opt.dt + np.array([0.0, 0.0, GRAVITY])
+            self._last_lin_vel = lin
+            self._acc_t_ns = self.t_ns
+        self._truth = (np.asarray(pos), np.asarray(quat), lin, np.asarray(ang), q, dq, self._foot_forces())
+        return self._truth
+
+    def _read(self) -> SensorFrame:
+        pos, quat, lin, ang, q, dq, forces = self._truth if self._truth is not None else self._snapshot()
+        R = quat_to_matrix(quat)
+        gyro = R.T @ ang
+        acc = R.T @ self._acc_world
         tau = self._tau.copy()
         t = self.t_ns
         frame = SensorFrame(
@@ -223,7 +235,7 @@ class PybulletRobot(RobotInterface):
     def _write(self, cmd: JointCommand) -> None:
         c, r = self.cid, self.robot
         if self._truth is None:  # lock-step: the state of the last read is the state now
-            self._read()
+            self._snapshot()
         q, dq = self._truth[4], self._truth[5]
         self._tau = hybrid_torque(cmd, q, dq, self.limits.tau_max)
         p.setJointMotorControlArray(r, self.jidx, p.TORQUE_CONTROL, forces=self._tau.tolist(),
@@ -264,9 +276,7 @@ class PybulletRobot(RobotInterface):
 
     def ground_truth(self, feet: bool = True) -> RobotState:
         """The simulator's truth now (from the last read's snapshot when nothing moved since)."""
-        if self._truth is None:
-            self._read()
-        pos, quat, lin, ang, q, dq, forces = self._truth
+        pos, quat, lin, ang, q, dq, forces = self._truth if self._truth is not None else self._snapshot()
         s = RobotState(pos, quat, lin, ang, q, dq, contacts=forces > 1.0, stamp_ns=self.t_ns)
         if feet:
             s.feet = np.array([p.getLinkState(self.robot, f, physicsClientId=self.cid)[0]

@@ -38,17 +38,6 @@ def test_walks_1_5_m_over_the_bus(robot, backend):
 
 
 @pytest.mark.slow
-def test_pegasus_walks_over_udp_multicast_with_emulator_in_its_own_process_ground_truth_state():
-    """The bus and the emulator process carry a whole walk (the controller on the simulator's truth)."""
-    r = run(RunOptions(robot="pegasus", backend="can-udp", goal=(0.45, 0.0), duration=40, state="ground-truth",
-                       progress=False))
-    assert r["success"], r["reason"]
-
-
-@pytest.mark.slow
-@pytest.mark.xfail(reason="open bug (issue 5): with the EKF in the loop, Pegasus over can-udp lurches forward "
-                          "from the first ticks and falls within 6 s; the same over can-virtual and pybullet walks",
-                   strict=False)
 def test_pegasus_walks_over_udp_multicast_with_emulator_in_its_own_process():
     _walk("pegasus", "can-udp", (0.45, 0.0))
 

@@ -64,3 +64,27 @@ def test_joint_far_outside_its_limits_latches_damping(sim, hyq):
     sim.write(JointCommand(q_des=q, kp=np.full(12, 300.0)))
     # damping: torque opposes velocity only, here zero velocity -> zero torque
     assert np.allclose(sim.read().joints.tau, 0.0)
+
+
+def test_the_accelerometer_sees_the_motion_when_the_truth_is_read_first(hyq):
+    """Over can-udp the simulator publishes its truth to another process after every step, then
+    the emulator reads the HAL frame: that second read of the same instant must still carry the
+    step's acceleration (it used to difference the velocity against itself: gravity only)."""
+    from footfall.sim_backends.pybullet_backend import PybulletRobot, SimOptions
+    from footfall.sim_backends.terrain import flat
+
+    a, b = (PybulletRobot(hyq.cfg, flat(), SimOptions(noise=False), q0=hyq.nominal_q()) for _ in range(2))
+    try:
+        a.reset_pose(hyq.nominal_q(), position=[0.0, 0.0, 1.5])  # in the air: it falls
+        b.reset_pose(hyq.nominal_q(), position=[0.0, 0.0, 1.5])
+        cmd = JointCommand(q_des=hyq.nominal_q(), kp=np.full(12, 100.0), kd=np.full(12, 2.0))
+        for _ in range(20):
+            a.write(cmd.copy())
+            b.write(cmd.copy())
+            b.ground_truth()
+            fa, fb = a.read(), b.read()
+            assert np.allclose(fa.imu.linear_acceleration, fb.imu.linear_acceleration, atol=1e-9)
+        assert abs(fa.imu.linear_acceleration[2]) < 1.0  # free fall: no specific force
+    finally:
+        a.close()
+        b.close()
