@@ -11,6 +11,10 @@ Jacobian, for robots that sense torque). Two events edit the running plan:
   (2 cm) and the swing is prolonged, repeatedly, until the foot feels ground or ``probe_max``
   is reached. The sensed foothold then goes through the same re-plan.
 
+- **trip**: the foot meets something during the swing while it lags its reference (it hit an
+  unperceived object's side): the swing's apex is raised over the contact (``trip_lift``) and
+  the swing goes on; after ``trip_max`` raises a contact is an early contact again.
+
 Every event is counted for the run report (``events``).
 """
 from __future__ import annotations
@@ -30,6 +34,14 @@ class AdaptationParams:
     force_touch: float = 0.03  # at the end of a swing this fraction of the weight is ground
     late_margin: float = 0.01  # a late contact: ground found this much below the plan [m]
     probe_max: float = 0.16  # give up lowering beyond this [m]
+    # trip (stumble reflex): the swing foot meets something while it lags its reference -- it hit
+    # an unperceived object's side on the way. The swing is raised over it instead of standing
+    # on the face (which slides the foot down and tips the robot).
+    trip_phase: float = 0.15  # contacts from this swing phase on can be trips
+    trip_lag: float = 0.03  # the foot this far (horizontally) behind its reference [m]
+    trip_lift: float = 0.12  # the new apex: this far above the foot where it hit [m]
+    trip_clearance_max: float = 0.30  # apex above the higher end point, at most [m]
+    trip_max: int = 2  # raises per swing; a further contact is an early contact
 
 
 class FootholdAdaptation:
@@ -41,7 +53,9 @@ class FootholdAdaptation:
         self.touch_threshold = self.p.force_touch * weight_n
         self._planned_z = 0.0
         self.replan = replan  # callable(plan, index, leg, foot_xyz) -> Plan, or None
-        self.events = {"early_contacts": 0, "late_contacts": 0, "replans": 0, "probes": 0}
+        self.events = {"early_contacts": 0, "late_contacts": 0, "replans": 0, "probes": 0, "trips": 0}
+        self._trip_k = -1
+        self._trips_this_swing = 0
         self.log: list[dict] = []
         self._probe_depth = 0.0
         self._probing_k = -1
@@ -96,11 +110,36 @@ class FootholdAdaptation:
                 self.log.append({"t_ns": stamp_ns, "kind": "late_unresolved", "leg": leg, "state": tr.k})
                 self._probing_k = -1
             return
+        if force > self.threshold and phase >= self.p.trip_phase and self._trip(leg, foot, s1, stamp_ns):
+            return
         if force > self.threshold and phase >= self.p.early_phase and foot[2] > target[2] + self.p.early_margin:
             self.events["early_contacts"] += 1
             self.log.append({"t_ns": stamp_ns, "kind": "early", "leg": leg, "state": tr.k,
                              "height_error_m": float(foot[2] - target[2])})
             self._accept(leg, foot, stamp_ns, "early")
+
+    def _trip(self, leg: int, foot: np.ndarray, s1, stamp_ns: int) -> bool:
+        """Raise the swing over what the foot hit when it lags its reference; True if raised."""
+        tr = self.traj
+        if self._trip_k != tr.k:
+            self._trip_k, self._trips_this_swing = tr.k, 0
+        if self._trips_this_swing >= self.p.trip_max:
+            return False
+        ref = tr.ref.feet[leg]
+        lag = float(np.hypot(ref[0] - foot[0], ref[1] - foot[1]))
+        if lag < self.p.trip_lag:
+            return False
+        s0 = tr.plan.states[tr.k - 1]
+        top = max(float(s0.stance[leg][2]), float(s1.stance[leg][2]))
+        clearance = min(max(s1.clearance, float(foot[2]) + self.p.trip_lift - top), self.p.trip_clearance_max)
+        if clearance <= s1.clearance + 1e-3:
+            return False
+        s1.clearance = clearance
+        self._trips_this_swing += 1
+        self.events["trips"] += 1
+        self.log.append({"t_ns": stamp_ns, "kind": "trip", "leg": leg, "state": tr.k,
+                         "lag_m": lag, "clearance_m": clearance})
+        return True
 
     # ------------------------------------------------------------------ plan edits
     def _set_foothold(self, leg: int, foot: np.ndarray, from_k: int) -> None:
