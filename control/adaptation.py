@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .swing import minjerk
+
 
 @dataclass
 class AdaptationParams:
@@ -34,6 +36,7 @@ class AdaptationParams:
     force_touch: float = 0.03  # at the end of a swing this fraction of the weight is ground
     late_margin: float = 0.01  # a late contact: ground found this much below the plan [m]
     probe_max: float = 0.16  # give up lowering beyond this [m]
+    probe_block: float = 0.06  # a foot this far above the next probe's target has stopped following [m]
     # trip (stumble reflex): the swing foot meets something while it lags its reference -- it hit
     # an unperceived object's side on the way. The swing is raised over it instead of standing
     # on the face (which slides the foot down and tips the robot).
@@ -42,6 +45,7 @@ class AdaptationParams:
     trip_lift: float = 0.12  # the new apex: this far above the foot where it hit [m]
     trip_clearance_max: float = 0.30  # apex above the higher end point, at most [m]
     trip_max: int = 2  # raises per swing; a further contact is an early contact
+    trip_cooldown: float = 0.12  # after a raise the contact is ignored this long while the foot lifts [s]
 
 
 class FootholdAdaptation:
@@ -53,9 +57,11 @@ class FootholdAdaptation:
         self.touch_threshold = self.p.force_touch * weight_n
         self._planned_z = 0.0
         self.replan = replan  # callable(plan, index, leg, foot_xyz) -> Plan, or None
-        self.events = {"early_contacts": 0, "late_contacts": 0, "replans": 0, "probes": 0, "trips": 0}
+        self.events = {"early_contacts": 0, "late_contacts": 0, "replans": 0, "probes": 0, "trips": 0,
+                       "probes_blocked": 0}
         self._trip_k = -1
         self._trips_this_swing = 0
+        self._cool = 0  # ticks left of a trip's cool-down
         self.log: list[dict] = []
         self._probe_depth = 0.0
         self._probing_k = -1
@@ -101,6 +107,17 @@ class FootholdAdaptation:
                 self._probing_k = tr.k
                 self._probe_depth = 0.0
                 self._planned_z = float(target[2]) + 0.0
+            blocked = foot[2] - (target[2] - self.p.probe_step) > self.p.probe_block
+            if blocked and self._probe_depth > 0.0:
+                # the foot did not follow the last probe down (it rests on an edge with its
+                # shank, or the leg is stretched): lowering the target further only pushes the
+                # body up and over; stand where the leg is
+                self.log.append({"t_ns": stamp_ns, "kind": "probe_blocked", "leg": leg, "state": tr.k,
+                                 "height_error_m": float(foot[2] - target[2])})
+                self.events["probes_blocked"] += 1
+                self._probing_k = -1
+                self._set_foothold(leg, np.array([target[0], target[1], float(foot[2])]), from_k=tr.k)
+                return
             if self._probe_depth + self.p.probe_step <= self.p.probe_max + 1e-9:
                 self._probe_depth += self.p.probe_step
                 self.events["probes"] += 1
@@ -109,6 +126,9 @@ class FootholdAdaptation:
             else:  # nothing within probe_max: stand on what the leg found and go on
                 self.log.append({"t_ns": stamp_ns, "kind": "late_unresolved", "leg": leg, "state": tr.k})
                 self._probing_k = -1
+            return
+        if self._cool > 0:  # the foot is lifting off what it hit: not a foothold
+            self._cool -= 1
             return
         if force > self.threshold and phase >= self.p.trip_phase and self._trip(leg, foot, s1, stamp_ns):
             return
@@ -135,6 +155,20 @@ class FootholdAdaptation:
         if clearance <= s1.clearance + 1e-3:
             return False
         s1.clearance = clearance
+        # retract: wind the swing back to where its horizontal progress is the foot's, so that it
+        # lifts where it is (still rising, to the new apex) before it moves on over the object
+        p0, p1 = s0.stance[leg], s1.stance[leg]
+        d = p1[:2] - p0[:2]
+        dd = float(d @ d)
+        if dd > 1e-8 and tr.extra_time <= 0.0:
+            f = min(max(float((foot[:2] - p0[:2]) @ d) / dd, 0.0), 1.0)
+            lo, hi = 0.0, 1.0  # minjerk(h) = f by bisection
+            for _ in range(30):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if minjerk(mid) < f else (lo, mid)
+            s_new = min(0.2 + 0.6 * lo, tr.seg_t / s1.duration if s1.duration > 0 else 1.0)
+            tr.seg_t = s_new * s1.duration
+        self._cool = int(round(self.p.trip_cooldown / tr.dt))
         self._trips_this_swing += 1
         self.events["trips"] += 1
         self.log.append({"t_ns": stamp_ns, "kind": "trip", "leg": leg, "state": tr.k,

@@ -40,6 +40,9 @@ def test_a_blocked_swing_foot_is_raised_over_what_it_hit(swing):
     assert ad.events["trips"] == 1 and ad.events["early_contacts"] == 0
     assert tr.current.clearance == pytest.approx(0.06 + 0.12 - 0.02)  # apex 12 cm above the contact
     assert ad.log[-1]["kind"] == "trip" and ad.log[-1]["leg"] == 1
+    assert tr.seg_t < 0.40  # wound back: the foot lifts where it is before moving on
+    ad.update(_frame(300.0), foot, 0)  # still touching during the cool-down: not a foothold
+    assert ad.events["early_contacts"] == 0 and ad.events["trips"] == 1
 
 
 def test_a_foot_on_its_reference_meeting_ground_is_an_early_contact_not_a_trip(swing):
@@ -58,4 +61,7 @@ def test_trips_are_bounded_per_swing(swing):
     for z in (0.04, 0.10, 0.16, 0.22):
         foot[1] = [0.38, -0.33, z]
         ad.update(_frame(300.0), foot, 0)
+        for _ in range(40):  # past the cool-down, no force
+            ad.update(_frame(0.0), foot, 0)
+        _run_to(tr, 0.5)
     assert ad.events["trips"] == ad.p.trip_max
