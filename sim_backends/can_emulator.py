@@ -10,7 +10,9 @@ The physics is anything implementing :class:`footfall.hal.interface.RobotInterfa
 (or time out with a partial set), compute each motor's torque with its on-device law, write them
 to the physics as a JointCommand with kp = kd = 0 and tau_ff = the torques (one physics step),
 read the new SensorFrame and answer every commanded motor with its reply, then send the IMU and
-load-cell frames.
+load-cell frames. The IMU node sends one frame per cycle, round robin (``CanConfig.imu_schedule``);
+its angular rate and acceleration are the means over the cycles since the last frame of that
+kind, as a real IMU's decimation filter gives them.
 
 - Same process (python-can ``virtual``): pass the emulator as the CanRobot's ``peer``; its
   :meth:`Emulator.poll` runs after every send.
@@ -112,6 +114,11 @@ class Emulator:
         self._lc_msgs = [can.Message(arbitration_id=cfg.loadcell_id(leg), data=bytearray(nodes.LOADCELL_DLC),
                                      is_extended_id=False) for leg in range(N_LEGS)]
         self._imu_k = 0
+        # the IMU node sends each rate as the mean since its last frame of that kind (a real IMU's
+        # decimation filter): an instantaneous sample every third cycle aliases the simulator's
+        # contact impulses into the accelerometer, several degrees of roll error in the EKF
+        self._gyro_sum, self._accel_sum = np.zeros(3), np.zeros(3)
+        self._gyro_n = self._accel_n = 0
         self._counter = 0
         self.steps = 0
         self.commands = 0
@@ -256,12 +263,20 @@ class Emulator:
         kind = sched[self._imu_k % len(sched)]
         self._imu_k += 1
         m = self._imu_msgs[kind]
+        self._gyro_sum += f.imu.angular_velocity
+        self._accel_sum += f.imu.linear_acceleration
+        self._gyro_n += 1
+        self._accel_n += 1
         if kind == "quat":
             m.data[:] = nodes.pack_quat(f.imu.orientation)
         elif kind == "gyro":
-            m.data[:] = nodes.pack_gyro(f.imu.angular_velocity, c)
+            m.data[:] = nodes.pack_gyro(self._gyro_sum / self._gyro_n, c)
+            self._gyro_sum[:] = 0.0
+            self._gyro_n = 0
         else:
-            m.data[:] = nodes.pack_accel(f.imu.linear_acceleration, c)
+            m.data[:] = nodes.pack_accel(self._accel_sum / self._accel_n, c)
+            self._accel_sum[:] = 0.0
+            self._accel_n = 0
         self.buses[self.cfg.imu_bus].send(m)
         vals = f.load_cells.values
         for leg in range(N_LEGS):
