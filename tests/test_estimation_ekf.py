@@ -191,7 +191,8 @@ def test_robot_config_estimation_overrides_reach_the_filter_and_bad_keys_are_nam
 
     model = RobotModel(load_robot("pegasus"))
     s = RobotState(q=model.nominal_q(), dq=np.zeros(12))
-    assert EkfEstimator(model, s).ekf.params.sigma_kinematics == model.cfg.estimation["sigma_kinematics"]
+    model.cfg = replace(model.cfg, estimation={"sigma_kinematics": 0.007})
+    assert EkfEstimator(model, s).ekf.params.sigma_kinematics == 0.007
     model.cfg = replace(model.cfg, estimation={"sigma_kinematic": 0.01})
     with pytest.raises(ValueError, match="sigma_kinematic"):
         EkfEstimator(model, s)
