@@ -31,7 +31,7 @@ import time
 import numpy as np
 
 from footfall.hal.can import mit, nodes
-from footfall.hal.can.bus import open_bus, wait_any
+from footfall.hal.can.bus import frame, open_bus, wait_any
 from footfall.hal.can.config import CanConfig, can_config
 from footfall.hal.interface import HalError, JointLimits, RobotInterface
 from footfall.hal.types import (N_JOINTS, N_LEGS, CommandMode, ImuSample, JointCommand,
@@ -46,8 +46,6 @@ class Emulator:
                  gather_timeout_s: float = 0.005, timeout_kd: float | None = None,
                  ambient_c: float = 25.0, thermal_resistance: float = 1.5, thermal_capacity: float = 150.0,
                  temp_limit_c: float = 100.0, free_run: bool = True):
-        import can
-
         cfg.validate()
         self.cfg = cfg
         self.physics = physics
@@ -107,12 +105,12 @@ class Emulator:
         self._cmd = JointCommand()
         self.time = 0.0  # device (= physics) time [s]
         self.frame: SensorFrame = physics.read()
-        self._reply_msgs = [can.Message(arbitration_id=cfg.master_id, data=bytearray(self.reply_len[j]),
-                                        is_extended_id=False) for j in range(n)]
-        self._imu_msgs = {k: can.Message(arbitration_id=aid, data=bytearray(nodes.IMU_DLC), is_extended_id=False)
+        self._reply_msgs = [frame(arbitration_id=cfg.master_id, data=bytearray(self.reply_len[j]),
+                                  is_extended_id=False) for j in range(n)]
+        self._imu_msgs = {k: frame(arbitration_id=aid, data=bytearray(nodes.IMU_DLC), is_extended_id=False)
                           for k, aid in cfg.imu_ids().items()}
-        self._lc_msgs = [can.Message(arbitration_id=cfg.loadcell_id(leg), data=bytearray(nodes.LOADCELL_DLC),
-                                     is_extended_id=False) for leg in range(N_LEGS)]
+        self._lc_msgs = [frame(arbitration_id=cfg.loadcell_id(leg), data=bytearray(nodes.LOADCELL_DLC),
+                               is_extended_id=False) for leg in range(N_LEGS)]
         self._imu_k = 0
         # the IMU node sends each rate as the mean since its last frame of that kind (a real IMU's
         # decimation filter): an instantaneous sample every third cycle aliases the simulator's

@@ -178,3 +178,17 @@ def test_vectorized_replies_match_reference_bit_for_bit():
     for j in range(12):
         ref = mit.unpack_reply(m, raw[8 * j:8 * j + 8])
         assert (po[j], vo[j], to[j], te[j], er[j]) == ref[1:]
+
+
+def test_frame_deep_copy_is_an_independent_message_with_the_same_fields():
+    import copy
+
+    from footfall.hal.can.bus import frame
+
+    m = frame(arbitration_id=0x123, data=bytearray(b"\x01\x02\x03"), is_extended_id=False, channel="vcan1")
+    m.timestamp = 12.5
+    c = copy.deepcopy(m)
+    assert (c.arbitration_id, bytes(c.data), c.dlc, c.channel, c.timestamp, c.is_extended_id) == \
+        (0x123, b"\x01\x02\x03", 3, "vcan1", 12.5, False)
+    m.data[0] = 0xFF
+    assert c.data[0] == 0x01  # its own payload: the sender reuses its frame objects

@@ -39,6 +39,34 @@ NOMINAL_BITS_EXT = [67 + 8 * n for n in range(9)]
 WORST_BITS_EXT = [67 + 8 * n + (54 + 8 * n - 1) // 4 for n in range(9)]
 
 
+_FRAME_CLASS = None
+
+
+def frame(**kw):
+    """A ``can.Message`` whose deep copy is cheap (same fields, its own payload).
+
+    python-can's ``virtual`` bus deep-copies every frame for each receiver, and the generic
+    ``copy.deepcopy`` of the ``bytearray`` payload is most of a send (16.6 us of 32.6 us per
+    send + receive on this machine; 4.6 us this way). Other interfaces never copy."""
+    global _FRAME_CLASS
+    if _FRAME_CLASS is None:
+        import can
+
+        class Frame(can.Message):
+            __slots__ = ()
+
+            def __deepcopy__(self, memo):
+                return can.Message(timestamp=self.timestamp, arbitration_id=self.arbitration_id,
+                                   is_extended_id=self.is_extended_id, is_remote_frame=self.is_remote_frame,
+                                   is_error_frame=self.is_error_frame, channel=self.channel, dlc=self.dlc,
+                                   data=bytearray(self.data), is_fd=self.is_fd, is_rx=self.is_rx,
+                                   bitrate_switch=self.bitrate_switch,
+                                   error_state_indicator=self.error_state_indicator)
+
+        _FRAME_CLASS = Frame
+    return _FRAME_CLASS(**kw)
+
+
 def frame_bits(dlc: int, extended: bool = False) -> tuple:
     """(nominal, worst-case) bits on the wire of one classic data frame, interframe space included."""
     dlc = min(dlc, 8)
@@ -206,8 +234,8 @@ class BusManager:
         for leg in range(N_LEGS):
             self.buses[int(cfg.loadcell_bus[leg])].sensor[cfg.loadcell_id(leg)] = ("load", leg)
         # preallocated command frames, sent interleaved across the buses
-        self._msgs = [can.Message(arbitration_id=int(cfg.motor_id[j]), data=bytearray(8),
-                                  is_extended_id=False, channel=cfg.channels[self.bus_of_joint[j]])
+        self._msgs = [frame(arbitration_id=int(cfg.motor_id[j]), data=bytearray(8),
+                            is_extended_id=False, channel=cfg.channels[self.bus_of_joint[j]])
                       for j in range(n)]
         per_bus = [bs.joints for bs in self.buses]
         order = []
