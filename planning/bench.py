@@ -44,7 +44,8 @@ def run_bench(robot: str = "hyq", scenario: str = "pallet", seed: int = 0, repea
         "map_cells": int(np.prod(hm.shape)), "resolution_m": hm.resolution,
         "states": len(plan.states), "swings": len(swings),
         "plan_s": float(np.median(t_plan)), "plan_stages_s": {k: float(v) for k, v in info["times"].items()},
-        "replan_s": float(np.median(t_re)), "replan_max_s": float(np.max(t_re)),
+        "replan_s": float(np.median(t_re)), "replan_p99_s": float(np.percentile(t_re, 99)),
+        "replan_max_s": float(np.max(t_re)),
         "plan_target_s": PLAN_TARGET_S, "replan_target_s": REPLAN_TARGET_S,
     }
     res["ok"] = res["plan_s"] < PLAN_TARGET_S and res["replan_s"] < REPLAN_TARGET_S
@@ -55,8 +56,9 @@ def run_bench(robot: str = "hyq", scenario: str = "pallet", seed: int = 0, repea
               f"  [terrain cost {st['terrain_cost'] * 1e3:.0f}, body path {st['body_path'] * 1e3:.0f}, "
               f"footsteps {st['footsteps'] * 1e3:.0f}, body poses {st['body_pose'] * 1e3:.0f} ms; "
               f"{res['states']} states]")
-        print(f"re-plan after a contact event: median {res['replan_s'] * 1e3:.2f} ms, max "
-              f"{res['replan_max_s'] * 1e3:.2f} ms (target < {REPLAN_TARGET_S * 1e3:.0f} ms)")
+        print(f"re-plan after a contact event ({len(t_re)} at random swings): median {res['replan_s'] * 1e3:.2f} ms, "
+              f"p99 {res['replan_p99_s'] * 1e3:.2f} ms, max {res['replan_max_s'] * 1e3:.2f} ms "
+              f"(target < {REPLAN_TARGET_S * 1e3:.0f} ms)")
         print("OK" if res["ok"] else "TARGET MISSED")
     return res
 

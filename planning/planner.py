@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, fields, is_dataclass
 
 import numpy as np
 
-from footfall.hal.types import HeightMap, Plan, State
+from footfall.hal.types import BodyPose, HeightMap, Plan, State
 
 from .body_path import BodyPathParams, PlanningError, plan_body_path
 from .body_pose import BodyPoseParams, body_pose, reach_candidates, shift_target
@@ -109,11 +109,16 @@ def _shift_body(cur: np.ndarray, nxt: np.ndarray, q: np.ndarray, robot_cfg, bp: 
 
 def _reach(lk, cur: np.ndarray, nxt: np.ndarray, bodies: list) -> np.ndarray:
     """Worst joint margin over the stance before and after the swing, for each body."""
-    C = np.array([b.position for b in bodies])
-    P = np.array([b.rpy for b in bodies])
-    a = lk.joint_margin(np.broadcast_to(cur, (len(bodies), 4, 3)), C, P).min(axis=1)
-    b = lk.joint_margin(np.broadcast_to(nxt, (len(bodies), 4, 3)), C, P).min(axis=1)
-    return np.minimum(a, b)
+    return _reach_arrays(lk, cur, nxt, np.array([b.position for b in bodies]), np.array([b.rpy for b in bodies]))
+
+
+def _reach_arrays(lk, cur: np.ndarray, nxt: np.ndarray, C: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """:func:`_reach` for bodies given as positions ``C`` (n, 3) and attitudes ``P`` (n, 3)."""
+    n = len(C)
+    feet = np.empty((2, n, 4, 3))  # both stances in one call: numpy's per-call cost dominates here
+    feet[0], feet[1] = cur, nxt
+    jm = lk.joint_margin(feet, np.broadcast_to(C, (2, n, 3)), np.broadcast_to(P, (2, n, 3))).min(axis=2)
+    return np.minimum(jm[0], jm[1])
 
 
 def _shift(cur: np.ndarray, leg: int, nxt: np.ndarray, margin: float, robot_cfg, bp: BodyPoseParams,
@@ -136,24 +141,28 @@ def _shift(cur: np.ndarray, leg: int, nxt: np.ndarray, margin: float, robot_cfg,
     if not keep.any():
         return q, m, fits, body
     pts, margins = pts[keep], margins[keep]
-    bodies, meta = [], []
-    for dz in bp.height_steps:
-        for p_, mg in zip(pts, margins):
-            b = _shift_body(cur, nxt, p_, robot_cfg, bp)
-            b.position[2] += dz
-            bodies.append(b)
-            meta.append((p_, float(mg)))
-    r = _reach(lk, cur, nxt, bodies)
+    # every candidate body is the shift body moved: its attitude and height come from the feet
+    # alone, its xy is the CoG point less the (rotated) CoG offset -- so build them as arrays
+    # (bit-identical to _shift_body per point; ~100 candidates, the slow part of a re-plan)
+    ref = _shift_body(cur, nxt, np.zeros(2), robot_cfg, bp)  # xy: minus the rotated offset
+    dzs = np.asarray(bp.height_steps, float)
+    n_p, n_z = len(pts), len(dzs)
+    C = np.empty((n_z * n_p, 3))
+    C[:, 0] = np.tile(pts[:, 0] + ref.position[0], n_z)
+    C[:, 1] = np.tile(pts[:, 1] + ref.position[1], n_z)
+    C[:, 2] = np.repeat(ref.position[2] + dzs, n_p)
+    P = np.broadcast_to(ref.rpy, C.shape)
+    r = _reach_arrays(lk, cur, nxt, C, P)
     # the closest-to-preferred reachable point: least CoG and height change from the first choice
-    cost = np.array([np.hypot(*(p_ - q)) for p_, _ in meta]) + \
-        np.array([abs(b.position[2] - body.position[2]) for b in bodies])
+    cost = np.tile(np.hypot(pts[:, 0] - q[0], pts[:, 1] - q[1]), n_z) + np.abs(C[:, 2] - body.position[2])
     ok = np.flatnonzero(r >= jm_min)
     k = int(ok[np.argmin(cost[ok])]) if ok.size else int(np.argmax(r))
     if r[k] <= jm:
         return q, m, fits, body
     if info is not None:
         info["reach_replans"] = info.get("reach_replans", 0) + 1
-    return meta[k][0].copy(), meta[k][1], meta[k][1] >= margin, bodies[k]
+    i = k % n_p
+    return pts[i].copy(), float(margins[i]), float(margins[i]) >= margin, BodyPose(C[k].copy(), ref.rpy.copy())
 
 
 def _swing_state(robot_cfg, o: PlannerOptions, prev: np.ndarray, stance: np.ndarray, leg: int,
@@ -323,7 +332,8 @@ def replan_from(plan_: Plan, index: int, leg: int, foot, robot_cfg, options=None
     the leg swings again; the body poses (CoG targets, height, roll, pitch) of the shift and
     swing states after ``index`` up to and including that next swing, and that swing's duration,
     are recomputed. States before ``index`` and the body of state ``index`` itself are kept.
-    Returns a new Plan (the input is not modified); takes well under a millisecond.
+    Returns a new Plan (the input is not modified); ~2 ms for HyQ on this project's machine
+    (``footfall bench plan``).
     """
     o = _options(options)
     states = list(plan_.states)
