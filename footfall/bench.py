@@ -106,12 +106,12 @@ def bench_log(robot: str = "hyq", seconds: float = 60.0, out=print) -> dict:
     from footfall.loginfo import info
     from footfall.runner import RunOptions, run
 
-    goal = (seconds * 0.05, 0.0)  # ~5 cm/s: the walk lasts about ``seconds``
+    goal = (seconds * 0.06, 0.0)  # beyond a walk of ``seconds`` at HyQ's ~5 cm/s: it ends on the time limit
     res = {"robot": robot, "seconds": seconds}
     with tempfile.TemporaryDirectory() as d:
         path = os.path.join(d, "bench.mcap")
         for name, log in (("without_log", None), ("with_log", path)):
-            r = run(RunOptions(robot=robot, goal=goal, duration=seconds + 5, progress=False, log=log))
+            r = run(RunOptions(robot=robot, goal=goal, duration=seconds, progress=False, log=log))
             res[name] = {k: r["control"][k] for k in ("tick_us_p50", "tick_us_p99", "tick_us_max")}
             res[name]["sim_time_s"] = r["sim_time_s"]
         i = info(path)
