@@ -78,7 +78,8 @@ def _summary(r: dict) -> str:
 def cmd_run(args) -> int:
     from footfall.runner import RunOptions, run
 
-    opt = RunOptions(robot=args.robot, backend=args.backend, scenario=args.scenario,
+    opt = RunOptions(robot=args.robot, backend=args.backend, scenario=args.scenario, terrain=args.terrain,
+                     terrain_resolution=args.resolution, terrain_scale=args.scale,
                      goal=tuple(args.goal) if args.goal else None, duration=args.duration,
                      seed=args.seed, vmc=args.vmc, state=args.state, noise=args.noise, gui=args.gui,
                      realtime=args.realtime, progress=not args.quiet,
@@ -185,6 +186,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--robot", default="hyq", choices=ROBOTS)
     r.add_argument("--backend", default="pybullet", choices=BACKENDS)
     r.add_argument("--scenario", default="flat", choices=scenario_names())
+    r.add_argument("--terrain", metavar="FILE",
+                   help="your own ground: a height map .npy/.npz/.png instead of a scenario (start and goal "
+                        "0.6 m inside its low-x and high-x edges)")
+    r.add_argument("--resolution", type=float, help="terrain file: cell size [m] (else from the .npz or a sidecar .json)")
+    r.add_argument("--scale", type=float, help="terrain PNG: metres for white (else from a sidecar .json)")
     r.add_argument("--goal", nargs=2, type=float, metavar=("X", "Y"),
                    help="goal in world x, y [m] (default: the scenario's, or 1.5 m ahead)")
     r.add_argument("--duration", type=float, default=None,

@@ -35,6 +35,9 @@ class RunOptions:
     robot: str = "hyq"
     backend: str = "pybullet"
     scenario: str = "flat"
+    terrain: str | None = None  # a height-map file (.npy/.npz/.png) instead of a scenario
+    terrain_resolution: float | None = None  # its cell size [m] (else from the .npz or a sidecar .json)
+    terrain_scale: float | None = None  # PNG: metres for white (else from a sidecar .json)
     goal: tuple | None = None  # (x, y) world; default: 1.5 m ahead of the start
     duration: float | None = None  # time limit [s]; None: 60, or 1.5 x the plan's duration + 10 s
     seed: int = 0
@@ -163,6 +166,19 @@ def make_terrain(name: str, seed: int, cfg):
     return scenarios.make_terrain(name, seed, cfg)
 
 
+def terrain_for(opt: RunOptions, cfg):
+    """The run's ground: ``opt.terrain`` (a user's height-map file) or the scenario ``opt.scenario``."""
+    if not opt.terrain:
+        return make_terrain(opt.scenario, opt.seed, cfg)
+    if opt.scenario != "flat":
+        raise UserError(f"--terrain {opt.terrain} replaces --scenario {opt.scenario}: give one of them")
+    from footfall.sim_backends.scenarios import load_terrain_file
+    try:
+        return load_terrain_file(opt.terrain, resolution=opt.terrain_resolution, scale=opt.terrain_scale)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+
+
 def _check_choice(kind: str, value: str, valid) -> None:
     if value not in valid:
         raise UserError(f"unknown {kind} '{value}'; valid {kind}s: {', '.join(valid)}")
@@ -183,7 +199,7 @@ def run(opt: RunOptions) -> dict:
         except (KeyError, ValueError) as e:
             raise UserError(f"unknown stance '{opt.stance}': {e}") from None
     model = RobotModel(cfg)
-    terrain = make_terrain(opt.scenario, opt.seed, cfg)
+    terrain = terrain_for(opt, cfg)
     if opt.noise is None:
         opt.noise = True
     if opt.planner is None:
@@ -256,7 +272,8 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
     if opt.log:
         from footfall.recorder import Recorder, RecorderError
         meta = {"robot": cfg.name, "mass_kg": f"{model.mass:.4f}", "vmc": opt.vmc, "state": opt.state,
-                "planner": opt.planner, "scenario": opt.scenario, "seed": str(opt.seed), "backend": opt.backend}
+                "planner": opt.planner, "scenario": terrain.name if opt.terrain else opt.scenario, "seed": str(opt.seed),
+                "backend": opt.backend}
         try:
             rec = Recorder(opt.log, metadata=meta, block_when_full=not opt.realtime)
         except RecorderError as e:
@@ -377,7 +394,8 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
     steps = sum(1 for s in plan.states[1:ctl.traj.k + 1] if s.swing_leg is not None)
     walk_time = (settle["t"] * 1e-9) if settle["t"] is not None else sim_time
     report = {
-        "robot": cfg.name, "backend": opt.backend, "scenario": opt.scenario, "seed": opt.seed,
+        "robot": cfg.name, "backend": opt.backend, "scenario": terrain.name if opt.terrain else opt.scenario,
+        "seed": opt.seed,
         "vmc": opt.vmc, "state": opt.state,
         "goal": [float(goal[0]), float(goal[1])],
         "success": bool(success), "reason": reason,
