@@ -96,20 +96,20 @@ def test_commanded_position_is_reached_and_sensors_arrive():
 
 
 class Impulses(DoubleIntegrator):
-    """The accelerometer and gyro alternate between two values every step (contact chatter)."""
+    """An impulse every third step on the accelerometer and the gyro (contact chatter)."""
 
     def _read(self):
         f = super()._read()
-        k = self.t // 1_000_000
-        f.imu.linear_acceleration = np.array([0.0, 0.0, 9.81]) + (4.0 if k % 2 else -2.0) * np.array([1.0, 0.0, 0.0])
-        f.imu.angular_velocity = np.array([0.0, 0.5 if k % 2 else -0.1, 0.0])
+        hit = (self.t // 1_000_000) % 3 == 0
+        f.imu.linear_acceleration = np.array([7.0 if hit else -2.0, 0.0, 9.81])  # mean 1.0
+        f.imu.angular_velocity = np.array([0.0, 0.5 if hit else -0.1, 0.0])  # mean 0.1
         return f
 
 
 def test_imu_node_sends_the_mean_since_its_last_frame_not_an_aliased_sample():
-    # one IMU frame per cycle round robin: each rate arrives every third cycle. A sample taken
-    # every third step of a period-2 signal reads +4 or -2 in turn; the node's mean over the
-    # cycles since its last frame keeps what the EKF integrates right (+1 on average).
+    # one IMU frame per cycle round robin: each rate arrives every third cycle, in step with a
+    # period-3 signal. A plain sample then reads +7 (or -2) every time, a constant bias; the
+    # node's mean over the cycles since its last frame reads the signal's mean.
     tag = f"imu{next(_ids)}"
     cfg = can_config("pegasus", interface="virtual", channels=[f"{tag}-{i}" for i in range(4)])
     emu = Emulator(cfg, Impulses(), load_robot("pegasus").motor)
@@ -122,9 +122,9 @@ def test_imu_node_sends_the_mean_since_its_last_frame_not_an_aliased_sample():
             ax.append(f.imu.linear_acceleration[0])
             wy.append(f.imu.angular_velocity[1])
         ax, wy = np.array(ax[30:]), np.array(wy[30:])
-        assert abs(ax.mean() - 1.0) < 0.05, ax.mean()
-        assert abs(wy.mean() - 0.2) < 0.01, wy.mean()
-        assert np.all((ax > -2.0 + 0.1) & (ax < 4.0 - 0.1))  # every value a mean of both
+        assert abs(ax.mean() - 1.0) < 0.01, ax.mean()
+        assert abs(wy.mean() - 0.1) < 0.002, wy.mean()
+        assert np.all(np.abs(ax - 1.0) < 0.01), np.unique(ax)  # every frame a mean, none a sample
     finally:
         rob.close()
         emu.close()
