@@ -229,6 +229,7 @@ def run(opt: RunOptions) -> dict:
 
 def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -> dict:
     from footfall.control.controller import com_offset
+    scenario = terrain.name if opt.terrain else opt.scenario  # for the report and the log
     hal = backend.hal
     first = hal.read()  # the first frame (bus backends: devices answered, truth published)
     truth = backend.truth()
@@ -272,8 +273,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
     if opt.log:
         from footfall.recorder import Recorder, RecorderError
         meta = {"robot": cfg.name, "mass_kg": f"{model.mass:.4f}", "vmc": opt.vmc, "state": opt.state,
-                "planner": opt.planner, "scenario": terrain.name if opt.terrain else opt.scenario, "seed": str(opt.seed),
-                "backend": opt.backend}
+                "planner": opt.planner, "scenario": scenario, "seed": str(opt.seed), "backend": opt.backend}
         try:
             rec = Recorder(opt.log, metadata=meta, block_when_full=not opt.realtime)
         except RecorderError as e:
@@ -394,8 +394,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
     steps = sum(1 for s in plan.states[1:ctl.traj.k + 1] if s.swing_leg is not None)
     walk_time = (settle["t"] * 1e-9) if settle["t"] is not None else sim_time
     report = {
-        "robot": cfg.name, "backend": opt.backend, "scenario": terrain.name if opt.terrain else opt.scenario,
-        "seed": opt.seed,
+        "robot": cfg.name, "backend": opt.backend, "scenario": scenario, "seed": opt.seed,
         "vmc": opt.vmc, "state": opt.state,
         "goal": [float(goal[0]), float(goal[1])],
         "success": bool(success), "reason": reason,
