@@ -287,14 +287,14 @@ def run_bench(robot: str = "hyq", duration: float = 3.0, verbose: bool = True) -
     run = run_filter(model, truth, noise, nees_every=0)
     us = run.tick_us[200:] if len(run.tick_us) > 400 else run.tick_us
     res = {
-        "robot": robot, "ticks": int(len(us)),
+        "robot": robot, "backend": run.ekf.backend, "ticks": int(len(us)),
         "median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)),
         "mean_us": float(np.mean(us)), "max_us": float(np.max(us)),
         "target_median_us": 100.0,
     }
     res["meets_target"] = res["median_us"] <= res["target_median_us"]
     if verbose:
-        print(f"EKF ({robot}, 27-state, 1 kHz): median {res['median_us']:.1f} us, "
+        print(f"EKF ({robot}, 27-state, 1 kHz, {run.ekf.backend} backend): median {res['median_us']:.1f} us, "
               f"p99 {res['p99_us']:.1f} us, mean {res['mean_us']:.1f} us over {res['ticks']} ticks "
               f"(target <= {res['target_median_us']:.0f} us median)")
     return res

@@ -20,10 +20,14 @@ rotated by the current estimate, z'_i = R z_i (a fixed linear map of the measure
 At touchdown a foot is re-anchored: f_i = p + R z_i with its covariance and its
 cross-covariances set from the pose's (the foot's old state is forgotten).
 
-The covariance step exploits the structure (only the p, v, theta rows of F differ from the
-identity); the update is a dense 27 x m one on preallocated buffers. ``backend="filterpy"``
-runs the same error-state update through ``filterpy.kalman.update`` (Joseph form), which is the
-reference the fast path is tested against (it allocates per call and is slower).
+Backends. ``numba`` (the default when numba is installed): the whole tick is one compiled call,
+:mod:`footfall.estimation.ekf_kernel` (~35-60 us on the project's 2-core machine, ``footfall bench
+estimator``). ``numpy``: the readable reference below, the same arithmetic in numpy (~200-350 us;
+the covariance step exploits the structure, only the p, v, theta rows of F differ from the
+identity; the update is a dense 27 x 12 one on preallocated buffers); the two agree to 1e-15 on
+walks with rejected samples, gating and re-anchoring (tests). ``filterpy``: the numpy path with
+its update through ``filterpy.kalman.update`` (Joseph form), the textbook reference the numpy path
+is tested against (it allocates per call and is slower).
 
 Bad input is never propagated: an IMU sample with a NaN / inf or beyond the sensor's range is
 replaced by the last good one, a leg whose joint angles are non-finite or far outside their
@@ -40,6 +44,7 @@ import numpy as np
 from footfall.hal.types import N_LEGS, RobotState, SensorFrame
 
 NX = 27
+BACKENDS = ("auto", "numba", "numpy", "filterpy")
 IP, IV, ITH, IF, IBG, IBA = 0, 3, 6, 9, 21, 24
 _GRAVITY = np.array([0.0, 0.0, -9.81])
 # chi-square 99.99 % quantiles for 3, 6, 9, 12 dof (measurement gating)
@@ -96,23 +101,45 @@ class EkfParams:
         return cls(**kw)
 
 
-@dataclass
 class EkfCounters:
-    ticks: int = 0
-    imu_rejected: int = 0  # samples with NaN/inf or out of range, replaced by the last good one
-    joints_rejected: int = 0  # leg readings not used (NaN/inf or out of range)
-    stamp_rejected: int = 0  # frames whose stamp did not advance: skipped
-    stamp_gaps: int = 0  # gaps longer than dt_max
-    gated: int = 0  # stance-foot measurements rejected by the Mahalanobis gate
-    touchdowns: int = 0
-    reanchored: int = 0  # stance feet re-anchored after too many gated ticks
+    """What the filter counted, one int64 per field (the compiled tick increments the array).
+
+    ticks; imu_rejected (NaN/inf or out-of-range samples, replaced by the last good one);
+    joints_rejected (leg readings not used: NaN/inf or out of range); stamp_rejected (frames whose
+    stamp did not advance: skipped); stamp_gaps (gaps longer than dt_max); gated (stance-foot
+    measurements rejected by the Mahalanobis gate); touchdowns; reanchored (stance feet re-anchored
+    after too many gated ticks); not_positive_definite (updates skipped because S was not positive
+    definite: the numpy path solves those with a general solver instead).
+    """
+
+    FIELDS = ("ticks", "imu_rejected", "joints_rejected", "stamp_rejected", "stamp_gaps", "gated",
+              "touchdowns", "reanchored", "not_positive_definite")
+
+    def __init__(self):
+        self.array = np.zeros(len(self.FIELDS), dtype=np.int64)
 
     def as_dict(self) -> dict:
-        return dict(self.__dict__)
+        return {k: int(v) for k, v in zip(self.FIELDS, self.array)}
+
+    def __repr__(self) -> str:
+        return "EkfCounters(" + ", ".join(f"{k}={v}" for k, v in self.as_dict().items()) + ")"
 
     @property
     def rejected(self) -> int:
         return self.imu_rejected + self.joints_rejected + self.stamp_rejected
+
+
+def _counter(i: int) -> property:
+    def get(self):
+        return int(self.array[i])
+
+    def put(self, value):
+        self.array[i] = value
+    return property(get, put)
+
+
+for _i, _name in enumerate(EkfCounters.FIELDS):
+    setattr(EkfCounters, _name, _counter(_i))
 
 
 def _skew_into(M, r0, c0, v0, v1, v2):
@@ -156,14 +183,22 @@ class Ekf:
     """
 
     def __init__(self, robot_model, params: EkfParams | None = None, copy_model: bool = True,
-                 backend: str = "fast"):
+                 backend: str = "auto"):
         import pinocchio as pin
         from scipy.linalg import lapack
         if copy_model:  # the filter runs FK at its own (base-frame) pose: never disturb the caller's model
             from footfall.robots.model import RobotModel
             robot_model = RobotModel(robot_model.cfg)
-        if backend not in ("fast", "filterpy"):
-            raise ValueError(f"unknown EKF backend '{backend}' (fast, filterpy)")
+        if backend == "fast":  # the old name of the numpy path
+            backend = "numpy"
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown EKF backend '{backend}' ({', '.join(BACKENDS)})")
+        if backend == "auto":
+            try:
+                from footfall.estimation import ekf_kernel  # noqa: F401  (numba compiles it)
+                backend = "numba"
+            except ImportError:
+                backend = "numpy"
         self._dposv = lapack.dposv
         self._pin = pin
         self.model = robot_model
@@ -176,6 +211,12 @@ class Ekf:
         self._q_mid = 0.5 * (self._q_lo + self._q_hi)
         self._q_half = 0.5 * (self._q_hi - self._q_lo)
         self._qbuf = np.zeros(12)
+        # every array the compiled tick works on (ekf_kernel's layouts); the numpy path uses views
+        self._inp = np.zeros(30)  # last good inputs: w, a, q, dq
+        self._kin = np.zeros(144)  # fb, fm, roll_w, J, JJt, Rm4
+        self._ist = np.zeros(8, dtype=np.int64)  # gated_run, j_age, n_sym, use_key, rm_fresh
+        self._fst = np.zeros(19)  # f_lp, NIS, output angular velocity and feet
+        self._wk = None
         self._qok = np.zeros(12, dtype=bool)
         # pinocchio at the origin with identity orientation: frame placements are base-frame
         self._pm, self._pd = robot_model.model, robot_model.model.createData()
@@ -203,25 +244,27 @@ class Ekf:
         self._ok = [True] * N_LEGS
         self._use_t = (False,) * N_LEGS
         self._use = np.zeros(N_LEGS, dtype=bool)  # stance and valid kinematics this tick
-        self._gated_run = np.zeros(N_LEGS, dtype=int)
+        self._gated_run = self._ist[0:4]
         self._stamp: int | None = None
         # last good inputs
-        self._w = np.zeros(3)
-        self._a = np.array([0.0, 0.0, 9.81])
-        self._q = np.zeros(12)
-        self._dq = np.zeros(12)
+        self._w = self._inp[0:3]
+        self._a = self._inp[3:6]
+        self._a[2] = 9.81
+        self._q = self._inp[6:18]
+        self._dq = self._inp[18:30]
         self._leg_ok = np.ones(N_LEGS, dtype=bool)
         # kinematics
-        self._fb = np.zeros((N_LEGS, 3))  # foot centres, base frame
-        self._fm = np.zeros((N_LEGS, 3))  # the measured point: centre less the rolling offset
-        self._roll_w = np.zeros((N_LEGS, 3))  # rolling offset, world axes
+        kin = self._kin
+        self._fb = kin[0:12].reshape(N_LEGS, 3)  # foot centres, base frame
+        self._fm = kin[12:24].reshape(N_LEGS, 3)  # the measured point: centre less the rolling offset
+        self._roll_w = kin[24:36].reshape(N_LEGS, 3)  # rolling offset, world axes
         self._knee_ids = [robot_model.model.frames[f].parentJoint for f in self._foot_ids]
         self._knees = np.zeros((N_LEGS, 3))
         self._shank = np.zeros((N_LEGS, 3))  # knee -> foot, world axes
         self._roll_b = np.zeros((N_LEGS, 3))
         self._rfoot = float(getattr(robot_model.cfg, "foot_radius", 0.0) or 0.0) if pm.rolling_foot else 0.0
-        self._J = np.zeros((N_LEGS, 3, 3))
-        self._JJt = np.zeros((N_LEGS, 3, 3))
+        self._J = kin[36:72].reshape(N_LEGS, 3, 3)
+        self._JJt = kin[72:108].reshape(N_LEGS, 3, 3)
         self._j_age = 10 ** 9
         # prediction: F = I except rows 0:9 (F9)
         self._F9 = np.zeros((9, NX))
@@ -247,7 +290,7 @@ class Ekf:
         self._L = L
         self._hth = np.zeros(36)
         self._Rm = np.eye(12)
-        self._Rm4 = np.zeros((N_LEGS, 3, 3))
+        self._Rm4 = kin[108:144].reshape(N_LEGS, 3, 3)
         ridx = np.zeros((N_LEGS, 3, 3), dtype=int)
         for leg in range(N_LEGS):
             for i in range(3):
@@ -276,6 +319,21 @@ class Ekf:
         self._f_alpha = min(1.0, pm.dt_nominal / max(pm.jacobian_force_tau, 1e-9))
         self._any_gated = False
         self.last_nis: float = 0.0
+        if backend == "numba":
+            from footfall.estimation import ekf_kernel as K
+            self._kern = K
+            if not K.is_compiled():
+                import sys
+                print("footfall: compiling the EKF tick with numba (once; cached for later runs, "
+                      "about 30 s)", file=sys.stderr, flush=True)
+            self._geo = K.leg_geometry(self._pm, self._foot_ids, self._iq)
+            self._prm = np.zeros(K.N_PRM)
+            self._wk = np.zeros(K.WK_SIZE)
+            self._no_contacts = np.zeros(N_LEGS, dtype=bool)
+            f = self._fst
+            self._out_w, self._out_feet = f[4:7], f[7:19].reshape(N_LEGS, 3)
+        else:
+            self._kern = None
 
     # ------------------------------------------------------------------ set-up
     def reset(self, state: RobotState, covariance: np.ndarray | None = None,
@@ -330,7 +388,26 @@ class Ekf:
         self._q_stance = None
         self._use_key = None
         self._f_lp = [0.0, 0.0, 9.81]  # world specific force of a robot at rest
+        if self._kern is not None:
+            self._sync_kernel()
         return self
+
+    def _sync_kernel(self) -> None:
+        """Parameters and the scalar state into the compiled tick's arrays (at reset)."""
+        K, pm, prm = self._kern, self.params, self._prm
+        prm[:K.K_QMID] = (pm.gyro_range, pm.accel_range, pm.accel_noise_density, pm.gyro_noise_density,
+                          pm.gyro_bias_rw, pm.accel_bias_rw, pm.foot_stance_rw, pm.foot_swing_rw,
+                          pm.sigma_kinematics, pm.sigma_encoder, pm.jacobian_every, float(bool(pm.gate)),
+                          pm.reanchor_after, self._f_alpha, self._rfoot)
+        prm[K.K_QMID:K.K_QMID + 12] = self._q_mid
+        prm[K.K_QHALF:K.K_QHALF + 12] = self._q_half
+        ist = self._ist
+        ist[4] = min(self._j_age, 10 ** 9)
+        ist[5] = self._n_sym
+        ist[6] = -1  # no leg set yet: the measurement noise is refreshed on the first update
+        ist[7] = 0
+        self._fst[0:3] = self._f_lp
+        self._kern.output(self._xn, self.R, self._inp, self._kin, self.stance, self._fst, prm)
 
     # ------------------------------------------------------------------ the tick
     def update(self, frame: SensorFrame, contacts=None, out: RobotState | None = None) -> RobotState:
@@ -351,6 +428,18 @@ class Ekf:
         self._stamp = stamp
         if dt > self.params.dt_max:
             c.stamp_gaps += 1
+        if self._kern is not None:
+            imu, joints = frame.imu, frame.joints
+            if contacts is None:
+                cs, has = self._no_contacts, False
+            else:
+                cs, has = np.asarray(contacts, dtype=bool), True
+            self._kern.tick(dt, np.asarray(imu.angular_velocity, dtype=float),
+                            np.asarray(imu.linear_acceleration, dtype=float),
+                            np.asarray(joints.q, dtype=float), np.asarray(joints.dq, dtype=float), cs, has,
+                            self._xn, self.quat, self.R, self.P, self._inp, self._kin, self.stance,
+                            self._leg_ok, self._ist, self._fst, c.array, self._prm, self._geo, self._wk)
+            return self._fill_state(out)
         self._accept_imu(frame.imu.angular_velocity, frame.imu.linear_acceleration)
         self._accept_joints(frame.joints.q, frame.joints.dq)
         self._predict(dt)
@@ -604,7 +693,7 @@ class Ekf:
         nis = float(y @ Siy)
         self.last_nis = nis
         if self.params.gate and nis > _CHI2_GATE[3 * n_use]:
-            keep = self._gate(S, y)
+            keep = self._gate(S, y) & use  # an unused leg's block (unit noise, y = 0) always passes
             if keep.sum() < n_use:
                 for leg in range(N_LEGS):
                     if use[leg] and not keep[leg]:
@@ -672,8 +761,30 @@ class Ekf:
         self._set_R()
 
     # ------------------------------------------------------------------ output
+    def _fill_state(self, out: RobotState | None) -> RobotState:
+        """The compiled path's output (ekf_kernel.output, already in self._fst) as a RobotState."""
+        cov = self.P.copy() if self.params.output_covariance else None
+        if out is None:
+            return RobotState(position=self.p.copy(), orientation=self.quat.copy(),
+                              linear_velocity=self.v.copy(), angular_velocity=self._out_w.copy(),
+                              q=self._q.copy(), dq=self._dq.copy(), feet=self._out_feet.copy(),
+                              contacts=self.stance.copy(), covariance=cov, stamp_ns=self._stamp or 0)
+        out.position[:] = self.p
+        out.orientation[:] = self.quat
+        out.linear_velocity[:] = self.v
+        out.angular_velocity[:] = self._out_w
+        out.q[:] = self._q
+        out.dq[:] = self._dq
+        out.feet[:] = self._out_feet
+        out.contacts[:] = self.stance
+        out.covariance = cov
+        out.stamp_ns = self._stamp or 0
+        return out
+
     def state(self, out: RobotState | None = None) -> RobotState:
         """The estimate as a :class:`RobotState` (swing feet from the kinematics)."""
+        if self._kern is not None:
+            return self._fill_state(out)
         R = self.R
         w0, w1, w2 = self._w.tolist()
         g0, g1, g2 = self.bg.tolist()

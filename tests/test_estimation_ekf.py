@@ -157,12 +157,74 @@ def test_stale_stamp_is_skipped(model, truth):
 def test_filterpy_backend_matches_fast_path(model):
     truth = synthetic_walk(model, duration=0.6)
     noise = SensorNoise.tactical()
-    fast = run_filter(model, truth, noise, seed=1, nees_every=0)
+    fast = run_filter(model, truth, noise, seed=1, nees_every=0,
+                      ekf=Ekf(model, EkfParams.from_sensor_noise(noise, rolling_foot=False), backend="numpy"))
     ref = run_filter(model, truth, noise, seed=1, nees_every=0,
                      ekf=Ekf(model, EkfParams.from_sensor_noise(noise, rolling_foot=False), backend="filterpy"))
     np.testing.assert_allclose(fast.est_p, ref.est_p, atol=1e-7)
     np.testing.assert_allclose(fast.est_v, ref.est_v, atol=1e-6)
     np.testing.assert_allclose(fast.ekf.P, ref.ekf.P, atol=1e-9, rtol=1e-5)
+
+
+def _corrupt_and_slip(k, frame):
+    """_corrupt's bad samples, plus a leg whose knee reads 0.15 rad off for 0.3 s: its
+    kinematic update fails the gate, the leg is dropped, and after 50 such ticks re-anchored."""
+    _corrupt(k, frame)
+    if 800 <= k < 1100:
+        frame.joints.q[5] += 0.15
+
+
+@pytest.mark.parametrize("robot", ["hyq", "pegasus"])
+def test_compiled_tick_matches_the_numpy_path(robot):
+    pytest.importorskip("numba")
+    model = RobotModel(load_robot(robot))
+    truth = synthetic_walk(model, duration=2.0)
+    noise = SensorNoise.for_robot(robot)
+    runs = {}
+    for backend in ("numba", "numpy"):
+        # the rolling-foot correction on, as in the loop (the synthetic feet do not roll: the
+        # filter is only wrong by it, the two paths must agree)
+        params = EkfParams.from_sensor_noise(noise, rolling_foot=True)
+        runs[backend] = run_filter(model, truth, noise, params, seed=2, nees_every=0,
+                                   ekf=Ekf(model, params, backend=backend), corrupt=_corrupt_and_slip)
+    a, b = runs["numba"], runs["numpy"]
+    assert a.ekf.backend == "numba" and b.ekf.backend == "numpy"
+    ca, cb = a.ekf.counters.as_dict(), b.ekf.counters.as_dict()
+    assert ca == cb
+    assert ca["gated"] > 0 and ca["reanchored"] > 0 and ca["imu_rejected"] > 0 and ca["joints_rejected"] > 0
+    np.testing.assert_allclose(a.est_p, b.est_p, atol=1e-9)
+    np.testing.assert_allclose(a.est_v, b.est_v, atol=1e-8)
+    np.testing.assert_allclose(a.est_quat, b.est_quat, atol=1e-9)
+    np.testing.assert_allclose(a.ekf.P, b.ekf.P, atol=1e-12, rtol=1e-7)
+    sa, sb = a.ekf.state(), b.ekf.state()
+    for f in ("position", "orientation", "linear_velocity", "angular_velocity", "q", "dq", "feet"):
+        np.testing.assert_allclose(getattr(sa, f), getattr(sb, f), atol=1e-9, err_msg=f)
+    np.testing.assert_array_equal(sa.contacts, sb.contacts)
+
+
+@pytest.mark.parametrize("robot", ["hyq", "pegasus"])
+def test_compiled_leg_kinematics_match_pinocchio(robot):
+    pytest.importorskip("numba")
+    from footfall.estimation import ekf_kernel as K
+    model = RobotModel(load_robot(robot))
+    ekf = Ekf(model, backend="numpy")
+    geo = K.leg_geometry(ekf._pm, ekf._foot_ids, ekf._iq)
+    rng = np.random.default_rng(0)
+    R = np.eye(3)
+    for _ in range(5):
+        q = model.nominal_q() + rng.uniform(-0.4, 0.4, 12)
+        ekf._j_age = 10 ** 9
+        ekf._kinematics(q)  # pinocchio: centres, measured points and Jacobians
+        kin = np.zeros(144)
+        K.kinematics(geo, q, R, kin, True, ekf._rfoot)
+        np.testing.assert_allclose(kin[0:12].reshape(4, 3), ekf._fb, atol=1e-12)
+        np.testing.assert_allclose(kin[12:24].reshape(4, 3), ekf._fm, atol=1e-12)
+        np.testing.assert_allclose(kin[36:72].reshape(4, 3, 3), ekf._J, atol=1e-12)
+
+
+def test_unknown_backend_is_named(model):
+    with pytest.raises(ValueError, match="unknown EKF backend 'gpu'.*numba, numpy, filterpy"):
+        Ekf(model, backend="gpu")
 
 
 def test_state_output_and_orientation_stays_unit(runs, truth):
