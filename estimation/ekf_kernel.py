@@ -29,6 +29,8 @@ import math
 import numpy as np
 from numba import njit
 
+from footfall.estimation.ekf import _exp_quat as _exp_quat_py
+
 NX = 27
 # prm indices
 K_GR, K_AR, K_AND, K_GND, K_GBRW, K_ABRW, K_FST, K_FSW, K_SK, K_SE = range(10)
@@ -116,14 +118,18 @@ def _set_R(quat, R):
     R[2, 2] = 1 - 2 * (x * x + y * y)
 
 
+_exp_quat = njit(cache=True)(_exp_quat_py)
+
+
 @njit(cache=True)
-def _exp_quat(wx, wy, wz):
-    th2 = wx * wx + wy * wy + wz * wz
-    if th2 < 1e-12:
-        return 0.5 * wx, 0.5 * wy, 0.5 * wz, 1.0 - th2 / 8.0
-    th = math.sqrt(th2)
-    s = math.sin(0.5 * th) / th
-    return s * wx, s * wy, s * wz, math.cos(0.5 * th)
+def _quat_mul_into(quat, ax, ay, az, aw, bx, by, bz, bw):
+    """quat <- normalised a * b (quaternions x, y, z, w)."""
+    nx = aw * bx + ax * bw + ay * bz - az * by
+    ny = aw * by - ax * bz + ay * bw + az * bx
+    nz = aw * bz + ax * by - ay * bx + az * bw
+    nw = aw * bw - ax * bx - ay * by - az * bz
+    n = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz + nw * nw)
+    quat[0], quat[1], quat[2], quat[3] = nx * n, ny * n, nz * n, nw * n
 
 
 @njit(cache=True)
@@ -264,13 +270,7 @@ def _predict(dt, xn, quat, R, P, inp, stance, fst, prm, wk):
     xn[4] = vy + fy * dt
     xn[5] = vz + awz * dt
     dqx, dqy, dqz, dqw = _exp_quat(wx * dt, wy * dt, wz * dt)
-    x, y, z, w = quat[0], quat[1], quat[2], quat[3]
-    nx = w * dqx + x * dqw + y * dqz - z * dqy
-    ny = w * dqy - x * dqz + y * dqw + z * dqx
-    nz = w * dqz + x * dqy - y * dqx + z * dqw
-    nw = w * dqw - x * dqx - y * dqy - z * dqz
-    n = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz + nw * nw)
-    quat[0], quat[1], quat[2], quat[3] = nx * n, ny * n, nz * n, nw * n
+    _quat_mul_into(quat, quat[0], quat[1], quat[2], quat[3], dqx, dqy, dqz, dqw)  # q Exp(w dt)
     al = prm[K_FALPHA]
     fst[0] = fst[0] + al * (fx - fst[0])
     fst[1] = fst[1] + al * (fy - fst[1])
@@ -490,13 +490,7 @@ def _update(use, xn, quat, R, P, kin, ist, fst, cnt, prm, wk, gate):
     for i in range(18):
         xn[6 + i] += dx[9 + i]
     dqx, dqy, dqz, dqw = _exp_quat(dx[6], dx[7], dx[8])
-    x, y_, z, w = quat[0], quat[1], quat[2], quat[3]
-    nx = dqw * x + dqx * w + dqy * z - dqz * y_
-    ny = dqw * y_ - dqx * z + dqy * w + dqz * x
-    nz = dqw * z + dqx * y_ - dqy * x + dqz * w
-    nw = dqw * w - dqx * x - dqy * y_ - dqz * z
-    n = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz + nw * nw)
-    quat[0], quat[1], quat[2], quat[3] = nx * n, ny * n, nz * n, nw * n
+    _quat_mul_into(quat, dqx, dqy, dqz, dqw, quat[0], quat[1], quat[2], quat[3])  # Exp(dth) q
     _set_R(quat, R)
     return 0
 
