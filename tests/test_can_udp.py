@@ -55,3 +55,36 @@ def test_udp_multicast_round_trip_and_emulator_killed():
         proc.join(2)
         if proc.is_alive():
             proc.kill()
+
+
+def test_lean_udp_bus_drops_its_own_frames_and_talks_to_python_cans_bus():
+    import socket
+
+    import can
+    from can.interfaces.udp_multicast import UdpMulticastBus
+
+    from footfall.hal.can.udp import LeanUdpMulticastBus
+    group, port = "239.74.163.2", int(_channels()[0].split("@")[1])
+    lean = LeanUdpMulticastBus(channel=group, port=port)
+    stock = UdpMulticastBus(channel=group, port=port, fd=False)
+    try:
+        lean.send(can.Message(arbitration_id=0x101, data=bytes([1, 2, 3]), is_extended_id=False))
+        got = stock.recv(2.0)  # the stock bus decodes the lean one's frame
+        assert got.arbitration_id == 0x101 and bytes(got.data) == bytes([1, 2, 3])
+        assert lean.recv(0.05) is None  # its own frame came back and was dropped
+        assert lean.own_dropped == 1
+        stock.send(can.Message(arbitration_id=0x000, data=bytes([7, 8]), is_extended_id=False))
+        m = lean.recv(2.0)
+        assert m.arbitration_id == 0x000 and bytes(m.data) == bytes([7, 8])
+        # a datagram that is not a packed frame (another program on the group) is skipped, counted
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)
+        s.sendto(b"\xc1not msgpack", (group, port))
+        s.close()
+        stock.send(can.Message(arbitration_id=0x002, data=bytes([9]), is_extended_id=False))
+        m = lean.recv(2.0)
+        assert m.arbitration_id == 0x002
+        assert lean.bad_datagrams == 1
+    finally:
+        lean.shutdown()
+        stock.shutdown()

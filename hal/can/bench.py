@@ -95,11 +95,13 @@ def bench_virtual(cycles: int, robot_name: str = "pegasus") -> dict:
         emu.close()
 
 
-def bench_udp(cycles: int, robot_name: str = "pegasus", port: int | None = None) -> dict:
+def bench_udp(cycles: int, robot_name: str = "pegasus", port: int | None = None, lean: bool = True) -> dict:
+    """``lean``: hal/can/udp.py's LeanUdpMulticastBus on both sides; False: python-can's own bus."""
     from footfall.hal.can.config import can_config
     from footfall.hal.can.robot import CanRobot
     port = port or 45000 + (time.monotonic_ns() // 1000) % 2000 * 4
     cfg = can_config(robot_name, interface="udp_multicast", udp_port=port, reply_timeout_s=0.02)
+    cfg.udp_lean = lean
     proc, stop = _spawn_udp(cfg)  # the child gets this very config (same ports)
     robot = None
     try:
@@ -120,7 +122,7 @@ def bench_udp(cycles: int, robot_name: str = "pegasus", port: int | None = None)
             rtt[k] = time.perf_counter() - t0
             host[k] = time.thread_time() - c0
         s = robot.bus.stats()
-        out = {"interface": "udp_multicast", "cycles": cycles, "host": _summary(host),
+        out = {"interface": "udp_multicast", "bus": "lean" if lean else "python-can", "cycles": cycles, "host": _summary(host),
                "round_trip": _summary(rtt), "missing": s["missing"], "late": s["late"]}
         out["bus_load"] = _exact_load(robot, cmds)
         return out
@@ -153,13 +155,20 @@ def _spawn_udp(cfg):
     return proc, stop
 
 
-def run_bench(cycles: int = 2000, robot: str = "pegasus", interfaces=("virtual", "udp_multicast"),
+INTERFACES = ("virtual", "udp_multicast", "udp_python-can")
+
+
+def run_bench(cycles: int = 2000, robot: str = "pegasus", interfaces=INTERFACES,
               verbose: bool = True) -> dict:
-    """Measure and print; returns {"virtual": {...}, "udp_multicast": {...}}."""
+    """Measure and print; returns {"virtual": {...}, "udp_multicast": {...}, "udp_python-can": {...}}
+    (``udp_multicast`` on footfall's lean bus, ``udp_python-can`` on python-can's own class)."""
     res = {}
     for itf in interfaces:
         try:
-            res[itf] = bench_virtual(cycles, robot) if itf == "virtual" else bench_udp(cycles, robot)
+            if itf == "virtual":
+                res[itf] = bench_virtual(cycles, robot)
+            else:
+                res[itf] = bench_udp(cycles, robot, lean=itf == "udp_multicast")
         except Exception as e:  # a bench row that cannot run says why instead of aborting
             res[itf] = {"interface": itf, "error": f"{type(e).__name__}: {e}"}
     if verbose:

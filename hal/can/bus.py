@@ -124,6 +124,10 @@ def open_bus(cfg: CanConfig, b: int):
     kw = cfg.bus_args(b)
     ch = cfg.channels[b]
     try:
+        if cfg.interface == "udp_multicast" and cfg.udp_lean:
+            from .udp import LeanUdpMulticastBus
+            kw = {k: v for k, v in kw.items() if k != "interface"}
+            return LeanUdpMulticastBus(**kw)
         return can.Bus(**kw)
     except OSError as e:
         if cfg.interface == "socketcan":
@@ -215,8 +219,10 @@ class BusManager:
                 for bus in buses:
                     bus.shutdown()
                 raise
-        echo = cfg.interface == "udp_multicast"  # multicast loops our own frames back to us
-        self.buses = [BusState(b, cfg.channels[b], buses[b], cfg.joints_on_bus(b), echo)
+        # multicast loops our own frames back to us, unless the bus drops them itself
+        echo = [cfg.interface == "udp_multicast" and not getattr(bus, "drops_own_frames", False)
+                for bus in buses]
+        self.buses = [BusState(b, cfg.channels[b], buses[b], cfg.joints_on_bus(b), echo[b])
                       for b in range(cfg.n_buses)]
         self.bus_of_joint = np.asarray(cfg.bus_of_joint, dtype=int)
         self.direction = np.asarray(cfg.direction, dtype=float)
@@ -507,6 +513,8 @@ class BusManager:
         per_bus = []
         for bs, load in zip(self.buses, self.bus_load()):
             d = {c: getattr(bs, c) for c in BusState.COUNTERS}
+            d["echoes"] += getattr(bs.bus, "own_dropped", 0)  # dropped by a lean udp bus itself
+            d["malformed"] += getattr(bs.bus, "bad_datagrams", 0)
             d.update(load)
             per_bus.append(d)
         tot = {c: sum(p[c] for p in per_bus) for c in ("tx", "rx", "missing", "late", "malformed",

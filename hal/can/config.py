@@ -52,6 +52,9 @@ class CanConfig:
     damping_kd: float = 2.0  # [N m s/rad] of the damping command (motor side)
     udp_port: int = UDP_PORT
     bus_kwargs: dict = field(default_factory=dict)  # extra python-can Bus() arguments
+    # udp_multicast through hal/can/udp.py's LeanUdpMulticastBus (same wire format, no local echo
+    # decoded); False: python-can's own UdpMulticastBus
+    udp_lean: bool = True
 
     # ------------------------------------------------------------------ derived
     @property
