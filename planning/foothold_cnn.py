@@ -19,11 +19,14 @@ same for the trivial "always the nominal foothold" predictor for comparison.
 ``.select(submaps (4, 8, 30)) -> (4, 2)`` forward/lateral offsets [m] from the nominal
 footholds, the interface of :class:`~footfall.planning.foothold_dataset.HeuristicFootholdSelector`.
 
-The shipped ``foothold_cnn.pt`` (2 MB): ``footfall foothold dataset --samples 40000 --seed 1``,
-``footfall foothold train --epochs 16 --seed 0`` (34,013 training samples, about 5 minutes on
-one thread of a busy 2-core machine). Measured on its held-out terrains (5,987 samples, 23,948
-legs): 89.0 % of legs within 2 cm of the label (the nominal foothold alone: 81.3 %; stairs
-99.5 %); on fresh fixed-seed sets 90.7-92.4 %. Hardest: block fields, stepping stones, ramps.
+The shipped ``foothold_cnn.pt`` (2 MB): ``footfall foothold dataset --samples 120000 --seed 1``
+(32 min on a busy 2-core machine), ``footfall foothold train --epochs 14 --seed 0`` (102,159
+training samples, ~50 s an epoch on one thread; best held-out epoch 12, epochs 11-14 all at
+90.0 %). Measured on its held-out terrains (17,841 samples, 71,364 legs): 90.03 % of legs within
+2 cm of the label (the nominal foothold alone: 82.0 %); ``footfall foothold eval`` on fresh sets:
+93.4 % (seed 12345, 1,000 samples), 89.3 % (seed 777, 5,000 samples): the terrain mix of a set
+moves it by a few points. Hardest: block fields, stepping stones, ramps. The checkpoint shipped
+before it (40,000 samples, 16 epochs) gave 89.0 % held-out, 92.4 % and 88.4 % on those fresh sets.
 """
 from __future__ import annotations
 
