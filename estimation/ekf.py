@@ -318,7 +318,7 @@ class Ekf:
         self._f_lp = [0.0, 0.0, 9.81]
         self._f_alpha = min(1.0, pm.dt_nominal / max(pm.jacobian_force_tau, 1e-9))
         self._any_gated = False
-        self.last_nis: float = 0.0
+        self.last_nis = 0.0
         if backend == "numba":
             from footfall.estimation import ekf_kernel as K
             self._kern = K
@@ -818,6 +818,15 @@ class Ekf:
                     np.dot(R, self._fb[leg], out=out.feet[leg])
                     out.feet[leg] += self.p
         return out
+
+    @property
+    def last_nis(self) -> float:
+        """Normalised innovation squared of the last kinematic update (before gating)."""
+        return float(self._fst[3])
+
+    @last_nis.setter
+    def last_nis(self, value: float) -> None:
+        self._fst[3] = value
 
     @property
     def gyro_bias(self) -> np.ndarray:
