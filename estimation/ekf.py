@@ -199,6 +199,12 @@ class Ekf:
                 backend = "numba"
             except ImportError:
                 backend = "numpy"
+            except Exception as e:  # e.g. numba finds no writable cache directory
+                import sys
+                print(f"footfall: the compiled EKF tick is unavailable ({type(e).__name__}: {e}); "
+                      "using the numpy path (set NUMBA_CACHE_DIR to a writable directory)",
+                      file=sys.stderr, flush=True)
+                backend = "numpy"
         self._dposv = lapack.dposv
         self._pin = pin
         self.model = robot_model
