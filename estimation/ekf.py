@@ -189,6 +189,9 @@ class Ekf:
         if copy_model:  # the filter runs FK at its own (base-frame) pose: never disturb the caller's model
             from footfall.robots.model import RobotModel
             robot_model = RobotModel(robot_model.cfg)
+        if backend == "auto":  # FOOTFALL_EKF_BACKEND=numpy|numba|filterpy picks it for a whole run
+            import os
+            backend = os.environ.get("FOOTFALL_EKF_BACKEND", "").strip() or "auto"
         if backend == "fast":  # the old name of the numpy path
             backend = "numpy"
         if backend not in BACKENDS:

@@ -222,9 +222,14 @@ def test_compiled_leg_kinematics_match_pinocchio(robot):
         np.testing.assert_allclose(kin[36:72].reshape(4, 3, 3), ekf._J, atol=1e-12)
 
 
-def test_unknown_backend_is_named(model):
+def test_unknown_backend_is_named(model, monkeypatch):
     with pytest.raises(ValueError, match="unknown EKF backend 'gpu'.*numba, numpy, filterpy"):
         Ekf(model, backend="gpu")
+    monkeypatch.setenv("FOOTFALL_EKF_BACKEND", "numpy")  # the environment picks the default one
+    assert Ekf(model).backend == "numpy"
+    monkeypatch.setenv("FOOTFALL_EKF_BACKEND", "cuda")
+    with pytest.raises(ValueError, match="unknown EKF backend 'cuda'"):
+        Ekf(model)
 
 
 def test_state_output_and_orientation_stays_unit(runs, truth):
