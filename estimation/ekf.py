@@ -225,6 +225,7 @@ class Ekf:
         self._kin = np.zeros(144)  # fb, fm, roll_w, J, JJt, Rm4
         self._ist = np.zeros(8, dtype=np.int64)  # gated_run, j_age, n_sym, use_key, rm_fresh
         self._fst = np.zeros(19)  # f_lp, NIS, output angular velocity and feet
+        self._out_w, self._out_feet = self._fst[4:7], self._fst[7:19].reshape(N_LEGS, 3)
         self._wk = None
         self._qok = np.zeros(12, dtype=bool)
         # pinocchio at the origin with identity orientation: frame placements are base-frame
@@ -339,8 +340,6 @@ class Ekf:
             self._prm = np.zeros(K.N_PRM)
             self._wk = np.zeros(K.WK_SIZE)
             self._no_contacts = np.zeros(N_LEGS, dtype=bool)
-            f = self._fst
-            self._out_w, self._out_feet = f[4:7], f[7:19].reshape(N_LEGS, 3)
         else:
             self._kern = None
 
@@ -771,7 +770,7 @@ class Ekf:
 
     # ------------------------------------------------------------------ output
     def _fill_state(self, out: RobotState | None) -> RobotState:
-        """The compiled path's output (ekf_kernel.output, already in self._fst) as a RobotState."""
+        """The estimate, with the output arrays (angular velocity, feet) already filled, as a RobotState."""
         cov = self.P.copy() if self.params.output_covariance else None
         if out is None:
             return RobotState(position=self.p.copy(), orientation=self.quat.copy(),
@@ -792,41 +791,28 @@ class Ekf:
 
     def state(self, out: RobotState | None = None) -> RobotState:
         """The estimate as a :class:`RobotState` (swing feet from the kinematics)."""
-        if self._kern is not None:
-            return self._fill_state(out)
-        R = self.R
+        if self._kern is None:  # the compiled tick writes these itself (ekf_kernel.output)
+            self._output()
+        return self._fill_state(out)
+
+    def _output(self) -> None:
+        """World angular velocity and feet into the output arrays (numpy path of ekf_kernel.output)."""
         w0, w1, w2 = self._w.tolist()
         g0, g1, g2 = self.bg.tolist()
         wx, wy, wz = w0 - g0, w1 - g1, w2 - g2
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._r
-        w_world = (r00 * wx + r01 * wy + r02 * wz, r10 * wx + r11 * wy + r12 * wz,
-                   r20 * wx + r21 * wy + r22 * wz)
-        cov = self.P.copy() if self.params.output_covariance else None
-        if out is None:
-            out = RobotState(position=self.p.copy(), orientation=self.quat.copy(),
-                             linear_velocity=self.v.copy(), angular_velocity=np.array(w_world),
-                             q=self._q.copy(), dq=self._dq.copy(), feet=self.feet.copy(),
-                             contacts=self.stance.copy(), covariance=cov, stamp_ns=self._stamp or 0)
-        else:
-            out.position[:] = self.p
-            out.orientation[:] = self.quat
-            out.linear_velocity[:] = self.v
-            out.angular_velocity[:] = w_world
-            out.q[:] = self._q
-            out.dq[:] = self._dq
-            out.feet[:] = self.feet
-            out.contacts[:] = self.stance
-            out.covariance = cov
-            out.stamp_ns = self._stamp or 0
+        self._out_w[:] = (r00 * wx + r01 * wy + r02 * wz, r10 * wx + r11 * wy + r12 * wz,
+                          r20 * wx + r21 * wy + r22 * wz)
+        feet = self._out_feet
+        feet[:] = self.feet
         if self._rfoot > 0.0:  # the foot centres: the filter's points plus the rolling offset
-            out.feet += self._roll_w
+            feet += self._roll_w
         st = self._st
         if not (st[0] and st[1] and st[2] and st[3]):  # swing feet from the kinematics
             for leg in range(N_LEGS):
                 if not st[leg]:
-                    np.dot(R, self._fb[leg], out=out.feet[leg])
-                    out.feet[leg] += self.p
-        return out
+                    np.dot(self.R, self._fb[leg], out=feet[leg])
+                    feet[leg] += self.p
 
     @property
     def last_nis(self) -> float:

@@ -30,6 +30,7 @@ import numpy as np
 from numba import njit
 
 from footfall.estimation.ekf import _exp_quat as _exp_quat_py
+from footfall.estimation.ekf import _quat_to_matrix_into as _quat_to_matrix_into_py
 
 NX = 27
 # prm indices
@@ -104,18 +105,12 @@ def _rot_axis(ax, ay, az, th, out):
     out[2, 2] = c + az * az * C
 
 
+_quat_to_matrix_into = njit(cache=True)(_quat_to_matrix_into_py)
+
+
 @njit(cache=True)
 def _set_R(quat, R):
-    x, y, z, w = quat[0], quat[1], quat[2], quat[3]
-    R[0, 0] = 1 - 2 * (y * y + z * z)
-    R[0, 1] = 2 * (x * y - z * w)
-    R[0, 2] = 2 * (x * z + y * w)
-    R[1, 0] = 2 * (x * y + z * w)
-    R[1, 1] = 1 - 2 * (x * x + z * z)
-    R[1, 2] = 2 * (y * z - x * w)
-    R[2, 0] = 2 * (x * z - y * w)
-    R[2, 1] = 2 * (y * z + x * w)
-    R[2, 2] = 1 - 2 * (x * x + y * y)
+    _quat_to_matrix_into(R, quat[0], quat[1], quat[2], quat[3])
 
 
 _exp_quat = njit(cache=True)(_exp_quat_py)

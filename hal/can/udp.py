@@ -31,6 +31,7 @@ import time
 
 import can
 import msgpack
+from can import CanProtocol
 from can.interfaces.udp_multicast import UdpMulticastBus
 from can.interfaces.udp_multicast.utils import pack_message
 
@@ -46,15 +47,13 @@ class LeanUdpMulticastBus(UdpMulticastBus):
         super().__init__(channel=channel, port=port, hop_limit=hop_limit, fd=fd, **kwargs)
         mc = self._multicast
         self._sock = mc._socket
-        self._dest = mc._send_destination
         self._max = mc.max_buffer
         self._own: set = set()
         self.own_dropped = 0
         self.bad_datagrams = 0  # datagrams that were not msgpack-packed frames: skipped
-        self._fd_ok = fd
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        if msg.is_fd and not self._fd_ok:
+        if msg.is_fd and self._can_protocol is not CanProtocol.CAN_FD:
             raise can.CanOperationError("cannot send FD message over bus with CAN FD disabled")
         data = pack_message(msg)
         own = self._own
@@ -95,6 +94,6 @@ class LeanUdpMulticastBus(UdpMulticastBus):
             except Exception:  # not a python-can frame (another program on the group): skip it
                 self.bad_datagrams += 1
                 continue
-            if msg.is_fd and not self._fd_ok:
+            if msg.is_fd and self._can_protocol is not CanProtocol.CAN_FD:
                 continue
             return msg, False
