@@ -103,10 +103,14 @@ def sim_physics_factory(robot: str, scenario: str = "flat", seed: int = 0):
 
 
 def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_log=None,
-                 stepped: bool = True, emulator: dict | None = None) -> Backend:
+                 stepped: bool = True, emulator: dict | None = None,
+                 reply_timeout_s: float | None = None) -> Backend:
     """Build the named backend. ``stepped``: lock-step simulation, where the emulated devices
     step the physics only when a whole command set has arrived (no wall-clock time-outs).
-    ``emulator``: keyword arguments for the device emulator (fault injection, e.g. drop_reply_prob)."""
+    ``emulator``: keyword arguments for the device emulator (fault injection, e.g. drop_reply_prob).
+    ``reply_timeout_s`` (can-udp, socketcan): the host's deadline for the replies and the lock-stepped
+    emulator's for a whole command set, 0.05 s by default; longer where the emulation runs below
+    1 kHz (the SocketCAN VM under software emulation), the emulator then gets 600 times it to start."""
     emulator = dict(emulator or {})
     if name not in BACKENDS:
         from footfall.runner import UserError
@@ -132,9 +136,10 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
         from footfall.hal.can.robot import CanRobot
         from footfall.sim_backends.can_emulator import spawn_emulator
         interface = "udp_multicast" if name == "can-udp" else "socketcan"
-        ccfg = can_config(cfg.name, interface, channels, reply_timeout_s=0.05)
+        deadline = 0.05 if reply_timeout_s is None else float(reply_timeout_s)
+        ccfg = can_config(cfg.name, interface, channels, reply_timeout_s=deadline)
         link = TruthLink()
-        lockstep = {"free_run": False, "gather_timeout_s": 0.05} if stepped else {}
+        lockstep = {"free_run": False, "gather_timeout_s": deadline} if stepped else {}
         lockstep.update(emulator)
         proc, stop = spawn_emulator(cfg.name, ccfg.channels, interface,
                                     physics_factory=_sim_factory(cfg, terrain, sim_options, q0, link), **lockstep)
@@ -146,7 +151,7 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
                 proc.kill()
 
         try:
-            hal = CanRobot(ccfg, start_timeout_s=30.0, log_path=can_log)
+            hal = CanRobot(ccfg, start_timeout_s=max(30.0, 600 * deadline), log_path=can_log)
         except Exception:
             stop_emulator()
             raise

@@ -53,6 +53,17 @@ def _quiet_native_output():
             os.close(fd)
 
 
+def _positive_seconds(text: str) -> float:
+    import argparse
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number of seconds") from None
+    if not v > 0 or v != v or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text} s: must be a positive, finite number of seconds")
+    return v
+
+
 def _write_report(report: dict, path: str | None) -> None:
     if not path:
         return
@@ -84,7 +95,7 @@ def cmd_run(args) -> int:
                      seed=args.seed, vmc=args.vmc, state=args.state, noise=args.noise, gui=args.gui,
                      realtime=args.realtime, progress=not args.quiet,
                      channels=args.channels.split(",") if args.channels else None, can_log=args.can_log,
-                     log=args.log, map=args.map, stance=args.stance, foothold=args.foothold)
+                     reply_timeout=args.reply_timeout, log=args.log, map=args.map, stance=args.stance, foothold=args.foothold)
     with _quiet_native_output():
         report = run(opt)
     _write_report(report, args.report)
@@ -205,6 +216,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--realtime", action="store_true", help="wall clock with deadlines instead of lock-step")
     r.add_argument("--channels", help="CAN channels, comma-separated (default: one bus per leg)")
     r.add_argument("--can-log", metavar="FILE", help="record raw CAN traffic (.log candump, .asc, .blf)")
+    r.add_argument("--reply-timeout", type=_positive_seconds, metavar="S",
+                   help="can-udp / socketcan: deadline for the motors' replies, and the emulator's for a "
+                        "whole command set (default 0.05 s); raise it where the emulation runs below 1 kHz")
     r.add_argument("--stance", choices=["efficient", "baseline"],
                    help="Pegasus paper's nominal stance (default: the robot config's)")
     r.add_argument("--foothold", choices=["planner", "cnn", "heuristic"], default=None,

@@ -52,6 +52,8 @@ class RunOptions:
     log: str | None = None  # MCAP file recording every frame, command, estimate, plan and event
     channels: list | None = None  # CAN channels (default: one bus per leg, from the CAN config)
     can_log: str | None = None  # raw CAN traffic, writer chosen by suffix (.log, .asc, .blf)
+    reply_timeout: float | None = None  # can-udp / socketcan: reply deadline [s] (default 0.05; longer
+    #                                     where the emulation runs slower than 1 kHz, as in a TCG VM)
     planner: str | None = None  # "crawl" | "paper"; default: paper when the scenario has a goal
     progress: bool = True
     extra: dict = field(default_factory=dict)
@@ -220,7 +222,7 @@ def run(opt: RunOptions) -> dict:
     q0 = model.nominal_q()
     backend = make_backend(opt.backend, cfg, terrain, SimOptions(noise=opt.noise, seed=opt.seed, gui=opt.gui),
                            q0, channels=opt.channels, can_log=opt.can_log, stepped=not opt.realtime,
-                           emulator=opt.extra.get("emulator"))
+                           emulator=opt.extra.get("emulator"), reply_timeout_s=opt.reply_timeout)
     try:
         return _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan)
     finally:

@@ -276,7 +276,7 @@ def test_set_zero_and_exit_motor_mode():
 
 def test_no_devices_is_a_clear_error():
     cfg = can_config("pegasus", interface="virtual", channels=[f"empty{next(_ids)}-{i}" for i in range(4)])
-    with pytest.raises(HalError, match="no motor answered.*footfall emulate"):
+    with pytest.raises(HalError, match="no motor answered.*footfall emulate --robot pegasus --transport "):
         CanRobot(cfg, limits(), start_timeout_s=0.1)
 
 

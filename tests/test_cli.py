@@ -17,6 +17,8 @@ def footfall(*args, timeout=300):
     (["run", "--scenario", "moon"], "choose from 'flat'"),
     (["run", "--backend", "ros"], "choose from 'pybullet'"),
     (["run", "--goal", "40", "0"], "outside the terrain"),
+    (["run", "--backend", "can-udp", "--reply-timeout", "0"], "must be a positive, finite number of seconds"),
+    (["run", "--backend", "can-udp", "--reply-timeout", "soon"], "'soon' is not a number of seconds"),
 ])
 def test_bad_input_is_one_clear_message(args, needle):
     p = footfall(*args)

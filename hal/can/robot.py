@@ -31,6 +31,7 @@ from . import mit
 from .bus import BusManager
 from .config import CanConfig
 
+_TRANSPORT = {"udp_multicast": "can-udp", "socketcan": "socketcan"}  # footfall emulate --transport
 JOINT_NAMES = [f"{leg}_{j}" for leg in LEGS for j in ("HAA", "HFE", "KFE")]
 
 
@@ -83,7 +84,8 @@ class CanRobot(RobotInterface):
         answered = np.zeros(12, dtype=bool)
         while True:
             bus.send_special("enter", np.flatnonzero(want & ~answered))
-            bus.gather(timeout_s=0.0 if bus.peer is not None else min(0.05, timeout_s),
+            wait = min(max(0.05, self.cfg.reply_timeout_s), timeout_s)  # resend the enter frames after it
+            bus.gather(timeout_s=0.0 if bus.peer is not None else wait,
                        expected=want & ~answered)
             answered |= bus.got
             if answered.all() or time.monotonic() >= deadline:
@@ -95,7 +97,7 @@ class CanRobot(RobotInterface):
             chans = ", ".join(self.cfg.channels)
             raise HalError(f"no motor answered on {self.cfg.interface} channels {chans} within {timeout_s:g} s: "
                            f"are the motors powered, or is the emulator running "
-                           f"(`footfall emulate --robot {self.cfg.robot} --interface {self.cfg.interface} "
+                           f"(`footfall emulate --robot {self.cfg.robot} --transport {_TRANSPORT.get(self.cfg.interface, 'can')} "
                            f"--channels {','.join(self.cfg.channels)}`)?")
         if not answered.all():
             missing = [f"{JOINT_NAMES[j]} (bus {self.cfg.channels[self.cfg.bus_of_joint[j]]}, id "
