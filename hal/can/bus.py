@@ -155,6 +155,14 @@ def open_bus(cfg: CanConfig, b: int):
         raise HalError(f"cannot open CAN bus '{ch}' ({cfg.interface}): {e}") from None
 
 
+def _fileno(bus) -> int | None:
+    try:
+        fd = bus.fileno()
+    except (NotImplementedError, AttributeError, OSError):
+        return None
+    return fd if isinstance(fd, int) and fd >= 0 else None
+
+
 def wait_any(buses, timeout: float) -> None:
     """Block until one of the buses has a frame or ``timeout`` passes (select where possible)."""
     if timeout <= 0:
@@ -224,6 +232,10 @@ class BusManager:
                 for bus in buses]
         self.buses = [BusState(b, cfg.channels[b], buses[b], cfg.joints_on_bus(b), echo[b])
                       for b in range(cfg.n_buses)]
+        # file descriptors to select on (None where a bus has none, e.g. python-can's virtual)
+        fds = [_fileno(bs.bus) for bs in self.buses]
+        self._fds = None if None in fds or len(set(fds)) != len(fds) else fds
+        self._bus_of_fd = {} if self._fds is None else dict(zip(fds, self.buses))
         self.bus_of_joint = np.asarray(cfg.bus_of_joint, dtype=int)
         self.direction = np.asarray(cfg.direction, dtype=float)
         self.offset = np.asarray(cfg.offset, dtype=float)
@@ -372,17 +384,23 @@ class BusManager:
             nodes.unpack_quat(data, self.imu_quat)
 
     def drain(self, gathering: bool = False) -> int:
-        """Handle every frame already waiting, without blocking."""
+        """Handle every frame already waiting, without blocking (on buses with a file descriptor,
+        one ``select`` picks the buses that have frames)."""
+        if self._fds is None:
+            return sum(self._drain_bus(bs, gathering) for bs in self.buses)
+        ready = select.select(self._fds, (), (), 0.0)[0]
+        return sum(self._drain_bus(self._bus_of_fd[fd], gathering) for fd in ready)
+
+    def _drain_bus(self, bs: BusState, gathering: bool) -> int:
         k = 0
-        for bs in self.buses:
-            recv = bs.bus.recv
-            while True:
-                msg = recv(0.0)
-                if msg is None:
-                    break
-                self._handle(bs, msg, gathering)
-                k += 1
-        return k
+        recv = bs.bus.recv
+        handle = self._handle
+        while True:
+            msg = recv(0.0)
+            if msg is None:
+                return k
+            handle(bs, msg, gathering)
+            k += 1
 
     # ----------------------------------------------------------------- frames out
     def _send_raw(self, raw: bytes, joints=None) -> None:
@@ -453,20 +471,23 @@ class BusManager:
             timeout_s = 0.0 if self.peer is not None else self.cfg.reply_timeout_s
         n_exp = N_JOINTS if expected is None else int(np.count_nonzero(expected))
         deadline = self.t_sent + timeout_s
-        buses = [bs.bus for bs in self.buses]
-        while True:
-            self.drain(gathering=True)
-            if self.n_got >= n_exp:
-                break
+        fds = self._fds
+        self.drain(gathering=True)
+        while self.n_got < n_exp:
             rem = deadline - time.perf_counter()
             if rem <= 0:
                 break
-            if len(buses) == 1:
-                msg = buses[0].recv(rem)
+            if fds is not None:  # wait for any bus, then read the ones that have frames
+                for fd in select.select(fds, (), (), rem)[0]:
+                    self._drain_bus(self._bus_of_fd[fd], True)
+            elif len(self.buses) == 1:
+                msg = self.buses[0].bus.recv(rem)
                 if msg is not None:
                     self._handle(self.buses[0], msg, True)
+                    self.drain(gathering=True)
             else:
-                wait_any(buses, rem)
+                wait_any([bs.bus for bs in self.buses], rem)
+                self.drain(gathering=True)
         self._finish(expected)
         return self.n_got >= n_exp
 
