@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from footfall.hal.spatial import quat_to_rpy
-from footfall.hal.types import BodyPose, RobotState
+from footfall.hal.types import BodyPose
 from footfall.robots import load_robot
 from footfall.robots.model import RobotModel
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import gc
 import os
-import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 

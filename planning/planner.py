@@ -219,7 +219,6 @@ def _shorten_step(robot_cfg, o: PlannerOptions, stances: list, legs: list, i: in
 def _pose_states(robot_cfg, o: PlannerOptions, stances: list, legs: list, margin: float, info: dict,
                  prev_body, search=None):
     """States for stances[0] -> stances[1] -> ... where legs[i] reaches stances[i + 1]."""
-    bp = o.body_pose
     states = []
     for i, leg in enumerate(legs):
         q, m, fits, body = _shorten_step(robot_cfg, o, stances, legs, i, margin, search, info)

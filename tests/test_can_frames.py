@@ -18,7 +18,6 @@ def tol(model, f):
 
 @pytest.mark.parametrize("model", MODELS, ids=lambda m: m.name)
 def test_command_round_trip_within_one_lsb(model):
-    lsb = model.lsb()
     rng = np.random.default_rng(1)
     n = 300
     vals = {f: np.concatenate([np.linspace(getattr(model, f + "_min"), getattr(model, f + "_max"), n),

@@ -77,9 +77,8 @@ def _cmd(q=0.4, kp=30.0, kd=3.0):
 
 
 def _run(r, cmd, n):
-    f = None
     for _ in range(n):
-        f = r.read()
+        r.read()
         r.write(cmd.copy())
     return r.read()
 

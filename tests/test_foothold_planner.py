@@ -34,12 +34,10 @@ def pegasus_stairs():
 
 
 def _swing_targets(plan):
-    prev = plan.states[0].stance
     out = []
     for s in plan.states[1:]:
         if s.swing_leg is not None:
             out.append((s.swing_leg, s.stance[s.swing_leg].copy()))
-        prev = s.stance
     return out
 
 
