@@ -155,6 +155,9 @@ def open_bus(cfg: CanConfig, b: int):
         raise HalError(f"cannot open CAN bus '{ch}' ({cfg.interface}): {e}") from None
 
 
+_SELECTABLE = ("socketcan", "udp_multicast")  # python-can interfaces that read straight from their fd
+
+
 def _fileno(bus) -> int | None:
     try:
         fd = bus.fileno()
@@ -232,8 +235,9 @@ class BusManager:
                 for bus in buses]
         self.buses = [BusState(b, cfg.channels[b], buses[b], cfg.joints_on_bus(b), echo[b])
                       for b in range(cfg.n_buses)]
-        # file descriptors to select on (None where a bus has none, e.g. python-can's virtual)
-        fds = [_fileno(bs.bus) for bs in self.buses]
+        # file descriptors to select on: only for interfaces whose recv reads the socket itself
+        # (others may hold frames in a user-space queue that select would not see)
+        fds = [_fileno(bs.bus) if cfg.interface in _SELECTABLE else None for bs in self.buses]
         self._fds = None if None in fds or len(set(fds)) != len(fds) else fds
         self._bus_of_fd = {} if self._fds is None else dict(zip(fds, self.buses))
         self.bus_of_joint = np.asarray(cfg.bus_of_joint, dtype=int)
