@@ -364,6 +364,8 @@ QRC=${PIPESTATUS[0]}
 set -e
 LOG=$CACHE/vm-pytest.log
 if [ -e "$JOB/pytest.log" ]; then cp "$JOB/pytest.log" "$LOG"; else : >"$LOG"; fi
+# whatever the guest wrote under /tmp/job (a FOOTFALL_VCAN_VM_CMD's report, say) is kept here
+rm -rf "$CACHE/last-job" && cp -r "$JOB" "$CACHE/last-job" 2>/dev/null || true
 if [ "$QRC" = 124 ] || [ "$QRC" = 137 ]; then
   say "the VM ran past its ${TIMEOUT}s limit and was stopped (console: $CONSOLE)"
   say "SocketCAN tests on real vcan (vm): FAILED: timed out after ${TIMEOUT}s; $(( $(date +%s) - T0 )) s in all"
