@@ -90,31 +90,6 @@ def test_lean_udp_bus_drops_its_own_frames_and_talks_to_python_cans_bus():
         stock.shutdown()
 
 
-@pytest.mark.parametrize("kw", [
-    dict(arbitration_id=0x001, data=bytes(8), is_extended_id=False, channel="239.74.163.2"),
-    dict(arbitration_id=0x7FF, data=bytes([0xFF] * 8), is_extended_id=False, timestamp=1734567890.123456),
-    dict(arbitration_id=0x1ABCDEF0, data=bytes([1, 2, 3]), is_extended_id=True, channel=None),
-    dict(arbitration_id=0x123, data=b"", is_extended_id=False, is_remote_frame=True, dlc=4),
-    dict(arbitration_id=0x456, data=bytes(range(64)), is_extended_id=False, is_fd=True, bitrate_switch=True),
-    dict(arbitration_id=0x010, data=bytes(4), is_extended_id=False, is_error_frame=True, channel=3),
-])
-def test_lean_udp_bus_packs_frames_exactly_as_python_can(kw):
-    import can
-    from can.interfaces.udp_multicast.utils import pack_message
-
-    from footfall.hal.can.udp import LeanUdpMulticastBus
-    bus = LeanUdpMulticastBus.__new__(LeanUdpMulticastBus)  # packing needs no socket
-    bus._templates = {}
-    msg = can.Message(**kw)
-    for k in range(3):  # the template, made on the first frame, then patched
-        msg.timestamp = 1000.0 + 0.37 * k
-        if len(msg.data):
-            msg.data[0] = (msg.data[0] + 17) & 0xFF
-        assert bus._pack(msg) == pack_message(msg)
-    msg.timestamp = 5  # an int time stamp packs differently: python-can's own path
-    assert bus._pack(msg) == pack_message(msg)
-
-
 def test_lean_udp_bus_drops_each_echo_of_a_frame_sent_twice():
     import can
 

@@ -11,9 +11,6 @@ is most of the host's 1.4 ms (``footfall bench can``).
 stock bus on the same group and port: the emulator and tools such as ``python -m can.viewer``
 can use either) that
 
-- packs a frame by patching its time stamp and data into a datagram template kept per frame
-  layout (id, flags, channel, length), where python-can builds a dict and msgpacks it per frame;
-  the template is checked against python-can's own packing when it is made;
 - drops its own frames before decoding them: it remembers the exact datagrams it sent and
   discards the identical ones coming back (``own_dropped`` counts them), so a bus manager on it
   sees only other senders' frames, as on a CAN bus without local echo;
@@ -32,7 +29,6 @@ from __future__ import annotations
 
 import select
 import socket
-import struct
 import time
 
 import can
@@ -55,38 +51,18 @@ class LeanUdpMulticastBus(UdpMulticastBus):
         self._sock = mc._socket
         self._max = mc.max_buffer
         self._own: dict = {}  # datagram sent -> how many of its echoes are still to come
-        self._templates: dict = {}  # frame layout -> (bytearray, time-stamp offset, data offset) | None
         self.own_dropped = 0
         self.bad_datagrams = 0  # datagrams that were not msgpack-packed frames: skipped
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if msg.is_fd and self._can_protocol is not CanProtocol.CAN_FD:
             raise can.CanOperationError("cannot send FD message over bus with CAN FD disabled")
-        data = self._pack(msg)
+        data = pack_message(msg)
         own = self._own
         if len(own) >= self._OWN_MAX:
             own.clear()
         own[data] = own.get(data, 0) + 1
         self._multicast.send(data, timeout)
-
-    def _pack(self, msg: can.Message) -> bytes:
-        """python-can's ``pack_message(msg)``, from a template where the layout allows."""
-        ts = msg.timestamp
-        data = msg.data
-        key = (msg.arbitration_id, msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame, msg.channel,
-               msg.dlc, len(data), msg.is_fd, msg.bitrate_switch, msg.error_state_indicator)
-        try:
-            t = self._templates[key]
-        except KeyError:
-            t = self._templates[key] = _template(msg)
-        except TypeError:  # an unhashable channel
-            t = None
-        if t is None or type(ts) is not float:
-            return pack_message(msg)
-        buf, o_ts, o_data = t
-        struct.pack_into(">d", buf, o_ts, ts)
-        buf[o_data:o_data + len(data)] = data
-        return bytes(buf)
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         if self._filters is not None:
@@ -133,30 +109,3 @@ class LeanUdpMulticastBus(UdpMulticastBus):
                 continue
             return msg, False
 
-
-_TS_HEAD = b"\x8b\xa9timestamp\xcb"  # msgpack: an 11-entry map, then "timestamp": float64
-
-
-def _template(msg: can.Message):
-    """(datagram template, offset of the float64 time stamp, offset of the data) for frames laid
-    out like ``msg``, or None where python-can's packing is not laid out that way. Checked: the
-    template filled with another time stamp and other data must equal python-can's packing."""
-    n = len(msg.data)
-    ref = pack_message(msg)
-    tail = b"\xa4data\xc4" + bytes([n])
-    o_data = ref.rfind(tail) + len(tail)
-    if not ref.startswith(_TS_HEAD) or o_data < len(tail) or n > 255:
-        return None
-    o_ts = len(_TS_HEAD)
-    buf = bytearray(ref)
-    probe = can.Message(timestamp=12345.678901, arbitration_id=msg.arbitration_id,
-                        is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
-                        is_error_frame=msg.is_error_frame, channel=msg.channel, dlc=msg.dlc,
-                        data=bytes((b ^ 0xA5) for b in msg.data), is_fd=msg.is_fd,
-                        bitrate_switch=msg.bitrate_switch, error_state_indicator=msg.error_state_indicator,
-                        check=False)
-    struct.pack_into(">d", buf, o_ts, probe.timestamp)
-    buf[o_data:o_data + n] = probe.data
-    if bytes(buf) != pack_message(probe):
-        return None
-    return buf, o_ts, o_data
