@@ -310,3 +310,14 @@ def test_hyq_config_over_the_bus():
     finally:
         rob.close()
         emu.close()
+
+
+def test_bench_can_reports_the_virtual_cycle_and_the_hosts_own_share():
+    from footfall.hal.can.bench import format_bench, run_bench
+    res = run_bench(cycles=30, interfaces=("virtual",), verbose=False)
+    assert res["virtual"]["missing"] == 0 and res["virtual"]["host"]["median_us"] > 0
+    nt = res["no_transport"]
+    assert nt["frames_per_cycle"] == 17  # 12 replies and the sensor nodes' frames of one Pegasus cycle
+    assert 0 < nt["host"]["median_us"] < res["virtual"]["host"]["p99_us"] * 10
+    text = format_bench(res)
+    assert "no transport" in text and "bus load" in text

@@ -155,13 +155,158 @@ def _spawn_udp(cfg):
     return proc, stop
 
 
+def _per_call(fn, n: int, reps: int, between=None) -> float:
+    """Median seconds per call of ``fn`` over ``reps`` bursts of ``n`` calls."""
+    x = np.empty(reps)
+    for r in range(reps):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        x[r] = (time.perf_counter() - t0) / n
+        if between is not None:
+            between()
+    return float(np.median(x))
+
+
+def bench_udp_parts(port: int | None = None, reps: int = 200) -> dict:
+    """Where a udp_multicast cycle goes, each part timed alone, in seconds per datagram: a raw
+    ``sendto``, python-can's ``send``, the lean bus's; a raw ``recv``, a frame received and decoded
+    by the lean bus; plus the datagrams one 12-motor cycle moves."""
+    import socket
+
+    import can
+    from can.interfaces.udp_multicast import UdpMulticastBus
+    from can.interfaces.udp_multicast.utils import pack_message
+
+    from footfall.hal.can.udp import LeanUdpMulticastBus
+
+    group = UdpMulticastBus.DEFAULT_GROUP_IPv4
+    port = port or 47000 + (time.monotonic_ns() // 1000) % 2000
+    a, b = LeanUdpMulticastBus(channel=group, port=port), LeanUdpMulticastBus(channel=group, port=port)
+    stock = UdpMulticastBus(channel=group, port=port)
+    try:
+        msg = can.Message(arbitration_id=1, data=bytes(8), is_extended_id=False, channel=group)
+        raw = pack_message(msg)
+        sock, dest = a._sock, a._multicast._send_destination
+        buses = (a, b, stock)
+
+        def drain():
+            for bus in buses:
+                while bus.recv(0.0) is not None:
+                    pass
+
+        out = {"sendto_s": _per_call(lambda: sock.sendto(raw, dest), 12, reps, drain),
+               "python_can_send_s": _per_call(lambda: stock.send(msg), 12, reps, drain),
+               "lean_send_s": _per_call(lambda: a.send(msg), 12, reps, drain)}
+        drain()
+
+        def queued(n=30):
+            for _ in range(n):
+                b._sock.sendto(raw, dest)
+            time.sleep(0.002)
+
+        def raw_recv():
+            try:
+                while True:
+                    sock.recv(4096, socket.MSG_DONTWAIT)
+            except BlockingIOError:
+                pass
+
+        def timed_drain(fn, n=30):
+            x = np.empty(reps)
+            for r in range(reps):
+                queued(n)
+                t0 = time.perf_counter()
+                fn()
+                x[r] = (time.perf_counter() - t0) / n
+                drain()
+            return float(np.median(x))
+
+        out["recv_s"] = timed_drain(raw_recv)
+        out["lean_recv_decode_s"] = timed_drain(lambda: [None for _ in iter(lambda: a.recv(0.0), None)])
+        out["datagrams_per_cycle"] = {"sent": 12, "echoes": 12, "received": 17}
+        return out
+    finally:
+        for bus in (a, b, stock):
+            bus.shutdown()
+
+
+class _NullBus:
+    """Stands in for a python-can bus: drops what is sent, hands back a recorded cycle's frames."""
+
+    def __init__(self, frames):
+        self._frames, self._q = frames, []
+
+    def send(self, msg, timeout=None):
+        pass
+
+    def refill(self):
+        self._q = list(reversed(self._frames))
+
+    def recv(self, timeout=None):
+        return self._q.pop() if self._q else None
+
+    def shutdown(self):
+        pass
+
+
+def bench_no_transport(cycles: int, robot_name: str = "pegasus") -> dict:
+    """The host's own share: CanRobot + BusManager on null buses that hand back one recorded
+    cycle of the emulator's frames (replies and sensor nodes) after every command set."""
+    from footfall.hal.can.config import can_config
+    from footfall.hal.can.robot import CanRobot
+    from footfall.sim_backends.can_emulator import Emulator, IntegratorPhysics
+
+    tag = f"bench-null-{time.monotonic_ns()}"
+    cfg = can_config(robot_name, interface="virtual", channels=[f"{tag}-{i}" for i in range(4)])
+    emu = Emulator(cfg, IntegratorPhysics())
+    robot = CanRobot(cfg, _limits(), peer=emu)
+    try:
+        robot.bus.send_commands(_command(0))  # one real cycle, kept frame by frame
+        frames = []
+        for bs in robot.bus.buses:
+            frames.append([m for m in iter(lambda: bs.bus.recv(0.0), None)])
+        nulls = [_NullBus(f) for f in frames]
+        real = [bs.bus for bs in robot.bus.buses]
+        for bs, nb in zip(robot.bus.buses, nulls):
+            bs.bus = nb
+
+        class _Refill:
+            def poll(self):
+                for nb in nulls:
+                    nb.refill()
+
+        robot.bus.peer = _Refill()
+        robot.bus._fds = None
+        cmds = [_command(k) for k in range(64)]
+        for k in range(200):
+            robot.write(cmds[k % 64].copy())
+            robot.read()
+        host = np.empty(cycles)
+        for k in range(cycles):
+            c = cmds[k % 64].copy()
+            t0 = time.perf_counter()
+            robot.write(c)
+            robot.read()
+            host[k] = time.perf_counter() - t0
+        for bs, bus in zip(robot.bus.buses, real):
+            bs.bus = bus
+        return {"interface": "none", "cycles": cycles, "host": _summary(host),
+                "frames_per_cycle": sum(len(f) for f in frames)}
+    finally:
+        robot.close()
+        emu.close()
+
+
 INTERFACES = ("virtual", "udp_multicast", "udp_python-can")
 
 
 def run_bench(cycles: int = 2000, robot: str = "pegasus", interfaces=INTERFACES,
-              verbose: bool = True) -> dict:
+              verbose: bool = True, parts: bool = True) -> dict:
     """Measure and print; returns {"virtual": {...}, "udp_multicast": {...}, "udp_python-can": {...}}
-    (``udp_multicast`` on footfall's lean bus, ``udp_python-can`` on python-can's own class)."""
+    (``udp_multicast`` on footfall's lean bus, ``udp_python-can`` on python-can's own class) and,
+    with ``parts``, "no_transport" (the host's own share of a cycle) and "udp_parts" (the cost of
+    one datagram sent and received, each part timed alone)."""
     res = {}
     for itf in interfaces:
         try:
@@ -171,6 +316,13 @@ def run_bench(cycles: int = 2000, robot: str = "pegasus", interfaces=INTERFACES,
                 res[itf] = bench_udp(cycles, robot, lean=itf == "udp_multicast")
         except Exception as e:  # a bench row that cannot run says why instead of aborting
             res[itf] = {"interface": itf, "error": f"{type(e).__name__}: {e}"}
+    if parts:
+        try:
+            res["no_transport"] = bench_no_transport(cycles, robot)
+            if any(i.startswith("udp") for i in interfaces):
+                res["udp_parts"] = bench_udp_parts()
+        except Exception as e:
+            res["udp_parts"] = {"error": f"{type(e).__name__}: {e}"}
     if verbose:
         print(format_bench(res))
     return res
@@ -179,6 +331,8 @@ def run_bench(cycles: int = 2000, robot: str = "pegasus", interfaces=INTERFACES,
 def format_bench(res: dict) -> str:
     lines = ["footfall bench can: one 12-motor MIT-mode cycle (write + read), host side"]
     for itf, r in res.items():
+        if itf in ("no_transport", "udp_parts"):
+            continue
         if "error" in r:
             lines.append(f"  {itf:14s} not run: {r['error']}")
             continue
@@ -188,6 +342,24 @@ def format_bench(res: dict) -> str:
             rt = r["round_trip"]
             s += f"   (round trip incl. emulator process: median {rt['median_us']:.0f} us, p99 {rt['p99_us']:.0f} us)"
         lines.append(s + f"   [{r['cycles']} cycles, {r['missing']} missing replies]")
+    nt, up = res.get("no_transport"), res.get("udp_parts")
+    if nt is not None and "error" not in nt:
+        h = nt["host"]
+        lines.append(f"  {'no transport':14s} host median {h['median_us']:7.1f} us  p99 {h['p99_us']:7.1f} us"
+                     f"   (null buses handing back one recorded cycle, {nt['frames_per_cycle']} frames: "
+                     f"the HAL and bus manager alone)")
+    if up is not None:
+        if "error" in up:
+            lines.append(f"  udp parts not run: {up['error']}")
+        else:
+            d = up["datagrams_per_cycle"]
+            us = {k: 1e6 * v for k, v in up.items() if k.endswith("_s")}
+            io = d["sent"] * us["lean_send_s"] + d["echoes"] * us["recv_s"] + d["received"] * us["lean_recv_decode_s"]
+            lines.append(f"  udp per datagram, each part alone: sendto {us['sendto_s']:.1f} us, python-can send "
+                         f"{us['python_can_send_s']:.1f} us, lean send {us['lean_send_s']:.1f} us; recv "
+                         f"{us['recv_s']:.1f} us, lean recv + decode {us['lean_recv_decode_s']:.1f} us")
+            lines.append(f"  udp cycle = {d['sent']} sent + {d['echoes']} own echoes + {d['received']} received "
+                         f"datagrams: ~{io:.0f} us of bus I/O alone, plus the no-transport share above")
     r = next((r for r in res.values() if "bus_load" in r), None)
     if r is not None:
         lines.append("  bus load at 1 Mbit/s, 1 kHz (nominal / exact stuffing / worst-case stuffing):")
