@@ -9,6 +9,11 @@ by a trivial physics, so the figure is the host's, not pybullet's:
 - ``udp_multicast``: emulator in its own process; ``host_us`` is the host thread's CPU time of a
   cycle, ``round_trip_us`` the wall time from the first send to the last reply decoded
   (includes the emulator process and the loopback).
+- ``no transport``: the same cycle on null buses that hand back one recorded cycle of the
+  emulator's frames: the HAL's and bus manager's own share, with no bus at all.
+- udp parts: one datagram's ``sendto``, python-can's ``send``, the lean bus's ``send``, a raw
+  ``recv`` and a frame received and decoded by the lean bus, each timed alone; a udp cycle moves
+  12 + 12 (own echoes) + 17 datagrams.
 """
 from __future__ import annotations
 
