@@ -359,7 +359,8 @@ def format_bench(res: dict) -> str:
         else:
             d = up["datagrams_per_cycle"]
             us = {k: 1e6 * v for k, v in up.items() if k.endswith("_s")}
-            io = d["sent"] * us["lean_send_s"] + d["echoes"] * us["recv_s"] + d["received"] * us["lean_recv_decode_s"]
+            io = (d["sent"] * us["lean_send_s"] + d["echoes"] * us["recv_s"]
+                  + d["received"] * us["lean_recv_decode_s"])
             lines.append(f"  udp per datagram, each part alone: sendto {us['sendto_s']:.1f} us, python-can send "
                          f"{us['python_can_send_s']:.1f} us, lean send {us['lean_send_s']:.1f} us; recv "
                          f"{us['recv_s']:.1f} us, lean recv + decode {us['lean_recv_decode_s']:.1f} us")

@@ -97,7 +97,8 @@ class CanRobot(RobotInterface):
             chans = ", ".join(self.cfg.channels)
             raise HalError(f"no motor answered on {self.cfg.interface} channels {chans} within {timeout_s:g} s: "
                            f"are the motors powered, or is the emulator running "
-                           f"(`footfall emulate --robot {self.cfg.robot} --transport {_TRANSPORT.get(self.cfg.interface, 'can')} "
+                           f"(`footfall emulate --robot {self.cfg.robot} "
+                           f"--transport {_TRANSPORT.get(self.cfg.interface, 'can')} "
                            f"--channels {','.join(self.cfg.channels)}`)?")
         if not answered.all():
             missing = [f"{JOINT_NAMES[j]} (bus {self.cfg.channels[self.cfg.bus_of_joint[j]]}, id "

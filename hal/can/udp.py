@@ -108,4 +108,3 @@ class LeanUdpMulticastBus(UdpMulticastBus):
             if msg.is_fd and self._can_protocol is not CanProtocol.CAN_FD:
                 continue
             return msg, False
-
