@@ -281,8 +281,7 @@ def bench_no_transport(cycles: int, robot_name: str = "pegasus") -> dict:
                 for nb in nulls:
                     nb.refill()
 
-        robot.bus.peer = _Refill()
-        robot.bus._fds = None
+        robot.bus.peer = _Refill()  # a virtual-interface manager selects on no descriptor
         cmds = [_command(k) for k in range(64)]
         for k in range(200):
             robot.write(cmds[k % 64].copy())
