@@ -56,6 +56,9 @@ class RunOptions:
     #                                     where the emulation runs slower than 1 kHz, as in a TCG VM)
     planner: str | None = None  # "crawl" | "paper"; default: paper when the scenario has a goal
     progress: bool = True
+    faults: list = field(default_factory=list)  # --fault KIND[:key=value...] texts (footfall/faults.py)
+    watchdog_ms: float | None = None  # host tick watchdog: a tick this late latches damping
+    overwrite: bool = False  # --log may replace an existing file
     extra: dict = field(default_factory=dict)
 
 
