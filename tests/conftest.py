@@ -3,6 +3,25 @@ import os
 import pytest
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _multicast_stays_on_loopback():
+    """python-can's stock udp_multicast socket joins its group on INADDR_ANY and sends on the
+    default route; every one a test builds gets footfall's loopback socket instead (DESIGN.md,
+    "Network traffic stays on the host")."""
+    try:
+        from can.interfaces.udp_multicast.bus import GeneralPurposeUdpMulticastBus
+        from footfall.hal.can.udp import _InterfaceMulticast
+    except ImportError:
+        yield
+        return
+    saved = GeneralPurposeUdpMulticastBus._create_socket
+    GeneralPurposeUdpMulticastBus._create_socket = _InterfaceMulticast._create_socket
+    GeneralPurposeUdpMulticastBus.interface = "127.0.0.1"
+    yield
+    GeneralPurposeUdpMulticastBus._create_socket = saved
+    del GeneralPurposeUdpMulticastBus.interface
+
+
 def pytest_addoption(parser):
     parser.addoption("--run-slow", action="store_true", default=False,
                      help="run the slow suites (long simulations); CI sets this")

@@ -66,7 +66,8 @@ def test_lean_udp_bus_drops_its_own_frames_and_talks_to_python_cans_bus():
     from footfall.hal.can.udp import LeanUdpMulticastBus
     group, port = "239.74.163.2", int(_channels()[0].split("@")[1])
     lean = LeanUdpMulticastBus(channel=group, port=port)
-    stock = UdpMulticastBus(channel=group, port=port, fd=False)
+    stock = UdpMulticastBus(channel=group, port=port, fd=False)  # on loopback: see conftest.py
+    assert stock._multicast._socket.getsockname()[0] == group
     try:
         lean.send(can.Message(arbitration_id=0x101, data=bytes([1, 2, 3]), is_extended_id=False))
         got = stock.recv(2.0)  # the stock bus decodes the lean one's frame
@@ -78,7 +79,8 @@ def test_lean_udp_bus_drops_its_own_frames_and_talks_to_python_cans_bus():
         assert m.arbitration_id == 0x000 and bytes(m.data) == bytes([7, 8])
         # a datagram that is not a packed frame (another program on the group) is skipped, counted
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)
+        s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
+        s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
         s.sendto(b"\xc1not msgpack", (group, port))
         s.close()
         stock.send(can.Message(arbitration_id=0x002, data=bytes([9]), is_extended_id=False))
@@ -115,3 +117,55 @@ def test_bench_udp_parts_times_each_datagram_part():
     for k in ("sendto_s", "python_can_send_s", "lean_send_s", "recv_s", "lean_recv_decode_s"):
         assert 0 < r[k] < 0.01, k
     assert r["datagrams_per_cycle"] == {"sent": 12, "echoes": 12, "received": 17}
+
+
+def _lan_address():
+    """This host's address on its outward interface (connect() on UDP sends nothing)."""
+    import socket
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.connect(("192.0.2.1", 9))
+        addr = s.getsockname()[0]
+    except OSError:
+        addr = None
+    finally:
+        s.close()
+    return None if addr is None or addr.startswith("127.") else addr
+
+
+def test_udp_buses_stay_on_loopback_and_drop_other_sources():
+    import socket
+    import struct
+
+    import can
+    from can.interfaces.udp_multicast.utils import pack_message
+
+    from footfall.hal.can.bus import open_bus
+    group, port = "239.74.163.2", int(_channels()[3].split("@")[1])
+    cfg = can_config("pegasus", interface="udp_multicast", channels=[f"{group}@{port}"] * 4)
+    buses = [open_bus(cfg, 0)]
+    cfg.udp_lean = False
+    buses.append(open_bus(cfg, 0))  # python-can's own bus class, on footfall's socket
+    try:
+        for b in buses:
+            sock = b._multicast._socket
+            assert sock.getsockname() == (group, port)  # the group only: no unicast reaches it
+            assert sock.getsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, 4) == socket.inet_aton("127.0.0.1")
+            assert struct.unpack("@I", sock.getsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 4))[0] == 0
+        lan = _lan_address()
+        if lan is None:
+            pytest.skip("no outward IPv4 address to send from")
+        forged = pack_message(can.Message(arbitration_id=0x001, data=bytes(8), is_extended_id=False))
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind((lan, 0))  # a sender with the outward address, as a datagram from the LAN has
+        s.sendto(forged, (lan, port))  # unicast to the host: bound to the group, nobody gets it
+        s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
+        s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
+        s.sendto(forged, (group, port))  # to the group, with a foreign source: dropped, counted
+        s.close()
+        for b in buses:
+            assert b.recv(0.2) is None
+        assert buses[0].foreign_sources == 1 and buses[1]._multicast.foreign_sources == 1
+    finally:
+        for b in buses:
+            b.shutdown()

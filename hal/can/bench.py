@@ -101,7 +101,8 @@ def bench_virtual(cycles: int, robot_name: str = "pegasus") -> dict:
 
 
 def bench_udp(cycles: int, robot_name: str = "pegasus", port: int | None = None, lean: bool = True) -> dict:
-    """``lean``: hal/can/udp.py's LeanUdpMulticastBus on both sides; False: python-can's own bus."""
+    """``lean``: hal/can/udp.py's LeanUdpMulticastBus on both sides; False: python-can's own bus
+    class (its send and receive) on the same loopback socket."""
     from footfall.hal.can.config import can_config
     from footfall.hal.can.robot import CanRobot
     port = port or 45000 + (time.monotonic_ns() // 1000) % 2000 * 4
@@ -183,12 +184,12 @@ def bench_udp_parts(port: int | None = None, reps: int = 200) -> dict:
     from can.interfaces.udp_multicast import UdpMulticastBus
     from can.interfaces.udp_multicast.utils import pack_message
 
-    from footfall.hal.can.udp import LeanUdpMulticastBus
+    from footfall.hal.can.udp import LeanUdpMulticastBus, LoopbackUdpMulticastBus
 
     group = UdpMulticastBus.DEFAULT_GROUP_IPv4
     port = port or 47000 + (time.monotonic_ns() // 1000) % 2000
     a, b = LeanUdpMulticastBus(channel=group, port=port), LeanUdpMulticastBus(channel=group, port=port)
-    stock = UdpMulticastBus(channel=group, port=port)
+    stock = LoopbackUdpMulticastBus(channel=group, port=port)  # python-can's send/recv, loopback socket
     try:
         msg = can.Message(arbitration_id=1, data=bytes(8), is_extended_id=False, channel=group)
         raw = pack_message(msg)

@@ -124,10 +124,10 @@ def open_bus(cfg: CanConfig, b: int):
     kw = cfg.bus_args(b)
     ch = cfg.channels[b]
     try:
-        if cfg.interface == "udp_multicast" and cfg.udp_lean:
-            from .udp import LeanUdpMulticastBus
+        if cfg.interface == "udp_multicast":  # never python-can's own socket: it talks to the LAN
+            from .udp import LeanUdpMulticastBus, LoopbackUdpMulticastBus
             kw = {k: v for k, v in kw.items() if k != "interface"}
-            return LeanUdpMulticastBus(**kw)
+            return (LeanUdpMulticastBus if cfg.udp_lean else LoopbackUdpMulticastBus)(**kw)
         return can.Bus(**kw)
     except OSError as e:
         if cfg.interface == "socketcan":

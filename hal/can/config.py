@@ -51,6 +51,9 @@ class CanConfig:
     max_missed_cycles: int = 6  # consecutive cycles without a motor's reply -> latch damping
     damping_kd: float = 2.0  # [N m s/rad] of the damping command (motor side)
     udp_port: int = UDP_PORT
+    # udp_multicast: the IPv4 address of the interface the groups are joined and sent on; loopback
+    # keeps every datagram on this host (TTL 0). Name a LAN interface's address to span hosts.
+    udp_interface: str = "127.0.0.1"
     bus_kwargs: dict = field(default_factory=dict)  # extra python-can Bus() arguments
     # udp_multicast through hal/can/udp.py's LeanUdpMulticastBus (same wire format, no local echo
     # decoded); False: python-can's own UdpMulticastBus
@@ -80,6 +83,7 @@ class CanConfig:
         if self.interface == "udp_multicast":
             kw["channel"], kw["port"] = udp_endpoint(ch, self.udp_port + b)
             kw["fd"] = False
+            kw["multicast_interface"] = self.udp_interface
         elif self.interface == "socketcan":
             pass  # bitrate is set on the link (ip link set can0 type can bitrate ...)
         elif self.interface != "virtual":

@@ -23,22 +23,122 @@ can use either) that
 - skips and counts (``bad_datagrams``) a datagram that is not a packed frame, where the stock
   bus raises ``CanOperationError`` into the caller's loop.
 
-``CanConfig.udp_lean = False`` (``bus_kwargs`` aside) gives python-can's own class back.
+``CanConfig.udp_lean = False`` (``bus_kwargs`` aside) gives python-can's class back on the same
+loopback socket (:class:`LoopbackUdpMulticastBus`).
+
+Both keep the traffic on one interface, loopback unless told otherwise
+(``multicast_interface``). python-can's own socket binds ``0.0.0.0``, joins the group on
+``INADDR_ANY`` and sends on the default route (TTL 1), so its datagrams and IGMP reports leave
+the host and a datagram from the LAN reaches the robot. :func:`multicast_socket` instead binds
+the group address (no unicast datagram reaches it), joins the group on the interface's address
+only (``IP_MULTICAST_ALL`` off: no other membership on the host leaks in), sends with
+``IP_MULTICAST_IF`` on it and ``IP_MULTICAST_LOOP`` on, and on loopback with TTL 0. A datagram
+whose source is not on that interface is dropped and counted (``foreign_sources``).
 """
 from __future__ import annotations
 
+import errno
+import ipaddress
 import select
 import socket
+import struct
 import time
 
 import can
 import msgpack
 from can import CanProtocol
 from can.interfaces.udp_multicast import UdpMulticastBus
-from can.interfaces.udp_multicast.utils import pack_message
+from can.interfaces.udp_multicast.bus import GeneralPurposeUdpMulticastBus
+from can.interfaces.udp_multicast.utils import pack_message, is_msgpack_installed
+
+LOOPBACK = "127.0.0.1"
+IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)  # Linux; Python does not name it
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 
 
-class LeanUdpMulticastBus(UdpMulticastBus):
+def multicast_socket(group: str, port: int, interface: str = LOOPBACK, hop_limit: int = 1) -> socket.socket:
+    """A UDP socket on multicast ``group:port`` that sends and listens on ``interface`` only.
+
+    ``interface`` is the IPv4 address of the interface (``127.0.0.1`` by default). On loopback
+    the TTL is 0: the datagrams cannot leave the host even through a multicast router."""
+    try:
+        if ipaddress.ip_address(group).version != 4 or not ipaddress.ip_address(group).is_multicast:
+            raise ValueError
+        ipaddress.IPv4Address(interface)
+    except ValueError:
+        raise can.CanInitializationError(
+            f"udp_multicast: group '{group}' must be an IPv4 multicast address and the interface "
+            f"'{interface}' an IPv4 address (IPv6 groups are not supported)") from None
+    loop = ipaddress.IPv4Address(interface).is_loopback
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        if hasattr(socket, "SO_REUSEPORT"):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+        sock.bind((group, port))  # the group's datagrams only: nothing sent to the host's own address
+        iface = socket.inet_aton(interface)
+        try:
+            sock.setsockopt(socket.IPPROTO_IP, IP_MULTICAST_ALL, 0)
+        except OSError as e:  # not Linux: the membership below is the only filter
+            if e.errno not in (errno.ENOPROTOOPT, errno.EINVAL):
+                raise
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, socket.inet_aton(group) + iface)
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, iface)
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, struct.pack("@I", 0 if loop else hop_limit))
+    except OSError as e:
+        sock.close()
+        raise can.CanInitializationError(
+            f"udp_multicast: cannot open group {group}:{port} on interface {interface}: {e}") from e
+    return sock
+
+
+class _InterfaceMulticast(GeneralPurposeUdpMulticastBus):
+    """python-can's multicast socket holder, its socket made by :func:`multicast_socket`."""
+
+    def __init__(self, group: str, port: int, hop_limit: int, interface: str = LOOPBACK,
+                 max_buffer: int = 4096):
+        self.interface = interface
+        self._net = ipaddress.ip_network(f"{interface}/8" if ipaddress.ip_address(interface).is_loopback
+                                         else f"{interface}/32", strict=False)
+        super().__init__(group, port, hop_limit, max_buffer)
+
+    def recv(self, timeout=None):
+        """python-can's receive, dropping (and counting) datagrams from outside the interface."""
+        while True:
+            got = super().recv(timeout)
+            if got is None or ipaddress.ip_address(got[1][0]) in self._net:
+                return got
+            self.foreign_sources += 1
+
+    foreign_sources = 0
+
+    def _create_socket(self, address_family):
+        sock = multicast_socket(self.group, self.port, self.interface, self.hop_limit)
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+            self.timestamp_nanosecond = True
+        except OSError:
+            self.timestamp_nanosecond = False
+        return sock
+
+
+class LoopbackUdpMulticastBus(UdpMulticastBus):
+    """python-can's ``udp_multicast`` bus (its own send and recv), on :func:`multicast_socket`:
+    loopback unless ``multicast_interface`` names another interface's IPv4 address."""
+
+    def __init__(self, channel: str = UdpMulticastBus.DEFAULT_GROUP_IPv4, port: int = 43113,
+                 hop_limit: int = 1, receive_own_messages: bool = False, fd: bool = True,
+                 multicast_interface: str = LOOPBACK, **kwargs):
+        is_msgpack_installed()
+        if receive_own_messages:
+            raise can.CanInterfaceNotImplementedError("receiving own messages is not yet implemented")
+        can.BusABC.__init__(self, channel, **kwargs)  # not UdpMulticastBus's: it opens the LAN socket
+        self._multicast = _InterfaceMulticast(channel, port, hop_limit, multicast_interface)
+        self._can_protocol = CanProtocol.CAN_FD if fd else CanProtocol.CAN_20
+
+
+class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
     """python-can ``udp_multicast`` (wire compatible) without the local echo and its decoding."""
 
     drops_own_frames = True
@@ -50,6 +150,9 @@ class LeanUdpMulticastBus(UdpMulticastBus):
         mc = self._multicast
         self._sock = mc._socket
         self._max = mc.max_buffer
+        self._net = mc._net
+        self._last_src = None  # the last accepted source address (a dict lookup saved per datagram)
+        self.foreign_sources = 0  # datagrams from outside the interface's network: dropped
         self._own: dict = {}  # datagram sent -> how many of its echoes are still to come
         self.own_dropped = 0
         self.bad_datagrams = 0  # datagrams that were not msgpack-packed frames: skipped
@@ -74,7 +177,7 @@ class LeanUdpMulticastBus(UdpMulticastBus):
         deadline = None
         while True:
             try:
-                raw = sock.recv(self._max, socket.MSG_DONTWAIT)
+                raw, (src, _port) = sock.recvfrom(self._max, socket.MSG_DONTWAIT)
             except BlockingIOError:
                 if timeout is not None and timeout <= 0.0:
                     return None, False
@@ -90,6 +193,11 @@ class LeanUdpMulticastBus(UdpMulticastBus):
                 continue
             except OSError as exc:
                 raise can.CanOperationError(f"Failed to receive from IP/UDP socket: {exc}") from exc
+            if src != self._last_src:
+                if ipaddress.ip_address(src) not in self._net:
+                    self.foreign_sources += 1
+                    continue
+                self._last_src = src
             n = own.get(raw)
             if n is not None:  # our own frame, looped back by multicast
                 if n > 1:
