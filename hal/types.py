@@ -16,6 +16,8 @@ import numpy as np
 LEGS = ("LF", "RF", "LH", "RH")
 N_LEGS = 4
 N_JOINTS = 12
+JOINT_NAMES = tuple(f"{leg}_{j}" for leg in LEGS for j in ("HAA", "HFE", "KFE"))
+GRAVITY = 9.81  # [m/s^2], the value every layer uses
 
 
 def _z(n: int) -> np.ndarray:
@@ -41,7 +43,7 @@ class ImuSample:
 
     orientation: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 1.0]))
     angular_velocity: np.ndarray = field(default_factory=lambda: _z(3))
-    linear_acceleration: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 9.81]))
+    linear_acceleration: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, GRAVITY]))
     stamp_ns: int = 0
 
 
