@@ -16,7 +16,7 @@ from footfall.hal.types import BodyPose
 from footfall.robots import load_robot
 from footfall.robots.model import RobotModel
 
-from .scheduler import PlannerSlot, Scheduler, SteppedClock, WallClock
+from .scheduler import WATCHDOG_MS, PlannerSlot, Scheduler, SteppedClock, WallClock
 
 from .backends import BACKENDS, make_backend
 STATE_SOURCES = ("ekf", "ground-truth")
@@ -24,6 +24,7 @@ VMC_MODES = ("lstsq", "qp")
 PLANNERS = ("crawl", "paper")
 FALL_ANGLE = 0.5
 GOAL_TOLERANCE = 0.10
+AFTER_LATCH_NS = 1_000_000_000  # a run goes on this long after a safety latch (to see the fall)
 
 
 class UserError(Exception):
@@ -193,6 +194,15 @@ def run(opt: RunOptions) -> dict:
     _check_choice("backend", opt.backend, BACKENDS)
     _check_choice("VMC mode", opt.vmc, VMC_MODES)
     _check_choice("state source", opt.state, STATE_SOURCES)
+    from footfall.hal.types import JOINT_NAMES
+
+    from .faults import FaultSpecError, parse_faults
+    try:
+        faults = parse_faults(opt.faults, JOINT_NAMES)
+    except FaultSpecError as e:
+        raise UserError(str(e)) from None
+    if opt.watchdog_ms is not None and not (0 < opt.watchdog_ms < math.inf):
+        raise UserError(f"--watchdog-ms {opt.watchdog_ms}: must be a positive, finite number of milliseconds")
     try:
         cfg = load_robot(opt.robot)
     except ValueError as e:
@@ -227,21 +237,33 @@ def run(opt: RunOptions) -> dict:
                            q0, channels=opt.channels, can_log=opt.can_log, stepped=not opt.realtime,
                            emulator=opt.extra.get("emulator"), reply_timeout_s=opt.reply_timeout)
     try:
-        return _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan)
+        return _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, faults)
     finally:
         backend.close()
 
 
-def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -> dict:
+def _enable(opt, hal) -> None:
+    """Enable the motors (a HAL with an explicit bring-up; the others are ready once built)."""
+    enable = getattr(hal, "enable", None)
+    if enable is not None and not getattr(hal, "enabled", False):
+        enable()
+
+
+def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, faults=()) -> dict:
     from footfall.control.controller import com_offset
+
+    from .lifecycle import phase, warm_up
     scenario = terrain.name if opt.terrain else opt.scenario  # for the report and the log
     hal = backend.hal
-    first = hal.read()  # the first frame (bus backends: devices answered, truth published)
+    show = opt.progress
+    phase("configure", f"{cfg.name} on {opt.backend}, {scenario}", show)
     truth = backend.truth()
     if opt.state == "ekf":
-        # the estimator starts where the robot stands (as a robot is started on hardware)
+        # the estimator starts where the robot stands (as a robot is started on hardware); it is
+        # built now and reset on the first frame after the motors are enabled
         start = backend.truth(feet=False)
-        start.q, start.dq = first.joints.q, first.joints.dq
+        if not np.asarray(start.q).any():
+            start.q = q0.copy()
         est = EkfEstimator(model, start)
         from footfall.estimation.metrics import EstimatorRecorder
         est_rec = EstimatorRecorder(every=1)
@@ -254,10 +276,40 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
                           np.array([0.0, 0.0, quat_to_rpy(truth.orientation)[2]]))
     planner_info = {}
     map_info = None
+    rec = None
+    if opt.log:
+        from footfall.recorder import Recorder, RecorderError
+        meta = {"robot": cfg.name, "mass_kg": f"{model.mass:.4f}", "vmc": opt.vmc, "state": opt.state,
+                "planner": opt.planner, "scenario": scenario, "seed": str(opt.seed), "backend": opt.backend}
+        try:
+            rec = Recorder(opt.log, metadata=meta, block_when_full=not opt.realtime)
+        except RecorderError as e:
+            raise UserError(str(e)) from None
+    meter = None
+    if cfg.motor is not None:  # electric robot: energy and cost of transport per gait cycle
+        from footfall.estimation.energy import EnergyMeter, motor_current
+        meter = EnergyMeter.for_robot(cfg, mass=model.mass)
+
+    def bring_up(warm_plan) -> None:
+        """Every first call on a throwaway session, then the motors on, then the first frame."""
+        make_est = (lambda m: EkfEstimator(m, start)) if opt.state == "ekf" else (lambda m: est)
+        ws = warm_up(model, opt.vmc, warm_plan, make_est, truth)
+        phase("configure", f"warm-up done in {ws:.1f} s (kernels compiled or loaded, first solves)", show)
+        if faults:
+            from .faults import FaultInjector
+            hal.injector = FaultInjector(faults, hal)
+        phase("enable", "motors on", show)
+        _enable(opt, hal)
+        first = hal.read()  # the first frame (bus backends: devices answered, truth published)
+        if opt.state == "ekf":
+            start.q, start.dq = first.joints.q, first.joints.dq
+            est.reset(start)
+
     if opt.map == "lidar":
         if backend.sim is None:
             raise UserError(f"--map lidar needs a simulator in this process (backend pybullet, can-virtual "
                             f"or ethercat-udp), not {opt.backend}")
+        bring_up(crawl_plan(truth.feet, start_body, goal, cfg.stance - off[:2], cfg.gait, cfg.body_height))
         hm, map_info = _lidar_survey(opt, model, backend, est, terrain, truth, start_body)
         from dataclasses import replace as _replace
         terrain = _replace(terrain, planner_map=hm)
@@ -274,25 +326,16 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
         plan, replan, planner_info = _paper_plan(opt, cfg, terrain, truth, start_body, goal)
     session = Session(model, opt.vmc, plan, est, replan=replan)
     ctl, adapt = session.controller, session.adaptation
-    rec = None
-    if opt.log:
-        from footfall.recorder import Recorder, RecorderError
-        meta = {"robot": cfg.name, "mass_kg": f"{model.mass:.4f}", "vmc": opt.vmc, "state": opt.state,
-                "planner": opt.planner, "scenario": scenario, "seed": str(opt.seed), "backend": opt.backend}
-        try:
-            rec = Recorder(opt.log, metadata=meta, block_when_full=not opt.realtime)
-        except RecorderError as e:
-            raise UserError(str(e)) from None
+    if map_info is None:
+        bring_up(plan)
+    if rec is not None:
         session.recorder = rec
         rec.log_event("session_start", 0, plan=plan_to_dict(plan),
                       start=state_to_dict(start) if opt.state == "ekf" else None,
                       replayable=map_info is None)
         rec.log_plan(plan, 0)
         rec.log_map("planner", terrain.planner_map, 0)
-    meter = None
-    if cfg.motor is not None:  # electric robot: energy and cost of transport per gait cycle
-        from footfall.estimation.energy import EnergyMeter
-        meter = EnergyMeter.for_robot(cfg, mass=model.mass)
+    injector = getattr(hal, "injector", None)
     cycle = {"k": -1}
 
     def on_tick(t, frame, state, cmd):
@@ -302,8 +345,12 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
             session.on_tick(t, frame, state, cmd)
 
     clock = WallClock() if opt.realtime else SteppedClock()
+    watchdog_ms = opt.watchdog_ms
+    if watchdog_ms is None and opt.reply_timeout is not None and clock.stepped:
+        watchdog_ms = max(WATCHDOG_MS["stepped"], 2e3 * opt.reply_timeout + 50.0)  # slow emulation (VM)
     sched = Scheduler(hal, est, ctl, clock, PlannerSlot(inline=clock.stepped),
-                      on_tick=on_tick if (rec is not None or meter is not None) else None)
+                      on_tick=on_tick if (rec is not None or meter is not None) else None,
+                      watchdog_ms=watchdog_ms)
     session.scheduler = sched
 
     falls = {"n": 0, "reason": ""}
@@ -328,7 +375,6 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
         if rec is not None:
             rec.log_state("truth", state)
             if meter is not None:
-                from footfall.estimation.energy import motor_current
                 i = motor_current(frame.joints.tau, meter.motor)
                 watts = meter.motor.resistance * i * i + np.maximum(frame.joints.tau * frame.joints.dq, 0.0)
                 rec.log_array("/motor/power", t, watts)
@@ -347,13 +393,21 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
             elif backend.trunk_contact():
                 falls["n"], falls["reason"] = 1, "fell: trunk touched the ground"
             if falls["n"]:
-                sched.stop_requested = True
+                falls["t"] = t * 1e-9
+                if not hal.has_error:  # after a latch the run ends on its own clock (stop())
+                    sched.stop_requested = True
 
     sched.on_traj_tick = on_traj
     t_wall = time.perf_counter()
     settle = {"t": None}
 
+    latched = {"t": None}
+
     def stop() -> bool:
+        if hal.has_error:  # damping: watch the robot for a second, then end the run
+            if latched["t"] is None:
+                latched["t"] = clock.now_ns
+            return clock.now_ns - latched["t"] > AFTER_LATCH_NS
         if ctl.ref.done:
             if settle["t"] is None:
                 settle["t"] = clock.now_ns
@@ -387,10 +441,20 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
     dist_goal = float(np.linalg.norm(goal - com_final))
     distance = float(np.linalg.norm(com_final - track["start"]))
     success = falls["n"] == 0 and dist_goal <= GOAL_TOLERANCE and hal.fault_reasons == []
-    if falls["n"]:
+    safety = _safety_report(hal, sched, injector, backend)
+    if safety["latched"]:
+        reason = f"safety: {safety['reasons'][0]}"
+        if safety.get("latched_at_s") is not None:
+            reason += f" (latched at {safety['latched_at_s']:.3f} s"
+            if safety.get("fault_to_damping_ms") is not None:
+                reason += f"; damping {safety['fault_to_damping_ms']:.0f} ms after the fault"
+            reason += ")"
+        if falls["n"]:
+            reason += f"; then {falls['reason']}"
+            if falls.get("t") is not None and safety.get("latched_at_s") is not None:
+                reason += f" {falls['t'] - safety['latched_at_s']:.1f} s later"
+    elif falls["n"]:
         reason = falls["reason"]
-    elif hal.fault_reasons:
-        reason = "safety: " + "; ".join(hal.fault_reasons)
     elif dist_goal > GOAL_TOLERANCE:
         reason = (f"time limit: {dist_goal:.2f} m from the goal after {sim_time:.1f} s"
                   if not ctl.ref.done else f"plan finished {dist_goal:.2f} m from the goal")
@@ -414,6 +478,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
         "steps": steps,
         **({"stairs": {"steps_climbed": track["level"], "steps_total": int(terrain.meta.get("steps", 0)),
                        "rise_m": rise}} if rise > 0.0 else {}),
+        "safety": safety,
         "planner": opt.planner, **({"plan": planner_info} if planner_info else {}),
         "events": dict(adapt.events),
         **({"estimator": est_rec.report(counters=est.ekf.report())} if est_rec is not None else {}),
@@ -426,3 +491,23 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan) -
                     "qp_failures": getattr(ctl.distributor, "failures", 0)},
     }
     return report
+
+
+def _safety_report(hal, sched, injector, backend) -> dict:
+    """The report's ``safety``: what latched first, when, how fast damping followed."""
+    rep = getattr(hal, "safety_report", None)
+    out = dict(rep()) if rep is not None else {"latched": hal.has_error, "reasons": hal.fault_reasons}
+    device_trips = 0
+    if backend.stats:
+        device_trips = int(backend.stats().get("watchdog_trips", 0) or 0)
+    out["watchdog_trips"] = sched.watchdog_trips + device_trips
+    out["host_watchdog_ms"] = sched.watchdog_ms
+    if injector is not None:
+        inj = injector.report(getattr(hal, "damping_at_ns", None))
+        out["faults_injected"] = inj["injected"]
+        out["fault_onset_s"] = inj["onset_s"]
+        if "unsupported" in inj:
+            out["faults_unsupported"] = inj["unsupported"]
+        if "fault_to_damping_ms" in inj:
+            out["fault_to_damping_ms"] = inj["fault_to_damping_ms"]
+    return out

@@ -65,6 +65,11 @@ class WallClock:
         self._deadline = self._t0 + self.tick_ns
         self.now_ns = 0
 
+    @property
+    def tick_start_ns(self) -> int:
+        """perf_counter_ns at which the current tick was due to start."""
+        return self._deadline - self.tick_ns
+
     def wait_next(self) -> bool:
         now = time.perf_counter_ns()
         on_time = now <= self._deadline
@@ -134,17 +139,35 @@ class TickStats:
     def summary(self) -> dict:
         a = self.us[: self.n]
         if not len(a):
-            return {"tick_us_p50": 0.0, "tick_us_p99": 0.0, "tick_us_max": 0.0}
+            return {"tick_us_p50": 0.0, "tick_us_p99": 0.0, "tick_us_max": 0.0, "tick_max_index": None}
         return {"tick_us_p50": round(float(np.percentile(a, 50)), 1),
                 "tick_us_p99": round(float(np.percentile(a, 99)), 1),
-                "tick_us_max": round(float(a.max()), 1)}
+                "tick_us_max": round(float(a.max()), 1),
+                "tick_max_index": int(a.argmax())}  # the worst tick (0: the first after enabling)
+
+
+WATCHDOG_MS = {"wall": 5.0, "stepped": 50.0}  # default host watchdog per clock kind
 
 
 class Scheduler:
-    """Drives ``robot`` (a HAL object), ``estimator`` (frame -> RobotState) and ``controller``."""
+    """Drives ``robot`` (a HAL object), ``estimator`` (frame -> RobotState) and ``controller``.
+
+    Safety on the host side, every tick, before the command is written:
+
+    - the watchdog: a tick whose command is not ready ``watchdog_ms`` after the tick was due
+      (wall clock: its deadline grid; stepped: the tick's own start, which in lock-step only a
+      stalled host can push that far) latches the robot's damping, counted in
+      ``watchdog_trips``;
+    - the estimator's ``fault`` (divergence), when it has one, latches it.
+
+    The garbage collector does not run inside the loop: everything allocated before the first
+    tick is frozen, automatic collection is off, and a young-generation collection runs only on
+    a tick with at least ``gc_slack_us`` of its period left (wall clock), or every
+    ``gc_every`` ticks (stepped).
+    """
 
     def __init__(self, robot, estimator, controller, clock, planner: PlannerSlot | None = None,
-                 on_traj_tick=None, on_tick=None):
+                 on_traj_tick=None, on_tick=None, watchdog_ms: float | None = None):
         self.robot = robot
         self.estimator = estimator
         self.controller = controller
@@ -155,6 +178,13 @@ class Scheduler:
         self.counts = {"1000Hz": 0, "250Hz": 0}
         self.stats: TickStats | None = None
         self.stop_requested = False
+        stepped = getattr(clock, "stepped", True)
+        self.watchdog_ms = float(watchdog_ms if watchdog_ms is not None
+                                 else WATCHDOG_MS["stepped" if stepped else "wall"])
+        self.watchdog_trips = 0
+        self.gc_every = 1000
+        self.gc_slack_us = 300.0
+        self.gc_runs = 0
 
     def run(self, duration_s: float, stop=None, progress=None) -> None:
         n_ticks = int(round(duration_s * 1e9 / self.clock.tick_ns))
@@ -166,13 +196,22 @@ class Scheduler:
         gc.freeze()
         gc_was = gc.isenabled()
         gc.disable()
+        wd_ns = int(self.watchdog_ms * 1e6)
+        wall = not getattr(clock, "stepped", True)
+        est_fault = None
+        gc_due = False
         clock.start()
         try:
             for tick in range(n_ticks):
                 t = clock.now_ns
+                t_due = clock.tick_start_ns if wall else perf()
                 frame = robot.read()
                 t0 = perf()
                 state = est.update(frame)
+                if est_fault is None:
+                    est_fault = getattr(est, "fault", None)
+                    if est_fault is not None:
+                        robot.latch(est_fault, t)
                 if tick % TRAJ_DIVIDER == 0:
                     self.planner.poll()
                     ctl.update_reference(t)
@@ -181,6 +220,12 @@ class Scheduler:
                         self.on_traj_tick(t, frame, state)
                 cmd = ctl.tick(state, t)
                 t1 = perf()
+                late = t1 - t_due
+                if late > wd_ns:
+                    self.watchdog_trips += 1
+                    if self.watchdog_trips == 1:
+                        robot.latch(f"watchdog: control tick {tick} at {t * 1e-9:.3f} s was ready "
+                                    f"{late * 1e-6:.1f} ms after it was due (limit {self.watchdog_ms:g} ms)", t)
                 robot.write(cmd)
                 self.counts["1000Hz"] += 1
                 if self.on_tick is not None:
@@ -188,11 +233,15 @@ class Scheduler:
                     self.on_tick(t, frame, state, cmd)
                     t1 += perf() - t2  # the tick's cost includes handing it to the recorder
                 self.stats.add((t1 - t0) * 1e-3)
+                if tick % self.gc_every == self.gc_every - 1:
+                    gc_due = True
+                if gc_due and (not wall or clock.tick_start_ns + clock.tick_ns - perf() > self.gc_slack_us * 1e3):
+                    gc.collect(0)  # young objects only: all older ones are frozen
+                    self.gc_runs += 1
+                    gc_due = False
                 if tick % 50 == 49:
-                    if tick % 1000 == 999:
-                        gc.collect(0)
-                        if progress is not None:
-                            progress(t)
+                    if tick % 1000 == 999 and progress is not None:
+                        progress(t)
                     if stop is not None and stop():
                         break
                 if self.stop_requested:

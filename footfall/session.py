@@ -33,6 +33,15 @@ class EkfEstimator:
         self.contacts = ContactDetector(model, ContactParams.for_robot(model.cfg))
         self.state = RobotState()
 
+    def reset(self, state: RobotState) -> None:
+        """Start again from ``state`` (the first frame after the motors are enabled)."""
+        self.ekf.reset(state)
+
+    @property
+    def fault(self) -> str | None:
+        """The filter's divergence, once it has diverged (the scheduler latches it)."""
+        return getattr(self.ekf, "fault", None)
+
     def update(self, frame):
         c = self.contacts.update(frame, orientation=self.ekf.quat)
         return self.ekf.update(frame, c, out=self.state)
