@@ -16,6 +16,12 @@ precision: clamp to [min, max] (the master's ``fminf(fmaxf(...))``), then
 ``(float)u * span / (float)((1 << bits) - 1) + min``. The functions here use numpy float32 so the
 integers are the ones an STM32 with a single-precision FPU computes.
 
+One deliberate difference: a non-finite value (NaN, +-Inf, or a double beyond float32's range,
+which becomes Inf) raises ValueError instead of being clamped. The firmware's ``fmaxf(min, x)``
+turns a NaN into ``min`` -- a NaN torque would go out as ``-t_max`` -- so no encoder here ever
+turns NaN into a value. (``RobotInterface.write`` refuses non-finite commands before they get
+this far and sends damping instead; the checks here are the last line.)
+
 Special frames (same CAN id as commands): seven 0xFF then 0xFC enter motor mode, 0xFD exit
 motor mode, 0xFE set the current position as zero. A motor answers every frame addressed to it
 (special ones included) with one reply.
@@ -24,6 +30,7 @@ Ranges differ per motor model and firmware; they are configuration (:data:`MODEL
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -112,11 +119,29 @@ def _f32(x) -> F32:
     return F32(x)
 
 
+_FIELD_NAMES = ("position", "velocity", "kp", "kd", "torque")
+
+
+def _refuse_nonfinite(X: np.ndarray, names, what: str) -> None:
+    """Raise ValueError naming the first non-finite entry of the (fields, motors) block ``X``."""
+    bad = np.argwhere(~np.isfinite(X))
+    if bad.size:
+        f, j = (int(v) for v in bad[0])
+        raise ValueError(f"MIT {what}: non-finite {names[f]} for motor {j} ({float(X[f, j])}); "
+                         f"refusing to encode it (fmaxf would make it the lower bound)")
+
+
 def float_to_uint(x: float, x_min: float, x_max: float, bits: int, clamp: bool = True) -> int:
-    """The firmware's ``float_to_uint`` (single precision, truncating), with the master's clamp."""
+    """The firmware's ``float_to_uint`` (single precision, truncating), with the master's clamp.
+
+    A non-finite ``x`` (in single precision) raises ValueError: C's ``fmaxf`` would make a NaN
+    the lower bound."""
     x, lo, hi = _f32(x), _f32(x_min), _f32(x_max)
-    if clamp:  # fminf(fmaxf(min, x), max): a NaN becomes min
-        x = lo if np.isnan(x) else min(max(lo, x), hi)
+    if not math.isfinite(x):
+        raise ValueError(f"MIT encoder: non-finite value {float(x)} for the range [{x_min}, {x_max}]; "
+                         f"refusing to encode it (fmaxf would make it the lower bound)")
+    if clamp:  # fminf(fmaxf(min, x), max)
+        x = min(max(lo, x), hi)
     span = F32(hi - lo)
     return int(F32(F32(F32(x - lo) * F32((1 << bits) - 1)) / span))
 
@@ -154,7 +179,8 @@ def unpack_command(model: MotorModel, data: bytes) -> tuple:
 
 def pack_reply(model: MotorModel, motor_id: int, p: float, v: float, t: float,
                temperature: float = 25.0, error: int = 0) -> bytes:
-    """Motor side: one reply. Values are clamped (the firmware would overflow the bit field)."""
+    """Motor side: one reply. Values are clamped (the firmware would overflow the bit field);
+    a non-finite one raises ValueError."""
     m = model
     pi = float_to_uint(p, m.p_min, m.p_max, P_BITS)
     vi = float_to_uint(v, m.v_min, m.v_max, V_BITS)
@@ -207,10 +233,14 @@ class Ranges:
         self._R = np.zeros((3, self.n), dtype=F32)
 
     def to_uint(self, field: str, x: np.ndarray) -> np.ndarray:
-        """clamp, then (x - min) * (2^bits - 1) / span, truncated; float32 throughout."""
+        """clamp, then (x - min) * (2^bits - 1) / span, truncated; float32 throughout.
+
+        A non-finite value raises ValueError (it is never clamped into a bound)."""
         t = self._x
         t[:] = x  # float64 -> float32 (round to nearest, as the C caller's float argument)
-        np.fmax(t, self.lo[field], out=t)  # fmaxf: a NaN becomes the bound, as in C
+        if not math.isfinite(np.add.reduce(t, dtype=np.float64)):
+            _refuse_nonfinite(t[None, :], (field,), "encoder")
+        np.fmax(t, self.lo[field], out=t)
         np.fmin(t, self.hi[field], out=t)
         np.subtract(t, self.lo[field], out=t)
         np.multiply(t, self.full[field], out=t)
@@ -231,14 +261,19 @@ class Ranges:
         """All motors' command payloads, 8 bytes each, concatenated.
 
         The five fields fill exactly 64 bits (16+12+12+12+12), so each frame is one big-endian
-        uint64; the firmware arithmetic runs once on a (5, n) float32 block."""
+        uint64; the firmware arithmetic runs once on a (5, n) float32 block.
+
+        A non-finite value in any field raises ValueError naming the field and the motor (index
+        in ``p``...): it is never clamped into a bound. The check is one float64 sum of the block."""
         X = self._X
         X[0] = p
         X[1] = v
         X[2] = kp
         X[3] = kd
         X[4] = t
-        np.fmax(X, self._lo5, out=X)  # fmaxf: a NaN becomes the bound, as in C
+        if not math.isfinite(np.add.reduce(X, axis=None, dtype=np.float64)):
+            _refuse_nonfinite(X, _FIELD_NAMES, "command")
+        np.fmax(X, self._lo5, out=X)
         np.fmin(X, self._hi5, out=X)
         np.subtract(X, self._lo5, out=X)
         np.multiply(X, self._full5, out=X)
@@ -255,7 +290,10 @@ class Ranges:
 
     def pack_replies(self, ids, p, v, t, temp, err) -> bytes:
         """Motor side: all motors' reply payloads as 8-byte rows (cubemars layout; a "mit" motor
-        sends only the first 6 bytes of its row). Values are clamped to the field ranges."""
+        sends only the first 6 bytes of its row). Values are clamped to the field ranges; a
+        non-finite value (temperature included) raises ValueError."""
+        if not math.isfinite(np.add.reduce(np.asarray(temp, dtype=float), axis=None)):
+            _refuse_nonfinite(np.asarray(temp, dtype=float)[None, :], ("temperature",), "reply")
         b = self._buf
         b[:, 0] = ids
         pi = self.to_uint("p", p)

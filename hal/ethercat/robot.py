@@ -20,6 +20,7 @@ the drives.
 """
 from __future__ import annotations
 
+import math
 
 import numpy as np
 
@@ -40,6 +41,18 @@ def limits_from_config(cfg) -> JointLimits:
         RobotModel(cfg)
     return JointLimits(np.asarray(cfg.q_min, float), np.asarray(cfg.q_max, float),
                        np.asarray(cfg.tau_max, float), np.asarray(cfg.dq_max, float))
+
+
+def _refuse_nonfinite(cmd: JointCommand, tau: np.ndarray | None = None) -> None:
+    """Raise ValueError naming the first non-finite command field (or torque) and joint."""
+    for name, arr in (("q_des", cmd.q_des), ("dq_des", cmd.dq_des), ("kp", cmd.kp), ("kd", cmd.kd),
+                      ("tau_ff", cmd.tau_ff), ("torque", tau)):
+        if arr is None:
+            continue
+        bad = np.flatnonzero(~np.isfinite(np.asarray(arr, dtype=float)))
+        if bad.size:
+            raise ValueError(f"EtherCAT: non-finite {name} for drive {int(bad[0])} ({float(arr[bad[0]])}); "
+                             f"refusing to encode it")
 
 
 class EthercatRobot(RobotInterface):
@@ -151,7 +164,10 @@ class EthercatRobot(RobotInterface):
 
     # ----------------------------------------------------------------- cycle
     def clamp(self, cmd: JointCommand) -> JointCommand:
-        """The base class's clamp, in place, with maximum/minimum (np.clip is ~5x slower on 12 values)."""
+        """The base class's clamp, in place, with maximum/minimum (np.clip is ~5x slower on 12 values).
+
+        NaN-safe like the base class's: np.maximum / np.minimum propagate a NaN, never turn it
+        into a limit (``write()`` refuses non-finite commands before they get here)."""
         lim = self.limits
         mx, mn = np.maximum, np.minimum
         mn(mx(cmd.q_des, lim.q_min, out=cmd.q_des), lim.q_max, out=cmd.q_des)
@@ -167,9 +183,16 @@ class EthercatRobot(RobotInterface):
         np.multiply(self._tq, self.rated * cia402.TORQUE_PER_MILLE, out=self.tau)
 
     def pack(self, cmd: JointCommand) -> None:
-        """Fill the drives' RxPDOs for ``cmd`` (already clamped by the base class)."""
-        self._cw[:] = cia402.CONTROLWORD[cia402.Command.ENABLE_OPERATION]
+        """Fill the drives' RxPDOs for ``cmd`` (already checked and clamped by the base class).
+
+        The PDO fields are integers: a NaN cast to int32 is an arbitrary value (INT_MIN on x86),
+        so a non-finite value raises ValueError before any PDO is touched. ``write()`` never hands
+        one over (it sends damping instead); this is the last line, for direct callers."""
         if self.mode == "csp" and cmd.mode == CommandMode.NORMAL:
+            if not math.isfinite(cmd.q_des.dot(cmd.q_des) + cmd.dq_des.dot(cmd.dq_des) + cmd.kp.dot(cmd.kp)
+                                 + cmd.kd.dot(cmd.kd) + cmd.tau_ff.dot(cmd.tau_ff)):
+                _refuse_nonfinite(cmd)
+            self._cw[:] = cia402.CONTROLWORD[cia402.Command.ENABLE_OPERATION]
             b = self._buf
             np.multiply(cmd.q_des, 1.0 / cia402.POSITION_UNIT, out=b)
             np.rint(b, out=b)
@@ -190,6 +213,9 @@ class EthercatRobot(RobotInterface):
             self._tt[:] = 0
             return
         tau = hybrid_torque(cmd, self.q, self.dq, self.limits.tau_max)
+        if not math.isfinite(tau.dot(tau)):
+            _refuse_nonfinite(cmd, tau)
+        self._cw[:] = cia402.CONTROLWORD[cia402.Command.ENABLE_OPERATION]
         tau *= self._per_mille
         np.rint(tau, out=tau)
         if self.mode == "csp":  # damping / off through the drive's torque offset, zero gains
