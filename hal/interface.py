@@ -4,22 +4,34 @@ A backend (pybullet, a CAN bus manager, an EtherCAT-style master, a log replay) 
 methods, ``_read`` and ``_write``, in the way python-can's ``BusABC`` backends implement
 ``_recv_internal`` and ``send``. The base class gives what every backend needs the same way:
 
-- clamping of commands to the configured joint limits before they reach a device;
+- refusal of non-finite commands: a NaN or Inf in any of ``q_des, dq_des, kp, kd, tau_ff``
+  latches a fault naming the field and the joint, and that very write sends the damping command;
+- clamping of (finite) commands to the configured joint limits before they reach a device;
+- checks of every frame read (:mod:`footfall.hal.plausibility`): a non-finite joint or IMU
+  reading latches at once, an implausible-but-finite one (joint speed, gyro, gyro rate,
+  accelerometer, over-temperature) when it is sustained for a few samples;
 - a latched safety state in the manner of ODRI's ``has_error``: once any fault is reported
-  (a device error, missing replies, a joint out of range, an e-stop), every later command is
-  replaced by the damping command until ``clear_faults()`` is called;
-- a record of why it latched, for the run report.
+  (a device error, missing replies, a joint out of range, a non-finite or implausible value, an
+  e-stop), every later command is replaced by the damping command until ``clear_faults()``;
+- a record of why and when it latched and when damping went out (:meth:`safety_report`);
+- a fault-injection hook, ``injector``: ``on_frame(frame)`` right after ``_read()`` and
+  ``on_command(cmd)`` first thing in ``write()``, both before any check, both free to modify
+  the object in place (``footfall.faults`` implements it).
 
 The HAL knows nothing of controllers.
 """
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
 
-from .types import CommandMode, JointCommand, SensorFrame
+from .plausibility import PlausibilityLimits, PlausibilityMonitor
+from .types import JOINT_NAMES, CommandMode, JointCommand, SensorFrame
+
+COMMAND_FIELDS = ("q_des", "dq_des", "kp", "kd", "tau_ff")
 
 
 class HalError(RuntimeError):
@@ -38,12 +50,28 @@ class JointLimits:
 
 
 class RobotInterface(ABC):
-    """One robot, whatever carries its data."""
+    """One robot, whatever carries its data.
 
-    def __init__(self, limits: JointLimits, check_joint_limits: bool = True):
+    ``joint_names``: names for fault messages (default :data:`JOINT_NAMES`, the canonical
+    ``LF_HAA, LF_HFE, ...``; ``joint j`` beyond them). ``plausibility``: the limits of the frame
+    checks (default :class:`PlausibilityLimits()`; a limit of ``math.inf`` turns that check off;
+    the non-finite checks are always on).
+    """
+
+    def __init__(self, limits: JointLimits, check_joint_limits: bool = True, joint_names=None,
+                 plausibility: PlausibilityLimits | None = None):
         self.limits = limits
         self.check_joint_limits = check_joint_limits
+        n = len(np.asarray(limits.dq_max))
+        if joint_names is None:
+            joint_names = JOINT_NAMES if n == len(JOINT_NAMES) else [f"joint {j}" for j in range(n)]
+        self.joint_names = list(joint_names)
+        self.plausibility = PlausibilityMonitor(plausibility, limits.dq_max, self.joint_names)
+        self.injector = None  # fault injection: on_frame(frame), on_command(cmd) (footfall.faults)
         self._latched: list[str] = []
+        self.latched_at_ns: int | None = None  # stamp of the first latch
+        self.damping_at_ns: int | None = None  # cmd.stamp_ns of the first command replaced by damping
+        self._last_frame_ns: int | None = None
         self._damping = JointCommand(mode=CommandMode.DAMPING)
         self._neg_dq_max = -np.asarray(limits.dq_max, dtype=float)
         self._neg_tau_max = -np.asarray(limits.tau_max, dtype=float)
@@ -56,7 +84,7 @@ class RobotInterface(ABC):
 
     @abstractmethod
     def _write(self, cmd: JointCommand) -> None:
-        """Hand one (already clamped, possibly damping) command to the devices."""
+        """Hand one (already checked and clamped, possibly damping) command to the devices."""
 
     def close(self) -> None:  # pragma: no cover - trivial
         """Release buses, sockets, simulator."""
@@ -64,27 +92,64 @@ class RobotInterface(ABC):
     # -- what every backend gets
     def read(self) -> SensorFrame:
         frame = self._read()
+        if self.injector is not None:
+            self.injector.on_frame(frame)
+        stamp = frame.stamp_ns
+        self._last_frame_ns = stamp
         for f in frame.faults:
-            self.latch(f)
+            self.latch(f, stamp)
+        if not self._latched:
+            mon = self.plausibility
+            msg = mon.nonfinite(frame) or mon.check(frame)
+            if msg is not None:
+                self.latch(msg, stamp)
         if self.check_joint_limits and not self._latched:
             q = frame.joints.q
             bad = (q < self.limits.q_min - self.limits.q_margin) | (q > self.limits.q_max + self.limits.q_margin)
             if bad.any():
                 j = int(np.flatnonzero(bad)[0])
-                self.latch(f"joint {j} at {q[j]:.3f} rad is outside its limits "
-                           f"[{self.limits.q_min[j]:.3f}, {self.limits.q_max[j]:.3f}]")
+                self.latch(f"joint {j} ({self._joint_name(j)}) at {q[j]:.3f} rad is outside its limits "
+                           f"[{self.limits.q_min[j]:.3f}, {self.limits.q_max[j]:.3f}]", stamp)
         return frame
 
     def write(self, cmd: JointCommand) -> None:
         self.n_writes += 1
-        if self._latched:
-            self._damping.stamp_ns = cmd.stamp_ns
-            self._write(self._damping)
-            return
-        self._write(self.clamp(cmd))
+        if self.injector is not None:
+            self.injector.on_command(cmd)
+        if not self._latched:
+            # NaN or Inf anywhere makes a dot product non-finite: five cheap BLAS calls, no allocation
+            if math.isfinite(cmd.q_des.dot(cmd.q_des) + cmd.dq_des.dot(cmd.dq_des) + cmd.kp.dot(cmd.kp)
+                             + cmd.kd.dot(cmd.kd) + cmd.tau_ff.dot(cmd.tau_ff)):
+                self._write(self.clamp(cmd))
+                return
+            msg = self._nonfinite_command(cmd)
+            if msg is None:  # finite values beyond 1e154 overflow the dot: clamped like any other
+                self._write(self.clamp(cmd))
+                return
+            self.latch(msg, cmd.stamp_ns)
+        if self.damping_at_ns is None:
+            self.damping_at_ns = cmd.stamp_ns
+        self._damping.stamp_ns = cmd.stamp_ns
+        self._write(self._damping)
+
+    def _nonfinite_command(self, cmd: JointCommand) -> str | None:
+        for f in COMMAND_FIELDS:
+            arr = np.asarray(getattr(cmd, f), dtype=float)
+            bad = np.flatnonzero(~np.isfinite(arr))
+            if bad.size:
+                j = int(bad[0])
+                return f"non-finite command: {f} of {self._joint_name(j)} is {float(arr[j])}"
+        return None
+
+    def _joint_name(self, j: int) -> str:
+        return self.joint_names[j] if j < len(self.joint_names) else f"joint {j}"
 
     def clamp(self, cmd: JointCommand) -> JointCommand:
-        """Clamp in place to the configured limits (no allocation on the hot path)."""
+        """Clamp in place to the configured limits (no allocation on the hot path).
+
+        NaN-safe: np.maximum / np.minimum propagate a NaN (unlike np.fmax / np.fmin, or C's
+        fmaxf), so a NaN is never turned into a limit value; ``write()`` refuses non-finite
+        commands before they get here."""
         lim = self.limits
         # np.minimum/np.maximum with out= cost a fraction of np.clip's Python wrapper
         for x, lo, hi in ((cmd.q_des, lim.q_min, lim.q_max), (cmd.dq_des, self._neg_dq_max, lim.dq_max),
@@ -95,7 +160,11 @@ class RobotInterface(ABC):
         return cmd
 
     # -- safety
-    def latch(self, reason: str) -> None:
+    def latch(self, reason: str, stamp_ns: int | None = None) -> None:
+        """Latch damping for ``reason``. The first latch records ``latched_at_ns``: ``stamp_ns``,
+        else the stamp of the last frame read. Reasons stay in order, first first, each once."""
+        if not self._latched and self.latched_at_ns is None:
+            self.latched_at_ns = stamp_ns if stamp_ns is not None else self._last_frame_ns
         if reason not in self._latched:
             self._latched.append(reason)
 
@@ -107,5 +176,16 @@ class RobotInterface(ABC):
     def fault_reasons(self) -> list[str]:
         return list(self._latched)
 
+    def safety_report(self) -> dict:
+        """For the run report: whether it latched, why (first first), when, and when damping went out."""
+        la, da = self.latched_at_ns, self.damping_at_ns
+        return {"latched": bool(self._latched), "reasons": list(self._latched),
+                "latched_at_s": la * 1e-9 if la is not None else None,
+                "damping_at_s": da * 1e-9 if da is not None else None,
+                "fault_to_damping_ms": (da - la) * 1e-6 if la is not None and da is not None else None}
+
     def clear_faults(self) -> None:
         self._latched.clear()
+        self.latched_at_ns = None
+        self.damping_at_ns = None
+        self.plausibility.reset()
