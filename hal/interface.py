@@ -180,9 +180,9 @@ class RobotInterface(ABC):
         """For the run report: whether it latched, why (first first), when, and when damping went out."""
         la, da = self.latched_at_ns, self.damping_at_ns
         return {"latched": bool(self._latched), "reasons": list(self._latched),
-                "latched_at_s": la * 1e-9 if la is not None else None,
-                "damping_at_s": da * 1e-9 if da is not None else None,
-                "fault_to_damping_ms": (da - la) * 1e-6 if la is not None and da is not None else None}
+                "latched_at_s": la / 1e9 if la is not None else None,
+                "damping_at_s": da / 1e9 if da is not None else None,
+                "fault_to_damping_ms": (da - la) / 1e6 if la is not None and da is not None else None}
 
     def clear_faults(self) -> None:
         self._latched.clear()
