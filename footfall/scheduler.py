@@ -146,7 +146,9 @@ class TickStats:
                 "tick_max_index": int(a.argmax())}  # the worst tick (0: the first after enabling)
 
 
-WATCHDOG_MS = {"wall": 5.0, "stepped": 50.0}  # default host watchdog per clock kind
+# default host watchdog per clock kind: on the wall clock a few periods; in lock-step the world
+# waits for the host, so only a stall (not a preempted tick on a loaded machine) should trip it
+WATCHDOG_MS = {"wall": 5.0, "stepped": 250.0}
 
 
 class Scheduler:
@@ -155,8 +157,8 @@ class Scheduler:
     Safety on the host side, every tick, before the command is written:
 
     - the watchdog: a tick whose command is not ready ``watchdog_ms`` after the tick was due
-      (wall clock: its deadline grid; stepped: the tick's own start, which in lock-step only a
-      stalled host can push that far) latches the robot's damping, counted in
+      (wall clock: its deadline grid, 5 ms by default; stepped: the tick's own start, 250 ms,
+      which in lock-step only a stalled host reaches) latches the robot's damping, counted in
       ``watchdog_trips``;
     - the estimator's ``fault`` (divergence), when it has one, latches it.
 

@@ -75,13 +75,13 @@ def test_out_of_range_values_are_clamped():
     assert hi == (m.p_max, m.v_max, m.kp_max, m.kd_max, m.t_max)
     lo = mit.unpack_command(m, mit.pack_command(m, -100.0, -1e6, -5.0, -1.0, -1e3))
     assert lo == (m.p_min, m.v_min, m.kp_min, m.kd_min, m.t_min)
-    # NaN becomes the lower bound (fmaxf), never garbage bits
-    nan = mit.unpack_command(m, mit.pack_command(m, float("nan"), 0, 0, 0, 0))
-    assert nan[0] == m.p_min
+    # a NaN or Inf is never packed as a limit (the reference firmware's fmaxf would): it is refused
+    with pytest.raises(ValueError, match="non-finite"):
+        mit.pack_command(m, float("nan"), 0, 0, 0, 0)
     rg = mit.Ranges([m] * 12)
-    raw = rg.pack_commands(np.full(12, 99.0), np.full(12, -99.0), np.full(12, 1e9), np.full(12, np.nan),
-                           np.full(12, np.inf))
-    assert raw[:8] == mit.pack_command(m, 99.0, -99.0, 1e9, float("nan"), float("inf"))
+    with pytest.raises(ValueError, match="non-finite"):
+        rg.pack_commands(np.full(12, 99.0), np.full(12, -99.0), np.full(12, 1e9), np.full(12, np.nan),
+                         np.full(12, np.inf))
 
 
 def test_special_frames():
