@@ -1,8 +1,15 @@
 """Devices on the far side of the CAN buses, driven by a physics object.
 
 The emulator answers MIT-mode frames as the motor controllers would (PD law on the device,
-torque and current limits, a winding temperature, CubeMars error codes, a command timeout that
+torque and current limits, a winding temperature, CubeMars error codes, a command watchdog that
 drops a motor into damping) and sends the IMU node's and the load-cell nodes' frames.
+
+Command watchdog (moteus' watchdog; CubeMars' MIT mode has its own): armed by a motor's first
+command after enter-motor-mode, it trips when no command came for ``cmd_timeout_s`` -- of device
+time in lock-step (physics steps: 50 steps for 50 ms), of wall time when free-running. A tripped
+motor brakes (-``timeout_kd`` dq) until it is sent enter-motor-mode again, and answers every
+command with error 8 in the reply's error byte (``watchdog_trips`` counts the trips), so the
+host latches "command watchdog expired".
 
 The physics is anything implementing :class:`footfall.hal.interface.RobotInterface` whose
 ``write()`` applies joint torques and advances one control period and whose ``read()`` returns a
@@ -18,6 +25,9 @@ kind, as a real IMU's decimation filter gives them.
   :meth:`Emulator.poll` runs after every send.
 - Own process (``udp_multicast``, ``socketcan``): :meth:`Emulator.run_forever` or
   :func:`emulate_main` (what ``footfall emulate`` calls), or :func:`spawn_emulator`.
+  ``free_run`` (the default): the devices run on their own clock: when no command has come for
+  ``gather_timeout_s`` the physics steps at 1 kHz of wall time by itself (the host is gone or
+  stalled; the watchdog counts wall time). ``free_run=False`` is lock-step: only commands step.
 """
 from __future__ import annotations
 
@@ -32,6 +42,7 @@ import numpy as np
 
 from footfall.hal.can import mit, nodes
 from footfall.hal.can.bus import frame, open_bus, wait_any
+from footfall.hal.can.robot import ERR_WATCHDOG
 from footfall.hal.can.config import CanConfig, can_config
 from footfall.hal.interface import HalError, JointLimits, RobotInterface
 from footfall.hal.types import (N_JOINTS, N_LEGS, CommandMode, ImuSample, JointCommand,
@@ -93,6 +104,11 @@ class Emulator:
         self.cmd_p, self.cmd_v = np.zeros(n), np.zeros(n)
         self.cmd_kp, self.cmd_kd, self.cmd_t = np.zeros(n), np.zeros(n), np.zeros(n)
         self.last_cmd_t = np.full(n, -np.inf)  # device time of each motor's last command
+        self.last_cmd_wall = np.full(n, -np.inf)  # wall time of it (free run's watchdog clock)
+        self.armed = np.zeros(n, dtype=bool)  # watchdog armed: a command came since enter
+        self.tripped = np.zeros(n, dtype=bool)  # watchdog tripped: braking until the next enter
+        self.watchdog_trips = 0
+        self._wall_clock = False  # run_forever in free run: the watchdog counts wall time
         self.temperature = np.full(n, ambient_c)
         self.error = np.zeros(n, dtype=np.int64)
         self.current = np.zeros(n)
@@ -152,6 +168,9 @@ class Emulator:
                 self.enabled[j] = True
                 self.error[j] = 0
                 self.last_cmd_t[j] = self.time
+                self.last_cmd_wall[j] = time.monotonic()
+                self.armed[j] = False  # armed again by the first command
+                self.tripped[j] = False
             elif kind == "exit":
                 self.enabled[j] = False
             else:
@@ -196,11 +215,21 @@ class Emulator:
                 rg.to_float(name, ints, tmp)
                 np.copyto(col, tmp, where=got)
             self.last_cmd_t[got] = self.time
+            self.last_cmd_wall[got] = time.monotonic()
+            self.armed[got] |= self.enabled[got]
             if not got.all():
                 self.partial_steps += 1
         p, v = self._motor_pos()
         tau = self.cmd_kp * (self.cmd_p - p) + self.cmd_kd * (self.cmd_v - v) + self.cmd_t
-        self.timed_out = (self.time - self.last_cmd_t) > self.cmd_timeout_s
+        if self._wall_clock:
+            since = time.monotonic() - self.last_cmd_wall
+        else:
+            since = self.time - self.last_cmd_t
+        trip = self.armed & ~self.tripped & (since > self.cmd_timeout_s)
+        if trip.any():
+            self.tripped |= trip
+            self.watchdog_trips += int(np.count_nonzero(trip))
+        self.timed_out = self.tripped.copy()
         tau = np.where(self.timed_out, -self.timeout_kd * v, tau)
         tau[~self.enabled | (self.error != 0)] = 0.0
         np.clip(tau, -self.t_max, self.t_max, out=tau)
@@ -229,7 +258,10 @@ class Emulator:
 
     def _send_replies(self, mask: np.ndarray) -> None:
         p, v = self._motor_pos()
-        raw = self.ranges.pack_replies(self.ids, p, v, self.tau_motor, self.temperature, self.error)
+        err = self.error
+        if self.tripped.any():  # a tripped watchdog shows in the error byte (cubemars replies)
+            err = np.where(self.tripped & (err == 0), ERR_WATCHDOG, err)
+        raw = self.ranges.pack_replies(self.ids, p, v, self.tau_motor, self.temperature, err)
         drop = self.drop_reply_prob
         rnd = self.rng.random(N_JOINTS) if drop > 0 else None
         bj = self.cfg.bus_of_joint
@@ -297,6 +329,8 @@ class Emulator:
         period = self.cfg.period_s
         next_free = 0.0
         buses = self.buses
+        self._wall_clock = self.free_run
+        idle = max(self.gather_timeout_s, 2 * period)
         while not stop_event.is_set():
             self._drain()
             now = time.monotonic()
@@ -309,18 +343,20 @@ class Emulator:
                     continue
                 wait_any(buses, 0.0002)
                 continue
-            if (self.free_run and self.enabled.any() and now - self._last_cmd_wall > self.cmd_timeout_s
-                    and now >= next_free):
-                self.step()  # the host is gone: the motors time out into damping, physics goes on
+            if self.free_run and self.enabled.any() and now - self._last_cmd_wall > idle and now >= next_free:
+                self.step()  # the host is gone or stalled: physics goes on, the watchdogs count
+                if next_free < now - period:
+                    next_free = now
                 self.free_steps += 1
-                next_free = now + period
+                next_free += period
                 continue
             wait_any(buses, idle_wait_s)
 
     def stats(self) -> dict:
         return {"steps": self.steps, "commands": self.commands, "specials": self.specials,
                 "replies": self.replies, "dropped_replies": self.dropped_replies,
-                "partial_steps": self.partial_steps, "free_steps": self.free_steps, "ignored": self.ignored}
+                "partial_steps": self.partial_steps, "free_steps": self.free_steps, "ignored": self.ignored,
+                "watchdog_trips": self.watchdog_trips}
 
     def close(self) -> None:
         if self._owned:

@@ -192,7 +192,7 @@ def test_bad_frames_second_commander_and_late_replies_are_counted_over_vcan():
             dev.send(can.Message(arbitration_id=aid, data=data, is_extended_id=kw.pop("ext", False), **kw))
 
         send(0x000, reply)                # the one good reply
-        send(0x000, reply)                # ... again: duplicate
+        send(0x000, reply)                # ... again: a reply without a request (duplicate)
         send(0x000, reply[:5])            # wrong length: malformed
         send(0x000, bytes([9]) + reply[1:])  # a motor id nobody has on this bus: unknown
         send(0x555, b"\x00" * 8)          # an id nobody configured: unknown
@@ -204,13 +204,17 @@ def test_bad_frames_second_commander_and_late_replies_are_counted_over_vcan():
         assert (b1["duplicate"], b1["malformed"], b1["unknown"], b1["foreign"]) == (1, 2, 3, 1), b1
         assert bm.stats()["missing"] == 11
         assert bm.got[j] and bm.got.sum() == 1
-        assert abs(bm.q[j] - 0.25) < 2 * 25.0 / 65535 * 2  # one LSB of the position field and then some
-        assert abs(bm.tau[j] - 1.5) < 0.1 and bm.temperature[j] == pytest.approx(30.0, abs=1)
-        # a reply after the deadline is late, found when the next cycle begins
+        # motor 2 answered twice: neither value is trusted (CanRobot latches "two devices answer as
+        # motor id 2"); decoding itself is checked by the cycle test above
+        assert bm.q[j] == 0.0 and bm.tau[j] == 0.0 and bm.temperature[j] == 25.0
+        # a reply after the deadline (from a motor that had not answered) is late, found when the
+        # next cycle begins; one more from motor 2, which had answered twice already, is a fault
+        send(0x000, raw[8 * 3:8 * 3 + 8])  # joint 3: bus 1, motor id 1
         send(0x000, reply)
         time.sleep(0.05)
         bm.send_commands(JointCommand())
-        assert bm.stats()["per_bus"][1]["late"] == 1
+        b1 = bm.stats()["per_bus"][1]
+        assert b1["late"] == 1 and b1["duplicate"] == 2, b1
     finally:
         dev.shutdown()
         bm.close()

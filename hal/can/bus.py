@@ -7,12 +7,23 @@ decode them (vectorized). Every frame seen is accounted:
 - ``missing``: a motor that did not answer before the deadline; ``late``: a reply that came
   after its cycle's deadline (found when the next cycle starts);
 - ``malformed``: wrong length, remote or error frames; ``unknown``: an id nobody configured
-  (or a reply carrying a motor id that is not on that bus); ``duplicate``: a second reply from
-  one motor in one cycle;
+  (or a reply carrying a motor id that is not on that bus);
+- ``duplicate``: a reply without a pending request -- a second reply to one command (two
+  devices answer as one motor id), or a reply to a command never sent. Each command frame
+  allows one reply, in its own cycle or ``late`` (drained when the next cycle starts, or the
+  second reply of the next cycle): a request left unanswered stays pending for one more cycle,
+  no longer, so a lost reply never licenses a second device for good. A wire fault, not noise:
+  :class:`CanRobot` latches on it; the joint's value of that cycle is not used;
 - ``foreign``: a command frame this process did not send -- a second commander on the bus;
+  ``foreign_sources``: datagrams a udp_multicast bus dropped because their source is not on its
+  interface (another host sending to the robot's buses);
 - bus load per bus from every frame's bit length at the configured bitrate and control period
   (``load_nominal`` without stuff bits, ``load_worst`` with worst-case stuffing, and with
   ``exact_bits`` on, the exact stuffing of the frames actually sent).
+
+Wire-fault injection for tests and ``footfall run --fault`` (:meth:`BusManager.set_frame_loss`,
+:meth:`BusManager.set_silent`): frames lost host-side in both directions (commands never sent,
+received frames discarded, from a seeded RNG) and motors whose replies never arrive.
 
 The hot path allocates nothing beyond what python-can allocates per frame, and logs nothing.
 """
@@ -192,20 +203,36 @@ class BusState:
 
     __slots__ = ("index", "channel", "bus", "joints", "reply_map", "cmd_ids", "sensor", "echo",
                  "echo_pending", "tx", "rx", "bits_nom", "bits_worst", "bits_exact", "missing", "late",
-                 "malformed", "unknown", "foreign", "duplicate", "echoes", "last_foreign_id")
+                 "malformed", "unknown", "foreign", "duplicate", "echoes", "lost_tx", "lost_rx",
+                 "last_foreign_id", "last_duplicate_id", "foreign_sources0")
 
     COUNTERS = ("tx", "rx", "bits_nom", "bits_worst", "bits_exact", "missing", "late", "malformed",
-                "unknown", "foreign", "duplicate", "echoes")
+                "unknown", "foreign", "duplicate", "echoes", "lost_tx", "lost_rx")
 
     def __init__(self, index, channel, bus, joints, echo):
         self.index, self.channel, self.bus, self.joints, self.echo = index, channel, bus, joints, echo
         self.reply_map, self.cmd_ids, self.sensor, self.echo_pending = {}, {}, {}, {}
         self.last_foreign_id = -1
+        self.last_duplicate_id = -1
+        self.foreign_sources0 = 0
         self.reset()
+
+    def foreign_sources(self) -> int:
+        """Datagrams the bus itself dropped for their source (udp_multicast), since :meth:`reset`."""
+        return foreign_sources(self.bus) - self.foreign_sources0
 
     def reset(self):
         for c in self.COUNTERS:
             setattr(self, c, 0)
+        self.foreign_sources0 = foreign_sources(self.bus)
+
+
+def foreign_sources(bus) -> int:
+    """A udp_multicast bus's count of datagrams from outside its interface (0 for other buses)."""
+    n = getattr(bus, "foreign_sources", None)
+    if n is None:
+        n = getattr(getattr(bus, "_multicast", None), "foreign_sources", 0)
+    return int(n) if isinstance(n, int) else 0
 
 
 class BusManager:
@@ -277,6 +304,20 @@ class BusManager:
         self._rowbuf = memoryview(self._rows).cast("B")
         self.got = np.zeros(n, dtype=bool)
         self.n_got = 0
+        # one reply allowed per command frame sent: joint j's requests still unanswered -- this
+        # cycle's and at most one of an earlier cycle (a reply may come one cycle late, no later)
+        self._pending = bytearray(n)
+        self._pending_np = np.frombuffer(self._pending, dtype=np.uint8)
+        self._no_pending = bytes(n)
+        self._conflict = bytearray(n)  # joints answered twice this cycle: their value is not used
+        self.n_conflict = 0
+        # wire-fault injection (off: one attribute test per frame)
+        self._faulty = False
+        self.loss_p = 0.0
+        self._rng = np.random.default_rng(0)
+        self._silent: set = set()  # (bus index, motor id) whose replies never arrive
+        self._lost = bytearray(n)  # joints whose command or reply this cycle was dropped
+        self.n_lost = 0
         self.miss_run = np.zeros(n, dtype=np.int64)  # consecutive cycles without a reply
         self._pm, self._vm, self._tm = np.zeros(n), np.zeros(n), np.zeros(n)
         self._temp, self._err = np.zeros(n), np.zeros(n, dtype=np.int32)
@@ -313,6 +354,8 @@ class BusManager:
             bs.bits_exact += frame_bits_exact(msg.arbitration_id, msg.data, msg.is_extended_id)
 
     def _handle(self, bs: BusState, msg, gathering: bool) -> None:
+        if self._faulty and self._drop_rx(bs, msg):
+            return
         bs.rx += 1
         if self._log is not None:
             self._log(msg)
@@ -337,11 +380,22 @@ class BusManager:
             if len(data) != self.reply_len[j]:
                 bs.malformed += 1
                 return
+            pend = self._pending
+            if not pend[j]:  # no request outstanding: a second device answers as this motor
+                bs.duplicate += 1
+                bs.last_duplicate_id = data[0]
+                if gathering and self.got[j] and not self._conflict[j]:
+                    self._conflict[j] = 1
+                    self.n_conflict += 1
+                return
+            pend[j] -= 1
             if not gathering:
                 bs.late += 1
                 return
-            if self.got[j]:
-                bs.duplicate += 1
+            if self.got[j]:  # the answers to this cycle's command and to a late one: keep the newer
+                bs.late += 1
+                o = 8 * j
+                self._rowbuf[o:o + len(data)] = data
                 return
             self.got[j] = True
             self.n_got += 1
@@ -410,8 +464,12 @@ class BusManager:
     def _send_raw(self, raw: bytes, joints=None) -> None:
         log = self._log
         now = time.time() if log is not None else 0.0
+        pend = self._pending
         for j, bs, m, o in self._order:
             if joints is not None and not joints[j]:
+                continue
+            pend[j] += 1
+            if self._faulty and self._drop_tx(bs, j):
                 continue
             m.data[:] = raw[o:o + 8]
             bs.bus.send(m)
@@ -434,6 +492,74 @@ class BusManager:
                 bs.echo_pending.clear()
         self.got[:] = False
         self.n_got = 0
+        # an unanswered request of an earlier cycle may still be answered, one at most: a lost
+        # reply never adds up to a standing licence for a second device to answer
+        np.minimum(self._pending_np, 1, out=self._pending_np)
+        if self.n_conflict:
+            self._conflict[:] = self._no_pending
+            self.n_conflict = 0
+        if self.n_lost:
+            self._lost[:] = self._no_pending
+            self.n_lost = 0
+
+    def settle(self, timeout_s: float) -> None:
+        """Take every frame that comes within ``timeout_s`` as a late reply (after the start-up
+        handshake, whose resent enter frames may each be answered), then reset the counters."""
+        end = time.perf_counter() + max(0.0, timeout_s)
+        while True:
+            self._pending[:] = b"\x08" * N_JOINTS
+            self.drain(gathering=False)
+            rem = end - time.perf_counter()
+            if rem <= 0:
+                break
+            wait_any([bs.bus for bs in self.buses], min(rem, 0.002))
+        self._pending[:] = self._no_pending
+        self.reset_stats()
+
+    # ----------------------------------------------------------------- injected wire faults
+    def set_frame_loss(self, p: float, seed: int | None = None) -> None:
+        """Lose each frame with probability ``p`` in both directions, host-side (0: off)."""
+        self.loss_p = float(p)
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        self._faulty = self.loss_p > 0 or bool(self._silent)
+
+    def set_silent(self, joint: int, on: bool) -> None:
+        """Joint's motor stops answering (its replies never reach the host)."""
+        key = (int(self.bus_of_joint[joint]), int(self.cfg.motor_id[joint]))
+        if on:
+            self._silent.add(key)
+        else:
+            self._silent.discard(key)
+        self._faulty = self.loss_p > 0 or bool(self._silent)
+
+    def _mark_lost(self, j: int) -> None:
+        if not self._lost[j] and self._pending[j] and not self.got[j]:
+            self._lost[j] = 1
+            self.n_lost += 1  # the gather need not wait for a reply that cannot come
+
+    def _drop_tx(self, bs: BusState, j: int) -> bool:
+        if self.loss_p > 0 and self._rng.random() < self.loss_p:
+            bs.lost_tx += 1
+            self._mark_lost(j)
+            return True
+        return False
+
+    def _drop_rx(self, bs: BusState, msg) -> bool:
+        reply = msg.arbitration_id == self.cfg.master_id and not msg.is_extended_id and msg.data
+        if reply and self._silent and (bs.index, msg.data[0]) in self._silent:
+            j = bs.reply_map.get(msg.data[0])
+            if j is not None:
+                self._mark_lost(j)
+            return True
+        if self.loss_p > 0 and self._rng.random() < self.loss_p:
+            bs.lost_rx += 1
+            if reply:
+                j = bs.reply_map.get(msg.data[0])
+                if j is not None:
+                    self._mark_lost(j)
+            return True
+        return False
 
     def send_commands(self, cmd: JointCommand) -> None:
         """Pack and send one command per motor (mode DAMPING / OFF become kp=0 frames)."""
@@ -477,7 +603,7 @@ class BusManager:
         deadline = self.t_sent + timeout_s
         fds = self._fds
         self.drain(gathering=True)
-        while self.n_got < n_exp:
+        while self.n_got + self.n_lost < n_exp:
             rem = deadline - time.perf_counter()
             if rem <= 0:
                 break
@@ -507,6 +633,8 @@ class BusManager:
         if self.n_got == 0:
             return
         self.ranges.unpack_replies(self._rows, self._pm, self._vm, self._tm, self._temp, self._err)
+        if self.n_conflict:  # answered twice: neither value is trusted (CanRobot latches)
+            got = got & ~np.frombuffer(self._conflict, dtype=bool)
         d = self.direction
         np.copyto(self.q, d * self._pm + self.offset, where=got)
         np.copyto(self.dq, d * self._vm, where=got)
@@ -540,10 +668,12 @@ class BusManager:
             d = {c: getattr(bs, c) for c in BusState.COUNTERS}
             d["echoes"] += getattr(bs.bus, "own_dropped", 0)  # dropped by a lean udp bus itself
             d["malformed"] += getattr(bs.bus, "bad_datagrams", 0)
+            d["foreign_sources"] = bs.foreign_sources()
             d.update(load)
             per_bus.append(d)
         tot = {c: sum(p[c] for p in per_bus) for c in ("tx", "rx", "missing", "late", "malformed",
-                                                        "unknown", "foreign", "duplicate")}
+                                                        "unknown", "foreign", "duplicate",
+                                                        "foreign_sources", "lost_tx", "lost_rx")}
         return {"cycles": self.cycles, "interface": self.cfg.interface, "bitrate": self.cfg.bitrate,
                 "per_bus": per_bus, **tot}
 

@@ -1,0 +1,389 @@
+"""Wire faults are faults: forged replies, second commanders, replies without a request, silent
+motors, lost frames (start-up included), device-side watchdogs -- over CAN (python-can virtual
+with the emulator in process, udp_multicast with it in its own process) and over the
+EtherCAT-style segment (served on 127.0.0.1 in a thread)."""
+import itertools
+import os
+import socket
+import threading
+import time
+
+import can
+import numpy as np
+import pytest
+
+from footfall.hal.can import mit
+from footfall.hal.can.config import can_config
+from footfall.hal.can.robot import ERR_WATCHDOG, CanRobot
+from footfall.hal.interface import JointLimits
+from footfall.hal.types import JointCommand
+from footfall.robots import load_robot
+from footfall.sim_backends.can_emulator import Emulator, IntegratorPhysics
+
+_ids = itertools.count()
+J = 4  # RF_HFE: bus 1, motor id 2
+
+
+def limits():
+    return JointLimits(q_min=np.full(12, -3.0), q_max=np.full(12, 3.0), tau_max=np.full(12, 60.0),
+                       dq_max=np.full(12, 20.0))
+
+
+def channels(tag):
+    return [f"{tag}{next(_ids)}-{os.getpid()}-{i}" for i in range(4)]
+
+
+def can_rig(robot_kw=None, **emu_kw):
+    cfg = can_config("pegasus", interface="virtual", channels=channels("ws"))
+    phys = IntegratorPhysics(inertia=0.05)
+    emu = Emulator(cfg, phys, load_robot("pegasus").motor, **emu_kw)
+    rob = CanRobot(cfg, limits(), peer=emu, **(robot_kw or {}))
+    return cfg, phys, emu, rob
+
+
+def hold(q=0.2, kp=40.0, kd=2.0):
+    return JointCommand(q_des=np.full(12, q), kp=np.full(12, kp), kd=np.full(12, kd))
+
+
+def run(rob, n, cmd=None, until=None):
+    """n cycles of write + read; with ``until``, stop after the cycle where it holds (returns count)."""
+    cmd = cmd or hold()
+    for k in range(n):
+        rob.write(cmd.copy())
+        rob.read()
+        if until is not None and until():
+            return k + 1
+    return n
+
+
+def close_all(*objs):
+    for o in objs:
+        try:
+            o.close()
+        except Exception:
+            pass
+
+
+def damped_within(rob, onset_cycle, cycles=10):
+    """The first damping command went out at most ``cycles`` writes after the onset."""
+    return rob.damping_since_cycle is not None and rob.damping_since_cycle - onset_cycle <= cycles
+
+
+# --------------------------------------------------------------------------- CAN, in process
+def test_can_forged_reply_is_latched_within_10_cycles():
+    cfg, phys, emu, rob = can_rig()
+    try:
+        run(rob, 100)
+        assert not rob.has_error, rob.fault_reasons
+        onset = rob.n_cycles
+        assert rob.wire_fault("forged-reply", True, joint=J)
+        k = run(rob, 10, until=lambda: rob.has_error)
+        assert rob.has_error and k <= 10
+        assert any("two devices answer as motor id 2" in r and cfg.channels[1] in r and "RF_HFE" in r
+                   for r in rob.fault_reasons), rob.fault_reasons
+        run(rob, 2)
+        assert damped_within(rob, onset)
+        # the forged value was never taken: the host's q of the joint stays the true one
+        assert abs(rob.bus.q[J] - phys.q[J]) < 0.01
+        assert rob.stats()["duplicate"] >= 1
+        assert rob.wire_fault("forged-reply", False, joint=J)
+    finally:
+        close_all(rob, emu)
+
+
+def test_can_second_commander_is_latched():
+    cfg, phys, emu, rob = can_rig()
+    try:
+        run(rob, 50)
+        onset = rob.n_cycles
+        assert rob.wire_fault("second-commander", True, joint=J)
+        run(rob, 10, until=lambda: rob.has_error)
+        assert any("second commander on bus " + cfg.channels[1] in r for r in rob.fault_reasons), rob.fault_reasons
+        run(rob, 2)
+        assert damped_within(rob, onset)
+        assert np.all(emu.cmd_kp[[0, 1, 2, 3, 5]] == 0)  # what the motors got last is damping
+    finally:
+        close_all(rob, emu)
+
+
+def test_can_motor_silent_is_latched_within_10_cycles():
+    cfg, phys, emu, rob = can_rig()
+    try:
+        run(rob, 50)
+        onset = rob.n_cycles
+        assert rob.wire_fault("motor-silent", True, joint=J)
+        k = run(rob, 12, until=lambda: rob.has_error)
+        assert rob.has_error and k <= 10
+        assert any("no reply" in r and "RF_HFE" in r for r in rob.fault_reasons), rob.fault_reasons
+        run(rob, 2)
+        assert damped_within(rob, onset)
+    finally:
+        close_all(rob, emu)
+
+
+def test_can_unknown_wire_fault_kind_is_refused():
+    cfg, phys, emu, rob = can_rig()
+    try:
+        assert rob.wire_fault("cosmic-ray", True) is False
+    finally:
+        close_all(rob, emu)
+
+
+def test_can_frame_loss_5pct_both_ways_from_start_up_is_survived():
+    cfg, phys, emu, rob = can_rig(robot_kw={"frame_loss_pct": 5.0, "fault_seed": 11})
+    try:
+        assert rob.enabled and emu.enabled.all()
+        run(rob, 2000, cmd=hold(0.3))
+        s = rob.stats()
+        assert not rob.has_error, rob.fault_reasons
+        assert 0.03 * 12 * 2000 < s["lost_tx"] < 0.07 * 12 * 2000, s["lost_tx"]
+        assert s["lost_rx"] > 0.03 * 12 * 2000, s["lost_rx"]
+        assert s["duplicate"] == 0 and s["foreign"] == 0
+        assert np.allclose(rob.bus.q, 0.3, atol=0.02)
+        assert rob.wire_fault("frame-loss", False)
+        run(rob, 20)
+        assert rob.stats()["lost_tx"] == s["lost_tx"]
+    finally:
+        close_all(rob, emu)
+
+
+def test_can_enable_is_a_separate_step():
+    cfg = can_config("pegasus", interface="virtual", channels=channels("en"))
+    emu = Emulator(cfg, IntegratorPhysics(), load_robot("pegasus").motor)
+    rob = CanRobot(cfg, limits(), peer=emu, enable=False)
+    try:
+        assert not rob.enabled and not emu.enabled.any() and emu.specials == 0
+        rob.write(hold())  # nothing goes out before enable()
+        rob.read()
+        assert emu.commands == 0 and rob.writes_before_enable == 1 and not rob.has_error
+        rob.enable()
+        assert rob.enabled and emu.enabled.all()
+        run(rob, 100)
+        assert not rob.has_error and emu.commands == 1200
+    finally:
+        close_all(rob, emu)
+
+
+# --------------------------------------------------------------------------- CAN, a device by hand
+class HandDevices:
+    """The twelve motors played by hand on their own virtual bus objects (no emulator)."""
+
+    def __init__(self, cfg):
+        self.cfg = cfg
+        self.buses = [can.Bus(interface="virtual", channel=ch) for ch in cfg.channels]
+        self.ranges = mit.Ranges(cfg.models())
+        self.ids = np.asarray(cfg.motor_id)
+
+    def reply(self, j, q=0.0, err=0):
+        raw = self.ranges.pack_replies(self.ids, np.full(12, q), np.zeros(12), np.zeros(12),
+                                       np.full(12, 30.0), np.full(12, err))
+        m = can.Message(arbitration_id=self.cfg.master_id, data=raw[8 * j:8 * j + 8], is_extended_id=False)
+        self.buses[int(self.cfg.bus_of_joint[j])].send(m)
+
+    def drain(self):
+        n = 0
+        for b in self.buses:
+            while b.recv(0) is not None:
+                n += 1
+        return n
+
+    def answer(self, skip=(), q=0.0):
+        self.drain()
+        for j in range(12):
+            if j not in skip:
+                self.reply(j, q)
+
+    def close(self):
+        for b in self.buses:
+            b.shutdown()
+
+
+def hand_rig():
+    cfg = can_config("pegasus", interface="virtual", channels=channels("hd"), reply_timeout_s=0.002)
+    dev = HandDevices(cfg)
+    rob = CanRobot(cfg, limits(), enable=False)
+    rob.enabled = True  # the handshake is played by hand below: skip it
+    return cfg, dev, rob
+
+
+def cycle(rob, dev, skip=(), extra=None):
+    rob.write(hold(0.0, kp=1.0))
+    dev.answer(skip)
+    if extra is not None:
+        extra()
+    rob.read()
+
+
+def test_can_reply_twice_in_one_cycle_is_latched():
+    cfg, dev, rob = hand_rig()
+    try:
+        for _ in range(5):
+            cycle(rob, dev)
+        assert not rob.has_error, rob.fault_reasons
+        cycle(rob, dev, extra=lambda: dev.reply(J, q=0.3))
+        assert rob.has_error
+        assert any("two devices answer as motor id 2" in r for r in rob.fault_reasons), rob.fault_reasons
+    finally:
+        close_all(rob, dev)
+
+
+def test_can_reply_without_a_pending_request_is_latched():
+    cfg, dev, rob = hand_rig()
+    try:
+        for _ in range(5):
+            cycle(rob, dev)
+        dev.reply(J)  # between cycles: J already answered its command
+        cycle(rob, dev)
+        cycle(rob, dev)
+        assert rob.has_error and any("a reply without a pending request" in r for r in rob.fault_reasons)
+    finally:
+        close_all(rob, dev)
+
+
+def test_can_late_reply_of_the_previous_cycle_is_not_a_fault():
+    cfg, dev, rob = hand_rig()
+    try:
+        for _ in range(5):
+            cycle(rob, dev)
+        for _ in range(3):  # J answers after the deadline, three cycles running
+            cycle(rob, dev, skip=(J,))
+            dev.reply(J)  # late: drained when the next cycle starts
+        cycle(rob, dev)
+        s = rob.stats()
+        assert s["late"] == 3 and s["duplicate"] == 0, s
+        assert not rob.has_error, rob.fault_reasons
+    finally:
+        close_all(rob, dev)
+
+
+# --------------------------------------------------------------------------- CAN, device watchdog
+def test_can_drive_watchdog_lock_stepped_counts_physics_steps():
+    cfg, phys, emu, rob = can_rig(cmd_timeout_s=0.05)
+    try:
+        run(rob, 50)
+        phys.dq[:] = 1.0
+        for k in range(60):  # the host stops; the device runs on (lock-step: each step is 1 ms)
+            dq = emu.frame.joints.dq.copy()
+            emu.step()
+            if k < 49:
+                assert not emu.tripped.any(), k
+        assert emu.tripped.all() and emu.watchdog_trips == 12
+        assert np.allclose(emu.tau_motor, -cfg.damping_kd * dq, rtol=1e-6, atol=1e-9)
+        run(rob, 3)  # the host comes back: the motors report it, the host latches
+        assert rob.has_error and any("command watchdog expired" in r and f"error {ERR_WATCHDOG}" in r
+                                     for r in rob.fault_reasons), rob.fault_reasons
+        assert rob.stats()["watchdog_trips"] == 12
+        assert emu.tripped.all()  # still braking: only enter-motor-mode re-arms a motor
+        rob.enable()
+        assert not emu.tripped.any()
+    finally:
+        close_all(rob, emu)
+
+
+def test_can_drive_watchdog_free_running_counts_wall_time():
+    cfg = can_config("pegasus", interface="virtual", channels=channels("fr"), reply_timeout_s=0.02)
+    phys = IntegratorPhysics(inertia=0.05)
+    emu = Emulator(cfg, phys, load_robot("pegasus").motor, cmd_timeout_s=0.05, free_run=True)
+    stop = threading.Event()
+    th = threading.Thread(target=emu.run_forever, args=(stop,), daemon=True)
+    th.start()
+    rob = None
+    try:
+        rob = CanRobot(cfg, limits(), start_timeout_s=5.0)
+        run(rob, 100)
+        assert not emu.tripped.any()
+        t0 = time.monotonic()
+        while not emu.tripped.all() and time.monotonic() - t0 < 1.0:
+            time.sleep(0.001)
+        dt = time.monotonic() - t0
+        assert emu.tripped.all(), "the motors did not go to damping"
+        assert 0.045 < dt < 0.05 + 0.04, dt  # within its timeout (plus a loaded machine's slack)
+        assert emu.free_steps > 0
+        run(rob, 3)
+        assert rob.has_error and any("command watchdog expired" in r for r in rob.fault_reasons)
+    finally:
+        stop.set()
+        th.join(2)
+        close_all(rob, emu)
+
+
+# --------------------------------------------------------------------------- CAN over udp_multicast
+def _udp_channels():
+    base = 49000 + (os.getpid() * 8 + time.monotonic_ns() // 1_000_000) % 8000
+    return [f"239.74.163.2@{base + i}" for i in range(4)]
+
+
+@pytest.fixture
+def udp_rig():
+    pytest.importorskip("msgpack", reason="python-can's udp_multicast needs msgpack")
+    from footfall.sim_backends.can_emulator import spawn_emulator
+    made = []
+
+    def make(**robot_kw):
+        chans = _udp_channels()
+        proc, stop = spawn_emulator("pegasus", chans, "udp_multicast",
+                                    physics_factory=lambda: IntegratorPhysics(inertia=0.05), free_run=False,
+                                    gather_timeout_s=0.005)  # a partial set (a lost command) waits 5 ms
+        cfg = can_config("pegasus", interface="udp_multicast", channels=chans, reply_timeout_s=0.02)
+        made.append((proc, stop, None))
+        rob = CanRobot(cfg, limits(), start_timeout_s=20.0, **robot_kw)
+        made[-1] = (proc, stop, rob)
+        return cfg, rob
+    yield make
+    for proc, stop, rob in made:
+        if rob is not None:
+            rob.close()
+        stop.set()
+        proc.join(2)
+        if proc.is_alive():
+            proc.kill()
+
+
+@pytest.mark.parametrize("kind, text", [("forged-reply", "two devices answer as motor id 2"),
+                                        ("second-commander", "second commander on bus")])
+def test_can_udp_forged_reply_and_second_commander_are_latched(udp_rig, kind, text):
+    cfg, rob = udp_rig(frame_loss_pct=5.0)  # start-up through lost frames too
+    run(rob, 200)
+    assert not rob.has_error, rob.fault_reasons
+    assert rob.stats()["duplicate"] == 0 and rob.stats()["foreign"] == 0
+    onset = rob.n_cycles
+    assert rob.wire_fault(kind, True, joint=J)
+    k = run(rob, 10, until=lambda: rob.has_error)
+    assert rob.has_error and k <= 10, rob.fault_reasons
+    assert any(text in r for r in rob.fault_reasons), rob.fault_reasons
+    run(rob, 2)
+    assert damped_within(rob, onset)
+
+
+def test_can_udp_datagram_from_another_host_is_latched(udp_rig):
+    import struct
+
+    from can.interfaces.udp_multicast.utils import pack_message
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.connect(("192.0.2.1", 9))  # sends nothing: finds the outward address
+        lan = s.getsockname()[0]
+    except OSError:
+        lan = None
+    finally:
+        s.close()
+    if lan is None or lan.startswith("127."):
+        pytest.skip("no outward IPv4 address to send from")
+    cfg, rob = udp_rig()
+    run(rob, 50)
+    assert not rob.has_error, rob.fault_reasons
+    group, port = cfg.channels[2].split("@")
+    forged = pack_message(can.Message(arbitration_id=0x002, data=bytes(8), is_extended_id=False))
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind((lan, 0))  # a datagram with a source on the LAN, as another host's
+        s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
+        s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, struct.pack("@I", 0))
+        s.sendto(forged, (group, int(port)))
+    finally:
+        s.close()
+    run(rob, 5, until=lambda: rob.has_error)
+    assert rob.has_error and any("frames from a foreign source on bus" in r for r in rob.fault_reasons), \
+        rob.fault_reasons
+    assert rob.stats()["foreign_sources"] == 1
+
