@@ -23,6 +23,24 @@ contract of the simulator backends:
 3. position, velocity, torque and statusword, the IMU sample and the load cells become the
    TxPDOs, copied into the same returning frame; the DC system time is the frame's stamp.
 
+A repeated frame (the master's resend of a frame whose answer it lost: same source, same
+index) is executed again without a second physics step.
+
+Sync-manager watchdog (ESC register 0x0420 and the slave's application, as real drives have it):
+a slave with outputs in OP whose outputs were not written for ``sm_watchdog_s`` of the segment's
+clock (physics steps, 1 ms each: lock-step) leaves OP for SAFE-OP + ERROR with AL status code
+0x001B; a drive then runs its CiA 402 fault reaction (it brakes, -kd dq) and ends in *Fault*.
+``watchdog_trips`` counts the trips. In lock-step only frames step the physics, so the clock
+stands while the master is silent; :class:`EmulatorServer` with ``free_run=True`` keeps it going
+at 1 kHz of wall time once no frame came for a period (:meth:`EmulatedSegment.free_step`).
+
+Its master: the segment answers the source (address and port) that brought it out of INIT, until
+it is back in INIT or that source has been silent for ``master_timeout_s`` of wall time. A frame
+from any other source is not executed nor answered: it is counted, and the count and the last
+such source are in the first slave's diagnosis registers (``REG_DIAG``, read by the master's
+cyclic frame, which then latches "a second EtherCAT master sends to the segment"). A frame of its
+master whose index jumps outside the master's sequence is counted there too.
+
 Run it in-process (:meth:`EmulatorServer.start`, a thread), as its own process
 (:func:`spawn_emulator`), or from the CLI through :func:`emulate_main`. Fault injection:
 :class:`FaultInjection` (drop a request or a reply, corrupt the LRW working counter, a slave
@@ -46,12 +64,12 @@ from footfall.hal.ethercat.cia402 import Cia402StateMachine
 from footfall.hal.ethercat.cia402 import State as DS
 from footfall.hal.ethercat.frames import (DATAGRAM_HEADER_SIZE, ETHERCAT_UDP_PORT, FLAG_MORE,
                                           HEADER_SIZE, LEN_MASK, MAX_FRAME, Cmd)
-from footfall.hal.ethercat.master import (AL_ERROR, ESC_MEMORY, FMMU, FMMU_READ, FMMU_WRITE,
-                                          REG_AL_CONTROL, REG_AL_STATUS, REG_AL_STATUS_CODE,
-                                          REG_DC_SYSTEM_TIME, REG_FMMU, REG_SII_CONTROL,
-                                          REG_SII_DATA, REG_SM, REG_STATION_ADDRESS, SII_READ, SM,
-                                          SM2_START, SM3_START, AlState, SlaveDescription,
-                                          segment_for)
+from footfall.hal.ethercat.master import (AL_CODE_SM_WATCHDOG, AL_ERROR, DIAG, ESC_MEMORY, FMMU,
+                                          FMMU_READ, FMMU_WRITE, REG_AL_CONTROL, REG_AL_STATUS,
+                                          REG_AL_STATUS_CODE, REG_DC_SYSTEM_TIME, REG_DIAG, REG_FMMU,
+                                          REG_SII_CONTROL, REG_SII_DATA, REG_SM, REG_STATION_ADDRESS,
+                                          SII_READ, SM, SM2_START, SM3_START, AlState,
+                                          SlaveDescription, segment_for)
 from footfall.hal.interface import HalError, JointLimits, RobotInterface
 from footfall.hal.types import (CommandMode, ImuSample, JointCommand, JointStates, LoadCellSample,
                                 SensorFrame, hybrid_torque)
@@ -83,6 +101,7 @@ class EmulatedSlave:
         self.refuse: dict[int, int] = {}  # requested state -> AL status code given instead
         self.on_change = lambda: None  # the segment's cache invalidation
         self.outputs_seen = False
+        self.wd_t = 0.0  # segment clock when the outputs were last written (SM watchdog)
         self.out_map: tuple | None = None  # (logical, length, phys)
         self.in_map: tuple | None = None
         eep = bytearray(128)
@@ -470,9 +489,28 @@ class FaultInjection:
 class EmulatedSegment:
     """The slaves in wiring order plus the physics that drives them."""
 
-    def __init__(self, slaves: list[EmulatedSlave], physics: RobotInterface, n_joints: int = 12):
+    def __init__(self, slaves: list[EmulatedSlave], physics: RobotInterface, n_joints: int = 12, *,
+                 sm_watchdog_s: float = 0.1, period_s: float = 0.001, master_timeout_s: float = 0.5):
         self.slaves = slaves
         self.physics = physics
+        self.sm_watchdog_s = sm_watchdog_s  # <= 0: off
+        self.period_s = period_s
+        self.master_timeout_s = master_timeout_s
+        self.clock_s = 0.0  # the segment's clock: physics steps x period
+        self.watchdog_trips = 0
+        self._out_slaves = [s for s in slaves if s.desc.out_size]
+        self._wd_full = 0.0  # clock of the last frame that wrote every slave's outputs
+        # its master and the frames of others
+        self.master_src = None
+        self._master_wall = 0.0
+        self._last_idx: int | None = None
+        self.foreign_frames = 0
+        self.out_of_sequence = 0
+        self.last_foreign = None
+        self._sync_key = None  # (source, index) of the last frame that stepped the physics
+        self.repeats = 0
+        self._up_version = -1
+        self._any_up = False
         self.drives = [s for s in slaves if isinstance(s, EmulatedDrive)]
         self.others = [s for s in slaves if not isinstance(s, EmulatedDrive)]
         if len({d._per_mille for d in self.drives}) > 1:
@@ -508,7 +546,8 @@ class EmulatedSegment:
         self._publish(self.frame)
 
     @classmethod
-    def for_robot(cls, cfg, physics: RobotInterface, **drive_kw) -> "EmulatedSegment":
+    def for_robot(cls, cfg, physics: RobotInterface, *, sm_watchdog_s: float = 0.1,
+                  master_timeout_s: float = 0.5, **drive_kw) -> "EmulatedSegment":
         slaves: list[EmulatedSlave] = []
         j = 0
         for i, d in enumerate(segment_for(cfg)):
@@ -519,7 +558,8 @@ class EmulatedSegment:
                 slaves.append(EmulatedImu(d, i))
             else:
                 slaves.append(EmulatedLoadCells(d, i))
-        return cls(slaves, physics, n_joints=len(cfg.joint_names))
+        return cls(slaves, physics, n_joints=len(cfg.joint_names), sm_watchdog_s=sm_watchdog_s,
+                   master_timeout_s=master_timeout_s)
 
     def _bump(self) -> None:
         self._version += 1
@@ -581,8 +621,62 @@ class EmulatedSegment:
             return getattr(self, name)(*args)
         raise ValueError(f"unknown fault injection '{name}'")
 
+    # -- the SM watchdog and the segment's own clock
+    def _watchdog(self) -> None:
+        """Slaves in OP whose outputs are older than the watchdog time leave OP (0x001B)."""
+        wd = self.sm_watchdog_s
+        t = self.clock_s
+        if wd <= 0 or t - self._wd_full <= wd:
+            return
+        for s in self._out_slaves:
+            if s.al_state == AlState.OP and t - max(s.wd_t, self._wd_full) > wd:
+                s.set_state(int(AlState.SAFE_OP), True, AL_CODE_SM_WATCHDOG)
+                self.watchdog_trips += 1
+
+    def free_step(self) -> None:
+        """One step of the segment's own clock without a frame: the drives act on the outputs
+        they have, the watchdog counts (free run, or a test driving the clock)."""
+        self._sync()
+
+    # -- its master
+    def _publish_diag(self) -> None:
+        src = self.last_foreign or ("0.0.0.0", 0)
+        try:
+            ip = int.from_bytes(socket.inet_aton(src[0]), "big")
+        except OSError:
+            ip = 0
+        DIAG.pack_into(self.slaves[0].mem, REG_DIAG, self.foreign_frames & 0xFFFF,
+                       self.out_of_sequence & 0xFFFF, ip, int(src[1]) & 0xFFFF)
+
+    def _segment_up(self) -> bool:
+        if self._up_version != self._version:
+            self._up_version = self._version
+            self._any_up = any(s.al_state != AlState.INIT for s in self.slaves)
+        return self._any_up
+
+    def _admit(self, src, idx: int) -> bool:
+        """Is this frame its master's? Counts (and reports) the others'."""
+        now = time.monotonic()
+        if src != self.master_src:
+            if (self.master_src is not None and self._segment_up()
+                    and now - self._master_wall <= self.master_timeout_s):
+                self.foreign_frames += 1
+                self.last_foreign = src
+                self._publish_diag()
+                return False
+            self.master_src = src  # a new master: the segment is free (INIT) or the old one silent
+            self._last_idx = None
+        self._master_wall = now
+        last = self._last_idx
+        if last is not None and ((idx - last) & 0xFF) > 64:
+            self.out_of_sequence += 1
+            self._publish_diag()
+        self._last_idx = idx
+        return True
+
     # -- the cycle
     def _sync(self) -> None:
+        self._watchdog()
         cmd = self._cmd
         if self._vector is not None:
             self._vector.outputs(self._q, self._dq, cmd.tau_ff, self._version)
@@ -597,6 +691,7 @@ class EmulatedSegment:
         self.frame = f
         self._q, self._dq = f.joints.q, f.joints.dq
         self.steps += 1
+        self.clock_s = self.steps * self.period_s
         self._publish(f)
 
     def _publish(self, f: SensorFrame) -> None:
@@ -612,8 +707,11 @@ class EmulatedSegment:
         for s in self.slaves:
             _U64.pack_into(s.mem, REG_DC_SYSTEM_TIME, t)
 
-    def process(self, buf: bytearray, n: int) -> int:
-        """Execute the frame in ``buf[:n]`` in place; returns the reply length (0: no reply)."""
+    def process(self, buf: bytearray, n: int, src=None) -> int:
+        """Execute the frame in ``buf[:n]`` in place; returns the reply length (0: no reply).
+
+        ``src``: the sender (address, port); frames from another than the segment's master are
+        counted and dropped. None (a caller in this process): no check."""
         self.frames += 1
         fi = self.faults
         if fi.drop_requests > 0:
@@ -623,6 +721,8 @@ class EmulatedSegment:
             return 0
         h = _U16.unpack_from(buf, 0)[0]
         if h >> 12 != 1 or HEADER_SIZE + (h & LEN_MASK) > n:
+            return 0
+        if src is not None and not self._admit(src, buf[HEADER_SIZE + 1]):
             return 0
         end = HEADER_SIZE + (h & LEN_MASK)
         off = HEADER_SIZE
@@ -640,11 +740,20 @@ class EmulatedSegment:
             wkc = _U16.unpack_from(buf, w_off)[0]
             if cmd == Cmd.LRW or cmd == Cmd.LWR or cmd == Cmd.LRD:
                 outs, ins, add = self._plan(cmd, adp | (ado << 16), ln, d0)
+                clock = self.clock_s
                 for s, mem, p0, p1, f0, f1 in outs:
                     mem[p0:p1] = mv[f0:f1]
                     s.outputs_seen = True
+                    s.wd_t = clock
+                if len(outs) == len(self._out_slaves):
+                    self._wd_full = clock
                 if cmd != Cmd.LRD and not synced:
-                    self._sync()
+                    key = (src, idx)
+                    if key == self._sync_key and src is not None:
+                        self.repeats += 1  # the master's resend: no second physics step
+                    else:
+                        self._sync_key = key
+                        self._sync()
                     synced = True
                 for view, f0, f1 in ins:
                     buf[f0:f1] = view
@@ -712,8 +821,13 @@ class EmulatedSegment:
 class EmulatorServer:
     """Serves a segment on UDP: every datagram received is a frame, answered to its sender."""
 
-    def __init__(self, segment: EmulatedSegment, host: str = "127.0.0.1", port: int = ETHERCAT_UDP_PORT):
+    def __init__(self, segment: EmulatedSegment, host: str = "127.0.0.1", port: int = ETHERCAT_UDP_PORT,
+                 free_run: bool = False):
+        """``free_run``: the segment's clock does not wait for frames: once no cyclic frame came for
+        a period, the server steps it at 1 kHz of wall time (:meth:`EmulatedSegment.free_step`)."""
         self.segment = segment
+        self.free_run = free_run
+        self.free_steps = 0
         try:
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 18)
@@ -732,9 +846,24 @@ class EmulatorServer:
         mv = memoryview(buf)
         sock, seg, ring = self.sock, self.segment, self.proc_ns
         clock = time.perf_counter_ns
+        period = seg.period_s
+        next_free = time.monotonic() + period
+        steps_seen = seg.steps
         while not self._stop:
             if control is not None and control.poll():
                 self._control(control)
+            if self.free_run:
+                now = time.monotonic()
+                if seg.steps != steps_seen:  # frames stepped it: the own clock waits a period
+                    steps_seen = seg.steps
+                    next_free = now + period
+                elif now >= next_free:
+                    seg.free_step()
+                    self.free_steps += 1
+                    steps_seen = seg.steps
+                    next_free = max(next_free + period, now - period)
+                    continue
+                sock.settimeout(max(1e-4, min(0.1, next_free - time.monotonic())))
             try:
                 n, addr = sock.recvfrom_into(buf)
             except socket.timeout:
@@ -744,7 +873,7 @@ class EmulatorServer:
                     break
                 raise
             t0 = clock()
-            m = seg.process(buf, n)
+            m = seg.process(buf, n, addr)
             ring[self.n_frames & 4095] = clock() - t0  # before sendto: the master may take the CPU then
             if m:
                 try:
@@ -774,7 +903,10 @@ class EmulatorServer:
     def stats(self) -> dict:
         k = min(self.n_frames, len(self.proc_ns))
         v = np.sort(self.proc_ns[:k]) / 1e3 if k else np.zeros(1)
-        return {"frames": self.n_frames, "steps": self.segment.steps,
+        seg = self.segment
+        return {"frames": self.n_frames, "steps": seg.steps, "free_steps": self.free_steps,
+                "repeats": seg.repeats, "watchdog_trips": seg.watchdog_trips,
+                "foreign_frames": seg.foreign_frames, "out_of_sequence": seg.out_of_sequence,
                 "process_median_us": float(np.median(v)), "process_p99_us": float(np.percentile(v, 99))}
 
     def start(self) -> "EmulatorServer":

@@ -201,12 +201,14 @@ def test_lost_frames_trip_damping(rig):
     _run(r, _cmd(), 200)
     seg.faults.drop_replies = 1
     _run(r, _cmd(), 3)
-    assert not r.has_error and r.master.lost_frames == 1
-    seg.faults.drop_requests = 2
-    seg.faults.drop_replies = 1  # a lost request and a lost reply both count
+    # the frame is sent again within its cycle (executed without a second physics step)
+    assert not r.has_error and r.master.lost_frames == 1 and r.master.lost_cycles == 0
+    assert seg.repeats == 1
+    seg.faults.drop_requests = 6
+    seg.faults.drop_replies = 3  # three cycles whose three tries were all lost (requests, replies)
     _run(r, _cmd(), 4)
     assert r.has_error and "lost frame" in r.fault_reasons[0]
-    assert r.master.lost_frames == 4
+    assert r.master.lost_frames == 10 and r.master.lost_cycles == 3
     _assert_damping(r, phys)
 
 

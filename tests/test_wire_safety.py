@@ -387,3 +387,262 @@ def test_can_udp_datagram_from_another_host_is_latched(udp_rig):
         rob.fault_reasons
     assert rob.stats()["foreign_sources"] == 1
 
+
+# --------------------------------------------------------------------------- EtherCAT
+from footfall.hal.ethercat import cia402  # noqa: E402
+from footfall.hal.ethercat.master import AlState  # noqa: E402
+from footfall.hal.ethercat.robot import EthercatRobot  # noqa: E402
+from footfall.sim_backends.ethercat_emulator import EmulatedSegment, EmulatorServer  # noqa: E402
+from footfall.sim_backends.ethercat_emulator import IntegratorPhysics as EcPhysics  # noqa: E402
+
+NJ = 12
+
+
+@pytest.fixture(scope="module")
+def hyq_cfg():
+    return load_robot("hyq")
+
+
+@pytest.fixture
+def ec_rig(hyq_cfg):
+    made = []
+
+    def make(free_run=False, seg_kw=None, **robot_kw):
+        phys = EcPhysics(hyq_cfg)
+        seg = EmulatedSegment.for_robot(hyq_cfg, phys, **(seg_kw or {}))
+        srv = EmulatorServer(seg, "127.0.0.1", 0, free_run=free_run).start()
+        made.append([srv, None])
+        big = np.full(NJ, 3.0)
+        robot_kw.setdefault("limits", JointLimits(-big, big, np.full(NJ, 150.0), np.full(NJ, 30.0)))
+        robot_kw.setdefault("timeout_s", 0.01)
+        r = EthercatRobot(hyq_cfg, "127.0.0.1", srv.port, **robot_kw)
+        made[-1][1] = r
+        return phys, seg, srv, r
+    yield make
+    for srv, r in made:
+        if r is not None:
+            r.close()
+        srv.stop()
+
+
+def ec_hold(q=0.2):
+    return JointCommand(q_des=np.full(NJ, q), kp=np.full(NJ, 30.0), kd=np.full(NJ, 3.0))
+
+
+def ec_run(r, n, cmd=None, until=None):
+    cmd = cmd or ec_hold()
+    for k in range(n):
+        r.write(cmd.copy())
+        r.read()
+        if until is not None and until():
+            return k + 1
+    return n
+
+
+@pytest.mark.parametrize("kind, text", [
+    ("forged-reply", "a second sender answers for the segment"),
+    ("second-commander", "a second EtherCAT master sends to the segment"),
+    ("motor-silent", "slave 4 'rf_hfe_joint' (station 0x1005) does not answer"),
+])
+def test_ethercat_wire_faults_are_latched_within_10_cycles(ec_rig, kind, text):
+    phys, seg, srv, r = ec_rig()
+    ec_run(r, 100)
+    assert not r.has_error, r.fault_reasons
+    onset = r.n_cycles
+    assert r.wire_fault(kind, True, joint=J)
+    k = ec_run(r, 10, until=lambda: r.has_error)
+    assert r.has_error and k <= 10, r.fault_reasons
+    assert any(text in x for x in r.fault_reasons), r.fault_reasons
+    ec_run(r, 2)
+    assert damped_within(r, onset)
+    if kind == "second-commander":
+        assert seg.foreign_frames >= 1 and r.stats()["segment_foreign_frames"] >= 1
+        # not executed: the drive never saw the second master's torque
+        assert abs(seg.drives[J].torque_cmd) < 5.0
+    if kind == "forged-reply":
+        assert r.stats()["foreign_frames"] >= 1
+        assert abs(r.q[J] - phys.q[J]) < 0.01  # the forged position was never taken
+    assert r.wire_fault(kind, False, joint=J)
+
+
+def test_ethercat_forged_lrw_frames_from_a_second_socket_are_not_answered_and_latch(ec_rig):
+    phys, seg, srv, r = ec_rig()
+    ec_run(r, 50)
+    m = r.master
+    forged = bytearray(m.frame.buf[:m.frame.size])
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(0.2)
+    try:
+        for k in range(500):
+            for o in m.frame.idx_offset:
+                forged[o] = (k + 7) & 0xFF
+            s.sendto(forged, ("127.0.0.1", srv.port))
+            if k % 20 == 19:
+                time.sleep(0.001)  # paced: the segment's socket buffer would drop some
+        with pytest.raises(socket.timeout):
+            s.recvfrom(2048)  # nothing answered
+        ec_run(r, 3)
+        assert seg.foreign_frames >= 400  # all of them, less what a loaded machine's buffer dropped
+        assert r.has_error and any("a second EtherCAT master sends to the segment" in x and
+                                   f"udp://127.0.0.1:{s.getsockname()[1]}" in x for x in r.fault_reasons), \
+            r.fault_reasons
+    finally:
+        s.close()
+
+
+def test_ethercat_frame_loss_5pct_both_ways_from_bring_up_is_survived(ec_rig):
+    phys, seg, srv, r = ec_rig(frame_loss_pct=5.0, fault_seed=5, timeout_s=0.005)
+    assert r.enabled and all(sl.al_state == AlState.OP for sl in seg.slaves)
+    assert all(s == cia402.State.OPERATION_ENABLED for s in r.drive_states())
+    ec_run(r, 2000, cmd=ec_hold(0.3))
+    st = r.stats()
+    assert not r.has_error, r.fault_reasons
+    assert st["lost_tx"] > 60 and st["lost_rx"] > 60, st
+    assert st["lost_cycles"] <= 5 and st["unexpected_frames"] == 0, st
+    assert seg.repeats > 30  # lost replies resent without a second physics step
+    assert seg.steps - st["cycles"] < 200  # about one step per cycle
+    assert np.allclose(r.q, 0.3, atol=0.02)
+
+
+def test_ethercat_enable_is_a_separate_step(ec_rig):
+    phys, seg, srv, r = ec_rig(enable=False)
+    assert not r.enabled and all(sl.al_state == AlState.OP for sl in seg.slaves)
+    assert not any(s == cia402.State.OPERATION_ENABLED for s in r.drive_states())
+    ec_run(r, 20, cmd=ec_hold(1.0))  # the cycle runs, the drives stay disabled, nothing moves
+    assert not r.has_error and r.writes_before_enable == 20 and np.allclose(phys.q, 0.0)
+    r.enable()
+    assert r.enabled and all(s == cia402.State.OPERATION_ENABLED for s in r.drive_states())
+    ec_run(r, 300)
+    assert not r.has_error and np.allclose(r.q, 0.2, atol=0.05)
+
+
+def test_ethercat_sm_watchdog_lock_stepped_counts_the_segments_clock(ec_rig):
+    phys, seg, srv, r = ec_rig()
+    ec_run(r, 50)
+    phys.dq[:] = 1.0
+    for k in range(101):  # the master is silent; the segment's clock runs on (1 ms a step)
+        seg.free_step()
+        if k < 99:
+            assert all(sl.al_state == AlState.OP for sl in seg.slaves), k
+    assert seg.watchdog_trips == NJ
+    d = seg.drives[J]
+    assert d.al_state == AlState.SAFE_OP and d.al_code == 0x001B
+    assert d.sm402.state in (cia402.State.FAULT_REACTION_ACTIVE, cia402.State.FAULT)
+    dq = phys.dq.copy()
+    seg.free_step()
+    assert np.allclose(phys.tau, -d.brake_kd * dq, atol=1e-9)  # braking: damping on the drive
+    ec_run(r, 2)  # the master comes back
+    assert r.has_error
+    assert any("drive RF_HFE: sync-manager watchdog expired" in x for x in r.fault_reasons), r.fault_reasons
+    assert r.stats()["watchdog_trips"] == NJ
+    r.clear_faults()  # back to OP, drives reset and enabled again
+    ec_run(r, 20)
+    assert not r.has_error and all(sl.al_state == AlState.OP for sl in seg.slaves)
+
+
+def test_ethercat_sm_watchdog_free_running_counts_wall_time(ec_rig):
+    phys, seg, srv, r = ec_rig(free_run=True)
+    ec_run(r, 50)
+    assert seg.watchdog_trips == 0
+    t0 = time.monotonic()
+    while seg.watchdog_trips < NJ and time.monotonic() - t0 < 1.0:
+        time.sleep(0.001)
+    dt = time.monotonic() - t0
+    assert seg.watchdog_trips == NJ and srv.free_steps >= 95
+    assert dt < 0.1 + 0.05, dt  # its timeout, plus a loaded machine's slack
+    assert all(d.sm402.state in (cia402.State.FAULT_REACTION_ACTIVE, cia402.State.FAULT) for d in seg.drives)
+    ec_run(r, 2)
+    assert r.has_error and any("sync-manager watchdog expired" in x for x in r.fault_reasons)
+
+
+class LoopTransport:
+    """The segment in this very thread: send executes the frame, the answer waits in a queue."""
+
+    url = "loop://segment"
+
+    def __init__(self, seg):
+        self.seg, self.q = seg, []
+
+    def send(self, data):
+        b = bytearray(data)
+        n = self.seg.process(b, len(b), ("127.0.0.1", 1))
+        if n:
+            self.q.append(bytes(b[:n]))
+
+    def recv_into(self, buf, timeout):
+        if not self.q:
+            return 0
+        f = self.q.pop(0)
+        buf[:len(f)] = f
+        return len(f)
+
+    def drain(self):
+        self.q.clear()
+
+    def close(self):
+        pass
+
+
+def test_ethercat_returning_frame_that_answers_no_frame_of_the_master_is_latched(hyq_cfg):
+    seg = EmulatedSegment.for_robot(hyq_cfg, EcPhysics(hyq_cfg))
+    tr = LoopTransport(seg)
+    big = np.full(NJ, 3.0)
+    r = EthercatRobot(hyq_cfg, transport=tr, limits=JointLimits(-big, big, np.full(NJ, 150.0), big))
+    try:
+        ec_run(r, 20)
+        assert not r.has_error
+        m = r.master
+        reply = bytearray(m._scratch[:m.frame.size])  # the last answer, once more
+        tr.q.append(bytes(reply))
+        ec_run(r, 2)
+        assert r.has_error and any("answers no frame of this master" in x for x in r.fault_reasons), \
+            r.fault_reasons
+    finally:
+        r.close()
+
+
+def test_ethercat_late_answer_of_a_resent_frame_is_not_a_fault(hyq_cfg):
+    seg = EmulatedSegment.for_robot(hyq_cfg, EcPhysics(hyq_cfg))
+    tr = LoopTransport(seg)
+    big = np.full(NJ, 3.0)
+    r = EthercatRobot(hyq_cfg, transport=tr, limits=JointLimits(-big, big, np.full(NJ, 150.0), big),
+                      timeout_s=0.001)
+    try:
+        ec_run(r, 20)
+        held = []
+        send = tr.send
+
+        def slow_once(data):  # the first answer of this cycle is late: it comes after the resend's
+            send(data)
+            if not held:
+                held.append(tr.q.pop())
+        tr.send = slow_once
+        ec_run(r, 1)
+        tr.send = send
+        tr.q.insert(0, held[0])  # ... and arrives during the next cycle
+        ec_run(r, 5)
+        assert not r.has_error, r.fault_reasons
+        assert r.master.late_frames == 1 and r.master.retries_sent == 1
+    finally:
+        r.close()
+
+
+def test_start_up_through_20pct_frame_loss(ec_rig):
+    """Bring-up and enable retry what is lost: a fifth of all frames, both ways, at start."""
+    cfg, phys, emu, rob = can_rig(robot_kw={"frame_loss_pct": 20.0, "fault_seed": 3})
+    try:
+        assert rob.enabled and emu.enabled.all()
+        assert rob.enable_rounds > 1  # some enter frames (or their answers) were lost, and resent
+        assert rob.wire_fault("frame-loss", False)
+        run(rob, 50)
+        assert not rob.has_error, rob.fault_reasons
+    finally:
+        close_all(rob, emu)
+    phys, seg, srv, r = ec_rig(frame_loss_pct=20.0, fault_seed=3, timeout_s=0.002)
+    st = r.stats()
+    assert st["lost_tx"] + st["lost_rx"] >= 5, st
+    assert r.enabled and all(s == cia402.State.OPERATION_ENABLED for s in r.drive_states())
+    assert r.wire_fault("frame-loss", False)
+    ec_run(r, 50)
+    assert not r.has_error, r.fault_reasons

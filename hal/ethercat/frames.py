@@ -31,6 +31,7 @@ import errno
 import select
 import socket
 import struct
+import time
 from dataclasses import dataclass
 
 from footfall.hal.interface import HalError
@@ -182,57 +183,100 @@ class CyclicFrame:
 
 # --------------------------------------------------------------------------- transport
 class UdpTransport:
-    """The master's end of EtherCAT-over-UDP: one connected datagram socket.
+    """The master's end of EtherCAT-over-UDP: one datagram socket that talks to the segment only.
 
     ``send`` hands one frame to the segment; ``recv_into`` waits (up to ``timeout`` s) for the
-    returning frame. A connected UDP socket on loopback also reports ICMP "port unreachable"
-    (nobody serves the segment) as ``ConnectionRefusedError``; that is turned into a lost frame
-    in the cycle and into a :class:`HalError` during start-up (see the master).
+    returning frame. A datagram from any other address than the segment's is not the segment's
+    answer: it is dropped and counted (:attr:`foreign_frames`, :attr:`last_foreign`), and the
+    master trips on it (a second sender on the segment). The socket is not connected, so such a
+    datagram reaches it and is seen, not silently filtered by the kernel; ``IP_RECVERR`` still
+    reports ICMP "port unreachable" (nobody serves the segment) as ``ConnectionRefusedError``:
+    that is turned into a lost frame in the cycle and into a :class:`HalError` during start-up.
     """
+
+    IP_RECVERR = getattr(socket, "IP_RECVERR", 11)  # Linux
 
     def __init__(self, host: str = "127.0.0.1", port: int = ETHERCAT_UDP_PORT):
         self.host, self.port = host, port
         self.url = f"udp://{host}:{port}"
+        self.foreign_frames = 0
+        self.last_foreign: tuple | None = None
         try:
+            info = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)
+            self.peer = info[0][4]
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 18)
-            self.sock.connect((host, port))
+            try:
+                self.sock.setsockopt(socket.IPPROTO_IP, self.IP_RECVERR, 1)
+            except OSError:  # pragma: no cover - not Linux: no refusal seen, frames time out
+                pass
+            # bind the address the segment is reached from (loopback stays loopback)
+            probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                probe.connect(self.peer)
+                local = probe.getsockname()[0]
+            finally:
+                probe.close()
+            self.sock.bind((local, 0))
         except (OSError, OverflowError) as e:
             raise HalError(f"EtherCAT transport {self.url} cannot be opened: {e}") from None
+        self.local = self.sock.getsockname()
         self.sock.setblocking(False)
         self._poll = select.poll()
         self._poll.register(self.sock.fileno(), select.POLLIN)
 
     def send(self, data) -> None:
         try:
-            self.sock.send(data)
+            self.sock.sendto(data, self.peer)
         except (BlockingIOError, ConnectionRefusedError):
-            pass  # counts as a lost frame at the receive end
+            self._clear_errors()  # counts as a lost frame at the receive end
+
+    def _clear_errors(self) -> None:
+        while True:
+            try:
+                self.sock.recvmsg(1, 1024, socket.MSG_ERRQUEUE)
+            except OSError:
+                return
+
+    def _recv(self, buf) -> int:
+        """One datagram from the segment, -2 for one from anywhere else (counted), BlockingIOError."""
+        n, addr = self.sock.recvfrom_into(buf)
+        if addr != self.peer:
+            self.foreign_frames += 1
+            self.last_foreign = addr
+            return -2
+        return n
 
     def recv_into(self, buf, timeout: float) -> int:
         """Bytes received into ``buf``; 0 on timeout, -1 when the far end refused (nobody there)."""
-        try:
-            return self.sock.recv_into(buf)
-        except BlockingIOError:
-            pass
-        except ConnectionRefusedError:
-            return -1
-        if not self._poll.poll(max(0.0, timeout) * 1000.0):
-            return 0
-        try:
-            return self.sock.recv_into(buf)
-        except BlockingIOError:
-            return 0
-        except ConnectionRefusedError:
-            return -1
+        deadline = None
+        while True:
+            try:
+                n = self._recv(buf)
+                if n >= 0:
+                    return n
+                continue  # a foreign datagram: keep waiting for the segment's
+            except BlockingIOError:
+                pass
+            except ConnectionRefusedError:
+                self._clear_errors()
+                return -1
+            if deadline is None:
+                deadline = time.perf_counter() + max(0.0, timeout)
+            rem = deadline - time.perf_counter()
+            if rem <= 0 or not self._poll.poll(rem * 1000.0):
+                return 0
 
     def drain(self) -> None:
-        """Throw away any frames still queued (late replies)."""
+        """Throw away any frames still queued (late replies); foreign ones are still counted."""
         buf = bytearray(MAX_FRAME)
         while True:
             try:
-                self.sock.recv_into(buf)
-            except (BlockingIOError, ConnectionRefusedError):
+                self._recv(buf)
+            except BlockingIOError:
+                return
+            except ConnectionRefusedError:
+                self._clear_errors()
                 return
             except OSError as e:  # pragma: no cover
                 if e.errno in (errno.EAGAIN, errno.ECONNREFUSED):

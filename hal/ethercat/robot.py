@@ -13,10 +13,23 @@ Drive modes:
   tau_ff, gains kp/kd in 0x2010/0x2011. Damping and off commands are still computed on the host
   and sent as a torque offset with zero gains.
 
-Faults: a drive reporting *Fault* or leaving *Operation enabled*, a slave leaving OP, or a run of
-lost frames / wrong working counters put a line in ``SensorFrame.faults``; the base class latches
-it and every later command is the damping command. ``clear_faults()`` also resets and re-enables
-the drives.
+Faults: a drive reporting *Fault* or leaving *Operation enabled*, a slave leaving OP (a drive
+whose sync-manager watchdog expired is named so), a run of lost cycles / wrong working counters,
+or a wire fault (a second sender answering for the segment, a frame answering no frame of the
+master, a second master sending to the segment) put a line in ``SensorFrame.faults``; the base
+class latches it and every later command is the damping command. ``clear_faults()`` also resets
+and re-enables the drives.
+
+Lifecycle (configure, then activate, as ros2_control has it): the constructor brings the segment
+to OP with the cyclic exchange running and the drives not enabled (inputs can be read);
+:meth:`EthercatRobot.enable` walks the drives to *Operation enabled*. ``enable=True`` (the
+default) does both at construction. Before ``enable()`` a ``write()`` keeps the cycle going with
+safe outputs (controlword 0, zero torque): the drives stay disabled, the inputs stay fresh.
+
+Wire faults for tests and ``footfall run --fault`` (:meth:`EthercatRobot.wire_fault`): a silent
+drive (it stops processing datagrams), lost frames (host-side, seeded), a forged reply (a second
+UDP socket answering the master's frame with a drive's position 0.3 rad off) and a second master
+(a second UDP socket sending process data to the segment).
 """
 from __future__ import annotations
 
@@ -31,7 +44,10 @@ from footfall.hal.types import (CommandMode, ImuSample, JointCommand, JointState
 from . import cia402
 from .cia402 import State as DS
 from .frames import ETHERCAT_UDP_PORT
-from .master import Master, segment_for
+from .master import AlState, Master, segment_for
+
+WIRE_FAULTS = ("motor-silent", "frame-loss", "forged-reply", "second-commander")
+FORGED_OFFSET = 0.3  # [rad] a forged reply's position is off by this much
 
 
 def limits_from_config(cfg) -> JointLimits:
@@ -59,7 +75,13 @@ class EthercatRobot(RobotInterface):
     def __init__(self, cfg, host: str = "127.0.0.1", port: int = ETHERCAT_UDP_PORT, *,
                  mode: str = "cst", limits: JointLimits | None = None, timeout_s: float = 0.02,
                  max_faults_in_row: int = 3, enable_cycles: int = 100, transport=None,
-                 rated_torque: float = cia402.DEFAULT_RATED_TORQUE, check_joint_limits: bool = True):
+                 rated_torque: float = cia402.DEFAULT_RATED_TORQUE, check_joint_limits: bool = True,
+                 enable: bool = True, cycle_retries: int = 2, frame_loss_pct: float = 0.0,
+                 fault_seed: int = 0):
+        """``enable=False``: bring the segment to OP only (drives disabled); call :meth:`enable`
+        later. ``cycle_retries``: resends of a cyclic frame that did not come back within
+        ``timeout_s``. ``frame_loss_pct``: lose that share of the frames in both directions from
+        the start (the ``frame-loss`` wire fault, bring-up included)."""
         super().__init__(limits or limits_from_config(cfg), check_joint_limits=check_joint_limits)
         mode = mode.lower()
         if mode not in ("cst", "csp"):
@@ -70,7 +92,7 @@ class EthercatRobot(RobotInterface):
         self.nj = nj = len(cfg.joint_names)
         self.slaves = segment_for(cfg)
         self.master = Master(self.slaves, transport, host=host, port=port, timeout_s=timeout_s,
-                             max_faults_in_row=max_faults_in_row)
+                             max_faults_in_row=max_faults_in_row, cycle_retries=cycle_retries)
         self.master.prepare_outputs = self._safe_outputs
         m = self.master
         self.drive_out, self.drive_in = m.group_views(0, nj)
@@ -101,13 +123,44 @@ class EthercatRobot(RobotInterface):
         self._enabled_once = False
         self._reported: set = set()
         self.enable_cycles = enable_cycles
+        self.enabled = False
+        self.n_cycles = 0
+        self.writes_before_enable = 0
+        self.latched_at_cycle: int | None = None
+        self.damping_since_cycle: int | None = None  # first cycle whose command was damping
+        self.fault_seed = fault_seed
+        self._faults: _WireFaults | None = None
+        self.wire_faults_on: dict = {}
+        if frame_loss_pct:
+            self.wire_fault("frame-loss", True, pct=frame_loss_pct)
         try:
             m.open()
             self._unpack()
-            self.enable_drives()
+            if enable:
+                self.enable()
         except BaseException:
             m.close()
             raise
+
+    # ----------------------------------------------------------------- lifecycle
+    def enable(self) -> None:
+        """Walk every drive to Operation enabled (the segment back to OP first if a slave left it,
+        e.g. on its sync-manager watchdog while nothing was sent). HalError names laggards."""
+        m = self.master
+        if any(st != AlState.OP for st, _ in m.read_al_status()):
+            self._back_to_op()
+        self.enable_drives()
+        self.enabled = True
+
+    def _back_to_op(self) -> None:
+        m = self.master
+        self._safe_outputs()
+        for _ in range(3):  # valid outputs before OP is requested (the SM watchdog asks for them)
+            m.exchange(count_faults=False)
+        m.request_state(AlState.OP, cyclic=True)
+        m.tripped = None
+        m.faults_in_row = 0
+        m.rebase()
 
     # ----------------------------------------------------------------- bring-up
     def _safe_outputs(self) -> None:
@@ -154,13 +207,65 @@ class EthercatRobot(RobotInterface):
         m = self.master
         if m.tripped is not None:
             status = m.read_al_status()
-            if any(st != 0x08 for st, _ in status):
-                from .master import AlState
-                m.request_state(AlState.OP, cyclic=True)
+            if any(st != AlState.OP for st, _ in status):
+                self._back_to_op()
             m.tripped = None
             m.faults_in_row = 0
+            m.rebase()
         self.enable_drives()
+        self.enabled = True
         super().clear_faults()
+
+    def latch(self, reason: str, *args, **kw) -> None:
+        if not self._latched and self.latched_at_cycle is None:
+            self.latched_at_cycle = self.n_cycles
+        super().latch(reason, *args, **kw)
+
+    # ----------------------------------------------------------------- wire faults
+    def wire_fault(self, kind: str, on: bool, joint: int | None = None, pct: float | None = None) -> bool:
+        """Start (``on``) or end a wire fault; False when ``kind`` is not one this backend has.
+
+        - ``motor-silent``: joint's drive stops processing datagrams (working counters short,
+          the drive reads as not answering), emulated on the frames coming back;
+        - ``frame-loss``: ``pct`` % (default 5) of the frames lost in both directions
+          (host-side, seeded RNG): frames that never reach the segment, replies that never
+          reach the master;
+        - ``forged-reply``: a second UDP socket answers each cyclic frame as the segment would,
+          with joint's position +0.3 rad off;
+        - ``second-commander``: a second UDP socket sends each cycle's process data, joint's
+          target torque changed, to the segment (a second master).
+
+        Called between ticks (the control thread); ``joint`` defaults to 0."""
+        if kind not in WIRE_FAULTS:
+            return False
+        j = 0 if joint is None else int(joint)
+        if not 0 <= j < self.nj:
+            raise ValueError(f"wire fault {kind}: joint {j} is not in 0..{self.nj - 1}")
+        m = self.master
+        if on and self._faults is None:
+            self._faults = _WireFaults(self, m.transport)
+            m.transport = self._faults
+        f = self._faults
+        if f is None:
+            return True
+        if on:
+            self.wire_faults_on[kind] = (j, pct)
+        else:
+            self.wire_faults_on.pop(kind, None)
+        if kind == "frame-loss":
+            f.set_loss((5.0 if pct is None else float(pct)) / 100.0 if on else 0.0)
+        elif kind == "motor-silent":
+            f.silent = j if on else None
+        elif kind == "forged-reply":
+            f.forge = j if on else None
+        else:
+            f.command = j if on else None
+        if not self.wire_faults_on:  # none left: the master talks to its own transport again
+            m.transport = f.inner
+            f.close_injectors()
+            self._faults = None
+        return True
+
 
     # ----------------------------------------------------------------- cycle
     def clamp(self, cmd: JointCommand) -> JointCommand:
@@ -228,8 +333,16 @@ class EthercatRobot(RobotInterface):
             self._tt[:] = tau
 
     def _write(self, cmd: JointCommand) -> None:
-        self.pack(cmd)
         m = self.master
+        self.n_cycles += 1
+        if not self.enabled:  # drives disabled: keep the cycle (and the inputs) going, safely
+            self.writes_before_enable += 1
+            self._safe_outputs()
+            self._tp[:] = self._pos
+        else:
+            self.pack(cmd)
+            if cmd.mode != CommandMode.NORMAL and self.damping_since_cycle is None:
+                self.damping_since_cycle = self.n_cycles
         m.exchange()
         if m.fresh:
             self._unpack()
@@ -268,10 +381,146 @@ class EthercatRobot(RobotInterface):
         return {"cycles": m.cycles, "lost_frames": m.lost_frames, "wkc_errors": m.wkc_errors,
                 "tripped": m.tripped}
 
+    def stats(self) -> dict:
+        """Counters for the run report (``watchdog_trips``: drives whose sync-manager watchdog
+        expired, as the master saw them)."""
+        m = self.master
+        tr = self._faults.inner if self._faults is not None else m.transport
+        f = self._faults
+        return {"interface": "ethercat-udp", "cycles": m.cycles, "lost_frames": m.lost_frames,
+                "lost_cycles": m.lost_cycles, "retries": m.retries_sent, "wkc_errors": m.wkc_errors,
+                "late_frames": m.late_frames, "unexpected_frames": m.unexpected_frames,
+                "foreign_frames": getattr(tr, "foreign_frames", 0),
+                "segment_foreign_frames": m.segment_foreign,
+                "segment_out_of_sequence": m.segment_out_of_sequence,
+                "watchdog_trips": m.watchdog_trips, "tripped": m.tripped,
+                "lost_tx": f.lost_tx if f is not None else 0, "lost_rx": f.lost_rx if f is not None else 0,
+                "faults": self.fault_reasons, "latched_at_cycle": self.latched_at_cycle,
+                "damping_since_cycle": self.damping_since_cycle, "enabled": self.enabled,
+                "wire_faults_on": sorted(self.wire_faults_on)}
+
     def close(self) -> None:
         try:
             self._safe_outputs()
             self.master.exchange(count_faults=False)
         except Exception:
             pass
+        if self._faults is not None:
+            self._faults.close_injectors()
         self.master.close()
+
+
+class _WireFaults:
+    """The master's transport with wire faults between it and the segment.
+
+    Lost frames are dropped here (seeded RNG); a dropped send or reply returns to the master as
+    its deadline would, at once. A silent drive is emulated on the returning frames: the working
+    counters lack its share and its data is what was sent. A forger and a second master are
+    their own UDP sockets on the host, sending as any other program could."""
+
+    def __init__(self, robot: EthercatRobot, inner):
+        self.robot, self.inner = robot, inner
+        self.url = getattr(inner, "url", "the EtherCAT transport")
+        self.loss_p = 0.0
+        self.rng = np.random.default_rng(robot.fault_seed)
+        self.silent: int | None = None
+        self.forge: int | None = None
+        self.command: int | None = None
+        self.lost_tx = self.lost_rx = 0
+        self.forged = self.commanded = 0
+        self._timeout_next = False
+        self._sent = b""
+        self._sock = None
+
+    # what the master reads of its transport
+    @property
+    def foreign_frames(self) -> int:
+        return getattr(self.inner, "foreign_frames", 0)
+
+    @property
+    def last_foreign(self):
+        return getattr(self.inner, "last_foreign", None)
+
+    def set_loss(self, p: float) -> None:
+        self.loss_p = p
+
+    def _socket(self):
+        if self._sock is None:
+            import socket
+            self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self._sock.bind((self.inner.local[0], 0))
+        return self._sock
+
+    def send(self, data) -> None:
+        if self.silent is not None:
+            self._sent = bytes(data)
+        if self.loss_p and self.rng.random() < self.loss_p:
+            self.lost_tx += 1
+            self._timeout_next = True
+        else:
+            self.inner.send(data)
+        m = self.robot.master
+        if len(data) == m.frame.size:  # the cyclic frame: what a second sender reacts to
+            if self.forge is not None:
+                self._forge_reply(data)
+            if self.command is not None:
+                self._second_master(data)
+
+    def recv_into(self, buf, timeout: float) -> int:
+        if self._timeout_next:
+            self._timeout_next = False
+            return 0
+        n = self.inner.recv_into(buf, timeout)
+        if n > 0:
+            if self.loss_p and self.rng.random() < self.loss_p:
+                self.lost_rx += 1
+                return 0
+            if self.silent is not None:
+                self.robot.master.silence(buf, n, self._sent, self.silent)
+        return n
+
+    def drain(self) -> None:
+        self.inner.drain()
+
+    def close(self) -> None:
+        self.close_injectors()
+        self.inner.close()
+
+    def close_injectors(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    # -- a second sender on the segment
+    def _forge_reply(self, data) -> None:
+        """The reply the segment would give, from the master's last inputs, one position off."""
+        m = self.robot.master
+        f = bytearray(data)
+        f[m._in_lo:m._in_hi] = m.rx[m._in_lo:m._in_hi]
+        j = self.forge
+        at = m._lrw_data + m.image.mappings[j].in_offset + cia402.DRIVE_TXPDO.dtype.fields["position"][1]
+        pos = int(np.frombuffer(f, "<i4", 1, at)[0]) + int(round(FORGED_OFFSET / cia402.POSITION_UNIT))
+        np.frombuffer(f, "<i4", 1, at)[0] = pos
+        for o, w in zip(m.frame.wkc_offset, (m.expected_wkc[0], m.n, 1, 1)):
+            f[o:o + 2] = int(w).to_bytes(2, "little")
+        f[m._al_data:m._al_data + 2] = int(AlState.OP).to_bytes(2, "little")
+        try:
+            self._socket().sendto(f, self.inner.local)
+            self.forged += 1
+        except OSError:  # pragma: no cover
+            pass
+
+    def _second_master(self, data) -> None:
+        """This cycle's process data with joint's target torque changed, from another socket."""
+        m = self.robot.master
+        f = bytearray(data)
+        for o in m.frame.idx_offset:  # a master of its own: its own index sequence
+            f[o] = (f[o] + 0x80) & 0xFF
+        j = self.command
+        at = m._lrw_data + m.image.mappings[j].out_offset + cia402.DRIVE_RXPDO.dtype.fields["target_torque"][1]
+        np.frombuffer(f, "<i2", 1, at)[0] = 500  # half the rated torque
+        try:
+            self._socket().sendto(f, self.inner.peer)
+            self.commanded += 1
+        except OSError:  # pragma: no cover
+            pass
