@@ -33,6 +33,13 @@ Bad input is never propagated: an IMU sample with a NaN / inf or beyond the sens
 replaced by the last good one, a leg whose joint angles are non-finite or far outside their
 limits is not used, a frame whose time stamp does not advance is skipped; each is counted in
 ``Ekf.counters``.
+
+Divergence is a fault, not an estimate to steer by: ``Ekf.fault`` is None until the filter finds
+it has lost track (every stance leg's kinematic update rejected for ``diverge_rejected_for``, a
+position / velocity / attitude std above its bound, a non-finite covariance or state; see
+``EkfParams``), then one line naming the test and the time, latched until ``reset()``. The
+filter goes on estimating; the runtime reads ``fault`` and latches damping. Both paths run the
+same tests (``_rejection_run_py`` and ``_state_check_py``, compiled into the kernel).
 """
 from __future__ import annotations
 
@@ -49,6 +56,22 @@ IP, IV, ITH, IF, IBG, IBA = 0, 3, 6, 9, 21, 24
 _GRAVITY = np.array([0.0, 0.0, -9.81])
 # chi-square 99.99 % quantiles for 3, 6, 9, 12 dof (measurement gating)
 _CHI2_GATE = {3: 21.108, 6: 27.856, 9: 33.720, 12: 39.134}
+# the int64 state both paths share (ekf_kernel's ``ist``): gated_run 0:4, j_age 4, n_sym 5,
+# use_key 6, rm_fresh 7, then the divergence test's
+I_RUN, I_MASK, I_TOUCHED, I_RUN_MAX, I_FAULT, I_WHERE = 8, 9, 10, 11, 12, 13
+N_IST = 14
+# divergence fault codes (ist[I_FAULT]); ist[I_WHERE] is the offending index
+F_REJECTED, F_POSITION, F_VELOCITY, F_ATTITUDE, F_COVARIANCE, F_STATE = 1, 2, 3, 4, 5, 6
+_AXES = ("x", "y", "z")
+_LEGS = ("LF", "RF", "LH", "RH")
+_ERROR_NAMES = ([f"position {a}" for a in _AXES] + [f"velocity {a}" for a in _AXES]
+                + [f"attitude about world {a}" for a in _AXES]
+                + [f"foot {leg} {a}" for leg in _LEGS for a in _AXES]
+                + [f"gyro bias {a}" for a in _AXES] + [f"accel bias {a}" for a in _AXES])
+_STATE_NAMES = ([f"position {a}" for a in _AXES] + [f"velocity {a}" for a in _AXES]
+                + [f"foot {leg} {a}" for leg in _LEGS for a in _AXES]
+                + [f"gyro bias {a}" for a in _AXES] + [f"accel bias {a}" for a in _AXES]
+                + [f"quaternion {a}" for a in ("x", "y", "z", "w")])
 
 
 @dataclass
@@ -85,6 +108,25 @@ class EkfParams:
     # rotation) although the contact does not slip (~4 % of the distance walked on HyQ, r/leg).
     # The filter's foot states are the rolling-corrected points; False: the foot centres.
     rolling_foot: bool = True
+    # divergence (``Ekf.fault``, latched until reset(); counted in report()): the filter says it
+    # has lost track when
+    # (a) for ``diverge_rejected_for`` s no stance leg's kinematic update was accepted on its own
+    #     evidence while at least ``diverge_min_stance`` legs were in stance: each was rejected by
+    #     the innovation gate (or its joint readings by the input checks), or accepted only once
+    #     the gate had re-anchored its foot, or is a foot that touched down meanwhile while the
+    #     others are still rejected (details: ``_rejection_run_py``);
+    # (b) a standard deviation of position, velocity or attitude above its bound, or a
+    #     non-finite diagonal of P; (c) a non-finite state.
+    # Measured: normal walks never reject every stance leg at once (report()'s rejected_run_max_s
+    # is 0 on HyQ, Pegasus and HyQ obstacles), their largest std is 3 cm, 0.11 m/s, 0.02 rad; a
+    # gyro 2-5 rad/s off or all joints 0.2-0.5 rad off trip (a) 100 ms after the onset. With no
+    # foot on the ground (lifted) the velocity std reaches 1 m/s after ~25 s (HyQ), ~9 s (Pegasus).
+    detect_divergence: bool = True
+    diverge_rejected_for: float = 0.1  # s
+    diverge_min_stance: int = 2
+    diverge_position_std: float = 10.0  # m (absolute position is unobservable: it grows slowly)
+    diverge_velocity_std: float = 1.0  # m/s
+    diverge_attitude_std: float = 0.5  # rad
 
     @classmethod
     def from_sensor_noise(cls, noise, **overrides) -> "EkfParams":
@@ -109,11 +151,12 @@ class EkfCounters:
     stamp did not advance: skipped); stamp_gaps (gaps longer than dt_max); gated (stance-foot
     measurements rejected by the Mahalanobis gate); touchdowns; reanchored (stance feet re-anchored
     after too many gated ticks); not_positive_definite (updates skipped because S was not positive
-    definite: the numpy path solves those with a general solver instead).
+    definite: the numpy path solves those with a general solver instead); diverged (divergence
+    faults latched: 0 or 1, see ``Ekf.fault``).
     """
 
     FIELDS = ("ticks", "imu_rejected", "joints_rejected", "stamp_rejected", "stamp_gaps", "gated",
-              "touchdowns", "reanchored", "not_positive_definite")
+              "touchdowns", "reanchored", "not_positive_definite", "diverged")
 
     def __init__(self):
         self.array = np.zeros(len(self.FIELDS), dtype=np.int64)
@@ -173,6 +216,88 @@ def _exp_quat(wx, wy, wz):
     return s * wx, s * wy, s * wz, math.cos(0.5 * th)
 
 
+def _rejection_run_py(dt, stance, fresh, used, ist, window_ns, min_stance):
+    """Divergence test (a) at the end of a tick (both paths run this code; ekf_kernel compiles
+    it): True when the rejection run has reached ``window_ns``.
+
+    ``stance``: (4,) bool after this tick's touchdowns; ``fresh``: bit mask of the legs anchored
+    at touchdown this tick; ``used``: (4,) bool, the legs whose kinematic update was applied.
+
+    The rejection run (ist[I_RUN], ns) grows on a tick where at least ``min_stance`` legs are in
+    stance, one of them is "rejected" and none is accepted on its own evidence. A stance leg is
+    rejected when the gate or the joint checks kept its update out, or when it was accepted only
+    after the gate re-anchored its foot since the run began (ist[I_MASK], set by the correction:
+    a foot put where the measurement says is no evidence, and re-anchoring after
+    ``reanchor_after`` ticks would otherwise end every run). An accepted leg is evidence if its
+    foot was anchored before the run began; one that touched down during the run (ist[I_TOUCHED])
+    only once no other stance leg is rejected (the old stance feet lifted off). Evidence ends the
+    run; a tick with neither (fewer stance legs, only fresh feet) leaves it as it is.
+    """
+    reanchored = ist[I_MASK]
+    touched = ist[I_TOUCHED]
+    n_st = 0
+    accepted_old = False
+    accepted_new = False
+    rejected = False
+    for leg in range(4):
+        if stance[leg]:
+            n_st += 1
+            bit = 1 << leg
+            if not fresh & bit:
+                if used[leg] and not reanchored & bit:
+                    if touched & bit:
+                        accepted_new = True
+                    else:
+                        accepted_old = True
+                else:
+                    rejected = True
+    tripped = False
+    if accepted_old or (accepted_new and not rejected):
+        ist[I_RUN] = 0
+        ist[I_MASK] = 0
+        ist[I_TOUCHED] = 0
+    else:
+        if rejected and n_st >= min_stance:
+            run = ist[I_RUN] + int(math.floor(dt * 1e9 + 0.5))
+            ist[I_RUN] = run
+            if run > ist[I_RUN_MAX]:
+                ist[I_RUN_MAX] = run
+            tripped = run >= window_ns
+        if ist[I_RUN] > 0:
+            ist[I_TOUCHED] = touched | fresh
+    return tripped
+
+
+def _state_check_py(xn, quat, P, ist, p2, v2, th2):
+    """Divergence tests (c) and (b) (both paths; compiled in ekf_kernel): the fault code of the
+    first that fails (state, covariance, then the position / velocity / attitude bounds), else 0."""
+    for i in range(24):
+        if not math.isfinite(xn[i]):
+            ist[I_FAULT], ist[I_WHERE] = F_STATE, i
+            return F_STATE
+    for i in range(4):
+        if not math.isfinite(quat[i]):
+            ist[I_FAULT], ist[I_WHERE] = F_STATE, 24 + i
+            return F_STATE
+    for i in range(27):
+        if not math.isfinite(P[i, i]):
+            ist[I_FAULT], ist[I_WHERE] = F_COVARIANCE, i
+            return F_COVARIANCE
+    for i in range(9):
+        if i < 3:
+            if P[i, i] > p2:
+                ist[I_FAULT], ist[I_WHERE] = F_POSITION, i
+                return F_POSITION
+        elif i < 6:
+            if P[i, i] > v2:
+                ist[I_FAULT], ist[I_WHERE] = F_VELOCITY, i
+                return F_VELOCITY
+        elif P[i, i] > th2:
+            ist[I_FAULT], ist[I_WHERE] = F_ATTITUDE, i
+            return F_ATTITUDE
+    return 0
+
+
 class Ekf:
     """Error-state EKF for a quadruped: ``reset(state)`` then ``update(frame, contacts)``.
 
@@ -215,6 +340,11 @@ class Ekf:
         self.backend = backend
         self.counters = EkfCounters()
         pm = self.params
+        self.fault: str | None = None  # the first divergence, latched until reset()
+        self.fault_stamp_ns: int | None = None
+        self._detect = bool(pm.detect_divergence)
+        self._div = (float(round(pm.diverge_rejected_for * 1e9)), int(pm.diverge_min_stance),
+                     pm.diverge_position_std ** 2, pm.diverge_velocity_std ** 2, pm.diverge_attitude_std ** 2)
         self._q_lo = robot_model.q_min - pm.joint_margin
         self._q_hi = robot_model.q_max + pm.joint_margin
         self._q_mid = 0.5 * (self._q_lo + self._q_hi)
@@ -223,7 +353,7 @@ class Ekf:
         # every array the compiled tick works on (ekf_kernel's layouts); the numpy path uses views
         self._inp = np.zeros(30)  # last good inputs: w, a, q, dq
         self._kin = np.zeros(144)  # fb, fm, roll_w, J, JJt, Rm4
-        self._ist = np.zeros(8, dtype=np.int64)  # gated_run, j_age, n_sym, use_key, rm_fresh
+        self._ist = np.zeros(N_IST, dtype=np.int64)  # gated_run, j_age, n_sym, use_key, rm_fresh, divergence
         self._fst = np.zeros(19)  # f_lp, NIS, output angular velocity and feet
         self._out_w, self._out_feet = self._fst[4:7], self._fst[7:19].reshape(N_LEGS, 3)
         self._wk = None
@@ -362,8 +492,10 @@ class Ekf:
         self._q[:] = state.q
         self._dq[:] = state.dq
         self._stamp = int(state.stamp_ns)
-        self._gated_run[:] = 0
+        self._ist[:] = 0
         self.counters = EkfCounters()
+        self.fault = None
+        self.fault_stamp_ns = None
         if covariance is not None:
             self.P[:] = covariance
         else:
@@ -409,6 +541,7 @@ class Ekf:
                           pm.reanchor_after, self._f_alpha, self._rfoot)
         prm[K.K_QMID:K.K_QMID + 12] = self._q_mid
         prm[K.K_QHALF:K.K_QHALF + 12] = self._q_half
+        prm[K.K_DIV:K.K_DIV + 6] = (float(self._detect),) + self._div
         ist = self._ist
         ist[4] = min(self._j_age, 10 ** 9)
         ist[5] = self._n_sym
@@ -442,11 +575,12 @@ class Ekf:
                 cs, has = self._no_contacts, False
             else:
                 cs, has = np.asarray(contacts, dtype=bool), True
-            self._kern.tick(dt, np.asarray(imu.angular_velocity, dtype=float),
-                            np.asarray(imu.linear_acceleration, dtype=float),
-                            np.asarray(joints.q, dtype=float), np.asarray(joints.dq, dtype=float), cs, has,
-                            self._xn, self.quat, self.R, self.P, self._inp, self._kin, self.stance,
-                            self._leg_ok, self._ist, self._fst, c.array, self._prm, self._geo, self._wk)
+            if self._kern.tick(dt, np.asarray(imu.angular_velocity, dtype=float),
+                               np.asarray(imu.linear_acceleration, dtype=float),
+                               np.asarray(joints.q, dtype=float), np.asarray(joints.dq, dtype=float), cs, has,
+                               self._xn, self.quat, self.R, self.P, self._inp, self._kin, self.stance,
+                               self._leg_ok, self._ist, self._fst, c.array, self._prm, self._geo, self._wk):
+                self._diverged()
             return self._fill_state(out)
         self._accept_imu(frame.imu.angular_velocity, frame.imu.linear_acceleration)
         self._accept_joints(frame.joints.q, frame.joints.dq)
@@ -477,7 +611,48 @@ class Ekf:
             self._use[:] = use
             self._use_t = use
         self._correct()
+        if self._detect and not self._ist[I_FAULT]:
+            self._divergence(dt, 0 if fresh is None else fresh[0] | fresh[1] << 1 | fresh[2] << 2 | fresh[3] << 3)
         return self.state(out)
+
+    def _divergence(self, dt: float, fresh: int) -> None:
+        """The divergence tests (ekf_kernel.divergence) on the numpy path."""
+        ist = self._ist
+        window, min_stance, p2, v2, th2 = self._div
+        tripped = _rejection_run_py(dt, self.stance, fresh, self._use, ist, window, min_stance)
+        # a quicker look first: when all is finite and within bounds the state checks cannot
+        # fail (a sum of finite numbers may overflow: then the exact test decides)
+        dl = self._Pdiag.tolist()
+        s = sum(dl) + sum(self._xn.tolist()) + sum(self.quat.tolist())
+        a0, a1, a2, a3, a4, a5, a6, a7, a8 = dl[:9]
+        if not (s - s == 0.0 and a0 <= p2 and a1 <= p2 and a2 <= p2 and a3 <= v2 and a4 <= v2
+                and a5 <= v2 and a6 <= th2 and a7 <= th2 and a8 <= th2):
+            if _state_check_py(self._xn, self.quat, self.P, ist, p2, v2, th2):
+                self._diverged()
+                return
+        if tripped:
+            ist[I_FAULT], ist[I_WHERE] = F_REJECTED, 0
+            self._diverged()
+
+    def _diverged(self) -> None:
+        """Latch the fault the divergence tests found this tick (ist[I_FAULT], ist[I_WHERE])."""
+        code, where = int(self._ist[I_FAULT]), int(self._ist[I_WHERE])
+        pm = self.params
+        if code == F_REJECTED:
+            what = (f"kinematic updates of all stance legs rejected for {self._ist[I_RUN] * 1e-6:.0f} ms "
+                    f"(at least {pm.diverge_min_stance} legs in stance)")
+        elif code == F_STATE:
+            what = f"non-finite state ({_STATE_NAMES[where]})"
+        elif code == F_COVARIANCE:
+            what = f"non-finite covariance (P[{where}, {where}], {_ERROR_NAMES[where]})"
+        else:
+            bound, unit = {F_POSITION: (pm.diverge_position_std, "m"), F_VELOCITY: (pm.diverge_velocity_std, "m/s"),
+                           F_ATTITUDE: (pm.diverge_attitude_std, "rad")}[code]
+            what = (f"{_ERROR_NAMES[where]} std {math.sqrt(self.P[where, where]):.3f} {unit} "
+                    f"above its {bound:g} {unit} bound")
+        self.fault = f"estimator diverged: {what} at t={self._stamp * 1e-9:.3f} s"
+        self.fault_stamp_ns = self._stamp
+        self.counters.diverged += 1
 
     # ------------------------------------------------------------------ input checks
     def _accept_imu(self, w, a) -> None:
@@ -745,6 +920,7 @@ class Ekf:
         if self._gated_run[leg] >= self.params.reanchor_after:
             self._anchor(leg)
             self.counters.reanchored += 1
+            self._ist[I_MASK] |= 1 << leg  # its next updates are no evidence (divergence test)
 
     def _gate(self, S, y) -> np.ndarray:
         keep = np.zeros(N_LEGS, dtype=bool)
@@ -832,9 +1008,11 @@ class Ekf:
         return self.ba.copy()
 
     def report(self) -> dict:
-        """Counters and biases for the run report."""
+        """Counters and biases for the run report; the divergence fault (None or its message) and
+        the longest run of ticks in which every stance leg's kinematic update was rejected."""
         d = self.counters.as_dict()
-        d.update(gyro_bias=self.bg.tolist(), accel_bias=self.ba.tolist())
+        d.update(gyro_bias=self.bg.tolist(), accel_bias=self.ba.tolist(), fault=self.fault,
+                 rejected_run_max_s=round(int(self._ist[I_RUN_MAX]) * 1e-9, 6))
         return d
 
 

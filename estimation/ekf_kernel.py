@@ -13,12 +13,15 @@ decoupled in the numpy path's fixed 12-row form, so this is the same update), wi
 solve of S written out for its at most 12 x 12.
 
 Array layouts (all float64 unless said, written by ``Ekf``):
-    prm   parameters, indices ``K_*`` below; q_mid (12) at K_QMID, q_half (12) at K_QHALF
+    prm   parameters, indices ``K_*`` below; q_mid (12) at K_QMID, q_half (12) at K_QHALF, the
+          divergence tests' from K_DIV
     geo   (4, 48) per leg: three joints x (R 3x3 row-major, t 3, axis 3) of the joint placement in
           its parent and the joint axis in its own frame, then the foot point in the knee frame (3)
     inp   last good inputs: w 0:3, a 3:6, q 6:18, dq 18:30
     kin   fb 0:12, fm 12:24, roll_w 24:36, J 36:72, JJt 72:108, Rm4 108:144 (legs x 3 [x 3])
-    ist   int64: gated_run 0:4, j_age 4, n_sym 5, use_key 6 (-1: none), rm_fresh 7
+    ist   int64: gated_run 0:4, j_age 4, n_sym 5, use_key 6 (-1: none), rm_fresh 7, then the
+          divergence tests' (``ekf.I_RUN`` ...): rejection run (ns) 8, legs re-anchored 9 and
+          touched down 10 during it (bit masks), longest run (ns) 11, fault code 12, where 13
     fst   f_lp 0:3, last NIS 3, output: world angular velocity 4:7, feet 7:19
     cnt   int64 counters, in ``EkfCounters.FIELDS`` order
 """
@@ -28,7 +31,11 @@ import math
 
 import numpy as np
 from numba import njit
+from numba.core.registry import CPUDispatcher
 
+from footfall.estimation import ekf as _ekf
+from footfall.estimation.ekf import F_REJECTED, I_FAULT, I_MASK, I_WHERE
+from footfall.estimation.ekf import _rejection_run_py, _state_check_py
 from footfall.estimation.ekf import _exp_quat as _exp_quat_py
 from footfall.estimation.ekf import _quat_to_matrix_into as _quat_to_matrix_into_py
 
@@ -37,7 +44,10 @@ NX = 27
 K_GR, K_AR, K_AND, K_GND, K_GBRW, K_ABRW, K_FST, K_FSW, K_SK, K_SE = range(10)
 K_JEVERY, K_GATE, K_REANCHOR, K_FALPHA, K_RFOOT = range(10, 15)
 K_QMID, K_QHALF = 15, 27
-N_PRM = 39
+# divergence: on, window (ns), min stance legs, position / velocity / attitude variance bounds
+K_DIV = 39
+K_DIV_ON, K_DIV_WIN, K_DIV_MINST, K_DIV_P2, K_DIV_V2, K_DIV_TH2 = range(K_DIV, K_DIV + 6)
+N_PRM = 45
 # counter indices (EkfCounters.FIELDS)
 C_IMU, C_JOINTS, C_GATED, C_TOUCH, C_REANCHOR, C_NOT_PD = 1, 2, 5, 6, 7, 8
 # chi-square 99.99 % quantiles for 3, 6, 9, 12 dof (as in ekf.py)
@@ -47,6 +57,8 @@ WK_SIZE = 3000
 
 def is_compiled() -> bool:
     """Whether :func:`tick` is compiled in this process or cached on disk (best effort)."""
+    if _stale:
+        return False
     try:
         import os
         return bool(tick.signatures) or os.path.exists(tick._cache._cache_file._index_path)
@@ -114,6 +126,21 @@ def _set_R(quat, R):
 
 
 _exp_quat = njit(cache=True)(_exp_quat_py)
+_rejection_run = njit(cache=True)(_rejection_run_py)
+_state_check = njit(cache=True)(_state_check_py)
+
+
+@njit(cache=True)
+def divergence(dt, stance, fresh, used, xn, quat, P, ist, prm):
+    """The divergence tests at the end of a tick (``Ekf._divergence`` on the numpy path): the
+    fault code (``ekf.F_*``) when one fails, else 0."""
+    tripped = _rejection_run(dt, stance, fresh, used, ist, prm[K_DIV_WIN], prm[K_DIV_MINST])
+    code = _state_check(xn, quat, P, ist, prm[K_DIV_P2], prm[K_DIV_V2], prm[K_DIV_TH2])
+    if code == 0 and tripped:
+        ist[I_FAULT] = F_REJECTED
+        ist[I_WHERE] = 0
+        code = F_REJECTED
+    return code
 
 
 @njit(cache=True)
@@ -422,6 +449,8 @@ def _update(use, xn, quat, R, P, kin, ist, fst, cnt, prm, wk, gate):
         X[r, NX] = y[r]
     if not _chol_solve(S, X, m, NX + 1):  # not positive definite (a broken P): no update
         cnt[C_NOT_PD] += 1
+        for leg in range(4):
+            use[leg] = False
         return 0
     nis = 0.0
     for r in range(m):
@@ -456,6 +485,7 @@ def _update(use, xn, quat, R, P, kin, ist, fst, cnt, prm, wk, gate):
                     if ist[leg] >= prm[K_REANCHOR]:
                         anchor(leg, xn, R, P, kin, ist, prm)
                         cnt[C_REANCHOR] += 1
+                        ist[I_MASK] |= 1 << leg  # its next updates are no evidence (divergence)
                     use[leg] = False
             return 0 if nk == 0 else 1
     for li in range(nl):
@@ -493,7 +523,8 @@ def _update(use, xn, quat, R, P, kin, ist, fst, cnt, prm, wk, gate):
 @njit(cache=True)
 def tick(dt, w_in, a_in, q_in, dq_in, contacts, has_contacts, xn, quat, R, P, inp, kin,
          stance, leg_ok, ist, fst, cnt, prm, geo, wk):
-    """One filter tick after the stamp checks (``Ekf.update`` does those); fills ``fst[4:19]``."""
+    """One filter tick after the stamp checks (``Ekf.update`` does those); fills ``fst[4:19]``.
+    Returns the divergence fault code (``ekf.F_*``) on the tick a test fails, else 0."""
     # IMU: NaN fails every comparison, so "not (|x| <= range)" rejects NaN and inf too
     gr, ar = prm[K_GR], prm[K_AR]
     if (abs(w_in[0]) <= gr and abs(w_in[1]) <= gr and abs(w_in[2]) <= gr
@@ -527,6 +558,7 @@ def tick(dt, w_in, a_in, q_in, dq_in, contacts, has_contacts, xn, quat, R, P, in
         ist[7] = 0
     kinematics(geo, inp[6:18], R, kin, jac, prm[K_RFOOT])
     use = np.zeros(4, np.bool_)
+    fresh_bits = 0
     for leg in range(4):
         fresh = False
         if has_contacts:
@@ -536,11 +568,15 @@ def tick(dt, w_in, a_in, q_in, dq_in, contacts, has_contacts, xn, quat, R, P, in
                     cnt[C_TOUCH] += 1
                     stance[leg] = True
                     fresh = True
+                    fresh_bits |= 1 << leg
             else:
                 stance[leg] = False
         use[leg] = stance[leg] and leg_ok[leg] and not fresh
     _correct(use, xn, quat, R, P, kin, ist, fst, cnt, prm, wk, prm[K_GATE] > 0.5)
     output(xn, R, inp, kin, stance, fst, prm)
+    if prm[K_DIV_ON] > 0.5 and ist[I_FAULT] == 0:  # use: the legs whose update was applied
+        return divergence(dt, stance, fresh_bits, use, xn, quat, P, ist, prm)
+    return 0
 
 
 @njit(cache=True)
@@ -560,3 +596,33 @@ def output(xn, R, inp, kin, stance, fst, prm):
             else:
                 fst[7 + 3 * leg + i] = (xn[i] + R[i, 0] * fb[leg, 0] + R[i, 1] * fb[leg, 1]
                                         + R[i, 2] * fb[leg, 2])
+
+
+# numba keys a cached function on the stamp of its own file only, and :func:`tick` inlines the
+# functions it takes from ekf.py (their constants too): a cache written before ekf.py changed
+# would load as it was. The shared code's fingerprint is compiled in; when it differs from
+# ekf.py's, every cached kernel of this module is recompiled (``recompile`` drops its cache).
+def _fingerprint() -> int:
+    import zlib
+    h = 0
+    for fn in (_rejection_run_py, _state_check_py, _exp_quat_py, _quat_to_matrix_into_py):
+        code = fn.__code__
+        names = {n: getattr(_ekf, n) for n in code.co_names if isinstance(getattr(_ekf, n, None), int)}
+        h = zlib.crc32(code.co_code + repr((code.co_consts, sorted(names.items()))).encode(), h)
+    layout = sorted((n, v) for n, v in vars(_ekf).items() if n.startswith(("I_", "F_", "N_IST")))
+    return zlib.crc32(repr(layout).encode(), h)
+
+
+_SHARED = _fingerprint()
+
+
+@njit(cache=True)
+def _compiled_with():
+    return _SHARED
+
+
+_stale = _compiled_with() != _SHARED
+if _stale:
+    for _obj in list(globals().values()):
+        if isinstance(_obj, CPUDispatcher):
+            _obj.recompile()
