@@ -10,7 +10,7 @@
   samples, so that one glitched sample (or one stiff foot impact in a simulator) does not stop
   a walk:
 
-  * joint velocity beyond ``dq_max * (1 + dq_margin)``;
+  * joint velocity beyond ``dq_max * (1 + dq_margin)`` (for ``dq_samples``, 10 by default);
   * gyro magnitude beyond ``gyro_max``;
   * gyro rate of change beyond ``gyro_rate_max``, measured against the last sample that passed
     (so a jump that holds keeps violating, sample after sample, while a single-sample spike does
@@ -45,6 +45,8 @@ class PlausibilityLimits:
 
     n_samples: int = 3  # consecutive violating samples that latch (3 ms at 1 kHz)
     dq_margin: float = 1.0  # |dq| beyond dq_max * (1 + dq_margin) [rad/s]
+    dq_samples: int = 10  # ... for this many samples: a stiff impact (HyQ's knee on an obstacle in
+    #                       pybullet: 24.8 rad/s > 24 for 3 ms) is not a broken encoder
     gyro_max: float = 10.0  # |angular velocity| [rad/s]; a 2000 dps gyro reads up to 34.9
     gyro_rate_max: float = 1000.0  # |d(angular velocity)/dt| [rad/s^2]
     accel_max: float = 100.0  # |specific force| [m/s^2], about 10 g
@@ -66,8 +68,8 @@ class PlausibilityMonitor:
 
     def __init__(self, limits: PlausibilityLimits | None, dq_max, joint_names):
         self.limits = limits = limits if limits is not None else PlausibilityLimits()
-        if limits.n_samples < 1:
-            raise ValueError("PlausibilityLimits.n_samples must be >= 1")
+        if limits.n_samples < 1 or limits.dq_samples < 1:
+            raise ValueError("PlausibilityLimits.n_samples and dq_samples must be >= 1")
         self.joint_names = list(joint_names)
         thr = np.asarray(dq_max, dtype=float) * (1.0 + limits.dq_margin)
         self.dq_threshold = thr
@@ -131,7 +133,7 @@ class PlausibilityMonitor:
             over = b[j] > 1.0
         if over:
             self.n_dq += 1
-            if self.n_dq >= n:
+            if self.n_dq >= L.dq_samples:
                 msg = (f"implausible joint velocity: dq of {self._name(j)} is {float(js.dq[j]):.2f} rad/s, "
                        f"beyond {self.dq_threshold[j]:.2f} rad/s for {self.n_dq} samples")
         else:

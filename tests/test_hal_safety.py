@@ -191,9 +191,10 @@ def test_a_short_glitch_does_not_latch(what, fn, samples):
 def test_sustained_violation_latches(what, fn, start):
     r = Fake()
     r.edit = _hold_from(30, 500, fn)
-    run(r, 40)
+    run(r, 50)
     assert r.has_error and r.fault_reasons[0].startswith(start), r.fault_reasons
-    assert r.latched_at_ns == 32 * MS
+    n = PlausibilityLimits().dq_samples if what == "joint velocity" else PlausibilityLimits().n_samples
+    assert r.latched_at_ns == (30 + n - 1) * MS
 
 
 def test_joint_speed_within_the_margin_and_warm_motors_do_not_latch():
