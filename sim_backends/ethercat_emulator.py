@@ -861,7 +861,7 @@ class EmulatorServer:
                     seg.free_step()
                     self.free_steps += 1
                     steps_seen = seg.steps
-                    next_free = max(next_free + period, now - period)
+                    next_free = max(next_free + period, now - 20 * period)  # catch up, 20 ms at most
                     continue
                 sock.settimeout(max(1e-4, min(0.1, next_free - time.monotonic())))
             try:

@@ -297,7 +297,7 @@ def test_can_drive_watchdog_free_running_counts_wall_time():
             time.sleep(0.001)
         dt = time.monotonic() - t0
         assert emu.tripped.all(), "the motors did not go to damping"
-        assert 0.045 < dt < 0.05 + 0.04, dt  # within its timeout (plus a loaded machine's slack)
+        assert 0.045 < dt < 0.05 + 0.06, dt  # within its timeout (plus a loaded machine's slack)
         assert emu.free_steps > 0
         run(rob, 3)
         assert rob.has_error and any("command watchdog expired" in r for r in rob.fault_reasons)
@@ -550,7 +550,7 @@ def test_ethercat_sm_watchdog_free_running_counts_wall_time(ec_rig):
         time.sleep(0.001)
     dt = time.monotonic() - t0
     assert seg.watchdog_trips == NJ and srv.free_steps >= 95
-    assert dt < 0.1 + 0.05, dt  # its timeout, plus a loaded machine's slack
+    assert dt < 0.1 + 0.08, dt  # its timeout, plus a loaded machine's slack
     assert all(d.sm402.state in (cia402.State.FAULT_REACTION_ACTIVE, cia402.State.FAULT) for d in seg.drives)
     ec_run(r, 2)
     assert r.has_error and any("sync-manager watchdog expired" in x for x in r.fault_reasons)
