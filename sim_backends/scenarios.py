@@ -22,11 +22,15 @@ rather than walk round it (beyond the map the simulator's ground plane continues
 ``load_terrain_file(path, resolution=None, origin=None, scale=None)`` reads a user's height map:
 ``.npy`` (heights in m, with ``resolution`` and ``origin`` given or in a sidecar ``.json``), ``.npz``
 (arrays ``heights``, ``resolution``, optional ``origin``) or a grey-scale ``.png`` (``scale`` m for
-white, ``resolution`` from the arguments or the sidecar). Anything unreadable raises ValueError.
+white, ``resolution`` from the arguments or the sidecar). Anything unusable raises
+:class:`TerrainFileError` (a ValueError) with one line naming the file and the field: at most
+:data:`MAX_TERRAIN_CELLS` cells (half of what pybullet's height field takes), finite heights
+within 1 km, a resolution in [0.1 mm, 1 m], an origin of two finite numbers within 1 km.
 """
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -215,81 +219,196 @@ def make_terrain(name: str, seed: int = 0, robot_cfg=None) -> Terrain:
 
 
 # --------------------------------------------------------------------------- user files
-def _sidecar(path: Path) -> dict:
+# pybullet hands a height field to its physics server through one command-stream buffer
+# (SHARED_MEMORY_MAX_STREAM_CHUNK_SIZE: 8 MiB, 1 MiB on macOS), 4 bytes a cell. A bigger field
+# is cut off and the rest read from beyond the buffer: measured with pybullet 3.2.7 on Linux,
+# 1448 x 1448 (2 096 704 cells) is built right, 1449 x 1449 (2 099 601) and 100 x 20 973 come out
+# as garbage (the robot falls through the ground, no error), and from about 2800 x 2800 in
+# `footfall run` (4000 x 4000 in a bare process) pybullet segfaults. Files are refused at half
+# that limit, which also bounds the planner's memory (about 4 GB at 1448 x 1448).
+PYBULLET_HEIGHTFIELD_CELLS = (1 if sys.platform == "darwin" else 8) * 1024 * 1024 // 4
+MAX_TERRAIN_CELLS = PYBULLET_HEIGHTFIELD_CELLS // 2  # 1 048 576: e.g. 1024 x 1024
+RESOLUTION_RANGE = (1e-4, 1.0)  # cell size [m]
+MAX_COORDINATE = 1000.0  # |origin| and |height| [m]
+MAX_SCALE = 100.0  # PNG: metres for white
+
+
+class TerrainFileError(ValueError):
+    """A height-map file (or its sidecar) that cannot be used: one line naming the file."""
+
+
+def _sidecar(path: Path) -> tuple[dict, Path | None]:
     for cand in (path.with_suffix(".json"), path.with_name(path.name + ".json")):
         if cand.exists():
             try:
-                d = json.loads(cand.read_text())
-            except (OSError, json.JSONDecodeError) as e:
-                raise ValueError(f"terrain sidecar {cand}: not valid JSON ({e})") from None
+                d = json.loads(cand.read_bytes().decode("utf-8"))
+            except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
+                raise TerrainFileError(f"terrain sidecar {cand}: not valid JSON ({_one_line(e)})") from None
             if not isinstance(d, dict):
-                raise ValueError(f"terrain sidecar {cand}: expected a JSON object")
-            return d
-    return {}
+                raise TerrainFileError(f"terrain sidecar {cand}: expected a JSON object, got {type(d).__name__}")
+            return d, cand
+    return {}, None
 
 
-def load_terrain_file(path, resolution: float | None = None, origin=None, scale: float | None = None) -> Terrain:
+def _one_line(e) -> str:
+    return " ".join(str(e).split()) or type(e).__name__
+
+
+def _show(v) -> str:
+    text = repr(v.tolist() if isinstance(v, np.ndarray) else v)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _number(value, field: str, where: str, lo: float, hi: float, unit: str) -> float:
+    """``value`` (a JSON number, a float argument or a one-element numeric array) in [lo, hi]."""
+    v = value
+    if isinstance(v, np.ndarray):
+        v = v.reshape(-1)[0] if v.size == 1 and v.dtype.kind in "iuf" else None
+    ok = v is not None and not isinstance(v, (bool, np.bool_)) and isinstance(v, (int, float, np.integer, np.floating))
+    if ok:
+        v = float(v)
+        ok = bool(np.isfinite(v)) and lo <= v <= hi
+    if not ok:
+        raise TerrainFileError(f"{where}: {field} must be one number in [{lo:g}, {hi:g}] {unit}, got {_show(value)}")
+    return v
+
+
+def _origin(value, field: str, where: str) -> tuple:
+    a = value
+    if isinstance(a, np.ndarray):
+        a = a.reshape(-1).tolist() if a.dtype.kind in "iuf" else None
+    ok = isinstance(a, (list, tuple)) and len(a) == 2 and all(
+        isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_)) for v in a)
+    if ok:
+        a = (float(a[0]), float(a[1]))
+        ok = all(np.isfinite(v) and abs(v) <= MAX_COORDINATE for v in a)
+    if not ok:
+        raise TerrainFileError(f"{where}: {field} must be two finite numbers [x, y] within +-{MAX_COORDINATE:g} m, "
+                               f"got {_show(value)}")
+    return a
+
+
+def _check_shape(p: Path, shape, dtype, max_cells: int) -> None:
+    """Before the heights are read: a 2-D grid of numbers, at least 2 x 2, at most ``max_cells``."""
+    if dtype is not None and (dtype.kind not in "biuf" or dtype.hasobject):
+        raise TerrainFileError(f"terrain file {p}: heights must be numbers, found an array of {dtype}")
+    shape = tuple(int(n) for n in shape)
+    if len(shape) != 2 or min(shape) < 2:
+        raise TerrainFileError(f"terrain file {p}: expected a 2-D height grid of at least 2 x 2 cells, "
+                               f"got shape {shape}")
+    cells = shape[0] * shape[1]
+    if cells > max_cells:
+        raise TerrainFileError(
+            f"terrain file {p}: {shape[0]} x {shape[1]} = {cells} cells is too large; at most {max_cells} "
+            f"cells (e.g. 1024 x 1024; pybullet's height field breaks above {PYBULLET_HEIGHTFIELD_CELLS}): "
+            "use a coarser resolution or crop it")
+
+
+def _npy_header(f):
+    """(shape, dtype) from an open .npy stream, without reading the data."""
+    version = np.lib.format.read_magic(f)
+    read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+    shape, _, dtype = read(f)
+    return shape, dtype
+
+
+def _png_size(p: Path) -> tuple[int, int]:
+    """(height, width) from a PNG's IHDR chunk, without decoding the image."""
+    with open(p, "rb") as f:
+        head = f.read(24)
+    if len(head) < 24 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        raise TerrainFileError(f"terrain file {p}: cannot read it (not a PNG file)")
+    return int.from_bytes(head[20:24], "big"), int.from_bytes(head[16:20], "big")
+
+
+def load_terrain_file(path, resolution: float | None = None, origin=None, scale: float | None = None,
+                      max_cells: int = MAX_TERRAIN_CELLS) -> Terrain:
     """A :class:`Terrain` from a height-map file (see the module doc for the formats).
 
     The map is both the simulator's ground (``use_heightfield``) and the planner's map; the
     start is 0.6 m inside the low-x edge, the goal 0.6 m inside the high-x edge, both centred.
+    Every problem (unreadable file or sidecar, a grid that is not 2-D or larger than
+    ``max_cells``, non-numeric, non-finite or absurd heights, resolution, origin or scale) raises
+    :class:`TerrainFileError` (a ValueError) with one line naming the file and the field, before
+    the heights are read where the file's header tells the size.
     """
     p = Path(path)
     if not p.is_file():
-        raise ValueError(f"terrain file {p}: not found")
-    side = _sidecar(p)
+        raise TerrainFileError(f"terrain file {p}: not found" if not p.exists() else f"terrain file {p}: not a file")
+    side, side_path = _sidecar(p)
+    in_side = f"terrain sidecar {side_path}" if side_path else ""
+    in_args = f"terrain file {p}"
     suffix = p.suffix.lower()
+    res_from = (in_args, "resolution")
+    origin_from = (in_args, "origin")
     try:
         if suffix == ".npz":
             with np.load(p, allow_pickle=False) as z:
-                if "heights" not in z:
-                    raise ValueError(f"terrain file {p}: an .npz needs an array 'heights' "
-                                     f"(found {', '.join(z.files) or 'nothing'})")
+                if "heights" not in z.files:
+                    raise TerrainFileError(f"terrain file {p}: an .npz needs an array 'heights' "
+                                           f"(found {', '.join(z.files) or 'nothing'})")
+                small = {}
+                for key in ("heights", "resolution", "origin"):
+                    if key in z.files:
+                        with z.zip.open(key + ".npy") as f:
+                            small[key] = _npy_header(f)
+                _check_shape(p, *small["heights"], max_cells)
+                for key in ("resolution", "origin"):
+                    if key in small and int(np.prod(small[key][0])) > 16:
+                        raise TerrainFileError(f"terrain file {p}: '{key}' must be a number or a pair, "
+                                               f"got an array of shape {tuple(small[key][0])}")
                 heights = np.asarray(z["heights"], float)
-                if resolution is None and "resolution" in z:
-                    resolution = float(z["resolution"])
-                if origin is None and "origin" in z:
-                    origin = tuple(np.asarray(z["origin"], float).reshape(-1)[:2])
+                if resolution is None and "resolution" in z.files:
+                    resolution, res_from = z["resolution"], (in_args, "array 'resolution'")
+                if origin is None and "origin" in z.files:
+                    origin, origin_from = z["origin"], (in_args, "array 'origin'")
         elif suffix == ".npy":
+            with open(p, "rb") as f:
+                _check_shape(p, *_npy_header(f), max_cells)
             heights = np.asarray(np.load(p, allow_pickle=False), float)
         elif suffix == ".png":
+            _check_shape(p, _png_size(p), None, max_cells)
+            if scale is None and "scale" in side:
+                scale = _number(side["scale"], '"scale"', in_side, 1e-6, MAX_SCALE, "m")
+            elif scale is not None:
+                scale = _number(scale, "scale", in_args, 1e-6, MAX_SCALE, "m")
+            if scale is None:
+                raise TerrainFileError(f"terrain file {p}: a PNG needs a scale (metres for white), "
+                                       "as an argument or in a sidecar .json")
             import matplotlib.image as mpimg
             img = np.asarray(mpimg.imread(str(p)), float)
-            if img.ndim == 3:
-                img = img[..., :3].mean(axis=2)
-            if scale is None:
-                scale = side.get("scale")
-            if scale is None:
-                raise ValueError(f"terrain file {p}: a PNG needs a scale (metres for white), "
-                                 "as an argument or in a sidecar .json")
+            if img.ndim == 3:  # grey + alpha: the grey; RGB(A): the mean of the colours
+                img = img[..., 0] if img.shape[2] <= 2 else img[..., :3].mean(axis=2)
             # image rows run top to bottom = +y to -y; columns = +x: make (x, y) indexing
-            heights = img[::-1, :].T * float(scale)
+            heights = img[::-1, :].T * scale
         else:
-            raise ValueError(f"terrain file {p}: unsupported format '{p.suffix}' (use .npy, .npz or .png)")
-    except ValueError as e:
-        if str(e).startswith("terrain file"):
-            raise
-        raise ValueError(f"terrain file {p}: cannot read it ({e})") from None
-    except (OSError, EOFError, SyntaxError, KeyError) as e:
-        raise ValueError(f"terrain file {p}: cannot read it ({e})") from None
-    if resolution is None:
-        resolution = side.get("resolution")
-    if origin is None:
-        origin = side.get("origin")
-    if resolution is None:
-        raise ValueError(f"terrain file {p}: resolution unknown: pass it, or store it in the .npz or "
-                         "a sidecar .json ({\"resolution\": 0.01, \"origin\": [x, y]})")
-    resolution = float(resolution)
-    if heights.ndim != 2 or min(heights.shape) < 2:
-        raise ValueError(f"terrain file {p}: expected a 2-D height grid, got shape {heights.shape}")
+            raise TerrainFileError(f"terrain file {p}: unsupported format '{p.suffix}' (use .npy, .npz or .png)")
+    except TerrainFileError:
+        raise
+    except MemoryError:
+        raise TerrainFileError(f"terrain file {p}: cannot read it (out of memory)") from None
+    except Exception as e:  # noqa: BLE001 - only decoding happens above: numpy, zipfile, zlib, PIL
+        raise TerrainFileError(f"terrain file {p}: cannot read it ({type(e).__name__}: {_one_line(e)})") from None
+    _check_shape(p, heights.shape, heights.dtype, max_cells)  # what was decoded
     if not np.isfinite(heights).all():
-        raise ValueError(f"terrain file {p}: heights contain NaN or infinite values")
-    if not (resolution > 0):
-        raise ValueError(f"terrain file {p}: resolution must be positive, got {resolution}")
+        bad = int(np.count_nonzero(~np.isfinite(heights)))
+        raise TerrainFileError(f"terrain file {p}: heights contain NaN or infinite values ({bad} cells)")
+    if np.abs(heights).max() > MAX_COORDINATE:
+        raise TerrainFileError(f"terrain file {p}: heights must lie within +-{MAX_COORDINATE:g} m, "
+                               f"found {float(np.abs(heights).max()):g} m")
+    if resolution is None and "resolution" in side:
+        resolution, res_from = side["resolution"], (in_side, '"resolution"')
+    if origin is None and "origin" in side:
+        origin, origin_from = side["origin"], (in_side, '"origin"')
+    if resolution is None:
+        raise TerrainFileError(f"terrain file {p}: resolution unknown: pass it, or store it in the .npz or "
+                               "a sidecar .json ({\"resolution\": 0.01, \"origin\": [x, y]})")
+    resolution = _number(resolution, res_from[1], res_from[0], *RESOLUTION_RANGE, "m")
     nx, ny = heights.shape
     if origin is None:
         origin = (0.0, -(ny - 1) * resolution / 2)
-    origin = tuple(float(v) for v in np.asarray(origin, float).reshape(-1)[:2])
+    else:
+        origin = _origin(origin, origin_from[1], origin_from[0])
     hm = HeightMap(heights, resolution, origin)
     x0, x1, y0, y1 = hm.extent
     yc = (y0 + y1) / 2
