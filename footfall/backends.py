@@ -59,6 +59,16 @@ class TruthLink:
     def trunk_contact(self) -> bool:
         return bool(self.buf[17] > 0.5)
 
+    def wait_published(self, timeout_s: float, alive=lambda: True) -> bool:
+        """Until the simulator has published its first pose (a unit quaternion); False on time-out."""
+        import time
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end and alive():
+            if abs(float(np.dot(self.buf[3:7], self.buf[3:7])) - 1.0) < 1e-6:
+                return True
+            time.sleep(0.01)
+        return False
+
 
 @dataclass
 class Backend:
@@ -104,13 +114,16 @@ def sim_physics_factory(robot: str, scenario: str = "flat", seed: int = 0):
 
 def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_log=None,
                  stepped: bool = True, emulator: dict | None = None,
-                 reply_timeout_s: float | None = None) -> Backend:
-    """Build the named backend. ``stepped``: lock-step simulation, where the emulated devices
+                 reply_timeout_s: float | None = None, frame_loss_pct: float = 0.0) -> Backend:
+    """Build the named backend, its motors not yet enabled (the HAL's ``enable()`` does that, after
+    the runner's warm-up). ``stepped``: lock-step simulation, where the emulated devices
     step the physics only when a whole command set has arrived (no wall-clock time-outs).
     ``emulator``: keyword arguments for the device emulator (fault injection, e.g. drop_reply_prob).
     ``reply_timeout_s`` (can-udp, socketcan): the host's deadline for the replies and the lock-stepped
     emulator's for a whole command set, 0.05 s by default; longer where the emulation runs below
-    1 kHz (the SocketCAN VM under software emulation), the emulator then gets 600 times it to start."""
+    1 kHz (the SocketCAN VM under software emulation), the emulator then gets 600 times it to start.
+    ``frame_loss_pct``: the bus backends lose that share of frames both ways from the very first
+    (``--fault frame-loss:at=0``: bring-up included)."""
     emulator = dict(emulator or {})
     if name not in BACKENDS:
         from footfall.runner import UserError
@@ -127,7 +140,8 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
         sim = make_sim()
         ccfg = can_config(cfg.name, "virtual", channels)
         emu = Emulator(ccfg, sim, cfg.motor, **emulator)
-        hal = CanRobot(ccfg, peer=emu, log_path=can_log)
+        hal = CanRobot(ccfg, peer=emu, log_path=can_log, enable=False,  # the runner enables it
+                       frame_loss_pct=frame_loss_pct)
         return Backend(hal, sim.ground_truth, sim.trunk_contact, [sim.close, emu.close, hal.close],
                        stats=hal.stats, sim=sim)
 
@@ -139,7 +153,9 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
         deadline = 0.05 if reply_timeout_s is None else float(reply_timeout_s)
         ccfg = can_config(cfg.name, interface, channels, reply_timeout_s=deadline)
         link = TruthLink()
-        lockstep = {"free_run": False, "gather_timeout_s": deadline} if stepped else {}
+        # the emulator waits a quarter of the host's deadline for a whole command set: a lost
+        # command must not keep it past the host's deadline for the replies
+        lockstep = {"free_run": False, "gather_timeout_s": deadline / 4} if stepped else {}
         lockstep.update(emulator)
         proc, stop = spawn_emulator(cfg.name, ccfg.channels, interface,
                                     physics_factory=_sim_factory(cfg, terrain, sim_options, q0, link), **lockstep)
@@ -150,11 +166,18 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
             if proc.is_alive():
                 proc.kill()
 
+        start_timeout = max(30.0, 600 * deadline)
         try:
-            hal = CanRobot(ccfg, start_timeout_s=max(30.0, 600 * deadline), log_path=can_log)
+            hal = CanRobot(ccfg, start_timeout_s=start_timeout, log_path=can_log, enable=False,
+                           frame_loss_pct=frame_loss_pct)
         except Exception:
             stop_emulator()
             raise
+        if not link.wait_published(start_timeout, proc.is_alive):  # the world exists: truth to plan on
+            stop_emulator()
+            hal.close()
+            from footfall.hal.interface import HalError
+            raise HalError(f"the {name} emulator process did not start its simulator within {start_timeout:g} s")
         return Backend(hal, lambda feet=True: link.state(), link.trunk_contact, [stop_emulator, hal.close],
                        stats=hal.stats)
 
@@ -165,9 +188,11 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
     seg = EmulatedSegment.for_robot(cfg, sim)
     srv = EmulatorServer(seg, "127.0.0.1", 0).start()
     try:
-        hal = EthercatRobot(cfg, "127.0.0.1", srv.port)
+        hal = EthercatRobot(cfg, "127.0.0.1", srv.port, enable=False,  # segment in OP, drives off
+                            frame_loss_pct=frame_loss_pct)
     except Exception:
         srv.stop()
         sim.close()
         raise
-    return Backend(hal, sim.ground_truth, sim.trunk_contact, [sim.close, srv.stop, hal.close], sim=sim)
+    return Backend(hal, sim.ground_truth, sim.trunk_contact, [sim.close, srv.stop, hal.close],
+                   stats=hal.stats, sim=sim)

@@ -122,6 +122,14 @@ class FaultInjector:
         self.unsupported: list = []
         self._any_edge = False
 
+    def before_enable(self) -> None:
+        """Wire faults active from t = 0 start before the motors are enabled: the start-up
+        handshake meets them too (frame loss during bring-up)."""
+        for i, s in enumerate(self.specs):
+            if s.kind in WIRE and s.active(0.0):
+                self.on[i] = True
+                self._switch(s, True)
+
     def on_frame(self, frame) -> None:
         t = frame.stamp_ns * 1e-9
         for i, s in enumerate(self.specs):

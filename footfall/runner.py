@@ -235,7 +235,8 @@ def run(opt: RunOptions) -> dict:
     q0 = model.nominal_q()
     backend = make_backend(opt.backend, cfg, terrain, SimOptions(noise=opt.noise, seed=opt.seed, gui=opt.gui),
                            q0, channels=opt.channels, can_log=opt.can_log, stepped=not opt.realtime,
-                           emulator=opt.extra.get("emulator"), reply_timeout_s=opt.reply_timeout)
+                           emulator=opt.extra.get("emulator"), reply_timeout_s=opt.reply_timeout,
+                           frame_loss_pct=sum(f.pct for f in faults if f.kind == "frame-loss" and f.at_s == 0.0))
     try:
         return _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, faults)
     finally:
@@ -298,6 +299,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
         if faults:
             from .faults import FaultInjector
             hal.injector = FaultInjector(faults, hal)
+            hal.injector.before_enable()
         phase("enable", "motors on", show)
         _enable(opt, hal)
         first = hal.read()  # the first frame (bus backends: devices answered, truth published)
@@ -500,6 +502,14 @@ def _safety_report(hal, sched, injector, backend) -> dict:
     device_trips = 0
     if backend.stats:
         device_trips = int(backend.stats().get("watchdog_trips", 0) or 0)
+    # one clock for the report: the scheduler's (a backend's frames may carry the device's own)
+    damp = getattr(hal, "damping_at_ns", None)
+    if sched.latched_at_ns is not None:
+        out["latched_at_s"] = round(sched.latched_at_ns * 1e-9, 4)
+        if damp is not None:
+            out["fault_to_damping_ms"] = round((damp - sched.latched_at_ns) * 1e-6, 3)
+    if damp is not None:
+        out["damping_at_s"] = round(damp * 1e-9, 4)
     out["watchdog_trips"] = sched.watchdog_trips + device_trips
     out["host_watchdog_ms"] = sched.watchdog_ms
     if injector is not None:

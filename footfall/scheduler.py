@@ -184,6 +184,7 @@ class Scheduler:
         self.watchdog_ms = float(watchdog_ms if watchdog_ms is not None
                                  else WATCHDOG_MS["stepped" if stepped else "wall"])
         self.watchdog_trips = 0
+        self.latched_at_ns: int | None = None  # the first tick (scheduler clock) the robot was latched
         self.gc_every = 1000
         self.gc_slack_us = 300.0
         self.gc_runs = 0
@@ -223,11 +224,15 @@ class Scheduler:
                 cmd = ctl.tick(state, t)
                 t1 = perf()
                 late = t1 - t_due
+                if self.latched_at_ns is None and robot.has_error:
+                    self.latched_at_ns = t
                 if late > wd_ns:
                     self.watchdog_trips += 1
                     if self.watchdog_trips == 1:
                         robot.latch(f"watchdog: control tick {tick} at {t * 1e-9:.3f} s was ready "
                                     f"{late * 1e-6:.1f} ms after it was due (limit {self.watchdog_ms:g} ms)", t)
+                        if self.latched_at_ns is None:
+                            self.latched_at_ns = t
                 robot.write(cmd)
                 self.counts["1000Hz"] += 1
                 if self.on_tick is not None:

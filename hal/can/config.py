@@ -48,7 +48,10 @@ class CanConfig:
     loadcell_bus: np.ndarray = field(default_factory=lambda: np.arange(N_LEGS))  # per leg
     period_s: float = 0.001  # control period the bus load is reported at
     reply_timeout_s: float = 0.002  # deadline for the replies after the commands went out
-    max_missed_cycles: int = 6  # consecutive cycles without a motor's reply -> latch damping
+    # consecutive cycles without a motor's reply -> latch damping: 8 ms at 1 kHz, inside the 10 ms
+    # a fault may take to reach damping; at 5 % frame loss both ways a false latch in a 22 s walk is
+    # ~0.2 % likely (6: ~20 %)
+    max_missed_cycles: int = 8
     damping_kd: float = 2.0  # [N m s/rad] of the damping command (motor side)
     udp_port: int = UDP_PORT
     # udp_multicast: the IPv4 address of the interface the groups are joined and sent on; loopback
