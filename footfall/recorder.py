@@ -125,17 +125,26 @@ class Recorder:
     default drops the record and counts it (never block a real-time loop).
     ``handle_signals``: on SIGINT/SIGTERM close the file, then behave as before (SIGINT raises
     KeyboardInterrupt, SIGTERM exits with status 143). Only installed from the main thread.
+    ``overwrite``: replace an existing file; by default the file must not exist yet
+    (:class:`RecorderError` when it does), so a log never truncates anything.
     """
 
     def __init__(self, path, metadata: dict | None = None, *, handle_signals: bool = True,
                  n_slots: int = DEFAULT_SLOTS, width: int = DEFAULT_WIDTH,
-                 flush_s: float = FLUSH_WALL_S, viz: bool = True, block_when_full: bool = False):
+                 flush_s: float = FLUSH_WALL_S, viz: bool = True, block_when_full: bool = False,
+                 overwrite: bool = False):
         self.path = os.fspath(path)
         self._n = int(n_slots)
         self._w = int(width)
         self._closed = True
+        # a new file only (O_EXCL, which also refuses a symbolic link), unless told to replace one:
+        # a log never truncates a file it was not asked to (a terrain, a report, an older log)
+        mode = os.O_TRUNC if overwrite else os.O_EXCL
         try:
-            fd_file = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+            fd_file = os.open(self.path, os.O_WRONLY | os.O_CREAT | mode, 0o644)
+        except FileExistsError:
+            raise RecorderError(f"cannot open log file {self.path!r}: it exists (the recorder replaces a "
+                                "file only with overwrite=True; footfall run --overwrite)") from None
         except OSError as e:
             raise RecorderError(f"cannot open log file {self.path!r}: {e.strerror}") from None
         size = _layout(self._n, self._w)[-1]
