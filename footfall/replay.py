@@ -71,7 +71,8 @@ def replay(path: str, check: bool = False, start: float | None = None, end: floa
         out.add_state("estimate", state, stamp_ns=frame.stamp_ns)
 
     clock = SteppedClock() if rate == 0 else WallClock()
-    sched = Scheduler(_Restamped(hal), est, ctl, clock, on_tick=on_tick)
+    sched = Scheduler(_Restamped(hal), est, ctl, clock, on_tick=on_tick,
+                      gain_ramp_s=float(begin.get("gain_ramp_s", 0.0)))
     sched.on_traj_tick = session.on_traj_tick
     n = len(hal.frames)
     t0 = time.perf_counter()

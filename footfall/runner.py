@@ -25,6 +25,8 @@ PLANNERS = ("crawl", "paper")
 FALL_ANGLE = 0.5
 GOAL_TOLERANCE = 0.10
 AFTER_LATCH_NS = 1_000_000_000  # a run goes on this long after a safety latch (to see the fall)
+STAND_S = 0.5  # after enabling, the robot stands this long where it is before the plan moves it
+GAIN_RAMP_S = 0.25  # ... its joint PD gains rising from 0 to full over the first part of it
 
 
 class UserError(Exception):
@@ -243,6 +245,13 @@ def run(opt: RunOptions) -> dict:
         backend.close()
 
 
+def _stand_first(plan) -> None:
+    """The plan's first move is a stand where the robot is (the gains ramp meanwhile)."""
+    from footfall.hal.types import State
+    s0 = plan.states[0]
+    plan.states.insert(1, State(s0.stance.copy(), s0.body.copy(), None, STAND_S))
+
+
 def _enable(opt, hal) -> None:
     """Enable the motors (a HAL with an explicit bring-up; the others are ready once built)."""
     enable = getattr(hal, "enable", None)
@@ -326,6 +335,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
         replan = None
     else:
         plan, replan, planner_info = _paper_plan(opt, cfg, terrain, truth, start_body, goal)
+    _stand_first(plan)
     session = Session(model, opt.vmc, plan, est, replan=replan)
     ctl, adapt = session.controller, session.adaptation
     if map_info is None:
@@ -334,7 +344,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
         session.recorder = rec
         rec.log_event("session_start", 0, plan=plan_to_dict(plan),
                       start=state_to_dict(start) if opt.state == "ekf" else None,
-                      replayable=map_info is None)
+                      replayable=map_info is None, gain_ramp_s=GAIN_RAMP_S)
         rec.log_plan(plan, 0)
         rec.log_map("planner", terrain.planner_map, 0)
     injector = getattr(hal, "injector", None)
@@ -352,7 +362,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
         watchdog_ms = max(WATCHDOG_MS["stepped"], 2e3 * opt.reply_timeout + 50.0)  # slow emulation (VM)
     sched = Scheduler(hal, est, ctl, clock, PlannerSlot(inline=clock.stepped),
                       on_tick=on_tick if (rec is not None or meter is not None) else None,
-                      watchdog_ms=watchdog_ms)
+                      watchdog_ms=watchdog_ms, gain_ramp_s=GAIN_RAMP_S)
     session.scheduler = sched
 
     falls = {"n": 0, "reason": ""}
@@ -463,7 +473,8 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
     else:
         reason = "reached the goal"
     steps = sum(1 for s in plan.states[1:ctl.traj.k + 1] if s.swing_leg is not None)
-    walk_time = (settle["t"] * 1e-9) if settle["t"] is not None else sim_time
+    # the walk's time: the plan's end (or the run's), less the stand after enabling
+    walk_time = ((settle["t"] * 1e-9) if settle["t"] is not None else sim_time) - STAND_S
     report = {
         "robot": cfg.name, "backend": opt.backend, "scenario": scenario, "seed": opt.seed,
         "vmc": opt.vmc, "state": opt.state,

@@ -169,7 +169,8 @@ class Scheduler:
     """
 
     def __init__(self, robot, estimator, controller, clock, planner: PlannerSlot | None = None,
-                 on_traj_tick=None, on_tick=None, watchdog_ms: float | None = None):
+                 on_traj_tick=None, on_tick=None, watchdog_ms: float | None = None,
+                 gain_ramp_s: float = 0.0):
         self.robot = robot
         self.estimator = estimator
         self.controller = controller
@@ -188,6 +189,11 @@ class Scheduler:
         self.gc_every = 1000
         self.gc_slack_us = 300.0
         self.gc_runs = 0
+        # the first gain_ramp_s of the run, the joint PD gains rise linearly from 0 to the
+        # controller's (the feed-forward is whole from the start): the stand after enabling
+        self.gain_ramp_ns = int(round(gain_ramp_s * 1e9))
+        from footfall.hal.types import JointCommand
+        self._ramped = JointCommand()
 
     def run(self, duration_s: float, stop=None, progress=None) -> None:
         n_ticks = int(round(duration_s * 1e9 / self.clock.tick_ns))
@@ -233,6 +239,8 @@ class Scheduler:
                                     f"{late * 1e-6:.1f} ms after it was due (limit {self.watchdog_ms:g} ms)", t)
                         if self.latched_at_ns is None:
                             self.latched_at_ns = t
+                if t < self.gain_ramp_ns:
+                    cmd = self._ramp(cmd, (t + clock.tick_ns) / self.gain_ramp_ns)
                 robot.write(cmd)
                 self.counts["1000Hz"] += 1
                 if self.on_tick is not None:
@@ -259,6 +267,15 @@ class Scheduler:
                 gc.enable()
             gc.unfreeze()
             self.planner.close()
+
+    def _ramp(self, cmd, a: float):
+        """``cmd`` with its PD gains scaled by ``a``, in a buffer of the scheduler's own."""
+        r = self._ramped
+        np.multiply(cmd.kp, a, out=r.kp)
+        np.multiply(cmd.kd, a, out=r.kd)
+        r.q_des[:], r.dq_des[:], r.tau_ff[:] = cmd.q_des, cmd.dq_des, cmd.tau_ff
+        r.mode, r.stamp_ns = cmd.mode, cmd.stamp_ns
+        return r
 
     @property
     def overruns(self) -> int:
