@@ -292,7 +292,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
         meta = {"robot": cfg.name, "mass_kg": f"{model.mass:.4f}", "vmc": opt.vmc, "state": opt.state,
                 "planner": opt.planner, "scenario": scenario, "seed": str(opt.seed), "backend": opt.backend}
         try:
-            rec = Recorder(opt.log, metadata=meta, block_when_full=not opt.realtime)
+            rec = Recorder(opt.log, metadata=meta, block_when_full=not opt.realtime, overwrite=opt.overwrite)
         except RecorderError as e:
             raise UserError(str(e)) from None
     meter = None
