@@ -313,10 +313,14 @@ def main_args(args) -> int:
     """``footfall trials`` from parsed arguments (robot, scenario, trials, seed, workers and,
     when present, duration, vmc, state, noise, ray, report, quiet): prints the table, writes the
     JSON report; a user mistake is one line on stderr and exit code 2."""
-    import json
-    from pathlib import Path
+    from footfall.outputs import Output, OutputError, check_outputs, write_json
 
     g = lambda name, default=None: getattr(args, name, default)  # noqa: E731
+    try:  # before the trials: their result must be writable
+        check_outputs([Output("--report", g("report")), Output("--plot", g("plot"))])
+    except OutputError as e:
+        sys.stderr.write(f"footfall trials: error: {e}\n")
+        return 2
     try:
         kw = dict(duration=g("duration") if g("duration") is not None else DURATION,
                   vmc=g("vmc"), state=g("state"), noise=g("noise"), foothold=g("foothold"))
@@ -337,11 +341,7 @@ def main_args(args) -> int:
     if rep.get("plot"):
         print(f"COT per gait cycle plotted to {rep['plot']}")
     if g("report"):
-        p = Path(g("report"))
-        p.parent.mkdir(parents=True, exist_ok=True)
-        tmp = p.with_suffix(p.suffix + ".tmp")
-        tmp.write_text(json.dumps(rep, indent=2) + "\n")
-        tmp.replace(p)
+        write_json(g("report"), rep)  # atomically: a temporary file in its directory, renamed
     return 0
 
 
