@@ -1,20 +1,34 @@
 """The ``footfall`` command line.
 
-Every user mistake (unknown robot, scenario or backend, a goal off the map, a missing bus, an
-unreadable file) ends with one line on stderr and exit code 2; nothing is left half-written.
+Exit codes: 0 the robot reached the goal (other commands: done), 1 it did not, 2 bad input (one
+line on stderr: an unknown robot, scenario or backend, a goal off the map, a missing bus, an
+unusable terrain file, an absurd duration, an output path that would replace an input or cannot
+be written), 3 a safety fault latched during the walk, 4 an internal error (a one-line summary,
+then the traceback). Output paths are checked before the work starts, so a walk never runs when
+its result could not be written, and nothing is left half-written.
 """
 from __future__ import annotations
 
 import argparse
 import contextlib
-import json
+import math
 import os
 import sys
-from pathlib import Path
+import traceback
 
 from footfall.robots import ROBOTS
 
-EXIT_USER = 2
+EXIT_OK, EXIT_NOT_REACHED, EXIT_USER, EXIT_SAFETY, EXIT_INTERNAL = 0, 1, 2, 3, 4
+MAX_DURATION_S = 86400.0  # --duration: at most one day of simulated time
+MAX_WATCHDOG_MS = 60_000.0
+PYBULLET_COMMANDS = ("run", "bench", "emulate", "trials")  # import pybullet (silence its banner)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a mistake is one line on stderr (no usage block), exit code 2."""
+
+    def error(self, message):
+        self.exit(EXIT_USER, f"{self.prog}: error: {message} (see {self.prog} -h)\n")
 
 
 @contextlib.contextmanager
@@ -54,7 +68,6 @@ def _quiet_native_output():
 
 
 def _positive_seconds(text: str) -> float:
-    import argparse
     try:
         v = float(text)
     except ValueError:
@@ -64,48 +77,147 @@ def _positive_seconds(text: str) -> float:
     return v
 
 
+def _duration(text: str) -> float:
+    """--duration: simulated seconds, positive, finite and at most one day."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number of seconds") from None
+    if not (0.0 < v <= MAX_DURATION_S):
+        raise argparse.ArgumentTypeError(f"{text} s: must be a positive, finite number of seconds, at most "
+                                         f"{MAX_DURATION_S:.0f} (one day of simulated time)")
+    return v
+
+
+def _milliseconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number of milliseconds") from None
+    if not (0.0 < v <= MAX_WATCHDOG_MS):
+        raise argparse.ArgumentTypeError(f"{text} ms: must be a positive, finite number of milliseconds, "
+                                         f"at most {MAX_WATCHDOG_MS:.0f}")
+    return v
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a whole number") from None
+    if not 0 <= v < 2 ** 63:
+        raise argparse.ArgumentTypeError(f"{text}: must be a whole number >= 0")
+    return v
+
+
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text}: must be a finite number")
+    return v
+
+
 def _write_report(report: dict, path: str | None) -> None:
-    if not path:
-        return
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_suffix(p.suffix + ".tmp")
-    tmp.write_text(json.dumps(report, indent=2) + "\n")
-    tmp.replace(p)
+    if path:
+        from footfall.outputs import write_json
+        write_json(path, report)
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _safety_line(r: dict) -> str | None:
+    """'  safety fault latched: <first reason> at T s; damping D ms after the fault', or None."""
+    s = r.get("safety")
+    if not isinstance(s, dict) or not s.get("latched"):
+        return None
+    reasons = s.get("reasons")
+    reasons = list(reasons) if isinstance(reasons, (list, tuple)) else []
+    first = str(reasons[0]) if reasons else (str(r.get("reason") or "").removeprefix("safety: ") or "unknown fault")
+    line = f"  safety fault latched: {first}"
+    if _number(s.get("latched_at_s")):
+        line += f" at {s['latched_at_s']:.3f} s"
+    if _number(s.get("fault_to_damping_ms")):
+        line += f"; damping {s['fault_to_damping_ms']:.1f} ms after the fault"
+    if _number(s.get("watchdog_trips")) and s["watchdog_trips"]:
+        line += f"; watchdog trips {s['watchdog_trips']}"
+    if len(reasons) > 1:
+        line += f" (and {len(reasons) - 1} more in the report)"
+    return line
 
 
 def _summary(r: dict) -> str:
     c = r["control"]
-    return (f"{r['robot']} on {r['scenario']} ({r['vmc']}): {'SUCCESS' if r['success'] else 'FAILED'} - {r['reason']}\n"
+    text = (f"{r['robot']} on {r['scenario']} ({r['vmc']}): {'SUCCESS' if r['success'] else 'FAILED'} - {r['reason']}\n"
             f"  distance {r['distance_m']:.2f} m at {r['avg_speed_cm_s']:.2f} cm/s, {r['steps']} steps, "
             f"falls {r['falls']}, min base height {r['base_height_min_m']:.3f} m, "
             f"max roll/pitch {r['max_roll_pitch_rad']:.3f} rad\n"
             f"  sim {r['sim_time_s']:.1f} s in {r['wall_time_s']:.1f} s wall (RTF {r['real_time_factor']:.2f}); "
             f"tick p50 {c['tick_us_p50']:.0f} us, p99 {c['tick_us_p99']:.0f} us, max {c['tick_us_max']:.0f} us, "
             f"overruns {c['overruns']}")
+    safety = _safety_line(r)
+    return text + ("\n" + safety if safety else "")
+
+
+def run_exit_code(report: dict) -> int:
+    """3 when a safety fault latched (whatever else happened), else 0 reached / 1 not reached."""
+    safety = report.get("safety")
+    if isinstance(safety, dict) and safety.get("latched"):
+        return EXIT_SAFETY
+    return EXIT_OK if report.get("success") else EXIT_NOT_REACHED
+
+
+def _run_outputs(args):
+    """``run``'s outputs, checked before anything is built (see footfall/outputs.py)."""
+    from footfall.outputs import Output, check_outputs, terrain_inputs
+    hint = ", pass --overwrite to replace it"
+    check_outputs([Output("--log", args.log, replace=args.overwrite, hint=hint),
+                   Output("--can-log", args.can_log, replace=args.overwrite, hint=hint),
+                   Output("--report", args.report)], terrain_inputs(args.terrain))
 
 
 # ------------------------------------------------------------------------------- commands
 def cmd_run(args) -> int:
+    from footfall.outputs import make_parent, replacing
     from footfall.runner import RunOptions, run
 
+    _run_outputs(args)
     opt = RunOptions(robot=args.robot, backend=args.backend, scenario=args.scenario, terrain=args.terrain,
                      terrain_resolution=args.resolution, terrain_scale=args.scale,
                      goal=tuple(args.goal) if args.goal else None, duration=args.duration,
                      seed=args.seed, vmc=args.vmc, state=args.state, noise=args.noise, gui=args.gui,
                      realtime=args.realtime, progress=not args.quiet,
                      channels=args.channels.split(",") if args.channels else None, can_log=args.can_log,
-                     reply_timeout=args.reply_timeout, log=args.log, map=args.map, stance=args.stance, foothold=args.foothold)
-    with _quiet_native_output():
+                     reply_timeout=args.reply_timeout, log=args.log, map=args.map, stance=args.stance,
+                     foothold=args.foothold, faults=list(args.fault), watchdog_ms=args.watchdog_ms,
+                     overwrite=args.overwrite)
+    for path in (args.log, args.can_log):
+        if path:
+            make_parent(path)
+    # --overwrite: the recorder itself only ever creates a new file; the old log is moved aside
+    # and comes back when the run ends before recording (a bad goal, a missing bus)
+    with replacing(args.log if args.overwrite else None), _quiet_native_output():
         report = run(opt)
-    _write_report(report, args.report)
-    print(_summary(report))
+    print(_summary(report))  # first: the result is on the terminal whatever happens to the file
+    code = run_exit_code(report)
     if args.report:
+        try:
+            _write_report(report, args.report)
+        except OSError as e:
+            print(f"footfall run: error: cannot write the report to {args.report}: {e.strerror or e}",
+                  file=sys.stderr)
+            return EXIT_USER if code == EXIT_OK else code
         print(f"  report written to {args.report}")
-    return 0 if report["success"] else 1
+    return code
 
 
 def cmd_bench(args) -> int:
+    from footfall.outputs import Output, check_outputs
+    check_outputs([Output("--report", args.report)])
     t = args.target
     with _quiet_native_output() if t == "control" else contextlib.nullcontext():
         if t == "control":
@@ -165,6 +277,8 @@ def cmd_emulate(args) -> int:
 
 
 def cmd_plan(args) -> int:
+    from footfall.outputs import Output, check_outputs, terrain_inputs
+    check_outputs([Output("--out", args.out), Output("--plot", args.plot)], terrain_inputs(args.terrain))
     from footfall.planner_cli import plan_main
     with _quiet_native_output():
         return plan_main(args)
@@ -189,7 +303,9 @@ def cmd_foothold(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from footfall.runner import BACKENDS, STATE_SOURCES, VMC_MODES, scenario_names
 
-    ap = argparse.ArgumentParser(prog="footfall", description="Torque-controlled quadruped locomotion.")
+    ap = _Parser(prog="footfall", description="Torque-controlled quadruped locomotion.",
+                 epilog="exit codes: 0 goal reached (or done), 1 goal not reached, 2 bad input, "
+                        "3 a safety fault latched, 4 internal error")
     ap.add_argument("--version", action="version", version="footfall 0.1.0")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -202,11 +318,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "0.6 m inside its low-x and high-x edges)")
     r.add_argument("--resolution", type=float, help="terrain file: cell size [m] (else from the .npz or a sidecar .json)")
     r.add_argument("--scale", type=float, help="terrain PNG: metres for white (else from a sidecar .json)")
-    r.add_argument("--goal", nargs=2, type=float, metavar=("X", "Y"),
+    r.add_argument("--goal", nargs=2, type=_finite, metavar=("X", "Y"),
                    help="goal in world x, y [m] (default: the scenario's, or 1.5 m ahead)")
-    r.add_argument("--duration", type=float, default=None,
-                   help="time limit, simulated seconds (default: 60, or 1.5 x the plan's duration + 10 when longer)")
-    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--duration", type=_duration, default=None, metavar="S",
+                   help="time limit, simulated seconds, at most 86400 (default: 60, or 1.5 x the plan's "
+                        "duration + 10 when longer)")
+    r.add_argument("--seed", type=_seed, default=0)
     r.add_argument("--vmc", default="lstsq", choices=VMC_MODES, help="foot-force distribution")
     r.add_argument("--state", default="ekf", choices=STATE_SOURCES,
                    help="where the controller's robot state comes from")
@@ -225,8 +342,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="footholds from the planner's search (default), or refined by the CNN / its labeller")
     r.add_argument("--map", default="offline", choices=["offline", "lidar"],
                    help="planner's map: the offline one, or one lidar rotation at the start")
-    r.add_argument("--log", metavar="RUN.mcap", help="record the run to MCAP (opens in Foxglove; footfall replay)")
-    r.add_argument("--report", metavar="FILE.json")
+    r.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault: KIND[:joint=J][:at=S][:for=S][:pct=P][:ms=M], KIND one of nan-command, "
+                        "nan-joint, gyro-spike, motor-silent, frame-loss, over-temperature, forged-reply, "
+                        "second-commander, stall (repeatable)")
+    r.add_argument("--watchdog-ms", type=_milliseconds, default=None, metavar="MS",
+                   help="a control tick this late latches damping (default 5 ms with --realtime, 50 ms in "
+                        "lock-step simulation)")
+    r.add_argument("--log", metavar="RUN.mcap", help="record the run to MCAP (opens in Foxglove; footfall replay); "
+                                                     "a new file unless --overwrite")
+    r.add_argument("--report", metavar="FILE.json", help="the run report (JSON; an existing report is replaced)")
+    r.add_argument("--overwrite", action="store_true",
+                   help="--log and --can-log may replace an existing file (never an input or each other)")
     r.add_argument("--quiet", action="store_true", help="no progress line")
     r.set_defaults(func=cmd_run)
 
@@ -265,7 +392,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--host", default="127.0.0.1")
     e.add_argument("--port", type=int, default=34980, help="EtherCAT UDP port (0x88A4)")
     e.add_argument("--scenario", default="flat", choices=scenario_names())
-    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--seed", type=_seed, default=0)
     e.set_defaults(func=cmd_emulate)
 
     p = sub.add_parser("plan", help="plan a path over a terrain (cost map, body path, footholds)")
@@ -274,8 +401,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--terrain", metavar="FILE", help="height map .npy/.npz/.png instead of a scenario")
     p.add_argument("--resolution", type=float, help="terrain file: cell size [m]")
     p.add_argument("--scale", type=float, help="terrain PNG: metres per grey level step")
-    p.add_argument("--goal", nargs=2, type=float, metavar=("X", "Y"))
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--goal", nargs=2, type=_finite, metavar=("X", "Y"))
+    p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--algorithm", default="dijkstra", choices=["dijkstra", "astar"])
     p.add_argument("--foothold", default="planner", choices=["planner", "cnn", "heuristic"],
                    help="footholds from the planner's search, the CNN or its labeller")
@@ -288,12 +415,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--robot", default="hyq", choices=ROBOTS)
     t.add_argument("--scenario", default="pallet", choices=scenario_names())
     t.add_argument("--trials", type=int, default=10)
-    t.add_argument("--seed", type=int, default=0, help="first seed; trial i uses seed + i")
+    t.add_argument("--seed", type=_seed, default=0, help="first seed; trial i uses seed + i")
     t.add_argument("--workers", type=int, default=2)
     t.add_argument("--vmc", default="lstsq", choices=VMC_MODES)
     t.add_argument("--state", default="ekf", choices=STATE_SOURCES)
-    t.add_argument("--duration", type=float, default=None,
-                   help="time limit per run, simulated seconds (default: as footfall run)")
+    t.add_argument("--duration", type=_duration, default=None, metavar="S",
+                   help="time limit per run, simulated seconds, at most 86400 (default: as footfall run)")
     t.add_argument("--ray", nargs="?", const="auto", metavar="ADDRESS", help="spread trials over a Ray cluster")
     t.add_argument("--report", metavar="TABLE.json")
     from footfall.trials import add_pegasus_arguments
@@ -307,21 +434,33 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv=None) -> int:
-    from footfall.hal.interface import HalError
-    from footfall.runner import UserError
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split())
 
-    with _quiet_native_output():  # pybullet announces its build time on import
-        import pybullet  # noqa: F401
-    ap = build_parser()
-    args = ap.parse_args(argv)
+
+def main(argv=None) -> int:
+    """The ``footfall`` command; returns the exit code (see the module doc)."""
+    command = "command"
     try:
+        from footfall.hal.interface import HalError
+        from footfall.outputs import OutputError
+        from footfall.runner import UserError
+
+        ap = build_parser()
+        try:
+            args = ap.parse_args(argv)
+        except SystemExit as e:  # -h, --version, or a mistake argparse already printed
+            return e.code if isinstance(e.code, int) else EXIT_USER
+        command = args.command
+        if command in PYBULLET_COMMANDS:
+            with _quiet_native_output():  # pybullet announces its build time on import
+                import pybullet  # noqa: F401
         return args.func(args)
-    except (UserError, HalError, FileNotFoundError, ValueError) as e:
-        print(f"footfall {args.command}: error: {e}", file=sys.stderr)
+    except (UserError, HalError, OutputError, FileNotFoundError, ValueError) as e:
+        print(f"footfall {command}: error: {_one_line(e)}", file=sys.stderr)
         return EXIT_USER
     except KeyboardInterrupt:
-        print(f"footfall {args.command}: interrupted", file=sys.stderr)
+        print(f"footfall {command}: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:  # output piped into head & co.
         try:
@@ -329,6 +468,10 @@ def main(argv=None) -> int:
         except OSError:
             pass
         return 0
+    except Exception as e:  # noqa: BLE001 - a bug: say so in one line, then show where
+        print(f"footfall {command}: internal error: {type(e).__name__}: {_one_line(e)}", file=sys.stderr)
+        traceback.print_exc()
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":
