@@ -267,7 +267,7 @@ def test_transport_that_cannot_be_opened(cfg):
     with pytest.raises(HalError, match=rf"udp://127.0.0.1:{port} does not answer"):
         EthercatRobot(cfg, "127.0.0.1", port, limits=lim, timeout_s=0.01)
     with pytest.raises(HalError, match="cannot be opened"):
-        EthercatRobot(cfg, "no-such-host.invalid", 34980, limits=lim)
+        EthercatRobot(cfg, "127.0.0.1", 70000, limits=lim)  # no name lookup: nothing leaves the host
 
 
 def test_slave_that_never_reaches_op_is_named(rig):

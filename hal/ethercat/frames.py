@@ -201,6 +201,8 @@ class UdpTransport:
         self.url = f"udp://{host}:{port}"
         self.foreign_frames = 0
         self.last_foreign: tuple | None = None
+        if not (isinstance(port, int) and 0 < port < 65536):
+            raise HalError(f"EtherCAT transport {self.url} cannot be opened: the port must be 1..65535")
         try:
             info = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)
             self.peer = info[0][4]
