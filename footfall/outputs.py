@@ -84,6 +84,15 @@ def check_writable(flag: str, path, replace: bool = True, hint: str = "") -> Non
     if not os.access(have, os.W_OK | os.X_OK):
         what = "write in" if have == parent else f"create {parent} in"
         raise OutputError(f"{flag} {p}: cannot {what} {have} (permission denied or read-only)")
+    # os.access trusts permission bits (and root passes them all): try it for real, with a probe
+    # file beside the output (the directory, when missing, is created now: the output needs it)
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".probe", dir=parent)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise OutputError(f"{flag} {p}: cannot write in {parent}: {e.strerror or e}") from None
 
 
 def check_outputs(outputs: list[Output], inputs: list[tuple[str, Path]] = ()) -> None:

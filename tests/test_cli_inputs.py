@@ -92,6 +92,14 @@ def test_a_directory_without_write_permission_is_refused(files, capfd, monkeypat
         os.chmod(files / "ro", 0o755)
 
 
+@pytest.mark.skipif(not os.path.isdir("/proc/sys"), reason="needs Linux's /proc")
+@pytest.mark.parametrize("path", ["/proc/sys/r.json", "/proc/footfall-nope/r.json"])
+def test_a_directory_that_refuses_files_is_refused_even_to_root(files, capfd, monkeypatch, path):
+    """os.access says yes to root everywhere: the check writes a probe file for real."""
+    _run_forbidden(monkeypatch)
+    refused(capfd, ["run", "--report", path], needle="cannot write in")
+
+
 def _huge_npy(path, shape):
     """An .npy whose header announces ``shape`` (no data: the loader must refuse it from the header)."""
     with open(path, "wb") as f:
