@@ -463,9 +463,9 @@ class Ekf:
             from footfall.estimation import ekf_kernel as K
             self._kern = K
             if not K.is_compiled():
-                import sys
-                print("footfall: compiling the EKF tick with numba (once; cached for later runs, "
-                      "about 30 s)", file=sys.stderr, flush=True)
+                import logging
+                logging.getLogger(__name__).info("compiling the EKF tick with numba (once; cached for "
+                                                 "later runs, about 30 s)")
             self._geo = K.leg_geometry(self._pm, self._foot_ids, self._iq)
             self._prm = np.zeros(K.N_PRM)
             self._wk = np.zeros(K.WK_SIZE)

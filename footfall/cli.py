@@ -67,37 +67,23 @@ def _quiet_native_output():
             os.close(fd)
 
 
-def _positive_seconds(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a number of seconds") from None
-    if not v > 0 or v != v or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"{text} s: must be a positive, finite number of seconds")
-    return v
+def _positive(unit: str, most: float = math.inf, why: str = ""):
+    """An argparse type: a positive, finite number of ``unit``, at most ``most``."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"'{text}' is not a number of {unit}") from None
+        if not (0.0 < v <= most) or not math.isfinite(v):
+            bound = f", at most {most:.0f}{why}" if math.isfinite(most) else ""
+            raise argparse.ArgumentTypeError(f"{text}: must be a positive, finite number of {unit}{bound}")
+        return v
+    return parse
 
 
-def _duration(text: str) -> float:
-    """--duration: simulated seconds, positive, finite and at most one day."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a number of seconds") from None
-    if not (0.0 < v <= MAX_DURATION_S):
-        raise argparse.ArgumentTypeError(f"{text} s: must be a positive, finite number of seconds, at most "
-                                         f"{MAX_DURATION_S:.0f} (one day of simulated time)")
-    return v
-
-
-def _milliseconds(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a number of milliseconds") from None
-    if not (0.0 < v <= MAX_WATCHDOG_MS):
-        raise argparse.ArgumentTypeError(f"{text} ms: must be a positive, finite number of milliseconds, "
-                                         f"at most {MAX_WATCHDOG_MS:.0f}")
-    return v
+_positive_seconds = _positive("seconds")
+_duration = _positive("seconds", MAX_DURATION_S, " (one day of simulated time)")  # --duration: simulated s
+_milliseconds = _positive("milliseconds", MAX_WATCHDOG_MS)
 
 
 def _seed(text: str) -> int:

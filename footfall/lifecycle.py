@@ -40,7 +40,8 @@ def standing_frame(model, state, stamp_ns: int) -> SensorFrame:
     return SensorFrame(stamp_ns=stamp_ns, joints=js, imu=imu, load_cells=lc)
 
 
-def warm_up(model, vmc: str, plan, make_estimator, state, ticks: int = WARMUP_TICKS) -> float:
+def warm_up(model, vmc: str, plan, make_estimator, state, ticks: int = WARMUP_TICKS,
+            progress: bool = True) -> float:
     """Run a throwaway session for ``ticks`` 1 kHz ticks; returns the seconds it took.
 
     ``make_estimator(model)`` builds the throwaway estimator on the throwaway session's model."""
@@ -48,6 +49,13 @@ def warm_up(model, vmc: str, plan, make_estimator, state, ticks: int = WARMUP_TI
     from .session import Session
 
     t0 = time.perf_counter()
+    try:
+        from footfall.estimation import ekf_kernel
+        if not ekf_kernel.is_compiled():
+            phase("configure", "compiling the EKF tick with numba (once; cached for later runs, about 30 s)",
+                  progress)
+    except ImportError:  # no numba: the EKF runs its numpy path
+        pass
     model = type(model)(model.cfg)  # its own kinematics: the walking session's stay untouched
     est = make_estimator(model)
     session = Session(model, vmc, plan, est)

@@ -303,7 +303,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
     def bring_up(warm_plan) -> None:
         """Every first call on a throwaway session, then the motors on, then the first frame."""
         make_est = (lambda m: EkfEstimator(m, start)) if opt.state == "ekf" else (lambda m: est)
-        ws = warm_up(model, opt.vmc, warm_plan, make_est, truth)
+        ws = warm_up(model, opt.vmc, warm_plan, make_est, truth, progress=show)
         phase("configure", f"warm-up done in {ws:.1f} s (kernels compiled or loaded, first solves)", show)
         if faults:
             from .faults import FaultInjector
