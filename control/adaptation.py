@@ -56,9 +56,16 @@ class FootholdAdaptation:
         self.threshold = self.p.force_on * weight_n
         self.touch_threshold = self.p.force_touch * weight_n
         self._planned_z = 0.0
-        self.replan = replan  # callable(plan, index, leg, foot_xyz) -> Plan, or None
+        # callable(plan, index, leg, foot_xyz) -> Plan (inline, lock-step), or an asynchronous
+        # planner (``asynchronous`` true: submit(tag, plan, index, leg, foot) now, poll() -> (tag,
+        # ok, plan) later; footfall.planner_process) whose answer is applied when it comes
+        self.replan = replan
+        self._async = bool(getattr(replan, "asynchronous", False))
         self.events = {"early_contacts": 0, "late_contacts": 0, "replans": 0, "probes": 0, "trips": 0,
                        "probes_blocked": 0}
+        if self._async:
+            self.events["replans_stale"] = 0  # answers that came after the plan changed again
+        self._version = 0  # plan edits so far: an answer to an older plan is not applied
         self._trip_k = -1
         self._trips_this_swing = 0
         self._cool = 0  # ticks left of a trip's cool-down
@@ -82,6 +89,8 @@ class FootholdAdaptation:
         return f
 
     def update(self, frame, feet_world: np.ndarray, stamp_ns: int) -> None:
+        if self._async:
+            self._take_answer(stamp_ns)
         tr = self.traj
         if tr.plan is None or tr.ref.done:
             return
@@ -176,7 +185,24 @@ class FootholdAdaptation:
         return True
 
     # ------------------------------------------------------------------ plan edits
+    def _take_answer(self, stamp_ns: int) -> None:
+        got = self.replan.poll()
+        if got is None:
+            return
+        (version, k, leg), ok, new = got
+        if not ok:
+            self.log.append({"t_ns": stamp_ns, "kind": "replan_failed", "leg": leg, "error": new})
+        elif version != self._version:
+            self.events["replans_stale"] += 1
+        else:  # the states not yet started take the new poses
+            tr = self.traj
+            first = max(k, tr.k) + 1
+            tr.plan.states[first:] = new.states[first:]
+            self._version += 1
+            self.events["replans"] += 1
+
     def _set_foothold(self, leg: int, foot: np.ndarray, from_k: int) -> None:
+        self._version += 1
         states = self.traj.plan.states
         for j in range(from_k, len(states)):
             if j > from_k and states[j].swing_leg == leg:
@@ -199,7 +225,10 @@ class FootholdAdaptation:
             self.events["late_contacts"] += 1
             self.log.append({"t_ns": stamp_ns, "kind": "late", "leg": leg, "state": k,
                              "height_error_m": float(foot[2] - self._planned_z)})
-        if self.replan is not None:
+        if self._async:  # the foothold now, the poses when the planner answers
+            self._set_foothold(leg, foot, from_k=k)
+            self.replan.submit((self._version, k, leg), tr.plan, k, leg, foot)
+        elif self.replan is not None:
             try:
                 new = self.replan(tr.plan, k, leg, foot)
                 tr.plan.states[k + 1:] = new.states[k + 1:]

@@ -176,7 +176,7 @@ def cmd_run(args) -> int:
                      terrain_resolution=args.resolution, terrain_scale=args.scale,
                      goal=tuple(args.goal) if args.goal else None, duration=args.duration,
                      seed=args.seed, vmc=args.vmc, state=args.state, noise=args.noise, gui=args.gui,
-                     realtime=args.realtime, progress=not args.quiet,
+                     realtime=args.realtime, cpu=args.cpu, progress=not args.quiet,
                      channels=args.channels.split(",") if args.channels else None, can_log=args.can_log,
                      reply_timeout=args.reply_timeout, log=args.log, map=args.map, stance=args.stance,
                      foothold=args.foothold, faults=list(args.fault), watchdog_ms=args.watchdog_ms,
@@ -316,7 +316,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-noise", dest="noise", action="store_false", default=True,
                    help="ideal sensors (default: IMU noise and bias drift, encoder quantisation, load-cell noise)")
     r.add_argument("--gui", action="store_true", help="pybullet GUI (needs a display)")
-    r.add_argument("--realtime", action="store_true", help="wall clock with deadlines instead of lock-step")
+    r.add_argument("--realtime", action="store_true",
+                   help="wall clock with deadlines instead of lock-step; SCHED_FIFO and mlockall where "
+                        "permitted (the report's realtime section says what was granted)")
+    r.add_argument("--cpu", type=int, default=None, metavar="N", help="--realtime: pin the control loop to CPU N")
     r.add_argument("--channels", help="CAN channels, comma-separated (default: one bus per leg)")
     r.add_argument("--can-log", metavar="FILE", help="record raw CAN traffic (.log candump, .asc, .blf)")
     r.add_argument("--reply-timeout", type=_positive_seconds, metavar="S",

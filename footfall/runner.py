@@ -48,7 +48,8 @@ class RunOptions:
     state: str = "ekf"
     noise: bool | None = None  # sensor noise; default on (honest sensors), off with --no-noise
     gui: bool = False
-    realtime: bool = False  # wall clock instead of the stepped one (pybullet only)
+    realtime: bool = False  # wall clock with deadlines (SCHED_FIFO, mlockall where granted) instead of lock-step
+    cpu: int | None = None  # --realtime: pin the control loop to this CPU
     foothold: str | None = None  # "cnn" | "heuristic": refine the planner's footholds (Pegasus paper)
     stance: str | None = None  # "efficient" | "baseline" (Pegasus paper); default: the robot config's
     map: str = "offline"  # "offline": the terrain's map with perception noise; "lidar": mapped by the robot
@@ -336,6 +337,10 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
     else:
         plan, replan, planner_info = _paper_plan(opt, cfg, terrain, truth, start_body, goal)
     _stand_first(plan)
+    planner_proc = None
+    if replan is not None and opt.realtime:  # on the wall clock the planner never runs in a tick
+        from .planner_process import PlannerProcess
+        replan = planner_proc = PlannerProcess(replan)
     session = Session(model, opt.vmc, plan, est, replan=replan)
     ctl, adapt = session.controller, session.adaptation
     if map_info is None:
@@ -356,7 +361,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
         if rec is not None:
             session.on_tick(t, frame, state, cmd)
 
-    clock = WallClock() if opt.realtime else SteppedClock()
+    clock = WallClock(realtime=True, cpu=opt.cpu) if opt.realtime else SteppedClock()
     watchdog_ms = opt.watchdog_ms
     if watchdog_ms is None and opt.reply_timeout is not None and clock.stepped:
         watchdog_ms = max(WATCHDOG_MS["stepped"], 2e3 * opt.reply_timeout + 50.0)  # slow emulation (VM)
@@ -444,6 +449,8 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
     finally:
         if rec is not None:
             rec.close()
+        if planner_proc is not None:
+            planner_proc.close()
     if opt.progress and tty:
         sys.stderr.write("\n")
     wall = time.perf_counter() - t_wall
@@ -498,6 +505,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
         **({"map": map_info} if map_info is not None else {}),
         **({"cot": meter.report(com_final)} if meter is not None else {}),
         **({"bus": backend.stats()} if backend.stats else {}),
+        **({"realtime": dict(clock.granted)} if not clock.stepped else {}),
         "control": {**sched.stats.summary(), "overruns": sched.overruns,
                     "ticks_1khz": sched.counts["1000Hz"], "ticks_250hz": sched.counts["250Hz"],
                     "ik_error_max_m": round(ctl.traj.ik_error_max, 5),

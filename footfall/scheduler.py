@@ -40,6 +40,27 @@ class SteppedClock:
         return True  # never late
 
 
+RT_PRIORITY = 50  # SCHED_FIFO priority of the control thread (below the kernel's IRQ threads)
+
+
+def _sched_fifo(priority: int) -> bool:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return True
+    except (AttributeError, PermissionError, OSError):
+        return False
+
+
+def _mlockall() -> bool:
+    """Lock every page of the process in memory, now and later (no page fault in a tick)."""
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.mlockall(1 | 2) == 0  # MCL_CURRENT | MCL_FUTURE
+    except (OSError, AttributeError):
+        return False
+
+
 class WallClock:
     stepped = False
 
@@ -49,15 +70,16 @@ class WallClock:
         self.overruns = 0
         self._t0 = 0
         self._deadline = 0
+        # what the operating system granted: the report says so (a robot without them overruns)
+        self.granted = {"sched_fifo": False, "mlockall": False, "cpu": None}
         if realtime:
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
-            except (AttributeError, PermissionError, OSError):
-                pass
+            self.granted["sched_fifo"] = _sched_fifo(RT_PRIORITY)
+            self.granted["mlockall"] = _mlockall()
         if cpu is not None:
             try:
                 os.sched_setaffinity(0, {cpu})
-            except (AttributeError, OSError):
+                self.granted["cpu"] = cpu
+            except (AttributeError, OSError, ValueError):
                 pass
 
     def start(self) -> None:
