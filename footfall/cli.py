@@ -203,7 +203,7 @@ def cmd_run(args) -> int:
 
 def cmd_bench(args) -> int:
     from footfall.outputs import Output, check_outputs
-    check_outputs([Output("--report", args.report)])
+    check_outputs([Output("--report", args.report), Output("--plot", args.plot)])
     t = args.target
     with _quiet_native_output() if t == "control" else contextlib.nullcontext():
         if t == "control":
@@ -225,6 +225,10 @@ def cmd_bench(args) -> int:
         elif t == "plan":
             from footfall.planning.bench import run_bench
             res = run_bench(robot=args.robot or "hyq")
+        elif t == "realtime":
+            from footfall.bench_realtime import run_bench
+            with _quiet_native_output():
+                res = run_bench(robots=[args.robot] if args.robot else None, cpu=args.cpu, plot_path=args.plot)
         else:  # foothold
             from footfall.planning.bench_foothold import run_bench
             res = run_bench()
@@ -347,11 +351,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_run)
 
     b = sub.add_parser("bench", help="print timing figures (median and p99)")
-    b.add_argument("target", choices=["control", "can", "ethercat", "log", "estimator", "plan", "foothold"])
+    b.add_argument("target", choices=["control", "can", "ethercat", "log", "estimator", "plan", "foothold",
+                                      "realtime"],
+                   help="realtime: --realtime walks against emulators in their own process (overruns, latency)")
     b.add_argument("--robot", default=None, choices=ROBOTS)
     b.add_argument("--seconds", type=float, default=10.0, help="seconds to time (control: simulated walking)")
     b.add_argument("--cycles", type=int, default=2000, help="bus cycles to time (can, ethercat)")
     b.add_argument("--report", metavar="FILE.json")
+    b.add_argument("--plot", metavar="FILE.png", help="realtime: tick-latency histogram and overruns over time")
+    b.add_argument("--cpu", type=int, default=None, metavar="N", help="realtime: pin the control loop to CPU N")
     b.set_defaults(func=cmd_bench)
 
     rp = sub.add_parser("replay", help="feed a log through estimation and control again")

@@ -193,7 +193,9 @@ def _check_choice(kind: str, value: str, valid) -> None:
         raise UserError(f"unknown {kind} '{value}'; valid {kind}s: {', '.join(valid)}")
 
 
-def run(opt: RunOptions) -> dict:
+def run(opt: RunOptions, observe=None) -> dict:
+    """Walk as ``opt`` says; returns the report. ``observe(scheduler)``, when given, is called after
+    the loop (benchmarks read the per-tick figures there)."""
     _check_choice("backend", opt.backend, BACKENDS)
     _check_choice("VMC mode", opt.vmc, VMC_MODES)
     _check_choice("state source", opt.state, STATE_SOURCES)
@@ -241,7 +243,7 @@ def run(opt: RunOptions) -> dict:
                            emulator=opt.extra.get("emulator"), reply_timeout_s=opt.reply_timeout,
                            frame_loss_pct=sum(f.pct for f in faults if f.kind == "frame-loss" and f.at_s == 0.0))
     try:
-        return _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, faults)
+        return _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, faults, observe)
     finally:
         backend.close()
 
@@ -260,7 +262,7 @@ def _enable(opt, hal) -> None:
         enable()
 
 
-def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, faults=()) -> dict:
+def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, faults=(), observe=None) -> dict:
     from footfall.control.controller import com_offset
 
     from .lifecycle import phase, warm_up
@@ -451,6 +453,8 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
             rec.close()
         if planner_proc is not None:
             planner_proc.close()
+    if observe is not None:
+        observe(sched)
     if opt.progress and tty:
         sys.stderr.write("\n")
     wall = time.perf_counter() - t_wall
@@ -507,6 +511,8 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
         **({"bus": backend.stats()} if backend.stats else {}),
         **({"realtime": dict(clock.granted)} if not clock.stepped else {}),
         "control": {**sched.stats.summary(), "overruns": sched.overruns,
+                    **({"tick_us_p999": round(sched.stats.percentile(99.9), 1),
+                        **sched.jitter.summary("start_jitter")} if sched.jitter is not None else {}),
                     "ticks_1khz": sched.counts["1000Hz"], "ticks_250hz": sched.counts["250Hz"],
                     "ik_error_max_m": round(ctl.traj.ik_error_max, 5),
                     "qp_failures": getattr(ctl.distributor, "failures", 0)},

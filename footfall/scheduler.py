@@ -158,14 +158,18 @@ class TickStats:
             self.us[self.n] = us
             self.n += 1
 
-    def summary(self) -> dict:
+    def summary(self, name: str = "tick") -> dict:
         a = self.us[: self.n]
         if not len(a):
-            return {"tick_us_p50": 0.0, "tick_us_p99": 0.0, "tick_us_max": 0.0, "tick_max_index": None}
-        return {"tick_us_p50": round(float(np.percentile(a, 50)), 1),
-                "tick_us_p99": round(float(np.percentile(a, 99)), 1),
-                "tick_us_max": round(float(a.max()), 1),
-                "tick_max_index": int(a.argmax())}  # the worst tick (0: the first after enabling)
+            return {f"{name}_us_p50": 0.0, f"{name}_us_p99": 0.0, f"{name}_us_max": 0.0,
+                    f"{name}_max_index": None}
+        return {f"{name}_us_p50": round(float(np.percentile(a, 50)), 1),
+                f"{name}_us_p99": round(float(np.percentile(a, 99)), 1),
+                f"{name}_us_max": round(float(a.max()), 1),
+                f"{name}_max_index": int(a.argmax())}  # the worst tick (0: the first after enabling)
+
+    def percentile(self, q: float) -> float:
+        return float(np.percentile(self.us[: self.n], q)) if self.n else 0.0
 
 
 # default host watchdog per clock kind: on the wall clock a few periods; in lock-step the world
@@ -220,6 +224,10 @@ class Scheduler:
     def run(self, duration_s: float, stop=None, progress=None) -> None:
         n_ticks = int(round(duration_s * 1e9 / self.clock.tick_ns))
         self.stats = TickStats(n_ticks)
+        wall = not getattr(self.clock, "stepped", True)
+        # wall clock: how late each tick started against its deadline grid (cycle-start jitter)
+        self.jitter = TickStats(n_ticks) if wall else None
+        jit = self.jitter
         clock = self.clock
         robot, est, ctl = self.robot, self.estimator, self.controller
         perf = time.perf_counter_ns
@@ -228,14 +236,17 @@ class Scheduler:
         gc_was = gc.isenabled()
         gc.disable()
         wd_ns = int(self.watchdog_ms * 1e6)
-        wall = not getattr(clock, "stepped", True)
         est_fault = None
         gc_due = False
         clock.start()
         try:
             for tick in range(n_ticks):
                 t = clock.now_ns
-                t_due = clock.tick_start_ns if wall else perf()
+                if wall:
+                    t_due = clock.tick_start_ns
+                    jit.add((perf() - t_due) * 1e-3)
+                else:
+                    t_due = perf()
                 frame = robot.read()
                 t0 = perf()
                 state = est.update(frame)
