@@ -254,15 +254,19 @@ def cmd_plot(args) -> int:
 
 
 def cmd_emulate(args) -> int:
-    from footfall.backends import sim_physics_factory
-    factory = sim_physics_factory(args.robot, args.scenario, args.seed)
+    if args.physics == "integrator":
+        from footfall.sim_backends.emulator_process import integrator_physics as factory
+    else:
+        from footfall.backends import sim_physics_factory
+        factory = sim_physics_factory(args.robot, args.scenario, args.seed)
     if args.transport == "ethercat-udp":
         from footfall.sim_backends.ethercat_emulator import emulate_main
-        return emulate_main(args.robot, factory, host=args.host, port=args.port)
+        return emulate_main(args.robot, factory, host=args.host, port=args.port, clock=args.clock)
     from footfall.sim_backends.can_emulator import emulate_main
     channels = args.channels.split(",") if args.channels else None
     interface = {"can-udp": "udp_multicast", "socketcan": "socketcan", "can": None}[args.transport]
-    emulate_main(args.robot, channels, interface, factory)
+    emulate_main(args.robot, channels, interface, factory, clock=args.clock,
+                 reply_latency_s=args.reply_latency_us * 1e-6)
     return 0
 
 
@@ -340,7 +344,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "nan-joint, gyro-spike, motor-silent, frame-loss, over-temperature, forged-reply, "
                         "second-commander, stall (repeatable)")
     r.add_argument("--watchdog-ms", type=_milliseconds, default=None, metavar="MS",
-                   help="a control tick this late latches damping (default 5 ms with --realtime, 50 ms in "
+                   help="a control tick this late latches damping (default 5 ms with --realtime, 1000 ms in "
                         "lock-step simulation)")
     r.add_argument("--log", metavar="RUN.mcap", help="record the run to MCAP (opens in Foxglove; footfall replay); "
                                                      "a new file unless --overwrite")
@@ -381,7 +385,9 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--knee", default="LF", choices=["LF", "RF", "LH", "RH"])
     pl.set_defaults(func=cmd_plot)
 
-    e = sub.add_parser("emulate", help="run a robot's emulated devices (driven by pybullet) on a bus")
+    e = sub.add_parser("emulate", help="run a robot's emulated devices (driven by pybullet) on a bus",
+                       description="Run a robot's emulated devices (MIT-mode motors and sensor nodes on CAN, "
+                                   "or a CiA 402 EtherCAT segment on UDP) until SIGINT or SIGTERM.")
     e.add_argument("--robot", default="pegasus", choices=ROBOTS)
     e.add_argument("--transport", default="can", choices=["can", "can-udp", "socketcan", "ethercat-udp"],
                    help="can: python-can's configured interface (or udp_multicast)")
@@ -390,6 +396,21 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--port", type=int, default=34980, help="EtherCAT UDP port (0x88A4)")
     e.add_argument("--scenario", default="flat", choices=scenario_names())
     e.add_argument("--seed", type=_seed, default=0)
+    e.add_argument("--clock", default="wall", choices=["wall", "stepped"],
+                   help="wall (default): the devices run on their own clock, as hardware does: physics at "
+                        "1 kHz of wall time whether or not commands come (absolute deadlines; the "
+                        "emulator's own overruns are counted), each motor answers every command frame "
+                        "after --reply-latency-us, EtherCAT drives take the newest process image each "
+                        "cycle, command watchdogs count wall time; joints are held where they start until "
+                        "their motor is first driven. stepped: lock-step, the host's command sets (CAN) or "
+                        "cyclic frames (EtherCAT) step the physics, nothing moves without them "
+                        "(deterministic: tests, replay)")
+    e.add_argument("--reply-latency-us", type=_positive("microseconds", 100000.0), default=150.0, metavar="US",
+                   help="CAN, wall clock: how long after a command frame its motor's reply goes (default "
+                        "150; real drives answer in ~100-300)")
+    e.add_argument("--physics", default="pybullet", choices=["pybullet", "integrator"],
+                   help="what drives the devices: the pybullet world (--scenario, --seed), or twelve "
+                        "free rotors (bring-up, protocol tests)")
     e.set_defaults(func=cmd_emulate)
 
     p = sub.add_parser("plan", help="plan a path over a terrain (cost map, body path, footholds)")

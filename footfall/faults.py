@@ -11,7 +11,7 @@ Where a kind acts:
   joint's position reading is NaN), ``gyro-spike`` (the IMU's angular rate reads a plausible
   magnitude, 30 rad/s about x, that the body cannot reach in one sample), ``over-temperature``
   (the joint's winding reads 120 degC), ``stall`` (the host sleeps ``ms`` milliseconds, default
-  500, inside one tick);
+  1500, inside one tick);
 - on the wire, through the backend's ``wire_fault(kind, on, joint, pct)`` (CAN and
   EtherCAT-style backends): ``motor-silent``, ``frame-loss`` (``pct`` % both directions,
   default 5), ``forged-reply``, ``second-commander``.
@@ -102,7 +102,7 @@ def parse_fault(text: str, joint_names) -> FaultSpec:
     if kind == "frame-loss" and spec.pct is None:
         spec.pct = 5.0
     if kind == "stall" and spec.ms is None:
-        spec.ms = 500.0  # past the lock-step watchdog (250 ms) as well as the wall clock one
+        spec.ms = 1500.0  # past the lock-step watchdog (1 s) as well as the wall clock one (5 ms)
     return spec
 
 

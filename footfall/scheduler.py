@@ -174,7 +174,7 @@ class TickStats:
 
 # default host watchdog per clock kind: on the wall clock a few periods; in lock-step the world
 # waits for the host, so only a stall (not a preempted tick on a loaded machine) should trip it
-WATCHDOG_MS = {"wall": 5.0, "stepped": 250.0}
+WATCHDOG_MS = {"wall": 5.0, "stepped": 1000.0}
 
 
 class Scheduler:
@@ -183,7 +183,7 @@ class Scheduler:
     Safety on the host side, every tick, before the command is written:
 
     - the watchdog: a tick whose command is not ready ``watchdog_ms`` after the tick was due
-      (wall clock: its deadline grid, 5 ms by default; stepped: the tick's own start, 250 ms,
+      (wall clock: its deadline grid, 5 ms by default; stepped: the tick's own start, 1 s,
       which in lock-step only a stalled host reaches) latches the robot's damping, counted in
       ``watchdog_trips``;
     - the estimator's ``fault`` (divergence), when it has one, latches it.

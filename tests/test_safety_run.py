@@ -16,7 +16,7 @@ FAST = [  # (kind spec, robot, backend)
     ("nan-joint:joint=LH_KFE:at=0.3", "hyq", "ethercat-udp"),
     ("gyro-spike:at=0.3:for=0.2", "pegasus", "can-virtual"),
     ("over-temperature:joint=RH_HFE:at=0.3", "hyq", "ethercat-udp"),
-    ("stall:at=0.3:ms=400", "pegasus", "can-virtual"),
+    ("stall:at=0.3:ms=1200", "pegasus", "can-virtual"),
     ("motor-silent:joint=LF_KFE:at=0.3", "hyq", "ethercat-udp"),
     ("forged-reply:joint=RF_KFE:at=0.3", "pegasus", "can-virtual"),
     ("second-commander:joint=LF_HFE:at=0.3", "hyq", "ethercat-udp"),
