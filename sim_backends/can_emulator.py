@@ -6,47 +6,54 @@ drops a motor into damping) and sends the IMU node's and the load-cell nodes' fr
 
 Command watchdog (moteus' watchdog; CubeMars' MIT mode has its own): armed by a motor's first
 command after enter-motor-mode, it trips when no command came for ``cmd_timeout_s`` -- of device
-time in lock-step (physics steps: 50 steps for 50 ms), of wall time when free-running. A tripped
+time in lock-step (physics steps: 50 steps for 50 ms), of wall time on the wall clock. A tripped
 motor brakes (-``timeout_kd`` dq) until it is sent enter-motor-mode again, and answers every
 command with error 8 in the reply's error byte (``watchdog_trips`` counts the trips), so the
 host latches "command watchdog expired".
 
 The physics is anything implementing :class:`footfall.hal.interface.RobotInterface` whose
 ``write()`` applies joint torques and advances one control period and whose ``read()`` returns a
-``SensorFrame`` (the pybullet robot is one). Lock-step rule: gather one full set of 12 commands
-(or time out with a partial set), compute each motor's torque with its on-device law, write them
-to the physics as a JointCommand with kp = kd = 0 and tau_ff = the torques (one physics step),
-read the new SensorFrame and answer every commanded motor with its reply, then send the IMU and
-load-cell frames. The IMU node sends one frame per cycle, round robin (``CanConfig.imu_schedule``);
-its angular rate and acceleration are the means over the cycles since the last frame of that
-kind, as a real IMU's decimation filter gives them.
+``SensorFrame`` (the pybullet robot is one). Each device cycle computes every motor's torque with
+its on-device law from its newest command, writes them to the physics as a JointCommand with
+kp = kd = 0 and tau_ff = the torques (one physics step), reads the new SensorFrame, then sends
+the IMU and load-cell frames. The IMU node sends one frame per cycle, round robin
+(``CanConfig.imu_schedule``); its angular rate and acceleration are the means over the cycles
+since the last frame of that kind, as a real IMU's decimation filter gives them.
 
-- Same process (python-can ``virtual``): pass the emulator as the CanRobot's ``peer``; its
-  :meth:`Emulator.poll` runs after every send.
-- Own process (``udp_multicast``, ``socketcan``): :meth:`Emulator.run_forever` or
-  :func:`emulate_main` (what ``footfall emulate`` calls), or :func:`spawn_emulator`.
-  ``free_run`` (the default): the devices run on their own clock: when no command has come for
-  ``gather_timeout_s`` the physics steps at 1 kHz of wall time by itself (the host is gone or
-  stalled; the watchdog counts wall time). ``free_run=False`` is lock-step: only commands step.
+Clocks (``clock``, see :mod:`footfall.sim_backends.emulator_process`):
+
+- ``"wall"`` (:meth:`Emulator.run_forever`, own process or thread): the cycle runs at 1 kHz of
+  wall time on absolute deadlines whether or not commands came; every command frame (and every
+  enter/exit/zero frame) is answered by its motor with a reply of its own ``reply_latency_s``
+  after it came, with the state of the last cycle: 31 commands, 31 replies.
+- ``"stepped"`` (lock-step): gather one full set of 12 commands (or time out with a partial set
+  after ``gather_timeout_s``), run one cycle, answer every commanded motor. Nothing moves
+  without commands. Same process (python-can ``virtual``): pass the emulator as the CanRobot's
+  ``peer``; :meth:`Emulator.poll` runs the lock-step cycle after every send, whatever ``clock``.
+
+Own process (``udp_multicast``, ``socketcan``): :func:`emulate_main` (what ``footfall emulate``
+calls) or :func:`spawn_emulator`, both through the shared shell in
+:mod:`footfall.sim_backends.emulator_process`.
 """
 from __future__ import annotations
 
-import inspect
-import multiprocessing
-import signal
-import sys
-import threading
 import time
+from collections import deque
 
 import numpy as np
 
 from footfall.hal.can import mit, nodes
-from footfall.hal.can.bus import frame, open_bus, wait_any
-from footfall.hal.can.robot import ERR_WATCHDOG
+from footfall.hal.can.bus import _fileno, frame, open_bus, wait_any
 from footfall.hal.can.config import CanConfig, can_config
-from footfall.hal.interface import HalError, JointLimits, RobotInterface
-from footfall.hal.types import (N_JOINTS, N_LEGS, CommandMode, ImuSample, JointCommand,
-                                JointStates, LoadCellSample, SensorFrame)
+from footfall.hal.can.robot import ERR_WATCHDOG
+from footfall.hal.interface import HalError, RobotInterface
+from footfall.hal.types import N_JOINTS, N_LEGS, CommandMode, JointCommand, SensorFrame
+from footfall.sim_backends.emulator_process import (DEFAULT_MAX_CATCHUP, DEFAULT_REPLY_LATENCY_S,
+                                                    IntegratorPhysics, WallTicker, resolve_clock,
+                                                    serve_control, spawn, wait_until)
+from footfall.sim_backends.emulator_process import emulate_main as _shell_main
+
+__all__ = ["Emulator", "IntegratorPhysics", "build_devices", "emulate_main", "spawn_emulator"]
 
 
 class Emulator:
@@ -56,7 +63,15 @@ class Emulator:
                  drop_reply_prob: float = 0.0, seed: int = 0, cmd_timeout_s: float = 0.05,
                  gather_timeout_s: float = 0.005, timeout_kd: float | None = None,
                  ambient_c: float = 25.0, thermal_resistance: float = 1.5, thermal_capacity: float = 150.0,
-                 temp_limit_c: float = 100.0, free_run: bool = True):
+                 temp_limit_c: float = 100.0, free_run: bool | None = None, clock: str | None = None,
+                 reply_latency_s: float = DEFAULT_REPLY_LATENCY_S, max_catchup: int = DEFAULT_MAX_CATCHUP,
+                 hold_until_enabled: bool = True, hold_kp=None, hold_kd=None):
+        """``clock``: ``"wall"`` (default) or ``"stepped"`` for :meth:`run_forever` (``free_run``
+        is its older name: True wall, False stepped); :meth:`poll` is lock-step whatever it is.
+        ``reply_latency_s``: on the wall clock, how long after a command frame its reply goes.
+        ``hold_until_enabled`` (wall clock): each joint is held where it started (PD
+        ``hold_kp``, ``hold_kd``, default the robot's stance gains) until its motor's first
+        command after enter-motor-mode."""
         cfg.validate()
         self.cfg = cfg
         self.physics = physics
@@ -95,7 +110,19 @@ class Emulator:
         self.timeout_kd = cfg.damping_kd if timeout_kd is None else timeout_kd
         self.cmd_timeout_s = cmd_timeout_s
         self.gather_timeout_s = gather_timeout_s
-        self.free_run = free_run
+        self.clock = resolve_clock(clock, free_run, "wall")
+        self.free_run = self.clock == "wall"  # the older name
+        self.reply_latency_s = float(reply_latency_s)
+        if not 0.0 <= self.reply_latency_s < 0.1:
+            raise ValueError(f"reply latency {reply_latency_s} s is outside [0, 0.1)")
+        self.max_catchup = int(max_catchup)
+        self.hold_until_enabled = hold_until_enabled
+        self._hold_gains = (hold_kp, hold_kd)
+        self._holding = None  # wall clock: joints not yet driven, held where they started
+        self._due: deque = deque()  # wall clock: (due time, joint, special) replies to send
+        self._reply_late = np.zeros(4096)  # wall clock: how late each batch of replies went [s]
+        self._n_batches = 0
+        self.ticker: WallTicker | None = None
         self.drop_reply_prob = drop_reply_prob
         self.rng = np.random.default_rng(seed)
         # device state
@@ -153,14 +180,17 @@ class Emulator:
         v = self.direction * dq
         return (p, v) if j is None else (p[j], v[j])
 
-    def _handle(self, b: int, msg) -> None:
+    def _handle(self, b: int, msg):
+        """Take one frame; returns (joint, special) for a frame to a motor, else None. The
+        newest command of each motor waits in its row for the next cycle."""
         j = self.cmd_map[b].get(msg.arbitration_id)
         if j is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
-            return  # replies (ours, looped back), sensor frames, other traffic
+            return None  # replies (ours, looped back), sensor frames, other traffic
         data = msg.data
         if len(data) != 8:
             self.ignored += 1
-            return
+            return None
+        now = time.monotonic()
         kind = mit.special_kind(data) if data[0] == 0xFF else None
         if kind is not None:
             self.specials += 1
@@ -168,41 +198,64 @@ class Emulator:
                 self.enabled[j] = True
                 self.error[j] = 0
                 self.last_cmd_t[j] = self.time
-                self.last_cmd_wall[j] = time.monotonic()
+                self.last_cmd_wall[j] = now
                 self.armed[j] = False  # armed again by the first command
                 self.tripped[j] = False
             elif kind == "exit":
                 self.enabled[j] = False
             else:
                 self.zero[j] += self._motor_pos(j)[0]
-            self._reply_now.append(j)
-            return
+            return j, True
         self.commands += 1
         o = 8 * j
         self._rowbuf[o:o + 8] = data
+        self.last_cmd_wall[j] = now  # the wall clock's watchdog counts from the frame's arrival
         if not self.got[j]:
             self.got[j] = True
             if self._first_cmd_wall is None:
-                self._first_cmd_wall = time.monotonic()
-        self._last_cmd_wall = time.monotonic()
+                self._first_cmd_wall = now
+        self._last_cmd_wall = now
+        return j, False
 
     def _drain(self) -> int:
+        """Lock-step: take every waiting frame; enter/exit/zero frames are answered at once."""
         k = 0
         for b, bus in enumerate(self.buses):
             while True:
                 msg = bus.recv(0.0)
                 if msg is None:
                     break
-                self._handle(b, msg)
+                h = self._handle(b, msg)
+                if h is not None and h[1]:
+                    self._reply_now.append(h[0])
                 k += 1
         if self._reply_now:
             self._send_replies_now()
         return k
 
+    def _drain_wall(self, due: float) -> int:
+        """Wall clock: take every waiting frame; each frame to a motor gets its reply at ``due``."""
+        k = 0
+        q = self._due
+        for b, bus in enumerate(self.buses):
+            while True:
+                msg = bus.recv(0.0)
+                if msg is None:
+                    break
+                h = self._handle(b, msg)
+                if h is not None:
+                    q.append((due, h[0], h[1]))
+                k += 1
+        return k
+
     # ----------------------------------------------------------------- device law + physics
-    def step(self) -> None:
-        """One device cycle: the PD law on every motor, one physics step, replies and sensors."""
+    def step(self, wall: bool = False) -> None:
+        """One device cycle: the PD law on every motor, one physics step, then (lock-step) the
+        replies of the commanded motors, and the sensor frames. ``wall``: a tick of the wall
+        clock (replies go on their own; held joints stay held)."""
         got = self.got
+        if wall and not got.any():
+            self.free_steps += 1  # no command came since the last tick
         if got.any():
             r = self._rows.astype(np.int32)
             rg = self.ranges
@@ -215,9 +268,8 @@ class Emulator:
                 rg.to_float(name, ints, tmp)
                 np.copyto(col, tmp, where=got)
             self.last_cmd_t[got] = self.time
-            self.last_cmd_wall[got] = time.monotonic()
             self.armed[got] |= self.enabled[got]
-            if not got.all():
+            if not got.all() and not wall:
                 self.partial_steps += 1
         p, v = self._motor_pos()
         tau = self.cmd_kp * (self.cmd_p - p) + self.cmd_kd * (self.cmd_v - v) + self.cmd_t
@@ -232,6 +284,8 @@ class Emulator:
         self.timed_out = self.tripped.copy()
         tau = np.where(self.timed_out, -self.timeout_kd * v, tau)
         tau[~self.enabled | (self.error != 0)] = 0.0
+        if wall and self._holding is not None:
+            tau = self._hold(tau, p, v)
         np.clip(tau, -self.t_max, self.t_max, out=tau)
         cur = np.clip(tau / self.kt_out, -self.i_max, self.i_max)
         tau = cur * self.kt_out
@@ -250,23 +304,53 @@ class Emulator:
         self.frame = self.physics.read()
         self.time += dt
         self.steps += 1
-        if got.any():
+        if got.any() and not wall:
             self._send_replies(got)
         self._send_sensors()
         got[:] = False
         self._first_cmd_wall = None
 
+    def _hold(self, tau: np.ndarray, p: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Wall clock: joints whose motor has not been driven yet stay where they started."""
+        held = self._holding
+        held &= ~(self.armed & self.enabled)  # released by its first command after enter
+        if not held.any():
+            self._holding = None
+            return tau
+        kp, kd, p0 = self._hold_law
+        return np.where(held, kp * (p0 - p) - kd * v, tau)
+
+    def _start_hold(self) -> None:
+        if not self.hold_until_enabled:
+            return
+        kp, kd = self._hold_gains
+        if kp is None or kd is None:
+            from footfall.robots import load_robot
+            rc = load_robot(self.cfg.robot)
+            kp = rc.kp if kp is None else kp
+            kd = rc.kd if kd is None else kd
+        p0 = self._motor_pos()[0].copy()
+        self._hold_law = (np.broadcast_to(np.asarray(kp, float), (N_JOINTS,)).copy(),
+                          np.broadcast_to(np.asarray(kd, float), (N_JOINTS,)).copy(), p0)
+        self._holding = ~(self.armed & self.enabled)
+
     def _send_replies(self, mask: np.ndarray) -> None:
+        drop = self.drop_reply_prob
+        rnd = self.rng.random(N_JOINTS) if drop > 0 else None
+        self._emit(np.flatnonzero(mask), None if rnd is None else rnd[mask])
+
+    def _emit(self, joints, rnd=None) -> None:
+        """One reply per entry of ``joints`` (a joint twice: two replies), with the state of the
+        last cycle; entry k is lost where ``rnd[k] < drop_reply_prob``."""
         p, v = self._motor_pos()
         err = self.error
         if self.tripped.any():  # a tripped watchdog shows in the error byte (cubemars replies)
             err = np.where(self.tripped & (err == 0), ERR_WATCHDOG, err)
         raw = self.ranges.pack_replies(self.ids, p, v, self.tau_motor, self.temperature, err)
         drop = self.drop_reply_prob
-        rnd = self.rng.random(N_JOINTS) if drop > 0 else None
         bj = self.cfg.bus_of_joint
-        for j in np.flatnonzero(mask):
-            if rnd is not None and rnd[j] < drop:
+        for k, j in enumerate(joints):
+            if rnd is not None and rnd[k] < drop:
                 self.dropped_replies += 1
                 continue
             m = self._reply_msgs[j]
@@ -275,6 +359,21 @@ class Emulator:
             self.buses[bj[j]].send(m)
             self.replies += 1
         self.last_reply_wall = time.monotonic()
+
+    def _send_due(self, now: float) -> None:
+        """Wall clock: every reply whose time has come, each command its own."""
+        q = self._due
+        cmds, specials = [], []
+        self._reply_late[self._n_batches & 4095] = now - q[0][0]
+        self._n_batches += 1
+        while q and q[0][0] <= now:
+            _, j, special = q.popleft()
+            (specials if special else cmds).append(j)
+        if specials:
+            self._emit(specials)
+        if cmds:
+            drop = self.drop_reply_prob
+            self._emit(cmds, self.rng.random(len(cmds)) if drop > 0 else None)
 
     def _send_replies_now(self) -> None:
         mask = np.zeros(N_JOINTS, dtype=bool)
@@ -324,14 +423,26 @@ class Emulator:
             return 1
         return 0
 
-    def run_forever(self, stop_event, idle_wait_s: float = 0.0005) -> None:
-        """Own-process use: serve the buses until ``stop_event`` is set."""
-        period = self.cfg.period_s
-        next_free = 0.0
+    def run_forever(self, stop_event, idle_wait_s: float = 0.0005, control=None) -> None:
+        """Own-process (or own-thread) use: serve the buses until ``stop_event`` is set, on the
+        emulator's ``clock``. ``control``: a Connection for ``stats``, ``stop`` and
+        :meth:`inject` requests."""
+        if self.clock == "wall":
+            self._run_wall(stop_event, control)
+        else:
+            self._run_stepped(stop_event, idle_wait_s, control)
+
+    def run(self, stop_event, control=None) -> None:
+        """What the process shell calls (:func:`footfall.sim_backends.emulator_process.emulate_main`)."""
+        self.run_forever(stop_event, control=control)
+
+    def _run_stepped(self, stop_event, idle_wait_s: float, control) -> None:
+        """Lock-step: a full command set (or a partial one after ``gather_timeout_s``) steps."""
         buses = self.buses
-        self._wall_clock = self.free_run
-        idle = max(self.gather_timeout_s, 2 * period)
+        self._wall_clock = False
         while not stop_event.is_set():
+            if control is not None and control.poll():
+                serve_control(control, self, stop_event)
             self._drain()
             now = time.monotonic()
             if self.got.all():
@@ -343,20 +454,69 @@ class Emulator:
                     continue
                 wait_any(buses, 0.0002)
                 continue
-            if self.free_run and self.enabled.any() and now - self._last_cmd_wall > idle and now >= next_free:
-                self.step()  # the host is gone or stalled: physics goes on, the watchdogs count
-                if next_free < now - period:
-                    next_free = now
-                self.free_steps += 1
-                next_free += period
-                continue
             wait_any(buses, idle_wait_s)
 
+    def _run_wall(self, stop_event, control) -> None:
+        """The devices' own clock: a cycle every period of wall time on absolute deadlines,
+        every frame to a motor answered ``reply_latency_s`` after it came."""
+        self._wall_clock = True
+        self._start_hold()
+        fds = [_fileno(b) for b in self.buses]
+        if any(fd is None for fd in fds):
+            fds = None  # python-can virtual: no descriptor to wait on
+        lat = self.reply_latency_s
+        q = self._due
+        tick = self.ticker = WallTicker(self.cfg.period_s, self.max_catchup)
+        mono = time.monotonic
+        while True:
+            now = mono()
+            self._drain_wall(now + lat)
+            if q and q[0][0] <= now:
+                self._send_due(now)
+            if now >= tick.next:
+                if stop_event.is_set():
+                    break
+                if control is not None and control.poll():
+                    serve_control(control, self, stop_event)
+                self.step(wall=True)
+                tick.done(now)
+                continue
+            t = tick.next
+            if q and q[0][0] < t:
+                t = q[0][0]
+            wait_until(t, fds)
+
+    FAULTS = ("drop_reply_prob", "reply_latency_s", "cmd_timeout_s")
+
+    def inject(self, name: str, *args):
+        """Set a fault-injection attribute (``drop_reply_prob``, ``reply_latency_s``,
+        ``cmd_timeout_s``) while serving; the control pipe's entry point."""
+        if name not in self.FAULTS or len(args) != 1:
+            raise ValueError(f"unknown fault injection '{name}'; known: {', '.join(self.FAULTS)}")
+        setattr(self, name, float(args[0]))
+        return None
+
     def stats(self) -> dict:
-        return {"steps": self.steps, "commands": self.commands, "specials": self.specials,
-                "replies": self.replies, "dropped_replies": self.dropped_replies,
-                "partial_steps": self.partial_steps, "free_steps": self.free_steps, "ignored": self.ignored,
-                "watchdog_trips": self.watchdog_trips}
+        s = {"clock": self.clock, "steps": self.steps, "commands": self.commands, "specials": self.specials,
+             "replies": self.replies, "dropped_replies": self.dropped_replies,
+             "partial_steps": self.partial_steps, "free_steps": self.free_steps, "ignored": self.ignored,
+             "watchdog_trips": self.watchdog_trips}
+        if self.ticker is not None:
+            s.update(self.ticker.stats())
+            s["reply_latency_us"] = self.reply_latency_s * 1e6
+            k = min(self._n_batches, len(self._reply_late))
+            late = self._reply_late[:k] * 1e6 if k else np.zeros(1)
+            s["reply_late_p50_us"] = float(np.median(late))  # after its due time (the latency)
+            s["reply_late_p99_us"] = float(np.percentile(late, 99))
+        return s
+
+    # the process shell's view
+    @property
+    def address(self):
+        return list(self.cfg.channels)
+
+    def describe(self) -> str:
+        return f"{self.cfg.robot} devices on {self.cfg.interface} {','.join(self.cfg.channels)}"
 
     def close(self) -> None:
         if self._owned:
@@ -368,95 +528,34 @@ class Emulator:
             self._owned = False
 
 
-# --------------------------------------------------------------------------- a stand-in physics
-class IntegratorPhysics(RobotInterface):
-    """Twelve independent joints, I ddq = tau - b dq: for benches and tests without pybullet."""
-
-    def __init__(self, inertia: float = 0.05, damping: float = 0.0, dt: float = 0.001, q0=None,
-                 tau_max: float = 200.0):
-        lim = JointLimits(q_min=np.full(N_JOINTS, -10.0), q_max=np.full(N_JOINTS, 10.0),
-                          tau_max=np.full(N_JOINTS, tau_max), dq_max=np.full(N_JOINTS, 100.0))
-        super().__init__(lim, check_joint_limits=False)
-        self.inertia, self.damping, self.dt = inertia, damping, dt
-        self.q = np.zeros(N_JOINTS) if q0 is None else np.array(q0, dtype=float)
-        self.dq = np.zeros(N_JOINTS)
-        self.tau = np.zeros(N_JOINTS)
-        self.t_ns = 0
-
-    def _write(self, cmd: JointCommand) -> None:
-        self.tau[:] = cmd.tau_ff + cmd.kp * (cmd.q_des - self.q) + cmd.kd * (cmd.dq_des - self.dq)
-        self.dq += self.dt * (self.tau - self.damping * self.dq) / self.inertia
-        self.q += self.dt * self.dq
-        self.t_ns += int(self.dt * 1e9)
-
-    def _read(self) -> SensorFrame:
-        js = JointStates(q=self.q.copy(), dq=self.dq.copy(), tau=self.tau.copy(), stamp_ns=self.t_ns)
-        return SensorFrame(stamp_ns=self.t_ns, joints=js, imu=ImuSample(stamp_ns=self.t_ns),
-                           load_cells=LoadCellSample(values=np.full(N_LEGS, 80.0), stamp_ns=self.t_ns))
-
-
 # --------------------------------------------------------------------------- entry points
-def _make_physics(physics_factory, robot: str):
-    try:
-        nparams = len(inspect.signature(physics_factory).parameters)
-    except (TypeError, ValueError):
-        nparams = 1
-    return physics_factory(robot) if nparams else physics_factory()
+def build_devices(robot_cfg, physics: RobotInterface, channels=None, interface: str | None = None,
+                  **emulator_kwargs) -> Emulator:
+    """The process shell's builder: a robot's motors and sensor nodes on its CAN buses."""
+    cfg = can_config(robot_cfg.name, interface=interface, channels=channels)
+    return Emulator(cfg, physics, robot_cfg.motor, hold_kp=emulator_kwargs.pop("hold_kp", robot_cfg.kp),
+                    hold_kd=emulator_kwargs.pop("hold_kd", robot_cfg.kd), **emulator_kwargs)
 
 
 def emulate_main(robot_name: str, channels=None, interface: str | None = None, physics_factory=None,
                  stop_event=None, quiet: bool = False, **emulator_kwargs) -> dict:
     """Run a robot's devices on the given buses until stopped (SIGINT/SIGTERM or ``stop_event``).
 
-    ``physics_factory(robot_name)`` (or a zero-argument factory) returns the RobotInterface that
-    drives the devices; default: :class:`IntegratorPhysics`. Raises ``HalError`` with a message
-    saying how to create a missing interface/channel. Returns the emulator's counters.
+    ``physics_factory(robot_cfg)`` (or a zero-argument factory) returns the RobotInterface that
+    drives the devices; default: :class:`IntegratorPhysics`. ``emulator_kwargs`` go to
+    :class:`Emulator` (``clock="wall"`` by default). Raises ``HalError`` with a message saying
+    how to create a missing interface/channel. Returns the emulator's counters.
     """
-    from footfall.robots import load_robot
-
-    cfg = can_config(robot_name, interface=interface, channels=channels)
-    physics = _make_physics(physics_factory, robot_name) if physics_factory else IntegratorPhysics()
-    motor = load_robot(robot_name).motor
-    emu = Emulator(cfg, physics, motor, **emulator_kwargs)
-    stop = stop_event if stop_event is not None else threading.Event()
-    old = {}
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            old[sig] = signal.signal(sig, lambda *_: stop.set())
-    if not quiet:
-        print(f"footfall emulate: {robot_name} devices on {cfg.interface} {','.join(cfg.channels)}", file=sys.stderr)
-    try:
-        emu.run_forever(stop)
-    finally:
-        for sig, h in old.items():
-            signal.signal(sig, h)
-        emu.close()
-        try:
-            physics.close()
-        except Exception:  # pragma: no cover
-            pass
-    if not quiet:
-        print(f"footfall emulate: stopped; {emu.stats()}", file=sys.stderr)
-    return emu.stats()
-
-
-def _child(robot, channels, interface, physics_factory, stop, ready, kwargs):
-    try:
-        emulate_main(robot, channels, interface, physics_factory, stop_event=stop, quiet=True,
-                     **kwargs)
-    except HalError as e:  # pragma: no cover - reported by the parent's start timeout
-        print(f"footfall emulate: {e}", file=sys.stderr)
-        sys.exit(2)
+    return _shell_main("can", robot_name, physics_factory, stop_event=stop_event, quiet=quiet,
+                       channels=channels, interface=interface, **emulator_kwargs)
 
 
 def spawn_emulator(robot: str, channels=None, interface: str = "udp_multicast", physics_factory=None,
-                   **emulator_kwargs):
-    """Start the emulator in its own process (fork). Returns (process, stop_event);
-    ``stop_event.set(); process.join()`` ends it, ``process.kill()`` simulates a crash."""
-    ctx = multiprocessing.get_context("fork")
-    stop = ctx.Event()
-    ready = ctx.Event()
-    proc = ctx.Process(target=_child, args=(robot, channels, interface, physics_factory, stop, ready,
-                                            emulator_kwargs), daemon=True)
-    proc.start()
-    return proc, stop
+                   start_timeout_s: float = 60.0, **emulator_kwargs):
+    """Start the emulator in its own process (fork) and wait until it serves. Returns
+    (process, stop_event); ``stop_event.set(); process.join()`` ends it, ``process.kill()``
+    simulates a crash. :func:`footfall.sim_backends.emulator_process.spawn` gives the handle
+    with the control pipe (``stats``) instead."""
+    h = spawn("can", robot, physics_factory, start_method="fork", timeout=start_timeout_s,
+              channels=channels, interface=interface, **emulator_kwargs)
+    return h.proc, h.stop_event

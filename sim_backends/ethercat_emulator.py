@@ -11,28 +11,34 @@ addressing (ADP = station address), broadcast, and logical addressing through th
 working counter grows as a real ESC makes it grow (+1 read, +1 write for physical and broadcast
 commands; +1 read and +2 write per slave for logical ones).
 
-The drives run :class:`footfall.hal.ethercat.cia402.Cia402StateMachine`. On each frame that
-carries a logical write (the cyclic LRW) the segment makes one physics step, the lock-step
-contract of the simulator backends:
+The drives run :class:`footfall.hal.ethercat.cia402.Cia402StateMachine`. One cycle of the
+segment (:meth:`EmulatedSegment.free_step`):
 
-1. every drive takes its RxPDO; drives in *Operation enabled* apply their mode's law (CST:
-   target torque + torque offset; CSP: PD on the drive), *Quick stop active* and *Fault reaction
-   active* brake (-kd dq), any other state gives zero torque;
+1. every drive takes the newest RxPDO of its process image; drives in *Operation enabled* apply
+   their mode's law (CST: target torque + torque offset; CSP: PD on the drive), *Quick stop
+   active* and *Fault reaction active* brake (-kd dq), any other state gives zero torque (one law,
+   :class:`_DriveBlock`, evaluated on arrays for all drives);
 2. the torques go to the physics as a ``JointCommand`` with kp = kd = 0 and tau_ff = torques:
    ``physics.write()`` advances it one step (1 ms), ``physics.read()`` returns the new SensorFrame;
 3. position, velocity, torque and statusword, the IMU sample and the load cells become the
-   TxPDOs, copied into the same returning frame; the DC system time is the frame's stamp.
+   TxPDOs; the DC system time is the frame's stamp.
 
-A repeated frame (the master's resend of a frame whose answer it lost: same source, same
-index) is executed again without a second physics step.
+When does a cycle run (``clock``, see :mod:`footfall.sim_backends.emulator_process`):
+
+- ``"stepped"`` (lock-step, the default of :class:`EmulatorServer`): each frame that carries a
+  logical write (the cyclic LRW) runs one, and its TxPDOs go back in the same frame. A repeated
+  frame (the master's resend of a frame whose answer it lost: same source, same index) is
+  executed again without a second physics step. Nothing moves while the master is silent.
+- ``"wall"``: the server runs a cycle every 1 ms of wall time on absolute deadlines, frames or
+  not; a frame's outputs are written into the process image at once (the next cycle takes the
+  newest) and it is answered at once with the inputs of the last cycle.
 
 Sync-manager watchdog (ESC register 0x0420 and the slave's application, as real drives have it):
 a slave with outputs in OP whose outputs were not written for ``sm_watchdog_s`` of the segment's
-clock (physics steps, 1 ms each: lock-step) leaves OP for SAFE-OP + ERROR with AL status code
-0x001B; a drive then runs its CiA 402 fault reaction (it brakes, -kd dq) and ends in *Fault*.
-``watchdog_trips`` counts the trips. In lock-step only frames step the physics, so the clock
-stands while the master is silent; :class:`EmulatorServer` with ``free_run=True`` keeps it going
-at 1 kHz of wall time once no frame came for a period (:meth:`EmulatedSegment.free_step`).
+clock (cycles, 1 ms each) leaves OP for SAFE-OP + ERROR with AL status code 0x001B; a drive then
+runs its CiA 402 fault reaction (it brakes, -kd dq) and ends in *Fault*. ``watchdog_trips``
+counts the trips. Lock-stepped, the clock stands while the master is silent; on the wall clock
+it counts wall time.
 
 Its master: the segment answers the source (address and port) that brought it out of INIT, until
 it is back in INIT or that source has been silent for ``master_timeout_s`` of wall time. A frame
@@ -42,18 +48,16 @@ cyclic frame, which then latches "a second EtherCAT master sends to the segment"
 master whose index jumps outside the master's sequence is counted there too.
 
 Run it in-process (:meth:`EmulatorServer.start`, a thread), as its own process
-(:func:`spawn_emulator`), or from the CLI through :func:`emulate_main`. Fault injection:
+(:func:`spawn_emulator`), or from the CLI through :func:`emulate_main` (both through the shared
+shell of :mod:`footfall.sim_backends.emulator_process`). Fault injection:
 :class:`FaultInjection` (drop a request or a reply, corrupt the LRW working counter, a slave
 leaving OP, a slave that stops answering, a slave refusing a state, a drive fault).
 """
 from __future__ import annotations
 
-import inspect
-import multiprocessing
-import signal
 import socket
 import struct
-import sys
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -70,9 +74,15 @@ from footfall.hal.ethercat.master import (AL_CODE_SM_WATCHDOG, AL_ERROR, DIAG, E
                                           REG_SII_CONTROL, REG_SII_DATA, REG_SM, REG_STATION_ADDRESS,
                                           SII_READ, SM, SM2_START, SM3_START, AlState,
                                           SlaveDescription, segment_for)
-from footfall.hal.interface import HalError, JointLimits, RobotInterface
-from footfall.hal.types import (CommandMode, ImuSample, JointCommand, JointStates, LoadCellSample,
-                                SensorFrame, hybrid_torque)
+from footfall.hal.interface import HalError, RobotInterface
+from footfall.hal.types import JointCommand, JointStates, SensorFrame
+from footfall.sim_backends.emulator_process import (DEFAULT_MAX_CATCHUP, EmulatorProcess, IntegratorPhysics,
+                                                    WallTicker, integrator_physics, resolve_clock,
+                                                    serve_control, spawn, wait_until)
+from footfall.sim_backends.emulator_process import emulate_main as _shell_main
+
+__all__ = ["EmulatedSegment", "EmulatorServer", "EmulatorProcess", "FaultInjection", "IntegratorPhysics",
+           "build_devices", "emulate_main", "integrator_physics", "spawn_emulator"]
 
 _DG = struct.Struct("<BBHHHH")
 _U16 = struct.Struct("<H")
@@ -213,16 +223,13 @@ class EmulatedSlave:
             self.in_map = (f[0][0], d.in_size, SM3_START)
         return 0
 
-    # -- cyclic application: called once per cycle by the segment
-    def sync_outputs(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> None:
-        """Read RxPDO, set this slave's share of ``tau``."""
-
+    # -- cyclic application: called once per cycle by the segment (the drives: _DriveBlock)
     def sync_inputs(self, frame: SensorFrame) -> None:
         """Write the TxPDO from the new sensor frame."""
 
 
 class EmulatedDrive(EmulatedSlave):
-    """A CiA 402 servo drive on joint ``joint``."""
+    """A CiA 402 servo drive on joint ``joint`` (its law: :class:`_DriveBlock`)."""
 
     def __init__(self, desc, position, joint: int, tau_max: float,
                  rated_torque: float = cia402.DEFAULT_RATED_TORQUE, brake_kd: float = 10.0,
@@ -234,63 +241,27 @@ class EmulatedDrive(EmulatedSlave):
         self.brake_kd = brake_kd
         self.sm402 = Cia402StateMachine(quick_stop_option)
         self.mode = cia402.MODE_CST
-        self._rx = desc.rx.struct
-        self._tx = desc.tx.struct
         self._state_cycles = 0
         self._last_state = self.sm402.state
-        self.torque_cmd = 0.0
+        self._out = None  # (torques of its block's last cycle, index): set by its _DriveBlock
         self._per_mille = self.rated * cia402.TORQUE_PER_MILLE
+
+    @property
+    def torque_cmd(self) -> float:
+        """The torque the drive applied in the last cycle [N m]."""
+        if self._out is None:
+            return 0.0
+        tau, k = self._out
+        return float(tau[k])
 
     def on_state(self, old, new):
         if old == AlState.OP and new != AlState.OP and self.sm402.state in (DS.OPERATION_ENABLED,
                                                                           DS.QUICK_STOP_ACTIVE):
             self.sm402.fault(cia402.ERR_COMMUNICATION)
 
-    def sync_outputs(self, q, dq, tau):
-        """``q``, ``dq``: lists of floats; sets ``tau[joint]`` (a list)."""
-        j = self.joint
-        if self.al_state == 8:
-            cw, mode, tt, tp, vo, to, kp, kd = self._rx.unpack_from(self.mem, SM2_START)
-            if mode != self.mode and mode in (cia402.MODE_CST, cia402.MODE_CSP):
-                self.mode = mode
-        else:
-            cw = tt = tp = vo = to = kp = kd = 0
-        sm = self.sm402
-        v = dq[j]
-        state = sm.step(cw, -0.05 < v < 0.05 or self._state_cycles > 300)
-        if state is not self._last_state:
-            self._last_state, self._state_cycles = state, 0
-        else:
-            self._state_cycles += 1
-        if state is DS.OPERATION_ENABLED:
-            if self.mode == cia402.MODE_CSP:
-                t = (kp * cia402.KP_UNIT * (tp * cia402.POSITION_UNIT - q[j])
-                     + kd * cia402.KD_UNIT * (vo * cia402.VELOCITY_UNIT - v) + to * self._per_mille)
-            else:
-                t = (tt + to) * self._per_mille
-        elif state is DS.QUICK_STOP_ACTIVE or state is DS.FAULT_REACTION_ACTIVE:
-            t = -self.brake_kd * v
-        else:
-            t = 0.0
-        tmax = self.tau_max
-        t = tmax if t > tmax else (-tmax if t < -tmax else t)
-        self.torque_cmd = t
-        tau[j] = t
-
-    def sync_inputs_fast(self, qi: list, vi: list, ti: list) -> None:
-        """TxPDO from pre-scaled integer lists (the segment converts all drives at once)."""
-        j = self.joint
-        sm = self.sm402
-        self._tx.pack_into(self.mem, SM3_START, sm.statusword, self.mode, qi[j], vi[j], ti[j], sm.error_code)
-
-    def sync_inputs(self, frame):
-        js = frame.joints
-        qi, vi, ti = _scaled(js, self._per_mille)
-        self.sync_inputs_fast(qi, vi, ti)
-
 
 class _Scaler:
-    """q, dq, tau of all joints to the drives' integer units in one pass (3 lists)."""
+    """q, dq, tau of all joints to the drives' integer units in one pass."""
 
     def __init__(self, n: int, per_mille: float):
         self.buf = np.zeros((3, n))
@@ -298,19 +269,8 @@ class _Scaler:
         self.hi = np.array([[2.0 ** 31 - 1], [2.0 ** 31 - 1], [32767.0]])
         self.lo = np.array([[-2.0 ** 31], [-2.0 ** 31], [-32768.0]])
 
-    def __call__(self, js: JointStates):
-        b = self.buf
-        b[0] = js.q
-        b[1] = js.dq
-        b[2] = js.tau
-        b *= self.fac
-        np.rint(b, out=b)
-        np.minimum(b, self.hi, out=b)
-        np.maximum(b, self.lo, out=b)
-        return b.astype(np.int64).tolist()
-
     def scaled(self, js: JointStates) -> np.ndarray:
-        """Like calling it, but the (3, n) float array (integral values), no lists."""
+        """The (3, n) float array (integral values, clamped to the PDO fields' ranges)."""
         b = self.buf
         b[0] = js.q
         b[1] = js.dq
@@ -323,13 +283,16 @@ class _Scaler:
 
 
 class _DriveBlock:
-    """The drives of a segment handled together: their RxPDO/TxPDO as strided structured views
-    over the segment's RAM (one record per ESC), the CiA 402 machines stepped in a short loop,
-    the mode laws evaluated on arrays. Same behaviour as :meth:`EmulatedDrive.sync_outputs`."""
+    """The CiA 402 drive law, once, for drives handled together: their RxPDO/TxPDO as strided
+    structured views over the segment's RAM (one record per ESC, consecutive ESCs with one PDO
+    layout), the CiA 402 machines stepped in a short loop, the mode laws evaluated on arrays.
+    ``joints``: the joint of each drive, in order."""
 
     def __init__(self, drives, ram: bytearray, first: int):
         self.drives = drives
         n = len(drives)
+        self.joints = np.array([d.joint for d in drives], dtype=np.intp)
+        self.tau = np.zeros(n)  # a block's own output buffer (segments with several blocks)
         d0 = drives[0]
         rxd, txd = d0.desc.rx.dtype, d0.desc.tx.dtype
 
@@ -364,6 +327,7 @@ class _DriveBlock:
         self._err_list = [d.sm402.error_code for d in drives]
         self.t1 = np.zeros(n)
         self.t2 = np.zeros(n)
+        self._last_out = None
         self._enabled, self._braking = DS.OPERATION_ENABLED, (DS.QUICK_STOP_ACTIVE, DS.FAULT_REACTION_ACTIVE)
 
     def outputs(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, version: int = -1) -> None:
@@ -393,6 +357,10 @@ class _DriveBlock:
             t1 -= t2
         np.minimum(t1, self.tau_max, out=t1)
         np.maximum(t1, self.neg_tau_max, out=tau)
+        if self._last_out is not tau:
+            self._last_out = tau
+            for k, d in enumerate(drives):
+                d._out = (tau, k)
 
     def _step(self, cws: list, dq: np.ndarray, version: int) -> None:
         drives = self.drives
@@ -444,10 +412,6 @@ class _DriveBlock:
         self.tq[:] = scaled[2]
 
 
-def _scaled(js: JointStates, per_mille: float):
-    return _Scaler(len(js.q), per_mille)(js)
-
-
 class EmulatedImu(EmulatedSlave):
     def __init__(self, desc, position):
         super().__init__(desc, position)
@@ -490,8 +454,13 @@ class EmulatedSegment:
     """The slaves in wiring order plus the physics that drives them."""
 
     def __init__(self, slaves: list[EmulatedSlave], physics: RobotInterface, n_joints: int = 12, *,
-                 sm_watchdog_s: float = 0.1, period_s: float = 0.001, master_timeout_s: float = 0.5):
+                 sm_watchdog_s: float = 0.1, period_s: float = 0.001, master_timeout_s: float = 0.5,
+                 hold_gains=None):
+        """``hold_gains``: (kp, kd) per joint for :meth:`start_wall_clock`'s hold (None: no hold)."""
         self.slaves = slaves
+        self.stepped = True  # cyclic frames step the physics (lock-step); False: a wall clock does
+        self.hold_gains = hold_gains
+        self._hold = None  # (held mask, kp, kd, q0, tau_max) while joints wait for their drive
         self.physics = physics
         self.sm_watchdog_s = sm_watchdog_s  # <= 0: off
         self.period_s = period_s
@@ -515,7 +484,6 @@ class EmulatedSegment:
         self.others = [s for s in slaves if not isinstance(s, EmulatedDrive)]
         if len({d._per_mille for d in self.drives}) > 1:
             raise ValueError("the emulated drives of one segment share one rated torque")
-        self._taul = [0.0] * n_joints
         if self.drives:
             self._scaler = _Scaler(n_joints, self.drives[0]._per_mille)
         self._version = 0  # bumped whenever a slave's state, mapping or presence changes
@@ -529,12 +497,17 @@ class EmulatedSegment:
             m = ram[k * ESC_MEMORY:(k + 1) * ESC_MEMORY]
             m[:] = sl.mem
             sl.mem = sl.mv = m
+        # the drive law: one block over all drives where they are consecutive ESCs of one PDO
+        # layout on joints 0..n-1 (every robot description here), else a block per drive
         self._vector = None
+        self._blocks: list[_DriveBlock] = []
         pos = [slaves.index(d) for d in self.drives]
         joints = [d.joint for d in self.drives]
         if self.drives and pos == list(range(pos[0], pos[0] + len(pos))) and joints == list(range(len(joints))) \
                 and len({(d.desc.rx, d.desc.tx) for d in self.drives}) == 1:
             self._vector = _DriveBlock(self.drives, self.ram, pos[0])
+        else:
+            self._blocks = [_DriveBlock([d], self.ram, p) for d, p in zip(self.drives, pos)]
         self.faults = FaultInjection()
         self._cmd = JointCommand()
         self._tau = np.zeros(n_joints)
@@ -548,6 +521,8 @@ class EmulatedSegment:
     @classmethod
     def for_robot(cls, cfg, physics: RobotInterface, *, sm_watchdog_s: float = 0.1,
                   master_timeout_s: float = 0.5, **drive_kw) -> "EmulatedSegment":
+        """The robot's segment: a drive per joint, the IMU, the load cells (its stance gains
+        hold the joints on the wall clock until the drives are enabled)."""
         slaves: list[EmulatedSlave] = []
         j = 0
         for i, d in enumerate(segment_for(cfg)):
@@ -559,7 +534,7 @@ class EmulatedSegment:
             else:
                 slaves.append(EmulatedLoadCells(d, i))
         return cls(slaves, physics, n_joints=len(cfg.joint_names), sm_watchdog_s=sm_watchdog_s,
-                   master_timeout_s=master_timeout_s)
+                   master_timeout_s=master_timeout_s, hold_gains=(cfg.kp, cfg.kd))
 
     def _bump(self) -> None:
         self._version += 1
@@ -634,9 +609,34 @@ class EmulatedSegment:
                 self.watchdog_trips += 1
 
     def free_step(self) -> None:
-        """One step of the segment's own clock without a frame: the drives act on the outputs
-        they have, the watchdog counts (free run, or a test driving the clock)."""
+        """One cycle of the segment's own clock without a frame: the drives act on the newest
+        outputs they have, the watchdog counts (the wall clock, or a test driving the clock)."""
         self._sync()
+
+    def start_wall_clock(self, hold: bool = True) -> None:
+        """From now on frames do not step the physics (:class:`EmulatorServer` on the wall clock
+        runs :meth:`free_step`). ``hold``: each joint is held where it is (PD ``hold_gains``)
+        until its drive is first in *Operation enabled*."""
+        self.stepped = False
+        if hold and self.hold_gains is not None and self.drives:
+            n = len(self._q)
+            kp, kd = (np.broadcast_to(np.asarray(g, float), (n,)).copy() for g in self.hold_gains)
+            tau_max = np.full(n, np.inf)
+            for d in self.drives:
+                tau_max[d.joint] = d.tau_max
+            held = np.zeros(n, dtype=bool)
+            held[[d.joint for d in self.drives]] = True
+            self._hold = (held, kp, kd, self._q.copy(), tau_max)
+
+    def _apply_hold(self, tau: np.ndarray) -> None:
+        held, kp, kd, q0, tau_max = self._hold
+        for blk in ([self._vector] if self._vector is not None else self._blocks):
+            held[blk.joints[blk.active > 0.0]] = False  # its drive is enabled: it drives the joint
+        if not held.any():
+            self._hold = None
+            return
+        t = np.clip(kp * (q0 - self._q) - kd * self._dq, -tau_max, tau_max)
+        np.copyto(tau, t, where=held)
 
     # -- its master
     def _publish_diag(self) -> None:
@@ -681,11 +681,12 @@ class EmulatedSegment:
         if self._vector is not None:
             self._vector.outputs(self._q, self._dq, cmd.tau_ff, self._version)
         else:
-            ql, dql = self._q.tolist(), self._dq.tolist()
-            tau = self._taul
-            for s in self.drives:
-                s.sync_outputs(ql, dql, tau)
-            cmd.tau_ff[:] = tau
+            for blk in self._blocks:
+                j = blk.joints
+                blk.outputs(self._q[j], self._dq[j], blk.tau, self._version)
+                cmd.tau_ff[j] = blk.tau
+        if self._hold is not None:
+            self._apply_hold(cmd.tau_ff)
         self.physics.write(cmd)  # kp = kd = 0 (set once: clamping keeps them 0)
         f = self.physics.read()
         self.frame = f
@@ -699,9 +700,9 @@ class EmulatedSegment:
         if self._vector is not None:
             self._vector.inputs(self._scaler.scaled(f.joints))
         elif self.drives:
-            qi, vi, ti = self._scaler(f.joints)
-            for d in self.drives:
-                d.sync_inputs_fast(qi, vi, ti)
+            sc = self._scaler.scaled(f.joints)
+            for blk in self._blocks:
+                blk.inputs(sc[:, blk.joints])
         for s in self.others:
             s.sync_inputs(f)
         for s in self.slaves:
@@ -747,7 +748,7 @@ class EmulatedSegment:
                     s.wd_t = clock
                 if len(outs) == len(self._out_slaves):
                     self._wd_full = clock
-                if cmd != Cmd.LRD and not synced:
+                if cmd != Cmd.LRD and not synced and self.stepped:
                     key = (src, idx)
                     if key == self._sync_key and src is not None:
                         self.repeats += 1  # the master's resend: no second physics step
@@ -822,12 +823,19 @@ class EmulatorServer:
     """Serves a segment on UDP: every datagram received is a frame, answered to its sender."""
 
     def __init__(self, segment: EmulatedSegment, host: str = "127.0.0.1", port: int = ETHERCAT_UDP_PORT,
-                 free_run: bool = False):
-        """``free_run``: the segment's clock does not wait for frames: once no cyclic frame came for
-        a period, the server steps it at 1 kHz of wall time (:meth:`EmulatedSegment.free_step`)."""
+                 free_run: bool | None = None, *, clock: str | None = None,
+                 max_catchup: int = DEFAULT_MAX_CATCHUP, hold_until_enabled: bool = True):
+        """``clock``: ``"stepped"`` (default; cyclic frames step the segment) or ``"wall"`` (it
+        cycles at 1 kHz of wall time on absolute deadlines, frames or not); ``free_run`` is the
+        older name (True: wall). ``hold_until_enabled`` (wall): the joints are held where they
+        are until their drives are enabled (:meth:`EmulatedSegment.start_wall_clock`)."""
         self.segment = segment
-        self.free_run = free_run
-        self.free_steps = 0
+        self.clock = resolve_clock(clock, free_run, "stepped")
+        self.free_run = self.clock == "wall"  # the older name
+        self.max_catchup = int(max_catchup)
+        self.hold_until_enabled = hold_until_enabled
+        self.free_steps = 0  # wall clock: cycles with no frame since the one before
+        self.ticker: WallTicker | None = None
         try:
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 18)
@@ -836,88 +844,129 @@ class EmulatorServer:
             raise HalError(f"EtherCAT emulator cannot serve udp://{host}:{port}: {e}") from None
         self.host, self.port = self.sock.getsockname()[:2]
         self.sock.settimeout(0.1)
-        self._stop = False
+        self._stop_event = threading.Event()
+        self._serving = None
         self._thread = None
         self.proc_ns = np.zeros(4096, dtype=np.int64)  # ring of per-frame processing times
         self.n_frames = 0
 
-    def serve(self, control=None) -> None:
+    def serve(self, control=None, stop=None) -> None:
+        """Serve until :meth:`stop`, ``stop`` (an Event) is set, or a ``stop`` on ``control``."""
+        ev = stop if stop is not None else self._stop_event
+        self._serving = ev
+        if self._stop_event.is_set():
+            ev.set()
+        if self.clock == "wall":
+            self._serve_wall(control, ev)
+        else:
+            self._serve_stepped(control, ev)
+
+    def run(self, stop, control=None) -> None:
+        """What the process shell calls."""
+        self.serve(control, stop)
+
+    def _answer(self, buf, mv, n: int, addr) -> None:
+        clock = time.perf_counter_ns
+        t0 = clock()
+        m = self.segment.process(buf, n, addr)
+        self.proc_ns[self.n_frames & 4095] = clock() - t0  # before sendto: the master may take the CPU then
+        if m:
+            try:
+                self.sock.sendto(mv[:m], addr)
+            except OSError:
+                pass
+        self.n_frames += 1
+
+    def _serve_stepped(self, control, stop) -> None:
         buf = bytearray(MAX_FRAME)
         mv = memoryview(buf)
-        sock, seg, ring = self.sock, self.segment, self.proc_ns
-        clock = time.perf_counter_ns
-        period = seg.period_s
-        next_free = time.monotonic() + period
-        steps_seen = seg.steps
-        while not self._stop:
+        sock = self.sock
+        sock.settimeout(0.1)
+        while not stop.is_set():
             if control is not None and control.poll():
-                self._control(control)
-            if self.free_run:
-                now = time.monotonic()
-                if seg.steps != steps_seen:  # frames stepped it: the own clock waits a period
-                    steps_seen = seg.steps
-                    next_free = now + period
-                elif now >= next_free:
-                    seg.free_step()
-                    self.free_steps += 1
-                    steps_seen = seg.steps
-                    next_free = max(next_free + period, now - 20 * period)  # catch up, 20 ms at most
-                    continue
-                sock.settimeout(max(1e-4, min(0.1, next_free - time.monotonic())))
+                serve_control(control, self, stop)
             try:
                 n, addr = sock.recvfrom_into(buf)
             except socket.timeout:
                 continue
             except OSError:
-                if self._stop:
+                if stop.is_set():
                     break
                 raise
-            t0 = clock()
-            m = seg.process(buf, n, addr)
-            ring[self.n_frames & 4095] = clock() - t0  # before sendto: the master may take the CPU then
-            if m:
-                try:
-                    sock.sendto(mv[:m], addr)
-                except OSError:
-                    pass
-            self.n_frames += 1
+            self._answer(buf, mv, n, addr)
 
-    def _control(self, conn) -> None:
-        try:
-            name, args = conn.recv()
-        except EOFError:
-            self._stop = True
-            return
-        try:
-            if name == "stop":
-                self._stop = True
-                result = None
-            elif name == "stats":
-                result = self.stats()
-            else:
-                result = self.segment.inject(name, *args)
-            conn.send(("ok", result))
-        except Exception as e:  # a bad hook name must not kill the segment
-            conn.send(("error", str(e)))
+    def _serve_wall(self, control, stop) -> None:
+        buf = bytearray(MAX_FRAME)
+        mv = memoryview(buf)
+        sock, seg = self.sock, self.segment
+        sock.setblocking(False)
+        fds = [sock.fileno()]
+        seg.start_wall_clock(self.hold_until_enabled)
+        tick = self.ticker = WallTicker(seg.period_s, self.max_catchup)
+        mono = time.monotonic
+        frames_at_tick = self.n_frames
+        while True:
+            now = mono()
+            if now >= tick.next:
+                if stop.is_set():
+                    break
+                if control is not None and control.poll():
+                    serve_control(control, self, stop)
+                if self.n_frames == frames_at_tick:
+                    self.free_steps += 1
+                frames_at_tick = self.n_frames
+                seg.free_step()
+                tick.done(now)
+                continue
+            try:
+                n, addr = sock.recvfrom_into(buf)
+            except (BlockingIOError, InterruptedError):
+                wait_until(tick.next, fds)
+                continue
+            except OSError:
+                if stop.is_set():
+                    break
+                raise
+            self._answer(buf, mv, n, addr)
+
+    def inject(self, name: str, *args):
+        return self.segment.inject(name, *args)
 
     def stats(self) -> dict:
         k = min(self.n_frames, len(self.proc_ns))
         v = np.sort(self.proc_ns[:k]) / 1e3 if k else np.zeros(1)
         seg = self.segment
-        return {"frames": self.n_frames, "steps": seg.steps, "free_steps": self.free_steps,
-                "repeats": seg.repeats, "watchdog_trips": seg.watchdog_trips,
-                "foreign_frames": seg.foreign_frames, "out_of_sequence": seg.out_of_sequence,
-                "process_median_us": float(np.median(v)), "process_p99_us": float(np.percentile(v, 99))}
+        s = {"clock": self.clock, "frames": self.n_frames, "steps": seg.steps, "free_steps": self.free_steps,
+             "repeats": seg.repeats, "watchdog_trips": seg.watchdog_trips,
+             "foreign_frames": seg.foreign_frames, "out_of_sequence": seg.out_of_sequence,
+             "process_median_us": float(np.median(v)), "process_p99_us": float(np.percentile(v, 99))}
+        if self.ticker is not None:
+            s.update(self.ticker.stats())
+        return s
+
+    # the process shell's view
+    @property
+    def address(self) -> int:
+        return self.port
+
+    def describe(self) -> str:
+        seg = self.segment
+        return (f"EtherCAT segment ({len(seg.slaves)} slaves: {len(seg.drives)} CiA 402 drives, IMU, "
+                f"load cells) on udp://{self.host}:{self.port}")
+
+    def close(self) -> None:
+        self.sock.close()
 
     def start(self) -> "EmulatorServer":
         """Serve in a daemon thread of this process."""
-        import threading
         self._thread = threading.Thread(target=self.serve, name="ethercat-emulator", daemon=True)
         self._thread.start()
         return self
 
     def stop(self) -> None:
-        self._stop = True
+        self._stop_event.set()
+        if self._serving is not None:
+            self._serving.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None
@@ -925,159 +974,40 @@ class EmulatorServer:
 
 
 # --------------------------------------------------------------------------- entry points
-def _make_physics(physics_factory, cfg) -> RobotInterface:
-    try:
-        takes_arg = bool(inspect.signature(physics_factory).parameters)
-    except (TypeError, ValueError):
-        takes_arg = True
-    return physics_factory(cfg) if takes_arg else physics_factory()
-
-
-def emulate_main(robot_name: str, physics_factory, host: str = "127.0.0.1",
-                 port: int = ETHERCAT_UDP_PORT, *, ready=None, control=None, quiet: bool = False,
-                 **drive_kw) -> int:
-    """Serve the emulated segment of ``robot_name`` until interrupted (the CLI's ``emulate``).
-
-    ``physics_factory(cfg) -> RobotInterface`` (or a no-argument callable) builds the physics.
-    ``ready``: a multiprocessing Connection that receives the bound port once serving;
-    ``control``: a Connection carrying ``(hook name, args)`` fault injections. Raises
-    :class:`HalError` when the address cannot be bound; returns 0 on SIGINT/SIGTERM.
-    """
-    from footfall.robots import load_robot
-    cfg = load_robot(robot_name)
-    physics = _make_physics(physics_factory, cfg)
+def build_devices(cfg, physics: RobotInterface, host: str = "127.0.0.1", port: int = ETHERCAT_UDP_PORT,
+                  clock: str | None = None, free_run: bool | None = None,
+                  max_catchup: int = DEFAULT_MAX_CATCHUP, hold_until_enabled: bool = True,
+                  **drive_kw) -> EmulatorServer:
+    """The process shell's builder: the robot's segment served on ``udp://host:port``
+    (``clock``: ``"stepped"`` by default, as :class:`EmulatorServer`; ``footfall emulate`` and
+    the ``--realtime`` backend ask for ``"wall"``)."""
     seg = EmulatedSegment.for_robot(cfg, physics, **drive_kw)
-    try:
-        server = EmulatorServer(seg, host, port)
-    except HalError as e:
-        if ready is not None:
-            ready.send(("error", str(e)))
-        raise
-    if not quiet:
-        print(f"footfall emulate: {cfg.name} EtherCAT segment ({len(seg.slaves)} slaves: "
-              f"{len(seg.drives)} CiA 402 drives, IMU, load cells) on udp://{server.host}:{server.port}",
-              flush=True)
-    if ready is not None:
-        ready.send(("ok", server.port))
+    return EmulatorServer(seg, host, port, clock=resolve_clock(clock, free_run, "stepped"),
+                          max_catchup=max_catchup, hold_until_enabled=hold_until_enabled)
 
-    def _term(*_):
-        server._stop = True
-    try:
-        signal.signal(signal.SIGTERM, _term)
-    except ValueError:  # not the main thread
-        pass
-    try:
-        server.serve(control)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        server.sock.close()
-        try:
-            physics.close()
-        except Exception:
-            pass
+
+def emulate_main(robot_name: str, physics_factory=None, host: str = "127.0.0.1",
+                 port: int = ETHERCAT_UDP_PORT, *, ready=None, control=None, quiet: bool = False,
+                 stop_event=None, **options) -> int:
+    """Serve the emulated segment of ``robot_name`` until SIGINT/SIGTERM (the CLI's ``emulate``).
+
+    ``physics_factory(cfg) -> RobotInterface`` (or a no-argument callable) builds the physics
+    (default: :class:`IntegratorPhysics`). ``ready``: a multiprocessing Connection that receives
+    the bound port once serving; ``control``: a Connection carrying ``(hook name, args)`` fault
+    injections, ``stats`` and ``stop``. ``options``: ``clock`` (``"stepped"`` by default,
+    ``"wall"``), the drives' keywords. Raises :class:`HalError` when the address cannot be bound; returns 0.
+    """
+    _shell_main("ethercat", robot_name, physics_factory, stop_event=stop_event, ready=ready,
+                control=control, quiet=quiet, host=host, port=port, **options)
     return 0
 
 
-def _child(robot_name, physics_factory, host, port, ready, control, drive_kw):
-    try:
-        sys.exit(emulate_main(robot_name, physics_factory, host, port, ready=ready, control=control,
-                              quiet=True, **drive_kw))
-    except HalError:
-        sys.exit(2)
-
-
-class EmulatorProcess:
-    """Handle on an emulator running in its own process."""
-
-    def __init__(self, proc, port: int, control):
-        self.proc, self.port, self._control = proc, port, control
-
-    def inject(self, name: str, *args):
-        self._control.send((name, args))
-        status, result = self._control.recv()
-        if status != "ok":
-            raise ValueError(result)
-        return result
-
-    def stats(self) -> dict:
-        return self.inject("stats")
-
-    def stop(self, timeout: float = 5.0) -> None:
-        if self.proc.is_alive():
-            try:
-                self._control.send(("stop", ()))
-            except (BrokenPipeError, OSError):
-                pass
-            self.proc.join(timeout)
-            if self.proc.is_alive():
-                self.proc.terminate()
-                self.proc.join(timeout)
-
-
-def spawn_emulator(robot_name: str, physics_factory, host: str = "127.0.0.1", port: int = 0,
-                   timeout: float = 60.0, start_method: str = "spawn", **drive_kw) -> EmulatorProcess:
+def spawn_emulator(robot_name: str, physics_factory=None, host: str = "127.0.0.1", port: int = 0,
+                   timeout: float = 60.0, start_method: str = "spawn", **options) -> EmulatorProcess:
     """Start :func:`emulate_main` in a new process; returns once it serves (port 0: any free port).
 
-    ``physics_factory`` must be picklable (a module-level function).
-    """
-    ctx = multiprocessing.get_context(start_method)
-    r_parent, r_child = ctx.Pipe(duplex=False)
-    c_parent, c_child = ctx.Pipe()
-    proc = ctx.Process(target=_child, name=f"footfall-emulate-{robot_name}", daemon=True,
-                       args=(robot_name, physics_factory, host, port, r_child, c_child, drive_kw))
-    proc.start()
-    if not r_parent.poll(timeout):
-        proc.terminate()
-        raise HalError(f"EtherCAT emulator for {robot_name} did not start within {timeout:.0f} s")
-    status, value = r_parent.recv()
-    if status != "ok":
-        proc.join(2.0)
-        raise HalError(value)
-    return EmulatorProcess(proc, int(value), c_parent)
-
-
-# --------------------------------------------------------------------------- a trivial physics
-class IntegratorPhysics(RobotInterface):
-    """Each joint a rotor of inertia ``inertia`` (tau = I ddq), 1 ms steps; still IMU, constant load.
-
-    Cheap stand-in physics for benchmarks and bring-up (``footfall emulate --physics integrator``).
-    """
-
-    def __init__(self, cfg=None, inertia: float = 0.05, dt: float = 0.001, q0=None):
-        n = len(cfg.joint_names) if cfg is not None else 12
-        big = np.full(n, 1e3)
-        super().__init__(JointLimits(-big, big, np.full(n, 1e3), big), check_joint_limits=False)
-        self.dt, self.inertia = dt, inertia
-        self.q = np.zeros(n) if q0 is None else np.array(q0, float)
-        self.dq = np.zeros(n)
-        self.tau = np.zeros(n)
-        self.t_ns = 0
-        # constant parts of the frame, shared (read-only by contract of this stand-in)
-        self._temp, self._fault = np.full(n, 25.0), np.zeros(n, dtype=np.int32)
-        self._quat, self._zero3, self._g = np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), np.array([0.0, 0.0, 9.81])
-        self._load = np.full(4, 213.0)
-
-    def clamp(self, cmd: JointCommand) -> JointCommand:
-        return cmd  # limits are wide open: skip the five np.clip calls
-
-    def _write(self, cmd: JointCommand) -> None:
-        if cmd.mode == CommandMode.NORMAL:
-            self.tau = cmd.tau_ff + cmd.kp * (cmd.q_des - self.q) + cmd.kd * (cmd.dq_des - self.dq)
-        else:
-            self.tau = hybrid_torque(cmd, self.q, self.dq, self.limits.tau_max)
-        self.dq += self.tau / self.inertia * self.dt
-        self.q += self.dq * self.dt
-        self.t_ns += int(self.dt * 1e9)
-
-    def _read(self) -> SensorFrame:
-        t = self.t_ns
-        return SensorFrame(t, JointStates(self.q.copy(), self.dq.copy(), self.tau.copy(), self._temp,
-                                          self._fault, t),
-                           ImuSample(self._quat, self._zero3, self._g, t),
-                           LoadCellSample(self._load, "foot_force", t))
-
-
-def integrator_physics(cfg=None) -> IntegratorPhysics:
-    """Module-level factory (picklable) for :func:`spawn_emulator` and the CLI."""
-    return IntegratorPhysics(cfg)
+    With ``start_method="spawn"`` (default) ``physics_factory`` must be picklable (a
+    module-level function); ``"fork"`` takes closures. ``options``: ``clock`` (``"stepped"``
+    by default, ``"wall"``), the drives' keywords."""
+    return spawn("ethercat", robot_name, physics_factory, start_method=start_method, timeout=timeout,
+                 host=host, port=port, **options)
