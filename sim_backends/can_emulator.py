@@ -27,9 +27,11 @@ Clocks (``clock``, see :mod:`footfall.sim_backends.emulator_process`):
   enter/exit/zero frame) is answered by its motor with a reply of its own ``reply_latency_s``
   after it came, with the state of the last cycle: 31 commands, 31 replies.
 - ``"stepped"`` (lock-step): gather one full set of 12 commands (or time out with a partial set
-  after ``gather_timeout_s``), run one cycle, answer every commanded motor. Nothing moves
-  without commands. Same process (python-can ``virtual``): pass the emulator as the CanRobot's
-  ``peer``; :meth:`Emulator.poll` runs the lock-step cycle after every send, whatever ``clock``.
+  after ``gather_timeout_s``), run one cycle, send the sensor frames, then answer every
+  commanded motor (replies last: the host has the cycle's sensor frames once it has its
+  replies, so the lock-step is deterministic over any bus). Nothing moves without commands.
+  Same process (python-can ``virtual``): pass the emulator as the CanRobot's ``peer``;
+  :meth:`Emulator.poll` runs the lock-step cycle after every send, whatever ``clock``.
 
 Own process (``udp_multicast``, ``socketcan``): :func:`emulate_main` (what ``footfall emulate``
 calls) or :func:`spawn_emulator`, both through the shared shell in
@@ -250,9 +252,9 @@ class Emulator:
 
     # ----------------------------------------------------------------- device law + physics
     def step(self, wall: bool = False) -> None:
-        """One device cycle: the PD law on every motor, one physics step, then (lock-step) the
-        replies of the commanded motors, and the sensor frames. ``wall``: a tick of the wall
-        clock (replies go on their own; held joints stay held)."""
+        """One device cycle: the PD law on every motor, one physics step, the sensor frames, then
+        (lock-step) the replies of the commanded motors. ``wall``: a tick of the wall clock
+        (replies go on their own; held joints stay held)."""
         got = self.got
         if wall and not got.any():
             self.free_steps += 1  # no command came since the last tick
@@ -304,9 +306,12 @@ class Emulator:
         self.frame = self.physics.read()
         self.time += dt
         self.steps += 1
+        # the sensor frames first, the replies last: a host that has all its replies has this
+        # cycle's IMU and load-cell frames too (they came before the replies on each bus), so a
+        # lock-step over udp_multicast or socketcan does not depend on how frames race
+        self._send_sensors()
         if got.any() and not wall:
             self._send_replies(got)
-        self._send_sensors()
         got[:] = False
         self._first_cmd_wall = None
 
