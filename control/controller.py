@@ -9,39 +9,21 @@ robot state and the reference into one :class:`JointCommand`:
   hybrid command ``q_des, dq_des, kp, kd, tau_ff`` the drive applies: ``tau = tau_ff + tau_fb``,
   clamped by the HAL. ``tau_fb`` is also computed here for the record (the paper's Fig. 7).
 
-All arrays are preallocated; a tick allocates only what numpy's small solves do.
+The tick's arithmetic after the forward kinematics is compiled (:mod:`control.vmc_kernel`:
+the wrench, the force split, the friction clamp of the least-squares split, the command); its
+kernels are compiled (or loaded from numba's cache) when the controller is built. All arrays
+are preallocated; a tick allocates only pinocchio's and, with a swing leg, the gravity torques.
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from footfall.hal.spatial import quat_to_matrix, rpy_to_matrix
+from footfall.hal.spatial import rpy_to_matrix
 from footfall.hal.types import JointCommand, RobotState
 
+from . import vmc_kernel as K
 from .trajectory import TrajectoryGenerator
-from .vmc import VmcGains, feedforward_torques, make_distributor, virtual_wrench
-
-
-def _friction_clamp(f: np.ndarray, mu: float) -> None:
-    """In place: no foot pulls on the ground (f_z >= 0) and none asks more tangential force than
-    friction gives (|f_xy| <= mu f_z). The least-norm split has neither bound; a lightly loaded
-    stance foot would otherwise slide, or its leg lift off under the feed-forward torque.
-    Plain floats: for four 3-vectors numpy's per-call overhead would cost ten times more."""
-    rows = f.tolist()
-    changed = False
-    for i, (fx, fy, fz) in enumerate(rows):
-        if fz < 0.0:
-            fz, changed = 0.0, True
-        t = math.hypot(fx, fy)
-        lim = mu * fz
-        if t > lim:
-            k = lim / t if t > 1e-9 else 0.0
-            fx, fy, changed = fx * k, fy * k, True
-        rows[i] = (fx, fy, fz)
-    if changed:
-        f[:] = rows
+from .vmc import VmcGains, make_distributor
 
 
 def com_offset(model) -> np.ndarray:
@@ -72,9 +54,35 @@ class Controller:
         self._stance_kd = cfg.kd
         self._swing_kp = cfg.swing_kp
         self._swing_kd = cfg.swing_kd
-        self._leg_mask = np.zeros(12, dtype=bool)
         self._r = np.zeros((4, 3))
         self._mu = cfg.friction * 0.8
+        self._clamp_mu = float(self._mu) if vmc == "lstsq" else -1.0  # the lstsq split is clamped after
+        g = self.gains
+        self._gains = np.concatenate([g.kp_lin, g.kd_lin, g.kp_ang, g.kd_ang]).astype(float)
+        self._forces12 = self.forces.reshape(12)  # a view: the kernel writes self.forces
+        self._zero12 = np.zeros(12)
+        self._all_stance = True
+        self._gain_key = None
+        # the state's vectors are copied into one buffer of the controller's own, so the kernels
+        # always see the same array types (C-ordered, writeable float64) whatever the estimator
+        # hands over: nothing is compiled for a new type after the warm-up
+        self._st = np.zeros(37)
+        st = self._st
+        self._pos, self._quat, self._v, self._w = st[0:3], st[3:7], st[7:10], st[10:13]
+        self._q, self._dq = st[13:25], st[25:37]
+        self._quat[3] = 1.0
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """One call of each kernel on the controller's own buffers (compiles or loads them)."""
+        ref, cmd = self.traj.ref, JointCommand()
+        J = np.zeros((4, 3, 3))
+        K.wrench(self._pos, self._quat, self._v, self._w, self._r, self.com_offset, self.mass, self._gains,
+                 ref.base_position, ref.base_velocity, self._R_des, ref.base_angular_velocity, np.zeros(6),
+                 np.zeros((4, 3)))
+        K.command(np.zeros(12), J, ref.stance, self._zero12, self._clamp_mu, ref.q_des, ref.dq_des, 0.0,
+                  self._q, self._dq, cmd.kp, cmd.kd, np.zeros(12), np.zeros(12), cmd.q_des, cmd.dq_des,
+                  cmd.tau_ff, np.zeros(12))
 
     # ------------------------------------------------------------------ 250 Hz
     def update_reference(self, stamp_ns: int) -> None:
@@ -83,10 +91,14 @@ class Controller:
         self._R_des = rpy_to_matrix(ref.base_rpy)
         self._ref_t_ns = stamp_ns
         stance = ref.stance
-        for i in range(4):
-            sl = slice(3 * i, 3 * i + 3)
-            self.cmd.kp[sl] = self._stance_kp[sl] if stance[i] else self._swing_kp[sl]
-            self.cmd.kd[sl] = self._stance_kd[sl] if stance[i] else self._swing_kd[sl]
+        key = stance.tobytes()
+        if key != self._gain_key:  # the gains follow the stance flags: set them when those change
+            self._gain_key = key
+            for i in range(4):
+                sl = slice(3 * i, 3 * i + 3)
+                self.cmd.kp[sl] = self._stance_kp[sl] if stance[i] else self._swing_kp[sl]
+                self.cmd.kd[sl] = self._stance_kd[sl] if stance[i] else self._swing_kd[sl]
+            self._all_stance = bool(stance.all())
 
     @property
     def ref(self):
@@ -94,38 +106,23 @@ class Controller:
 
     # ------------------------------------------------------------------ 1 kHz
     def tick(self, state: RobotState, stamp_ns: int) -> JointCommand:
+        """One 1 kHz command. Forward kinematics once (``model.update``, pinocchio), the wrench
+        and the command compiled (``vmc_kernel.wrench`` / ``command``: the same arithmetic as
+        ``vmc.virtual_wrench``, ``_friction_clamp`` and ``vmc.feedforward_torques``, to rounding)."""
         m = self.model
         ref = self.traj.ref
-        m.update(state.position, state.orientation, state.q)
-        R = quat_to_matrix(state.orientation)
-        off = R @ self.com_offset
-        com = state.position + off
-        w = state.angular_velocity
-        v_com = state.linear_velocity + (w[1] * off[2] - w[2] * off[1], w[2] * off[0] - w[0] * off[2],
-                                         w[0] * off[1] - w[1] * off[0])
-        W = virtual_wrench(self.mass, self.gains, ref.base_position, ref.base_velocity, self._R_des,
-                           ref.base_angular_velocity, com, v_com, R, state.angular_velocity, self._W)
-        np.subtract(m.feet, com, out=self._r)
+        np.concatenate((state.position, state.orientation, state.linear_velocity, state.angular_velocity,
+                        state.q, state.dq), out=self._st)
+        m.update(self._pos, self._quat, self._q)
+        K.wrench(self._pos, self._quat, self._v, self._w, m.feet, self.com_offset, self.mass, self._gains,
+                 ref.base_position, ref.base_velocity, self._R_des, ref.base_angular_velocity, self._W, self._r)
         J = m.foot_jacobians
-        f = self.distributor.solve(W, self._r, ref.stance, J)
-        if self.vmc_mode == "lstsq":
-            _friction_clamp(f, self._mu)
-        self.forces[:] = f
-        feedforward_torques(f, J, ref.stance, self.tau_ff)
-        if not ref.stance.all():
-            g = m.gravity_torques()
-            for i in range(4):
-                if not ref.stance[i]:
-                    self.tau_ff[3 * i:3 * i + 3] = g[3 * i:3 * i + 3]
+        stance = ref.stance
+        f = self.distributor.solve(self._W, self._r, stance, J)
+        g = self._zero12 if self._all_stance else m.gravity_torques()
         cmd = self.cmd
-        dt = (stamp_ns - self._ref_t_ns) * 1e-9
-        np.multiply(ref.dq_des, dt, out=cmd.q_des)
-        cmd.q_des += ref.q_des
-        cmd.dq_des[:] = ref.dq_des
-        cmd.tau_ff[:] = self.tau_ff
+        K.command(f.reshape(12), J, stance, g, self._clamp_mu, ref.q_des, ref.dq_des,
+                  (stamp_ns - self._ref_t_ns) * 1e-9, self._q, self._dq, cmd.kp, cmd.kd,
+                  self._forces12, self.tau_ff, cmd.q_des, cmd.dq_des, cmd.tau_ff, self.tau_fb)
         cmd.stamp_ns = stamp_ns
-        # the feedback part the drive will add, for the record
-        np.subtract(cmd.q_des, state.q, out=self.tau_fb)
-        self.tau_fb *= cmd.kp
-        self.tau_fb += cmd.kd * (cmd.dq_des - state.dq)
         return cmd

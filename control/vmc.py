@@ -5,9 +5,10 @@
 2. A foot-force distributor turns the wrench into ground reaction forces ``f`` (4, 3) of the
    stance feet with ``A f = W``, ``A = [I ... ; [r_i]x ...]``:
    - :class:`LstsqDistributor`: the paper's least-squares minimum-norm solution ``f = A^+ W``;
-   - :class:`QpDistributor`: OSQP, ``min |A f - W|_S^2 + a |f|^2`` with friction pyramids,
-     normal-force bounds and joint torque limits ``|J_i^T f_i| <= tau_max``; the problem's
-     sparsity is fixed, so each tick only updates numbers and warm-starts.
+   - :class:`QpDistributor`: ``min |A f - W|_S^2 + a |f|^2`` with friction pyramids,
+     normal-force bounds and joint torque limits ``|J_i^T f_i| <= tau_max``, solved exactly by a
+     compiled dense active-set method (:mod:`control.vmc_kernel`, a few microseconds); or by
+     OSQP (``solver="osqp"``, warm-started, its sparsity fixed so each tick only updates numbers).
 3. ``tau_ff = -J^T f`` per stance leg (the feet push on the ground with ``-f``; the paper's
    ``tau_ff = J^T f`` with ``f`` the force the foot applies).
 """
@@ -19,6 +20,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from footfall.hal.spatial import rotation_error
+
+from . import vmc_kernel as K
 
 GRAVITY = 9.81
 
@@ -58,18 +61,31 @@ def grasp_matrix(r: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
 
 
 _EYE_ROW = np.tile(np.eye(3), (1, 4))
+# a standing problem each distributor solves once when it is built (compiles or loads the kernels)
+_WARM_R = np.array([[0.4, 0.3, -0.6], [0.4, -0.3, -0.6], [-0.4, 0.3, -0.6], [-0.4, -0.3, -0.6]])
+_WARM_STANCE = np.ones(4, dtype=bool)
 
 
 class LstsqDistributor:
-    """Minimum-norm foot forces reproducing the wrench (swing feet get zero)."""
+    """Minimum-norm foot forces reproducing the wrench (swing feet get zero).
+
+    Three or more stance feet: compiled (``vmc_kernel.lstsq_forces``), into a buffer of its own
+    (the returned (4, 3) array is that buffer: copy it to keep it). Fewer: numpy's lstsq."""
 
     name = "lstsq"
 
     def __init__(self):
         self._A = np.zeros((6, 12))
         self._f = np.zeros(12)
+        self._wk = np.zeros(K.WK_SIZE)
+        self.solve(np.array([0.0, 0.0, 100.0, 0.0, 0.0, 0.0]), _WARM_R, _WARM_STANCE)  # compile / load now
 
     def solve(self, W: np.ndarray, r: np.ndarray, stance: np.ndarray, J: np.ndarray | None = None) -> np.ndarray:
+        if K.lstsq_forces(W, r, stance, self._f, self._wk) == 0:
+            return self._f.reshape(4, 3)
+        return self._solve_numpy(W, r, stance)
+
+    def _solve_numpy(self, W: np.ndarray, r: np.ndarray, stance: np.ndarray) -> np.ndarray:
         A = grasp_matrix(r, self._A)
         A *= np.repeat(stance, 3)  # swing legs' columns vanish, so their forces come out zero
         if stance.sum() >= 3:  # full row rank: minimum norm f = A^T (A A^T)^-1 W
@@ -80,18 +96,55 @@ class LstsqDistributor:
 
 
 class QpDistributor:
-    """Foot forces by OSQP with friction pyramids, normal-force bounds and joint torque limits."""
+    """Foot forces with friction pyramids, normal-force bounds and joint torque limits.
+
+    ``solver="active-set"`` (default): the exact solution by ``vmc_kernel.qp_forces``, compiled,
+    nothing allocated per call. ``solver="osqp"``: OSQP warm-started with its factorization
+    kept (the stack's solver before; it stops at its 1e-5 tolerance). Either way a problem the
+    solver cannot solve (infeasible bounds, iteration limit) is counted in ``failures`` and
+    answered by the least-squares split. The returned (4, 3) array is a buffer of the
+    distributor's own."""
 
     name = "qp"
 
     def __init__(self, mu: float, fz_max: float, tau_max: np.ndarray, fz_min: float = 5.0,
-                 weights=(1.0, 1.0, 1.0, 20.0, 20.0, 20.0), regularization: float = 1e-3):
-        import osqp
-
+                 weights=(1.0, 1.0, 1.0, 20.0, 20.0, 20.0), regularization: float = 1e-3,
+                 solver: str = "active-set"):
+        if solver not in ("active-set", "osqp"):
+            raise ValueError(f"unknown QP solver '{solver}'; valid: active-set, osqp")
+        self.solver_name = solver
         self.mu, self.fz_min, self.fz_max = mu, fz_min, fz_max
         self.tau_max = np.asarray(tau_max, dtype=float)
         self.S = np.asarray(weights, dtype=float)
         self.alpha = regularization
+        self.fallback = LstsqDistributor()
+        self.failures = 0
+        self._f = np.zeros(12)
+        if solver == "osqp":
+            self._setup_osqp()
+            return
+        # mu, fz_min, fz_max, alpha, violation tolerance [N], iteration limit
+        self._prm = np.array([mu, fz_min, fz_max, regularization, 1e-8, 100.0])
+        self._wk = np.zeros(K.WK_SIZE)
+        self.solver = None
+        J = np.zeros((4, 3, 3))
+        J[:, 0, 1] = J[:, 1, 0] = J[:, 2, 2] = 0.3
+        K.qp_forces(np.array([0.0, 0.0, 100.0, 0.0, 0.0, 0.0]), _WARM_R, _WARM_STANCE, J, self.S,
+                    self.tau_max, self._prm, self._f, self._wk)  # compile / load now, not in a tick
+
+    def solve(self, W: np.ndarray, r: np.ndarray, stance: np.ndarray, J: np.ndarray) -> np.ndarray:
+        if self.solver is not None:
+            return self._solve_osqp(W, r, stance, J)
+        if K.qp_forces(W, r, stance, J, self.S, self.tau_max, self._prm, self._f, self._wk) != 0:
+            self.failures += 1
+            return self.fallback.solve(W, r, stance)
+        return self._f.reshape(4, 3)
+
+    # ------------------------------------------------------------------ OSQP
+    def _setup_osqp(self) -> None:
+        import osqp
+
+        mu = self.mu
         self._Aw = np.zeros((6, 12))
         # P pattern: dense upper triangle; index arrays in CSC order
         P = sp.csc_matrix(np.triu(np.ones((12, 12))))
@@ -118,9 +171,6 @@ class QpDistributor:
         self.solver.setup(P=P, q=np.zeros(12), A=Cs, l=self._l, u=self._u, verbose=False,
                           warm_starting=True, polishing=False, eps_abs=1e-5, eps_rel=1e-5,
                           max_iter=200, adaptive_rho=True)
-        self.fallback = LstsqDistributor()
-        self.failures = 0
-        self._f = np.zeros(12)
 
     @staticmethod
     def _csc_indices(M):
@@ -129,7 +179,7 @@ class QpDistributor:
         cols = np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
         return rows, cols
 
-    def solve(self, W: np.ndarray, r: np.ndarray, stance: np.ndarray, J: np.ndarray) -> np.ndarray:
+    def _solve_osqp(self, W: np.ndarray, r: np.ndarray, stance: np.ndarray, J: np.ndarray) -> np.ndarray:
         A = grasp_matrix(r, self._Aw)
         AS = A.T * self.S
         P = 2.0 * (AS @ A)

@@ -95,3 +95,134 @@ def test_feedforward_is_minus_jacobian_transpose(hyq):
     tau = feedforward_torques(f, J, stance, np.zeros(12))
     assert np.allclose(tau[0:3], -J[0].T @ f[0])
     assert np.allclose(tau[3:6], 0.0)
+
+
+def _random_problems(model, n, seed):
+    """Random QP instances around a standing HyQ: joint angles, CoG, stance sets and wrenches
+    (a third of them far outside the friction cones)."""
+    rng = np.random.default_rng(seed)
+    q0 = model.nominal_q()
+    for k in range(n):
+        model.update(np.array([0, 0, 0.6]), np.array([0, 0, 0, 1.0]), q0 + rng.normal(scale=0.2, size=12))
+        J = model.foot_jacobians.copy()
+        r = model.feet - np.array([0, 0, 0.6]) - rng.normal(scale=0.05, size=3)
+        stance = rng.random(4) > 0.2
+        W = np.array([*rng.normal(scale=150, size=2), 850 + rng.normal(scale=300), *rng.normal(scale=60, size=3)])
+        if k % 3 == 0:
+            W[:2] *= 5
+        yield W, r, stance, J
+
+
+def test_compiled_qp_is_the_osqp_solution(hyq):
+    """The active-set solver finds the QP's unique optimum: OSQP at a tight tolerance agrees."""
+    cfg, mu = hyq.cfg, 0.8 * hyq.cfg.friction
+    fast = QpDistributor(mu, 1.5 * hyq.mass * 9.81, cfg.tau_max)
+    ref = QpDistributor(mu, 1.5 * hyq.mass * 9.81, cfg.tau_max, solver="osqp")
+    ref.solver.update_settings(eps_abs=1e-10, eps_rel=1e-10, max_iter=100000, polishing=True)
+    worst = 0.0
+    for W, r, stance, J in _random_problems(hyq, 300, 5):
+        a = fast.solve(W, r, stance, J).copy()
+        b = ref.solve(W, r, stance, J)
+        worst = max(worst, float(np.abs(a - b).max()))
+        assert np.all(a[~stance] == 0.0)
+    assert fast.failures == 0 and ref.failures == 0
+    assert worst < 2e-3, worst  # N; forces are hundreds of N
+
+
+def test_compiled_qp_satisfies_kkt(hyq):
+    """Stationarity with non-negative multipliers on the active constraints, and feasibility."""
+    from footfall.control import vmc_kernel as K
+    cfg = hyq.cfg
+    prm = np.array([0.8 * cfg.friction, 5.0, 1.5 * hyq.mass * 9.81, 1e-3, 1e-8, 100.0])
+    S = np.array([1.0, 1, 1, 20, 20, 20])
+    wk, f = np.zeros(K.WK_SIZE), np.zeros(12)
+    for W, r, stance, J in _random_problems(hyq, 300, 6):
+        assert K.qp_forces(W, r, stance, J, S, cfg.tau_max, prm, f, wk) == K.OK
+        n = 3 * int(stance.sum())
+        if n == 0:
+            continue
+        A = grasp_matrix(r)[:, np.repeat(stance, 3)]
+        G = 2 * A.T @ np.diag(S) @ A + 2e-3 * np.eye(n)
+        a = 2 * A.T @ (S * W)
+        x = f.reshape(4, 3)[stance].ravel()
+        C = wk[K._C:K._C + K.NC * K.NV].reshape(K.NC, K.NV)[:4 * n, :n]
+        b = wk[K._B:K._B + 4 * n]
+        assert (C @ x - b).min() > -1e-7
+        act = [int(i) for i in wk[K._ACT:K._ACT + 12] if i >= 0]
+        g = G @ x - a
+        if act:
+            u = np.linalg.lstsq(C[act].T, g, rcond=None)[0]
+            assert u.min() > -1e-6
+            g = g - C[act].T @ u
+        assert np.abs(g).max() < 1e-8 * (1 + np.abs(a).max())
+
+
+def test_qp_failure_falls_back_to_lstsq():
+    """Torque limits that forbid the minimum normal force: infeasible, counted, lstsq answers."""
+    r = _feet()
+    J = np.tile(np.eye(3), (4, 1, 1))
+    qp = QpDistributor(mu=0.6, fz_max=2000.0, tau_max=np.full(12, 1.0), fz_min=5.0)
+    W = np.array([0.0, 0.0, 850.0, 0.0, 0.0, 0.0])
+    f = qp.solve(W, r, np.ones(4, dtype=bool), J)
+    assert qp.failures == 1
+    assert np.allclose(f, LstsqDistributor().solve(W, r, np.ones(4, dtype=bool)))
+
+
+@pytest.mark.parametrize("stance", [[1, 1, 1, 1], [0, 1, 1, 1], [1, 1, 1, 0], [1, 0, 0, 1], [0, 0, 0, 1]])
+def test_compiled_lstsq_equals_numpy(stance):
+    stance = np.array(stance, dtype=bool)
+    rng = np.random.default_rng(2)
+    d = LstsqDistributor()
+    for _ in range(20):
+        r = _feet() + rng.normal(scale=0.05, size=(4, 3))
+        W = rng.normal(scale=100, size=6)
+        np.testing.assert_allclose(d.solve(W, r, stance), d._solve_numpy(W, r, stance), rtol=1e-9, atol=1e-9)
+
+
+def test_controller_kernels_match_the_numpy_reference(hyq):
+    """vmc_kernel.wrench / command against vmc.virtual_wrench, feedforward_torques and the
+    lstsq split's friction clamp written out in numpy."""
+    from footfall.control import vmc_kernel as K
+    from footfall.hal.spatial import quat_to_matrix
+    rng = np.random.default_rng(4)
+    g = VmcGains()
+    gains = np.concatenate([g.kp_lin, g.kd_lin, g.kp_ang, g.kd_ang])
+    com_off = np.array([0.02, -0.01, 0.03])
+    for _ in range(50):
+        pos, v, w = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+        quat = rng.normal(size=4)
+        quat /= np.linalg.norm(quat)
+        feet = rng.normal(size=(4, 3))
+        p_des, v_des, w_des = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+        R_des = rpy_to_matrix(rng.normal(scale=0.3, size=3))
+        W, r = np.zeros(6), np.zeros((4, 3))
+        K.wrench(pos, quat, v, w, feet, com_off, 80.0, gains, p_des, v_des, R_des, w_des, W, r)
+        R = quat_to_matrix(quat)
+        off = R @ com_off
+        W_ref = virtual_wrench(80.0, g, p_des, v_des, R_des, w_des, pos + off, v + np.cross(w, off), R, w)
+        np.testing.assert_allclose(W, W_ref, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(r, feet - (pos + off), atol=1e-12)
+        # the command
+        f = rng.normal(scale=100, size=12)
+        f[2::3] = np.abs(f[2::3]) * rng.choice([-0.1, 1.0], size=4)
+        J = rng.normal(size=(4, 3, 3))
+        stance = rng.random(4) > 0.3
+        grav = rng.normal(size=12)
+        q_ref, dq_ref, q, dq, kp, kd = (rng.normal(size=12) for _ in range(6))
+        out = [np.zeros(12) for _ in range(6)]
+        fc = f.copy()
+        K.command(fc, J, stance, grav, 0.5, q_ref, dq_ref, 2e-3, q, dq, kp, kd, *out)
+        forces, tau_ff, q_des, dq_des, cmd_tau_ff, tau_fb = out
+        fl = f.reshape(4, 3).copy()
+        fl[:, 2] = np.maximum(fl[:, 2], 0.0)
+        t = np.hypot(fl[:, 0], fl[:, 1])
+        k = np.where(t > 0.5 * fl[:, 2], 0.5 * fl[:, 2] / np.maximum(t, 1e-300), 1.0)
+        fl[:, :2] *= k[:, None]
+        np.testing.assert_allclose(forces, fl.ravel(), atol=1e-12)
+        tau = feedforward_torques(fl, J, stance, np.zeros(12))
+        tau[np.repeat(~stance, 3)] = grav[np.repeat(~stance, 3)]
+        np.testing.assert_allclose(tau_ff, tau, atol=1e-9)
+        np.testing.assert_array_equal(cmd_tau_ff, tau_ff)
+        np.testing.assert_array_equal(q_des, dq_ref * 2e-3 + q_ref)
+        np.testing.assert_array_equal(dq_des, dq_ref)
+        np.testing.assert_allclose(tau_fb, kp * (q_des - q) + kd * (dq_ref - dq), atol=1e-12)
