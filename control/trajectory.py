@@ -36,6 +36,38 @@ class TrajectoryGenerator:
         self._fresh = True
         self.extra_time = 0.0  # time added to the current segment (late contact)
         self.ik_trust_step = 5e-3  # see RobotModel.ik
+        # the sample's arithmetic and IK compiled (control.traj_kernel) where the legs are
+        # chains of three revolute joints (HyQ, Pegasus); RobotModel.ik and numpy otherwise
+        geo = None
+        if getattr(model, "model", None) is not None:
+            from .traj_kernel import chain_geometry
+            geo = chain_geometry(model.model, model.foot_ids, model.iq)
+        self._geo = geo
+        if geo is not None:
+            from . import traj_kernel
+            self._tk = traj_kernel
+            max_step = getattr(model, "_ik_max_step", None)
+            # RobotModel.ik's defaults: 8 iterations, 1e-4 m, damping 1e-4
+            self._ik_prm = np.array([8.0, 1e-4, 1e-4, self.ik_trust_step,
+                                     -1.0 if max_step is None else float(max_step),
+                                     float(bool(getattr(model, "_ik_active_set", False)))])
+            self._q_lo = np.array(model.q_min, dtype=float)
+            self._q_hi = np.array(model.q_max, dtype=float)
+            self._seg = np.zeros(traj_kernel.N_SEG)
+            self._wk = np.zeros(traj_kernel.WK_SIZE)
+            self._qbuf = np.zeros(12)  # the last IK solution (the kernel's warm start)
+            self._warm_up()
+
+    def _warm_up(self) -> None:
+        """One kernel call on the generator's own buffers (compiles or loads it), nothing kept."""
+        r = Reference()
+        self._seg[24:36] = self.model.nominal_feet_base().ravel() if hasattr(self.model, "nominal_feet_base") else 0.0
+        q = np.zeros(12)
+        self._tk.reference(self._seg, 0.5, 1.0, 0, 0.1, 0.0, 1.0, True, self.com_offset, self._geo,
+                           self._ik_prm, self._q_lo, self._q_hi, q, True, self.dt, r.base_rpy,
+                           r.base_angular_velocity, r.base_velocity, r.base_position, r.feet,
+                           r.feet_velocity, r.stance, r.q_des, r.dq_des, self._wk)
+        self._seg[:] = 0.0
 
     def set_plan(self, plan: Plan, q_now: np.ndarray) -> None:
         self.plan = plan
@@ -43,6 +75,8 @@ class TrajectoryGenerator:
         self.seg_t = 0.0
         self.extra_time = 0.0
         self._q_prev = np.array(q_now, dtype=float)
+        if self._geo is not None:
+            self._qbuf[:] = self._q_prev
         self._fresh = True  # no joint velocity from the first sample (q_now is not an IK solution)
         self.ref.done = len(plan.states) < 2
 
@@ -89,6 +123,8 @@ class TrajectoryGenerator:
         d = s1.duration
         s = 1.0 if d <= 0 else min(1.0, self.seg_t / d)
         ref.done = self.k >= n - 1 and s >= 1.0
+        if self._geo is not None:
+            return self._update_compiled(ref, s0, s1, s, d)
         b = minjerk(s)
         db = minjerk_d(s) / d if d > 0 and s < 1.0 else 0.0
         cog = s0.body.position + (s1.body.position - s0.body.position) * b
@@ -126,4 +162,28 @@ class TrajectoryGenerator:
             ref.dq_des[:] = (q - self._q_prev) / self.dt
         ref.q_des[:] = q
         self._q_prev = q
+        return ref
+
+    def _update_compiled(self, ref: Reference, s0, s1, s: float, d: float) -> Reference:
+        """update()'s sample by control.traj_kernel.reference: the same arithmetic as below."""
+        seg = self._seg
+        np.concatenate((s0.body.position, s1.body.position, s0.body.rpy, s1.body.rpy,
+                        s0.stance.reshape(-1), s1.stance.reshape(-1)), out=seg)
+        leg = s1.swing_leg
+        swinging = leg is not None and (s < 1.0 or self.extra_time > 0)
+        self._ik_prm[3] = self.ik_trust_step
+        err = self._tk.reference(seg, s, float(d), -1 if leg is None else int(leg), float(s1.clearance),
+                                 float(s1.outward),
+                                 self._side[leg] if leg is not None else 1.0, swinging, self.com_offset,
+                                 self._geo, self._ik_prm, self._q_lo, self._q_hi, self._qbuf, self._fresh,
+                                 self.dt, ref.base_rpy, ref.base_angular_velocity, ref.base_velocity,
+                                 ref.base_position, ref.feet, ref.feet_velocity, ref.stance, ref.q_des,
+                                 ref.dq_des, self._wk)
+        self._fresh = False
+        if err == err:  # measured (not a trusted single step)
+            self.ik_error_max = max(self.ik_error_max, err)
+        ref.swing_leg = leg if swinging else -1
+        ref.swing_phase = s if swinging else 0.0
+        ref.state_index = self.k
+        self._q_prev = ref.q_des
         return ref

@@ -100,3 +100,85 @@ def test_pegasus_ik_beyond_reach_points_the_stretched_leg(pegasus):
 
 def test_ik_safeguards_are_off_without_config(hyq):
     assert hyq._ik_max_step is None and not hyq._ik_active_set
+
+
+@pytest.mark.parametrize("robot", ["hyq", "pegasus"])
+def test_compiled_ik_is_robot_model_ik(robot, request):
+    """traj_kernel.ik (compiled leg chains) gives RobotModel.ik's answers to rounding: tracking
+    steps, far targets, targets beyond reach (Pegasus' active set and step limit) and trust steps."""
+    from footfall.control import traj_kernel as TK
+    m = request.getfixturevalue(robot)
+    geo = TK.chain_geometry(m.model, m.foot_ids, m.iq)
+    assert geo is not None
+    q0 = m.nominal_q()
+    pos, J = np.zeros((4, 3)), np.zeros((4, 3, 3))
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        q = q0 + rng.normal(scale=0.3, size=12)
+        TK.fk(geo, q, pos, J, True)
+        m.update(np.zeros(3), np.array([0, 0, 0, 1.0]), q)
+        np.testing.assert_allclose(pos, m.feet, atol=1e-12)
+        np.testing.assert_allclose(J, m.foot_jacobians, atol=1e-12)
+    max_step = -1.0 if m._ik_max_step is None else m._ik_max_step
+    prm = np.array([8.0, 1e-4, 1e-4, 0.0, max_step, float(m._ik_active_set)])
+    wk, q_out = np.zeros(72), np.zeros(12)
+    for k in range(150):
+        scale = [0.02, 0.02, 0.02] if k % 2 else [0.1, 0.08, 0.15]
+        target = m.nominal_feet_base() + rng.normal(scale=scale, size=(4, 3))
+        if k % 5 == 0:
+            target[:, 2] -= 0.2  # beyond reach
+        qi = np.clip(q0 + rng.normal(scale=0.05, size=12), m.q_min, m.q_max)
+        prm[3] = 5e-3 if k % 3 else 0.0
+        q_ref, err_ref = m.ik(target, qi, trust_step=prm[3])
+        err = TK.ik(geo, target, qi, prm, m.q_min, m.q_max, q_out, wk)
+        np.testing.assert_allclose(q_out, q_ref, atol=1e-9)
+        assert (err != err) == (err_ref != err_ref)
+        if err == err:
+            assert err == pytest.approx(err_ref, abs=1e-9)
+
+
+def test_compiled_minjerk_is_swing_minjerk():
+    from footfall.control import traj_kernel as TK
+    from footfall.control.swing import minjerk, minjerk_d
+    for s in np.linspace(-0.2, 1.2, 57):
+        assert TK._minjerk(s) == minjerk(s) and TK._minjerk_d(s) == minjerk_d(s)
+
+
+@pytest.mark.parametrize("robot", ["hyq", "pegasus"])
+def test_compiled_reference_is_the_numpy_one(robot, request):
+    """TrajectoryGenerator.update's compiled sample equals its numpy code (RobotModel.ik) over a
+    crawl, swings with clearance and an outward swing included, and after plan edits."""
+    import copy
+
+    from footfall.control.controller import com_offset
+    from footfall.control.crawl import crawl_plan
+    from footfall.control.trajectory import TrajectoryGenerator
+    from footfall.hal.types import BodyPose
+    m = request.getfixturevalue(robot)
+    cfg, co = m.cfg, com_offset(m)
+    q0 = m.nominal_q()
+    feet = m.feet_in_base(q0) + np.array([0.0, 0.0, cfg.body_height])
+    plan = crawl_plan(feet, BodyPose(np.array([0.0, 0.0, cfg.body_height]) + co, np.zeros(3)),
+                      np.array([0.8, 0.0]), cfg.stance - co[:2], cfg.gait, cfg.body_height)
+    for s in plan.states[3::4]:
+        s.outward = 0.03
+    fast, ref = TrajectoryGenerator(m, co), TrajectoryGenerator(m, co)
+    assert fast._geo is not None
+    ref._geo = None
+    fast.set_plan(copy.deepcopy(plan), q0)
+    ref.set_plan(copy.deepcopy(plan), q0)
+    names = ("base_position", "base_rpy", "base_velocity", "base_angular_velocity", "feet", "feet_velocity",
+             "stance", "q_des", "dq_des")
+    for i in range(1500):
+        if i == 700:  # a late contact: the swing is prolonged, then ended
+            for tr in (fast, ref):
+                tr.prolong(0.1)
+        if i == 760:
+            for tr in (fast, ref):
+                tr.finish_segment()
+        a, b = fast.update(i * 4_000_000), ref.update(i * 4_000_000)
+        for n in names:
+            np.testing.assert_allclose(getattr(a, n), getattr(b, n), atol=1e-9, err_msg=f"{n} at {i}")
+        for n in ("swing_leg", "swing_phase", "state_index", "done"):
+            assert getattr(a, n) == getattr(b, n), (n, i)
+    assert fast.ik_error_max == pytest.approx(ref.ik_error_max, abs=1e-12)

@@ -1,0 +1,378 @@
+"""The 250 Hz reference sample as one compiled (numba) call: body blend, swing point, IK.
+
+:meth:`control.trajectory.TrajectoryGenerator.update` keeps the plan's bookkeeping (which
+segment, its phase, the reference's flags) in Python and hands the two states' numbers to
+:func:`reference`, which does the arithmetic its numpy code does: the minimum-jerk body blend
+(``control.swing.minjerk``), the swing leg's point (``control.swing.swing_point``), the feet in
+the desired base frame, their joint angles (:func:`ik`) and ``dq_des`` to the new sample. Equal
+to the numpy code to rounding (``tests/test_control_kinematics.py`` compares them).
+
+:func:`chain_geometry` reads each leg's three revolute joints and its foot point from the
+pinocchio model once; :func:`fk` computes the four feet in the base frame (and their 3x3
+Jacobians) from it; :func:`ik` is :meth:`footfall.robots.model.RobotModel.ik` on top of it: the
+same damped-Newton iteration per leg, warm start, joint-limit clip, trust step and ``[ik]``
+safeguards (active set, step limit), with pinocchio's forward kinematics replaced by the
+chains (equal to rounding).
+
+Everything compiled here is in this one file on purpose: numba keys a cached function on the
+stamp of its own file only, so a kernel that called a compiled function of another file would
+load stale code after that file changed. ``minjerk`` and the swing point are therefore copies
+of ``control.swing``'s (the tests hold them equal).
+
+Layouts:
+    geo (4, 48) per leg: three joints x (R 3x3 row-major, t 3, axis 3) of the joint placement in
+        its parent and the joint axis in its own frame, then the foot point in the knee frame (3)
+        (the EKF's compiled kinematics use the same)
+    seg (36): body position s0, s1 (0:6), body rpy s0, s1 (6:12), stance s0 (12:24), s1 (24:36),
+        copied by the caller from the plan's states (whatever their arrays' layout)
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# ik parameters (prm): iterations, tolerance, damping, trust step, max step (< 0: none), active set
+N_IK_PRM = 6
+
+
+def chain_geometry(model, foot_ids, iq) -> np.ndarray | None:
+    """(4, 48) chain geometry from a pinocchio model, or None when a leg is not a chain of three
+    one-dof revolute joints below the base in the stack's joint order (then use RobotModel.ik)."""
+    import pinocchio as pin
+    geo = np.zeros((4, 48))
+    data = model.createData()
+    for leg, fid in enumerate(foot_ids):
+        chain = []
+        j = model.frames[fid].parentJoint
+        while j > 0 and model.joints[j].nq == 1:
+            chain.append(j)
+            j = model.parents[j]
+        chain.reverse()
+        if len(chain) != 3 or model.parents[chain[0]] != 1:
+            return None
+        for k, jid in enumerate(chain):
+            if model.idx_qs[jid] != int(iq[3 * leg + k]) or not model.joints[jid].shortname().startswith("JointModelR"):
+                return None
+            q = pin.neutral(model)
+            q[model.idx_qs[jid]] = 0.5
+            pin.forwardKinematics(model, data, q)
+            plc = model.jointPlacements[jid]
+            axis = pin.log3(plc.rotation.T @ data.liMi[jid].rotation) / 0.5
+            o = 15 * k
+            geo[leg, o:o + 9] = plc.rotation.reshape(-1)
+            geo[leg, o + 9:o + 12] = plc.translation
+            geo[leg, o + 12:o + 15] = axis / np.linalg.norm(axis)
+        geo[leg, 45:48] = model.frames[fid].placement.translation
+    return geo
+
+
+@njit(cache=True)
+def _rot_axis(ax, ay, az, th, out):
+    c, s = math.cos(th), math.sin(th)
+    C = 1.0 - c
+    out[0, 0] = c + ax * ax * C
+    out[0, 1] = ax * ay * C - az * s
+    out[0, 2] = ax * az * C + ay * s
+    out[1, 0] = ay * ax * C + az * s
+    out[1, 1] = c + ay * ay * C
+    out[1, 2] = ay * az * C - ax * s
+    out[2, 0] = az * ax * C - ay * s
+    out[2, 1] = az * ay * C + ax * s
+    out[2, 2] = c + az * az * C
+
+
+@njit(cache=True)
+def fk(geo, q, pos, J, jac):
+    """Feet ``pos`` (4, 3) in the base frame at joint angles q (12); their Jacobians J (4, 3, 3)
+    (d foot / d the leg's joints, base axes) when ``jac``."""
+    Rc = np.empty((3, 3))
+    Rj = np.empty((3, 3))
+    Rq = np.empty((3, 3))
+    org = np.empty((3, 3))
+    axw = np.empty((3, 3))
+    for leg in range(4):
+        g = geo[leg]
+        pc0, pc1, pc2 = 0.0, 0.0, 0.0
+        for i in range(3):
+            for j in range(3):
+                Rc[i, j] = 1.0 if i == j else 0.0
+        for k in range(3):
+            o = 15 * k
+            t0, t1, t2 = g[o + 9], g[o + 10], g[o + 11]
+            pj0 = pc0 + Rc[0, 0] * t0 + Rc[0, 1] * t1 + Rc[0, 2] * t2
+            pj1 = pc1 + Rc[1, 0] * t0 + Rc[1, 1] * t1 + Rc[1, 2] * t2
+            pj2 = pc2 + Rc[2, 0] * t0 + Rc[2, 1] * t1 + Rc[2, 2] * t2
+            for i in range(3):
+                for j in range(3):
+                    Rj[i, j] = Rc[i, 0] * g[o + j] + Rc[i, 1] * g[o + 3 + j] + Rc[i, 2] * g[o + 6 + j]
+            a0, a1, a2 = g[o + 12], g[o + 13], g[o + 14]
+            for i in range(3):
+                axw[k, i] = Rj[i, 0] * a0 + Rj[i, 1] * a1 + Rj[i, 2] * a2
+            org[k, 0], org[k, 1], org[k, 2] = pj0, pj1, pj2
+            _rot_axis(a0, a1, a2, q[3 * leg + k], Rq)
+            for i in range(3):
+                for j in range(3):
+                    Rc[i, j] = Rj[i, 0] * Rq[0, j] + Rj[i, 1] * Rq[1, j] + Rj[i, 2] * Rq[2, j]
+            pc0, pc1, pc2 = pj0, pj1, pj2
+        t0, t1, t2 = g[45], g[46], g[47]
+        f0 = pc0 + Rc[0, 0] * t0 + Rc[0, 1] * t1 + Rc[0, 2] * t2
+        f1 = pc1 + Rc[1, 0] * t0 + Rc[1, 1] * t1 + Rc[1, 2] * t2
+        f2 = pc2 + Rc[2, 0] * t0 + Rc[2, 1] * t1 + Rc[2, 2] * t2
+        pos[leg, 0], pos[leg, 1], pos[leg, 2] = f0, f1, f2
+        if jac:
+            for k in range(3):
+                d0, d1, d2 = f0 - org[k, 0], f1 - org[k, 1], f2 - org[k, 2]
+                J[leg, 0, k] = axw[k, 1] * d2 - axw[k, 2] * d1
+                J[leg, 1, k] = axw[k, 2] * d0 - axw[k, 0] * d2
+                J[leg, 2, k] = axw[k, 0] * d1 - axw[k, 1] * d0
+
+
+@njit(cache=True)
+def _solve3(J, e, dq, det_min):
+    """dq[leg] = J[leg]^-1 e[leg] by the adjugate (RobotModel's _solve3); False if any leg's
+    |det| < det_min (dq then partly written)."""
+    for leg in range(4):
+        a0, a1, a2 = J[leg, 0, 0], J[leg, 0, 1], J[leg, 0, 2]
+        b0, b1, b2 = J[leg, 1, 0], J[leg, 1, 1], J[leg, 1, 2]
+        c0, c1, c2 = J[leg, 2, 0], J[leg, 2, 1], J[leg, 2, 2]
+        x, y, z = e[leg, 0], e[leg, 1], e[leg, 2]
+        i00, i01, i02 = b1 * c2 - b2 * c1, a2 * c1 - a1 * c2, a1 * b2 - a2 * b1
+        i10, i11, i12 = b2 * c0 - b0 * c2, a0 * c2 - a2 * c0, a2 * b0 - a0 * b2
+        i20, i21, i22 = b0 * c1 - b1 * c0, a1 * c0 - a0 * c1, a0 * b1 - a1 * b0
+        det = a0 * i00 + a1 * i10 + a2 * i20
+        if abs(det) < det_min:
+            return False
+        dq[leg, 0] = (i00 * x + i01 * y + i02 * z) / det
+        dq[leg, 1] = (i10 * x + i11 * y + i12 * z) / det
+        dq[leg, 2] = (i20 * x + i21 * y + i22 * z) / det
+    return True
+
+
+@njit(cache=True)
+def _limit_step(J, e, dq, q, lo, hi, max_step, active_set):
+    """RobotModel._limit_step in place on dq (4, 3): the active set for a leg whose step would
+    cross a joint limit, then each leg's step scaled to at most max_step (when >= 0)."""
+    if active_set:
+        for leg in range(4):
+            b0 = 3 * leg
+            fixed = np.zeros(3, dtype=np.bool_)
+            anybad = False
+            for j in range(3):
+                qn = q[b0 + j] + dq[leg, j]
+                if qn < lo[b0 + j] or qn > hi[b0 + j]:
+                    fixed[j] = True
+                    anybad = True
+            if not anybad:
+                continue
+            d = dq[leg].copy()
+            for _ in range(3):
+                for j in range(3):
+                    if fixed[j]:
+                        d[j] = min(max(q[b0 + j] + d[j], lo[b0 + j]), hi[b0 + j]) - q[b0 + j]
+                nfree = 0
+                for j in range(3):
+                    if not fixed[j]:
+                        nfree += 1
+                if nfree == 0:
+                    break
+                r = e[leg].copy()
+                for i in range(3):
+                    sf = 0.0
+                    for j in range(3):
+                        if fixed[j]:
+                            sf += J[leg, i, j] * d[j]
+                    r[i] -= sf
+                Af = np.empty((3, nfree))
+                c = 0
+                for j in range(3):
+                    if not fixed[j]:
+                        for i in range(3):
+                            Af[i, c] = J[leg, i, j]
+                        c += 1
+                sol = np.linalg.lstsq(Af, r)[0]
+                c = 0
+                newly = False
+                for j in range(3):
+                    if not fixed[j]:
+                        d[j] = sol[c]
+                        c += 1
+                        qn = q[b0 + j] + d[j]
+                        if qn < lo[b0 + j] or qn > hi[b0 + j]:
+                            newly = True
+                if not newly:
+                    break
+                for j in range(3):
+                    if not fixed[j]:
+                        qn = q[b0 + j] + d[j]
+                        if qn < lo[b0 + j] or qn > hi[b0 + j]:
+                            fixed[j] = True
+            for j in range(3):
+                dq[leg, j] = d[j]
+    if max_step >= 0.0:
+        for leg in range(4):
+            big = max(abs(dq[leg, 0]), abs(dq[leg, 1]), abs(dq[leg, 2]))
+            if big > max_step:
+                k = max_step / big
+                for j in range(3):
+                    dq[leg, j] *= k
+
+
+@njit(cache=True)
+def ik(geo, feet_base, q_init, prm, lo, hi, q, wk):
+    """RobotModel.ik on the compiled chains: joint angles into q (12) putting the feet at
+    ``feet_base`` (4, 3), from ``q_init``. Returns the worst foot error after the last step, or
+    NaN when a residual below the trust step was corrected by one unmeasured step.
+    wk: (4, 3) positions, (4, 3, 3) Jacobians, (4, 3) error, (4, 3) step: 72 floats."""
+    iters, tol, damping, trust_step = int(prm[0]), prm[1], prm[2], prm[3]
+    max_step, active_set = prm[4], prm[5] != 0.0
+    pos = wk[0:12].reshape((4, 3))
+    J = wk[12:48].reshape((4, 3, 3))
+    e = wk[48:60].reshape((4, 3))
+    dq = wk[60:72].reshape((4, 3))
+    for i in range(12):
+        q[i] = q_init[i]
+    err_max = np.inf
+    for it in range(iters + 1):
+        fk(geo, q, pos, J, True)
+        m2 = 0.0
+        for leg in range(4):
+            s = 0.0
+            for i in range(3):
+                d = feet_base[leg, i] - pos[leg, i]
+                e[leg, i] = d
+                s += d * d
+            if s > m2:
+                m2 = s
+        err_max = math.sqrt(m2)
+        if err_max < tol or it == iters:
+            break
+        trusted = err_max < trust_step
+        if not _solve3(J, e, dq, 1e-6):  # near a singularity: damped least squares
+            for leg in range(4):
+                JJt = np.empty((3, 3))
+                for i in range(3):
+                    for j in range(3):
+                        JJt[i, j] = J[leg, i, 0] * J[leg, j, 0] + J[leg, i, 1] * J[leg, j, 1] + J[leg, i, 2] * J[leg, j, 2]
+                    JJt[i, i] += damping
+                y = np.linalg.solve(JJt, e[leg].copy())
+                for j in range(3):
+                    dq[leg, j] = J[leg, 0, j] * y[0] + J[leg, 1, j] * y[1] + J[leg, 2, j] * y[2]
+        if max_step >= 0.0 or active_set:
+            _limit_step(J, e, dq, q, lo, hi, max_step, active_set)
+        for leg in range(4):
+            for j in range(3):
+                k = 3 * leg + j
+                qn = q[k] + dq[leg, j]
+                qn = max(qn, lo[k])
+                q[k] = min(qn, hi[k])
+        if trusted:
+            err_max = np.nan
+            break
+    return err_max
+
+@njit(cache=True)
+def _minjerk(s):
+    """control.swing.minjerk"""
+    s = 0.0 if s < 0.0 else 1.0 if s > 1.0 else s
+    return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+
+
+@njit(cache=True)
+def _minjerk_d(s):
+    """control.swing.minjerk_d"""
+    if s <= 0.0 or s >= 1.0:
+        return 0.0
+    return 30.0 * s * s * (1.0 - s) * (1.0 - s)
+
+
+@njit(cache=True)
+def _swing_point(seg, leg, s, clearance, outward, side, pos, vel):
+    """control.swing.swing_point for the leg's stance points in s0 and s1, into pos, vel (3)."""
+    a0 = 12 + 3 * leg
+    a1 = 24 + 3 * leg
+    p00, p01, p02 = seg[a0], seg[a0 + 1], seg[a0 + 2]
+    p10, p11, p12 = seg[a1], seg[a1 + 1], seg[a1 + 2]
+    apex = max(p02, p12) + clearance
+    h = (s - 0.2) / 0.6
+    sh, dsh = _minjerk(h), _minjerk_d(h) / 0.6
+    pos[0] = p00 + (p10 - p00) * sh
+    pos[1] = p01 + (p11 - p01) * sh
+    vel[0] = (p10 - p00) * dsh
+    vel[1] = (p11 - p01) * dsh
+    if s < 0.4:
+        a = s / 0.4
+        pos[2] = p02 + (apex - p02) * _minjerk(a)
+        vel[2] = (apex - p02) * _minjerk_d(a) / 0.4
+    elif s < 0.6:
+        pos[2], vel[2] = apex, 0.0
+    else:
+        a = (s - 0.6) / 0.4
+        pos[2] = apex + (p12 - apex) * _minjerk(a)
+        vel[2] = (p12 - apex) * _minjerk_d(a) / 0.4
+    if outward != 0.0:
+        c = min(max(s, 0.0), 1.0)
+        pos[1] += side * outward * np.sin(np.pi * c)
+        vel[1] += side * outward * np.pi * np.cos(np.pi * c)
+
+
+@njit(cache=True)
+def reference(seg, s, d, leg, clearance, outward, side, swinging, com_offset, geo, ik_prm, lo, hi,
+              q_prev, fresh, dt, base_rpy, base_w, base_v, base_pos, feet, feet_vel, stance,
+              q_des, dq_des, wk):
+    """One reference sample at phase s of a segment of duration d (TrajectoryGenerator.update).
+
+    leg: the segment's swing leg (-1: none); swinging: whether it is off the ground now.
+    Writes the Reference's arrays; q_prev (12) becomes the new IK solution. Returns the IK's
+    error (NaN when trusted). wk: 72 (IK) + 12 (feet, base frame) + 3 + 3 + 12 floats."""
+    b = _minjerk(s)
+    db = _minjerk_d(s) / d if d > 0 and s < 1.0 else 0.0
+    for i in range(3):
+        p0, p1 = seg[i], seg[3 + i]
+        r0, r1 = seg[6 + i], seg[9 + i]
+        base_pos[i] = p0 + (p1 - p0) * b
+        base_rpy[i] = r0 + (r1 - r0) * b
+        base_w[i] = (r1 - r0) * db
+        base_v[i] = (p1 - p0) * db
+    # hal.spatial.rpy_to_matrix
+    r, p, y = base_rpy[0], base_rpy[1], base_rpy[2]
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    R = np.empty((3, 3))
+    R[0, 0], R[0, 1], R[0, 2] = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
+    R[1, 0], R[1, 1], R[1, 2] = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
+    R[2, 0], R[2, 1], R[2, 2] = -sp, cp * sr, cp * cr
+    base = np.empty(3)
+    for i in range(3):
+        base[i] = base_pos[i] - (R[i, 0] * com_offset[0] + R[i, 1] * com_offset[1] + R[i, 2] * com_offset[2])
+    for l_ in range(4):
+        for i in range(3):
+            feet[l_, i] = seg[24 + 3 * l_ + i]
+            feet_vel[l_, i] = 0.0
+        stance[l_] = True
+    if leg >= 0:
+        ds = 1.0 / d if d > 0 else 0.0
+        pos = wk[84:87]
+        vel = wk[87:90]
+        _swing_point(seg, leg, s, clearance, outward, side, pos, vel)
+        for i in range(3):
+            feet[leg, i] = pos[i]
+            feet_vel[leg, i] = vel[i] * ds if s < 1.0 else 0.0
+        if swinging:
+            stance[leg] = False
+    fb = wk[72:84].reshape((4, 3))
+    for l_ in range(4):
+        e0, e1, e2 = feet[l_, 0] - base[0], feet[l_, 1] - base[1], feet[l_, 2] - base[2]
+        for j in range(3):
+            fb[l_, j] = e0 * R[0, j] + e1 * R[1, j] + e2 * R[2, j]
+    qn = wk[90:102]
+    err = ik(geo, fb, q_prev, ik_prm, lo, hi, qn, wk[0:72])
+    for i in range(12):
+        dq_des[i] = 0.0 if fresh else (qn[i] - q_prev[i]) / dt
+        q_des[i] = qn[i]
+        q_prev[i] = qn[i]
+    return err
+
+
+N_SEG = 36
+WK_SIZE = 102
