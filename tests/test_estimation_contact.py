@@ -100,3 +100,26 @@ def test_load_cell_source():
     det.update(fr)
     st = det.update(fr)
     assert st.tolist() == [True, False, True, False]
+
+
+def test_compiled_forces_equal_the_pinocchio_path(model):
+    """The compiled path (EKF leg chains rotated to world axes, compiled solve) gives the
+    pinocchio path's forces to rounding, with and without an orientation, and leaves the shared
+    model as it was."""
+    qs, taus, _ = _trace(model, n=200, seed=3)
+    fast = ContactDetector(model, copy_model=False)
+    slow = ContactDetector(model)
+    assert fast._fast
+    slow._fast = False
+    rng = np.random.default_rng(1)
+    model.update(np.array([1.0, 2.0, 0.5]), np.array([0.0, 0.0, 0.0, 1.0]), qs[0])
+    feet = model.feet.copy()
+    for k in range(len(qs)):
+        quat = None
+        if k % 2:
+            quat = rng.normal(scale=[0.1, 0.1, 0.3, 1.0])
+            quat /= np.linalg.norm(quat)
+        a = fast.forces_from_torques(qs[k], taus[k], quat).copy()
+        b = slow.forces_from_torques(qs[k], taus[k], quat)
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-8)
+    np.testing.assert_array_equal(model.feet, feet)  # copy_model=False: the caller's model untouched
