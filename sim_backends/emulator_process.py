@@ -20,9 +20,9 @@ Device clocks (``clock``):
   within the 100-300 us real drives show); CiA 402 drives take the newest process image each
   tick and a frame is answered at once with the inputs of the last tick. Command watchdogs count
   wall time. Until a joint's motor is first driven (its first command after enter-motor-mode, or
-  its drive in *Operation enabled*) the joint is held where it started (``hold_until_enabled``,
-  the robot standing on its stand): a host needs seconds to configure, and a limp robot would
-  lie on the ground by then.
+  its drive in *Operation enabled* given a torque) the joint is held where it started
+  (``hold_until_enabled``, the robot standing on its stand): a host needs seconds to configure,
+  and a limp robot would lie on the ground by then.
 - ``"stepped"`` -- lock-step: the host's frames step the physics (a full command set, or a
   cyclic EtherCAT frame); nothing moves without them. Deterministic: tests and replay.
 """
@@ -289,8 +289,11 @@ class EmulatorProcess:
     def is_alive(self) -> bool:
         return self.proc.is_alive()
 
-    def inject(self, name: str, *args):
+    def inject(self, name: str, *args, timeout: float = 5.0):
+        """Send a request over the control pipe; TimeoutError when no answer came in ``timeout`` s."""
         self._control.send((name, args))
+        if not self._control.poll(timeout):
+            raise TimeoutError(f"the emulator did not answer '{name}' within {timeout:g} s")
         status, result = self._control.recv()
         if status != "ok":
             raise ValueError(result)

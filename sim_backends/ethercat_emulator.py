@@ -616,7 +616,7 @@ class EmulatedSegment:
     def start_wall_clock(self, hold: bool = True) -> None:
         """From now on frames do not step the physics (:class:`EmulatorServer` on the wall clock
         runs :meth:`free_step`). ``hold``: each joint is held where it is (PD ``hold_gains``)
-        until its drive is first in *Operation enabled*."""
+        until its drive, in *Operation enabled*, is first given a torque (or CSP gains)."""
         self.stepped = False
         if hold and self.hold_gains is not None and self.drives:
             n = len(self._q)
@@ -631,7 +631,10 @@ class EmulatedSegment:
     def _apply_hold(self, tau: np.ndarray) -> None:
         held, kp, kd, q0, tau_max = self._hold
         for blk in ([self._vector] if self._vector is not None else self._blocks):
-            held[blk.joints[blk.active > 0.0]] = False  # its drive is enabled: it drives the joint
+            # its drive is enabled and commanded (a torque, or CSP gains): it drives the joint;
+            # the master's enable sequence sends zero targets, the joint stays held meanwhile
+            driven = (blk.active > 0.0) & ((blk.tt != 0) | (blk.to != 0) | (blk.kp != 0))
+            held[blk.joints[driven]] = False
         if not held.any():
             self._hold = None
             return
@@ -828,7 +831,7 @@ class EmulatorServer:
         """``clock``: ``"stepped"`` (default; cyclic frames step the segment) or ``"wall"`` (it
         cycles at 1 kHz of wall time on absolute deadlines, frames or not); ``free_run`` is the
         older name (True: wall). ``hold_until_enabled`` (wall): the joints are held where they
-        are until their drives are enabled (:meth:`EmulatedSegment.start_wall_clock`)."""
+        are until their drives are enabled and commanded (:meth:`EmulatedSegment.start_wall_clock`)."""
         self.segment = segment
         self.clock = resolve_clock(clock, free_run, "stepped")
         self.free_run = self.clock == "wall"  # the older name
