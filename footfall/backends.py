@@ -9,7 +9,14 @@ differs:
 | `can-virtual`  | `CanRobot` (python-can `virtual`) | CAN emulator + pybullet in this process     |
 | `can-udp`      | `CanRobot` (`udp_multicast`) | emulator + pybullet in their own process         |
 | `socketcan`    | `CanRobot` (`socketcan`)   | emulator + pybullet in their own process           |
-| `ethercat-udp` | `EthercatRobot` (UDP 0x88A4) | emulated segment + pybullet in a thread          |
+| `ethercat-udp` | `EthercatRobot` (UDP 0x88A4) | segment + pybullet in a thread (lock-step), in their own process (`--realtime`) |
+
+The emulated devices' clock follows the host's: lock-stepped (``stepped=True``, default
+``footfall run``) the host's frames step the physics, deterministic; with ``--realtime``
+(``stepped=False``) the devices in their own process run on their own wall clock (physics at
+1 kHz of wall time, one reply per command frame after a drive-like latency; see
+:mod:`footfall.sim_backends.emulator_process`). ``can-virtual`` stays lock-stepped in this
+process (the emulator is the bus's peer).
 
 The simulator's truth (for evaluation and ``--state ground-truth``) never travels through the
 HAL: in-process it is read from the simulator object, from another process through a small
@@ -87,6 +94,19 @@ class Backend:
                 pass
 
 
+def _with_emulator(stats, emu):
+    """The HAL's counters plus, for devices on their own clock, the emulator's (its ticks, its
+    own overruns, how late its replies went), asked over its control pipe."""
+    def both() -> dict:
+        s = stats()
+        try:
+            s["emulator"] = emu.stats()
+        except (OSError, EOFError, ValueError):  # the emulator is gone: its counters with it
+            pass
+        return s
+    return both
+
+
 def _sim_factory(cfg, terrain, sim_options, q0, link=None):
     def make(*_args):
         from footfall.sim_backends.pybullet_backend import PybulletRobot
@@ -118,7 +138,10 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
     """Build the named backend, its motors not yet enabled (the HAL's ``enable()`` does that, after
     the runner's warm-up). ``stepped``: lock-step simulation, where the emulated devices
     step the physics only when a whole command set has arrived (no wall-clock time-outs).
-    ``emulator``: keyword arguments for the device emulator (fault injection, e.g. drop_reply_prob).
+    ``stepped=False`` (``--realtime``): the can-udp, socketcan and ethercat-udp devices run in
+    their own process on their own wall clock (``clock="wall"``).
+    ``emulator``: keyword arguments for the device emulator (fault injection, e.g. drop_reply_prob;
+    ``reply_latency_s`` on the wall clock).
     ``reply_timeout_s`` (can-udp, socketcan): the host's deadline for the replies and the lock-stepped
     emulator's for a whole command set, 0.05 s by default; longer where the emulation runs below
     1 kHz (the SocketCAN VM under software emulation), the emulator then gets 600 times it to start.
@@ -148,25 +171,19 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
     if name in ("can-udp", "socketcan"):
         from footfall.hal.can.config import can_config
         from footfall.hal.can.robot import CanRobot
-        from footfall.sim_backends.can_emulator import spawn_emulator
+        from footfall.sim_backends.emulator_process import spawn
         interface = "udp_multicast" if name == "can-udp" else "socketcan"
         deadline = 0.05 if reply_timeout_s is None else float(reply_timeout_s)
         ccfg = can_config(cfg.name, interface, channels, reply_timeout_s=deadline)
         link = TruthLink()
         # the emulator waits a quarter of the host's deadline for a whole command set: a lost
         # command must not keep it past the host's deadline for the replies
-        lockstep = {"free_run": False, "gather_timeout_s": deadline / 4} if stepped else {}
-        lockstep.update(emulator)
-        proc, stop = spawn_emulator(cfg.name, ccfg.channels, interface,
-                                    physics_factory=_sim_factory(cfg, terrain, sim_options, q0, link), **lockstep)
-
-        def stop_emulator():
-            stop.set()
-            proc.join(timeout=5)
-            if proc.is_alive():
-                proc.kill()
-
+        opts = {"clock": "stepped", "gather_timeout_s": deadline / 4} if stepped else {"clock": "wall"}
+        opts.update(emulator)
         start_timeout = max(30.0, 600 * deadline)
+        emu = spawn("can", cfg, _sim_factory(cfg, terrain, sim_options, q0, link), start_method="fork",
+                    timeout=start_timeout, channels=ccfg.channels, interface=interface, **opts)
+        proc, stop_emulator = emu.proc, emu.stop
         try:
             hal = CanRobot(ccfg, start_timeout_s=start_timeout, log_path=can_log, enable=False,
                            frame_loss_pct=frame_loss_pct)
@@ -179,10 +196,27 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
             from footfall.hal.interface import HalError
             raise HalError(f"the {name} emulator process did not start its simulator within {start_timeout:g} s")
         return Backend(hal, lambda feet=True: link.state(), link.trunk_contact, [stop_emulator, hal.close],
-                       stats=hal.stats)
+                       stats=hal.stats if stepped else _with_emulator(hal.stats, emu))
 
     # ethercat-udp
     from footfall.hal.ethercat.robot import EthercatRobot
+    if not stepped:  # the segment in its own process, on its own clock; the truth through shared memory
+        from footfall.sim_backends.emulator_process import spawn
+        link = TruthLink()
+        emu = spawn("ethercat", cfg, _sim_factory(cfg, terrain, sim_options, q0, link), start_method="fork",
+                    host="127.0.0.1", port=0, **{"clock": "wall", **emulator})
+        try:
+            hal = EthercatRobot(cfg, "127.0.0.1", emu.port, enable=False, frame_loss_pct=frame_loss_pct)
+        except Exception:
+            emu.stop()
+            raise
+        if not link.wait_published(30.0, emu.is_alive):
+            hal.close()
+            emu.stop()
+            from footfall.hal.interface import HalError
+            raise HalError("the ethercat-udp emulator process did not start its simulator within 30 s")
+        return Backend(hal, lambda feet=True: link.state(), link.trunk_contact, [emu.stop, hal.close],
+                       stats=_with_emulator(hal.stats, emu))
     from footfall.sim_backends.ethercat_emulator import EmulatedSegment, EmulatorServer
     sim = make_sim()
     seg = EmulatedSegment.for_robot(cfg, sim)
