@@ -226,3 +226,51 @@ def test_controller_kernels_match_the_numpy_reference(hyq):
         np.testing.assert_array_equal(q_des, dq_ref * 2e-3 + q_ref)
         np.testing.assert_array_equal(dq_des, dq_ref)
         np.testing.assert_allclose(tau_fb, kp * (q_des - q) + kd * (dq_ref - dq), atol=1e-12)
+
+
+def test_nothing_compiles_once_the_controller_and_detector_are_built(hyq):
+    """Every kernel a tick reaches (controller, force split, trajectory, contact detection) is
+    compiled or loaded when its object is built: a closed-loop walk on noisy sensors with the
+    EKF in front adds no signature to any of them."""
+    from numba.core.registry import CPUDispatcher
+
+    from footfall.control import traj_kernel, vmc_kernel
+    from footfall.control.controller import Controller
+    from footfall.control.crawl import crawl_plan
+    from footfall.estimation import contact
+    from footfall.hal.types import BodyPose
+    from footfall.session import EkfEstimator
+    from footfall.sim_backends.pybullet_backend import PybulletRobot, SimOptions
+    from footfall.sim_backends.terrain import flat
+
+    cfg, q0 = hyq.cfg, hyq.nominal_q()
+    sim = PybulletRobot(cfg, flat(), SimOptions(noise=True), q0=q0)
+    try:
+        ctls = [Controller(hyq, vmc=m) for m in ("lstsq", "qp")]
+        truth = sim.ground_truth()
+        est = EkfEstimator(hyq, sim.ground_truth(feet=False))
+        off = ctls[0].com_offset
+        plan = crawl_plan(truth.feet, BodyPose(truth.position + off, np.zeros(3)),
+                          np.array([truth.position[0] + 1.0, 0.0]), cfg.stance - off[:2], cfg.gait, cfg.body_height)
+        for c in ctls:
+            c.traj.set_plan(plan, q0)
+        from footfall.estimation import ekf_kernel
+        kernels = [o for mod in (vmc_kernel, traj_kernel, contact) for o in vars(mod).values()
+                   if isinstance(o, CPUDispatcher)] + [ekf_kernel.kinematics]  # the detector calls it
+        assert all(len(k.signatures) for k in kernels if k.py_func.__name__ in
+                   ("qp_forces", "lstsq_forces", "wrench", "command", "reference", "_forces_kernel"))
+        before = {k: len(k.signatures) for k in kernels}
+        for k in range(1500):  # 1.5 s: the first swing included
+            t = (k + 1) * 1_000_000
+            frame = sim.read()
+            s = est.update(frame)
+            for c in ctls:
+                if k % 4 == 0:
+                    c.update_reference(t)
+                cmd = c.tick(s, t)
+            sim.write(cmd)
+        assert not ctls[1].ref.stance.all() or ctls[1].traj.k > 1
+        grown = [k.py_func.__qualname__ for k in kernels if len(k.signatures) != before[k]]
+        assert not grown, grown
+    finally:
+        sim.close()
