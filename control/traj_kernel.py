@@ -35,6 +35,7 @@ from numba import njit
 
 # ik parameters (prm): iterations, tolerance, damping, trust step, max step (< 0: none), active set
 N_IK_PRM = 6
+IK_WK_SIZE = 117
 
 
 def chain_geometry(model, foot_ids, iq) -> np.ndarray | None:
@@ -87,11 +88,17 @@ def _rot_axis(ax, ay, az, th, out):
 def fk(geo, q, pos, J, jac):
     """Feet ``pos`` (4, 3) in the base frame at joint angles q (12); their Jacobians J (4, 3, 3)
     (d foot / d the leg's joints, base axes) when ``jac``."""
-    Rc = np.empty((3, 3))
-    Rj = np.empty((3, 3))
-    Rq = np.empty((3, 3))
-    org = np.empty((3, 3))
-    axw = np.empty((3, 3))
+    _fk(geo, q, pos, J, jac, np.empty(45))
+
+
+@njit(cache=True)
+def _fk(geo, q, pos, J, jac, sc):
+    """fk with its scratch space sc (45) given (nothing allocated)."""
+    Rc = sc[0:9].reshape((3, 3))
+    Rj = sc[9:18].reshape((3, 3))
+    Rq = sc[18:27].reshape((3, 3))
+    org = sc[27:36].reshape((3, 3))
+    axw = sc[36:45].reshape((3, 3))
     for leg in range(4):
         g = geo[leg]
         pc0, pc1, pc2 = 0.0, 0.0, 0.0
@@ -157,15 +164,17 @@ def _limit_step(J, e, dq, q, lo, hi, max_step, active_set):
     if active_set:
         for leg in range(4):
             b0 = 3 * leg
-            fixed = np.zeros(3, dtype=np.bool_)
             anybad = False
             for j in range(3):
                 qn = q[b0 + j] + dq[leg, j]
                 if qn < lo[b0 + j] or qn > hi[b0 + j]:
-                    fixed[j] = True
                     anybad = True
             if not anybad:
                 continue
+            fixed = np.zeros(3, dtype=np.bool_)  # (allocations only on this rare path)
+            for j in range(3):
+                qn = q[b0 + j] + dq[leg, j]
+                fixed[j] = qn < lo[b0 + j] or qn > hi[b0 + j]
             d = dq[leg].copy()
             for _ in range(3):
                 for j in range(3):
@@ -224,7 +233,7 @@ def ik(geo, feet_base, q_init, prm, lo, hi, q, wk):
     """RobotModel.ik on the compiled chains: joint angles into q (12) putting the feet at
     ``feet_base`` (4, 3), from ``q_init``. Returns the worst foot error after the last step, or
     NaN when a residual below the trust step was corrected by one unmeasured step.
-    wk: (4, 3) positions, (4, 3, 3) Jacobians, (4, 3) error, (4, 3) step: 72 floats."""
+    wk (IK_WK_SIZE): (4, 3) positions, (4, 3, 3) Jacobians, (4, 3) error, (4, 3) step, fk scratch."""
     iters, tol, damping, trust_step = int(prm[0]), prm[1], prm[2], prm[3]
     max_step, active_set = prm[4], prm[5] != 0.0
     pos = wk[0:12].reshape((4, 3))
@@ -234,8 +243,9 @@ def ik(geo, feet_base, q_init, prm, lo, hi, q, wk):
     for i in range(12):
         q[i] = q_init[i]
     err_max = np.inf
+    sc = wk[72:117]
     for it in range(iters + 1):
-        fk(geo, q, pos, J, True)
+        _fk(geo, q, pos, J, True, sc)
         m2 = 0.0
         for leg in range(4):
             s = 0.0
@@ -325,7 +335,8 @@ def reference(seg, s, d, leg, clearance, outward, side, swinging, com_offset, ge
 
     leg: the segment's swing leg (-1: none); swinging: whether it is off the ground now.
     Writes the Reference's arrays; q_prev (12) becomes the new IK solution. Returns the IK's
-    error (NaN when trusted). wk: 72 (IK) + 12 (feet, base frame) + 3 + 3 + 12 floats."""
+    error (NaN when trusted). wk (WK_SIZE): the IK's, the feet in the base frame, the swing
+    point, the new joint angles, the base rotation and position."""
     b = _minjerk(s)
     db = _minjerk_d(s) / d if d > 0 and s < 1.0 else 0.0
     for i in range(3):
@@ -338,11 +349,11 @@ def reference(seg, s, d, leg, clearance, outward, side, swinging, com_offset, ge
     # hal.spatial.rpy_to_matrix
     r, p, y = base_rpy[0], base_rpy[1], base_rpy[2]
     cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    R = np.empty((3, 3))
+    R = wk[147:156].reshape((3, 3))
     R[0, 0], R[0, 1], R[0, 2] = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
     R[1, 0], R[1, 1], R[1, 2] = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
     R[2, 0], R[2, 1], R[2, 2] = -sp, cp * sr, cp * cr
-    base = np.empty(3)
+    base = wk[156:159]
     for i in range(3):
         base[i] = base_pos[i] - (R[i, 0] * com_offset[0] + R[i, 1] * com_offset[1] + R[i, 2] * com_offset[2])
     for l_ in range(4):
@@ -352,21 +363,21 @@ def reference(seg, s, d, leg, clearance, outward, side, swinging, com_offset, ge
         stance[l_] = True
     if leg >= 0:
         ds = 1.0 / d if d > 0 else 0.0
-        pos = wk[84:87]
-        vel = wk[87:90]
+        pos = wk[129:132]
+        vel = wk[132:135]
         _swing_point(seg, leg, s, clearance, outward, side, pos, vel)
         for i in range(3):
             feet[leg, i] = pos[i]
             feet_vel[leg, i] = vel[i] * ds if s < 1.0 else 0.0
         if swinging:
             stance[leg] = False
-    fb = wk[72:84].reshape((4, 3))
+    fb = wk[117:129].reshape((4, 3))
     for l_ in range(4):
         e0, e1, e2 = feet[l_, 0] - base[0], feet[l_, 1] - base[1], feet[l_, 2] - base[2]
         for j in range(3):
             fb[l_, j] = e0 * R[0, j] + e1 * R[1, j] + e2 * R[2, j]
-    qn = wk[90:102]
-    err = ik(geo, fb, q_prev, ik_prm, lo, hi, qn, wk[0:72])
+    qn = wk[135:147]
+    err = ik(geo, fb, q_prev, ik_prm, lo, hi, qn, wk[0:IK_WK_SIZE])
     for i in range(12):
         dq_des[i] = 0.0 if fresh else (qn[i] - q_prev[i]) / dt
         q_des[i] = qn[i]
@@ -375,4 +386,4 @@ def reference(seg, s, d, leg, clearance, outward, side, swinging, com_offset, ge
 
 
 N_SEG = 36
-WK_SIZE = 102
+WK_SIZE = 159

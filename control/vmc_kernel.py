@@ -54,14 +54,15 @@ _T = _U + NV  # (12,) scratch
 _ACT = _T + NV  # (12,) active constraint indices (as floats)
 _ISACT = _ACT + NV  # (48,) 1.0 where active
 _X0 = _ISACT + NC  # (12,) unconstrained minimum H a
-WK_SIZE = _X0 + NV
+_COLS = _X0 + NV  # (4,) leg of each variable block (as floats)
+WK_SIZE = _COLS + 4
 
 OK, INFEASIBLE, MAX_ITER = 0, 1, 2
 
 
 @njit(cache=True)
 def _grasp(r, stance, A, cols):
-    """A (6, n) for the stance feet; returns n. cols[k] = leg of variable block k."""
+    """A (6, n) for the stance feet; returns n. cols[k] = leg of variable block k (a float)."""
     n = 0
     for leg in range(4):
         if not stance[leg]:
@@ -126,7 +127,7 @@ def lstsq_forces(W, r, stance, f, wk):
     A = wk[_A:_A + 72].reshape((6, 12))
     M = wk[_M:_M + 144].reshape((12, 12))
     y = wk[_T:_T + NV]
-    cols = np.empty(4, dtype=np.int64)
+    cols = wk[_COLS:_COLS + 4]
     n = _grasp(r, stance, A, cols)
     for i in range(12):
         f[i] = 0.0
@@ -142,7 +143,7 @@ def lstsq_forces(W, r, stance, f, wk):
         return 1
     _chol_solve(M, 6, W, y)
     for b in range(n // 3):
-        leg = cols[b]
+        leg = int(cols[b])
         for j in range(3):
             k = 3 * b + j
             s = 0.0
@@ -192,8 +193,8 @@ def qp_forces(W, r, stance, J, S, tau_max, prm, f, wk):
     act_f = wk[_ACT:_ACT + NV]
     isact = wk[_ISACT:_ISACT + NC]
     x0 = wk[_X0:_X0 + NV]
-    cols = np.empty(4, dtype=np.int64)
-    act = np.empty(NV, dtype=np.int64)
+    cols = wk[_COLS:_COLS + 4]
+    act = act_f  # active constraint indices, as floats
     for i in range(12):
         f[i] = 0.0
     n = _grasp(r, stance, A, cols)
@@ -223,7 +224,7 @@ def qp_forces(W, r, stance, J, S, tau_max, prm, f, wk):
     # constraints, 12 per stance leg
     m = 0
     for blk in range(n // 3):
-        leg = cols[blk]
+        leg = int(cols[blk])
         c0 = 3 * blk
         for rr in range(12):
             for j in range(n):
@@ -287,7 +288,7 @@ def qp_forces(W, r, stance, J, S, tau_max, prm, f, wk):
             refined = True
             if q > 0:
                 for a_ in range(q):
-                    ia = act[a_]
+                    ia = int(act[a_])
                     s = b[ia]
                     for j in range(n):
                         s -= C[ia, j] * x0[j]
@@ -322,7 +323,7 @@ def qp_forces(W, r, stance, J, S, tau_max, prm, f, wk):
                 z[i] = hnp[i]
             if q > 0:
                 for a_ in range(q):
-                    ia = act[a_]
+                    ia = int(act[a_])
                     s = 0.0
                     for j in range(n):
                         s += C[ia, j] * hnp[j]
@@ -377,7 +378,7 @@ def qp_forces(W, r, stance, J, S, tau_max, prm, f, wk):
                 added = True
                 break
             # partial step: drop the k-th active constraint and step again toward p
-            isact[act[k]] = 0.0
+            isact[int(act[k])] = 0.0
             for a_ in range(k, q - 1):
                 act[a_] = act[a_ + 1]
                 u[a_] = u[a_ + 1]
@@ -386,10 +387,10 @@ def qp_forces(W, r, stance, J, S, tau_max, prm, f, wk):
             q -= 1
         if not added:
             return MAX_ITER
-    for a_ in range(NV):
-        act_f[a_] = act[a_] if a_ < q else -1.0
+    for a_ in range(q, NV):
+        act_f[a_] = -1.0
     for blk in range(n // 3):
-        leg = cols[blk]
+        leg = int(cols[blk])
         for j in range(3):
             f[3 * leg + j] = x[3 * blk + j]
     return status
@@ -423,17 +424,20 @@ def wrench(pos, quat, v, w, feet, com_offset, mass, gains, p_des, v_des, R_des, 
     W[2] = mass * (gains[2] * (p_des[2] - p2) + gains[5] * (v_des[2] - v2))
     W[2] += mass * GRAVITY
     # rotation error: log map of E = R_des R^T (hal.spatial.rotation_error)
-    E = np.empty((3, 3))
-    for i in range(3):
-        a0, a1, a2 = R_des[i, 0], R_des[i, 1], R_des[i, 2]
-        E[i, 0] = a0 * R00 + a1 * R01 + a2 * R02
-        E[i, 1] = a0 * R10 + a1 * R11 + a2 * R12
-        E[i, 2] = a0 * R20 + a1 * R21 + a2 * R22
-    c = 0.5 * (E[0, 0] + E[1, 1] + E[2, 2] - 1.0)
+    E00 = R_des[0, 0] * R00 + R_des[0, 1] * R01 + R_des[0, 2] * R02
+    E01 = R_des[0, 0] * R10 + R_des[0, 1] * R11 + R_des[0, 2] * R12
+    E02 = R_des[0, 0] * R20 + R_des[0, 1] * R21 + R_des[0, 2] * R22
+    E10 = R_des[1, 0] * R00 + R_des[1, 1] * R01 + R_des[1, 2] * R02
+    E11 = R_des[1, 0] * R10 + R_des[1, 1] * R11 + R_des[1, 2] * R12
+    E12 = R_des[1, 0] * R20 + R_des[1, 1] * R21 + R_des[1, 2] * R22
+    E20 = R_des[2, 0] * R00 + R_des[2, 1] * R01 + R_des[2, 2] * R02
+    E21 = R_des[2, 0] * R10 + R_des[2, 1] * R11 + R_des[2, 2] * R12
+    E22 = R_des[2, 0] * R20 + R_des[2, 1] * R21 + R_des[2, 2] * R22
+    c = 0.5 * (E00 + E11 + E22 - 1.0)
     c = max(-1.0, min(1.0, c))
     angle = math.acos(c)
     k = 0.5 if angle < 1e-6 else angle / (2.0 * math.sin(angle))
-    e0, e1, e2 = k * (E[2, 1] - E[1, 2]), k * (E[0, 2] - E[2, 0]), k * (E[1, 0] - E[0, 1])
+    e0, e1, e2 = k * (E21 - E12), k * (E02 - E20), k * (E10 - E01)
     W[3] = gains[6] * e0 + gains[9] * (w_des[0] - w0)
     W[4] = gains[7] * e1 + gains[10] * (w_des[1] - w1)
     W[5] = gains[8] * e2 + gains[11] * (w_des[2] - w2)

@@ -72,8 +72,8 @@ def bench_control(robot: str = "hyq", seconds: float = 10.0, vmc=None, out=print
     for c in (ctl_l, ctl_q):
         c.traj.set_plan(plan, q0)
     tau_max = cfg.tau_max
-    q_ik, wk_ik = np.zeros(12), np.zeros(72)
     tr = ctl_l.traj
+    q_ik, wk_ik = np.zeros(12), np.zeros(tr._tk.IK_WK_SIZE if tr._geo is not None else 1)
     if tr._geo is not None:  # the bench calls the IK kernel directly: load it first
         tr._tk.ik(tr._geo, model.nominal_feet_base(), q0, tr._ik_prm, tr._q_lo, tr._q_hi, q_ik, wk_ik)
     for i, (t, state, stance, frame) in enumerate(states):

@@ -121,7 +121,7 @@ def test_compiled_ik_is_robot_model_ik(robot, request):
         np.testing.assert_allclose(J, m.foot_jacobians, atol=1e-12)
     max_step = -1.0 if m._ik_max_step is None else m._ik_max_step
     prm = np.array([8.0, 1e-4, 1e-4, 0.0, max_step, float(m._ik_active_set)])
-    wk, q_out = np.zeros(72), np.zeros(12)
+    wk, q_out = np.zeros(TK.IK_WK_SIZE), np.zeros(12)
     for k in range(150):
         scale = [0.02, 0.02, 0.02] if k % 2 else [0.1, 0.08, 0.15]
         target = m.nominal_feet_base() + rng.normal(scale=scale, size=(4, 3))
