@@ -303,8 +303,8 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
         from footfall.estimation.energy import EnergyMeter, motor_current
         meter = EnergyMeter.for_robot(cfg, mass=model.mass)
 
-    def bring_up(warm_plan) -> None:
-        """Every first call on a throwaway session, then the motors on, then the first frame."""
+    def configure(warm_plan) -> None:
+        """Every first call, on a throwaway session, before the motors are on."""
         make_est = (lambda m: EkfEstimator(m, start)) if opt.state == "ekf" else (lambda m: est)
         ws = warm_up(model, opt.vmc, warm_plan, make_est, truth, progress=show)
         phase("configure", f"warm-up done in {ws:.1f} s (kernels compiled or loaded, first solves)", show)
@@ -312,18 +312,26 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
             from .faults import FaultInjector
             hal.injector = FaultInjector(faults, hal)
             hal.injector.before_enable()
+
+    def enable() -> None:
+        """The motors on, the first frame, the estimator started from it. On the wall clock the
+        devices' watchdogs run from here: the loop must start at once (everything else is built)."""
+        import gc
+        gc.collect()  # the last full collection (tens of ms): before the motors are on
         phase("enable", "motors on", show)
         _enable(opt, hal)
         first = hal.read()  # the first frame (bus backends: devices answered, truth published)
         if opt.state == "ekf":
             start.q, start.dq = first.joints.q, first.joints.dq
+            start.stamp_ns = first.stamp_ns  # the robot's clock, not the configure-time truth's
             est.reset(start)
 
     if opt.map == "lidar":
         if backend.sim is None:
             raise UserError(f"--map lidar needs a simulator in this process (backend pybullet, can-virtual "
                             f"or ethercat-udp), not {opt.backend}")
-        bring_up(crawl_plan(truth.feet, start_body, goal, cfg.stance - off[:2], cfg.gait, cfg.body_height))
+        configure(crawl_plan(truth.feet, start_body, goal, cfg.stance - off[:2], cfg.gait, cfg.body_height))
+        enable()
         hm, map_info = _lidar_survey(opt, model, backend, est, terrain, truth, start_body)
         from dataclasses import replace as _replace
         terrain = _replace(terrain, planner_map=hm)
@@ -346,12 +354,9 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
     session = Session(model, opt.vmc, plan, est, replan=replan)
     ctl, adapt = session.controller, session.adaptation
     if map_info is None:
-        bring_up(plan)
+        configure(plan)
     if rec is not None:
         session.recorder = rec
-        rec.log_event("session_start", 0, plan=plan_to_dict(plan),
-                      start=state_to_dict(start) if opt.state == "ekf" else None,
-                      replayable=map_info is None, gain_ramp_s=GAIN_RAMP_S)
         rec.log_plan(plan, 0)
         rec.log_map("planner", terrain.planner_map, 0)
     injector = getattr(hal, "injector", None)
@@ -446,8 +451,14 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
                          f"to goal {d:.2f} m  state {ctl.traj.k}/{len(plan.states) - 1}   {'' if tty else chr(10)}")
         sys.stderr.flush()
 
+    if map_info is None:
+        enable()
+    if rec is not None:  # the estimator's start is the first frame's: known now
+        rec.log_event("session_start", 0, plan=plan_to_dict(plan),
+                      start=state_to_dict(start) if opt.state == "ekf" else None,
+                      replayable=map_info is None, gain_ramp_s=GAIN_RAMP_S)
     try:
-        sched.run(limit, stop=stop, progress=progress)
+        sched.run(limit, stop=stop, progress=progress, collect=False)
     finally:
         if rec is not None:
             rec.close()

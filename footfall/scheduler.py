@@ -221,7 +221,9 @@ class Scheduler:
         from footfall.hal.types import JointCommand
         self._ramped = JointCommand()
 
-    def run(self, duration_s: float, stop=None, progress=None) -> None:
+    def run(self, duration_s: float, stop=None, progress=None, collect: bool = True) -> None:
+        """``collect``: a full garbage collection first (False: the caller did it, before enabling
+        the motors); everything alive is then frozen and automatic collection is off."""
         n_ticks = int(round(duration_s * 1e9 / self.clock.tick_ns))
         self.stats = TickStats(n_ticks)
         wall = not getattr(self.clock, "stepped", True)
@@ -231,7 +233,8 @@ class Scheduler:
         clock = self.clock
         robot, est, ctl = self.robot, self.estimator, self.controller
         perf = time.perf_counter_ns
-        gc.collect()
+        if collect:
+            gc.collect()
         gc.freeze()
         gc_was = gc.isenabled()
         gc.disable()
