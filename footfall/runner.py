@@ -206,6 +206,11 @@ def run(opt: RunOptions, observe=None) -> dict:
         faults = parse_faults(opt.faults, JOINT_NAMES)
     except FaultSpecError as e:
         raise UserError(str(e)) from None
+    from .faults import WIRE
+    wire = [f.text for f in faults if f.kind in WIRE]
+    if wire and opt.backend == "pybullet":  # no wire there: the fault would silently not happen
+        raise UserError(f"--fault {wire[0]}: a wire fault needs a bus backend "
+                        f"({', '.join(b for b in BACKENDS if b != 'pybullet')}), not pybullet")
     if opt.watchdog_ms is not None and not (0 < opt.watchdog_ms < math.inf):
         raise UserError(f"--watchdog-ms {opt.watchdog_ms}: must be a positive, finite number of milliseconds")
     try:

@@ -73,7 +73,8 @@ def test_frame_loss_of_5_percent_on_ethercat_is_walked_through():
 
 @pytest.mark.parametrize("spec,word", [("nan", "unknown kind"), ("stall:ms=-1", "ms=-1"),
                                        ("nan-joint:joint=XX_KFE", "joint 'XX_KFE'"),
-                                       ("frame-loss:pct=200", "pct=200"), ("stall:when=3", "'when=3'")])
+                                       ("frame-loss:pct=200", "pct=200"), ("stall:when=3", "'when=3'"),
+                                       ("motor-silent", "needs a bus backend")])
 def test_a_bad_fault_spec_is_a_user_error_naming_it(spec, word):
     with pytest.raises(UserError, match=word.replace("(", r"\(")):
         run(RunOptions(robot="pegasus", backend="pybullet", faults=[spec], progress=False))
