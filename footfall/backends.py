@@ -148,6 +148,8 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
     ``frame_loss_pct``: the bus backends lose that share of frames both ways from the very first
     (``--fault frame-loss:at=0``: bring-up included)."""
     emulator = dict(emulator or {})
+    # where the devices' own process runs (--realtime): only for the backends that spawn one
+    own_process = {k: emulator.pop(k) for k in ("cpus", "rt_priority") if k in emulator}
     if name not in BACKENDS:
         from footfall.runner import UserError
         raise UserError(f"unknown backend '{name}'; valid backends: {', '.join(BACKENDS)}")
@@ -180,6 +182,8 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
         # command must not keep it past the host's deadline for the replies
         opts = {"clock": "stepped", "gather_timeout_s": deadline / 4} if stepped else {"clock": "wall"}
         opts.update(emulator)
+        if not stepped:
+            opts.update(own_process)
         start_timeout = max(30.0, 600 * deadline)
         emu = spawn("can", cfg, _sim_factory(cfg, terrain, sim_options, q0, link), start_method="fork",
                     timeout=start_timeout, channels=ccfg.channels, interface=interface, **opts)
@@ -204,7 +208,7 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
         from footfall.sim_backends.emulator_process import spawn
         link = TruthLink()
         emu = spawn("ethercat", cfg, _sim_factory(cfg, terrain, sim_options, q0, link), start_method="fork",
-                    host="127.0.0.1", port=0, **{"clock": "wall", **emulator})
+                    host="127.0.0.1", port=0, **{"clock": "wall", **emulator, **own_process})
         try:
             hal = EthercatRobot(cfg, "127.0.0.1", emu.port, enable=False, frame_loss_pct=frame_loss_pct)
         except Exception:

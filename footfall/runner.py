@@ -243,14 +243,42 @@ def run(opt: RunOptions, observe=None) -> dict:
     from footfall.sim_backends.pybullet_backend import SimOptions
 
     q0 = model.nominal_q()
-    backend = make_backend(opt.backend, cfg, terrain, SimOptions(noise=opt.noise, seed=opt.seed, gui=opt.gui),
-                           q0, channels=opt.channels, can_log=opt.can_log, stepped=not opt.realtime,
-                           emulator=opt.extra.get("emulator"), reply_timeout_s=opt.reply_timeout,
-                           frame_loss_pct=sum(f.pct for f in faults if f.kind == "frame-loss" and f.at_s == 0.0))
+    from footfall.hal import rt
+    saved = rt.snapshot()
+    host_cpu, emulator = _placement(opt)
     try:
-        return _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, faults, observe)
+        backend = make_backend(opt.backend, cfg, terrain, SimOptions(noise=opt.noise, seed=opt.seed, gui=opt.gui),
+                               q0, channels=opt.channels, can_log=opt.can_log, stepped=not opt.realtime,
+                               emulator=emulator, reply_timeout_s=opt.reply_timeout,
+                               frame_loss_pct=sum(f.pct for f in faults if f.kind == "frame-loss" and f.at_s == 0.0))
+        try:
+            return _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, faults, observe,
+                         host_cpu=host_cpu)
+        finally:
+            backend.close()
     finally:
-        backend.close()
+        rt.restore(saved)  # the control loop's CPU and SCHED_FIFO end with the run
+
+
+def _placement(opt) -> tuple:
+    """``--realtime``: (the control loop's CPU, the emulator's options). The loop gets a CPU of
+    its own (``--cpu``, by default the last one); this process is moved to the other CPUs first,
+    so that everything it forks (the emulated devices, the planner, the log writer) runs there,
+    and the emulated devices get SCHED_FIFO below the loop's priority, as hardware with a
+    processor of its own. Lock-step: no placement."""
+    emulator = dict(opt.extra.get("emulator") or {})
+    from footfall.hal import rt
+    allowed = rt.allowed_cpus()
+    if opt.cpu is not None and allowed and opt.cpu not in allowed:
+        raise UserError(f"--cpu {opt.cpu}: this process may run on CPUs {', '.join(map(str, sorted(allowed)))}")
+    if not opt.realtime:
+        return opt.cpu, emulator
+    host_cpu, others = rt.split_cpus(opt.cpu)
+    if others:
+        rt.pin(others)
+        emulator.setdefault("cpus", sorted(others))
+    emulator.setdefault("rt_priority", rt.DEVICE_PRIORITY)
+    return host_cpu, emulator
 
 
 def _stand_first(plan) -> None:
@@ -267,7 +295,8 @@ def _enable(opt, hal) -> None:
         enable()
 
 
-def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, faults=(), observe=None) -> dict:
+def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, faults=(), observe=None,
+          host_cpu=None) -> dict:
     from footfall.control.controller import com_offset
 
     from .lifecycle import phase, warm_up
@@ -373,7 +402,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
         if rec is not None:
             session.on_tick(t, frame, state, cmd)
 
-    clock = WallClock(realtime=True, cpu=opt.cpu) if opt.realtime else SteppedClock()
+    clock = WallClock(realtime=True, cpu=host_cpu) if opt.realtime else SteppedClock()
     watchdog_ms = opt.watchdog_ms
     if watchdog_ms is None and opt.reply_timeout is not None and clock.stepped:
         watchdog_ms = max(WATCHDOG_MS["stepped"], 2e3 * opt.reply_timeout + 50.0)  # slow emulation (VM)

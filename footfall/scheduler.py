@@ -15,11 +15,12 @@ them inline, so simulations stay deterministic.
 from __future__ import annotations
 
 import gc
-import os
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
+
+from footfall.hal.rt import HOST_PRIORITY, mlockall, pin, sched_fifo
 
 TICK_NS = 1_000_000
 TRAJ_DIVIDER = 4  # 1 kHz / 4 = 250 Hz
@@ -40,27 +41,6 @@ class SteppedClock:
         return True  # never late
 
 
-RT_PRIORITY = 50  # SCHED_FIFO priority of the control thread (below the kernel's IRQ threads)
-
-
-def _sched_fifo(priority: int) -> bool:
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        return True
-    except (AttributeError, PermissionError, OSError):
-        return False
-
-
-def _mlockall() -> bool:
-    """Lock every page of the process in memory, now and later (no page fault in a tick)."""
-    try:
-        import ctypes
-        libc = ctypes.CDLL(None, use_errno=True)
-        return libc.mlockall(1 | 2) == 0  # MCL_CURRENT | MCL_FUTURE
-    except (OSError, AttributeError):
-        return False
-
-
 class WallClock:
     stepped = False
 
@@ -73,14 +53,11 @@ class WallClock:
         # what the operating system granted: the report says so (a robot without them overruns)
         self.granted = {"sched_fifo": False, "mlockall": False, "cpu": None}
         if realtime:
-            self.granted["sched_fifo"] = _sched_fifo(RT_PRIORITY)
-            self.granted["mlockall"] = _mlockall()
+            self.granted["sched_fifo"] = sched_fifo(HOST_PRIORITY)
+            self.granted["mlockall"] = mlockall()
         if cpu is not None:
-            try:
-                os.sched_setaffinity(0, {cpu})
-                self.granted["cpu"] = cpu
-            except (AttributeError, OSError, ValueError):
-                pass
+            got = pin({cpu})
+            self.granted["cpu"] = cpu if got == [cpu] else None
 
     def start(self) -> None:
         self._t0 = time.perf_counter_ns()

@@ -191,6 +191,9 @@ def serve_control(conn, target, stop) -> None:
             result = None
         elif name == "stats":
             result = target.stats()
+            placement = getattr(target, "placement", None)
+            if placement is not None:
+                result = {**result, "placement": placement}
         else:
             result = target.inject(name, *args)
         conn.send(("ok", result))
@@ -222,15 +225,21 @@ def emulate_main(bus: str, robot, physics_factory=None, *, stop_event=None, read
     :class:`IntegratorPhysics`). ``options`` go to the bus's ``build_devices`` (``clock``,
     channels or host and port, fault injection, ...). ``ready``: a Connection that gets
     ``("ok", address)`` once the devices serve, or ``("error", message)``. Raises HalError when
-    a bus or an address cannot be opened.
+    a bus or an address cannot be opened. ``cpus`` and ``rt_priority`` (options too): the CPUs
+    this process runs on and its SCHED_FIFO priority, as a device with a processor of its own
+    (what was granted is in the stats' ``placement``).
     """
+    from footfall.hal.rt import place
     from footfall.robots import load_robot
+    cpus, priority = options.pop("cpus", None), options.pop("rt_priority", None)
+    placement = place(cpus, priority) if (cpus or priority is not None) else None
     cfg = load_robot(robot) if isinstance(robot, str) else robot
     build = _builder(bus)
     physics = None
     try:
         physics = make_physics(physics_factory, cfg) if physics_factory is not None else IntegratorPhysics(cfg)
         dev = build(cfg, physics, **options)
+        dev.placement = placement
     except BaseException as e:
         if physics is not None:
             try:

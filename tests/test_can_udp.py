@@ -39,7 +39,8 @@ def test_udp_multicast_round_trip_and_emulator_killed():
         assert not rob.has_error, rob.fault_reasons
         assert s["foreign"] == 0  # our own frames, looped back by multicast, are not a second commander
         assert s["missing"] <= 30  # a loaded machine may miss a deadline now and then
-        assert sum(b["echoes"] for b in s["per_bus"]) > 0
+        # our own frames never reach the host's reader: dropped in the kernel (or counted as echoes)
+        assert all(bs.bus.kernel_echo_filter for bs in rob.bus.buses) or sum(b["echoes"] for b in s["per_bus"]) > 0
         proc.kill()  # the device side dies mid-run
         proc.join(5)
         last = int(rob.last_reply_cycle.max())
@@ -73,7 +74,7 @@ def test_lean_udp_bus_drops_its_own_frames_and_talks_to_python_cans_bus():
         got = stock.recv(2.0)  # the stock bus decodes the lean one's frame
         assert got.arbitration_id == 0x101 and bytes(got.data) == bytes([1, 2, 3])
         assert lean.recv(0.05) is None  # its own frame came back and was dropped
-        assert lean.own_dropped == 1
+        assert lean.kernel_echo_filter or lean.own_dropped == 1
         stock.send(can.Message(arbitration_id=0x000, data=bytes([7, 8]), is_extended_id=False))
         m = lean.recv(2.0)
         assert m.arbitration_id == 0x000 and bytes(m.data) == bytes([7, 8])
@@ -103,12 +104,59 @@ def test_lean_udp_bus_drops_each_echo_of_a_frame_sent_twice():
         m = can.Message(arbitration_id=0x005, data=bytes([4, 4]), is_extended_id=False)
         a.send(m)
         a.send(m)  # identical datagram twice before either echo came back
-        assert a.recv(0.05) is None and a.own_dropped == 2
+        assert a.recv(0.05) is None and (a.kernel_echo_filter or a.own_dropped == 2)
         got = [b.recv(2.0), b.recv(2.0)]
         assert all(g is not None and bytes(g.data) == bytes([4, 4]) for g in got)
     finally:
         a.shutdown()
         b.shutdown()
+
+
+def test_lean_udp_bus_without_the_kernel_filter_drops_its_echoes_itself(monkeypatch):
+    import can
+
+    from footfall.hal.can import udp
+    monkeypatch.setattr(udp, "_attach", lambda sock, code: False)  # a kernel without socket filters
+    group, port = "239.74.163.2", int(_channels()[1].split("@")[1])
+    a, b = udp.LeanUdpMulticastBus(channel=group, port=port), udp.LeanUdpMulticastBus(channel=group, port=port)
+    try:
+        assert not a.kernel_echo_filter
+        m = can.Message(arbitration_id=0x006, data=bytes([5]), is_extended_id=False)
+        a.send(m)
+        a.send(m)
+        assert a.recv(0.05) is None and a.own_dropped == 2
+        assert b.recv(2.0).arbitration_id == 0x006 and b.recv(2.0).arbitration_id == 0x006
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_lean_udp_bus_kernel_filter_drops_only_its_own_source():
+    import socket
+
+    import can
+    from can.interfaces.udp_multicast.utils import pack_message
+
+    from footfall.hal.can.udp import LeanUdpMulticastBus
+    group, port = "239.74.163.2", int(_channels()[2].split("@")[1])
+    a = LeanUdpMulticastBus(channel=group, port=port)
+    try:
+        if not a.kernel_echo_filter:
+            pytest.skip("socket filters not permitted here")
+        tx = a._tx
+        assert tx.getsockname()[0] == "127.0.0.1" and tx.getsockname()[1] != port
+        assert tx.getsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, 4) == socket.inet_aton("127.0.0.1")
+        for k in range(20):
+            a.send(can.Message(arbitration_id=k, data=bytes([k]), is_extended_id=False))
+        other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # another sender on the host
+        other.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
+        other.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
+        other.sendto(pack_message(can.Message(arbitration_id=0x77, data=b"", is_extended_id=False)), (group, port))
+        other.close()
+        got = a.recv(2.0)
+        assert got.arbitration_id == 0x77 and a.recv(0.05) is None and a.own_dropped == 0
+    finally:
+        a.shutdown()
 
 
 def test_bench_udp_parts_times_each_datagram_part():

@@ -37,6 +37,7 @@ whose source is not on that interface is dropped and counted (``foreign_sources`
 """
 from __future__ import annotations
 
+import ctypes
 import errno
 import ipaddress
 import select
@@ -49,11 +50,13 @@ import msgpack
 from can import CanProtocol
 from can.interfaces.udp_multicast import UdpMulticastBus
 from can.interfaces.udp_multicast.bus import GeneralPurposeUdpMulticastBus
-from can.interfaces.udp_multicast.utils import pack_message, is_msgpack_installed
+from can.interfaces.udp_multicast.utils import is_msgpack_installed, pack_message
 
 LOOPBACK = "127.0.0.1"
 IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)  # Linux; Python does not name it
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+SO_ATTACH_FILTER = getattr(socket, "SO_ATTACH_FILTER", 26)
+SKF_NET_OFF = -0x100000  # linux/filter.h: offsets from the network header
 
 
 def multicast_socket(group: str, port: int, interface: str = LOOPBACK, hop_limit: int = 1) -> socket.socket:
@@ -138,8 +141,37 @@ class LoopbackUdpMulticastBus(UdpMulticastBus):
         self._can_protocol = CanProtocol.CAN_FD if fd else CanProtocol.CAN_20
 
 
+def _own_port_filter(port: int, address: str) -> bytes:
+    """A classic BPF socket filter (``SO_ATTACH_FILTER``) that drops the datagrams sent from
+    ``address:port`` (a UDP socket's filter sees the UDP header at offset 0, the IP header at
+    ``SKF_NET_OFF``) and passes everything else."""
+    ip = int.from_bytes(socket.inet_aton(address), "big")
+    prog = [(0x28, 0, 0, 0),                             # ldh [0]: the UDP source port
+            (0x15, 0, 3, port),                          # jeq #port ? next : accept
+            (0x20, 0, 0, (SKF_NET_OFF + 12) & 0xFFFFFFFF),  # ld [net + 12]: the IP source
+            (0x15, 0, 1, ip),                            # jeq #address ? drop : accept
+            (0x06, 0, 0, 0),                             # ret #0: drop
+            (0x06, 0, 0, 0xFFFFFFFF)]                    # ret #-1: the whole datagram
+    return b"".join(struct.pack("HBBI", *ins) for ins in prog)
+
+
+def _attach(sock: socket.socket, code: bytes) -> bool:
+    buf = ctypes.create_string_buffer(code)
+    fprog = struct.pack("HL", len(code) // 8, ctypes.addressof(buf))  # struct sock_fprog
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_ATTACH_FILTER, fprog)
+        return True
+    except OSError:  # not Linux, or filters not permitted: the echoes are dropped in user space
+        return False
+
+
 class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
-    """python-can ``udp_multicast`` (wire compatible) without the local echo and its decoding."""
+    """python-can ``udp_multicast`` (wire compatible) without the local echo and its decoding.
+
+    It sends from a socket of its own (the interface's address, an ephemeral port) and its
+    receiving socket carries a kernel filter that drops exactly that source: its own frames
+    never wake the reader (``kernel_echo_filter``). Where the filter cannot be attached, it
+    remembers the datagrams it sent and drops their echoes in user space (``own_dropped``)."""
 
     drops_own_frames = True
     _OWN_MAX = 4096  # datagrams remembered until their echo; cleared beyond (echo lost)
@@ -156,16 +188,44 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
         self._own: dict = {}  # datagram sent -> how many of its echoes are still to come
         self.own_dropped = 0
         self.bad_datagrams = 0  # datagrams that were not msgpack-packed frames: skipped
+        self._dest = (channel, port)
+        self._tx = self._sender(mc.interface, port, hop_limit)
+        self.kernel_echo_filter = _attach(self._sock, _own_port_filter(self._tx.getsockname()[1], mc.interface))
+
+    @staticmethod
+    def _sender(interface: str, port: int, hop_limit: int) -> socket.socket:
+        """The sending socket: bound to the interface's address (never the group's port, which
+        every python-can bus on the group sends from), loop on, TTL 0 on loopback."""
+        loop = ipaddress.IPv4Address(interface).is_loopback
+        for _ in range(4):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                s.bind((interface, 0))
+                s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(interface))
+                s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+                s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL,
+                             struct.pack("@I", 0 if loop else hop_limit))
+            except OSError as e:
+                s.close()
+                raise can.CanInitializationError(f"udp_multicast: cannot open a sender on {interface}: {e}") from e
+            if s.getsockname()[1] != port:
+                return s
+            s.close()
+        raise can.CanInitializationError(f"udp_multicast: no sending port other than {port} on {interface}")
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if msg.is_fd and self._can_protocol is not CanProtocol.CAN_FD:
             raise can.CanOperationError("cannot send FD message over bus with CAN FD disabled")
         data = pack_message(msg)
-        own = self._own
-        if len(own) >= self._OWN_MAX:
-            own.clear()
-        own[data] = own.get(data, 0) + 1
-        self._multicast.send(data, timeout)
+        if not self.kernel_echo_filter:
+            own = self._own
+            if len(own) >= self._OWN_MAX:
+                own.clear()
+            own[data] = own.get(data, 0) + 1
+        try:
+            self._tx.sendto(data, self._dest)
+        except OSError as exc:
+            raise can.CanOperationError(f"Failed to send to IP/UDP socket: {exc}") from exc
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         if self._filters is not None:
@@ -198,14 +258,15 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
                     self.foreign_sources += 1
                     continue
                 self._last_src = src
-            n = own.get(raw)
-            if n is not None:  # our own frame, looped back by multicast
-                if n > 1:
-                    own[raw] = n - 1
-                else:
-                    del own[raw]
-                self.own_dropped += 1
-                continue
+            if own:
+                n = own.get(raw)
+                if n is not None:  # our own frame, looped back by multicast
+                    if n > 1:
+                        own[raw] = n - 1
+                    else:
+                        del own[raw]
+                    self.own_dropped += 1
+                    continue
             try:
                 d = msgpack.unpackb(raw, raw=False)
                 d["timestamp"] = time.time()
@@ -216,3 +277,9 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
             if msg.is_fd and self._can_protocol is not CanProtocol.CAN_FD:
                 continue
             return msg, False
+
+    def shutdown(self) -> None:
+        try:
+            self._tx.close()
+        finally:
+            super().shutdown()
