@@ -210,7 +210,8 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
         emu = spawn("ethercat", cfg, _sim_factory(cfg, terrain, sim_options, q0, link), start_method="fork",
                     host="127.0.0.1", port=0, **{"clock": "wall", **emulator, **own_process})
         try:
-            hal = EthercatRobot(cfg, "127.0.0.1", emu.port, enable=False, frame_loss_pct=frame_loss_pct)
+            hal = EthercatRobot(cfg, "127.0.0.1", emu.port, enable=False, frame_loss_pct=frame_loss_pct,
+                                split_cycle=True)  # the frame travels while the host sleeps
         except Exception:
             emu.stop()
             raise

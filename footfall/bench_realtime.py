@@ -13,6 +13,7 @@ Run it with nothing else on the machine: a benchmark beside another job measures
 """
 from __future__ import annotations
 
+import os
 import socket
 import sys
 
@@ -45,8 +46,10 @@ def bench_one(robot: str, backend: str, max_overrun_pct: float, cpu: int | None 
         keep["tick_us"] = sched.stats.us[: sched.stats.n].copy()
         keep["late_ns"] = None if sched.jitter is None else sched.jitter.us[: sched.jitter.n].copy()
 
+    st0 = steal_ms()
     r = run(RunOptions(robot=robot, backend=backend, realtime=True, cpu=cpu, goal=(start[0] + goal_m, start[1]),
                        duration=limit_s, progress=False), observe=observe)
+    st1 = steal_ms()
     c, bus, s = r["control"], r.get("bus", {}), r["safety"]
     ticks = int(c["ticks_1khz"])
     overruns = int(c["overruns"])
@@ -61,10 +64,28 @@ def bench_one(robot: str, backend: str, max_overrun_pct: float, cpu: int | None 
            "missing_replies": int(bus.get("missing", bus.get("lost_frames", 0)) or 0),
            "late_replies": int(bus.get("late", bus.get("late_frames", 0)) or 0),
            "realtime": r.get("realtime"),
+           # time the hypervisor took the CPUs away during the run (a virtual machine's noise,
+           # which no setting inside it can prevent): per CPU, ms
+           "steal_ms": {c: st1.get(c, 0) - st0.get(c, 0) for c in st1},
            "targets": {"overrun_pct_max": max_overrun_pct, "tick_us_max": TICK_MAX_US}}
     row["targets_met"] = bool(row["success"] and row["overrun_pct"] <= max_overrun_pct
                               and row["watchdog_trips"] == 0 and row["tick_us_max"] <= TICK_MAX_US)
     return row, keep
+
+
+def steal_ms() -> dict:
+    """Per CPU, the time (ms) the hypervisor ran something else on it, from /proc/stat."""
+    out = {}
+    try:
+        hz = os.sysconf("SC_CLK_TCK")
+        with open("/proc/stat") as f:
+            for line in f:
+                w = line.split()
+                if w[0].startswith("cpu") and w[0] != "cpu" and len(w) > 8:
+                    out[int(w[0][3:])] = int(w[8]) * 1000 // hz
+    except (OSError, ValueError):
+        pass
+    return out
 
 
 def _line(r: dict) -> str:
@@ -74,6 +95,7 @@ def _line(r: dict) -> str:
             f"p99.9 {r['tick_us_p999'] or 0:.0f} max {r['tick_us_max']:.0f} us  start jitter p99 "
             f"{r['start_jitter_us_p99'] or 0:.0f} max {r['start_jitter_us_max'] or 0:.0f} us  missing "
             f"{r['missing_replies']} late {r['late_replies']}  watchdog trips {r['watchdog_trips']}  "
+            f"steal {'/'.join(str(v) for v in r['steal_ms'].values()) or '-'} ms  "
             f"{'targets met' if r['targets_met'] else 'targets NOT met'}")
 
 

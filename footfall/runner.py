@@ -420,8 +420,8 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
     track = {"h_min": math.inf, "rp_max": 0.0, "start": cog_xy(truth), "level": 0, "n": 0}
     rise = float(terrain.meta.get("rise", 0.0)) if terrain.meta else 0.0
 
-    def on_traj(t, frame, state):
-        session.on_traj_tick(t, frame, state)
+    def monitor(t, frame, state):
+        """At 250 Hz: the estimator's error, energy per gait cycle, the log, falls and heights."""
         if est_rec is not None:
             real = backend.truth(feet=False)
             est_rec.add(state, real)
@@ -455,7 +455,8 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
                 if not hal.has_error:  # after a latch the run ends on its own clock (stop())
                     sched.stop_requested = True
 
-    sched.on_traj_tick = on_traj
+    sched.on_traj_tick = session.on_traj_tick
+    sched.on_monitor = monitor
     t_wall = time.perf_counter()
     settle = {"t": None}
 

@@ -52,12 +52,14 @@ class WallClock:
         self._deadline = 0
         # what the operating system granted: the report says so (a robot without them overruns)
         self.granted = {"sched_fifo": False, "mlockall": False, "cpu": None}
-        if realtime:
-            self.granted["sched_fifo"] = sched_fifo(HOST_PRIORITY)
-            self.granted["mlockall"] = mlockall()
+        # the CPU first: locking the memory (hundreds of MB faulted in) at SCHED_FIFO on another
+        # process's CPU would stall it (the emulated devices) for a tenth of a second
         if cpu is not None:
             got = pin({cpu})
             self.granted["cpu"] = cpu if got == [cpu] else None
+        if realtime:
+            self.granted["sched_fifo"] = sched_fifo(HOST_PRIORITY)
+            self.granted["mlockall"] = mlockall()
 
     def start(self) -> None:
         self._t0 = time.perf_counter_ns()
@@ -173,7 +175,7 @@ class Scheduler:
 
     def __init__(self, robot, estimator, controller, clock, planner: PlannerSlot | None = None,
                  on_traj_tick=None, on_tick=None, watchdog_ms: float | None = None,
-                 gain_ramp_s: float = 0.0):
+                 gain_ramp_s: float = 0.0, on_monitor=None):
         self.robot = robot
         self.estimator = estimator
         self.controller = controller
@@ -181,6 +183,11 @@ class Scheduler:
         self.planner = planner or PlannerSlot(inline=getattr(clock, "stepped", True))
         self.on_traj_tick = on_traj_tick  # called at 250 Hz with (stamp_ns, frame, state)
         self.on_tick = on_tick  # called at 1 kHz after write, with (stamp_ns, frame, state, cmd)
+        # called at 250 Hz with (stamp_ns, frame, state): what watches the run (falls, metrics,
+        # logs), not the control. Lock-step: right after on_traj_tick; wall clock: two ticks
+        # later, so that no tick carries both the reference update and the monitor
+        self.on_monitor = on_monitor
+        self.monitor_phase = 0 if getattr(clock, "stepped", True) else TRAJ_DIVIDER // 2
         self.counts = {"1000Hz": 0, "250Hz": 0}
         self.stats: TickStats | None = None
         self.stop_requested = False
@@ -240,6 +247,8 @@ class Scheduler:
                     self.counts["250Hz"] += 1
                     if self.on_traj_tick is not None:
                         self.on_traj_tick(t, frame, state)
+                if self.on_monitor is not None and tick % TRAJ_DIVIDER == self.monitor_phase:
+                    self.on_monitor(t, frame, state)
                 cmd = ctl.tick(state, t)
                 t1 = perf()
                 late = t1 - t_due

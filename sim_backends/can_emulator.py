@@ -147,6 +147,7 @@ class Emulator:
         self._rows = np.zeros((n, 8), dtype=np.uint8)
         self._rowbuf = memoryview(self._rows).cast("B")
         self._reply_now: list = []
+        self._raw = None  # the 12 replies' payloads for the current state (None: pack anew)
         self._cmd = JointCommand()
         self.time = 0.0  # device (= physics) time [s]
         self.frame: SensorFrame = physics.read()
@@ -196,6 +197,7 @@ class Emulator:
         kind = mit.special_kind(data) if data[0] == 0xFF else None
         if kind is not None:
             self.specials += 1
+            self._raw = None
             if kind == "enter":
                 self.enabled[j] = True
                 self.error[j] = 0
@@ -304,6 +306,7 @@ class Emulator:
         cmd.stamp_ns = int(round(self.time * 1e9))
         self.physics.write(cmd)
         self.frame = self.physics.read()
+        self._raw = None
         self.time += dt
         self.steps += 1
         # the sensor frames first, the replies last: a host that has all its replies has this
@@ -347,11 +350,13 @@ class Emulator:
     def _emit(self, joints, rnd=None) -> None:
         """One reply per entry of ``joints`` (a joint twice: two replies), with the state of the
         last cycle; entry k is lost where ``rnd[k] < drop_reply_prob``."""
-        p, v = self._motor_pos()
-        err = self.error
-        if self.tripped.any():  # a tripped watchdog shows in the error byte (cubemars replies)
-            err = np.where(self.tripped & (err == 0), ERR_WATCHDOG, err)
-        raw = self.ranges.pack_replies(self.ids, p, v, self.tau_motor, self.temperature, err)
+        raw = self._raw
+        if raw is None:  # the replies' payloads change only with the state: packed once per change
+            p, v = self._motor_pos()
+            err = self.error
+            if self.tripped.any():  # a tripped watchdog shows in the error byte (cubemars replies)
+                err = np.where(self.tripped & (err == 0), ERR_WATCHDOG, err)
+            raw = self._raw = self.ranges.pack_replies(self.ids, p, v, self.tau_motor, self.temperature, err)
         drop = self.drop_reply_prob
         bj = self.cfg.bus_of_joint
         for k, j in enumerate(joints):

@@ -28,6 +28,7 @@ Device clocks (``clock``):
 """
 from __future__ import annotations
 
+import gc
 import inspect
 import multiprocessing
 import select
@@ -75,7 +76,11 @@ class WallTicker:
         self.late_max = 0.0
         self._late = np.zeros(4096)
 
+    GC_EVERY = 500  # ticks between the young-generation collections (automatic collection is off)
+
     def done(self, started: float) -> None:
+        if self.ticks % self.GC_EVERY == self.GC_EVERY - 1 and not gc.isenabled():
+            gc.collect(0)  # right after a tick: the slack before the next one
         late = started - self.next
         self._late[self.ticks & 4095] = late
         self.ticks += 1
@@ -256,6 +261,11 @@ def emulate_main(bus: str, robot, physics_factory=None, *, stop_event=None, read
             old[sig] = signal.signal(sig, lambda *_: stop.set())
     if dev.clock == "wall":
         fine_timer_slack()
+        # no collection pause in a device cycle: everything built so far is frozen, automatic
+        # collection off, the young generation collected after a tick (WallTicker.done)
+        gc.collect()
+        gc.freeze()
+        gc.disable()
     if not quiet:
         print(f"footfall emulate: {dev.describe()}; clock {dev.clock}", file=sys.stderr, flush=True)
     try:

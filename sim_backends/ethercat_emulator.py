@@ -920,6 +920,14 @@ class EmulatorServer:
                 frames_at_tick = self.n_frames
                 seg.free_step()
                 tick.done(now)
+                # the ESCs answer frames in hardware whatever the devices' processor does: a
+                # frame that came during the tick is answered before a catch-up tick runs
+                while True:
+                    try:
+                        n, addr = sock.recvfrom_into(buf)
+                    except (BlockingIOError, InterruptedError):
+                        break
+                    self._answer(buf, mv, n, addr)
                 continue
             try:
                 n, addr = sock.recvfrom_into(buf)

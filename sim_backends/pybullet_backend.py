@@ -114,6 +114,8 @@ class PybulletRobot(RobotInterface):
         self._pending_removals = list(terrain.removals)
         self.lidar = None
         self.truth_link = None  # set by a runner in another process (footfall.backends.TruthLink)
+        self._contacts_t_ns = -1
+        self._contact_points = ()
         if q0 is not None:
             self.reset_pose(q0)
 
@@ -156,6 +158,7 @@ class PybulletRobot(RobotInterface):
             p.removeBody(self.box_ids[k], physicsClientId=self.cid)
             self.world_ids.remove(self.box_ids[k])
             self._removed.add(k)
+            self._contacts_t_ns = -1
 
     def reset_pose(self, q_joints: np.ndarray, position=None, orientation=None) -> None:
         """Put the robot at rest with joints ``q_joints``; by default at the terrain's start, feet on the ground."""
@@ -174,6 +177,7 @@ class PybulletRobot(RobotInterface):
         p.resetBasePositionAndOrientation(self.robot, list(position), orientation, physicsClientId=c)
         p.resetBaseVelocity(self.robot, [0, 0, 0], [0, 0, 0], physicsClientId=c)
         self._truth = None
+        self._contacts_t_ns = -1
         self._last_lin_vel = np.zeros(3)  # at rest: the next frame's specific force is gravity
         self._acc_world = np.array([0.0, 0.0, GRAVITY])
 
@@ -266,9 +270,16 @@ class PybulletRobot(RobotInterface):
             pass
 
     # ----------------------------------------------------------------- truth (not HAL)
+    def _contacts(self) -> tuple:
+        """The robot's contact points of this physics step (asked once per step)."""
+        if self._contacts_t_ns != self.t_ns:
+            self._contact_points = p.getContactPoints(bodyA=self.robot, physicsClientId=self.cid)
+            self._contacts_t_ns = self.t_ns
+        return self._contact_points
+
     def _foot_forces(self) -> np.ndarray:
         f = np.zeros(4)
-        for cp in p.getContactPoints(bodyA=self.robot, physicsClientId=self.cid):
+        for cp in self._contacts():
             link = cp[3]
             if link in self.foot_links:
                 f[self.foot_links.index(link)] += cp[9]
@@ -279,13 +290,13 @@ class PybulletRobot(RobotInterface):
         pos, quat, lin, ang, q, dq, forces = self._truth if self._truth is not None else self._snapshot()
         s = RobotState(pos, quat, lin, ang, q, dq, contacts=forces > 1.0, stamp_ns=self.t_ns)
         if feet:
-            s.feet = np.array([p.getLinkState(self.robot, f, physicsClientId=self.cid)[0]
-                               for f in self.foot_links])
+            s.feet = np.array([ls[0] for ls in p.getLinkStates(self.robot, self.foot_links,
+                                                                physicsClientId=self.cid)])
         return s
 
     def trunk_contact(self) -> bool:
         """True when anything but a foot or a lower leg of the robot touches the world."""
-        for cp in p.getContactPoints(bodyA=self.robot, physicsClientId=self.cid):
+        for cp in self._contacts():
             if cp[3] in self.trunk_links:
                 return True
         return False

@@ -292,6 +292,9 @@ class Master:
         self.tripped: str | None = None
         self.system_time_ns = 0
         self.fresh = False  # the last exchange brought new inputs (even if it also tripped)
+        self.in_flight = False  # a cyclic frame sent whose answer is not taken yet (split cycle)
+        self._tries = 0
+        self._deadline = 0.0
         self.is_open = False
 
     # ----------------------------------------------------------------- views for a group of slaves
@@ -494,25 +497,44 @@ class Master:
 
     # ----------------------------------------------------------------- the cycle
     def exchange(self, count_faults: bool = True) -> bool:
-        """One cyclic frame. True when every check passed; :attr:`fresh` when the inputs were taken."""
+        """One cyclic frame, sent and waited for. True when every check passed; :attr:`fresh`
+        when the inputs were taken."""
+        if self.in_flight:  # a split cycle's frame still out: take its answer first
+            self.receive_cycle(count_faults=False)
+        self.send_cycle()
+        return self.receive_cycle(count_faults)
+
+    def send_cycle(self) -> None:
+        """The first half of a cycle: the cyclic frame goes out (the outputs as they are now).
+        :meth:`receive_cycle` takes its answer -- at once (:meth:`exchange`), or at the start of
+        the next control period (a split cycle: the frame travels while the host sleeps)."""
         self.cycles += 1
         self.fresh = False
         self.idx = idx = (self.idx + 1) & 0xFF
-        fr = self.frame
-        fr.set_index(idx)
+        self.frame.set_index(idx)
+        self._sent[idx] = 0
+        self._tries = 0
+        self._send_now()
+
+    def _send_now(self) -> None:
+        self.transport.send(self._txmv)
+        self._sent[self.idx] += 1
+        self._deadline = time.perf_counter() + self.timeout_s
+        self.in_flight = True
+
+    def receive_cycle(self, count_faults: bool = True) -> bool:
+        """The second half: wait (until ``timeout_s`` after the send) for the frame to come back,
+        resend it up to ``cycle_retries`` times, check it and take the inputs."""
+        self.in_flight = False
+        idx = self.idx
         tr = self.transport
         rx = self._scratch
-        size = fr.size
-        idx_off = fr.idx_offset[0]
+        size = self.frame.size
+        idx_off = self.frame.idx_offset[0]
         sent = self._sent
-        sent[idx] = 0
-        tries = 0
         while True:
-            tr.send(self._txmv)
-            sent[idx] += 1
-            deadline = time.perf_counter() + self.timeout_s
             while True:
-                n = tr.recv_into(rx, deadline - time.perf_counter())
+                n = tr.recv_into(rx, self._deadline - time.perf_counter())
                 if n <= 0:
                     break
                 if n == size and rx[idx_off] == idx:
@@ -521,15 +543,17 @@ class Master:
             if n > 0:
                 break
             self.lost_frames += 1
-            tries += 1
-            if n < 0 or tries > self.cycle_retries:
+            self._tries += 1
+            if n < 0 or self._tries > self.cycle_retries:
                 if self.is_open:
                     self._check_wire()
                 self.lost_cycles += count_faults
                 return self._fault(f"lost frame (no reply within {self.timeout_s * 1e3:.0f} ms, "
-                                   f"{tries} tries)" if n == 0 else "lost frame (segment refused)",
+                                   f"{self._tries} tries)" if n == 0 else "lost frame (segment refused)",
                                    count_faults, lost=True)
             self.retries_sent += 1
+            self._send_now()
+            self.in_flight = False
         sent[idx] -= 1
         mv = self._scratch_mv
         if mv[self._out_lo:self._out_hi] != self._txmv[self._out_lo:self._out_hi]:

@@ -77,9 +77,12 @@ class EthercatRobot(RobotInterface):
                  max_faults_in_row: int = 3, enable_cycles: int = 100, transport=None,
                  rated_torque: float = cia402.DEFAULT_RATED_TORQUE, check_joint_limits: bool = True,
                  enable: bool = True, cycle_retries: int = 2, frame_loss_pct: float = 0.0,
-                 fault_seed: int = 0):
+                 fault_seed: int = 0, split_cycle: bool = False):
         """``enable=False``: bring the segment to OP only (drives disabled); call :meth:`enable`
-        later. ``cycle_retries``: resends of a cyclic frame that did not come back within
+        later. ``split_cycle`` (a segment on its own clock): ``write()`` sends the cyclic frame
+        and the next ``read()`` takes its answer, which came back while the host slept (as SOEM's
+        send at the end of a cycle, receive at the start of the next); False: ``write()`` waits for
+        it (lock-step: the frame steps the segment). ``cycle_retries``: resends of a cyclic frame that did not come back within
         ``timeout_s``. ``frame_loss_pct``: lose that share of the frames in both directions from
         the start (the ``frame-loss`` wire fault, bring-up included)."""
         super().__init__(limits or limits_from_config(cfg), check_joint_limits=check_joint_limits)
@@ -129,6 +132,7 @@ class EthercatRobot(RobotInterface):
         self.latched_at_cycle: int | None = None
         self.damping_since_cycle: int | None = None  # first cycle whose command was damping
         self.fault_seed = fault_seed
+        self.split_cycle = split_cycle
         self._faults: _WireFaults | None = None
         self.wire_faults_on: dict = {}
         if frame_loss_pct:
@@ -343,12 +347,19 @@ class EthercatRobot(RobotInterface):
             self.pack(cmd)
             if cmd.mode != CommandMode.NORMAL and self.damping_since_cycle is None:
                 self.damping_since_cycle = self.n_cycles
+        if self.split_cycle:
+            m.send_cycle()
+            return
         m.exchange()
         if m.fresh:
             self._unpack()
 
     def _read(self) -> SensorFrame:
         m = self.master
+        if m.in_flight:  # split cycle: the answer to the last write's frame
+            m.receive_cycle()
+            if m.fresh:
+                self._unpack()
         faults = []
         if m.tripped is not None:
             faults.append(m.tripped)
