@@ -171,7 +171,9 @@ class Emulator:
         self.dropped_replies = 0
         self.partial_steps = 0
         self.free_steps = 0
-        self.ignored = 0
+        self.ignored = 0  # frames to a motor of the wrong length (also in rejected)
+        self.rejected = dict.fromkeys(self.REJECT_REASONS, 0)  # frames received and not acted on
+        self._device_ids = {cfg.master_id, *cfg.imu_ids().values(), *(cfg.loadcell_id(leg) for leg in range(N_LEGS))}
         self.last_reply_wall = 0.0
         self._first_cmd_wall = None
         self._last_cmd_wall = time.monotonic()
@@ -186,13 +188,12 @@ class Emulator:
     def _handle(self, b: int, msg):
         """Take one frame; returns (joint, special) for a frame to a motor, else None. The
         newest command of each motor waits in its row for the next cycle."""
-        j = self.cmd_map[b].get(msg.arbitration_id)
-        if j is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
-            return None  # replies (ours, looped back), sensor frames, other traffic
-        data = msg.data
-        if len(data) != 8:
-            self.ignored += 1
+        aid = msg.arbitration_id
+        j = None if msg.is_extended_id else self.cmd_map[b].get(aid)
+        if j is None or msg.is_remote_frame or msg.is_error_frame or msg.is_fd or len(msg.data) != 8:
+            self._reject(b, msg, j)
             return None
+        data = msg.data
         now = time.monotonic()
         kind = mit.special_kind(data) if data[0] == 0xFF else None
         if kind is not None:
@@ -220,6 +221,28 @@ class Emulator:
                 self._first_cmd_wall = now
         self._last_cmd_wall = now
         return j, False
+
+    # what a frame the devices do not act on is, in the order a controller's filter sees it
+    REJECT_REASONS = ("extended", "remote", "error_frame", "fd", "wrong_length", "unknown_id", "device_traffic")
+
+    def _reject(self, b: int, msg, j) -> None:
+        if msg.is_extended_id:
+            why = "extended"
+        elif msg.is_remote_frame:
+            why = "remote"
+        elif msg.is_error_frame:
+            why = "error_frame"
+        elif msg.is_fd:
+            why = "fd"
+        elif j is not None:
+            why = "wrong_length"
+        elif msg.arbitration_id in self._device_ids:
+            why = "device_traffic"  # replies and sensor frames: the devices' own (echoed) or a twin's
+        else:
+            why = "unknown_id"
+        self.rejected[why] += 1
+        if why == "wrong_length":
+            self.ignored += 1
 
     def _drain(self) -> int:
         """Lock-step: take every waiting frame; enter/exit/zero frames are answered at once."""
@@ -510,6 +533,8 @@ class Emulator:
         s = {"clock": self.clock, "steps": self.steps, "commands": self.commands, "specials": self.specials,
              "replies": self.replies, "dropped_replies": self.dropped_replies,
              "partial_steps": self.partial_steps, "free_steps": self.free_steps, "ignored": self.ignored,
+             "rejected": dict(self.rejected),
+             "rx_overflow": sum(int(getattr(bus, "rx_overflow", 0)) for bus in self.buses),
              "watchdog_trips": self.watchdog_trips}
         if self.ticker is not None:
             s.update(self.ticker.stats())

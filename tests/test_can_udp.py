@@ -217,3 +217,126 @@ def test_udp_buses_stay_on_loopback_and_drop_other_sources():
     finally:
         for b in buses:
             b.shutdown()
+
+
+def _raw_sender():
+    import socket
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
+    s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
+    return s
+
+
+def test_lean_udp_bus_stamps_arrival_validates_as_python_can_and_has_its_defaults():
+    import inspect
+
+    import can
+    import msgpack
+    from can.interfaces.udp_multicast import UdpMulticastBus
+    from can.interfaces.udp_multicast.utils import pack_message
+
+    from footfall.hal.can.udp import LeanUdpMulticastBus
+    stock_fd = inspect.signature(UdpMulticastBus.__init__).parameters["fd"].default
+    assert inspect.signature(LeanUdpMulticastBus.__init__).parameters["fd"].default == stock_fd
+    group, port = "239.74.163.2", int(_channels()[0].split("@")[1]) + 4
+    lean = LeanUdpMulticastBus(channel=group, port=port)
+    s = _raw_sender()
+    try:
+        s.sendto(pack_message(can.Message(arbitration_id=0x11, data=b"\x01", is_extended_id=False)), (group, port))
+        sent = time.time()
+        time.sleep(0.5)  # read half a second after it came: stamped when it came
+        m = lean.recv(1.0)
+        assert m.arbitration_id == 0x11 and abs(m.timestamp - sent) < 0.05
+        # frames python-can's bus refuses (its Message check): none reaches the caller
+        good = pack_message(can.Message(arbitration_id=0x12, data=b"", is_extended_id=False))
+        bad = [dict(msgpack.unpackb(good, raw=False), arbitration_id=0x800),  # standard id > 11 bits
+               dict(msgpack.unpackb(good, raw=False), dlc=12, data=bytes(12)),  # dlc 12 without FD
+               dict(msgpack.unpackb(good, raw=False), is_extended_id=True, arbitration_id=1 << 29)]
+        for d in bad:
+            s.sendto(msgpack.packb(d, use_bin_type=True), (group, port))
+        s.sendto(good, (group, port))
+        m = lean.recv(1.0)
+        assert m.arbitration_id == 0x12 and lean.bad_datagrams == 3
+        assert lean.recv(0.05) is None
+    finally:
+        s.close()
+        lean.shutdown()
+
+
+def test_lean_udp_bus_counts_what_the_kernel_dropped_for_a_full_buffer():
+    import socket
+
+    import can
+    from can.interfaces.udp_multicast.utils import pack_message
+
+    from footfall.hal.can.udp import LeanUdpMulticastBus
+    group, port = "239.74.163.2", int(_channels()[1].split("@")[1]) + 4
+    lean = LeanUdpMulticastBus(channel=group, port=port)
+    if not lean._ovfl:
+        lean.shutdown()
+        pytest.skip("SO_RXQ_OVFL not supported here")
+    lean._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # a tiny buffer: it overflows
+    s = _raw_sender()
+    try:
+        data = pack_message(can.Message(arbitration_id=0x13, data=bytes(8), is_extended_id=False))
+        for _ in range(200):
+            s.sendto(data, (group, port))
+        got = 0
+        while lean.recv(0.05) is not None:
+            got += 1
+        s.sendto(data, (group, port))  # the kernel tells the drops with the next datagram it queues
+        assert lean.recv(1.0) is not None
+        assert 0 < got < 200 and lean.rx_overflow == 200 - got
+    finally:
+        s.close()
+        lean.shutdown()
+
+
+def test_emulator_counts_every_frame_it_does_not_act_on_by_reason():
+    import random
+
+    import can
+
+    from footfall.hal.can.bus import open_bus
+    from footfall.sim_backends.can_emulator import Emulator
+    ch = _channels()
+    ch = [f"239.74.163.2@{int(c.split('@')[1]) + 8}" for c in ch]
+    cfg = can_config("pegasus", interface="udp_multicast", channels=ch)
+    emu = Emulator(cfg, IntegratorPhysics(inertia=0.05))
+    gen = open_bus(cfg, 0)  # a cangen on the first motor's bus
+    rng = random.Random(7)
+    motor_ids = set(emu.cmd_map[0])
+    acted = 0
+    try:
+        sent = 0
+        for k in range(400):
+            ext = rng.random() < 0.2
+            aid = rng.randrange(1 << 29) if ext else rng.randrange(1 << 11)
+            n = rng.choice([0, 3, 8])
+            rtr = rng.random() < 0.05
+            m = can.Message(arbitration_id=aid, is_extended_id=ext, is_remote_frame=rtr,
+                            data=None if rtr else bytes(rng.randrange(256) for _ in range(n)), dlc=n)
+            if not ext and not rtr and n == 8 and aid in motor_ids:
+                acted += 1  # a valid-looking MIT frame: a real motor takes it too
+            gen.send(m)
+            sent += 1
+        def counted():
+            return emu.commands + emu.specials + sum(emu.rejected.values()) + emu.stats()["rx_overflow"]
+
+        for _ in range(100):
+            emu._drain()
+            time.sleep(0.01)
+        gen.send(can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False))  # carries the kernel's drop count
+        sent += 1
+        for _ in range(200):  # every frame taken, refused by reason, or lost in a full buffer (counted)
+            emu._drain()
+            if counted() >= sent:
+                break
+            time.sleep(0.01)
+        assert counted() == sent
+        assert emu.commands + emu.specials <= acted
+        assert emu.rejected["extended"] > 0 and emu.rejected["unknown_id"] > 0 and emu.rejected["remote"] > 0
+        assert set(emu.stats()["rejected"]) == set(Emulator.REJECT_REASONS)
+    finally:
+        gen.shutdown()
+        emu.close()

@@ -669,11 +669,13 @@ class BusManager:
             d["echoes"] += getattr(bs.bus, "own_dropped", 0)  # dropped by a lean udp bus itself
             d["malformed"] += getattr(bs.bus, "bad_datagrams", 0)
             d["foreign_sources"] = bs.foreign_sources()
+            d["rx_overflow"] = int(getattr(bs.bus, "rx_overflow", 0))  # dropped by the kernel: buffer full
             d.update(load)
             per_bus.append(d)
         tot = {c: sum(p[c] for p in per_bus) for c in ("tx", "rx", "missing", "late", "malformed",
                                                         "unknown", "foreign", "duplicate",
-                                                        "foreign_sources", "lost_tx", "lost_rx")}
+                                                        "foreign_sources", "lost_tx", "lost_rx",
+                                                        "rx_overflow")}
         return {"cycles": self.cycles, "interface": self.cfg.interface, "bitrate": self.cfg.bitrate,
                 "per_bus": per_bus, **tot}
 

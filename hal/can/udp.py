@@ -11,17 +11,20 @@ is most of the host's 1.4 ms (``footfall bench can``).
 stock bus on the same group and port: the emulator and tools such as ``python -m can.viewer``
 can use either) that
 
-- drops its own frames before decoding them: it remembers the exact datagrams it sent and
-  discards the identical ones coming back (``own_dropped`` counts them), so a bus manager on it
-  sees only other senders' frames, as on a CAN bus without local echo;
+- never reads its own frames back: it sends from a socket of its own whose source a kernel
+  socket filter drops on its receiving socket (``kernel_echo_filter``; where no filter can be
+  attached it remembers the datagrams it sent and drops their echoes, ``own_dropped``), so a bus
+  manager on it sees only other senders' frames, as on a CAN bus without local echo;
 - ``recv`` without filters goes straight to the socket (no per-frame debug log record);
   with ``set_filters`` it is python-can's own ``recv``;
 - reads without ``select`` when a datagram is waiting (``MSG_DONTWAIT``), and waits on the
   socket only when nothing is;
-- stamps a frame with ``time.time()`` at reception instead of the kernel's time stamp, and
-  builds the Message unchecked (the fields come from a peer's own Message);
-- skips and counts (``bad_datagrams``) a datagram that is not a packed frame, where the stock
-  bus raises ``CanOperationError`` into the caller's loop.
+- as python-can's bus: stamps each frame with the kernel's arrival time (``SO_TIMESTAMPNS``),
+  validates it as python-can does (``Message(check=True)``: a standard id above 0x7FF, a dlc
+  of 12 without FD, an id above 29 bits are refused), defaults to ``fd=True``; beyond it:
+  skips and counts (``bad_datagrams``) a datagram that is not a valid frame, where the stock
+  bus raises ``CanOperationError`` into the caller's loop, and counts the datagrams the kernel
+  dropped for a full receive buffer (``rx_overflow``, ``SO_RXQ_OVFL``).
 
 ``CanConfig.udp_lean = False`` (``bus_kwargs`` aside) gives python-can's class back on the same
 loopback socket (:class:`LoopbackUdpMulticastBus`).
@@ -53,9 +56,12 @@ from can.interfaces.udp_multicast.bus import GeneralPurposeUdpMulticastBus
 from can.interfaces.udp_multicast.utils import is_msgpack_installed, pack_message
 
 LOOPBACK = "127.0.0.1"
+_TIMESPEC = struct.Struct("@ll")  # struct timespec
+_U32 = struct.Struct("@I")
 IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)  # Linux; Python does not name it
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 SO_ATTACH_FILTER = getattr(socket, "SO_ATTACH_FILTER", 26)
+SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
 SKF_NET_OFF = -0x100000  # linux/filter.h: offsets from the network header
 
 
@@ -177,7 +183,7 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
     _OWN_MAX = 4096  # datagrams remembered until their echo; cleared beyond (echo lost)
 
     def __init__(self, channel: str = UdpMulticastBus.DEFAULT_GROUP_IPv4, port: int = 43113,
-                 hop_limit: int = 1, fd: bool = False, **kwargs):
+                 hop_limit: int = 1, fd: bool = True, **kwargs):
         super().__init__(channel=channel, port=port, hop_limit=hop_limit, fd=fd, **kwargs)
         mc = self._multicast
         self._sock = mc._socket
@@ -187,8 +193,17 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
         self.foreign_sources = 0  # datagrams from outside the interface's network: dropped
         self._own: dict = {}  # datagram sent -> how many of its echoes are still to come
         self.own_dropped = 0
-        self.bad_datagrams = 0  # datagrams that were not msgpack-packed frames: skipped
+        self.bad_datagrams = 0  # datagrams that were not valid python-can frames: skipped
+        self.rx_overflow = 0  # datagrams the kernel dropped: the receive buffer was full
         self._dest = (channel, port)
+        # arrival time stamps (the kernel's, as python-can's bus takes them) and drop counts
+        self._stamped = mc.timestamp_nanosecond
+        try:
+            self._sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+            self._ovfl = True
+        except OSError:
+            self._ovfl = False
+        self._anc = socket.CMSG_SPACE(16) + socket.CMSG_SPACE(4)
         self._tx = self._sender(mc.interface, port, hop_limit)
         self.kernel_echo_filter = _attach(self._sock, _own_port_filter(self._tx.getsockname()[1], mc.interface))
 
@@ -237,7 +252,7 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
         deadline = None
         while True:
             try:
-                raw, (src, _port) = sock.recvfrom(self._max, socket.MSG_DONTWAIT)
+                raw, anc, _flags, (src, _port) = sock.recvmsg(self._max, self._anc, socket.MSG_DONTWAIT)
             except BlockingIOError:
                 if timeout is not None and timeout <= 0.0:
                     return None, False
@@ -253,6 +268,14 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
                 continue
             except OSError as exc:
                 raise can.CanOperationError(f"Failed to receive from IP/UDP socket: {exc}") from exc
+            stamp = None
+            for level, kind, data in anc:
+                if level == socket.SOL_SOCKET:
+                    if kind == SO_TIMESTAMPNS and len(data) >= 16:
+                        sec, ns = _TIMESPEC.unpack_from(data)
+                        stamp = sec + ns * 1e-9
+                    elif kind == SO_RXQ_OVFL and len(data) >= 4:
+                        self.rx_overflow = _U32.unpack_from(data)[0]  # the socket's running count
             if src != self._last_src:
                 if ipaddress.ip_address(src) not in self._net:
                     self.foreign_sources += 1
@@ -269,9 +292,9 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
                     continue
             try:
                 d = msgpack.unpackb(raw, raw=False)
-                d["timestamp"] = time.time()
-                msg = can.Message(check=False, **d)
-            except Exception:  # not a python-can frame (another program on the group): skip it
+                d["timestamp"] = time.time() if stamp is None else stamp
+                msg = can.Message(check=True, **d)  # python-can's own validation (its bus rejects the rest)
+            except Exception:  # not a valid python-can frame (another program on the group): skip it
                 self.bad_datagrams += 1
                 continue
             if msg.is_fd and self._can_protocol is not CanProtocol.CAN_FD:
