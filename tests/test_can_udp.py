@@ -302,22 +302,29 @@ def test_emulator_counts_every_frame_it_does_not_act_on_by_reason():
     ch = _channels()
     ch = [f"239.74.163.2@{int(c.split('@')[1]) + 8}" for c in ch]
     cfg = can_config("pegasus", interface="udp_multicast", channels=ch)
+    from footfall.hal.can.bus import BusManager
     emu = Emulator(cfg, IntegratorPhysics(inertia=0.05))
+    host = BusManager(cfg)  # the host's side of the same buses: it sent none of these
     gen = open_bus(cfg, 0)  # a cangen on the first motor's bus
     rng = random.Random(7)
     motor_ids = set(emu.cmd_map[0])
     acted = 0
+    to_motors = 0
     try:
         sent = 0
         for k in range(400):
             ext = rng.random() < 0.2
             aid = rng.randrange(1 << 29) if ext else rng.randrange(1 << 11)
+            if not ext and rng.random() < 0.2:
+                aid = rng.choice(sorted(motor_ids))  # cangen -I with the motors' ids now and then
             n = rng.choice([0, 3, 8])
             rtr = rng.random() < 0.05
             m = can.Message(arbitration_id=aid, is_extended_id=ext, is_remote_frame=rtr,
                             data=None if rtr else bytes(rng.randrange(256) for _ in range(n)), dlc=n)
             if not ext and not rtr and n == 8 and aid in motor_ids:
                 acted += 1  # a valid-looking MIT frame: a real motor takes it too
+            if not ext and not rtr and aid in motor_ids:
+                to_motors += 1  # a command frame the host did not send: foreign on the host
             gen.send(m)
             sent += 1
         def counted():
@@ -326,6 +333,7 @@ def test_emulator_counts_every_frame_it_does_not_act_on_by_reason():
         for _ in range(100):
             emu._drain()
             time.sleep(0.01)
+        host.drain()  # room for the marker below in the host's buffer too
         gen.send(can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False))  # carries the kernel's drop count
         sent += 1
         for _ in range(200):  # every frame taken, refused by reason, or lost in a full buffer (counted)
@@ -335,8 +343,12 @@ def test_emulator_counts_every_frame_it_does_not_act_on_by_reason():
             time.sleep(0.01)
         assert counted() == sent
         assert emu.commands + emu.specials <= acted
+        host.drain()
+        st = host.stats()
+        assert to_motors > 0 and 0 < st["foreign"] <= to_motors <= st["foreign"] + st["rx_overflow"]
         assert emu.rejected["extended"] > 0 and emu.rejected["unknown_id"] > 0 and emu.rejected["remote"] > 0
         assert set(emu.stats()["rejected"]) == set(Emulator.REJECT_REASONS)
     finally:
         gen.shutdown()
+        host.close()
         emu.close()
