@@ -132,7 +132,7 @@ def sim_physics_factory(robot: str, scenario: str = "flat", seed: int = 0):
     return make
 
 
-def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_log=None,
+def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_log=None, can_log_clock="robot",
                  stepped: bool = True, emulator: dict | None = None,
                  reply_timeout_s: float | None = None, frame_loss_pct: float = 0.0) -> Backend:
     """Build the named backend, its motors not yet enabled (the HAL's ``enable()`` does that, after
@@ -165,7 +165,7 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
         sim = make_sim()
         ccfg = can_config(cfg.name, "virtual", channels)
         emu = Emulator(ccfg, sim, cfg.motor, **emulator)
-        hal = CanRobot(ccfg, peer=emu, log_path=can_log, enable=False,  # the runner enables it
+        hal = CanRobot(ccfg, peer=emu, log_path=can_log, log_clock=can_log_clock, enable=False,  # the runner enables it
                        frame_loss_pct=frame_loss_pct)
         return Backend(hal, sim.ground_truth, sim.trunk_contact, [sim.close, emu.close, hal.close],
                        stats=hal.stats, sim=sim)
@@ -189,7 +189,8 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
                     timeout=start_timeout, channels=ccfg.channels, interface=interface, **opts)
         proc, stop_emulator = emu.proc, emu.stop
         try:
-            hal = CanRobot(ccfg, start_timeout_s=start_timeout, log_path=can_log, enable=False,
+            hal = CanRobot(ccfg, start_timeout_s=start_timeout, log_path=can_log, log_clock=can_log_clock,
+                           enable=False,
                            frame_loss_pct=frame_loss_pct)
         except Exception:
             stop_emulator()

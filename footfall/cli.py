@@ -178,6 +178,7 @@ def cmd_run(args) -> int:
                      seed=args.seed, vmc=args.vmc, state=args.state, noise=args.noise, gui=args.gui,
                      realtime=args.realtime, cpu=args.cpu, progress=not args.quiet,
                      channels=args.channels.split(",") if args.channels else None, can_log=args.can_log,
+                     can_log_clock=args.can_log_clock,
                      reply_timeout=args.reply_timeout, log=args.log, map=args.map, stance=args.stance,
                      foothold=args.foothold, faults=list(args.fault), watchdog_ms=args.watchdog_ms,
                      overwrite=args.overwrite)
@@ -329,7 +330,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "permitted (the report's realtime section says what was granted)")
     r.add_argument("--cpu", type=int, default=None, metavar="N", help="--realtime: pin the control loop to CPU N")
     r.add_argument("--channels", help="CAN channels, comma-separated (default: one bus per leg)")
-    r.add_argument("--can-log", metavar="FILE", help="record raw CAN traffic (.log candump, .asc, .blf)")
+    r.add_argument("--can-log", metavar="FILE", help="record raw CAN traffic (.log candump, .asc, .blf; "
+                   "commands Tx, the rest Rx, one time order over all buses)")
+    r.add_argument("--can-log-clock", choices=("robot", "wall"), default=None,
+                   help="time stamps of --can-log: the robot's clock (default in lock-step) or Unix wall "
+                        "time (default with --realtime)")
     r.add_argument("--reply-timeout", type=_positive_seconds, metavar="S",
                    help="can-udp / socketcan: deadline for the motors' replies, and the emulator's for a "
                         "whole command set (default 0.05 s); raise it where the emulation runs below 1 kHz")

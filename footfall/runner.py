@@ -56,6 +56,7 @@ class RunOptions:
     log: str | None = None  # MCAP file recording every frame, command, estimate, plan and event
     channels: list | None = None  # CAN channels (default: one bus per leg, from the CAN config)
     can_log: str | None = None  # raw CAN traffic, writer chosen by suffix (.log, .asc, .blf)
+    can_log_clock: str | None = None  # "robot" or "wall"; None: robot in lock-step, wall with realtime
     reply_timeout: float | None = None  # can-udp / socketcan: reply deadline [s] (default 0.05; longer
     #                                     where the emulation runs slower than 1 kHz, as in a TCG VM)
     planner: str | None = None  # "crawl" | "paper"; default: paper when the scenario has a goal
@@ -249,6 +250,7 @@ def run(opt: RunOptions, observe=None) -> dict:
     try:
         backend = make_backend(opt.backend, cfg, terrain, SimOptions(noise=opt.noise, seed=opt.seed, gui=opt.gui),
                                q0, channels=opt.channels, can_log=opt.can_log, stepped=not opt.realtime,
+                               can_log_clock=opt.can_log_clock or ("wall" if opt.realtime else "robot"),
                                emulator=emulator, reply_timeout_s=opt.reply_timeout,
                                frame_loss_pct=sum(f.pct for f in faults if f.kind == "frame-loss" and f.at_s == 0.0))
         try:

@@ -238,7 +238,7 @@ def foreign_sources(bus) -> int:
 class BusManager:
     """All buses of one robot; the host side of the MIT-mode cycle."""
 
-    def __init__(self, cfg: CanConfig, buses=None, peer=None, log_path=None):
+    def __init__(self, cfg: CanConfig, buses=None, peer=None, log_path=None, log_clock: str = "wall"):
         import can
 
         cfg.validate()
@@ -338,8 +338,9 @@ class BusManager:
         self.t_sent = 0.0
         self.exact_bits = False
         self._log = None
-        if log_path is not None:
-            self._log = can.Logger(str(log_path))  # .log (candump), .asc, .blf, ... by suffix
+        if log_path is not None:  # .log (candump), .asc, .blf, ... by suffix; Tx/Rx, one time order
+            from .canlog import CanTrafficLog
+            self._log = CanTrafficLog(log_path, cfg.period_s, log_clock)
 
     # ----------------------------------------------------------------- frames in
     def _account(self, bs: BusState, msg) -> None:
@@ -358,7 +359,7 @@ class BusManager:
             return
         bs.rx += 1
         if self._log is not None:
-            self._log(msg)
+            self._log.received(msg, bs.index, bs.channel)
         aid = msg.arbitration_id
         data = msg.data
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
@@ -463,7 +464,6 @@ class BusManager:
     # ----------------------------------------------------------------- frames out
     def _send_raw(self, raw: bytes, joints=None) -> None:
         log = self._log
-        now = time.time() if log is not None else 0.0
         pend = self._pending
         for j, bs, m, o in self._order:
             if joints is not None and not joints[j]:
@@ -481,12 +481,13 @@ class BusManager:
             if bs.echo:
                 bs.echo_pending[m.arbitration_id] = raw[o:o + 8]
             if log is not None:
-                m.timestamp = now
-                log(m)
+                log.sent(m, bs.index, bs.channel)
 
     def _begin(self) -> None:
         if self.peer is None:  # in process, the last gather took everything the devices sent
             self.drain(gathering=False)  # whatever is still queued belongs to an earlier cycle
+        if self._log is not None:
+            self._log.cycle(self.cycles)
         for bs in self.buses:
             if bs.echo_pending:
                 bs.echo_pending.clear()

@@ -70,7 +70,7 @@ def joint_limits(robot: str) -> JointLimits:
 class CanRobot(RobotInterface):
     def __init__(self, cfg: CanConfig, limits: JointLimits | None = None, *, peer=None,
                  manager: BusManager | None = None, stepped_clock: bool = True,
-                 check_joint_limits: bool = True, log_path=None, start: bool = True,
+                 check_joint_limits: bool = True, log_path=None, log_clock: str = "wall", start: bool = True,
                  enable: bool = True, start_timeout_s: float = 2.0, exit_on_close: bool = True,
                  frame_loss_pct: float = 0.0, fault_seed: int = 0):
         """``enable=False`` (or ``start=False``, the older name): open the buses only; call
@@ -80,7 +80,8 @@ class CanRobot(RobotInterface):
             limits = joint_limits(cfg.robot)
         super().__init__(limits, check_joint_limits)
         self.cfg = cfg
-        self.bus = manager if manager is not None else BusManager(cfg, peer=peer, log_path=log_path)
+        self.bus = manager if manager is not None else BusManager(cfg, peer=peer, log_path=log_path,
+                                                                             log_clock=log_clock)
         self.stepped_clock = stepped_clock
         self.exit_on_close = exit_on_close
         self.start_timeout_s = start_timeout_s
