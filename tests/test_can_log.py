@@ -41,10 +41,11 @@ def test_can_log_reads_back_with_direction_and_one_time_order(tmp_path, suffix, 
     assert len(rx) >= 12 * (cycles + 1) and all(m.arbitration_id not in motor_ids for m in rx)
     stamps = np.array([m.timestamp for m in msgs])
     assert (np.diff(stamps) >= 0).all()  # never backwards over all buses
-    if clock == "robot":
-        assert stamps[0] < 0.002 and abs(stamps[-1] - cycles * cfg.period_s) < 0.01
+    assert t0 - 1.0 < stamps[0] < t0 + 1.0  # Unix time either way: tools show the right date
+    if clock == "robot":  # the robot's pace: 200 cycles of 1 ms, however long they took to compute
+        assert abs(stamps[-1] - stamps[0] - cycles * cfg.period_s) < 0.01
     else:
-        assert t0 - 1.0 < stamps[0] < stamps[-1] < time.time() + 1.0
+        assert stamps[-1] < time.time() + 1.0
     if suffix == ".log":
         assert {str(m.channel) for m in msgs} == set(cfg.channels)
     else:  # numbered channels in ASC and BLF: the bus index

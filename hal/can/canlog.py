@@ -11,9 +11,10 @@ view of all the robot's buses:
   stamped when it arrived) are written in time order when the next cycle starts, none earlier
   than the last one written;
 - ``clock="wall"``: Unix time (the arrival stamps of the interface; the sending time for Tx);
-  ``clock="robot"``: the robot's clock, cycle k at k control periods, each frame offset within
-  its cycle by how long after the cycle's send it came (so a lock-stepped simulation's log
-  spans the simulated time, not the wall time it took to compute).
+  ``clock="robot"``: the robot's clock from the log's start (Unix time when it was opened, so
+  tools show the right date): cycle k at k control periods, each frame offset within its cycle
+  by how long after the cycle's send it came (a lock-stepped simulation's log spans the
+  simulated time, not the wall time it took to compute).
 """
 from __future__ import annotations
 
@@ -35,14 +36,14 @@ class CanTrafficLog:
         self._pending: list = []
         self._last = float("-inf")
         self._cycle = 0
-        self._cycle_wall = time.time()
+        self._cycle_wall = self._t0 = time.time()
         self.written = 0
 
     def _stamp(self, wall: float) -> float:
         if self.clock == "wall":
             return wall
         off = min(max(wall - self._cycle_wall, 0.0), self.period_s * 0.999)
-        return self._cycle * self.period_s + off
+        return self._t0 + self._cycle * self.period_s + off
 
     def cycle(self, k: int) -> None:
         """A new cycle begins (its commands are about to go out): the last one's frames are written."""
