@@ -74,6 +74,7 @@ class WallTicker:
         self.overruns = 0
         self.skipped = 0
         self.late_max = 0.0
+        self.synced = 0  # sync() calls: the grid follows a master
         self._late = np.zeros(4096)
 
     GC_EVERY = 500  # ticks between the young-generation collections (automatic collection is off)
@@ -94,6 +95,18 @@ class WallTicker:
             n = int(behind / self.period)
             self.skipped += n
             self.next += n * self.period
+
+    def sync(self, t_event: float, shift: float, slew: float = 20e-6) -> None:
+        """Distributed-clock synchronisation: move the tick grid, at most ``slew`` a call, so that
+        a tick starts ``shift`` after an event of the master's cycle (its frame's arrival), as
+        EtherCAT drives put their SYNC0 a fixed shift after the frame. The rate stays the
+        period's; only the phase follows the master."""
+        p = self.period
+        e = (self.next - (t_event + shift)) % p
+        if e > p / 2:
+            e -= p
+        self.next -= max(-slew, min(slew, e))
+        self.synced += 1
 
     def stats(self) -> dict:
         k = min(self.ticks, len(self._late))

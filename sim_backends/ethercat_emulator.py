@@ -821,22 +821,31 @@ class EmulatedSegment:
         return n
 
 
+# the drives' cycle starts this long after the master's frame (SYNC0 shift): the frame is answered
+# at once with the last cycle's inputs, and the cycle's physics is done before the next frame
+DC_SHIFT_S = 100e-6
+
+
 # --------------------------------------------------------------------------- transport (server)
 class EmulatorServer:
     """Serves a segment on UDP: every datagram received is a frame, answered to its sender."""
 
     def __init__(self, segment: EmulatedSegment, host: str = "127.0.0.1", port: int = ETHERCAT_UDP_PORT,
                  free_run: bool | None = None, *, clock: str | None = None,
-                 max_catchup: int = DEFAULT_MAX_CATCHUP, hold_until_enabled: bool = True):
+                 max_catchup: int = DEFAULT_MAX_CATCHUP, hold_until_enabled: bool = True,
+                 dc_shift_s: float | None = DC_SHIFT_S):
         """``clock``: ``"stepped"`` (default; cyclic frames step the segment) or ``"wall"`` (it
         cycles at 1 kHz of wall time on absolute deadlines, frames or not); ``free_run`` is the
         older name (True: wall). ``hold_until_enabled`` (wall): the joints are held where they
-        are until their drives are enabled and commanded (:meth:`EmulatedSegment.start_wall_clock`)."""
+        are until their drives are enabled and commanded (:meth:`EmulatedSegment.start_wall_clock`).
+        ``dc_shift_s`` (wall): the drives' cycle locks onto the master's frames, starting that
+        long after one arrives (distributed clocks' SYNC0 shift); None: a free grid."""
         self.segment = segment
         self.clock = resolve_clock(clock, free_run, "stepped")
         self.free_run = self.clock == "wall"  # the older name
         self.max_catchup = int(max_catchup)
         self.hold_until_enabled = hold_until_enabled
+        self.dc_shift_s = dc_shift_s
         self.free_steps = 0  # wall clock: cycles with no frame since the one before
         self.ticker: WallTicker | None = None
         try:
@@ -939,6 +948,8 @@ class EmulatorServer:
                     break
                 raise
             self._answer(buf, mv, n, addr)
+            if self.dc_shift_s is not None:  # the drives' cycle locks onto the master's frames
+                tick.sync(now, self.dc_shift_s)
 
     def inject(self, name: str, *args):
         return self.segment.inject(name, *args)
@@ -988,13 +999,14 @@ class EmulatorServer:
 def build_devices(cfg, physics: RobotInterface, host: str = "127.0.0.1", port: int = ETHERCAT_UDP_PORT,
                   clock: str | None = None, free_run: bool | None = None,
                   max_catchup: int = DEFAULT_MAX_CATCHUP, hold_until_enabled: bool = True,
-                  **drive_kw) -> EmulatorServer:
+                  dc_shift_s: float | None = None, **drive_kw) -> EmulatorServer:
     """The process shell's builder: the robot's segment served on ``udp://host:port``
     (``clock``: ``"stepped"`` by default, as :class:`EmulatorServer`; ``footfall emulate`` and
     the ``--realtime`` backend ask for ``"wall"``)."""
     seg = EmulatedSegment.for_robot(cfg, physics, **drive_kw)
     return EmulatorServer(seg, host, port, clock=resolve_clock(clock, free_run, "stepped"),
-                          max_catchup=max_catchup, hold_until_enabled=hold_until_enabled)
+                          max_catchup=max_catchup, hold_until_enabled=hold_until_enabled,
+                          dc_shift_s=DC_SHIFT_S if dc_shift_s is None else dc_shift_s)
 
 
 def emulate_main(robot_name: str, physics_factory=None, host: str = "127.0.0.1",
