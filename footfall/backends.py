@@ -107,12 +107,15 @@ def _with_emulator(stats, emu):
     return both
 
 
-def _sim_factory(cfg, terrain, sim_options, q0, link=None):
+def _sim_factory(cfg, terrain, sim_options, q0, link=None, truth_every: int = 1):
+    """``truth_every``: the truth goes to the runner every this many steps (wall clock: 4, as
+    often as the runner's 250 Hz monitor reads it)."""
     def make(*_args):
         from footfall.sim_backends.pybullet_backend import PybulletRobot
         sim = PybulletRobot(cfg, terrain, sim_options, q0=q0)
         if link is not None:
             sim.truth_link = link
+            sim.truth_every = truth_every
             sim._after_step()  # publish the initial pose before any command arrives
         return sim
     return make
@@ -185,7 +188,8 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
         if not stepped:
             opts.update(own_process)
         start_timeout = max(30.0, 600 * deadline)
-        emu = spawn("can", cfg, _sim_factory(cfg, terrain, sim_options, q0, link), start_method="fork",
+        emu = spawn("can", cfg, _sim_factory(cfg, terrain, sim_options, q0, link, 1 if stepped else 4),
+                    start_method="fork",
                     timeout=start_timeout, channels=ccfg.channels, interface=interface, **opts)
         proc, stop_emulator = emu.proc, emu.stop
         try:
@@ -208,7 +212,7 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
     if not stepped:  # the segment in its own process, on its own clock; the truth through shared memory
         from footfall.sim_backends.emulator_process import spawn
         link = TruthLink()
-        emu = spawn("ethercat", cfg, _sim_factory(cfg, terrain, sim_options, q0, link), start_method="fork",
+        emu = spawn("ethercat", cfg, _sim_factory(cfg, terrain, sim_options, q0, link, 4), start_method="fork",
                     host="127.0.0.1", port=0, **{"clock": "wall", **emulator, **own_process})
         try:
             hal = EthercatRobot(cfg, "127.0.0.1", emu.port, enable=False, frame_loss_pct=frame_loss_pct,

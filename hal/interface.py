@@ -89,6 +89,16 @@ class RobotInterface(ABC):
     def close(self) -> None:  # pragma: no cover - trivial
         """Release buses, sockets, simulator."""
 
+    # -- a simulator as the world behind emulated devices
+    def sense(self) -> SensorFrame:
+        """The newest sample without the HAL edge's checks: for a physics driven by emulated
+        devices (their world must never latch damping; the host's HAL checks what they send)."""
+        return self._read()
+
+    def apply(self, cmd: JointCommand) -> None:
+        """Hand ``cmd`` to the backend as it is (no checks, no clamping, no latch): see :meth:`sense`."""
+        self._write(cmd)
+
     # -- what every backend gets
     def read(self) -> SensorFrame:
         frame = self._read()

@@ -150,7 +150,11 @@ class Emulator:
         self._raw = None  # the 12 replies' payloads for the current state (None: pack anew)
         self._cmd = JointCommand()
         self.time = 0.0  # device (= physics) time [s]
-        self.frame: SensorFrame = physics.read()
+        # the world behind the devices: without the HAL edge's checks (it must never latch; the
+        # host checks what the devices report); any other physics object through its read/write
+        self._apply = getattr(physics, "apply", physics.write)
+        self._sense = getattr(physics, "sense", physics.read)
+        self.frame: SensorFrame = self._sense()
         self._reply_msgs = [frame(arbitration_id=cfg.master_id, data=bytearray(self.reply_len[j]),
                                   is_extended_id=False) for j in range(n)]
         self._imu_msgs = {k: frame(arbitration_id=aid, data=bytearray(nodes.IMU_DLC), is_extended_id=False)
@@ -327,8 +331,8 @@ class Emulator:
         cmd.kd[:] = 0.0
         np.multiply(self.direction, tau, out=cmd.tau_ff)
         cmd.stamp_ns = int(round(self.time * 1e9))
-        self.physics.write(cmd)
-        self.frame = self.physics.read()
+        self._apply(cmd)
+        self.frame = self._sense()
         self._raw = None
         self.time += dt
         self.steps += 1

@@ -114,6 +114,7 @@ class PybulletRobot(RobotInterface):
         self._pending_removals = list(terrain.removals)
         self.lidar = None
         self.truth_link = None  # set by a runner in another process (footfall.backends.TruthLink)
+        self.truth_every = 1  # publish the truth every this many physics steps
         self._contacts_t_ns = -1
         self._contact_points = ()
         if q0 is not None:
@@ -258,7 +259,7 @@ class PybulletRobot(RobotInterface):
                 if x > rm.after_x:
                     self.remove_box(rm.box)
                     self._pending_removals.remove(rm)
-        if self.truth_link is not None:
+        if self.truth_link is not None and (self.t_ns // 1_000_000) % self.truth_every == 0:
             s = self.ground_truth()
             self.truth_link.publish(s.position, s.orientation, s.linear_velocity, s.angular_velocity,
                                     s.contacts, self.trunk_contact(), self.t_ns, s.feet)
