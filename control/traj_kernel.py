@@ -7,22 +7,18 @@ segment, its phase, the reference's flags) in Python and hands the two states' n
 the desired base frame, their joint angles (:func:`ik`) and ``dq_des`` to the new sample. Equal
 to the numpy code to rounding (``tests/test_control_kinematics.py`` compares them).
 
-:func:`chain_geometry` reads each leg's three revolute joints and its foot point from the
-pinocchio model once; :func:`fk` computes the four feet in the base frame (and their 3x3
-Jacobians) from it; :func:`ik` is :meth:`footfall.robots.model.RobotModel.ik` on top of it: the
-same damped-Newton iteration per leg, warm start, joint-limit clip, trust step and ``[ik]``
-safeguards (active set, step limit), with pinocchio's forward kinematics replaced by the
-chains (equal to rounding).
+:func:`ik` is :meth:`footfall.robots.model.RobotModel.ik` on the legs' compiled chains
+(``footfall.robots.chains``: geometry ``geo`` and forward kinematics, shared with the
+estimator): the same damped-Newton iteration per leg, warm start, joint-limit clip, trust step
+and ``[ik]`` safeguards (active set, step limit), with pinocchio's forward kinematics replaced
+by the chains (equal to rounding).
 
-Everything compiled here is in this one file on purpose: numba keys a cached function on the
-stamp of its own file only, so a kernel that called a compiled function of another file would
-load stale code after that file changed. ``minjerk`` and the swing point are therefore copies
-of ``control.swing``'s (the tests hold them equal).
+numba keys a cached function on the stamp of its own file only: the chains' code compiled into
+these kernels is fingerprinted and recompiled when ``chains.py`` changes (``footfall.robots.jit``).
+``minjerk`` and the swing point are copies of ``control.swing``'s (the tests hold them equal).
 
 Layouts:
-    geo (4, 48) per leg: three joints x (R 3x3 row-major, t 3, axis 3) of the joint placement in
-        its parent and the joint axis in its own frame, then the foot point in the knee frame (3)
-        (the EKF's compiled kinematics use the same)
+    geo (4, 48): ``footfall.robots.chains``
     seg (36): body position s0, s1 (0:6), body rpy s0, s1 (6:12), stance s0 (12:24), s1 (24:36),
         copied by the caller from the plan's states (whatever their arrays' layout)
 """
@@ -33,107 +29,13 @@ import math
 import numpy as np
 from numba import njit
 
+from footfall.robots import chains
+from footfall.robots.chains import fk
+from footfall.robots.jit import fingerprint, recompile_if_stale
+
 # ik parameters (prm): iterations, tolerance, damping, trust step, max step (< 0: none), active set
 N_IK_PRM = 6
 IK_WK_SIZE = 117
-
-
-def chain_geometry(model, foot_ids, iq) -> np.ndarray | None:
-    """(4, 48) chain geometry from a pinocchio model, or None when a leg is not a chain of three
-    one-dof revolute joints below the base in the stack's joint order (then use RobotModel.ik)."""
-    import pinocchio as pin
-    geo = np.zeros((4, 48))
-    data = model.createData()
-    for leg, fid in enumerate(foot_ids):
-        chain = []
-        j = model.frames[fid].parentJoint
-        while j > 0 and model.joints[j].nq == 1:
-            chain.append(j)
-            j = model.parents[j]
-        chain.reverse()
-        if len(chain) != 3 or model.parents[chain[0]] != 1:
-            return None
-        for k, jid in enumerate(chain):
-            if model.idx_qs[jid] != int(iq[3 * leg + k]) or not model.joints[jid].shortname().startswith("JointModelR"):
-                return None
-            q = pin.neutral(model)
-            q[model.idx_qs[jid]] = 0.5
-            pin.forwardKinematics(model, data, q)
-            plc = model.jointPlacements[jid]
-            axis = pin.log3(plc.rotation.T @ data.liMi[jid].rotation) / 0.5
-            o = 15 * k
-            geo[leg, o:o + 9] = plc.rotation.reshape(-1)
-            geo[leg, o + 9:o + 12] = plc.translation
-            geo[leg, o + 12:o + 15] = axis / np.linalg.norm(axis)
-        geo[leg, 45:48] = model.frames[fid].placement.translation
-    return geo
-
-
-@njit(cache=True)
-def _rot_axis(ax, ay, az, th, out):
-    c, s = math.cos(th), math.sin(th)
-    C = 1.0 - c
-    out[0, 0] = c + ax * ax * C
-    out[0, 1] = ax * ay * C - az * s
-    out[0, 2] = ax * az * C + ay * s
-    out[1, 0] = ay * ax * C + az * s
-    out[1, 1] = c + ay * ay * C
-    out[1, 2] = ay * az * C - ax * s
-    out[2, 0] = az * ax * C - ay * s
-    out[2, 1] = az * ay * C + ax * s
-    out[2, 2] = c + az * az * C
-
-
-@njit(cache=True)
-def fk(geo, q, pos, J, jac):
-    """Feet ``pos`` (4, 3) in the base frame at joint angles q (12); their Jacobians J (4, 3, 3)
-    (d foot / d the leg's joints, base axes) when ``jac``."""
-    _fk(geo, q, pos, J, jac, np.empty(45))
-
-
-@njit(cache=True)
-def _fk(geo, q, pos, J, jac, sc):
-    """fk with its scratch space sc (45) given (nothing allocated)."""
-    Rc = sc[0:9].reshape((3, 3))
-    Rj = sc[9:18].reshape((3, 3))
-    Rq = sc[18:27].reshape((3, 3))
-    org = sc[27:36].reshape((3, 3))
-    axw = sc[36:45].reshape((3, 3))
-    for leg in range(4):
-        g = geo[leg]
-        pc0, pc1, pc2 = 0.0, 0.0, 0.0
-        for i in range(3):
-            for j in range(3):
-                Rc[i, j] = 1.0 if i == j else 0.0
-        for k in range(3):
-            o = 15 * k
-            t0, t1, t2 = g[o + 9], g[o + 10], g[o + 11]
-            pj0 = pc0 + Rc[0, 0] * t0 + Rc[0, 1] * t1 + Rc[0, 2] * t2
-            pj1 = pc1 + Rc[1, 0] * t0 + Rc[1, 1] * t1 + Rc[1, 2] * t2
-            pj2 = pc2 + Rc[2, 0] * t0 + Rc[2, 1] * t1 + Rc[2, 2] * t2
-            for i in range(3):
-                for j in range(3):
-                    Rj[i, j] = Rc[i, 0] * g[o + j] + Rc[i, 1] * g[o + 3 + j] + Rc[i, 2] * g[o + 6 + j]
-            a0, a1, a2 = g[o + 12], g[o + 13], g[o + 14]
-            for i in range(3):
-                axw[k, i] = Rj[i, 0] * a0 + Rj[i, 1] * a1 + Rj[i, 2] * a2
-            org[k, 0], org[k, 1], org[k, 2] = pj0, pj1, pj2
-            _rot_axis(a0, a1, a2, q[3 * leg + k], Rq)
-            for i in range(3):
-                for j in range(3):
-                    Rc[i, j] = Rj[i, 0] * Rq[0, j] + Rj[i, 1] * Rq[1, j] + Rj[i, 2] * Rq[2, j]
-            pc0, pc1, pc2 = pj0, pj1, pj2
-        t0, t1, t2 = g[45], g[46], g[47]
-        f0 = pc0 + Rc[0, 0] * t0 + Rc[0, 1] * t1 + Rc[0, 2] * t2
-        f1 = pc1 + Rc[1, 0] * t0 + Rc[1, 1] * t1 + Rc[1, 2] * t2
-        f2 = pc2 + Rc[2, 0] * t0 + Rc[2, 1] * t1 + Rc[2, 2] * t2
-        pos[leg, 0], pos[leg, 1], pos[leg, 2] = f0, f1, f2
-        if jac:
-            for k in range(3):
-                d0, d1, d2 = f0 - org[k, 0], f1 - org[k, 1], f2 - org[k, 2]
-                J[leg, 0, k] = axw[k, 1] * d2 - axw[k, 2] * d1
-                J[leg, 1, k] = axw[k, 2] * d0 - axw[k, 0] * d2
-                J[leg, 2, k] = axw[k, 0] * d1 - axw[k, 1] * d0
 
 
 @njit(cache=True)
@@ -245,7 +147,7 @@ def ik(geo, feet_base, q_init, prm, lo, hi, q, wk):
     err_max = np.inf
     sc = wk[72:117]
     for it in range(iters + 1):
-        _fk(geo, q, pos, J, True, sc)
+        fk(geo, q, pos, J, True, sc)
         m2 = 0.0
         for leg in range(4):
             s = 0.0
@@ -387,3 +289,14 @@ def reference(seg, s, d, leg, clearance, outward, side, swinging, com_offset, ge
 
 N_SEG = 36
 WK_SIZE = 159
+
+
+_DEPS = fingerprint(chains)
+
+
+@njit(cache=True)
+def _compiled_with():
+    return _DEPS
+
+
+STALE = recompile_if_stale(globals(), _compiled_with, _DEPS)

@@ -40,7 +40,7 @@ class TrajectoryGenerator:
         # chains of three revolute joints (HyQ, Pegasus); RobotModel.ik and numpy otherwise
         geo = None
         if getattr(model, "model", None) is not None:
-            from .traj_kernel import chain_geometry
+            from footfall.robots.chains import chain_geometry
             geo = chain_geometry(model.model, model.foot_ids, model.iq)
         self._geo = geo
         if geo is not None:

@@ -107,15 +107,16 @@ def test_compiled_ik_is_robot_model_ik(robot, request):
     """traj_kernel.ik (compiled leg chains) gives RobotModel.ik's answers to rounding: tracking
     steps, far targets, targets beyond reach (Pegasus' active set and step limit) and trust steps."""
     from footfall.control import traj_kernel as TK
+    from footfall.robots import chains
     m = request.getfixturevalue(robot)
-    geo = TK.chain_geometry(m.model, m.foot_ids, m.iq)
+    geo = chains.chain_geometry(m.model, m.foot_ids, m.iq)
     assert geo is not None
     q0 = m.nominal_q()
-    pos, J = np.zeros((4, 3)), np.zeros((4, 3, 3))
+    pos, J, sc = np.zeros((4, 3)), np.zeros((4, 3, 3)), np.zeros(chains.FK_SCRATCH)
     rng = np.random.default_rng(0)
     for _ in range(20):
         q = q0 + rng.normal(scale=0.3, size=12)
-        TK.fk(geo, q, pos, J, True)
+        chains.fk(geo, q, pos, J, True, sc)
         m.update(np.zeros(3), np.array([0, 0, 0, 1.0]), q)
         np.testing.assert_allclose(pos, m.feet, atol=1e-12)
         np.testing.assert_allclose(J, m.foot_jacobians, atol=1e-12)
