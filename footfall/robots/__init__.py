@@ -45,6 +45,23 @@ class MotorConfig:
 
 
 @dataclass
+class SensorSpec:
+    """``[sensors]``: the robot's IMU and joint encoders as their datasheets give them (SI units).
+    The estimator tunes its noise model from these (``estimation.ekf.EkfParams.from_sensors``)."""
+
+    gyro_noise_density: float  # rad/s/sqrt(Hz), white noise
+    gyro_bias_rw: float  # rad/s/sqrt(s), bias random walk
+    gyro_bias_init: float  # rad/s, turn-on bias std
+    gyro_range: float  # rad/s
+    accel_noise_density: float  # m/s^2/sqrt(Hz)
+    accel_bias_rw: float  # m/s^3/sqrt(Hz)
+    accel_bias_init: float  # m/s^2
+    accel_range: float  # m/s^2
+    encoder_resolution: float  # rad per count
+    encoder_noise: float = 0.0  # rad, white, on top of the quantisation
+
+
+@dataclass
 class RobotConfig:
     name: str
     urdf_path: Path
@@ -73,6 +90,8 @@ class RobotConfig:
     # [planning] (optional): "reach_margin" [m] keeps planned feet this much inside the leg's reach
     # at its knee stop (the planner's joint-margin check then sees the knee limit there).
     planning: dict = field(default_factory=dict)
+    # [sensors] (optional): the IMU's and encoders' figures the estimator's noise model comes from
+    sensors: SensorSpec | None = None
     # [estimation] (optional): overrides of estimation.ekf.EkfParams fields for this robot
     estimation: dict = field(default_factory=dict)
     # filled from the URDF by RobotModel
@@ -104,6 +123,13 @@ def load_robot(name: str) -> RobotConfig:
     raw = tomllib.loads((HERE / f"{name}.toml").read_text())
     per_leg = lambda v: np.tile(np.asarray(v, dtype=float), 4)  # noqa: E731
     motor = MotorConfig(**raw["motor"]) if "motor" in raw else None
+    sensors = None
+    if "sensors" in raw:
+        known = set(SensorSpec.__dataclass_fields__)
+        bad = sorted(set(raw["sensors"]) - known)
+        if bad:
+            raise ValueError(f"{name}.toml [sensors]: unknown key(s) {', '.join(bad)}; known: {', '.join(sorted(known))}")
+        sensors = SensorSpec(**{k: float(v) for k, v in raw["sensors"].items()})
     return RobotConfig(
         name=raw["name"], urdf_path=_resolve_urdf(raw["urdf"]), base_link=raw["base_link"],
         joint_names=list(raw["joint_names"]), foot_frames=list(raw["foot_frames"]),
@@ -113,5 +139,6 @@ def load_robot(name: str) -> RobotConfig:
         swing_kd=per_leg(raw["swing_kd"]), tau_max=np.full(12, float(raw["tau_max"])),
         friction=float(raw["friction"]), knee_sign=np.asarray(raw["knee_sign"], dtype=float),
         gait=GaitConfig(**raw["gait"]), motor=motor, sim=raw.get("sim", {}),
-        ik=raw.get("ik", {}), planning=raw.get("planning", {}), estimation=raw.get("estimation", {}),
+        ik=raw.get("ik", {}), planning=raw.get("planning", {}), sensors=sensors,
+        estimation=raw.get("estimation", {}),
     )
