@@ -13,30 +13,27 @@ Hysteresis: a swing leg enters stance when the normal force stays above ``on_thr
 ``debounce_on`` consecutive samples; a stance leg enters swing when it stays below
 ``off_threshold`` for ``debounce_off`` samples. NaN readings are counted and hold the state.
 
-Cost per sample (1 kHz): the leg Jacobians come from the EKF's compiled leg chains
-(``ekf_kernel.kinematics``, base frame, rotated to world axes here) and the force solve is
-compiled too (:func:`_forces_kernel`); only the gravity torques are pinocchio's. No pinocchio
-forward kinematics runs here (it did, twice a tick with the controller's), and the detector's
-model is never updated (``copy_model=False`` shares the caller's undisturbed). Without numba,
-or for legs that are not three-revolute-joint chains, the pinocchio path is used.
+Cost per sample (1 kHz): the leg Jacobians come from the legs' compiled chains
+(``footfall.robots.chains``, base frame, rotated to world axes here) and the force solve is
+compiled too (:func:`_forces_kernel`: four 3x3 systems by the adjugate); only the gravity
+torques are pinocchio's, on data of the detector's own (the caller's model is never updated).
+The legs must be chains of three revolute joints (HyQ's, Pegasus').
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-from footfall.hal.types import N_LEGS, SensorFrame
-
-try:
-    from numba import njit
-except ImportError:  # pragma: no cover - numba is a dependency; the pinocchio path remains
-    njit = None
+from footfall.hal.types import GRAVITY, N_LEGS, SensorFrame
+from footfall.robots.chains import FK_SCRATCH, chain_geometry, fk
 
 
-def _forces_py(J, quat, tau, g, cmax, f):
+@njit(cache=True)
+def _forces_kernel(J, quat, tau, g, cmax, f):
     """f (4, 3) = -(R J_leg)^-T (tau - g) per leg, R from ``quat``; NaN where a Jacobian's
-    Frobenius condition number exceeds ``cmax`` (compiled below as :func:`_forces_kernel`)."""
+    Frobenius condition number exceeds ``cmax`` (near singular: the leg keeps its state)."""
     x, y, z, w = quat[0], quat[1], quat[2], quat[3]
     R00, R01, R02 = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
     R10, R11, R12 = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
@@ -73,10 +70,8 @@ def _forces_py(J, quat, tau, g, cmax, f):
         f[leg, 2] = (i20 * tx + i21 * ty + i22 * tz) * k
 
 
-_forces_kernel = njit(cache=True)(_forces_py) if njit is not None else None
-
-
-def _hysteresis_py(normal, st, cnt, on, off, don, doff, counts):
+@njit(cache=True)
+def _hysteresis_kernel(normal, st, cnt, on, off, don, doff, counts):
     """ContactDetector.update_from_normal's loop; counts[0] += rejected, counts[1] += transitions."""
     for leg in range(4):
         fn = normal[leg]
@@ -104,8 +99,6 @@ def _hysteresis_py(normal, st, cnt, on, off, don, doff, counts):
                 cnt[leg] = 0
 
 
-_hysteresis_kernel = njit(cache=True)(_hysteresis_py) if njit is not None else None
-
 
 @dataclass
 class ContactParams:
@@ -123,7 +116,7 @@ class ContactParams:
         mass = float(getattr(cfg, "mass", 0.0) or 0.0)
         kw = {}
         if mass > 0:
-            per_leg = mass * 9.81 / 4.0
+            per_leg = mass * GRAVITY / N_LEGS
             kw = dict(on_threshold=0.4 * per_leg, off_threshold=0.2 * per_leg)
         kw.update(overrides)
         return cls(**kw)
@@ -132,54 +125,64 @@ class ContactParams:
 class ContactDetector:
     """``update(frame, orientation=None) -> (4,) bool``; ``forces`` holds the last estimate."""
 
-    def __init__(self, robot_model=None, params: ContactParams | None = None, copy_model: bool = True,
-                 initial: bool = True):
+    def __init__(self, robot_model=None, params: ContactParams | None = None, initial: bool = True):
         self.params = params or ContactParams()
-        if robot_model is not None and copy_model:
-            from footfall.robots.model import RobotModel
-            robot_model = RobotModel(robot_model.cfg)
         self.model = robot_model
         self.stance = np.full(N_LEGS, bool(initial))
         self.forces = np.zeros((N_LEGS, 3))  # estimated ground reaction per foot
         self.normal = np.zeros(N_LEGS)
         self._count = np.zeros(N_LEGS, dtype=np.int64)
         self._counts = np.zeros(2, dtype=np.int64)  # rejected, transitions
-        self._zero3 = np.zeros(3)
         self._ident = np.array([0.0, 0.0, 0.0, 1.0])
-        self._tau = np.zeros(12)
-        self._fast = False
-        if robot_model is not None and _forces_kernel is not None:
-            self._setup_compiled(robot_model)
-        if _hysteresis_kernel is not None:  # compile / load it now (a sample that changes nothing)
-            _hysteresis_kernel(self.normal, self.stance.copy(), self._count.copy(), 1.0, 0.0, 1, 1,
-                               np.zeros(2, dtype=np.int64))
+        if robot_model is not None:
+            self._setup_torques(robot_model)
+        # compile / load the hysteresis now (a sample that changes nothing)
+        _hysteresis_kernel(self.normal, self.stance.copy(), self._count.copy(), 1.0, 0.0, 1, 1,
+                           np.zeros(2, dtype=np.int64))
 
-    def _setup_compiled(self, m) -> None:
-        """The compiled path's buffers and its first calls (compiled or loaded now, not in a tick)."""
-        try:
-            import pinocchio as pin
-
-            from footfall.estimation import ekf_kernel as EK
-            geo = EK.leg_geometry(m.model, m.foot_ids, m.iq)
-        except (ImportError, ValueError):  # no compiled EKF kinematics, or legs that are not chains
-            return
-        self._pin, self._EK, self._geo = pin, EK, geo
+    def _setup_torques(self, m) -> None:
+        """The torque source's buffers and its first calls (compiled or loaded now, not in a tick)."""
+        import pinocchio as pin
+        geo = chain_geometry(m.model, m.foot_ids, m.iq)
+        if geo is None:
+            raise ValueError(f"{m.cfg.name}: contact detection from joint torques needs legs that are chains "
+                             "of three revolute joints below the base")
+        self._pin, self._geo = pin, geo
         self._pm, self._pdata = m.model, m.model.createData()  # gravity on data of its own
         self._iq_pin, self._iv_pin = m.iq, m.iv
         self._qpin = pin.neutral(m.model)
-        self._kin = np.zeros(144)  # ekf_kernel's layout: J (base frame) at 36:72
-        self._Jb = self._kin[36:72].reshape(N_LEGS, 3, 3)
-        self._eye3 = np.eye(3)
+        self._feet_b = np.zeros((N_LEGS, 3))
+        self._Jb = np.zeros((N_LEGS, 3, 3))  # base frame
+        self._sc = np.zeros(FK_SCRATCH)
         self._in = np.zeros(28)  # q, tau, quaternion: the kernels always see these array types
         self._qin, self._tin, self._quat = self._in[0:12], self._in[12:24], self._in[24:28]
         self._g = np.zeros(12)
-        self._fast = True
         self.forces_from_torques(np.zeros(12), np.zeros(12))
         self.forces[:] = 0.0
 
-    def _forces_compiled(self, q, tau, quat) -> np.ndarray:
+    @property
+    def rejected(self) -> int:
+        """Samples with NaN / inf inputs (the state held)."""
+        return int(self._counts[0])
+
+    @property
+    def transitions(self) -> int:
+        return int(self._counts[1])
+
+    def reset(self, stance=True) -> None:
+        self.stance[:] = stance
+        self._count[:] = 0
+
+    # ------------------------------------------------------------------ force estimates
+    def forces_from_torques(self, q, tau, orientation=None) -> np.ndarray:
+        """(4, 3) ground reaction forces from joint torques (world axes if ``orientation``,
+        base axes otherwise). A leg whose Jacobian is near singular (Frobenius condition number
+        above ``jacobian_cond_max``) gets NaN forces and keeps its previous contact state."""
+        if self.model is None:
+            raise ValueError("torque-based contact detection needs a RobotModel")
+        quat = self._ident if orientation is None else orientation
         np.concatenate((q, tau, quat), out=self._in)
-        self._EK.kinematics(self._geo, self._qin, self._eye3, self._kin, True, 0.0)
+        fk(self._geo, self._qin, self._feet_b, self._Jb, True, self._sc)
         if self.params.use_gravity:
             qp = self._qpin
             qp[3:7] = self._quat
@@ -189,69 +192,6 @@ class ContactDetector:
             self._g[:] = 0.0
         _forces_kernel(self._Jb, self._quat, self._tin, self._g, float(self.params.jacobian_cond_max or np.inf),
                        self.forces)
-        return self.forces
-
-    @property
-    def rejected(self) -> int:
-        """Samples with NaN / inf inputs (the state held)."""
-        return int(self._counts[0])
-
-    @rejected.setter
-    def rejected(self, n: int) -> None:
-        self._counts[0] = n
-
-    @property
-    def transitions(self) -> int:
-        return int(self._counts[1])
-
-    @transitions.setter
-    def transitions(self, n: int) -> None:
-        self._counts[1] = n
-
-    def reset(self, stance=True) -> None:
-        self.stance[:] = stance
-        self._count[:] = 0
-
-    # ------------------------------------------------------------------ force estimates
-    def forces_from_torques(self, q, tau, orientation=None) -> np.ndarray:
-        """(4, 3) ground reaction forces from joint torques (world axes if ``orientation``)."""
-        if self.model is None:
-            raise ValueError("torque-based contact detection needs a RobotModel")
-        quat = self._ident if orientation is None else orientation
-        if self._fast:
-            return self._forces_compiled(q, tau, quat)
-        m = self.model
-        quat = np.asarray(quat, dtype=float)
-        m.update(self._zero3, quat, q)
-        t = self._tau
-        t[:] = tau
-        if self.params.use_gravity:
-            t -= m.gravity_torques()
-        # f = -J^-T tau  <=>  J^T f = -tau, four 3x3 systems by the adjugate in Python floats
-        # (numpy's solve + cond cost ~60 us per tick here for 36 numbers; this takes ~10 us).
-        # A leg whose Jacobian is near singular (Frobenius condition number above
-        # ``jacobian_cond_max``) gets NaN forces and keeps its previous contact state.
-        cmax = self.params.jacobian_cond_max or float("inf")
-        f = self.forces
-        nan = float("nan")
-        for leg, (Jl, tau_l) in enumerate(zip(m.foot_jacobians.tolist(), t.reshape(N_LEGS, 3).tolist())):
-            (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = Jl  # rows of J; A = J^T has them as columns
-            # adjugate of A = J^T (A[i][j] = J[j][i])
-            i00, i01, i02 = b1 * c2 - b2 * c1, b2 * c0 - b0 * c2, b0 * c1 - b1 * c0
-            i10, i11, i12 = a2 * c1 - a1 * c2, a0 * c2 - a2 * c0, a1 * c0 - a0 * c1
-            i20, i21, i22 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
-            det = a0 * i00 + b0 * i10 + c0 * i20
-            na = a0 * a0 + a1 * a1 + a2 * a2 + b0 * b0 + b1 * b1 + b2 * b2 + c0 * c0 + c1 * c1 + c2 * c2
-            ni = (i00 * i00 + i01 * i01 + i02 * i02 + i10 * i10 + i11 * i11 + i12 * i12
-                  + i20 * i20 + i21 * i21 + i22 * i22)
-            if det == 0.0 or (na * ni) ** 0.5 / abs(det) > cmax:
-                f[leg, 0] = f[leg, 1] = f[leg, 2] = nan
-                continue
-            x, y, z = tau_l
-            k = -1.0 / det
-            f[leg, 0] = (i00 * x + i01 * y + i02 * z) * k
-            f[leg, 1] = (i10 * x + i11 * y + i12 * z) * k
-            f[leg, 2] = (i20 * x + i21 * y + i22 * z) * k
         return self.forces
 
     def normal_forces(self, frame: SensorFrame, orientation=None) -> np.ndarray:
@@ -274,36 +214,11 @@ class ContactDetector:
     # ------------------------------------------------------------------ hysteresis
     def update_from_normal(self, normal) -> np.ndarray:
         p = self.params
-        st, cnt = self.stance, self._count
-        if _hysteresis_kernel is not None and normal is self.normal:  # compiled on its own arrays
-            _hysteresis_kernel(normal, st, cnt, float(p.on_threshold), float(p.off_threshold),
-                               int(p.debounce_on), int(p.debounce_off), self._counts)
-            return st
-        for leg in range(N_LEGS):
-            fn = float(normal[leg])
-            if fn != fn or fn in (float("inf"), float("-inf")):
-                self.rejected += 1
-                cnt[leg] = 0
-                continue
-            if st[leg]:
-                if fn < p.off_threshold:
-                    cnt[leg] += 1
-                    if cnt[leg] >= p.debounce_off:
-                        st[leg] = False
-                        cnt[leg] = 0
-                        self.transitions += 1
-                else:
-                    cnt[leg] = 0
-            else:
-                if fn > p.on_threshold:
-                    cnt[leg] += 1
-                    if cnt[leg] >= p.debounce_on:
-                        st[leg] = True
-                        cnt[leg] = 0
-                        self.transitions += 1
-                else:
-                    cnt[leg] = 0
-        return st
+        if normal is not self.normal:
+            self.normal[:] = normal
+        _hysteresis_kernel(self.normal, self.stance, self._count, float(p.on_threshold), float(p.off_threshold),
+                           int(p.debounce_on), int(p.debounce_off), self._counts)
+        return self.stance
 
     def update(self, frame: SensorFrame, orientation=None) -> np.ndarray:
         """Stance flags (a view of ``self.stance``: copy it to keep it) after one sample."""

@@ -1,146 +1,99 @@
-"""The EKF's 1 kHz tick as one compiled (numba) call: the same arithmetic as ``Ekf``'s numpy path.
+"""The EKF's math, compiled (numba): one call per 1 kHz tick, one at reset.
 
-:class:`~footfall.estimation.ekf.Ekf` keeps its state in a handful of preallocated arrays; with
-``backend="numba"`` (the default when numba is installed) ``Ekf.update`` hands them to
-:func:`tick`, which does the input checks, the IMU prediction, the legs' forward kinematics
-(3-joint revolute chains taken from the pinocchio model, :func:`leg_geometry`), touchdown
-re-anchoring, the gated kinematic update and the injection in one call. The numpy path
-(``backend="numpy"``) is the readable reference it is tested against
-(``tests/test_estimation_ekf.py``); ``backend="filterpy"`` the textbook update.
+IMU + leg-kinematics error-state EKF after Bloesch et al., RSS 2012. Nominal state: position
+p, velocity v (world), orientation q (base -> world), four foot positions f_i (world), gyro
+bias b_g, accelerometer bias b_a; error state (27): dp, dv, dtheta (world frame: R_true =
+Exp(dtheta) R), df_LF..df_RH, db_g, db_a (layouts: :mod:`footfall.estimation.ekf_layout`).
 
-The kinematic update is done on the rows of the legs in use only (an unused leg's rows are
-decoupled in the numpy path's fixed 12-row form, so this is the same update), with a Cholesky
-solve of S written out for its at most 12 x 12.
+Prediction (every IMU sample): w = w_m - b_g, a = R (a_m - b_a) + g,
+    p += v dt + a dt^2 / 2;  v += a dt;  R = R Exp(w dt);  feet, biases constant.
+Error dynamics: dp' = dp + dv dt; dv' = dv - [R (a_m - b_a)]x dtheta dt - R db_a dt + n_a;
+    dtheta' = dtheta - R db_g dt + n_g; df' = df + n_f; db' = db + n_b.
+The specific force in dv/dtheta is low-passed: accelerometer noise in the Jacobian would rotate
+the (roll/pitch, accel-bias) unobservable direction every tick (overconfident roll/pitch). A
+foot in stance gets a small random walk (slip), a foot in swing a large one (released).
 
-Array layouts (all float64 unless said, written by ``Ekf``):
-    prm   parameters, indices ``K_*`` below; q_mid (12) at K_QMID, q_half (12) at K_QHALF, the
-          divergence tests' from K_DIV
-    geo   (4, 48) per leg: three joints x (R 3x3 row-major, t 3, axis 3) of the joint placement in
-          its parent and the joint axis in its own frame, then the foot point in the knee frame (3)
-    inp   last good inputs: w 0:3, a 3:6, q 6:18, dq 18:30
-    kin   fb 0:12, fm 12:24, roll_w 24:36, J 36:72, JJt 72:108, Rm4 108:144 (legs x 3 [x 3])
-    ist   int64: gated_run 0:4, j_age 4, n_sym 5, use_key 6 (-1: none), rm_fresh 7, then the
-          divergence tests' (``ekf.I_RUN`` ...): rejection run (ns) 8, legs re-anchored 9 and
-          touched down 10 during it (bit masks), longest run (ns) 11, fault code 12, where 13
-    fst   f_lp 0:3, last NIS 3, output: world angular velocity 4:7, feet 7:19
-    cnt   int64 counters, in ``EkfCounters.FIELDS`` order
+Measurement, per stance foot: z_i = FK_i(q) = R^T (f_i - p) + noise (base frame), used
+rotated by the current estimate: y_i = R z_i - (f_i - p), H_i: d/dp = -I, d/dtheta =
+[f_i - p]x, d/df_i = I; noise R (sigma_kin^2 I + sigma_q^2 J_i J_i^T) R^T. The update runs on
+the rows of the legs in use only, with a Cholesky solve of S (at most 12 x 12); a Mahalanobis
+gate drops legs failing their own test and updates the others; a stance foot gated for
+``reanchor_after`` ticks is re-anchored. At touchdown a foot is re-anchored: f_i = p + R z_i
+with its covariance and cross-covariances set from the pose's. A spherical foot rolls: its
+measured point is the centre less r times the shank's rotation from the vertical.
+
+Bad input is never propagated: an IMU sample with a NaN / inf or beyond the sensor's range is
+replaced by the last good one, a leg whose joint angles are non-finite or outside their band is
+not used (both counted). The legs' kinematics are ``footfall.robots.chains``'; the divergence
+tests ``ekf_divergence``'s.
+
+Every function here is plain Python numba compiles: ``footfall.robots.jit.python_form`` (or
+``Ekf(..., compiled=False)``) runs the same code uncompiled, the readable and debuggable
+reference; ``tests/test_estimation_ekf.py`` holds the two equal and checks the update against
+filterpy's textbook one.
 """
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 from numba import njit
-from numba.core.registry import CPUDispatcher
 
-from footfall.estimation import ekf as _ekf
-from footfall.estimation.ekf import F_REJECTED, I_FAULT, I_MASK, I_WHERE
-from footfall.estimation.ekf import _rejection_run_py, _state_check_py
-from footfall.estimation.ekf import _exp_quat as _exp_quat_py
-from footfall.estimation.ekf import _quat_to_matrix_into as _quat_to_matrix_into_py
+from footfall.hal.types import GRAVITY
+from footfall.robots import chains
+from footfall.robots.chains import FK_SCRATCH, KNEE, leg_fk
+from footfall.robots.jit import fingerprint, recompile_if_stale
 
-NX = 27
-# prm indices
-K_GR, K_AR, K_AND, K_GND, K_GBRW, K_ABRW, K_FST, K_FSW, K_SK, K_SE = range(10)
-K_JEVERY, K_GATE, K_REANCHOR, K_FALPHA, K_RFOOT = range(10, 15)
-K_QMID, K_QHALF = 15, 27
-# divergence: on, window (ns), min stance legs, position / velocity / attitude variance bounds
-K_DIV = 39
-K_DIV_ON, K_DIV_WIN, K_DIV_MINST, K_DIV_P2, K_DIV_V2, K_DIV_TH2 = range(K_DIV, K_DIV + 6)
-N_PRM = 45
-# counter indices (EkfCounters.FIELDS)
-C_IMU, C_JOINTS, C_GATED, C_TOUCH, C_REANCHOR, C_NOT_PD = 1, 2, 5, 6, 7, 8
-# chi-square 99.99 % quantiles for 3, 6, 9, 12 dof (as in ekf.py)
+from . import ekf_divergence, ekf_layout
+from .ekf_divergence import divergence
+from .ekf_layout import (C_GATED, C_IMU, C_JOINTS, C_NOT_PD, C_REANCHOR, C_TOUCH, CNT, COV, FLT, I_FAULT, I_JAGE,
+                         I_MASK, I_NSYM, I_RMFRESH, I_USEKEY, INP, IST, K_ABRW, K_AND, K_AR, K_DIV_ON, K_FALPHA,
+                         K_FST, K_FSW, K_GATE, K_GBRW, K_GND, K_GR, K_JEVERY, K_QHALF, K_QMID, K_REANCHOR, K_RFOOT,
+                         K_SE, K_SK, KIN, LEG_OK, N_IST, NX, QUAT, ROT, STANCE, WK_FK, XN)
+
+# chi-square 99.99 % quantiles for 3, 6, 9, 12 dof (the update's gate, by number of legs)
 _GATE = np.array([0.0, 21.108, 27.856, 33.720, 39.134])
-WK_SIZE = 3000
 
 
 def is_compiled() -> bool:
     """Whether :func:`tick` is compiled in this process or cached on disk (best effort)."""
-    if _stale:
+    if STALE:
         return False
     try:
-        import os
         return bool(tick.signatures) or os.path.exists(tick._cache._cache_file._index_path)
-    except Exception:  # numba internals moved: assume the cache is there
+    except AttributeError:  # numba internals moved (or NUMBA_DISABLE_JIT): assume it is there
         return True
 
 
-def leg_geometry(model, foot_ids, iq) -> np.ndarray:
-    """(4, 48) chain geometry of each leg from a pinocchio model (neutral free-flyer = base frame).
-
-    Each foot frame must hang from three revolute joints below the root; their configuration
-    indices must be ``iq`` (leg order). The joint axis is taken from the joint's own motion
-    (Log of its rotation at a test angle), so RX/RY/RZ and unaligned revolute joints all work.
-    """
-    import pinocchio as pin
-    geo = np.zeros((4, 48))
-    data = model.createData()
-    for leg, fid in enumerate(foot_ids):
-        chain = []
-        j = model.frames[fid].parentJoint
-        while j > 0 and model.joints[j].nq == 1:
-            chain.append(j)
-            j = model.parents[j]
-        chain.reverse()
-        if len(chain) != 3:
-            raise ValueError(f"foot frame '{model.frames[fid].name}' hangs from {len(chain)} one-dof joints, "
-                             "the compiled EKF needs 3 (use backend='numpy')")
-        for k, jid in enumerate(chain):
-            if model.idx_qs[jid] != int(iq[3 * leg + k]):
-                raise ValueError(f"joint '{model.names[jid]}' is not the leg's joint {k} (use backend='numpy')")
-            q = pin.neutral(model)
-            q[model.idx_qs[jid]] = 0.5
-            pin.forwardKinematics(model, data, q)
-            plc = model.jointPlacements[jid]
-            axis = pin.log3(plc.rotation.T @ data.liMi[jid].rotation) / 0.5
-            o = 15 * k
-            geo[leg, o:o + 9] = plc.rotation.reshape(-1)
-            geo[leg, o + 9:o + 12] = plc.translation
-            geo[leg, o + 12:o + 15] = axis / np.linalg.norm(axis)
-        geo[leg, 45:48] = model.frames[fid].placement.translation
-    return geo
+@njit(cache=True)
+def _quat_to_matrix_into(R, x, y, z, w):
+    """R (3x3) <- the rotation of the unit quaternion (x, y, z, w)."""
+    R[0, 0] = 1 - 2 * (y * y + z * z)
+    R[0, 1] = 2 * (x * y - z * w)
+    R[0, 2] = 2 * (x * z + y * w)
+    R[1, 0] = 2 * (x * y + z * w)
+    R[1, 1] = 1 - 2 * (x * x + z * z)
+    R[1, 2] = 2 * (y * z - x * w)
+    R[2, 0] = 2 * (x * z - y * w)
+    R[2, 1] = 2 * (y * z + x * w)
+    R[2, 2] = 1 - 2 * (x * x + y * y)
 
 
 @njit(cache=True)
-def _rot_axis(ax, ay, az, th, out):
-    c, s = math.cos(th), math.sin(th)
-    C = 1.0 - c
-    out[0, 0] = c + ax * ax * C
-    out[0, 1] = ax * ay * C - az * s
-    out[0, 2] = ax * az * C + ay * s
-    out[1, 0] = ay * ax * C + az * s
-    out[1, 1] = c + ay * ay * C
-    out[1, 2] = ay * az * C - ax * s
-    out[2, 0] = az * ax * C - ay * s
-    out[2, 1] = az * ay * C + ax * s
-    out[2, 2] = c + az * az * C
-
-
-_quat_to_matrix_into = njit(cache=True)(_quat_to_matrix_into_py)
+def _exp_quat(wx, wy, wz):
+    """Quaternion (x, y, z, w) of the rotation vector (wx, wy, wz)."""
+    th2 = wx * wx + wy * wy + wz * wz
+    if th2 < 1e-12:
+        return 0.5 * wx, 0.5 * wy, 0.5 * wz, 1.0 - th2 / 8.0
+    th = math.sqrt(th2)
+    s = math.sin(0.5 * th) / th
+    return s * wx, s * wy, s * wz, math.cos(0.5 * th)
 
 
 @njit(cache=True)
 def _set_R(quat, R):
     _quat_to_matrix_into(R, quat[0], quat[1], quat[2], quat[3])
-
-
-_exp_quat = njit(cache=True)(_exp_quat_py)
-_rejection_run = njit(cache=True)(_rejection_run_py)
-_state_check = njit(cache=True)(_state_check_py)
-
-
-@njit(cache=True)
-def divergence(dt, stance, fresh, used, xn, quat, P, ist, prm):
-    """The divergence tests at the end of a tick (``Ekf._divergence`` on the numpy path): the
-    fault code (``ekf.F_*``) when one fails, else 0."""
-    tripped = _rejection_run(dt, stance, fresh, used, ist, prm[K_DIV_WIN], prm[K_DIV_MINST])
-    code = _state_check(xn, quat, P, ist, prm[K_DIV_P2], prm[K_DIV_V2], prm[K_DIV_TH2])
-    if code == 0 and tripped:
-        ist[I_FAULT] = F_REJECTED
-        ist[I_WHERE] = 0
-        code = F_REJECTED
-    return code
 
 
 @njit(cache=True)
@@ -155,60 +108,27 @@ def _quat_mul_into(quat, ax, ay, az, aw, bx, by, bz, bw):
 
 
 @njit(cache=True)
-def kinematics(geo, q, R, kin, jac, rfoot):
-    """Feet (centres fb, measured points fm, rolling offsets) in the base frame; J and JJt if ``jac``."""
+def kinematics(geo, q, R, kin, jac, rfoot, sc):
+    """Feet (centres fb, measured points fm, rolling offsets) in the base frame; J and JJt if ``jac``.
+    sc: the chains' scratch (FK_SCRATCH)."""
     fb = kin[0:12].reshape((4, 3))
     fm = kin[12:24].reshape((4, 3))
     rw = kin[24:36].reshape((4, 3))
     J = kin[36:72].reshape((4, 3, 3))
     JJt = kin[72:108].reshape((4, 3, 3))
-    Rc = np.empty((3, 3))
-    Rj = np.empty((3, 3))
-    Rq = np.empty((3, 3))
-    org = np.empty((3, 3))  # joint origins
-    axw = np.empty((3, 3))  # joint axes, base frame
     for leg in range(4):
-        g = geo[leg]
-        pc0, pc1, pc2 = 0.0, 0.0, 0.0
-        for i in range(3):
-            for j in range(3):
-                Rc[i, j] = 1.0 if i == j else 0.0
-        for k in range(3):
-            o = 15 * k
-            t0, t1, t2 = g[o + 9], g[o + 10], g[o + 11]
-            pj0 = pc0 + Rc[0, 0] * t0 + Rc[0, 1] * t1 + Rc[0, 2] * t2
-            pj1 = pc1 + Rc[1, 0] * t0 + Rc[1, 1] * t1 + Rc[1, 2] * t2
-            pj2 = pc2 + Rc[2, 0] * t0 + Rc[2, 1] * t1 + Rc[2, 2] * t2
-            for i in range(3):
-                for j in range(3):
-                    Rj[i, j] = Rc[i, 0] * g[o + j] + Rc[i, 1] * g[o + 3 + j] + Rc[i, 2] * g[o + 6 + j]
-            a0, a1, a2 = g[o + 12], g[o + 13], g[o + 14]
-            for i in range(3):
-                axw[k, i] = Rj[i, 0] * a0 + Rj[i, 1] * a1 + Rj[i, 2] * a2
-            org[k, 0], org[k, 1], org[k, 2] = pj0, pj1, pj2
-            _rot_axis(a0, a1, a2, q[3 * leg + k], Rq)
-            for i in range(3):
-                for j in range(3):
-                    Rc[i, j] = Rj[i, 0] * Rq[0, j] + Rj[i, 1] * Rq[1, j] + Rj[i, 2] * Rq[2, j]
-            pc0, pc1, pc2 = pj0, pj1, pj2
-        t0, t1, t2 = g[45], g[46], g[47]
-        f0 = pc0 + Rc[0, 0] * t0 + Rc[0, 1] * t1 + Rc[0, 2] * t2
-        f1 = pc1 + Rc[1, 0] * t0 + Rc[1, 1] * t1 + Rc[1, 2] * t2
-        f2 = pc2 + Rc[2, 0] * t0 + Rc[2, 1] * t1 + Rc[2, 2] * t2
-        fb[leg, 0], fb[leg, 1], fb[leg, 2] = f0, f1, f2
+        leg_fk(geo, q, leg, fb, J, jac, sc)
+        f0, f1, f2 = fb[leg, 0], fb[leg, 1], fb[leg, 2]
         if jac:
-            for k in range(3):
-                d0, d1, d2 = f0 - org[k, 0], f1 - org[k, 1], f2 - org[k, 2]
-                J[leg, 0, k] = axw[k, 1] * d2 - axw[k, 2] * d1
-                J[leg, 1, k] = axw[k, 2] * d0 - axw[k, 0] * d2
-                J[leg, 2, k] = axw[k, 0] * d1 - axw[k, 1] * d0
             for i in range(3):
                 for j in range(3):
                     JJt[leg, i, j] = (J[leg, i, 0] * J[leg, j, 0] + J[leg, i, 1] * J[leg, j, 1]
                                       + J[leg, i, 2] * J[leg, j, 2])
         if rfoot > 0.0:
-            # knee (origin of the last joint) -> as in Ekf._kinematics: th, -al of the shank
-            k0, k1, k2 = org[2, 0] - f0, org[2, 1] - f1, org[2, 2] - f2
+            # shank direction (foot -> knee) in world axes; its pitch th (about y) and roll al
+            # (about x) from the vertical: a ball turned by (al, th, 0) has its centre moved by
+            # r * (th, -al, 0) relative to the ground point it rolls on
+            k0, k1, k2 = sc[KNEE] - f0, sc[KNEE + 1] - f1, sc[KNEE + 2] - f2
             dw0 = R[0, 0] * k0 + R[0, 1] * k1 + R[0, 2] * k2
             dw1 = R[1, 0] * k0 + R[1, 1] * k1 + R[1, 2] * k2
             dw2 = R[2, 0] * k0 + R[2, 1] * k1 + R[2, 2] * k2
@@ -283,7 +203,7 @@ def _predict(dt, xn, quat, R, P, inp, stance, fst, prm, wk):
     fx = R[0, 0] * ax + R[0, 1] * ay + R[0, 2] * az
     fy = R[1, 0] * ax + R[1, 1] * ay + R[1, 2] * az
     fz = R[2, 0] * ax + R[2, 1] * ay + R[2, 2] * az
-    awz = fz - 9.81
+    awz = fz - GRAVITY
     h = 0.5 * dt * dt
     xn[0] = px + vx * dt + h * fx
     xn[1] = py + vy * dt + h * fy
@@ -396,13 +316,13 @@ def _update(use, xn, quat, R, P, kin, ist, fst, cnt, prm, wk, gate):
     if nl == 0:
         return 0
     m = 3 * nl
-    if key != ist[6]:
-        ist[6] = key
-        ist[7] = 0
-    if ist[7] == 0:  # measurement noise in world axes, refreshed with the Jacobians / leg set
+    if key != ist[I_USEKEY]:
+        ist[I_USEKEY] = key
+        ist[I_RMFRESH] = 0
+    if ist[I_RMFRESH] == 0:  # measurement noise in world axes, refreshed with the Jacobians / leg set
         for leg in range(4):
             _leg_noise(prm, R, JJt, leg, Rm4[leg])
-        ist[7] = 1
+        ist[I_RMFRESH] = 1
     o = 18 * NX
     Hth = wk[o:o + 36].reshape((12, 3))  # d y / d theta = [f_i - p]x per used leg
     y = wk[o + 36:o + 48]
@@ -501,14 +421,14 @@ def _update(use, xn, quat, R, P, kin, ist, fst, cnt, prm, wk, gate):
             a = PHt[r, i]
             for j in range(NX):
                 P[i, j] -= a * X[r, j]
-    ist[5] += 1
-    if ist[5] >= 20:
+    ist[I_NSYM] += 1
+    if ist[I_NSYM] >= 20:
         for i in range(NX):
             for j in range(i + 1, NX):
                 s = 0.5 * (P[i, j] + P[j, i])
                 P[i, j] = s
                 P[j, i] = s
-        ist[5] = 0
+        ist[I_NSYM] = 0
     # inject
     for i in range(6):
         xn[i] += dx[i]
@@ -521,10 +441,49 @@ def _update(use, xn, quat, R, P, kin, ist, fst, cnt, prm, wk, gate):
 
 
 @njit(cache=True)
-def tick(dt, w_in, a_in, q_in, dq_in, contacts, has_contacts, xn, quat, R, P, inp, kin,
-         stance, leg_ok, ist, fst, cnt, prm, geo, wk):
-    """One filter tick after the stamp checks (``Ekf.update`` does those); fills ``fst[4:19]``.
-    Returns the divergence fault code (``ekf.F_*``) on the tick a test fails, else 0."""
+def tick(dt, w_in, a_in, q_in, dq_in, contacts, has_contacts, F, N, prm, geo, wk):
+    """One filter tick after the stamp checks (``Ekf.update`` does those): input checks, IMU
+    prediction over ``dt``, the legs' kinematics, touchdowns (``contacts`` when
+    ``has_contacts``), the kinematic update, the output (F's FLT part) and the divergence tests.
+    Returns the divergence fault code (``F_*``) on the tick a test fails, else 0."""
+    return _step(dt, w_in, a_in, q_in, dq_in, contacts, has_contacts, F[XN:XN + 24], F[QUAT:QUAT + 4],
+                 F[ROT:ROT + 9].reshape((3, 3)), F[COV:COV + NX * NX].reshape((NX, NX)), F[INP:INP + 30],
+                 F[KIN:KIN + 144], N[STANCE:STANCE + 4], N[LEG_OK:LEG_OK + 4], N[IST:IST + N_IST],
+                 F[FLT:FLT + 19], N[CNT:CNT + 10], prm, geo, wk)
+
+
+@njit(cache=True)
+def start(F, N, prm, geo, wk, contacts, anchor_feet):
+    """Reset's part after the pose, velocity, biases, joints and P are in F: the legs'
+    kinematics and Jacobians at the joints' angles; feet in ``contacts`` anchored when
+    ``anchor_feet`` (their covariance from the pose's), the others put at p + R z; the output."""
+    xn, quat, inp = F[XN:XN + 24], F[QUAT:QUAT + 4], F[INP:INP + 30]
+    R, P = F[ROT:ROT + 9].reshape((3, 3)), F[COV:COV + NX * NX].reshape((NX, NX))
+    kin, fst, ist = F[KIN:KIN + 144], F[FLT:FLT + 19], N[IST:IST + N_IST]
+    stance, leg_ok = N[STANCE:STANCE + 4], N[LEG_OK:LEG_OK + 4]
+    _set_R(quat, R)
+    kinematics(geo, inp[6:18], R, kin, True, prm[K_RFOOT], wk[WK_FK:WK_FK + FK_SCRATCH])
+    fm = kin[12:24].reshape((4, 3))
+    for leg in range(4):
+        if anchor_feet and contacts[leg]:
+            anchor(leg, xn, R, P, kin, ist, prm)
+        else:
+            for i in range(3):
+                xn[6 + 3 * leg + i] = xn[i] + (R[i, 0] * fm[leg, 0] + R[i, 1] * fm[leg, 1] + R[i, 2] * fm[leg, 2])
+        stance[leg] = 1 if contacts[leg] else 0
+        leg_ok[leg] = 1
+    ist[I_JAGE] = 0  # the Jacobians are fresh
+    ist[I_NSYM] = 0
+    ist[I_USEKEY] = -1  # no leg set yet: the measurement noise is refreshed on the first update
+    ist[I_RMFRESH] = 0
+    fst[0], fst[1], fst[2] = 0.0, 0.0, GRAVITY  # world specific force of a robot at rest
+    output(xn, R, inp, kin, stance, fst, prm)
+
+
+@njit(cache=True)
+def _step(dt, w_in, a_in, q_in, dq_in, contacts, has_contacts, xn, quat, R, P, inp, kin,
+          stance, leg_ok, ist, fst, cnt, prm, geo, wk):
+    """:func:`tick` on the state's parts."""
     # IMU: NaN fails every comparison, so "not (|x| <= range)" rejects NaN and inf too
     gr, ar = prm[K_GR], prm[K_AR]
     if (abs(w_in[0]) <= gr and abs(w_in[1]) <= gr and abs(w_in[2]) <= gr
@@ -541,7 +500,7 @@ def tick(dt, w_in, a_in, q_in, dq_in, contacts, has_contacts, xn, quat, R, P, in
             j = 3 * leg + k
             if not abs(q_in[j] - prm[K_QMID + j]) <= prm[K_QHALF + j]:
                 ok = False
-        leg_ok[leg] = ok
+        leg_ok[leg] = 1 if ok else 0
         if ok:
             for k in range(3):
                 inp[6 + 3 * leg + k] = q_in[3 * leg + k]
@@ -551,12 +510,12 @@ def tick(dt, w_in, a_in, q_in, dq_in, contacts, has_contacts, xn, quat, R, P, in
         if math.isfinite(dq_in[j]):
             inp[18 + j] = dq_in[j]
     _predict(dt, xn, quat, R, P, inp, stance, fst, prm, wk)
-    ist[4] += 1
-    jac = ist[4] >= prm[K_JEVERY]
+    ist[I_JAGE] += 1
+    jac = ist[I_JAGE] >= prm[K_JEVERY]
     if jac:
-        ist[4] = 0
-        ist[7] = 0
-    kinematics(geo, inp[6:18], R, kin, jac, prm[K_RFOOT])
+        ist[I_JAGE] = 0
+        ist[I_RMFRESH] = 0
+    kinematics(geo, inp[6:18], R, kin, jac, prm[K_RFOOT], wk[WK_FK:WK_FK + FK_SCRATCH])
     use = np.zeros(4, np.bool_)
     fresh_bits = 0
     for leg in range(4):
@@ -566,12 +525,12 @@ def tick(dt, w_in, a_in, q_in, dq_in, contacts, has_contacts, xn, quat, R, P, in
                 if not stance[leg] and leg_ok[leg]:  # touchdown (once kinematics are valid)
                     anchor(leg, xn, R, P, kin, ist, prm)
                     cnt[C_TOUCH] += 1
-                    stance[leg] = True
+                    stance[leg] = 1
                     fresh = True
                     fresh_bits |= 1 << leg
             else:
-                stance[leg] = False
-        use[leg] = stance[leg] and leg_ok[leg] and not fresh
+                stance[leg] = 0
+        use[leg] = stance[leg] != 0 and leg_ok[leg] != 0 and not fresh
     _correct(use, xn, quat, R, P, kin, ist, fst, cnt, prm, wk, prm[K_GATE] > 0.5)
     output(xn, R, inp, kin, stance, fst, prm)
     if prm[K_DIV_ON] > 0.5 and ist[I_FAULT] == 0:  # use: the legs whose update was applied
@@ -598,31 +557,13 @@ def output(xn, R, inp, kin, stance, fst, prm):
                                         + R[i, 2] * fb[leg, 2])
 
 
-# numba keys a cached function on the stamp of its own file only, and :func:`tick` inlines the
-# functions it takes from ekf.py (their constants too): a cache written before ekf.py changed
-# would load as it was. The shared code's fingerprint is compiled in; when it differs from
-# ekf.py's, every cached kernel of this module is recompiled (``recompile`` drops its cache).
-def _fingerprint() -> int:
-    import zlib
-    h = 0
-    for fn in (_rejection_run_py, _state_check_py, _exp_quat_py, _quat_to_matrix_into_py):
-        code = fn.__code__
-        names = {n: getattr(_ekf, n) for n in code.co_names if isinstance(getattr(_ekf, n, None), int)}
-        h = zlib.crc32(code.co_code + repr((code.co_consts, sorted(names.items()))).encode(), h)
-    layout = sorted((n, v) for n, v in vars(_ekf).items() if n.startswith(("I_", "F_", "N_IST")))
-    return zlib.crc32(repr(layout).encode(), h)
-
-
-_SHARED = _fingerprint()
+# what the kernels above compile in from other files (numba's cache sees only this one)
+_DEPS = fingerprint(chains, ekf_layout, ekf_divergence, GRAVITY)
 
 
 @njit(cache=True)
 def _compiled_with():
-    return _SHARED
+    return _DEPS
 
 
-_stale = _compiled_with() != _SHARED
-if _stale:
-    for _obj in list(globals().values()):
-        if isinstance(_obj, CPUDispatcher):
-            _obj.recompile()
+STALE = recompile_if_stale(globals(), _compiled_with, _DEPS)

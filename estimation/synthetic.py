@@ -1,10 +1,11 @@
-"""Synthetic trajectories for the estimator, and ``run_bench()``: EKF cost per 1 kHz tick.
+"""Synthetic ground truths for the estimator, and a filter played through one (tests, benches).
 
 ``synthetic_walk`` makes a ground truth consistent with the filter's discrete model: a base
 trajectory (forward walk with sway, heave and roll/pitch/yaw oscillations), feet fixed in the
 world while in stance and swung in a crawl gait, joint angles from the robot's inverse
 kinematics, and the true IMU inputs (body angular velocity, specific force). ``run_filter``
-plays it through the sensor noise models and an :class:`~footfall.estimation.ekf.Ekf`.
+plays it through a sensor model (the simulator's ``SensorSuite``, given by the caller) and an
+:class:`~footfall.estimation.ekf.Ekf`.
 """
 from __future__ import annotations
 
@@ -15,11 +16,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from footfall.hal.spatial import quat_to_matrix
-from footfall.hal.types import ImuSample, JointStates, LoadCellSample, RobotState, SensorFrame
+from footfall.hal.types import GRAVITY, ImuSample, JointStates, LoadCellSample, RobotState, SensorFrame
 
-from .ekf import IBA, IBG, IP, ITH, IV, Ekf, EkfParams, error_state
+from .ekf import Ekf, EkfParams, error_state
+from .ekf_kernel import _exp_quat
+from .ekf_layout import IBA, IBG, IP, ITH, IV
 
-G = np.array([0.0, 0.0, -9.81])
+G = np.array([0.0, 0.0, -GRAVITY])
 
 
 @dataclass
@@ -190,6 +193,23 @@ def standing_truth(model, duration: float = 60.0, dt: float = 1e-3) -> Truth:
                  feet=np.tile(feet0, (n, 1, 1)), contacts=np.ones((n, 4), dtype=bool))
 
 
+def frames(truth: Truth, sensors, corrupt=None, start: int = 1):
+    """(k, frame) for ticks ``start`` .. n-1: the truth through ``sensors``, then ``corrupt(k,
+    frame)``; one frame object, rewritten each tick."""
+    frame = SensorFrame(stamp_ns=0, joints=JointStates(), imu=ImuSample(), load_cells=LoadCellSample())
+    for k in range(start, truth.n):
+        frame.stamp_ns = int(round(truth.t[k] * 1e9))
+        frame.imu.angular_velocity[:] = truth.omega_b[k]
+        frame.imu.linear_acceleration[:] = truth.f_b[k]
+        frame.joints.q[:] = truth.q[k]
+        frame.joints.dq[:] = 0.0
+        frame.joints.tau[:] = 0.0
+        sensors.apply(frame, truth.dt)
+        if corrupt is not None:
+            corrupt(k, frame)
+        yield k, frame
+
+
 @dataclass
 class FilterRun:
     est_p: np.ndarray
@@ -210,24 +230,23 @@ class FilterRun:
 CORE = np.r_[IP:IP + 3, IV:IV + 3, ITH:ITH + 3, IBG:IBG + 3, IBA:IBA + 3]
 
 
-def run_filter(model, truth: Truth, noise, params: EkfParams | None = None, seed: int = 0,
+def run_filter(model, truth: Truth, sensors, params: EkfParams | None = None, seed: int = 0,
                nees_every: int = 10, ekf: Ekf | None = None, corrupt=None,
                init_error: bool = False) -> FilterRun:
-    """Play ``truth`` through ``SensorSuite(noise, seed)`` and an EKF started at the true state
-    (or, with ``init_error``, at one drawn from the filter's initial covariance, as a
+    """Play ``truth`` through a sensor model and an EKF started at the true state (or, with
+    ``init_error``, at one drawn from the filter's initial covariance with ``seed``, as a
     consistency test needs).
 
-    ``corrupt(k, frame)`` may damage the frame (NaN, spikes) before the filter sees it.
+    ``sensors``: ``apply(frame, dt)`` turns a true frame into a measured one, ``imu.gyro_bias``
+    and ``imu.accel_bias`` are its true biases, ``noise`` its figures (``SensorSpec``'s names:
+    the filter's default model, with fixed foot centres). ``corrupt(k, frame)`` may damage the
+    frame (NaN, spikes) before the filter sees it.
     """
-    from footfall.sim_backends.sensors import SensorSuite
-
-    sensors = SensorSuite(noise, seed)
     # the synthetic trajectories hold the foot centres fixed (point feet): no rolling offset
-    params = params or EkfParams.from_sensor_noise(noise, rolling_foot=False)
+    params = params or EkfParams.from_sensors(sensors.noise, rolling_foot=False)
     ekf = ekf or Ekf(model, params)
     start = truth.state(0)
     if init_error:
-        from .ekf import _exp_quat
         pm = ekf.params
         rng = np.random.default_rng(10_000 + seed)
         start.position += pm.init_position * rng.standard_normal(3)
@@ -237,7 +256,6 @@ def run_filter(model, truth: Truth, noise, params: EkfParams | None = None, seed
         start.orientation = _quat_mul(dq, start.orientation)  # R = Exp(e) R_true
     ekf.reset(start)
     n = truth.n
-    frame = SensorFrame(stamp_ns=0, joints=JointStates(), imu=ImuSample(), load_cells=LoadCellSample())
     out = RobotState()
     est_p, est_v, est_q = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 4))
     bg, ba, tbg, tba = (np.zeros((n, 3)) for _ in range(4))
@@ -247,16 +265,7 @@ def run_filter(model, truth: Truth, noise, params: EkfParams | None = None, seed
     nees, nees_k = [], []
     tick = np.zeros(n)
     perf = time.perf_counter
-    for k in range(1, n):
-        frame.stamp_ns = int(round(truth.t[k] * 1e9))
-        frame.imu.angular_velocity[:] = truth.omega_b[k]
-        frame.imu.linear_acceleration[:] = truth.f_b[k]
-        frame.joints.q[:] = truth.q[k]
-        frame.joints.dq[:] = 0.0
-        frame.joints.tau[:] = 0.0
-        sensors.apply(frame, truth.dt)
-        if corrupt is not None:
-            corrupt(k, frame)
+    for k, frame in frames(truth, sensors, corrupt):
         t0 = perf()
         ekf.update(frame, truth.contacts[k], out=out)
         tick[k] = perf() - t0
@@ -272,33 +281,3 @@ def run_filter(model, truth: Truth, noise, params: EkfParams | None = None, seed
             nees_k.append(k)
     return FilterRun(est_p, est_v, est_q, bg, ba, tbg, tba, np.array(nees), np.array(nees_k, dtype=int),
                      sbg, sba, tick[1:] * 1e6, ekf)
-
-
-def run_bench(robot: str = "hyq", duration: float = 3.0, verbose: bool = True) -> dict:
-    """EKF cost per 1 kHz tick (IMU prediction + kinematic update of the stance feet, output
-    state included) on a synthetic crawl; prints and returns median / p99 in microseconds."""
-    from footfall.robots import load_robot
-    from footfall.robots.model import RobotModel
-    from footfall.sim_backends.sensors import SensorNoise
-
-    model = RobotModel(load_robot(robot))
-    truth = synthetic_walk(model, duration=duration)
-    noise = SensorNoise.for_robot(robot)
-    run = run_filter(model, truth, noise, nees_every=0)
-    us = run.tick_us[200:] if len(run.tick_us) > 400 else run.tick_us
-    res = {
-        "robot": robot, "backend": run.ekf.backend, "ticks": int(len(us)),
-        "median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)),
-        "mean_us": float(np.mean(us)), "max_us": float(np.max(us)),
-        "target_median_us": 100.0,
-    }
-    res["meets_target"] = res["median_us"] <= res["target_median_us"]
-    if verbose:
-        print(f"EKF ({robot}, 27-state, 1 kHz, {run.ekf.backend} backend): median {res['median_us']:.1f} us, "
-              f"p99 {res['p99_us']:.1f} us, mean {res['mean_us']:.1f} us over {res['ticks']} ticks "
-              f"(target <= {res['target_median_us']:.0f} us median)")
-    return res
-
-
-if __name__ == "__main__":  # pragma: no cover
-    run_bench()

@@ -220,7 +220,7 @@ def cmd_bench(args) -> int:
             with _quiet_native_output():
                 res = bench_log(robot=args.robot or "hyq", seconds=args.seconds if args.seconds != 10.0 else 60.0)
         elif t == "estimator":
-            from footfall.estimation.bench import run_bench
+            from footfall.bench_estimator import run_bench
             res = run_bench(robot=args.robot or "hyq")
         elif t == "plan":
             from footfall.planning.bench import run_bench

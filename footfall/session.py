@@ -19,16 +19,9 @@ class EkfEstimator:
     def __init__(self, model, first_truth: RobotState):
         from footfall.estimation.contact import ContactDetector, ContactParams
         from footfall.estimation.ekf import Ekf, EkfParams
-        from footfall.sim_backends.sensors import SensorNoise
 
-        noise = SensorNoise.for_robot(model.cfg.name)
-        over = dict(getattr(model.cfg, "estimation", {}) or {})
-        known = set(EkfParams.__dataclass_fields__)
-        bad = sorted(set(over) - known)
-        if bad:
-            raise ValueError(f"{model.cfg.name} config [estimation]: unknown key(s) {', '.join(bad)}; "
-                             f"known: {', '.join(sorted(known))}")
-        self.ekf = Ekf(model, EkfParams.from_sensor_noise(noise, **over))
+        # tuned from the robot's description ([sensors], [estimation]), on hardware as in simulation
+        self.ekf = Ekf(model, EkfParams.from_robot(model.cfg))
         self.ekf.reset(first_truth)
         self.contacts = ContactDetector(model, ContactParams.for_robot(model.cfg))
         self.state = RobotState()
@@ -40,7 +33,7 @@ class EkfEstimator:
     @property
     def fault(self) -> str | None:
         """The filter's divergence, once it has diverged (the scheduler latches it)."""
-        return getattr(self.ekf, "fault", None)
+        return self.ekf.fault
 
     def update(self, frame):
         c = self.contacts.update(frame, orientation=self.ekf.quat)

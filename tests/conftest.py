@@ -53,3 +53,15 @@ def pegasus():
     from footfall.robots import load_robot
     from footfall.robots.model import RobotModel
     return RobotModel(load_robot("pegasus"))
+
+
+@pytest.fixture(scope="session")
+def play_filter():
+    """``play(model, truth, noise, params=None, seed=0, **kw)``: ``estimation.synthetic.run_filter``
+    through the simulator's sensor models (``SensorSuite(noise, seed)``)."""
+    from footfall.estimation.synthetic import run_filter
+    from footfall.sim_backends.sensors import SensorSuite
+
+    def play(model, truth, noise, params=None, seed=0, **kw):
+        return run_filter(model, truth, SensorSuite(noise, seed), params, seed=seed, **kw)
+    return play

@@ -254,9 +254,9 @@ def test_nothing_compiles_once_the_controller_and_detector_are_built(hyq):
                           np.array([truth.position[0] + 1.0, 0.0]), cfg.stance - off[:2], cfg.gait, cfg.body_height)
         for c in ctls:
             c.traj.set_plan(plan, q0)
-        from footfall.estimation import ekf_kernel
+        from footfall.robots import chains
         kernels = [o for mod in (vmc_kernel, traj_kernel, contact) for o in vars(mod).values()
-                   if isinstance(o, CPUDispatcher)] + [ekf_kernel.kinematics]  # the detector calls it
+                   if isinstance(o, CPUDispatcher)] + [chains.fk]  # the detector calls it
         assert all(len(k.signatures) for k in kernels if k.py_func.__name__ in
                    ("qp_forces", "lstsq_forces", "wrench", "command", "reference", "_forces_kernel"))
         before = {k: len(k.signatures) for k in kernels}

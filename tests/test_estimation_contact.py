@@ -4,13 +4,12 @@ import pytest
 
 from footfall.estimation.contact import ContactDetector, ContactParams
 from footfall.hal.types import ImuSample, JointStates, LoadCellSample, SensorFrame
-from footfall.robots import load_robot
 from footfall.robots.model import RobotModel
 
 
 @pytest.fixture(scope="module")
-def model():
-    return RobotModel(load_robot("hyq"))
+def model(hyq):
+    return hyq
 
 
 def _trace(model, n=3000, seed=0):
@@ -102,24 +101,24 @@ def test_load_cell_source():
     assert st.tolist() == [True, False, True, False]
 
 
-def test_compiled_forces_equal_the_pinocchio_path(model):
-    """The compiled path (EKF leg chains rotated to world axes, compiled solve) gives the
-    pinocchio path's forces to rounding, with and without an orientation, and leaves the shared
-    model as it was."""
+def test_forces_are_the_solve_of_pinocchios_jacobians(model):
+    """The compiled forces (the legs' chains rotated to world axes, four adjugate solves) are
+    f = -(J_world^T)^-1 (tau - g) with pinocchio's Jacobians and gravity torques, with and
+    without an orientation; the caller's model is not moved."""
     qs, taus, _ = _trace(model, n=200, seed=3)
-    fast = ContactDetector(model, copy_model=False)
-    slow = ContactDetector(model)
-    assert fast._fast
-    slow._fast = False
+    det = ContactDetector(model)
     rng = np.random.default_rng(1)
     model.update(np.array([1.0, 2.0, 0.5]), np.array([0.0, 0.0, 0.0, 1.0]), qs[0])
     feet = model.feet.copy()
+    ref = RobotModel(model.cfg)
     for k in range(len(qs)):
         quat = None
         if k % 2:
             quat = rng.normal(scale=[0.1, 0.1, 0.3, 1.0])
             quat /= np.linalg.norm(quat)
-        a = fast.forces_from_torques(qs[k], taus[k], quat).copy()
-        b = slow.forces_from_torques(qs[k], taus[k], quat)
-        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-8)
-    np.testing.assert_array_equal(model.feet, feet)  # copy_model=False: the caller's model untouched
+        f = det.forces_from_torques(qs[k], taus[k], quat).copy()
+        ref.update(np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]) if quat is None else quat, qs[k])
+        t = (taus[k] - ref.gravity_torques()).reshape(4, 3)
+        f_ref = np.array([-np.linalg.solve(ref.foot_jacobians[leg].T, t[leg]) for leg in range(4)])
+        np.testing.assert_allclose(f, f_ref, rtol=1e-10, atol=1e-8)
+    np.testing.assert_array_equal(model.feet, feet)

@@ -1,30 +1,15 @@
 """EKF divergence detection (``Ekf.fault``): gross sensor faults trip it, normal walks do not,
-and the compiled tick and the numpy path latch the same fault at the same tick."""
+and the compiled tick and its pure-Python form latch the same fault at the same tick."""
 import numpy as np
 import pytest
 
-from footfall.estimation.bench import run_filter, standing_truth, synthetic_walk
 from footfall.estimation.ekf import Ekf, EkfParams
+from footfall.estimation.synthetic import standing_truth, synthetic_walk
 from footfall.hal.types import ImuSample, JointStates, LoadCellSample, SensorFrame
-from footfall.robots import load_robot
-from footfall.robots.model import RobotModel
 from footfall.sim_backends.sensors import SensorNoise
 
-BACKENDS = ["numba", "numpy"]
 K0 = 1600  # fault onset (tick; 1 ms each). The synthetic crawl touches down at 0.8 + 0.35 i s
 GATE_MSG = "estimator diverged: kinematic updates of all stance legs rejected for 100 ms"
-
-
-@pytest.fixture(params=BACKENDS)
-def backend(request):
-    if request.param == "numba":
-        pytest.importorskip("numba")
-    return request.param
-
-
-@pytest.fixture(scope="module")
-def hyq():
-    return RobotModel(load_robot("hyq"))
 
 
 @pytest.fixture(scope="module")
@@ -37,11 +22,13 @@ def stand(hyq):
     return standing_truth(hyq, duration=2.0)
 
 
-def _run(model, truth, backend, corrupt=None, robot="hyq", **over):
-    noise = SensorNoise.for_robot(robot)
-    params = EkfParams.from_sensor_noise(noise, rolling_foot=False, **over)  # synthetic feet do not roll
-    return run_filter(model, truth, noise, params, seed=1, nees_every=0,
-                      ekf=Ekf(model, params, backend=backend), corrupt=corrupt).ekf
+@pytest.fixture(scope="module")
+def run(play_filter):
+    def run(model, truth, corrupt=None, robot="hyq", **over):
+        noise = SensorNoise.for_robot(robot)
+        params = EkfParams.from_sensors(noise, rolling_foot=False, **over)  # synthetic feet do not roll
+        return play_filter(model, truth, noise, params, seed=1, nees_every=0, corrupt=corrupt).ekf
+    return run
 
 
 def _gyro(value, axis=0, start=K0, ticks=200):
@@ -71,8 +58,8 @@ def _slip_and_bad_samples(k, frame):
         frame.joints.q[5] += 0.15
 
 
-def test_walk_with_a_slipping_leg_and_bad_samples_does_not_trip(hyq, walk, backend):
-    ekf = _run(hyq, walk, backend, _slip_and_bad_samples)
+def test_walk_with_a_slipping_leg_and_bad_samples_does_not_trip(hyq, walk, run):
+    ekf = run(hyq, walk, _slip_and_bad_samples)
     c = ekf.counters
     assert c.gated > 0 and c.reanchored > 0 and c.imu_rejected > 0 and c.joints_rejected > 0
     assert ekf.fault is None and c.diverged == 0
@@ -82,9 +69,9 @@ def test_walk_with_a_slipping_leg_and_bad_samples_does_not_trip(hyq, walk, backe
 
 
 @pytest.mark.parametrize("truth_name", ["walk", "stand"])
-def test_gyro_held_wrong_for_200_ms_trips_and_latches(hyq, walk, stand, backend, truth_name):
+def test_gyro_held_wrong_for_200_ms_trips_and_latches(hyq, walk, stand, run, truth_name):
     truth = walk if truth_name == "walk" else stand
-    ekf = _run(hyq, truth, backend, _gyro(5.0))  # 5 rad/s: inside HyQ's 8.55 rad/s gyro range
+    ekf = run(hyq, truth, _gyro(5.0))  # 5 rad/s: inside HyQ's 8.55 rad/s gyro range
     assert ekf.fault is not None and ekf.fault.startswith(GATE_MSG), ekf.fault
     t = ekf.fault_stamp_ns * 1e-9
     assert K0 * 1e-3 + 0.1 <= t <= K0 * 1e-3 + 0.12, t  # 100 ms of rejections and a few to see it
@@ -96,22 +83,20 @@ def test_gyro_held_wrong_for_200_ms_trips_and_latches(hyq, walk, stand, backend,
     assert ekf.report()["rejected_run_max_s"] == 0.0
 
 
-def test_gyro_at_30_rad_s(backend):
+def test_gyro_at_30_rad_s(hyq, pegasus, run):
     """In range for Pegasus' MEMS gyro (34.9 rad/s): the filter diverges and says so. Beyond
     HyQ's (8.55 rad/s) the sample is rejected at the input and the last good one held."""
-    peg = RobotModel(load_robot("pegasus"))
-    ekf = _run(peg, standing_truth(peg, duration=2.0), backend, _gyro(30.0, axis=1), robot="pegasus")
+    ekf = run(pegasus, standing_truth(pegasus, duration=2.0), _gyro(30.0, axis=1), robot="pegasus")
     assert ekf.fault is not None and ekf.fault.startswith(GATE_MSG), ekf.fault
     assert ekf.counters.imu_rejected == 0
-    hyq = RobotModel(load_robot("hyq"))
-    ekf = _run(hyq, standing_truth(hyq, duration=2.0), backend, _gyro(30.0, axis=1))
+    ekf = run(hyq, standing_truth(hyq, duration=2.0), _gyro(30.0, axis=1))
     assert ekf.fault is None and ekf.counters.imu_rejected == 200
 
 
 @pytest.mark.parametrize("start", [K0, 1500])  # 1500: the fault begins as a foot touches down
 @pytest.mark.parametrize("delta", [0.5, -0.5])
-def test_all_joints_offset_by_half_a_radian_trips_while_walking(hyq, walk, backend, start, delta):
-    ekf = _run(hyq, walk, backend, _joint_offset(delta, start))
+def test_all_joints_offset_by_half_a_radian_trips_while_walking(hyq, walk, run, start, delta):
+    ekf = run(hyq, walk, _joint_offset(delta, start))
     assert ekf.fault is not None and ekf.fault.startswith(GATE_MSG), ekf.fault
     # every stance foot gated for reanchor_after (50) ticks, re-anchored, and no foot it had
     # before agreed again: 100 ms after the onset
@@ -119,7 +104,7 @@ def test_all_joints_offset_by_half_a_radian_trips_while_walking(hyq, walk, backe
     assert ekf.counters.joints_rejected == 0  # in range: only the innovation gate sees it
 
 
-def test_joints_frozen_at_an_offset_trip_while_standing(hyq, stand, backend):
+def test_joints_frozen_at_an_offset_trip_while_standing(hyq, stand, run):
     frozen = {}
 
     def corrupt(k, frame):
@@ -127,23 +112,39 @@ def test_joints_frozen_at_an_offset_trip_while_standing(hyq, stand, backend):
             frozen["q"] = frame.joints.q + 0.5
         if k >= K0:
             frame.joints.q[:] = frozen["q"]
-    ekf = _run(hyq, stand, backend, corrupt)
+    ekf = run(hyq, stand, corrupt)
     assert ekf.fault is not None and ekf.fault.startswith(GATE_MSG), ekf.fault
 
 
-def test_detection_can_be_switched_off(hyq, walk, backend):
-    ekf = _run(hyq, walk, backend, _joint_offset(0.5), detect_divergence=False)
+def test_detection_can_be_switched_off(hyq, walk, run):
+    ekf = run(hyq, walk, _joint_offset(0.5), detect_divergence=False)
     assert ekf.fault is None and ekf.counters.reanchored > 0
 
 
-def test_backends_latch_the_same_fault_at_the_same_tick(hyq, walk):
-    pytest.importorskip("numba")
-    for corrupt in (_gyro(2.0, axis=2), _joint_offset(0.3)):
-        a, b = (_run(hyq, walk, be, corrupt) for be in BACKENDS)
-        assert a.fault == b.fault and a.fault is not None
-        assert a.fault_stamp_ns == b.fault_stamp_ns
-        assert a.counters.as_dict() == b.counters.as_dict()
-        np.testing.assert_array_equal(a._ist[8:], b._ist[8:])  # the divergence test's state
+def test_the_python_form_latches_the_same_fault_at_the_same_tick(hyq, walk):
+    """From 20 ms before a gyro fault on, the compiled filter and a copy of it run as plain
+    Python: the same fault, latched at the same tick, the same divergence-test state."""
+    from footfall.estimation.synthetic import frames
+    from footfall.sim_backends.sensors import SensorSuite
+    params = EkfParams.from_sensors(SensorNoise.tactical(), rolling_foot=False)
+    fast = Ekf(hyq, params)
+    fast.reset(walk.state(0))
+    stream = frames(walk, SensorSuite(SensorNoise.tactical(), 1), _gyro(2.0, axis=2))
+    for k, frame in stream:
+        fast.update(frame, walk.contacts[k])
+        if k == K0 - 20:
+            break
+    slow = Ekf(hyq, params, compiled=False)
+    slow.reset(walk.state(0))
+    slow._F[:], slow._N[:], slow._stamp = fast._F, fast._N, fast._stamp
+    for k, frame in stream:
+        fast.update(frame, walk.contacts[k])
+        slow.update(frame, walk.contacts[k])
+        if k == K0 + 110:
+            break
+    assert fast.fault is not None and fast.fault.startswith(GATE_MSG), fast.fault
+    assert slow.fault == fast.fault and slow.fault_stamp_ns == fast.fault_stamp_ns
+    np.testing.assert_array_equal(slow._N, fast._N)
 
 
 def _frames(model, truth, n, contacts):
@@ -155,11 +156,10 @@ def _frames(model, truth, n, contacts):
         yield frame, truth.contacts[0] if k < 200 else contacts
 
 
-def test_velocity_std_above_its_bound_trips(hyq, stand, backend):
+def test_velocity_std_above_its_bound_trips(hyq, stand):
     """The robot lifted off the ground: no foot in stance, the IMU alone, the velocity's
     uncertainty grows (HyQ's default bound of 1 m/s is reached after ~25 s, Pegasus' after ~9 s)."""
-    ekf = Ekf(hyq, EkfParams.from_sensor_noise(SensorNoise.tactical(), rolling_foot=False,
-                                               diverge_velocity_std=0.06), backend=backend)
+    ekf = Ekf(hyq, EkfParams.from_sensors(SensorNoise.tactical(), rolling_foot=False, diverge_velocity_std=0.06))
     ekf.reset(stand.state(0))
     for frame, contacts in _frames(hyq, stand, 10_000, np.zeros(4, dtype=bool)):
         ekf.update(frame, contacts)
@@ -172,8 +172,8 @@ def test_velocity_std_above_its_bound_trips(hyq, stand, backend):
 
 @pytest.mark.filterwarnings("ignore:invalid value encountered")
 @pytest.mark.parametrize("what", ["covariance", "state"])
-def test_non_finite_covariance_or_state_trips(hyq, stand, backend, what):
-    ekf = Ekf(hyq, backend=backend)
+def test_non_finite_covariance_or_state_trips(hyq, stand, what):
+    ekf = Ekf(hyq)
     ekf.reset(stand.state(0))
     frames = _frames(hyq, stand, 20, stand.contacts[0])
     for _ in range(10):
@@ -185,24 +185,9 @@ def test_non_finite_covariance_or_state_trips(hyq, stand, backend, what):
         ekf.v[0] = np.nan
     ekf.update(*next(frames))
     assert ekf.fault is not None and "t=0.011 s" in ekf.fault, ekf.fault
-    # a non-finite S: the compiled tick skips the update (not_positive_definite), the numpy path
-    # solves it generally and its state turns NaN too, which is named first
-    expect = "non-finite covariance (P[" if what == "covariance" and backend == "numba" else "non-finite "
+    # the gyro bias' inf reaches the attitude's variance in the prediction, a NaN velocity the
+    # position; S is then not finite, so not positive definite: the update is skipped (counted)
+    expect = ("non-finite covariance (P[6, 6], attitude about world x)" if what == "covariance"
+              else "non-finite state (position x)")
     assert ekf.fault.startswith("estimator diverged: " + expect), ekf.fault
-
-
-def test_a_compiled_tick_from_an_older_ekf_py_is_seen_as_stale(monkeypatch):
-    """numba's cache keys the tick on ekf_kernel.py alone; what it inlines from ekf.py (the
-    divergence tests, their layout constants) is fingerprinted so that an edit there recompiles."""
-    pytest.importorskip("numba")
-    from footfall.estimation import ekf as E
-    from footfall.estimation import ekf_kernel as K
-    assert K._compiled_with() == K._SHARED == K._fingerprint()  # after a recompile too
-    monkeypatch.setattr(E, "I_RUN_MAX", 99)
-    assert K._fingerprint() != K._SHARED
-    monkeypatch.undo()
-
-    def other(dt, stance, fresh, used, ist, window_ns, min_stance):
-        return dt > window_ns
-    monkeypatch.setattr(K, "_rejection_run_py", other)
-    assert K._fingerprint() != K._SHARED
+    assert ekf.counters.not_positive_definite == 1

@@ -1,15 +1,18 @@
-"""Error-state EKF: consistency (NEES), bias convergence, standing drift, bad input, cost."""
+"""Error-state EKF: consistency (NEES), bias convergence, standing drift, bad input; the compiled
+tick against its pure-Python form, its update against filterpy's, its legs against pinocchio."""
 import math
 
 import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from footfall.estimation.bench import CORE, run_bench, run_filter, standing_truth, synthetic_walk
+from footfall.estimation import ekf_kernel
 from footfall.estimation.ekf import Ekf, EkfParams
+from footfall.estimation.ekf_layout import I_RMFRESH, KIN
+from footfall.estimation.synthetic import CORE, frames, standing_truth, synthetic_walk
 from footfall.robots import load_robot
 from footfall.robots.model import RobotModel
-from footfall.sim_backends.sensors import SensorNoise
+from footfall.sim_backends.sensors import SensorNoise, SensorSuite
 
 N_RUNS = 3
 DURATION = 5.0
@@ -17,8 +20,8 @@ BURN_IN = 1.0  # s
 
 
 @pytest.fixture(scope="module")
-def model():
-    return RobotModel(load_robot("hyq"))
+def model(hyq):
+    return hyq
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +42,7 @@ def _params(noise):
     # bias are only weakly observable (through rotation); a large initial tilt error moves the
     # linearisation point enough to make a standard EKF overconfident there (the inconsistency
     # first-estimate / observability-constrained Jacobians address), so P0 is a few mrad.
-    return EkfParams.from_sensor_noise(noise, gyro_bias_init=noise.gyro_bias_init,
+    return EkfParams.from_sensors(noise, gyro_bias_init=noise.gyro_bias_init,
                                        accel_bias_init=noise.accel_bias_init,
                                        sigma_kinematics=1e-4, foot_stance_rw=1e-4,
                                        init_roll_pitch=2e-3, init_yaw=2e-3, init_velocity=0.01,
@@ -47,9 +50,9 @@ def _params(noise):
 
 
 @pytest.fixture(scope="module")
-def runs(model, truth):
+def runs(model, truth, play_filter):
     noise = _noise()
-    return [run_filter(model, truth, noise, _params(noise), seed=s, nees_every=20, init_error=True)
+    return [play_filter(model, truth, noise, _params(noise), seed=s, nees_every=20, init_error=True)
             for s in range(N_RUNS)]
 
 
@@ -96,11 +99,11 @@ def test_walk_accuracy(runs, truth):
         assert vrmse < 0.03
 
 
-def test_standing_still_60s_drift_below_1cm(model):
+def test_standing_still_60s_drift_below_1cm(model, play_filter):
     truth = standing_truth(model, duration=60.0)
     noise = SensorNoise.tactical()
-    params = EkfParams.from_sensor_noise(noise, rolling_foot=False)  # default leg-model noise
-    r = run_filter(model, truth, noise, params, seed=7, nees_every=0)
+    params = EkfParams.from_sensors(noise, rolling_foot=False)  # default leg-model noise
+    r = play_filter(model, truth, noise, params, seed=7, nees_every=0)
     drift = np.linalg.norm(r.est_p - truth.p, axis=1)
     assert drift.max() < 0.01, drift.max()
     assert np.all(np.isfinite(r.est_p))
@@ -121,11 +124,11 @@ def _corrupt(k, frame):
         frame.joints.dq[2] = np.nan
 
 
-def test_nan_and_out_of_range_rejected_and_counted(model):
+def test_nan_and_out_of_range_rejected_and_counted(model, play_filter):
     truth = synthetic_walk(model, duration=1.5)
     noise = SensorNoise.tactical()
-    clean = run_filter(model, truth, noise, seed=3, nees_every=0)
-    bad = run_filter(model, truth, noise, seed=3, nees_every=0, corrupt=_corrupt)
+    clean = play_filter(model, truth, noise, seed=3, nees_every=0)
+    bad = play_filter(model, truth, noise, seed=3, nees_every=0, corrupt=_corrupt)
     c = bad.ekf.counters
     n = truth.n - 1
     ks = np.arange(1, n + 1)
@@ -154,18 +157,6 @@ def test_stale_stamp_is_skipped(model, truth):
     np.testing.assert_array_equal(ekf.p, before)
 
 
-def test_filterpy_backend_matches_fast_path(model):
-    truth = synthetic_walk(model, duration=0.6)
-    noise = SensorNoise.tactical()
-    fast = run_filter(model, truth, noise, seed=1, nees_every=0,
-                      ekf=Ekf(model, EkfParams.from_sensor_noise(noise, rolling_foot=False), backend="numpy"))
-    ref = run_filter(model, truth, noise, seed=1, nees_every=0,
-                     ekf=Ekf(model, EkfParams.from_sensor_noise(noise, rolling_foot=False), backend="filterpy"))
-    np.testing.assert_allclose(fast.est_p, ref.est_p, atol=1e-7)
-    np.testing.assert_allclose(fast.est_v, ref.est_v, atol=1e-6)
-    np.testing.assert_allclose(fast.ekf.P, ref.ekf.P, atol=1e-9, rtol=1e-5)
-
-
 def _corrupt_and_slip(k, frame):
     """_corrupt's bad samples, plus a leg whose knee reads 0.15 rad off for 0.3 s: its
     kinematic update fails the gate, the leg is dropped, and after 50 such ticks re-anchored."""
@@ -174,62 +165,121 @@ def _corrupt_and_slip(k, frame):
         frame.joints.q[5] += 0.15
 
 
-@pytest.mark.parametrize("robot", ["hyq", "pegasus"])
-def test_compiled_tick_matches_the_numpy_path(robot):
-    pytest.importorskip("numba")
+def _stretch(robot, start, ticks, corrupt, rolling_foot=True):
+    """A compiled filter walked to tick ``start`` of a synthetic crawl, a copy of it as plain
+    Python (same state arrays), and the frames of the ``ticks`` that follow."""
     model = RobotModel(load_robot(robot))
-    truth = synthetic_walk(model, duration=2.0)
+    truth = synthetic_walk(model, duration=(start + ticks) * 1e-3)
     noise = SensorNoise.for_robot(robot)
-    runs = {}
-    for backend in ("numba", "numpy"):
-        # the rolling-foot correction on, as in the loop (the synthetic feet do not roll: the
-        # filter is only wrong by it, the two paths must agree)
-        params = EkfParams.from_sensor_noise(noise, rolling_foot=True)
-        runs[backend] = run_filter(model, truth, noise, params, seed=2, nees_every=0,
-                                   ekf=Ekf(model, params, backend=backend), corrupt=_corrupt_and_slip)
-    a, b = runs["numba"], runs["numpy"]
-    assert a.ekf.backend == "numba" and b.ekf.backend == "numpy"
-    ca, cb = a.ekf.counters.as_dict(), b.ekf.counters.as_dict()
-    assert ca == cb
-    assert ca["gated"] > 0 and ca["reanchored"] > 0 and ca["imu_rejected"] > 0 and ca["joints_rejected"] > 0
-    np.testing.assert_allclose(a.est_p, b.est_p, atol=1e-9)
-    np.testing.assert_allclose(a.est_v, b.est_v, atol=1e-8)
-    np.testing.assert_allclose(a.est_quat, b.est_quat, atol=1e-9)
-    np.testing.assert_allclose(a.ekf.P, b.ekf.P, atol=1e-12, rtol=1e-7)
-    sa, sb = a.ekf.state(), b.ekf.state()
-    for f in ("position", "orientation", "linear_velocity", "angular_velocity", "q", "dq", "feet"):
-        np.testing.assert_allclose(getattr(sa, f), getattr(sb, f), atol=1e-9, err_msg=f)
-    np.testing.assert_array_equal(sa.contacts, sb.contacts)
+    params = EkfParams.from_sensors(noise, rolling_foot=rolling_foot)
+    fast = Ekf(model, params)
+    fast.reset(truth.state(0))
+    stream = frames(truth, SensorSuite(noise, 2), corrupt)
+    for k, frame in stream:
+        fast.update(frame, truth.contacts[k])
+        if k == start:
+            break
+    slow = Ekf(model, params, compiled=False)
+    slow.reset(truth.state(0))
+    slow._F[:], slow._N[:], slow._stamp = fast._F, fast._N, fast._stamp
+    return fast, slow, ((frame, truth.contacts[k]) for k, frame in stream)
 
 
 @pytest.mark.parametrize("robot", ["hyq", "pegasus"])
-def test_compiled_leg_kinematics_match_pinocchio(robot):
-    pytest.importorskip("numba")
-    from footfall.estimation import ekf_kernel as K
+def test_compiled_tick_is_its_python_form(robot):
+    """The compiled tick and the same functions run as plain Python give the same numbers, to
+    the last bit, through rejected samples, touchdowns, a gated leg and its re-anchoring (the
+    rolling-foot correction on, as in the loop: the synthetic feet do not roll)."""
+    def corrupt(k, frame):  # LF's knee 0.15 rad off from 1.1 s: gated for 50 ticks, then re-anchored
+        _corrupt(k, frame)
+        if k >= 1100:
+            frame.joints.q[2] += 0.15
+    fast, slow, stream = _stretch(robot, 1095, 165, corrupt)
+    assert not slow.compiled and slow._k.tick is not ekf_kernel.tick
+    before = fast.counters.as_dict()
+    for frame, contacts in stream:
+        a, b = fast.update(frame, contacts), slow.update(frame, contacts)
+        np.testing.assert_array_equal(fast._F, slow._F)
+        np.testing.assert_array_equal(fast._N, slow._N)
+        np.testing.assert_array_equal(a.feet, b.feet)
+    after = fast.counters.as_dict()
+    for what in ("imu_rejected", "joints_rejected", "gated", "reanchored", "touchdowns"):
+        assert after[what] > before[what], what
+
+
+def _skew(d):
+    return np.array([[0.0, -d[2], d[1]], [d[2], 0.0, -d[0]], [-d[1], d[0], 0.0]])
+
+
+def test_update_is_filterpys_textbook_update(model, play_filter):
+    """The compiled kinematic update (Cholesky solve on the used legs' rows) and filterpy's
+    ``update`` (Joseph form) on the measurement written out here, H = [-I, [f - p]x, I] per leg,
+    y = R z - (f - p), noise R (sigma_e^2 J J^T) R^T + sigma_k^2 I, at states along a walk."""
+    from filterpy.kalman import update as kf_update
+    truth = synthetic_walk(model, duration=1.6)
+    noise = SensorNoise.tactical()
+    params = EkfParams.from_sensors(noise)
+    ekf = Ekf(model, params)
+    snaps = []
+
+    def snapshot(k, frame):
+        if k % 150 == 0:
+            snaps.append((ekf._F.copy(), ekf._N.copy()))
+    play_filter(model, truth, noise, params, seed=1, nees_every=0, ekf=ekf, corrupt=snapshot)
+    assert len(snaps) == 10
+    se2, sk2 = params.sigma_encoder ** 2, params.sigma_kinematics ** 2
+    for F, N in snaps:
+        ekf._F[:], ekf._N[:] = F, N
+        use = ekf.stance.copy()
+        legs = np.flatnonzero(use)
+        p, R, P0 = ekf.p.copy(), ekf.R.copy(), ekf.P.copy()
+        kin = F[KIN:KIN + 144]
+        fm, JJt = kin[12:24].reshape(4, 3), kin[72:108].reshape(4, 3, 3)
+        H, y, Rm = np.zeros((3 * len(legs), 27)), np.zeros(3 * len(legs)), np.zeros((3 * len(legs),) * 2)
+        for i, leg in enumerate(legs):
+            r = slice(3 * i, 3 * i + 3)
+            d = ekf.feet[leg] - p
+            H[r, 0:3], H[r, 6:9], H[r, 9 + 3 * leg:12 + 3 * leg] = -np.eye(3), _skew(d), np.eye(3)
+            y[r] = R @ fm[leg] - d
+            Rm[r, r] = R @ (se2 * JJt[leg]) @ R.T + sk2 * np.eye(3)
+        dx, P_ref = kf_update(np.zeros(27), P0, y, Rm, H)
+        xn_ref = ekf._xn.copy()
+        xn_ref[0:6] += dx[0:6]
+        xn_ref[6:24] += dx[9:27]
+        ekf._ist[I_RMFRESH] = 0
+        ekf_kernel._correct(use, ekf._xn, ekf.quat, ekf.R, ekf.P, ekf._F[KIN:KIN + 144], ekf._ist, ekf._fst,
+                            ekf.counters.array, ekf._prm, ekf._wk, False)
+        assert use.tolist() == ekf.stance.tolist()  # nothing dropped: ungated
+        np.testing.assert_allclose(ekf.P, P_ref, atol=1e-12, rtol=1e-6)
+        np.testing.assert_allclose(ekf._xn, xn_ref, atol=1e-9)
+        assert float(y @ np.linalg.solve(H @ P0 @ H.T + Rm, y)) == pytest.approx(ekf.last_nis, rel=1e-9)
+
+
+@pytest.mark.parametrize("robot", ["hyq", "pegasus"])
+def test_leg_kinematics_are_pinocchios(robot):
+    """The EKF's legs (footfall.robots.chains and the rolling-foot correction) against pinocchio:
+    foot centres, Jacobians, and the measured point r * (shank pitch, -roll) off the centre."""
+    from footfall.robots.chains import FK_SCRATCH, chain_geometry
     model = RobotModel(load_robot(robot))
-    ekf = Ekf(model, backend="numpy")
-    geo = K.leg_geometry(ekf._pm, ekf._foot_ids, ekf._iq)
+    geo = chain_geometry(model.model, model.foot_ids, model.iq)
+    rfoot = model.cfg.foot_radius
     rng = np.random.default_rng(0)
-    R = np.eye(3)
     for _ in range(5):
         q = model.nominal_q() + rng.uniform(-0.4, 0.4, 12)
-        ekf._j_age = 10 ** 9
-        ekf._kinematics(q)  # pinocchio: centres, measured points and Jacobians
+        quat = rng.normal(scale=[0.1, 0.1, 0.3, 1.0])
+        quat /= np.linalg.norm(quat)
+        R = np.zeros((3, 3))
+        ekf_kernel._quat_to_matrix_into(R, *quat)
         kin = np.zeros(144)
-        K.kinematics(geo, q, R, kin, True, ekf._rfoot)
-        np.testing.assert_allclose(kin[0:12].reshape(4, 3), ekf._fb, atol=1e-12)
-        np.testing.assert_allclose(kin[12:24].reshape(4, 3), ekf._fm, atol=1e-12)
-        np.testing.assert_allclose(kin[36:72].reshape(4, 3, 3), ekf._J, atol=1e-12)
-
-
-def test_unknown_backend_is_named(model, monkeypatch):
-    with pytest.raises(ValueError, match="unknown EKF backend 'gpu'.*numba, numpy, filterpy"):
-        Ekf(model, backend="gpu")
-    monkeypatch.setenv("FOOTFALL_EKF_BACKEND", "numpy")  # the environment picks the default one
-    assert Ekf(model).backend == "numpy"
-    monkeypatch.setenv("FOOTFALL_EKF_BACKEND", "cuda")
-    with pytest.raises(ValueError, match="unknown EKF backend 'cuda'"):
-        Ekf(model)
+        ekf_kernel.kinematics(geo, q, R, kin, True, rfoot, np.zeros(FK_SCRATCH))
+        model.update(np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]), q)  # base frame
+        np.testing.assert_allclose(kin[0:12].reshape(4, 3), model.feet, atol=1e-12)
+        np.testing.assert_allclose(kin[36:72].reshape(4, 3, 3), model.foot_jacobians, atol=1e-12)
+        for leg, fid in enumerate(model.foot_ids):
+            knee = model.data.oMi[model.model.frames[fid].parentJoint].translation
+            dw = R @ (knee - model.feet[leg])
+            roll_w = rfoot * np.array([math.atan2(dw[0], dw[2]), math.atan2(dw[1], dw[2]), 0.0])
+            np.testing.assert_allclose(kin[12 + 3 * leg:15 + 3 * leg], model.feet[leg] - R.T @ roll_w, atol=1e-12)
 
 
 def test_state_output_and_orientation_stays_unit(runs, truth):
@@ -243,6 +293,7 @@ def test_state_output_and_orientation_stays_unit(runs, truth):
 
 
 def test_bench_reports_cost():
+    from footfall.bench_estimator import run_bench
     res = run_bench(duration=0.5, verbose=False)
     assert res["median_us"] > 0 and res["p99_us"] >= res["median_us"]
     assert {"median_us", "p99_us", "mean_us", "ticks", "meets_target"} <= set(res)
@@ -251,8 +302,6 @@ def test_bench_reports_cost():
 def test_robot_config_estimation_overrides_reach_the_filter_and_bad_keys_are_named():
     from dataclasses import replace
 
-    from footfall.robots import load_robot
-    from footfall.robots.model import RobotModel
     from footfall.hal.types import RobotState
     from footfall.session import EkfEstimator
 
@@ -263,3 +312,21 @@ def test_robot_config_estimation_overrides_reach_the_filter_and_bad_keys_are_nam
     model.cfg = replace(model.cfg, estimation={"sigma_kinematic": 0.01})
     with pytest.raises(ValueError, match="sigma_kinematic"):
         EkfEstimator(model, s)
+
+
+@pytest.mark.parametrize("robot", ["hyq", "pegasus"])
+def test_filter_is_tuned_from_the_robot_description_as_the_simulator_models_the_sensors(robot):
+    """The robot's [sensors] (what the filter is tuned from, on hardware too) describe the sensors
+    the simulator models for it: the same filter either way."""
+    cfg = load_robot(robot)
+    assert EkfParams.from_robot(cfg) == EkfParams.from_sensors(SensorNoise.for_robot(robot))
+    assert EkfParams.from_robot(cfg) != EkfParams()
+
+
+def test_unknown_sensor_key_is_named(tmp_path, monkeypatch):
+    import footfall.robots as robots
+    src = (robots.HERE / "hyq.toml").read_text().replace("gyro_range =", "gyro_rang =")
+    (tmp_path / "hyq.toml").write_text(src)
+    monkeypatch.setattr(robots, "HERE", tmp_path)
+    with pytest.raises(ValueError, match=r"hyq.toml \[sensors\]: unknown key\(s\) gyro_rang"):
+        load_robot("hyq")
