@@ -158,7 +158,7 @@ def _leg_noise(prm, R, JJt, leg, out):
 
 @njit(cache=True)
 def anchor(leg, xn, R, P, kin, ist, prm):
-    """f_leg = p + R z; covariance and cross-covariances from the pose's (Ekf._anchor)."""
+    """Anchor a foot: f_leg = p + R z; its covariance and cross-covariances from the pose's."""
     fm = kin[12:24].reshape((4, 3))
     JJt = kin[72:108].reshape((4, 3, 3))
     rz = np.empty(3)
