@@ -72,13 +72,14 @@ from footfall.hal.ethercat.master import (AL_CODE_SM_WATCHDOG, AL_ERROR, DIAG, E
                                           FMMU_READ, FMMU_WRITE, REG_AL_CONTROL, REG_AL_STATUS,
                                           REG_AL_STATUS_CODE, REG_DC_SYSTEM_TIME, REG_DIAG, REG_FMMU,
                                           REG_SII_CONTROL, REG_SII_DATA, REG_SM, REG_STATION_ADDRESS,
-                                          SII_READ, SM, SM2_START, SM3_START, AlState,
+                                          SII_BUSY, SII_COMMAND, SII_ERROR_ACK, SII_R64, SII_READ, SM, SM2_START, SM3_START, AlState,
                                           SlaveDescription, segment_for)
 from footfall.hal.interface import HalError, RobotInterface
 from footfall.hal.types import JointCommand, JointStates, SensorFrame
 from footfall.sim_backends.emulator_process import (DEFAULT_MAX_CATCHUP, EmulatorProcess, IntegratorPhysics,
                                                     WallTicker, integrator_physics, resolve_clock,
                                                     serve_control, spawn, wait_until)
+from footfall.sim_backends import ethercat_esc as esc
 from footfall.sim_backends.emulator_process import emulate_main as _shell_main
 
 __all__ = ["EmulatedSegment", "EmulatorServer", "EmulatorProcess", "FaultInjection", "IntegratorPhysics",
@@ -87,12 +88,11 @@ __all__ = ["EmulatedSegment", "EmulatorServer", "EmulatorProcess", "FaultInjecti
 _DG = struct.Struct("<BBHHHH")
 _U16 = struct.Struct("<H")
 _U64 = struct.Struct("<Q")
-_READS = frozenset((Cmd.APRD, Cmd.FPRD, Cmd.BRD, Cmd.APRW, Cmd.FPRW, Cmd.BRW, Cmd.ARMW, Cmd.FRMW))
-_WRITES = frozenset((Cmd.APWR, Cmd.FPWR, Cmd.BWR, Cmd.APRW, Cmd.FPRW, Cmd.BRW))
-_AP = frozenset((Cmd.APRD, Cmd.APWR, Cmd.APRW, Cmd.ARMW))
-_FP = frozenset((Cmd.FPRD, Cmd.FPWR, Cmd.FPRW, Cmd.FRMW))
-_B = frozenset((Cmd.BRD, Cmd.BWR, Cmd.BRW))
 _VALID_UP = {(1, 2), (2, 4), (4, 8)}  # INIT->PRE-OP, PRE-OP->SAFE-OP, SAFE-OP->OP
+_SII_END = REG_SII_DATA + 8
+# an SII read keeps 0x0502's busy bit set for the frame that brought the command and the next
+# one: a master that reads 0x0508 without waiting for the busy bit to clear gets stale data
+SII_BUSY_FRAMES = 2
 
 
 # --------------------------------------------------------------------------- one slave
@@ -118,6 +118,12 @@ class EmulatedSlave:
         struct.pack_into("<II", eep, 2 * 0x0008, desc.vendor_id, desc.product_code)
         struct.pack_into("<II", eep, 2 * 0x000C, 1, 1000 + position)  # revision, serial
         self.eeprom = bytes(eep)
+        self.sii_busy = 0  # frames the EEPROM interface stays busy
+        self.sii_read_bytes = 8  # bytes one read command loads (the ESC's 0x0502 bit 6)
+        self.sii_busy_frames = SII_BUSY_FRAMES
+        self._sii_data = b""
+        self.on_sii = lambda slave: None  # the segment's: a read started
+        self._sii_status(0)
         self._publish_al()
 
     # -- ESC registers
@@ -127,29 +133,68 @@ class EmulatedSlave:
         _U16.pack_into(self.mem, REG_AL_STATUS_CODE, self.al_code)
 
     def read(self, ado: int, n: int):
-        return self.mv[ado:ado + n]
+        if ado + n <= ESC_MEMORY:
+            return self.mv[ado:ado + n]
+        return bytes(self.mv[ado:ESC_MEMORY]).ljust(n, b"\0")  # past the memory: zeros
 
     def write(self, ado: int, data) -> None:
         n = len(data)
         if ado + n > ESC_MEMORY:
             return
+        keep = []  # read-only ranges the write covers: kept as they are
         if ado <= REG_AL_STATUS < ado + n or ado <= REG_AL_STATUS_CODE < ado + n:
-            # AL status is read-only for the master: keep it while writing around it
-            keep = bytes(self.mem[REG_AL_STATUS:REG_AL_STATUS_CODE + 2])
-            self.mem[ado:ado + n] = data
-            self.mem[REG_AL_STATUS:REG_AL_STATUS_CODE + 2] = keep
-        else:
-            self.mem[ado:ado + n] = data
+            keep.append((REG_AL_STATUS, REG_AL_STATUS_CODE + 2))
+        sii = ado < _SII_END and ado + n > REG_SII_CONTROL
+        if sii:  # the SII interface: nothing writable while busy, the status bits never
+            keep.append((REG_SII_CONTROL, _SII_END) if self.sii_busy else (REG_SII_CONTROL, REG_SII_CONTROL + 2))
+        saved = [(a, bytes(self.mem[a:b])) for a, b in keep]
+        self.mem[ado:ado + n] = data
+        for a, v in saved:
+            self.mem[a:a + len(v)] = v
         if ado <= REG_STATION_ADDRESS < ado + n:
             self.station = _U16.unpack_from(self.mem, REG_STATION_ADDRESS)[0]
         if ado <= REG_AL_CONTROL < ado + n:
             self.al_control(_U16.unpack_from(self.mem, REG_AL_CONTROL)[0])
-        if ado <= REG_SII_CONTROL < ado + n:
-            ctrl, addr = struct.unpack_from("<HI", self.mem, REG_SII_CONTROL)
-            if ctrl & SII_READ:
-                a = 2 * addr
-                self.mem[REG_SII_DATA:REG_SII_DATA + 8] = self.eeprom[a:a + 8].ljust(8, b"\0")
-                _U16.pack_into(self.mem, REG_SII_CONTROL, ctrl & ~SII_READ)  # done, not busy
+        if sii and not self.sii_busy and ado <= REG_SII_CONTROL + 1 and ado + n > REG_SII_CONTROL:
+            w = bytearray(self.mem[REG_SII_CONTROL:REG_SII_CONTROL + 2])
+            for k in range(2):  # the bytes of 0x0502 this write covers: the command
+                if ado <= REG_SII_CONTROL + k < ado + n:
+                    w[k] = data[REG_SII_CONTROL + k - ado]
+            self._sii_command(_U16.unpack(w)[0])
+
+    # -- SII EEPROM interface (0x0502 control/status, 0x0504 word address, 0x0508 data)
+    def _sii_status(self, bits: int) -> None:
+        _U16.pack_into(self.mem, REG_SII_CONTROL, bits | (SII_R64 if self.sii_read_bytes == 8 else 0))
+
+    def _sii_command(self, value: int) -> None:
+        """A command written to 0x0502: a read starts (busy for ``sii_busy_frames`` frames), 0
+        clears the error bits, anything else (write, reload) is refused (error bit 13)."""
+        cmd = value & SII_COMMAND
+        if cmd == 0:
+            self._sii_status(0)
+            return
+        a = 2 * struct.unpack_from("<I", self.mem, REG_SII_CONTROL + 2)[0]
+        if cmd != SII_READ or a + self.sii_read_bytes > len(self.eeprom):
+            self._sii_status(SII_ERROR_ACK)
+            return
+        self._sii_data = self.eeprom[a:a + self.sii_read_bytes]
+        self.sii_busy = self.sii_busy_frames
+        self._sii_status(SII_BUSY | SII_READ)
+        if not self.sii_busy:
+            self.sii_tick()
+        else:
+            self.on_sii(self)
+
+    def sii_tick(self) -> bool:
+        """One frame passed (the segment calls this); True when the read has completed."""
+        if self.sii_busy > 0:
+            self.sii_busy -= 1
+            if self.sii_busy > 0:
+                return False
+        d = self._sii_data
+        self.mem[REG_SII_DATA:REG_SII_DATA + len(d)] = d
+        self._sii_status(0)
+        return True
 
     # -- AL state machine
     def set_state(self, state: int, error: bool = False, code: int = 0) -> None:
@@ -492,8 +537,10 @@ class EmulatedSegment:
         # all slaves' ESC memories in one block, so the drives' PDOs can be seen as strided arrays
         self.ram = bytearray(ESC_MEMORY * len(slaves))
         ram = memoryview(self.ram)
+        self._sii_busy: list[EmulatedSlave] = []  # slaves whose EEPROM read is under way
         for k, sl in enumerate(slaves):
             sl.on_change = self._bump
+            sl.on_sii = self._sii_busy.append
             m = ram[k * ESC_MEMORY:(k + 1) * ESC_MEMORY]
             m[:] = sl.mem
             sl.mem = sl.mv = m
@@ -559,7 +606,7 @@ class EmulatedSegment:
                 if lo < hi:
                     p = m[2] + lo - m[0]
                     outs.append((s, s.mem, p, p + hi - lo, d0 + lo - addr, d0 + hi - addr))
-                    wkc += 2
+                    wkc += 2 if cmd == Cmd.LRW else 1  # a read-write's write counts 2, LWR's 1
             m = s.in_map
             if m is not None and cmd != Cmd.LWR:
                 lo, hi = max(addr, m[0]), min(end, m[0] + m[1])
@@ -728,6 +775,8 @@ class EmulatedSegment:
             return 0
         if src is not None and not self._admit(src, buf[HEADER_SIZE + 1]):
             return 0
+        if self._sii_busy:  # EEPROM reads under way: one more frame has passed
+            self._sii_busy[:] = [s for s in self._sii_busy if not s.sii_tick()]
         end = HEADER_SIZE + (h & LEN_MASK)
         off = HEADER_SIZE
         synced = False
@@ -763,50 +812,18 @@ class EmulatedSegment:
                     buf[f0:f1] = view
                 wkc += add
                 lrw_wkc_off = w_off
-            elif cmd == Cmd.BRD and ado == REG_AL_STATUS and ln == 2:
+            elif cmd == Cmd.BRD and ado == REG_AL_STATUS and ln == 2:  # the cyclic frame's, fast
                 acc = _U16.unpack_from(buf, d0)[0]
                 for s in slaves:
                     if s.present:
                         acc |= s.al_word
                         wkc += 1
+                        adp += 1
                 _U16.pack_into(buf, d0, acc)
-            elif cmd in _B:
-                if cmd != Cmd.BWR and ln:
-                    acc = int.from_bytes(mv[d0:w_off], "little")
-                data = bytes(mv[d0:w_off]) if cmd != Cmd.BRD else None
-                for s in slaves:
-                    if not s.present:
-                        continue
-                    if cmd != Cmd.BWR:
-                        acc |= int.from_bytes(s.read(ado, ln), "little")
-                        wkc += 1
-                    if data is not None:
-                        s.write(ado, data)
-                        wkc += 1
-                if cmd != Cmd.BWR and ln:
-                    buf[d0:w_off] = acc.to_bytes(ln, "little")
-            elif cmd in _AP or cmd in _FP:
-                auto = cmd in _AP
-                for s in slaves:
-                    if not s.present:
-                        continue
-                    hit = (adp == 0) if auto else (adp == s.station)
-                    if auto:
-                        adp = (adp + 1) & 0xFFFF
-                    if not hit:
-                        continue
-                    if cmd in _READS:
-                        rd = bytes(s.read(ado, ln))
-                        wkc += 1
-                    if cmd in _WRITES:
-                        s.write(ado, bytes(mv[d0:w_off]))
-                        wkc += 1
-                    if cmd in _READS:
-                        buf[d0:w_off] = rd
-                    if not auto:
-                        break
-                if auto:
-                    _U16.pack_into(buf, off + 2, adp)
+                _U16.pack_into(buf, off + 2, adp & 0xFFFF)
+            elif cmd in esc.BROADCAST or cmd in esc.PHYSICAL:
+                adp, wkc = esc.execute(slaves, cmd, adp, ado, buf, d0, ln, wkc)
+                _U16.pack_into(buf, off + 2, adp)
             _U16.pack_into(buf, w_off, wkc & 0xFFFF)
             off = w_off + 2
             if not lf & FLAG_MORE:

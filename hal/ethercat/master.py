@@ -6,7 +6,8 @@ with their identity and PDO layouts. :class:`Master` then
 
 1. counts the slaves (BRD of register 0x0000: the working counter is the number of slaves),
    resets them to INIT, gives each a configured station address (APWR 0x0010), checks each one's
-   identity in its SII EEPROM (vendor id, product code) against the description;
+   identity in its SII EEPROM (vendor id, product code) against the description (the EEPROM is
+   read as a real master must: the data at 0x0508 only once the busy flag in 0x0502 has cleared);
 2. requests PRE-OP, writes the sync managers (SM2 outputs, SM3 inputs) and FMMUs that map each
    slave's PDOs into one logical process image, requests SAFE-OP, starts the cyclic exchange and
    requests OP; a slave that does not follow raises :class:`HalError` naming it, its state and its
@@ -77,7 +78,15 @@ DIAG = struct.Struct("<HHIH")
 ESC_MEMORY = 0x2000
 SM2_START = 0x1100  # process data outputs (master -> slave)
 SM3_START = 0x1400  # process data inputs (slave -> master)
+# 0x0502 EEPROM control/status (ESC datasheet section II): bit 6 the ESC reads 8 bytes per command
+# (else 4), bits 8..10 the command (read 0x0100), bits 11..14 error flags (checksum, not loaded,
+# missing acknowledge / invalid command, write enable), bit 15 busy
+SII_R64 = 0x0040
 SII_READ = 0x0100
+SII_COMMAND = 0x0700
+SII_ERROR_ACK = 0x2000
+SII_ERROR_MASK = 0x7800
+SII_BUSY = 0x8000
 SII_VENDOR_WORD = 0x0008  # SII words 8..11: vendor id, product code (u32 each)
 STATION_BASE = 0x1001
 LOGICAL_BASE = 0x00010000
@@ -229,6 +238,8 @@ class Master:
         self.state_timeout_s = state_timeout_s
         self.cycle_retries = cycle_retries
         self.retries = retries
+        self.sii_timeout_s = 0.1  # an EEPROM read takes well under 1 ms on a real ESC
+        self.sii_busy_polls = 0  # polls of 0x0502 that found the EEPROM interface busy
         if transport is None:
             transport = UdpTransport(host, port) if port is not None else UdpTransport(host)
         self.transport = transport
@@ -350,6 +361,55 @@ class Master:
     def _fp(self, cmd, i, reg, data=b"", length=None) -> Datagram:
         return Datagram(cmd, 0, self.stations[i], reg, data, length=length)
 
+    def _sii_idle(self, what: str) -> list[int]:
+        """Poll every slave's EEPROM control/status (0x0502) until none is busy; returns them.
+        HalError naming the slave that does not answer or stays busy past the deadline."""
+        deadline = time.perf_counter() + self.sii_timeout_s
+        while True:
+            reply = self._txrx([self._fp(Cmd.FPRD, i, REG_SII_CONTROL, length=2) for i in range(self.n)])
+            for i, d in enumerate(reply):
+                if d.wkc != 1:
+                    raise HalError(f"EtherCAT: {self.describe(i)} does not answer (reading its SII EEPROM "
+                                   f"status {what})")
+            status = [struct.unpack("<H", d.data)[0] for d in reply]
+            busy = [i for i, st in enumerate(status) if st & SII_BUSY]
+            if not busy:
+                return status
+            if time.perf_counter() > deadline:
+                i = busy[0]
+                raise HalError(f"EtherCAT: {self.describe(i)}: SII EEPROM still busy {what} after "
+                               f"{self.sii_timeout_s * 1e3:.0f} ms (0x0502 = 0x{status[i]:04X})")
+            self.sii_busy_polls += 1
+
+    def read_sii(self, word: int, nbytes: int = 8) -> list[bytes]:
+        """``nbytes`` of every slave's SII EEPROM from word address ``word``, as a master must
+        read it: wait until the interface is not busy (clearing old error flags), write the read
+        command and address to 0x0502/0x0504, wait until the busy bit (0x0502 bit 15) clears,
+        check the error flags, then take the data from 0x0508 (8 bytes per command where the ESC
+        says so in bit 6, else 4). HalError naming the slave on an error flag or a time-out."""
+        status = self._sii_idle("before a read")
+        stale = [i for i, st in enumerate(status) if st & SII_ERROR_MASK]
+        if stale:  # writing command 0 clears the error flags of an earlier access
+            self._txrx([self._fp(Cmd.FPWR, i, REG_SII_CONTROL, bytes(2)) for i in stale])
+        chunk = 8 if all(st & SII_R64 for st in status) else 4
+        out = [b""] * self.n
+        for k in range(0, nbytes, chunk):
+            addr = word + k // 2
+            self._txrx([self._fp(Cmd.FPWR, i, REG_SII_CONTROL, struct.pack("<HI", SII_READ, addr))
+                        for i in range(self.n)])
+            status = self._sii_idle("after a read command")
+            for i, st in enumerate(status):
+                if st & SII_ERROR_MASK:
+                    raise HalError(f"EtherCAT: {self.describe(i)}: SII EEPROM read of word 0x{addr:04X} "
+                                   f"failed (0x0502 = 0x{st:04X}"
+                                   + (": missing acknowledge or invalid command)" if st & SII_ERROR_ACK else ")"))
+            reply = self._txrx([self._fp(Cmd.FPRD, i, REG_SII_DATA, length=chunk) for i in range(self.n)])
+            for i, d in enumerate(reply):
+                if d.wkc != 1:
+                    raise HalError(f"EtherCAT: {self.describe(i)} does not answer (reading its SII EEPROM)")
+                out[i] += d.data
+        return [o[:nbytes] for o in out]
+
     def read_al_status(self) -> list[tuple[int, int]]:
         """(AL status, AL status code) of every slave (one frame of FPRDs)."""
         reply = self._txrx([self._fp(Cmd.FPRD, i, REG_AL_STATUS, length=6) for i in range(self.n)])
@@ -440,13 +500,10 @@ class Master:
         self._txrx([Datagram(Cmd.APWR, 0, auto_increment_address(i), REG_STATION_ADDRESS,
                              struct.pack("<H", self.stations[i])) for i in range(self.n)])
         # identity from the SII EEPROM: vendor id and product code (words 8..11)
-        self._txrx([self._fp(Cmd.FPWR, i, REG_SII_CONTROL, struct.pack("<HI", SII_READ, SII_VENDOR_WORD))
-                    for i in range(self.n)])
-        ident = self._txrx([self._fp(Cmd.FPRD, i, REG_SII_DATA, length=8) for i in range(self.n)])
-        for i, d in enumerate(ident):
-            vendor, product = struct.unpack("<II", d.data)
+        for i, data in enumerate(self.read_sii(SII_VENDOR_WORD, 8)):
+            vendor, product = struct.unpack("<II", data)
             s = self.slaves[i]
-            if d.wkc != 1 or (vendor, product) != (s.vendor_id, s.product_code):
+            if (vendor, product) != (s.vendor_id, s.product_code):
                 raise HalError(f"EtherCAT: {self.describe(i)} is vendor 0x{vendor:08X} product "
                                f"0x{product:08X}; the description expects a {s.kind} (vendor "
                                f"0x{s.vendor_id:08X} product 0x{s.product_code:08X})")
@@ -615,17 +672,20 @@ class Master:
             if cmd in (Cmd.LRW, Cmd.LRD, Cmd.LWR):
                 a = adp | (ado << 16)
                 if s.out_size and cmd != Cmd.LRD and a < m.out_logical + s.out_size and m.out_logical < a + ln:
-                    wkc -= 2
+                    wkc -= 2 if cmd == Cmd.LRW else 1
                 if s.in_size and cmd != Cmd.LWR and a < m.in_logical + s.in_size and m.in_logical < a + ln:
                     wkc -= 1
                     lo, hi = max(a, m.in_logical) - a + d0, min(a + ln, m.in_logical + s.in_size) - a + d0
                     if same:
                         buf[lo:hi] = sent[lo:hi]
-            elif cmd in (Cmd.BRD, Cmd.BWR):
+            elif cmd in (Cmd.BRD, Cmd.BWR, Cmd.BRW):  # every slave counts (BRW: 3) and increments ADP
+                wkc -= 3 if cmd == Cmd.BRW else 1
+                _WKC.pack_into(buf, off + 2, (adp - 1) & 0xFFFF)
+            elif cmd == Cmd.FRMW:  # every slave counts 1; the reader's data is lost
                 wkc -= 1
-            elif cmd == Cmd.BRW:
-                wkc -= 2
-            elif cmd in (Cmd.FPRD, Cmd.FPWR, Cmd.FPRW, Cmd.FRMW) and adp == station:
+                if adp == station and same:
+                    buf[d0:w] = sent[d0:w]
+            elif cmd in (Cmd.FPRD, Cmd.FPWR, Cmd.FPRW) and adp == station:
                 wkc = 0
                 if same:
                     buf[d0:w] = sent[d0:w]
