@@ -198,13 +198,14 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
         return Backend(hal, lambda feet=True: link.state(), link.trunk_contact, [stop_emulator, hal.close],
                        stats=hal.stats if stepped else _with_emulator(hal.stats, emu))
 
-    # ethercat-udp
+    # ethercat-udp: the segment on 127.0.0.1:34980 (0x88A4), a free port when another has it
+    from footfall.hal.ethercat.frames import ETHERCAT_UDP_PORT
     from footfall.hal.ethercat.robot import EthercatRobot
     if not stepped:  # the segment in its own process, on its own clock; the truth through shared memory
         from footfall.sim_backends.emulator_process import spawn
         link = TruthLink()
         emu = spawn("ethercat", cfg, _sim_factory(cfg, terrain, sim_options, q0, link), start_method="fork",
-                    host="127.0.0.1", port=0, **{"clock": "wall", **emulator})
+                    host="127.0.0.1", port=ETHERCAT_UDP_PORT, fallback_port=True, **{"clock": "wall", **emulator})
         try:
             hal = EthercatRobot(cfg, "127.0.0.1", emu.port, enable=False, frame_loss_pct=frame_loss_pct)
         except Exception:
@@ -220,7 +221,7 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
     from footfall.sim_backends.ethercat_emulator import EmulatedSegment, EmulatorServer
     sim = make_sim()
     seg = EmulatedSegment.for_robot(cfg, sim)
-    srv = EmulatorServer(seg, "127.0.0.1", 0).start()
+    srv = EmulatorServer(seg, "127.0.0.1", ETHERCAT_UDP_PORT, fallback_port=True).start()
     try:
         hal = EthercatRobot(cfg, "127.0.0.1", srv.port, enable=False,  # segment in OP, drives off
                             frame_loss_pct=frame_loss_pct)

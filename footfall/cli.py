@@ -393,7 +393,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="can: python-can's configured interface (or udp_multicast)")
     e.add_argument("--channels", help="comma-separated CAN channels (default: one per leg)")
     e.add_argument("--host", default="127.0.0.1")
-    e.add_argument("--port", type=int, default=34980, help="EtherCAT UDP port (0x88A4)")
+    e.add_argument("--port", type=int, default=34980,
+                   help="EtherCAT UDP port (default 34980 = 0x88A4, which Wireshark dissects as EtherCAT; "
+                        "0: any free port; one in use is an error)")
     e.add_argument("--scenario", default="flat", choices=scenario_names())
     e.add_argument("--seed", type=_seed, default=0)
     e.add_argument("--clock", default="wall", choices=["wall", "stepped"],

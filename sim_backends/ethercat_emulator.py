@@ -3,13 +3,16 @@
 Each emulated slave has the parts of an EtherCAT slave controller (ESC) a master talks to:
 8 KiB of register/process memory, a configured station address (0x0010), the AL control/status
 registers (0x0120/0x0130/0x0134) with the INIT -> PRE-OP -> SAFE-OP -> OP state machine, an SII
-EEPROM holding its identity (read through 0x0502..0x050B), sync managers (0x0800) and FMMUs
-(0x0600) that map its PDOs into the logical process image, and the DC system time (0x0910).
-Datagrams are executed as the frame would pass the slaves in wiring order: auto-increment
-addressing (the slave that sees ADP 0 is addressed, each slave increments ADP), configured
-addressing (ADP = station address), broadcast, and logical addressing through the FMMUs; the
-working counter grows as a real ESC makes it grow (+1 read, +1 write for physical and broadcast
-commands; +1 read and +2 write per slave for logical ones).
+EEPROM holding its identity (read through 0x0502..0x050F: a read command keeps the busy flag,
+0x0502 bit 15, set for :data:`SII_BUSY_FRAMES` frames before the data is at 0x0508), sync
+managers (0x0800) and FMMUs (0x0600) that map its PDOs into the logical process image, and the
+DC system time (0x0910). Datagrams are executed as the frame would pass the slaves in wiring
+order, every command type as the ESC datasheet says (ADP and working counter:
+:mod:`footfall.sim_backends.ethercat_esc`); logical addressing goes through the FMMUs (per slave
++1 read, LWR +1 write, LRW +2 write).
+
+The segment serves on EtherCAT's UDP port 0x88A4 (34980) on 127.0.0.1 unless told otherwise; one
+segment per port (:func:`bind_segment`).
 
 The drives run :class:`footfall.hal.ethercat.cia402.Cia402StateMachine`. One cycle of the
 segment (:meth:`EmulatedSegment.free_step`):
@@ -55,6 +58,8 @@ leaving OP, a slave that stops answering, a slave refusing a state, a drive faul
 """
 from __future__ import annotations
 
+import errno
+import logging
 import socket
 import struct
 import threading
@@ -82,8 +87,10 @@ from footfall.sim_backends.emulator_process import (DEFAULT_MAX_CATCHUP, Emulato
 from footfall.sim_backends import ethercat_esc as esc
 from footfall.sim_backends.emulator_process import emulate_main as _shell_main
 
+log = logging.getLogger(__name__)
+
 __all__ = ["EmulatedSegment", "EmulatorServer", "EmulatorProcess", "FaultInjection", "IntegratorPhysics",
-           "build_devices", "emulate_main", "integrator_physics", "spawn_emulator"]
+           "bind_segment", "build_devices", "emulate_main", "integrator_physics", "spawn_emulator"]
 
 _DG = struct.Struct("<BBHHHH")
 _U16 = struct.Struct("<H")
@@ -839,13 +846,49 @@ class EmulatedSegment:
 
 
 # --------------------------------------------------------------------------- transport (server)
+def bind_segment(host: str = "127.0.0.1", port: int = ETHERCAT_UDP_PORT, fallback_port: bool = False):
+    """The segment's UDP socket on ``host:port`` (port 0: any free one).
+
+    One segment per address: a second one on the same host and port cannot bind (no
+    SO_REUSEADDR/SO_REUSEPORT), so two segments never share a port and no master reaches the
+    wrong one. A port in use is a HalError saying so, unless ``fallback_port``: then the segment
+    takes a free port and says which (a warning) -- what ``footfall run`` and ``footfall bench
+    ethercat`` ask for, so that two of them at once on one host each get their own segment."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 18)
+        try:
+            sock.bind((host, port))
+        except OSError as e:
+            if e.errno != errno.EADDRINUSE or not port:
+                raise
+            if not fallback_port:
+                raise HalError(f"EtherCAT emulator cannot serve udp://{host}:{port}: the port is in use "
+                               f"(another segment or program on this host); choose another port, or 0 "
+                               f"for any free one") from None
+            sock.bind((host, 0))
+            log.warning("EtherCAT: udp://%s:%d is in use (another segment on this host); this segment "
+                        "serves on udp://%s:%d instead (Wireshark: -d udp.port==%d,ecatf)",
+                        host, port, host, sock.getsockname()[1], sock.getsockname()[1])
+    except (OSError, OverflowError) as e:
+        sock.close()
+        raise HalError(f"EtherCAT emulator cannot serve udp://{host}:{port}: {e}") from None
+    except HalError:
+        sock.close()
+        raise
+    return sock
+
+
 class EmulatorServer:
     """Serves a segment on UDP: every datagram received is a frame, answered to its sender."""
 
     def __init__(self, segment: EmulatedSegment, host: str = "127.0.0.1", port: int = ETHERCAT_UDP_PORT,
                  free_run: bool | None = None, *, clock: str | None = None,
-                 max_catchup: int = DEFAULT_MAX_CATCHUP, hold_until_enabled: bool = True):
-        """``clock``: ``"stepped"`` (default; cyclic frames step the segment) or ``"wall"`` (it
+                 max_catchup: int = DEFAULT_MAX_CATCHUP, hold_until_enabled: bool = True,
+                 fallback_port: bool = False):
+        """``host``/``port``: where it serves (:func:`bind_segment`; ``fallback_port``: a free
+        port when ``port`` is taken, else that is a HalError).
+        ``clock``: ``"stepped"`` (default; cyclic frames step the segment) or ``"wall"`` (it
         cycles at 1 kHz of wall time on absolute deadlines, frames or not); ``free_run`` is the
         older name (True: wall). ``hold_until_enabled`` (wall): the joints are held where they
         are until their drives are enabled and commanded (:meth:`EmulatedSegment.start_wall_clock`)."""
@@ -856,13 +899,9 @@ class EmulatorServer:
         self.hold_until_enabled = hold_until_enabled
         self.free_steps = 0  # wall clock: cycles with no frame since the one before
         self.ticker: WallTicker | None = None
-        try:
-            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 18)
-            self.sock.bind((host, port))
-        except (OSError, OverflowError) as e:
-            raise HalError(f"EtherCAT emulator cannot serve udp://{host}:{port}: {e}") from None
+        self.sock = bind_segment(host, port, fallback_port)
         self.host, self.port = self.sock.getsockname()[:2]
+        self.url = f"udp://{self.host}:{self.port}"
         self.sock.settimeout(0.1)
         self._stop_event = threading.Event()
         self._serving = None
@@ -997,13 +1036,14 @@ class EmulatorServer:
 def build_devices(cfg, physics: RobotInterface, host: str = "127.0.0.1", port: int = ETHERCAT_UDP_PORT,
                   clock: str | None = None, free_run: bool | None = None,
                   max_catchup: int = DEFAULT_MAX_CATCHUP, hold_until_enabled: bool = True,
-                  **drive_kw) -> EmulatorServer:
+                  fallback_port: bool = False, **drive_kw) -> EmulatorServer:
     """The process shell's builder: the robot's segment served on ``udp://host:port``
-    (``clock``: ``"stepped"`` by default, as :class:`EmulatorServer`; ``footfall emulate`` and
-    the ``--realtime`` backend ask for ``"wall"``)."""
+    (``fallback_port``: as :func:`bind_segment`; ``clock``: ``"stepped"`` by default, as
+    :class:`EmulatorServer`; ``footfall emulate`` and the ``--realtime`` backend ask for ``"wall"``)."""
     seg = EmulatedSegment.for_robot(cfg, physics, **drive_kw)
     return EmulatorServer(seg, host, port, clock=resolve_clock(clock, free_run, "stepped"),
-                          max_catchup=max_catchup, hold_until_enabled=hold_until_enabled)
+                          max_catchup=max_catchup, hold_until_enabled=hold_until_enabled,
+                          fallback_port=fallback_port)
 
 
 def emulate_main(robot_name: str, physics_factory=None, host: str = "127.0.0.1",
@@ -1022,9 +1062,11 @@ def emulate_main(robot_name: str, physics_factory=None, host: str = "127.0.0.1",
     return 0
 
 
-def spawn_emulator(robot_name: str, physics_factory=None, host: str = "127.0.0.1", port: int = 0,
-                   timeout: float = 60.0, start_method: str = "spawn", **options) -> EmulatorProcess:
-    """Start :func:`emulate_main` in a new process; returns once it serves (port 0: any free port).
+def spawn_emulator(robot_name: str, physics_factory=None, host: str = "127.0.0.1",
+                   port: int = ETHERCAT_UDP_PORT, timeout: float = 60.0, start_method: str = "spawn",
+                   **options) -> EmulatorProcess:
+    """Start :func:`emulate_main` in a new process; returns once it serves (port 0: any free
+    port; ``fallback_port=True``: a free one when ``port`` is taken, see :func:`bind_segment`).
 
     With ``start_method="spawn"`` (default) ``physics_factory`` must be picklable (a
     module-level function); ``"fork"`` takes closures. ``options``: ``clock`` (``"stepped"``

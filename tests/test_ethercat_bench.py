@@ -3,7 +3,7 @@ from footfall.hal.ethercat.bench import run_bench
 
 
 def test_bench_reports_median_and_p99(capsys):
-    res = run_bench(cycles=50, in_process=True)
+    res = run_bench(cycles=50, in_process=True, port=0)  # its own port: tests run side by side
     out = capsys.readouterr().out
     assert "median" in out and "p99" in out
     for k in ("cycle", "pack", "send_receive", "unpack"):

@@ -14,6 +14,8 @@ import time
 
 import numpy as np
 
+from .frames import ETHERCAT_UDP_PORT
+
 
 def _stats(ns: np.ndarray) -> dict:
     us = ns / 1e3
@@ -22,8 +24,13 @@ def _stats(ns: np.ndarray) -> dict:
 
 
 def run_bench(cycles: int = 2000, robot: str = "hyq", in_process: bool = False, mode: str = "cst",
-              host: str = "127.0.0.1", port: int = 0, print_result: bool = True) -> dict:
-    """Run ``cycles`` cycles against an emulated segment; returns and prints median/p99 [us]."""
+              host: str = "127.0.0.1", port: int = ETHERCAT_UDP_PORT, fallback_port: bool = True,
+              print_result: bool = True) -> dict:
+    """Run ``cycles`` cycles against an emulated segment; returns and prints median/p99 [us].
+
+    The segment serves on ``udp://host:port`` (EtherCAT's 0x88A4 by default, where Wireshark
+    dissects it); ``fallback_port``: a free port when that one is taken (another segment on this
+    host), said in the output."""
     # the emulator lives in sim_backends (above hal): imported here, only for the bench
     from footfall.hal.interface import JointLimits
     from footfall.hal.types import JointCommand
@@ -39,10 +46,10 @@ def run_bench(cycles: int = 2000, robot: str = "hyq", in_process: bool = False, 
     server = proc = None
     if in_process:
         seg = emu.EmulatedSegment.for_robot(cfg, emu.IntegratorPhysics(cfg))
-        server = emu.EmulatorServer(seg, host, port).start()
+        server = emu.EmulatorServer(seg, host, port, fallback_port=fallback_port).start()
         port = server.port
     else:
-        proc = emu.spawn_emulator(robot, emu.integrator_physics, host, port)
+        proc = emu.spawn_emulator(robot, emu.integrator_physics, host, port, fallback_port=fallback_port)
         port = proc.port
     clock = time.perf_counter_ns
     t_pack = np.zeros(cycles, np.int64)
@@ -84,6 +91,7 @@ def run_bench(cycles: int = 2000, robot: str = "hyq", in_process: bool = False, 
         "robot": robot, "mode": mode, "cycles": cycles,
         "segment": f"{nj} CiA 402 drives + IMU + load cells, "
                    f"{'thread' if in_process else 'separate process'} emulator, UDP loopback",
+        "url": f"udp://{host}:{port}",
         "frame_bytes": r.master.frame.size,
         "cycle": _stats(t_total), "pack": _stats(t_pack), "send_receive": _stats(t_rt),
         "unpack": _stats(t_unpack),
@@ -93,8 +101,8 @@ def run_bench(cycles: int = 2000, robot: str = "hyq", in_process: bool = False, 
     }
     if print_result:
         c = res["cycle"]
-        print(f"footfall bench ethercat: {res['robot']}, {res['segment']}, {res['frame_bytes']}-byte frame, "
-              f"{cycles} cycles ({mode.upper()})")
+        print(f"footfall bench ethercat: {res['robot']}, {res['segment']} ({res['url']}), "
+              f"{res['frame_bytes']}-byte frame, {cycles} cycles ({mode.upper()})")
         print(f"  one cycle (pack + send + receive + unpack): median {c['median_us']:.0f} us, "
               f"p99 {c['p99_us']:.0f} us, max {c['max_us']:.0f} us")
         print(f"    pack {res['pack']['median_us']:.1f} us | send+receive {res['send_receive']['median_us']:.0f} us "

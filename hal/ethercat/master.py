@@ -332,7 +332,8 @@ class Master:
         buf = bytearray(MAX_FRAME)
         refused = False
         self._sent[idx] = 0
-        for _ in range(self.retries if retries is None else retries):
+        retries = self.retries if retries is None else retries
+        for _ in range(retries):
             self.transport.send(raw)
             self._sent[idx] = min(self._sent[idx] + 1, 255)
             deadline = time.perf_counter() + max(self.timeout_s, 0.05)
