@@ -3,13 +3,16 @@
 Each emulated slave has the parts of an EtherCAT slave controller (ESC) a master talks to:
 8 KiB of register/process memory, a configured station address (0x0010), the AL control/status
 registers (0x0120/0x0130/0x0134) with the INIT -> PRE-OP -> SAFE-OP -> OP state machine, an SII
-EEPROM holding its identity (read through 0x0502..0x050B), sync managers (0x0800) and FMMUs
-(0x0600) that map its PDOs into the logical process image, and the DC system time (0x0910).
-Datagrams are executed as the frame would pass the slaves in wiring order: auto-increment
-addressing (the slave that sees ADP 0 is addressed, each slave increments ADP), configured
-addressing (ADP = station address), broadcast, and logical addressing through the FMMUs; the
-working counter grows as a real ESC makes it grow (+1 read, +1 write for physical and broadcast
-commands; +1 read and +2 write per slave for logical ones).
+EEPROM holding its identity (read through 0x0502..0x050F: a read command keeps the busy flag,
+0x0502 bit 15, set for :data:`SII_BUSY_FRAMES` frames before the data is at 0x0508), sync
+managers (0x0800) and FMMUs (0x0600) that map its PDOs into the logical process image, and the
+DC system time (0x0910). Datagrams are executed as the frame would pass the slaves in wiring
+order, every command type as the ESC datasheet says (ADP and working counter:
+:mod:`footfall.sim_backends.ethercat_esc`); logical addressing goes through the FMMUs (per slave
++1 read, LWR +1 write, LRW +2 write).
+
+The segment serves on EtherCAT's UDP port 0x88A4 (34980) on 127.0.0.1 unless told otherwise; one
+segment per port (:func:`bind_segment`).
 
 The drives run :class:`footfall.hal.ethercat.cia402.Cia402StateMachine`. One cycle of the
 segment (:meth:`EmulatedSegment.free_step`):
@@ -55,6 +58,8 @@ leaving OP, a slave that stops answering, a slave refusing a state, a drive faul
 """
 from __future__ import annotations
 
+import errno
+import logging
 import socket
 import struct
 import threading
@@ -72,27 +77,29 @@ from footfall.hal.ethercat.master import (AL_CODE_SM_WATCHDOG, AL_ERROR, DIAG, E
                                           FMMU_READ, FMMU_WRITE, REG_AL_CONTROL, REG_AL_STATUS,
                                           REG_AL_STATUS_CODE, REG_DC_SYSTEM_TIME, REG_DIAG, REG_FMMU,
                                           REG_SII_CONTROL, REG_SII_DATA, REG_SM, REG_STATION_ADDRESS,
-                                          SII_READ, SM, SM2_START, SM3_START, AlState,
+                                          SII_BUSY, SII_COMMAND, SII_ERROR_ACK, SII_R64, SII_READ, SM, SM2_START, SM3_START, AlState,
                                           SlaveDescription, segment_for)
 from footfall.hal.interface import HalError, RobotInterface
 from footfall.hal.types import JointCommand, JointStates, SensorFrame
 from footfall.sim_backends.emulator_process import (DEFAULT_MAX_CATCHUP, EmulatorProcess, IntegratorPhysics,
                                                     WallTicker, integrator_physics, resolve_clock,
                                                     serve_control, spawn, wait_until)
+from footfall.sim_backends import ethercat_esc as esc
 from footfall.sim_backends.emulator_process import emulate_main as _shell_main
 
+log = logging.getLogger(__name__)
+
 __all__ = ["EmulatedSegment", "EmulatorServer", "EmulatorProcess", "FaultInjection", "IntegratorPhysics",
-           "build_devices", "emulate_main", "integrator_physics", "spawn_emulator"]
+           "bind_segment", "build_devices", "emulate_main", "integrator_physics", "spawn_emulator"]
 
 _DG = struct.Struct("<BBHHHH")
 _U16 = struct.Struct("<H")
 _U64 = struct.Struct("<Q")
-_READS = frozenset((Cmd.APRD, Cmd.FPRD, Cmd.BRD, Cmd.APRW, Cmd.FPRW, Cmd.BRW, Cmd.ARMW, Cmd.FRMW))
-_WRITES = frozenset((Cmd.APWR, Cmd.FPWR, Cmd.BWR, Cmd.APRW, Cmd.FPRW, Cmd.BRW))
-_AP = frozenset((Cmd.APRD, Cmd.APWR, Cmd.APRW, Cmd.ARMW))
-_FP = frozenset((Cmd.FPRD, Cmd.FPWR, Cmd.FPRW, Cmd.FRMW))
-_B = frozenset((Cmd.BRD, Cmd.BWR, Cmd.BRW))
 _VALID_UP = {(1, 2), (2, 4), (4, 8)}  # INIT->PRE-OP, PRE-OP->SAFE-OP, SAFE-OP->OP
+_SII_END = REG_SII_DATA + 8
+# an SII read keeps 0x0502's busy bit set for the frame that brought the command and the next
+# one: a master that reads 0x0508 without waiting for the busy bit to clear gets stale data
+SII_BUSY_FRAMES = 2
 
 
 # --------------------------------------------------------------------------- one slave
@@ -118,6 +125,12 @@ class EmulatedSlave:
         struct.pack_into("<II", eep, 2 * 0x0008, desc.vendor_id, desc.product_code)
         struct.pack_into("<II", eep, 2 * 0x000C, 1, 1000 + position)  # revision, serial
         self.eeprom = bytes(eep)
+        self.sii_busy = 0  # frames the EEPROM interface stays busy
+        self.sii_read_bytes = 8  # bytes one read command loads (the ESC's 0x0502 bit 6)
+        self.sii_busy_frames = SII_BUSY_FRAMES
+        self._sii_data = b""
+        self.on_sii = lambda slave: None  # the segment's: a read started
+        self._sii_status(0)
         self._publish_al()
 
     # -- ESC registers
@@ -127,29 +140,68 @@ class EmulatedSlave:
         _U16.pack_into(self.mem, REG_AL_STATUS_CODE, self.al_code)
 
     def read(self, ado: int, n: int):
-        return self.mv[ado:ado + n]
+        if ado + n <= ESC_MEMORY:
+            return self.mv[ado:ado + n]
+        return bytes(self.mv[ado:ESC_MEMORY]).ljust(n, b"\0")  # past the memory: zeros
 
     def write(self, ado: int, data) -> None:
         n = len(data)
         if ado + n > ESC_MEMORY:
             return
+        keep = []  # read-only ranges the write covers: kept as they are
         if ado <= REG_AL_STATUS < ado + n or ado <= REG_AL_STATUS_CODE < ado + n:
-            # AL status is read-only for the master: keep it while writing around it
-            keep = bytes(self.mem[REG_AL_STATUS:REG_AL_STATUS_CODE + 2])
-            self.mem[ado:ado + n] = data
-            self.mem[REG_AL_STATUS:REG_AL_STATUS_CODE + 2] = keep
-        else:
-            self.mem[ado:ado + n] = data
+            keep.append((REG_AL_STATUS, REG_AL_STATUS_CODE + 2))
+        sii = ado < _SII_END and ado + n > REG_SII_CONTROL
+        if sii:  # the SII interface: nothing writable while busy, the status bits never
+            keep.append((REG_SII_CONTROL, _SII_END) if self.sii_busy else (REG_SII_CONTROL, REG_SII_CONTROL + 2))
+        saved = [(a, bytes(self.mem[a:b])) for a, b in keep]
+        self.mem[ado:ado + n] = data
+        for a, v in saved:
+            self.mem[a:a + len(v)] = v
         if ado <= REG_STATION_ADDRESS < ado + n:
             self.station = _U16.unpack_from(self.mem, REG_STATION_ADDRESS)[0]
         if ado <= REG_AL_CONTROL < ado + n:
             self.al_control(_U16.unpack_from(self.mem, REG_AL_CONTROL)[0])
-        if ado <= REG_SII_CONTROL < ado + n:
-            ctrl, addr = struct.unpack_from("<HI", self.mem, REG_SII_CONTROL)
-            if ctrl & SII_READ:
-                a = 2 * addr
-                self.mem[REG_SII_DATA:REG_SII_DATA + 8] = self.eeprom[a:a + 8].ljust(8, b"\0")
-                _U16.pack_into(self.mem, REG_SII_CONTROL, ctrl & ~SII_READ)  # done, not busy
+        if sii and not self.sii_busy and ado <= REG_SII_CONTROL + 1 and ado + n > REG_SII_CONTROL:
+            w = bytearray(self.mem[REG_SII_CONTROL:REG_SII_CONTROL + 2])
+            for k in range(2):  # the bytes of 0x0502 this write covers: the command
+                if ado <= REG_SII_CONTROL + k < ado + n:
+                    w[k] = data[REG_SII_CONTROL + k - ado]
+            self._sii_command(_U16.unpack(w)[0])
+
+    # -- SII EEPROM interface (0x0502 control/status, 0x0504 word address, 0x0508 data)
+    def _sii_status(self, bits: int) -> None:
+        _U16.pack_into(self.mem, REG_SII_CONTROL, bits | (SII_R64 if self.sii_read_bytes == 8 else 0))
+
+    def _sii_command(self, value: int) -> None:
+        """A command written to 0x0502: a read starts (busy for ``sii_busy_frames`` frames), 0
+        clears the error bits, anything else (write, reload) is refused (error bit 13)."""
+        cmd = value & SII_COMMAND
+        if cmd == 0:
+            self._sii_status(0)
+            return
+        a = 2 * struct.unpack_from("<I", self.mem, REG_SII_CONTROL + 2)[0]
+        if cmd != SII_READ or a + self.sii_read_bytes > len(self.eeprom):
+            self._sii_status(SII_ERROR_ACK)
+            return
+        self._sii_data = self.eeprom[a:a + self.sii_read_bytes]
+        self.sii_busy = self.sii_busy_frames
+        self._sii_status(SII_BUSY | SII_READ)
+        if not self.sii_busy:
+            self.sii_tick()
+        else:
+            self.on_sii(self)
+
+    def sii_tick(self) -> bool:
+        """One frame passed (the segment calls this); True when the read has completed."""
+        if self.sii_busy > 0:
+            self.sii_busy -= 1
+            if self.sii_busy > 0:
+                return False
+        d = self._sii_data
+        self.mem[REG_SII_DATA:REG_SII_DATA + len(d)] = d
+        self._sii_status(0)
+        return True
 
     # -- AL state machine
     def set_state(self, state: int, error: bool = False, code: int = 0) -> None:
@@ -492,8 +544,10 @@ class EmulatedSegment:
         # all slaves' ESC memories in one block, so the drives' PDOs can be seen as strided arrays
         self.ram = bytearray(ESC_MEMORY * len(slaves))
         ram = memoryview(self.ram)
+        self._sii_busy: list[EmulatedSlave] = []  # slaves whose EEPROM read is under way
         for k, sl in enumerate(slaves):
             sl.on_change = self._bump
+            sl.on_sii = self._sii_busy.append
             m = ram[k * ESC_MEMORY:(k + 1) * ESC_MEMORY]
             m[:] = sl.mem
             sl.mem = sl.mv = m
@@ -559,7 +613,7 @@ class EmulatedSegment:
                 if lo < hi:
                     p = m[2] + lo - m[0]
                     outs.append((s, s.mem, p, p + hi - lo, d0 + lo - addr, d0 + hi - addr))
-                    wkc += 2
+                    wkc += 2 if cmd == Cmd.LRW else 1  # a read-write's write counts 2, LWR's 1
             m = s.in_map
             if m is not None and cmd != Cmd.LWR:
                 lo, hi = max(addr, m[0]), min(end, m[0] + m[1])
@@ -728,6 +782,8 @@ class EmulatedSegment:
             return 0
         if src is not None and not self._admit(src, buf[HEADER_SIZE + 1]):
             return 0
+        if self._sii_busy:  # EEPROM reads under way: one more frame has passed
+            self._sii_busy[:] = [s for s in self._sii_busy if not s.sii_tick()]
         end = HEADER_SIZE + (h & LEN_MASK)
         off = HEADER_SIZE
         synced = False
@@ -763,50 +819,18 @@ class EmulatedSegment:
                     buf[f0:f1] = view
                 wkc += add
                 lrw_wkc_off = w_off
-            elif cmd == Cmd.BRD and ado == REG_AL_STATUS and ln == 2:
+            elif cmd == Cmd.BRD and ado == REG_AL_STATUS and ln == 2:  # the cyclic frame's, fast
                 acc = _U16.unpack_from(buf, d0)[0]
                 for s in slaves:
                     if s.present:
                         acc |= s.al_word
                         wkc += 1
+                        adp += 1
                 _U16.pack_into(buf, d0, acc)
-            elif cmd in _B:
-                if cmd != Cmd.BWR and ln:
-                    acc = int.from_bytes(mv[d0:w_off], "little")
-                data = bytes(mv[d0:w_off]) if cmd != Cmd.BRD else None
-                for s in slaves:
-                    if not s.present:
-                        continue
-                    if cmd != Cmd.BWR:
-                        acc |= int.from_bytes(s.read(ado, ln), "little")
-                        wkc += 1
-                    if data is not None:
-                        s.write(ado, data)
-                        wkc += 1
-                if cmd != Cmd.BWR and ln:
-                    buf[d0:w_off] = acc.to_bytes(ln, "little")
-            elif cmd in _AP or cmd in _FP:
-                auto = cmd in _AP
-                for s in slaves:
-                    if not s.present:
-                        continue
-                    hit = (adp == 0) if auto else (adp == s.station)
-                    if auto:
-                        adp = (adp + 1) & 0xFFFF
-                    if not hit:
-                        continue
-                    if cmd in _READS:
-                        rd = bytes(s.read(ado, ln))
-                        wkc += 1
-                    if cmd in _WRITES:
-                        s.write(ado, bytes(mv[d0:w_off]))
-                        wkc += 1
-                    if cmd in _READS:
-                        buf[d0:w_off] = rd
-                    if not auto:
-                        break
-                if auto:
-                    _U16.pack_into(buf, off + 2, adp)
+                _U16.pack_into(buf, off + 2, adp & 0xFFFF)
+            elif cmd in esc.BROADCAST or cmd in esc.PHYSICAL:
+                adp, wkc = esc.execute(slaves, cmd, adp, ado, buf, d0, ln, wkc)
+                _U16.pack_into(buf, off + 2, adp)
             _U16.pack_into(buf, w_off, wkc & 0xFFFF)
             off = w_off + 2
             if not lf & FLAG_MORE:
@@ -827,14 +851,49 @@ DC_SHIFT_S = 100e-6
 
 
 # --------------------------------------------------------------------------- transport (server)
+def bind_segment(host: str = "127.0.0.1", port: int = ETHERCAT_UDP_PORT, fallback_port: bool = False):
+    """The segment's UDP socket on ``host:port`` (port 0: any free one).
+
+    One segment per address: a second one on the same host and port cannot bind (no
+    SO_REUSEADDR/SO_REUSEPORT), so two segments never share a port and no master reaches the
+    wrong one. A port in use is a HalError saying so, unless ``fallback_port``: then the segment
+    takes a free port and says which (a warning) -- what ``footfall run`` and ``footfall bench
+    ethercat`` ask for, so that two of them at once on one host each get their own segment."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 18)
+        try:
+            sock.bind((host, port))
+        except OSError as e:
+            if e.errno != errno.EADDRINUSE or not port:
+                raise
+            if not fallback_port:
+                raise HalError(f"EtherCAT emulator cannot serve udp://{host}:{port}: the port is in use "
+                               f"(another segment or program on this host); choose another port, or 0 "
+                               f"for any free one") from None
+            sock.bind((host, 0))
+            log.warning("EtherCAT: udp://%s:%d is in use (another segment on this host); this segment "
+                        "serves on udp://%s:%d instead (Wireshark: -d udp.port==%d,ecatf)",
+                        host, port, host, sock.getsockname()[1], sock.getsockname()[1])
+    except (OSError, OverflowError) as e:
+        sock.close()
+        raise HalError(f"EtherCAT emulator cannot serve udp://{host}:{port}: {e}") from None
+    except HalError:
+        sock.close()
+        raise
+    return sock
+
+
 class EmulatorServer:
     """Serves a segment on UDP: every datagram received is a frame, answered to its sender."""
 
     def __init__(self, segment: EmulatedSegment, host: str = "127.0.0.1", port: int = ETHERCAT_UDP_PORT,
                  free_run: bool | None = None, *, clock: str | None = None,
                  max_catchup: int = DEFAULT_MAX_CATCHUP, hold_until_enabled: bool = True,
-                 dc_shift_s: float | None = DC_SHIFT_S):
-        """``clock``: ``"stepped"`` (default; cyclic frames step the segment) or ``"wall"`` (it
+                 dc_shift_s: float | None = DC_SHIFT_S, fallback_port: bool = False):
+        """``host``/``port``: where it serves (:func:`bind_segment`; ``fallback_port``: a free
+        port when ``port`` is taken, else that is a HalError).
+        ``clock``: ``"stepped"`` (default; cyclic frames step the segment) or ``"wall"`` (it
         cycles at 1 kHz of wall time on absolute deadlines, frames or not); ``free_run`` is the
         older name (True: wall). ``hold_until_enabled`` (wall): the joints are held where they
         are until their drives are enabled and commanded (:meth:`EmulatedSegment.start_wall_clock`).
@@ -848,13 +907,9 @@ class EmulatorServer:
         self.dc_shift_s = dc_shift_s
         self.free_steps = 0  # wall clock: cycles with no frame since the one before
         self.ticker: WallTicker | None = None
-        try:
-            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 18)
-            self.sock.bind((host, port))
-        except (OSError, OverflowError) as e:
-            raise HalError(f"EtherCAT emulator cannot serve udp://{host}:{port}: {e}") from None
+        self.sock = bind_segment(host, port, fallback_port)
         self.host, self.port = self.sock.getsockname()[:2]
+        self.url = f"udp://{self.host}:{self.port}"
         self.sock.settimeout(0.1)
         self._stop_event = threading.Event()
         self._serving = None
@@ -999,14 +1054,15 @@ class EmulatorServer:
 def build_devices(cfg, physics: RobotInterface, host: str = "127.0.0.1", port: int = ETHERCAT_UDP_PORT,
                   clock: str | None = None, free_run: bool | None = None,
                   max_catchup: int = DEFAULT_MAX_CATCHUP, hold_until_enabled: bool = True,
-                  dc_shift_s: float | None = None, **drive_kw) -> EmulatorServer:
+                  dc_shift_s: float | None = None, fallback_port: bool = False, **drive_kw) -> EmulatorServer:
     """The process shell's builder: the robot's segment served on ``udp://host:port``
-    (``clock``: ``"stepped"`` by default, as :class:`EmulatorServer`; ``footfall emulate`` and
-    the ``--realtime`` backend ask for ``"wall"``)."""
+    (``fallback_port``: as :func:`bind_segment`; ``clock``: ``"stepped"`` by default, as
+    :class:`EmulatorServer`; ``footfall emulate`` and the ``--realtime`` backend ask for ``"wall"``)."""
     seg = EmulatedSegment.for_robot(cfg, physics, **drive_kw)
     return EmulatorServer(seg, host, port, clock=resolve_clock(clock, free_run, "stepped"),
                           max_catchup=max_catchup, hold_until_enabled=hold_until_enabled,
-                          dc_shift_s=DC_SHIFT_S if dc_shift_s is None else dc_shift_s)
+                          dc_shift_s=DC_SHIFT_S if dc_shift_s is None else dc_shift_s,
+                          fallback_port=fallback_port)
 
 
 def emulate_main(robot_name: str, physics_factory=None, host: str = "127.0.0.1",
@@ -1025,9 +1081,11 @@ def emulate_main(robot_name: str, physics_factory=None, host: str = "127.0.0.1",
     return 0
 
 
-def spawn_emulator(robot_name: str, physics_factory=None, host: str = "127.0.0.1", port: int = 0,
-                   timeout: float = 60.0, start_method: str = "spawn", **options) -> EmulatorProcess:
-    """Start :func:`emulate_main` in a new process; returns once it serves (port 0: any free port).
+def spawn_emulator(robot_name: str, physics_factory=None, host: str = "127.0.0.1",
+                   port: int = ETHERCAT_UDP_PORT, timeout: float = 60.0, start_method: str = "spawn",
+                   **options) -> EmulatorProcess:
+    """Start :func:`emulate_main` in a new process; returns once it serves (port 0: any free
+    port; ``fallback_port=True``: a free one when ``port`` is taken, see :func:`bind_segment`).
 
     With ``start_method="spawn"`` (default) ``physics_factory`` must be picklable (a
     module-level function); ``"fork"`` takes closures. ``options``: ``clock`` (``"stepped"``
