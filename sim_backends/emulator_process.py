@@ -253,12 +253,20 @@ def emulate_main(bus: str, robot, physics_factory=None, *, stop_event=None, read
     placement = place(cpus, priority) if (cpus or priority is not None) else None
     cfg = load_robot(robot) if isinstance(robot, str) else robot
     build = _builder(bus)
+    # the stop signals first: one that comes while the world is built (seconds) must not be lost
+    stop = stop_event if stop_event is not None else threading.Event()
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):  # SIGINT too where it was ignored (a background job)
+            old[sig] = signal.signal(sig, lambda *_: stop.set())
     physics = None
     try:
         physics = make_physics(physics_factory, cfg) if physics_factory is not None else IntegratorPhysics(cfg)
         dev = build(cfg, physics, **options)
         dev.placement = placement
     except BaseException as e:
+        for sig, h in old.items():
+            signal.signal(sig, h)
         if physics is not None:
             try:
                 physics.close()
@@ -267,11 +275,6 @@ def emulate_main(bus: str, robot, physics_factory=None, *, stop_event=None, read
         if ready is not None:
             ready.send(("error", str(e) or type(e).__name__))
         raise
-    stop = stop_event if stop_event is not None else threading.Event()
-    old = {}
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):  # SIGINT too where it was ignored (a background job)
-            old[sig] = signal.signal(sig, lambda *_: stop.set())
     if dev.clock == "wall":
         fine_timer_slack()
         # no collection pause in a device cycle: everything built so far is frozen, automatic
