@@ -352,3 +352,18 @@ def test_emulator_counts_every_frame_it_does_not_act_on_by_reason():
         gen.shutdown()
         host.close()
         emu.close()
+
+
+def test_lean_udp_bus_without_the_kernel_filter_never_hands_back_its_own_frames_at_any_depth(monkeypatch):
+    import can
+
+    from footfall.hal.can import udp
+    monkeypatch.setattr(udp, "_attach", lambda sock, code: False)
+    group, port = "239.74.163.2", int(_channels()[2].split("@")[1]) + 12
+    a = udp.LeanUdpMulticastBus(channel=group, port=port)
+    try:
+        for k in range(5000):  # more unread own sends than it remembers: the socket holds far fewer
+            a.send(can.Message(arbitration_id=k & 0x7FF, data=k.to_bytes(4, "big"), is_extended_id=False))
+        assert a.recv(0.1) is None and a.own_dropped > 0
+    finally:
+        a.shutdown()

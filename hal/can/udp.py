@@ -13,7 +13,7 @@ can use either) that
 
 - never reads its own frames back: it sends from a socket of its own whose source a kernel
   socket filter drops on its receiving socket (``kernel_echo_filter``; where no filter can be
-  attached it remembers the datagrams it sent and drops their echoes, ``own_dropped``), so a bus
+  attached it drops that source in user space, ``own_dropped``), so a bus
   manager on it sees only other senders' frames, as on a CAN bus without local echo;
 - ``recv`` without filters goes straight to the socket (no per-frame debug log record);
   with ``set_filters`` it is python-can's own ``recv``;
@@ -176,12 +176,10 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
 
     It sends from a socket of its own (the interface's address, an ephemeral port) and its
     receiving socket carries a kernel filter that drops exactly that source: its own frames
-    never wake the reader (``kernel_echo_filter``). Where the filter cannot be attached, it
-    remembers the datagrams it sent and drops their echoes in user space (``own_dropped``)."""
+    never wake the reader (``kernel_echo_filter``). Where the filter cannot be attached, it drops
+    them by that same source address in user space (``own_dropped``): exact at any queue depth."""
 
     drops_own_frames = True
-    _OWN_MAX = 4096  # datagrams remembered until their echo; cleared beyond (echo lost)
-
     def __init__(self, channel: str = UdpMulticastBus.DEFAULT_GROUP_IPv4, port: int = 43113,
                  hop_limit: int = 1, fd: bool = True, **kwargs):
         super().__init__(channel=channel, port=port, hop_limit=hop_limit, fd=fd, **kwargs)
@@ -191,7 +189,6 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
         self._net = mc._net
         self._last_src = None  # the last accepted source address (a dict lookup saved per datagram)
         self.foreign_sources = 0  # datagrams from outside the interface's network: dropped
-        self._own: dict = {}  # datagram sent -> how many of its echoes are still to come
         self.own_dropped = 0
         self.bad_datagrams = 0  # datagrams that were not valid python-can frames: skipped
         self.rx_overflow = 0  # datagrams the kernel dropped: the receive buffer was full
@@ -205,7 +202,8 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
             self._ovfl = False
         self._anc = socket.CMSG_SPACE(16) + socket.CMSG_SPACE(4)
         self._tx = self._sender(mc.interface, port, hop_limit)
-        self.kernel_echo_filter = _attach(self._sock, _own_port_filter(self._tx.getsockname()[1], mc.interface))
+        self._own_addr, self._own_port = self._tx.getsockname()
+        self.kernel_echo_filter = _attach(self._sock, _own_port_filter(self._own_port, mc.interface))
 
     @staticmethod
     def _sender(interface: str, port: int, hop_limit: int) -> socket.socket:
@@ -232,11 +230,6 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
         if msg.is_fd and self._can_protocol is not CanProtocol.CAN_FD:
             raise can.CanOperationError("cannot send FD message over bus with CAN FD disabled")
         data = pack_message(msg)
-        if not self.kernel_echo_filter:
-            own = self._own
-            if len(own) >= self._OWN_MAX:
-                own.clear()
-            own[data] = own.get(data, 0) + 1
         try:
             self._tx.sendto(data, self._dest)
         except OSError as exc:
@@ -248,7 +241,7 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
         return self._recv_internal(timeout)[0]
 
     def _recv_internal(self, timeout):
-        sock, own = self._sock, self._own
+        sock, own_port = self._sock, self._own_port
         deadline = None
         while True:
             try:
@@ -281,15 +274,9 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
                     self.foreign_sources += 1
                     continue
                 self._last_src = src
-            if own:
-                n = own.get(raw)
-                if n is not None:  # our own frame, looped back by multicast
-                    if n > 1:
-                        own[raw] = n - 1
-                    else:
-                        del own[raw]
-                    self.own_dropped += 1
-                    continue
+            if _port == own_port and src == self._own_addr:  # our own frame (no kernel filter here)
+                self.own_dropped += 1
+                continue
             try:
                 d = msgpack.unpackb(raw, raw=False)
                 d["timestamp"] = time.time() if stamp is None else stamp
