@@ -7,7 +7,10 @@ The body cost of a cell reflects how desirable it is for the CoG to be there:
         + w23 * estimated roll/pitch from the mean heights under left/right and front/hind feet.
 
 Cells where a nominal foothold falls off the map, or where the estimated height range between
-the four foot areas exceeds ``max_step`` (a wall), are impassable. Dijkstra (scipy's C
+the four foot areas exceeds ``max_step`` (a wall), are impassable. Gaps narrower than the robot's
+limit (:mod:`footfall.planning.gaps`) are no walls: the heights are taken with them filled to
+their banks' level, and the footstep planner steps over them. When no path is found the error
+names what blocks the straight line (a gap too wide, a step too high) where it can. Dijkstra (scipy's C
 implementation) or A* (heapq, as an option) then finds the cheapest 8-connected path from start
 to goal on a grid coarser than the height map (``resolution``, 4 cm by default) for speed.
 """
@@ -24,6 +27,7 @@ from scipy.sparse.csgraph import dijkstra as _cs_dijkstra
 
 from footfall.hal.types import HeightMap
 
+from .gaps import GapMap, blocking_feature
 from .terrain_cost import CostMap, _fill_nan
 
 
@@ -74,13 +78,18 @@ def _check_inside(hm: HeightMap, xy, what: str) -> None:
 
 
 def body_cost_map(height_map: HeightMap, cost_map: CostMap, stance_xy: np.ndarray, leg_length: float,
-                  start_xy, goal_xy, params: BodyPathParams | None = None) -> BodyCostMap:
-    """Body cost ``c_b`` on the coarse grid, for a body yawed along start -> goal."""
+                  start_xy, goal_xy, params: BodyPathParams | None = None,
+                  gaps: GapMap | None = None) -> BodyCostMap:
+    """Body cost ``c_b`` on the coarse grid, for a body yawed along start -> goal; ``gaps``
+    (crossable gaps) are seen at their banks' level."""
     p = params or BodyPathParams()
     res = float(height_map.resolution)
     step = max(1, int(round(p.resolution / res)))
     nx, ny = height_map.shape
-    h, _ = _fill_nan(np.asarray(height_map.heights, dtype=float))
+    if gaps is not None and gaps.any:
+        h = gaps.filled
+    else:
+        h, _ = _fill_nan(np.asarray(height_map.heights, dtype=float))
     k = max(1, int(round(p.foot_area / res)))
     k += 1 - k % 2
     ct = ndimage.uniform_filter(cost_map.cost, size=k, mode="nearest")
@@ -241,12 +250,12 @@ def _smooth_resample(pts: np.ndarray, window: int, spacing: float) -> np.ndarray
 
 
 def plan_body_path(height_map: HeightMap, cost_map: CostMap, stance_xy: np.ndarray, leg_length: float,
-                   start_xy, goal_xy, params: BodyPathParams | None = None):
+                   start_xy, goal_xy, params: BodyPathParams | None = None, gaps: GapMap | None = None):
     """World CoG path (N, 2) from start to goal, and the body cost map it was searched on."""
     p = params or BodyPathParams()
     _check_inside(height_map, start_xy, "start")
     _check_inside(height_map, goal_xy, "goal")
-    bmap = body_cost_map(height_map, cost_map, stance_xy, leg_length, start_xy, goal_xy, p)
+    bmap = body_cost_map(height_map, cost_map, stance_xy, leg_length, start_xy, goal_xy, p, gaps)
     NX, NY = bmap.cost.shape
     si, sj = bmap.index(*start_xy)
     gi, gj = bmap.index(*goal_xy)
@@ -262,9 +271,12 @@ def plan_body_path(height_map: HeightMap, cost_map: CostMap, stance_xy: np.ndarr
         cost[si, sj] = float(fin.max()) if fin.size else 0.0
     path, _ = grid_shortest_path(cost, (si, sj), (gi, gj), bmap.resolution, p.w_distance, p.algorithm)
     if path is None:
+        max_step = p.max_step if p.max_step is not None else 0.5 * leg_length
+        why = blocking_feature(height_map, start_xy, goal_xy, gaps.max_gap if gaps is not None else 0.0,
+                               max_step)
         raise PlanningError(f"goal ({gx:.2f}, {gy:.2f}) is unreachable from start "
                             f"({float(start_xy[0]):.2f}, {float(start_xy[1]):.2f}): no passable "
-                            "body path over this terrain")
+                            "body path over this terrain" + (f": {why}" if why else ""))
     ij = np.array(path)
     pts = bmap.xy(ij[:, 0], ij[:, 1])
     pts[0] = start_xy

@@ -15,6 +15,12 @@ The swing sequence is left when that avoids an over-extended leg pair (a long fr
 waits until the hind leg of that side has come forward) or when another leg still due in this
 cycle stands on a clearly bigger support triangle than the sequence's leg. A step shorter than
 ``min_step`` (5 cm) is skipped and the next leg in the cycle is evaluated.
+
+Gaps (:mod:`footfall.planning.gaps`): no foothold is ever on a gap or within its clearance; a
+step that crosses a gap may be at most the gap limit plus both clearances plus ``min_step``
+long. Where the search area around the nominal foothold holds no usable cell (it lies on the
+gap) the area is widened by half the gap limit plus the clearance, so that the foot lands on
+the nearer bank the step reaches.
 """
 from __future__ import annotations
 
@@ -27,6 +33,7 @@ from scipy import ndimage
 
 from footfall.hal.types import HeightMap
 
+from .gaps import GapMap, GapParams, find_gaps
 from .terrain_cost import CostMap, _fill_nan
 
 FRONT = (0, 1)
@@ -147,8 +154,11 @@ class FootholdSearch:
     """Chooses footholds on a map; shared by the initial planner and the re-planner."""
 
     def __init__(self, height_map: HeightMap, cost_map: CostMap, stance_xy: np.ndarray, leg_length: float,
-                 foot_radius: float, params: FootstepParams):
+                 foot_radius: float, params: FootstepParams, gaps: GapMap | None = None):
         self.hm = height_map
+        self.gaps = gaps if gaps is not None else find_gaps(height_map, leg_length, GapParams())
+        self.no_foot = self.gaps.no_foot if self.gaps.any else None
+        self.gap_stride = self.gaps.max_gap + 2.0 * self.gaps.clearance + params.min_step
         self.cost = cost_map.cost
         self.res = float(height_map.resolution)
         self.origin = height_map.origin
@@ -174,10 +184,11 @@ class FootholdSearch:
         i, j = self.hm.index(xy[:, 0], xy[:, 1])
         return self.hc[i, j] + self.foot_z
 
-    def at(self, leg: int, xy, feet: np.ndarray, cost_max: float) -> np.ndarray | None:
+    def at(self, leg: int, xy, feet: np.ndarray, cost_max: float, origin=None) -> np.ndarray | None:
         """The foothold (3,) on the cell at ``xy`` when it is usable: on the map, within reach of
         the other feet (``max_step``), of terrain cost at most ``cost_max`` and clear of high
-        step edges; else None."""
+        step edges, gaps and their clearance, and no longer than a gap step may be when the step
+        from ``origin`` (default: the leg's foot in ``feet``) crosses a gap; else None."""
         nx, ny = self.cost.shape
         i = int(round((xy[0] - self.origin[0]) / self.res))
         j = int(round((xy[1] - self.origin[1]) / self.res))
@@ -187,14 +198,32 @@ class FootholdSearch:
         zref = float(np.mean([feet[m, 2] for m in range(4) if m != leg]))
         if abs(z - zref) > self.max_step or not float(self.cost[i, j]) <= cost_max or self.edge[i, j]:
             return None
+        if self.no_foot is not None:
+            o = feet if origin is None else np.asarray([origin] * 4, float)
+            if self.no_foot[i, j] or self._crosses_too_far(leg, o, np.array([[xy[0]]]), np.array([[xy[1]]]))[0, 0]:
+                return None
         return np.array([self.origin[0] + i * self.res, self.origin[1] + j * self.res, z])
 
+    def _crosses_too_far(self, leg: int, feet: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        """(…) bool: the step from the leg's foot to (X, Y) crosses a gap and is longer than a gap
+        step may be."""
+        fx, fy = float(feet[leg, 0]), float(feet[leg, 1])
+        far = np.hypot(X - fx, Y - fy) > self.gap_stride
+        if not far.any():
+            return far
+        t = np.linspace(0.0, 1.0, 2 + int(self.gap_stride / self.res))
+        px = fx + t[:, None, None] * (X[None] - fx)
+        py = fy + t[:, None, None] * (Y[None] - fy)
+        i, j = self.hm.index(px, py)
+        return far & self.gaps.gap[i, j].any(axis=0)
+
     def best(self, leg: int, centre: np.ndarray, feet: np.ndarray, next_leg: int | None,
-             stride: bool = False):
-        """(foothold (3,), cost) of the cheapest cell around ``centre``; None if none is usable.
-        With ``stride``, cells beyond the stride limit from the leg's current foot are excluded."""
+             stride: bool = False, half: float | None = None):
+        """(foothold (3,), cost) of the cheapest cell around ``centre`` (in a square of half side
+        ``half``, default ``search_half``); None if none is usable. With ``stride``, cells beyond
+        the stride limit from the leg's current foot are excluded."""
         nx, ny = self.cost.shape
-        k = max(1, int(round(self.p.search_half / self.res)))
+        k = max(1, int(round((half or self.p.search_half) / self.res)))
         ic = int(round((centre[0] - self.origin[0]) / self.res))
         jc = int(round((centre[1] - self.origin[1]) / self.res))
         i0, i1 = max(0, ic - k), min(nx, ic + k + 1)
@@ -225,6 +254,8 @@ class FootholdSearch:
               + self.p.w_rollpitch * rp + self.p.w_rise * rise + self.p.w_edge * self.edge[i0:i1, j0:j1])
         zref = np.mean([feet[m, 2] for m in range(4) if m != leg])
         cf = np.where(np.abs(Z - zref) <= self.max_step, cf, np.inf)
+        if self.no_foot is not None:
+            cf = np.where(self.no_foot[i0:i1, j0:j1] | self._crosses_too_far(leg, feet, X, Y), np.inf, cf)
         if stride and self.p.max_stride is not None:
             lim = self.p.max_stride - self.p.stride_drop * np.maximum(np.abs(Z - feet[leg, 2]) - self.p.stride_free, 0.0)
             cf = np.where(np.hypot(X - feet[leg, 0], Y - feet[leg, 1]) <= lim, cf, np.inf)
@@ -297,6 +328,9 @@ def plan_footsteps(search: FootholdSearch, path: np.ndarray, start_feet: np.ndar
             if f is None and p.max_stride is not None:  # out of stride: search nearer the foot
                 f, c = search.best(leg, feet[leg, :2] + 0.6 * (nominal[leg] - feet[leg, :2]), feet, nxt,
                                    stride=True)
+            if f is None and search.no_foot is not None:  # on a gap: the nearer bank in reach
+                f, c = search.best(leg, nominal[leg], feet, nxt, stride=True,
+                                   half=p.search_half + 0.5 * search.gaps.max_gap + search.gaps.clearance)
             if f is None:
                 continue
             if np.hypot(*(f[:2] - feet[leg, :2])) < p.min_step and abs(f[2] - feet[leg, 2]) < p.min_step:

@@ -25,6 +25,7 @@ from .body_path import BodyPathParams, PlanningError, plan_body_path
 from .body_pose import BodyPoseParams, body_pose, reach_candidates, shift_target
 from .kinematics import leg_kinematics
 from .footsteps import FootholdSearch, FootstepParams, plan_footsteps
+from .gaps import GapParams, find_gaps
 from .terrain_cost import CostMap, TerrainCostParams, terrain_cost
 
 __all__ = ["PlanningError", "PlannerOptions", "plan", "plan_with_info", "replan_from"]
@@ -36,6 +37,7 @@ class PlannerOptions:
     body_path: BodyPathParams = field(default_factory=BodyPathParams)
     footsteps: FootstepParams = field(default_factory=FootstepParams)
     body_pose: BodyPoseParams = field(default_factory=BodyPoseParams)
+    gaps: GapParams = field(default_factory=GapParams)  # trenches and holes stepped over
     shift_speed: float = 0.2  # a shift longer than shift_speed * shift_time takes longer [m/s]
     outward: float = 0.08  # apex lateral offset for steps up onto high ground [m]
     outward_rise: float = 0.10  # ... when the target is this fraction of leg length above the start
@@ -194,7 +196,7 @@ def _shorten_step(robot_cfg, o: PlannerOptions, stances: list, legs: list, i: in
     start, target = cur[leg], nxt[leg]
     for a in o.shorten_steps:
         xy = start[:2] + a * (target[:2] - start[:2])
-        f = search.at(leg, xy, nxt, search.p.selector_cost_max)
+        f = search.at(leg, xy, nxt, search.p.selector_cost_max, origin=start)
         if f is None:
             continue
         cand = nxt.copy()
@@ -252,11 +254,12 @@ def plan_with_info(height_map: HeightMap, robot_cfg, start_xyyaw, goal_xy, optio
         cost_map = terrain_cost(height_map, o.terrain)
     t1 = time.perf_counter()
     stance_xy = np.asarray(robot_cfg.stance, float)
+    gaps = find_gaps(height_map, robot_cfg.leg_length, o.gaps)
     path, bmap = plan_body_path(height_map, cost_map, stance_xy, robot_cfg.leg_length, start[:2], goal,
-                                o.body_path)
+                                o.body_path, gaps)
     t2 = time.perf_counter()
     search = FootholdSearch(height_map, cost_map, stance_xy, robot_cfg.leg_length, robot_cfg.foot_radius,
-                            o.footsteps)
+                            o.footsteps, gaps)
     c, s = math.cos(start[2]), math.sin(start[2])
     feet0_xy = start[:2] + stance_xy @ np.array([[c, -s], [s, c]]).T
     feet0 = np.column_stack([feet0_xy, search.ground(feet0_xy)])
@@ -293,7 +296,7 @@ def plan_with_info(height_map: HeightMap, robot_cfg, start_xyyaw, goal_xy, optio
         info["foothold"] = {"selector": getattr(selector, "name", type(selector).__name__),
                             "picks": fstats["picks"], "fallbacks": fstats["fallbacks"],
                             "select_time_s": fstats["select_time_s"]}
-    info.update(cost_map=cost_map, body_cost_map=bmap, steps=steps, margin=margin,
+    info.update(cost_map=cost_map, body_cost_map=bmap, steps=steps, margin=margin, gaps=gaps,
                 times={"terrain_cost": t1 - t0, "body_path": t2 - t1, "footsteps": t3 - t2,
                        "body_pose": t4 - t3, "total": t4 - t0})
     return plan_, info
