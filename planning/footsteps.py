@@ -17,10 +17,11 @@ cycle stands on a clearly bigger support triangle than the sequence's leg. A ste
 ``min_step`` (5 cm) is skipped and the next leg in the cycle is evaluated.
 
 Gaps (:mod:`footfall.planning.gaps`): no foothold is ever on a gap or within its clearance; a
-step that crosses a gap may be at most the gap limit plus both clearances plus ``min_step``
+step that crosses a gap may be at most the gap limit plus both clearances plus ``gap_slack``
 long. Where the search area around the nominal foothold holds no usable cell (it lies on the
-gap) the area is widened by half the gap limit plus the clearance, so that the foot lands on
-the nearer bank the step reaches.
+gap) the area is widened by half the gap limit plus the clearance: the foot steps across when
+that is within a gap step, else to the usable cell nearest the gap (even a short step), from
+where the next step reaches across.
 """
 from __future__ import annotations
 
@@ -54,6 +55,8 @@ class FootstepParams:
     rise_free: float = 0.25  # fraction of the leg length a step may rise or drop for free
     rise_ref: float = 0.02  # each rise_ref above rise_free costs w_rise [m]
     min_step: float = 0.05  # skip steps shorter than this [m]
+    gap_slack: float = 0.04  # a step across a gap: at most gap limit + 2 clearances + this [m];
+    # a step up to a gap's edge is taken when longer than this
     # stride limit (reach): a foot moves at most max_stride, less when it changes height by more
     # than stride_free -- stride_drop metres of stride per metre of height (a leg reaching down
     # off a pallet or up onto one is stretched, so it reaches less far forward); None: no limit
@@ -158,7 +161,7 @@ class FootholdSearch:
         self.hm = height_map
         self.gaps = gaps if gaps is not None else find_gaps(height_map, leg_length, GapParams())
         self.no_foot = self.gaps.no_foot if self.gaps.any else None
-        self.gap_stride = self.gaps.max_gap + 2.0 * self.gaps.clearance + params.min_step
+        self.gap_stride = self.gaps.max_gap + 2.0 * self.gaps.clearance + params.gap_slack
         self.cost = cost_map.cost
         self.res = float(height_map.resolution)
         self.origin = height_map.origin
@@ -204,24 +207,40 @@ class FootholdSearch:
                 return None
         return np.array([self.origin[0] + i * self.res, self.origin[1] + j * self.res, z])
 
-    def _crosses_too_far(self, leg: int, feet: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
-        """(…) bool: the step from the leg's foot to (X, Y) crosses a gap and is longer than a gap
-        step may be."""
+    def _crossing(self, leg: int, feet: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        """(…) bool: the step from the leg's foot to (X, Y) crosses a gap."""
         fx, fy = float(feet[leg, 0]), float(feet[leg, 1])
-        far = np.hypot(X - fx, Y - fy) > self.gap_stride
-        if not far.any():
-            return far
-        t = np.linspace(0.0, 1.0, 2 + int(self.gap_stride / self.res))
+        L = float(np.max(np.hypot(X - fx, Y - fy))) if np.size(X) else 0.0
+        t = np.linspace(0.0, 1.0, 2 + int(2.0 * L / self.res))
         px = fx + t[:, None, None] * (X[None] - fx)
         py = fy + t[:, None, None] * (Y[None] - fy)
         i, j = self.hm.index(px, py)
-        return far & self.gaps.gap[i, j].any(axis=0)
+        return self.gaps.gap[i, j].any(axis=0)
+
+    def _crosses_too_far(self, leg: int, feet: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        """(…) bool: the step crosses a gap and is longer than a gap step may be."""
+        fx, fy = float(feet[leg, 0]), float(feet[leg, 1])
+        far = np.hypot(X - fx, Y - fy) > self.gap_stride
+        return far & self._crossing(leg, feet, X, Y) if far.any() else far
+
+    def gap_step(self, leg: int, centre: np.ndarray, feet: np.ndarray, next_leg: int | None):
+        """(foothold, cost) when the search area around ``centre`` lies on a gap: the cheapest cell
+        across it within a gap step, else the usable cell before it nearest to ``centre`` (the
+        bank's edge, so that the next step reaches across); (None, inf) when there is neither."""
+        half = self.p.search_half + 0.5 * self.gaps.max_gap + self.gaps.clearance
+        f, c = self.best(leg, centre, feet, next_leg, half=half, crossing=True)
+        if f is None:
+            f, c = self.best(leg, centre, feet, next_leg, half=half, crossing=False, nearest=True)
+        return f, c
 
     def best(self, leg: int, centre: np.ndarray, feet: np.ndarray, next_leg: int | None,
-             stride: bool = False, half: float | None = None):
+             stride: bool = False, half: float | None = None, crossing: bool | None = None,
+             nearest: bool = False):
         """(foothold (3,), cost) of the cheapest cell around ``centre`` (in a square of half side
         ``half``, default ``search_half``); None if none is usable. With ``stride``, cells beyond
-        the stride limit from the leg's current foot are excluded."""
+        the stride limit from the leg's current foot are excluded; with ``crossing`` True (False)
+        only cells a step reaches across (not across) a gap count; with ``nearest`` the usable cell
+        nearest to ``centre`` wins instead of the cheapest."""
         nx, ny = self.cost.shape
         k = max(1, int(round((half or self.p.search_half) / self.res)))
         ic = int(round((centre[0] - self.origin[0]) / self.res))
@@ -255,7 +274,14 @@ class FootholdSearch:
         zref = np.mean([feet[m, 2] for m in range(4) if m != leg])
         cf = np.where(np.abs(Z - zref) <= self.max_step, cf, np.inf)
         if self.no_foot is not None:
-            cf = np.where(self.no_foot[i0:i1, j0:j1] | self._crosses_too_far(leg, feet, X, Y), np.inf, cf)
+            bad = self.no_foot[i0:i1, j0:j1]
+            cross = self._crossing(leg, feet, X, Y)
+            bad = bad | (cross & (np.hypot(X - feet[leg, 0], Y - feet[leg, 1]) > self.gap_stride))
+            if crossing is not None:
+                bad = bad | (cross != crossing)
+            cf = np.where(bad, np.inf, cf)
+            if nearest:
+                cf = np.where(np.isfinite(cf), np.hypot(X - centre[0], Y - centre[1]), np.inf)
         if stride and self.p.max_stride is not None:
             lim = self.p.max_stride - self.p.stride_drop * np.maximum(np.abs(Z - feet[leg, 2]) - self.p.stride_free, 0.0)
             cf = np.where(np.hypot(X - feet[leg, 0], Y - feet[leg, 1]) <= lim, cf, np.inf)
@@ -328,12 +354,13 @@ def plan_footsteps(search: FootholdSearch, path: np.ndarray, start_feet: np.ndar
             if f is None and p.max_stride is not None:  # out of stride: search nearer the foot
                 f, c = search.best(leg, feet[leg, :2] + 0.6 * (nominal[leg] - feet[leg, :2]), feet, nxt,
                                    stride=True)
-            if f is None and search.no_foot is not None:  # on a gap: the nearer bank in reach
-                f, c = search.best(leg, nominal[leg], feet, nxt, stride=True,
-                                   half=p.search_half + 0.5 * search.gaps.max_gap + search.gaps.clearance)
+            gap = f is None and search.no_foot is not None
+            if gap:  # the area lies on a gap: across it, or to the bank's edge
+                f, c = search.gap_step(leg, nominal[leg], feet, nxt)
             if f is None:
                 continue
-            if np.hypot(*(f[:2] - feet[leg, :2])) < p.min_step and abs(f[2] - feet[leg, 2]) < p.min_step:
+            short = p.gap_slack if gap else p.min_step
+            if np.hypot(*(f[:2] - feet[leg, :2])) < short and abs(f[2] - feet[leg, 2]) < p.min_step:
                 continue
             feet[leg] = f
             steps.append(Step(leg, f.copy(), cog.copy(), yaw, c))

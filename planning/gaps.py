@@ -1,10 +1,9 @@
 """Unsupported ground: trenches and holes the robot steps over, and the ones too wide for it.
 
-A cell is *unsupported* when it lies more than ``depth`` below the ground on both sides of it
-within the robot's gap limit ``max_gap`` (along x or along y), and so does the whole depression
-it belongs to (grown over the cells more than ``depth`` below the ground within 1 m on both
-sides) as long as that depression is no thicker than ``max_gap`` (twice the largest distance
-from its inside to its rim). Such a gap is crossed, not walked round or refused: the body path
+A *gap* is a depression -- cells more than ``depth`` below the ground on both sides of them
+within ``grow`` (1 m), along x or along y -- that holds a cell with banks within the robot's gap
+limit ``max_gap`` on both sides, where the depression's run along x or along y is at most
+``max_gap`` (and the junctions of such runs, as between stepping stones). A gap is crossed, not walked round or refused: the body path
 sees its banks' level (``filled``), the footstep planner never puts a foot on it nor within
 ``clearance`` of its rim (``no_foot``), and a step over it may be as long as the gap plus both
 clearances plus a ``min_step`` (see :mod:`footfall.planning.footsteps`). Depressions wider
@@ -28,7 +27,8 @@ from .terrain_cost import _fill_nan
 class GapParams:
     depth: float = 0.10  # a cell this far below the ground on both sides is unsupported [m]
     max_gap: float | None = None  # widest gap crossed [m]; None: fraction * leg length
-    fraction: float = 0.30  # HyQ (leg 0.75 m): 22.5 cm; Pegasus (0.54 m): 16.2 cm
+    fraction: float = 0.28  # HyQ (leg 0.75 m): 21 cm; Pegasus (0.54 m): 15.1 cm (the widest each plans
+    # with every step reachable: HyQ 22 cm and Pegasus 16 cm trenches left steps out of reach)
     clearance: float = 0.05  # foothold centre to a gap's rim, at least [m]
     grow: float = 1.0  # window of the depression a gap is grown over [m]
 
@@ -75,8 +75,30 @@ def _below_banks(h: np.ndarray, reach: int, depth: float) -> tuple[np.ndarray, n
     return (bank - h) > depth, bank
 
 
+def _runs(mask: np.ndarray, axis: int) -> np.ndarray:
+    """Length in cells of the run of True cells along ``axis`` through each cell (0 where False,
+    inf where the run reaches the map's edge: no bank there)."""
+    st = np.zeros((3, 3), bool)
+    if axis == 0:
+        st[:, 1] = True
+    else:
+        st[1, :] = True
+    labels, n = ndimage.label(mask, structure=st)
+    size = np.bincount(labels.ravel(), minlength=n + 1).astype(float)
+    edge = np.unique(np.concatenate([np.take(labels, 0, axis=axis), np.take(labels, -1, axis=axis)]))
+    size[edge] = np.inf
+    size[0] = 0.0
+    return size[labels]
+
+
 def find_gaps(height_map: HeightMap, leg_length: float, params: GapParams | None = None) -> GapMap:
-    """The crossable gaps of ``height_map`` for a robot of ``leg_length``."""
+    """The crossable gaps of ``height_map`` for a robot of ``leg_length``.
+
+    A depression (cells more than ``depth`` below their banks within ``grow``) is crossable
+    where its run along x or along y is at most ``max_gap``; the blobs where such runs cross
+    (a junction of trenches between stones) join them when no thicker than ``max_gap``. Only
+    depressions holding a cell with banks within ``max_gap`` on both sides count.
+    """
     p = params or GapParams()
     h, _ = _fill_nan(np.asarray(height_map.heights, float))
     res = float(height_map.resolution)
@@ -87,15 +109,25 @@ def find_gaps(height_map: HeightMap, leg_length: float, params: GapParams | None
     widths = []
     if seed.any():
         deep, _ = _below_banks(h, max(reach, int(round(p.grow / res))), p.depth)
-        grown = ndimage.binary_propagation(seed, mask=deep | seed)
-        labels, n = ndimage.label(grown)
+        deep |= seed
+        lim = max_gap / res + 0.5
+        run = np.minimum(_runs(deep, 0), _runs(deep, 1))
+        crossable = deep & (run <= lim)
+        rest, n = ndimage.label(deep & ~crossable)
         if n:
-            edt = ndimage.distance_transform_edt(grown, sampling=res)
-            thick = 2.0 * ndimage.maximum(edt, labels, index=np.arange(1, n + 1))
-            ok = np.asarray(thick) <= max_gap + 0.5 * res
-            keep = np.concatenate([[False], ok])
-            gap = keep[labels]
-            widths = [round(float(t), 4) for t, k in zip(np.atleast_1d(thick), np.atleast_1d(ok)) if k]
+            edt = ndimage.distance_transform_edt(rest > 0, sampling=res)
+            thick = np.atleast_1d(2.0 * np.asarray(ndimage.maximum(edt, rest, index=np.arange(1, n + 1))))
+            crossable |= np.concatenate([[False], thick <= max_gap + 0.5 * res])[rest]
+        labels, n = ndimage.label(crossable)
+        if n:
+            hit = np.zeros(n + 1, bool)
+            hit[np.unique(labels[seed & crossable])] = True
+            hit[0] = False
+            gap = hit[labels]
+            if gap.any():  # each gap's width: its longest run across (x or y) that is within the limit
+                across = np.where(run <= lim, run, 0.0) * res
+                widths = [round(float(w), 4) for w in
+                          np.atleast_1d(ndimage.maximum(across, labels, index=np.flatnonzero(hit)))]
     r = int(math.ceil(p.clearance / res))
     if gap.any() and r > 0:
         g = np.arange(-r, r + 1)

@@ -41,7 +41,7 @@ def test_a_deep_trench_of_the_robots_width_is_stepped_over_clear_of_its_edges(ro
     assert info.get("unreachable_steps", 0) == 0
 
 
-@pytest.mark.parametrize("robot,width,limit", [("hyq", 0.25, 22), ("pegasus", 0.18, 16)])
+@pytest.mark.parametrize("robot,width,limit", [("hyq", 0.22, 21), ("pegasus", 0.16, 15)])
 def test_a_gap_too_wide_is_refused_with_its_width_and_the_limit(robot, width, limit):
     cfg = load_robot(robot)
     with pytest.raises(PlanningError) as e:
