@@ -7,7 +7,9 @@ The body cost of a cell reflects how desirable it is for the CoG to be there:
         + w23 * estimated roll/pitch from the mean heights under left/right and front/hind feet.
 
 Cells where a nominal foothold falls off the map, or where the estimated height range between
-the four foot areas exceeds ``max_step`` (a wall), are impassable. Gaps narrower than the robot's
+the four foot areas exceeds ``max_step`` (a wall), are impassable -- unless the foot areas lie
+on a slope the body can follow (stairs, a ramp: tilt at most ``max_slope``, no foot area with
+a rise above ``max_step`` within ``rise_window``): a long stance spans two or three stair rises. Gaps narrower than the robot's
 limit (:mod:`footfall.planning.gaps`) are no walls: the heights are taken with them filled to
 their banks' level, and the footstep planner steps over them. When no path is found the error
 names what blocks the straight line (a gap too wide, a step too high) where it can. Dijkstra (scipy's C
@@ -47,6 +49,11 @@ class BodyPathParams:
     rollpitch_ref: float = np.deg2rad(20.0)  # estimated pitch costing 1 [rad]
     roll_gain: float = 4.0  # roll costs this much more than pitch (narrower support)
     max_step: float | None = None  # impassable height range between foot areas; None: 0.5 leg
+    # ... unless the four foot areas lie on a slope (stairs, a ramp) the body can follow: the plane
+    # through them tilts at most max_slope, they twist out of it by at most max_step, and no foot
+    # area has a rise of more than max_step within rise_window around it (a wall)
+    max_slope: float = 0.55  # [rad] (HyQ on 15 cm stairs of 30 cm run: 0.49)
+    rise_window: float = 0.20  # [m] square side
     algorithm: str = "dijkstra"  # or "astar"
     smooth: int = 5  # moving-average window over path cells (odd)
     spacing: float = 0.02  # resampled path spacing [m]
@@ -103,7 +110,10 @@ def body_cost_map(height_map: HeightMap, cost_map: CostMap, stance_xy: np.ndarra
     II, JJ = np.meshgrid(I, J, indexing="ij")
     valid = np.ones(II.shape, bool)
     t_sum = np.zeros(II.shape)
-    hl = []
+    hl, rise = [], []
+    kw = max(1, int(round(p.rise_window / res)))
+    kw += 1 - kw % 2
+    local = ndimage.maximum_filter(h, size=kw, mode="nearest") - ndimage.minimum_filter(h, size=kw, mode="nearest")
     for fx, fy in np.asarray(stance_xy, float):
         di = int(round((c * fx - s * fy) / res))
         dj = int(round((s * fx + c * fy) / res))
@@ -113,6 +123,7 @@ def body_cost_map(height_map: HeightMap, cost_map: CostMap, stance_xy: np.ndarra
         fi, fj = np.clip(fi, 0, nx - 1), np.clip(fj, 0, ny - 1)
         t_sum += ct[fi, fj]
         hl.append(hm[fi, fj])
+        rise.append(local[fi, fj])
     hl = np.array(hl)  # LF RF LH RH
     width = max(1e-3, float(np.mean(np.abs(stance_xy[[0, 2], 1] - stance_xy[[1, 3], 1]))))
     length = max(1e-3, float(np.mean(np.abs(stance_xy[[0, 1], 0] - stance_xy[[2, 3], 0]))))
@@ -125,7 +136,11 @@ def body_cost_map(height_map: HeightMap, cost_map: CostMap, stance_xy: np.ndarra
     c_goal = np.abs((X - start_xy[0]) * n[0] + (Y - start_xy[1]) * n[1]) / p.goal_ref
     cb = p.w_terrain * t_sum / 4.0 + p.w_goal * c_goal + p.w_rollpitch * c_rp
     max_step = p.max_step if p.max_step is not None else 0.5 * leg_length
-    valid &= (hl.max(axis=0) - hl.min(axis=0)) <= max_step
+    level = (hl.max(axis=0) - hl.min(axis=0)) <= max_step
+    twist = 0.5 * np.abs(hl[0] - hl[1] - hl[2] + hl[3])
+    slope = ((np.maximum(np.abs(roll), np.abs(pitch)) <= p.max_slope) & (twist <= max_step)
+             & (np.max(rise, axis=0) <= max_step))
+    valid &= level | slope
     cb = np.where(valid, cb, np.inf)
     return BodyCostMap(cb, res * step, tuple(height_map.origin), step, yaw)
 
