@@ -294,6 +294,37 @@ def cmd_foothold(args) -> int:
     return fn(args.rest)
 
 
+def _difficulty(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+    if not (math.isfinite(v) and 0.0 <= v <= 1.0):
+        raise argparse.ArgumentTypeError(f"{text}: must be a number in [0, 1]")
+    return v
+
+
+def cmd_terrain(args) -> int:
+    from pathlib import Path
+
+    from footfall.outputs import Output, check_outputs, make_parent
+    from footfall.sim_backends import terrain_gen
+    out = Path(args.out)
+    if out.suffix.lower() != ".npy":
+        raise ValueError(f"--out {out}: the height map is written as .npy (its sidecar .json beside it)")
+    hint = ", pass --overwrite to replace it"
+    check_outputs([Output("--out", out, args.overwrite, hint),
+                   Output("--out's sidecar", out.with_suffix(".json"), args.overwrite, hint)])
+    t = terrain_gen.generate(args.kind, args.difficulty, args.seed)
+    make_parent(out)
+    terrain_gen.save(t, out, overwrite=True)
+    nx, ny = t.heights.shape
+    print(f"{t.kind} at difficulty {t.difficulty:g} (seed {t.seed}): {nx} x {ny} cells of {100 * t.resolution:g} cm, "
+          f"x {t.origin[0]:g}..{t.origin[0] + (nx - 1) * t.resolution:.2f} m, start {t.start[0]:g} m, goal "
+          f"{t.goal[0]:.2f} m; wrote {out} and {out.with_suffix('.json')}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from footfall.runner import BACKENDS, STATE_SOURCES, VMC_MODES, scenario_names
 
@@ -444,6 +475,17 @@ def build_parser() -> argparse.ArgumentParser:
     from footfall.trials import add_pegasus_arguments
     add_pegasus_arguments(t)
     t.set_defaults(func=cmd_trials)
+
+    tr = sub.add_parser("terrain", help="generated height maps for --terrain (footfall terrain generate -h)")
+    tg = tr.add_subparsers(dest="action", required=True, metavar="ACTION").add_parser(
+        "generate", help="a course of one kind at a difficulty (0-1), as .npy + sidecar .json")
+    tg.add_argument("--kind", required=True, choices=["rough", "stairs", "gaps", "stones", "ramps", "mixed"],
+                    help="what difficulty scales is listed per kind in the README")
+    tg.add_argument("--difficulty", type=_difficulty, default=0.5, metavar="D", help="0 (easiest) to 1 (default 0.5)")
+    tg.add_argument("--seed", type=_seed, default=0)
+    tg.add_argument("--out", required=True, metavar="FILE.npy")
+    tg.add_argument("--overwrite", action="store_true", help="replace an existing FILE.npy / FILE.json")
+    tg.set_defaults(func=cmd_terrain)
 
     f = sub.add_parser("foothold", help="the CNN foothold classifier: dataset, train, eval")
     f.add_argument("action", choices=["dataset", "train", "eval"])

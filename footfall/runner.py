@@ -388,7 +388,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
     def cog_xy(state):
         return (state.position + quat_to_matrix(state.orientation) @ off)[:2]
 
-    track = {"h_min": math.inf, "rp_max": 0.0, "start": cog_xy(truth), "level": 0, "n": 0}
+    track = {"h_min": math.inf, "rp_max": 0.0, "start": cog_xy(truth), "level": 0, "now": 0, "n": 0}
     rise = float(terrain.meta.get("rise", 0.0)) if terrain.meta else 0.0
 
     def on_traj(t, frame, state):
@@ -411,7 +411,8 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
         if rise > 0.0 and track["n"] % 25 == 0:  # stairs: the highest step all four feet stood on
             feet = backend.truth().feet
             low = min(terrain.ground_height(f[0], f[1]) for f in feet)
-            track["level"] = max(track["level"], int(math.floor(low / rise + 0.5)))
+            track["now"] = int(math.floor(low / rise + 0.5))
+            track["level"] = max(track["level"], track["now"])
         rp = quat_to_rpy(state.orientation)
         track["rp_max"] = max(track["rp_max"], abs(rp[0]), abs(rp[1]))
         h = state.position[2] - terrain.ground_height(state.position[0], state.position[1])
@@ -517,6 +518,8 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
         "max_roll_pitch_rad": round(float(track["rp_max"]), 4),
         "steps": steps,
         **({"stairs": {"steps_climbed": track["level"], "steps_total": int(terrain.meta.get("steps", 0)),
+                       "steps_descended": track["level"] - track["now"],
+                       "steps_down_total": int(terrain.meta.get("steps_down", 0)),
                        "rise_m": rise}} if rise > 0.0 else {}),
         "safety": safety,
         "planner": opt.planner, **({"plan": planner_info} if planner_info else {}),

@@ -416,4 +416,51 @@ def load_terrain_file(path, resolution: float | None = None, origin=None, scale:
     start = np.array([x0 + inset, yc, 0.0])
     goal = np.array([x1 - inset, yc])
     return Terrain(f"file:{p.name}", hm, HeightMap(heights.copy(), resolution, origin), start=start, goal=goal,
-                   use_heightfield=True)
+                   use_heightfield=True, meta=_stairs_meta(side.get("meta"), hm, start[:2], goal))
+
+
+def _stairs_meta(meta, hm: HeightMap, start, goal) -> dict:
+    """Stairs facts for the run report (``rise``, ``steps`` up, ``steps_down``): from the sidecar's
+    ``meta`` (``rise_m``, ``steps_up``, ``steps_down``, as ``footfall terrain generate`` writes
+    them), else found on the straight line from start to goal: flights of three or more rises in
+    a row the same way (treads of 15 cm or more), of one size (within 20 %, above 3 cm, each
+    within 2 cm of run), counted up and down; {} when there are none."""
+    if isinstance(meta, dict) and isinstance(meta.get("rise_m"), (int, float)) and meta["rise_m"] > 0:
+        up, down = meta.get("steps_up", 0), meta.get("steps_down", 0)
+        if isinstance(up, int) and isinstance(down, int):
+            return {"rise": float(meta["rise_m"]), "steps": up, "steps_down": down}
+    a, b = np.asarray(start, float), np.asarray(goal, float)
+    L = float(np.hypot(*(b - a)))
+    if L < 0.1:
+        return {}
+    s = np.arange(0.0, L, 0.5 * hm.resolution)
+    z = np.asarray(hm.height(a[0] + (b[0] - a[0]) * s / L, a[1] + (b[1] - a[1]) * s / L), float)
+    k = max(1, int(round(0.02 / (0.5 * hm.resolution))))
+    jump = z[k:] - z[:-k]
+    from scipy import ndimage
+    rises, where = [], []
+    for big in (jump > 0.03, jump < -0.03):  # a rise, then a drop 2 cm on, are two
+        labels, n = ndimage.label(big)
+        for i in range(1, n + 1):
+            idx = np.flatnonzero(labels == i)
+            rises.append(jump[idx[np.argmax(np.abs(jump[idx]))]])
+            where.append(s[idx[0]])
+    if not rises:
+        return {}
+    order = np.argsort(where)
+    rises, where, n = np.array(rises)[order], np.array(where)[order], len(rises)
+    # flights: three or more rises in a row the same way, treads of 15 cm or more between them
+    # (a block or a trench rises and drops; blocks stacked at random seldom make three)
+    flight = np.zeros(n, bool)
+    start = 0
+    for i in range(1, n + 1):
+        if (i == n or np.sign(rises[i]) != np.sign(rises[i - 1]) or where[i] - where[i - 1] < 0.15
+                or abs(abs(rises[i]) - abs(rises[start])) > 0.2 * abs(rises[start])):
+            if i - start >= 3:
+                flight[start:i] = True
+            start = i
+    if not flight.any():
+        return {}
+    rises = rises[flight]
+    size = float(np.median(np.abs(rises)))
+    return {"rise": size, "steps": int(np.sum(rises > 0)), "steps_down": int(np.sum(rises < 0))}
