@@ -2,13 +2,14 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 
 
 def plan_main(args) -> int:
-    from footfall.planning.planner import PlanningError, plan_with_info
+    from footfall.planning.planner import PlanningError, UnreachableError, plan_with_info
     from footfall.robots import load_robot
     from footfall.runner import UserError, make_terrain
 
@@ -31,6 +32,9 @@ def plan_main(args) -> int:
     try:
         plan, info = plan_with_info(terrain.planner_map, cfg, terrain.start, goal, {"algorithm": args.algorithm,
                                                                                   "foothold": args.foothold})
+    except UnreachableError as e:  # valid input, no plan: exit 1
+        print(f"footfall plan: no plan: {e}", file=sys.stderr)
+        return 1
     except (PlanningError, ValueError) as e:
         raise UserError(str(e)) from None
     swings = sum(1 for s in plan.states if s.swing_leg is not None)

@@ -78,9 +78,11 @@ def _paper_plan(opt, cfg, terrain, truth, start_body, goal):
     kind = opt.foothold or opt.extra.get("foothold")
     if kind:
         options["foothold"] = kind
+    from footfall.planning.planner import UnreachableError, plan_with_info
     try:
-        from footfall.planning.planner import plan_with_info
         plan, pinfo = plan_with_info(terrain.planner_map, cfg, start, goal, options)
+    except UnreachableError:
+        raise  # a result (no plan), not bad input: see _walk
     except ValueError as e:
         raise UserError(str(e)) from None
     # start from where the feet really are: substitute each leg's foothold until its first swing
@@ -267,6 +269,20 @@ def _enable(opt, hal) -> None:
         enable()
 
 
+def _no_plan_report(opt, cfg, scenario, goal, start_body, terrain, why: str) -> dict:
+    """The run report when the planner found no way to the goal (nothing walked)."""
+    x, y = float(start_body.position[0]), float(start_body.position[1])
+    return {"robot": cfg.name, "backend": opt.backend, "scenario": scenario, "seed": opt.seed, "vmc": opt.vmc,
+            "state": opt.state, "goal": [float(goal[0]), float(goal[1])], "success": False,
+            "reason": f"no plan: {why}", "distance_m": 0.0,
+            "goal_error_m": round(float(np.hypot(goal[0] - x, goal[1] - y)), 4), "avg_speed_cm_s": 0.0,
+            "sim_time_s": 0.0, "wall_time_s": 0.0, "real_time_factor": 0.0, "falls": 0,
+            "base_height_min_m": round(float(start_body.position[2] - terrain.ground_height(x, y)), 4),
+            "max_roll_pitch_rad": 0.0, "steps": 0, "safety": {"latched": False}, "planner": opt.planner,
+            "plan": {"error": why}, "events": {},
+            "control": {"tick_us_p50": 0.0, "tick_us_p99": 0.0, "tick_us_max": 0.0, "overruns": 0}}
+
+
 def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, faults=(), observe=None) -> dict:
     from footfall.control.controller import com_offset
 
@@ -350,7 +366,13 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
         plan = crawl_plan(truth.feet, start_body, goal, cfg.stance - off[:2], cfg.gait, cfg.body_height)
         replan = None
     else:
-        plan, replan, planner_info = _paper_plan(opt, cfg, terrain, truth, start_body, goal)
+        from footfall.planning.planner import UnreachableError
+        try:
+            plan, replan, planner_info = _paper_plan(opt, cfg, terrain, truth, start_body, goal)
+        except UnreachableError as e:  # valid input, goal not reached: a report, exit 1
+            if rec is not None:
+                rec.close()
+            return _no_plan_report(opt, cfg, scenario, goal, start_body, terrain, str(e))
     _stand_first(plan)
     planner_proc = None
     if replan is not None and opt.realtime:  # on the wall clock the planner never runs in a tick

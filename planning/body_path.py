@@ -37,6 +37,10 @@ class PlanningError(ValueError):
     """A user-caused planning failure (goal off the map, unreachable goal): one clear message."""
 
 
+class UnreachableError(PlanningError):
+    """Valid input, but no plan: the message names the rule and the place that blocked it."""
+
+
 @dataclass
 class BodyPathParams:
     resolution: float = 0.04  # body grid [m]
@@ -278,8 +282,8 @@ def plan_body_path(height_map: HeightMap, cost_map: CostMap, stance_xy: np.ndarr
     sj, gj = min(max(sj, 0), NY - 1), min(max(gj, 0), NY - 1)
     gx, gy = float(goal_xy[0]), float(goal_xy[1])
     if not np.isfinite(bmap.cost[gi, gj]):
-        raise PlanningError(f"goal ({gx:.2f}, {gy:.2f}) is not a feasible body position: the robot's "
-                            "feet would be off the map or across a step higher than it can take")
+        raise UnreachableError(f"goal ({gx:.2f}, {gy:.2f}) is not a feasible body position: the robot's "
+                               "feet would be off the map or across a step higher than it can take")
     cost = bmap.cost.copy()
     if not np.isfinite(cost[si, sj]):  # the robot stands there already: let it leave
         fin = bmap.cost[np.isfinite(bmap.cost)]
@@ -289,7 +293,7 @@ def plan_body_path(height_map: HeightMap, cost_map: CostMap, stance_xy: np.ndarr
         max_step = p.max_step if p.max_step is not None else 0.5 * leg_length
         why = blocking_feature(height_map, start_xy, goal_xy, gaps.max_gap if gaps is not None else 0.0,
                                max_step)
-        raise PlanningError(f"goal ({gx:.2f}, {gy:.2f}) is unreachable from start "
+        raise UnreachableError(f"goal ({gx:.2f}, {gy:.2f}) is unreachable from start "
                             f"({float(start_xy[0]):.2f}, {float(start_xy[1]):.2f}): no passable "
                             "body path over this terrain" + (f": {why}" if why else ""))
     ij = np.array(path)

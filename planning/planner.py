@@ -21,14 +21,14 @@ import numpy as np
 
 from footfall.hal.types import BodyPose, HeightMap, Plan, State
 
-from .body_path import BodyPathParams, PlanningError, plan_body_path
+from .body_path import BodyPathParams, PlanningError, UnreachableError, plan_body_path
 from .body_pose import BodyPoseParams, body_pose, reach_candidates, shift_target
 from .kinematics import leg_kinematics
 from .footsteps import FootholdSearch, FootstepParams, plan_footsteps
 from .gaps import GapParams, find_gaps
 from .terrain_cost import CostMap, TerrainCostParams, terrain_cost
 
-__all__ = ["PlanningError", "PlannerOptions", "plan", "plan_with_info", "replan_from"]
+__all__ = ["PlanningError", "PlannerOptions", "UnreachableError", "plan", "plan_with_info", "replan_from"]
 
 
 @dataclass

@@ -65,3 +65,23 @@ def test_a_trench_wider_than_the_limit_is_not_half_filled():
     cfg = load_robot("hyq")
     g = find_gaps(trench(0.35), cfg.leg_length)
     assert not g.any
+
+
+def test_a_planning_failure_is_a_report_and_exit_1(tmp_path):
+    """Valid input the planner cannot cross: the run's report says why (rule and place), exit 1;
+    footfall plan says the same and exits 1."""
+    import json
+
+    from footfall.cli import main
+
+    terrain = tmp_path / "trench.npy"
+    hm = trench(0.25)
+    np.save(terrain, hm.heights)
+    terrain.with_suffix(".json").write_text(json.dumps({"resolution": hm.resolution, "origin": list(hm.origin)}))
+    report = tmp_path / "r.json"
+    assert main(["run", "--robot", "hyq", "--terrain", str(terrain), "--quiet", "--report", str(report)]) == 1
+    r = json.loads(report.read_text())
+    assert r["success"] is False and r["steps"] == 0 and r["distance_m"] == 0.0
+    assert r["reason"].startswith("no plan: ") and "no passable body path" in r["reason"]
+    assert "the gap at x = 1.80-2.04 m is 25 cm wide" in r["reason"] and "limit of 21 cm" in r["reason"]
+    assert main(["plan", "--robot", "hyq", "--terrain", str(terrain)]) == 1
