@@ -174,7 +174,7 @@ def cmd_run(args) -> int:
     _run_outputs(args)
     opt = RunOptions(robot=args.robot, backend=args.backend, scenario=args.scenario, terrain=args.terrain,
                      terrain_resolution=args.resolution, terrain_scale=args.scale,
-                     goal=tuple(args.goal) if args.goal else None, duration=args.duration,
+                     goal=tuple(args.goal) if args.goal else None, start=args.start, duration=args.duration,
                      seed=args.seed, vmc=args.vmc, state=args.state, noise=args.noise, gui=args.gui,
                      realtime=args.realtime, cpu=args.cpu, progress=not args.quiet,
                      channels=args.channels.split(",") if args.channels else None, can_log=args.can_log,
@@ -294,6 +294,15 @@ def cmd_foothold(args) -> int:
     return fn(args.rest)
 
 
+class _StartAction(argparse.Action):
+    """--start X Y [YAW]: two or three numbers."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        if len(values) not in (2, 3):
+            parser.error(f"argument {option_string}: expected X Y or X Y YAW, got {len(values)} numbers")
+        setattr(namespace, self.dest, tuple(values))
+
+
 def _difficulty(text: str) -> float:
     try:
         v = float(text)
@@ -343,6 +352,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "0.6 m inside its low-x and high-x edges)")
     r.add_argument("--resolution", type=float, help="terrain file: cell size [m] (else from the .npz or a sidecar .json)")
     r.add_argument("--scale", type=float, help="terrain PNG: metres for white (else from a sidecar .json)")
+    r.add_argument("--start", nargs="+", type=_finite, action=_StartAction, metavar="X_Y_YAW",
+                   help="X Y [YAW]: start pose in world x, y [m] and yaw [rad] (default: the scenario's or the terrain "
+                        "sidecar's, else 0.6 m inside the terrain's low-x edge)")
     r.add_argument("--goal", nargs=2, type=_finite, metavar=("X", "Y"),
                    help="goal in world x, y [m] (default: the scenario's, or 1.5 m ahead)")
     r.add_argument("--duration", type=_duration, default=None, metavar="S",
@@ -449,7 +461,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="pallet", choices=scenario_names())
     p.add_argument("--terrain", metavar="FILE", help="height map .npy/.npz/.png instead of a scenario")
     p.add_argument("--resolution", type=float, help="terrain file: cell size [m]")
-    p.add_argument("--scale", type=float, help="terrain PNG: metres per grey level step")
+    p.add_argument("--scale", type=float, help="terrain PNG: metres for white (else from a sidecar .json)")
+    p.add_argument("--start", nargs="+", type=_finite, action=_StartAction, metavar="X_Y_YAW",
+                   help="X Y [YAW]: start pose, world x, y [m] and yaw [rad] (as footfall run)")
     p.add_argument("--goal", nargs=2, type=_finite, metavar=("X", "Y"))
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--algorithm", default="dijkstra", choices=["dijkstra", "astar"])

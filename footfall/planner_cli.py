@@ -11,7 +11,7 @@ import numpy as np
 def plan_main(args) -> int:
     from footfall.planning.planner import PlanningError, UnreachableError, plan_with_info
     from footfall.robots import load_robot
-    from footfall.runner import UserError, make_terrain
+    from footfall.runner import UserError, make_terrain, start_pose
 
     from .session import plan_to_dict
 
@@ -27,6 +27,8 @@ def plan_main(args) -> int:
             raise UserError(str(e)) from None
     else:
         terrain = make_terrain(args.scenario, args.seed, cfg)
+    if getattr(args, "start", None):
+        terrain.start = start_pose(terrain, args.start)
     goal = np.asarray(args.goal if args.goal else
                       (terrain.goal if terrain.goal is not None else terrain.start[:2] + [1.5, 0.0]), dtype=float)
     try:

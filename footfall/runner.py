@@ -42,6 +42,7 @@ class RunOptions:
     terrain_resolution: float | None = None  # its cell size [m] (else from the .npz or a sidecar .json)
     terrain_scale: float | None = None  # PNG: metres for white (else from a sidecar .json)
     goal: tuple | None = None  # (x, y) world; default: 1.5 m ahead of the start
+    start: tuple | None = None  # (x, y[, yaw]) world; default: the scenario's or the terrain file's
     duration: float | None = None  # time limit [s]; None: 60, or 1.5 x the plan's duration + 10 s
     seed: int = 0
     vmc: str = "lstsq"
@@ -190,6 +191,18 @@ def terrain_for(opt: RunOptions, cfg):
         raise UserError(str(e)) from None
 
 
+def start_pose(terrain, start) -> np.ndarray:
+    """``--start X Y [YAW]`` as (x, y, yaw), checked to lie on the terrain."""
+    s = [float(v) for v in start]
+    if len(s) not in (2, 3) or not all(math.isfinite(v) for v in s):
+        raise UserError(f"--start {' '.join(map(str, start))}: expected X Y [YAW], finite numbers")
+    if not terrain.true_map.contains(s[0], s[1]):
+        x0, x1, y0, y1 = terrain.true_map.extent
+        raise UserError(f"start ({s[0]:.2f}, {s[1]:.2f}) is outside the terrain "
+                        f"(x in [{x0:.2f}, {x1:.2f}], y in [{y0:.2f}, {y1:.2f}])")
+    return np.array(s + [0.0] * (3 - len(s)))
+
+
 def _check_choice(kind: str, value: str, valid) -> None:
     if value not in valid:
         raise UserError(f"unknown {kind} '{value}'; valid {kind}s: {', '.join(valid)}")
@@ -232,6 +245,8 @@ def run(opt: RunOptions, observe=None) -> dict:
     if opt.planner is None:
         opt.planner = "paper" if terrain.goal is not None else "crawl"
     _check_choice("planner", opt.planner, PLANNERS)
+    if opt.start is not None:
+        terrain.start = start_pose(terrain, opt.start)
     start = terrain.start
     goal = np.asarray(opt.goal if opt.goal is not None else
                       (terrain.goal if terrain.goal is not None else (start[0] + 1.5, start[1])), dtype=float)

@@ -288,6 +288,21 @@ def _origin(value, field: str, where: str) -> tuple:
     return a
 
 
+def _pose(value, field: str, where: str, hm: HeightMap, yaw: bool) -> np.ndarray:
+    """A sidecar's start ([x, y] or [x, y, yaw]) or goal ([x, y]): finite, on the map."""
+    shape = "[x, y] or [x, y, yaw]" if yaw else "[x, y]"
+    ok = isinstance(value, (list, tuple)) and len(value) in ((2, 3) if yaw else (2,)) and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in value)
+    if not ok:
+        raise TerrainFileError(f"{where}: {field} must be {shape} (finite numbers, m and rad), got {_show(value)}")
+    x0, x1, y0, y1 = hm.extent
+    if not (x0 <= value[0] <= x1 and y0 <= value[1] <= y1):
+        raise TerrainFileError(f"{where}: {field} ({value[0]:g}, {value[1]:g}) is outside the map "
+                               f"(x {x0:.2f}..{x1:.2f} m, y {y0:.2f}..{y1:.2f} m)")
+    v = [float(a) for a in value]
+    return np.array(v + [0.0] * (yaw and len(v) == 2))
+
+
 def _check_shape(p: Path, shape, dtype, max_cells: int) -> None:
     """Before the heights are read: a 2-D grid of numbers, at least 2 x 2, at most ``max_cells``."""
     if dtype is not None and (dtype.kind not in "biuf" or dtype.hasobject):
@@ -325,8 +340,12 @@ def load_terrain_file(path, resolution: float | None = None, origin=None, scale:
                       max_cells: int = MAX_TERRAIN_CELLS) -> Terrain:
     """A :class:`Terrain` from a height-map file (see the module doc for the formats).
 
-    The map is both the simulator's ground (``use_heightfield``) and the planner's map; the
-    start is 0.6 m inside the low-x edge, the goal 0.6 m inside the high-x edge, both centred.
+    The map is both the simulator's ground (``use_heightfield``) and the planner's map. Heights
+    are indexed ``[i, j]``: axis 0 is world x, axis 1 world y, and cell ``[i, j]`` is centred at
+    ``origin + (i, j) * resolution`` (``origin`` is cell ``[0, 0]``'s centre; default: x 0, the map
+    centred on y 0). A PNG's rows run from +y (top) to -y, its columns along +x. The start is the
+    sidecar's ``start`` ([x, y] or [x, y, yaw]), else 0.6 m inside the low-x edge; the goal the
+    sidecar's ``goal``, else 0.6 m inside the high-x edge; both centred in y by default.
     Every problem (unreadable file or sidecar, a grid that is not 2-D or larger than
     ``max_cells``, non-numeric, non-finite or absurd heights, resolution, origin or scale) raises
     :class:`TerrainFileError` (a ValueError) with one line naming the file and the field, before
@@ -415,6 +434,10 @@ def load_terrain_file(path, resolution: float | None = None, origin=None, scale:
     inset = min(0.6, (x1 - x0) / 4)
     start = np.array([x0 + inset, yc, 0.0])
     goal = np.array([x1 - inset, yc])
+    if "start" in side:
+        start = _pose(side["start"], '"start"', in_side, hm, yaw=True)
+    if "goal" in side:
+        goal = _pose(side["goal"], '"goal"', in_side, hm, yaw=False)
     return Terrain(f"file:{p.name}", hm, HeightMap(heights.copy(), resolution, origin), start=start, goal=goal,
                    use_heightfield=True, meta=_stairs_meta(side.get("meta"), hm, start[:2], goal))
 
