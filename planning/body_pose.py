@@ -8,7 +8,10 @@ that point is outside the shrunk triangle the finder re-plans more conservativel
 that fit, one that keeps every foot within ``reach`` of its nominal foothold is preferred. The
 body height is the feet's mean height plus the robot's body height (the planner takes the lower
 of the stance before and after the swing, so the body lowers before a step down); the pitch follows the front/hind height
-difference, the roll the left/right one, the yaw the hind-to-front direction of the feet.
+difference, the roll the left/right one (both clamped at ``max_tilt``; on feet that slope more
+than ``max_tilt + STEEP``, steep stairs, the body is lowered by what the lower legs would
+otherwise have to reach beyond that), the
+yaw the hind-to-front direction of the feet.
 """
 from __future__ import annotations
 
@@ -20,6 +23,7 @@ import numpy as np
 from footfall.hal.types import BodyPose
 
 LEFT, RIGHT, FRONT, HIND = (0, 2), (1, 3), (0, 1), (2, 3)
+STEEP = 0.05  # feet sloping more than max_tilt + STEEP lower the body [rad] (two pallets: up to 0.38)
 
 
 @dataclass
@@ -167,12 +171,21 @@ def body_pose(stance: np.ndarray, cog_xy: np.ndarray, body_height: float, max_ti
     width = max(1e-3, math.hypot(wx, wy))
     pitch = -math.atan2(0.5 * (z0 + z1 - z2 - z3), length)  # nose up (front higher) is negative pitch
     roll = math.atan2(0.5 * (z0 + z2 - z1 - z3), width)
+    # where the feet slope well beyond what the body may tilt (steep stairs), the lower legs would
+    # reach down by the difference: the body comes down by what is beyond max_tilt + STEEP
+    lower = 0.0
+    steep = max_tilt + STEEP
+    if abs(pitch) > steep:
+        lower += 0.5 * length * (math.tan(abs(pitch)) - math.tan(steep))
+    if abs(roll) > steep:
+        lower += 0.5 * width * (math.tan(abs(roll)) - math.tan(steep))
     pitch = min(max(pitch, -max_tilt), max_tilt)
     roll = min(max(roll, -max_tilt), max_tilt)
     c, s = math.cos(yaw), math.sin(yaw)
     ox, oy = com_offset
     cx, cy = float(cog_xy[0]), float(cog_xy[1])
-    pos = np.array([cx - (c * ox - s * oy), cy - (s * ox + c * oy), 0.25 * (z0 + z1 + z2 + z3) + body_height])
+    pos = np.array([cx - (c * ox - s * oy), cy - (s * ox + c * oy),
+                    0.25 * (z0 + z1 + z2 + z3) + body_height - lower])
     return BodyPose(pos, np.array([roll, pitch, yaw]))
 
 
