@@ -1,0 +1,50 @@
+"""Walks over generated terrains (slow): trenches stepped over, stairs up and down, ramps.
+
+Each is one lock-step `footfall run` (EKF, noisy sensors) of 50-110 s simulated time.
+"""
+import numpy as np
+import pytest
+
+from footfall.runner import RunOptions, run
+from footfall.sim_backends import terrain_gen as G
+
+
+def _walk(tmp_path, robot, kind, difficulty, seed=0):
+    path = tmp_path / f"{kind}.npy"
+    G.save(G.generate(kind, difficulty, seed), path)
+    r = run(RunOptions(robot=robot, terrain=str(path), progress=False, watchdog_ms=60_000.0))
+    assert r["success"], r["reason"]
+    assert r["falls"] == 0
+    return r
+
+
+def _trench(tmp_path, width):
+    """One trench 50 cm deep across the whole path, 1.8 m from the start of a 4 m course."""
+    import json
+    h = np.zeros((401, 201))
+    h[180:180 + int(round(width / 0.01))] = -0.5
+    path = tmp_path / "trench.npy"
+    np.save(path, h)
+    path.with_suffix(".json").write_text(json.dumps({"resolution": 0.01, "origin": [0.0, -1.0]}))
+    return path
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("robot,width", [("hyq", 0.20), ("pegasus", 0.12)])
+def test_a_deep_trench_is_crossed(tmp_path, robot, width):
+    r = run(RunOptions(robot=robot, terrain=str(_trench(tmp_path, width)), progress=False, watchdog_ms=60_000.0))
+    assert r["success"], r["reason"]
+    assert r["falls"] == 0 and r["distance_m"] > 2.5
+
+
+@pytest.mark.slow
+def test_pegasus_climbs_and_descends_10_cm_stairs(tmp_path):
+    r = _walk(tmp_path, "pegasus", "stairs", 0.5)
+    assert r["stairs"]["rise_m"] == pytest.approx(0.10)
+    assert r["stairs"]["steps_climbed"] == 4 and r["stairs"]["steps_descended"] == 4
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("robot", ["hyq", "pegasus"])
+def test_20_degree_ramps_up_and_down(tmp_path, robot):
+    _walk(tmp_path, robot, "ramps", 1.0)
