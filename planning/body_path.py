@@ -9,11 +9,11 @@ The body cost of a cell reflects how desirable it is for the CoG to be there:
 Cells where a nominal foothold falls off the map, or where the estimated height range between
 the four foot areas exceeds ``max_step`` (a wall), are impassable -- unless the foot areas lie
 on a slope the body can follow (stairs, a ramp: tilt at most ``max_slope``, no foot area with
-a rise above ``max_step`` within ``rise_window``): a long stance spans two or three stair rises. Gaps narrower than the robot's
-limit (:mod:`footfall.planning.gaps`) are no walls: the heights are taken with them filled to
-their banks' level, and the footstep planner steps over them. When no path is found the error
-names what blocks the straight line (a gap too wide, a step too high) where it can. Dijkstra (scipy's C
-implementation) or A* (heapq, as an option) then finds the cheapest 8-connected path from start
+a rise above ``max_step`` within ``rise_window``): a long stance spans two or three stair rises.
+Gaps narrower than the robot's limit (:mod:`footfall.planning.gaps`) are no walls: the heights
+are taken with them filled to their banks' level, and the footstep planner steps over them.
+When no path is found the error names what blocks the straight line (a gap too wide, a step too
+high) where it can. Dijkstra (scipy's C implementation) or A* (heapq, as an option) then finds the cheapest 8-connected path from start
 to goal on a grid coarser than the height map (``resolution``, 4 cm by default) for speed.
 """
 from __future__ import annotations

@@ -8,8 +8,8 @@ that point is outside the shrunk triangle the finder re-plans more conservativel
 that fit, one that keeps every foot within ``reach`` of its nominal foothold is preferred. The
 body height is the feet's mean height plus the robot's body height (the planner takes the lower
 of the stance before and after the swing, so the body lowers before a step down); the pitch follows the front/hind height
-difference, the roll the left/right one (both clamped at ``max_tilt``; on feet that slope more
-than ``max_tilt + STEEP``, steep stairs, the body is lowered by what the lower legs would
+difference, the roll the left/right one (both clamped at ``max_tilt``; going down feet that slope
+more than ``max_tilt + STEEP``, steep stairs, the body is lowered by what the front legs would
 otherwise have to reach beyond that), the
 yaw the hind-to-front direction of the feet.
 """
@@ -171,14 +171,12 @@ def body_pose(stance: np.ndarray, cog_xy: np.ndarray, body_height: float, max_ti
     width = max(1e-3, math.hypot(wx, wy))
     pitch = -math.atan2(0.5 * (z0 + z1 - z2 - z3), length)  # nose up (front higher) is negative pitch
     roll = math.atan2(0.5 * (z0 + z2 - z1 - z3), width)
-    # where the feet slope well beyond what the body may tilt (steep stairs), the lower legs would
+    # where the feet slope well beyond what the body may tilt (steep stairs), the front legs would
     # reach down by the difference: the body comes down by what is beyond max_tilt + STEEP
-    lower = 0.0
+    # -- on the way down only (front feet lower: pitch > 0): going up, the folded front legs
+    # would fold further (HyQ fell on the first 15 cm steps so)
     steep = max_tilt + STEEP
-    if abs(pitch) > steep:
-        lower += 0.5 * length * (math.tan(abs(pitch)) - math.tan(steep))
-    if abs(roll) > steep:
-        lower += 0.5 * width * (math.tan(abs(roll)) - math.tan(steep))
+    lower = 0.5 * length * (math.tan(pitch) - math.tan(steep)) if pitch > steep else 0.0
     pitch = min(max(pitch, -max_tilt), max_tilt)
     roll = min(max(roll, -max_tilt), max_tilt)
     c, s = math.cos(yaw), math.sin(yaw)

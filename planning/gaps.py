@@ -3,12 +3,13 @@
 A *gap* is a depression -- cells more than ``depth`` below the ground on both sides of them
 within ``grow`` (1 m), along x or along y -- that holds a cell with banks within the robot's gap
 limit ``max_gap`` on both sides, where the depression's run along x or along y is at most
-``max_gap`` (and the junctions of such runs, as between stepping stones). A gap is crossed, not walked round or refused: the body path
-sees its banks' level (``filled``), the footstep planner never puts a foot on it nor within
-``clearance`` of its rim (``no_foot``), and a step over it may be as long as the gap plus both
-clearances plus a ``min_step`` (see :mod:`footfall.planning.footsteps`). Depressions wider
-than ``max_gap`` stay ordinary ground: a foot may go down into a wide shallow one, a deep one
-is a wall, and when that leaves no body path :func:`blocking_feature` names its place and size.
+``max_gap`` (and the junctions of such runs, as between stepping stones). A gap is crossed, not
+walked round or refused: the body path sees its banks' level (``filled``), the footstep planner
+never puts a foot on it nor within ``clearance`` of its rim (``no_foot``), and a step over it
+may be as long as the gap plus both clearances plus ``gap_slack`` (see
+:mod:`footfall.planning.footsteps`). Depressions wider than ``max_gap`` stay ordinary ground: a
+foot may go down into a wide shallow one, a deep one is a wall, and when that leaves no body
+path :func:`blocking_feature` names its place and size.
 """
 from __future__ import annotations
 
