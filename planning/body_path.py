@@ -13,8 +13,9 @@ a rise above ``max_step`` within ``rise_window``): a long stance spans two or th
 Gaps narrower than the robot's limit (:mod:`footfall.planning.gaps`) are no walls: the heights
 are taken with them filled to their banks' level, and the footstep planner steps over them.
 When no path is found the error names what blocks the straight line (a gap too wide, a step too
-high) where it can. Dijkstra (scipy's C implementation) or A* (heapq, as an option) then finds the cheapest 8-connected path from start
-to goal on a grid coarser than the height map (``resolution``, 4 cm by default) for speed.
+high) where it can. Dijkstra (scipy's C implementation) or A* (heapq, as an option) then finds
+the cheapest 8-connected path from start to goal on a grid coarser than the height map
+(``resolution``, 4 cm by default) for speed.
 """
 from __future__ import annotations
 
