@@ -56,3 +56,12 @@ def test_pegasus_20_degree_ramps_up_and_down(tmp_path):
     # 17 cm from the goal, its estimator's drift (1.4 % over 4.5 m; 75 probes on the ramps).
     # HyQ is not here: it pitches past 0.5 rad at the foot of the 20 degree ramp (open)
     _walk(tmp_path, "pegasus", "ramps", 1.0, state="ground-truth")
+
+
+@pytest.mark.slow
+def test_hyq_climbs_and_descends_15_cm_stairs_on_the_truth(tmp_path):
+    # the simulator's truth as the state: with the EKF the estimator diverges at the first step
+    # down (every stance leg's kinematic update rejected for 100 ms), an open estimator issue
+    r = _walk(tmp_path, "hyq", "stairs", 11 / 12, state="ground-truth")
+    assert r["stairs"]["rise_m"] == pytest.approx(0.15)
+    assert r["stairs"]["steps_climbed"] == 4 and r["stairs"]["steps_descended"] == 4
