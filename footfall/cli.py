@@ -174,7 +174,7 @@ def cmd_run(args) -> int:
     _run_outputs(args)
     opt = RunOptions(robot=args.robot, backend=args.backend, scenario=args.scenario, terrain=args.terrain,
                      terrain_resolution=args.resolution, terrain_scale=args.scale,
-                     goal=tuple(args.goal) if args.goal else None, duration=args.duration,
+                     goal=tuple(args.goal) if args.goal else None, start=args.start, duration=args.duration,
                      seed=args.seed, vmc=args.vmc, state=args.state, noise=args.noise, gui=args.gui,
                      realtime=args.realtime, cpu=args.cpu, progress=not args.quiet,
                      channels=args.channels.split(",") if args.channels else None, can_log=args.can_log,
@@ -295,6 +295,46 @@ def cmd_foothold(args) -> int:
     return fn(args.rest)
 
 
+class _StartAction(argparse.Action):
+    """--start X Y [YAW]: two or three numbers."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        if len(values) not in (2, 3):
+            parser.error(f"argument {option_string}: expected X Y or X Y YAW, got {len(values)} numbers")
+        setattr(namespace, self.dest, tuple(values))
+
+
+def _difficulty(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+    if not (math.isfinite(v) and 0.0 <= v <= 1.0):
+        raise argparse.ArgumentTypeError(f"{text}: must be a number in [0, 1]")
+    return v
+
+
+def cmd_terrain(args) -> int:
+    from pathlib import Path
+
+    from footfall.outputs import Output, check_outputs, make_parent
+    from footfall.sim_backends import terrain_gen
+    out = Path(args.out)
+    if out.suffix.lower() != ".npy":
+        raise ValueError(f"--out {out}: the height map is written as .npy (its sidecar .json beside it)")
+    hint = ", pass --overwrite to replace it"
+    check_outputs([Output("--out", out, args.overwrite, hint),
+                   Output("--out's sidecar", out.with_suffix(".json"), args.overwrite, hint)])
+    t = terrain_gen.generate(args.kind, args.difficulty, args.seed)
+    make_parent(out)
+    terrain_gen.save(t, out, overwrite=True)
+    nx, ny = t.heights.shape
+    print(f"{t.kind} at difficulty {t.difficulty:g} (seed {t.seed}): {nx} x {ny} cells of {100 * t.resolution:g} cm, "
+          f"x {t.origin[0]:g}..{t.origin[0] + (nx - 1) * t.resolution:.2f} m, start {t.start[0]:g} m, goal "
+          f"{t.goal[0]:.2f} m; wrote {out} and {out.with_suffix('.json')}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from footfall.runner import BACKENDS, STATE_SOURCES, VMC_MODES, scenario_names
 
@@ -313,6 +353,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "0.6 m inside its low-x and high-x edges)")
     r.add_argument("--resolution", type=float, help="terrain file: cell size [m] (else from the .npz or a sidecar .json)")
     r.add_argument("--scale", type=float, help="terrain PNG: metres for white (else from a sidecar .json)")
+    r.add_argument("--start", nargs="+", type=_finite, action=_StartAction, metavar="X_Y_YAW",
+                   help="X Y [YAW]: start pose in world x, y [m] and yaw [rad] (default: the scenario's or the terrain "
+                        "sidecar's, else 0.6 m inside the terrain's low-x edge)")
     r.add_argument("--goal", nargs=2, type=_finite, metavar=("X", "Y"),
                    help="goal in world x, y [m] (default: the scenario's, or 1.5 m ahead)")
     r.add_argument("--duration", type=_duration, default=None, metavar="S",
@@ -425,7 +468,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="pallet", choices=scenario_names())
     p.add_argument("--terrain", metavar="FILE", help="height map .npy/.npz/.png instead of a scenario")
     p.add_argument("--resolution", type=float, help="terrain file: cell size [m]")
-    p.add_argument("--scale", type=float, help="terrain PNG: metres per grey level step")
+    p.add_argument("--scale", type=float, help="terrain PNG: metres for white (else from a sidecar .json)")
+    p.add_argument("--start", nargs="+", type=_finite, action=_StartAction, metavar="X_Y_YAW",
+                   help="X Y [YAW]: start pose, world x, y [m] and yaw [rad] (as footfall run)")
     p.add_argument("--goal", nargs=2, type=_finite, metavar=("X", "Y"))
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--algorithm", default="dijkstra", choices=["dijkstra", "astar"])
@@ -451,6 +496,17 @@ def build_parser() -> argparse.ArgumentParser:
     from footfall.trials import add_pegasus_arguments
     add_pegasus_arguments(t)
     t.set_defaults(func=cmd_trials)
+
+    tr = sub.add_parser("terrain", help="generated height maps for --terrain (footfall terrain generate -h)")
+    tg = tr.add_subparsers(dest="action", required=True, metavar="ACTION").add_parser(
+        "generate", help="a course of one kind at a difficulty (0-1), as .npy + sidecar .json")
+    tg.add_argument("--kind", required=True, choices=["rough", "stairs", "gaps", "stones", "ramps", "mixed"],
+                    help="what difficulty scales is listed per kind in the README")
+    tg.add_argument("--difficulty", type=_difficulty, default=0.5, metavar="D", help="0 (easiest) to 1 (default 0.5)")
+    tg.add_argument("--seed", type=_seed, default=0)
+    tg.add_argument("--out", required=True, metavar="FILE.npy")
+    tg.add_argument("--overwrite", action="store_true", help="replace an existing FILE.npy / FILE.json")
+    tg.set_defaults(func=cmd_terrain)
 
     f = sub.add_parser("foothold", help="the CNN foothold classifier: dataset, train, eval")
     f.add_argument("action", choices=["dataset", "train", "eval"])

@@ -2,15 +2,16 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 
 
 def plan_main(args) -> int:
-    from footfall.planning.planner import PlanningError, plan_with_info
+    from footfall.planning.planner import PlanningError, UnreachableError, plan_with_info
     from footfall.robots import load_robot
-    from footfall.runner import UserError, make_terrain
+    from footfall.runner import UserError, make_terrain, start_pose
 
     from .session import plan_to_dict
 
@@ -26,11 +27,16 @@ def plan_main(args) -> int:
             raise UserError(str(e)) from None
     else:
         terrain = make_terrain(args.scenario, args.seed, cfg)
+    if getattr(args, "start", None):
+        terrain.start = start_pose(terrain, args.start)
     goal = np.asarray(args.goal if args.goal else
                       (terrain.goal if terrain.goal is not None else terrain.start[:2] + [1.5, 0.0]), dtype=float)
     try:
         plan, info = plan_with_info(terrain.planner_map, cfg, terrain.start, goal, {"algorithm": args.algorithm,
                                                                                   "foothold": args.foothold})
+    except UnreachableError as e:  # valid input, no plan: exit 1
+        print(f"footfall plan: no plan: {e}", file=sys.stderr)
+        return 1
     except (PlanningError, ValueError) as e:
         raise UserError(str(e)) from None
     swings = sum(1 for s in plan.states if s.swing_leg is not None)

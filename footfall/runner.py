@@ -42,6 +42,7 @@ class RunOptions:
     terrain_resolution: float | None = None  # its cell size [m] (else from the .npz or a sidecar .json)
     terrain_scale: float | None = None  # PNG: metres for white (else from a sidecar .json)
     goal: tuple | None = None  # (x, y) world; default: 1.5 m ahead of the start
+    start: tuple | None = None  # (x, y[, yaw]) world; default: the scenario's or the terrain file's
     duration: float | None = None  # time limit [s]; None: 60, or 1.5 x the plan's duration + 10 s
     seed: int = 0
     vmc: str = "lstsq"
@@ -79,9 +80,11 @@ def _paper_plan(opt, cfg, terrain, truth, start_body, goal):
     kind = opt.foothold or opt.extra.get("foothold")
     if kind:
         options["foothold"] = kind
+    from footfall.planning.planner import UnreachableError, plan_with_info
     try:
-        from footfall.planning.planner import plan_with_info
         plan, pinfo = plan_with_info(terrain.planner_map, cfg, start, goal, options)
+    except UnreachableError:
+        raise  # a result (no plan), not bad input: see _walk
     except ValueError as e:
         raise UserError(str(e)) from None
     # start from where the feet really are: substitute each leg's foothold until its first swing
@@ -189,6 +192,18 @@ def terrain_for(opt: RunOptions, cfg):
         raise UserError(str(e)) from None
 
 
+def start_pose(terrain, start) -> np.ndarray:
+    """``--start X Y [YAW]`` as (x, y, yaw), checked to lie on the terrain."""
+    s = [float(v) for v in start]
+    if len(s) not in (2, 3) or not all(math.isfinite(v) for v in s):
+        raise UserError(f"--start {' '.join(map(str, start))}: expected X Y [YAW], finite numbers")
+    if not terrain.true_map.contains(s[0], s[1]):
+        x0, x1, y0, y1 = terrain.true_map.extent
+        raise UserError(f"start ({s[0]:.2f}, {s[1]:.2f}) is outside the terrain "
+                        f"(x in [{x0:.2f}, {x1:.2f}], y in [{y0:.2f}, {y1:.2f}])")
+    return np.array(s + [0.0] * (3 - len(s)))
+
+
 def _check_choice(kind: str, value: str, valid) -> None:
     if value not in valid:
         raise UserError(f"unknown {kind} '{value}'; valid {kind}s: {', '.join(valid)}")
@@ -231,6 +246,8 @@ def run(opt: RunOptions, observe=None) -> dict:
     if opt.planner is None:
         opt.planner = "paper" if terrain.goal is not None else "crawl"
     _check_choice("planner", opt.planner, PLANNERS)
+    if opt.start is not None:
+        terrain.start = start_pose(terrain, opt.start)
     start = terrain.start
     goal = np.asarray(opt.goal if opt.goal is not None else
                       (terrain.goal if terrain.goal is not None else (start[0] + 1.5, start[1])), dtype=float)
@@ -295,6 +312,20 @@ def _enable(opt, hal) -> None:
     enable = getattr(hal, "enable", None)
     if enable is not None and not getattr(hal, "enabled", False):
         enable()
+
+
+def _no_plan_report(opt, cfg, scenario, goal, start_body, terrain, why: str) -> dict:
+    """The run report when the planner found no way to the goal (nothing walked)."""
+    x, y = float(start_body.position[0]), float(start_body.position[1])
+    return {"robot": cfg.name, "backend": opt.backend, "scenario": scenario, "seed": opt.seed, "vmc": opt.vmc,
+            "state": opt.state, "goal": [float(goal[0]), float(goal[1])], "success": False,
+            "reason": f"no plan: {why}", "distance_m": 0.0,
+            "goal_error_m": round(float(np.hypot(goal[0] - x, goal[1] - y)), 4), "avg_speed_cm_s": 0.0,
+            "sim_time_s": 0.0, "wall_time_s": 0.0, "real_time_factor": 0.0, "falls": 0,
+            "base_height_min_m": round(float(start_body.position[2] - terrain.ground_height(x, y)), 4),
+            "max_roll_pitch_rad": 0.0, "steps": 0, "safety": {"latched": False}, "planner": opt.planner,
+            "plan": {"error": why}, "events": {},
+            "control": {"tick_us_p50": 0.0, "tick_us_p99": 0.0, "tick_us_max": 0.0, "overruns": 0}}
 
 
 def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, faults=(), observe=None,
@@ -381,7 +412,13 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
         plan = crawl_plan(truth.feet, start_body, goal, cfg.stance - off[:2], cfg.gait, cfg.body_height)
         replan = None
     else:
-        plan, replan, planner_info = _paper_plan(opt, cfg, terrain, truth, start_body, goal)
+        from footfall.planning.planner import UnreachableError
+        try:
+            plan, replan, planner_info = _paper_plan(opt, cfg, terrain, truth, start_body, goal)
+        except UnreachableError as e:  # valid input, goal not reached: a report, exit 1
+            if rec is not None:
+                rec.close()
+            return _no_plan_report(opt, cfg, scenario, goal, start_body, terrain, str(e))
     _stand_first(plan)
     planner_proc = None
     if replan is not None and opt.realtime:  # on the wall clock the planner never runs in a tick
@@ -419,7 +456,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
     def cog_xy(state):
         return (state.position + quat_to_matrix(state.orientation) @ off)[:2]
 
-    track = {"h_min": math.inf, "rp_max": 0.0, "start": cog_xy(truth), "level": 0, "n": 0}
+    track = {"h_min": math.inf, "rp_max": 0.0, "start": cog_xy(truth), "level": 0, "now": 0, "n": 0}
     rise = float(terrain.meta.get("rise", 0.0)) if terrain.meta else 0.0
 
     def monitor(t, frame, state):
@@ -442,7 +479,8 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
         if rise > 0.0 and track["n"] % 25 == 0:  # stairs: the highest step all four feet stood on
             feet = backend.truth().feet
             low = min(terrain.ground_height(f[0], f[1]) for f in feet)
-            track["level"] = max(track["level"], int(math.floor(low / rise + 0.5)))
+            track["now"] = int(math.floor(low / rise + 0.5))
+            track["level"] = max(track["level"], track["now"])
         rp = quat_to_rpy(state.orientation)
         track["rp_max"] = max(track["rp_max"], abs(rp[0]), abs(rp[1]))
         h = state.position[2] - terrain.ground_height(state.position[0], state.position[1])
@@ -549,6 +587,8 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
         "max_roll_pitch_rad": round(float(track["rp_max"]), 4),
         "steps": steps,
         **({"stairs": {"steps_climbed": track["level"], "steps_total": int(terrain.meta.get("steps", 0)),
+                       "steps_descended": track["level"] - track["now"],
+                       "steps_down_total": int(terrain.meta.get("steps_down", 0)),
                        "rise_m": rise}} if rise > 0.0 else {}),
         "safety": safety,
         "planner": opt.planner, **({"plan": planner_info} if planner_info else {}),

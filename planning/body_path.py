@@ -7,9 +7,15 @@ The body cost of a cell reflects how desirable it is for the CoG to be there:
         + w23 * estimated roll/pitch from the mean heights under left/right and front/hind feet.
 
 Cells where a nominal foothold falls off the map, or where the estimated height range between
-the four foot areas exceeds ``max_step`` (a wall), are impassable. Dijkstra (scipy's C
-implementation) or A* (heapq, as an option) then finds the cheapest 8-connected path from start
-to goal on a grid coarser than the height map (``resolution``, 4 cm by default) for speed.
+the four foot areas exceeds ``max_step`` (a wall), are impassable -- unless the foot areas lie
+on a slope the body can follow (stairs, a ramp: tilt at most ``max_slope``, no foot area with
+a rise above ``max_step`` within ``rise_window``): a long stance spans two or three stair rises.
+Gaps narrower than the robot's limit (:mod:`footfall.planning.gaps`) are no walls: the heights
+are taken with them filled to their banks' level, and the footstep planner steps over them.
+When no path is found the error names what blocks the straight line (a gap too wide, a step too
+high) where it can. Dijkstra (scipy's C implementation) or A* (heapq, as an option) then finds
+the cheapest 8-connected path from start to goal on a grid coarser than the height map
+(``resolution``, 4 cm by default) for speed.
 """
 from __future__ import annotations
 
@@ -24,11 +30,16 @@ from scipy.sparse.csgraph import dijkstra as _cs_dijkstra
 
 from footfall.hal.types import HeightMap
 
+from .gaps import GapMap, blocking_feature
 from .terrain_cost import CostMap, _fill_nan
 
 
 class PlanningError(ValueError):
     """A user-caused planning failure (goal off the map, unreachable goal): one clear message."""
+
+
+class UnreachableError(PlanningError):
+    """Valid input, but no plan: the message names the rule and the place that blocked it."""
 
 
 @dataclass
@@ -43,6 +54,11 @@ class BodyPathParams:
     rollpitch_ref: float = np.deg2rad(20.0)  # estimated pitch costing 1 [rad]
     roll_gain: float = 4.0  # roll costs this much more than pitch (narrower support)
     max_step: float | None = None  # impassable height range between foot areas; None: 0.5 leg
+    # ... unless the four foot areas lie on a slope (stairs, a ramp) the body can follow: the plane
+    # through them tilts at most max_slope, they twist out of it by at most max_step, and no foot
+    # area has a rise of more than max_step within rise_window around it (a wall)
+    max_slope: float = 0.55  # [rad] (HyQ on 15 cm stairs of 30 cm run: 0.49)
+    rise_window: float = 0.20  # [m] square side
     algorithm: str = "dijkstra"  # or "astar"
     smooth: int = 5  # moving-average window over path cells (odd)
     spacing: float = 0.02  # resampled path spacing [m]
@@ -74,13 +90,18 @@ def _check_inside(hm: HeightMap, xy, what: str) -> None:
 
 
 def body_cost_map(height_map: HeightMap, cost_map: CostMap, stance_xy: np.ndarray, leg_length: float,
-                  start_xy, goal_xy, params: BodyPathParams | None = None) -> BodyCostMap:
-    """Body cost ``c_b`` on the coarse grid, for a body yawed along start -> goal."""
+                  start_xy, goal_xy, params: BodyPathParams | None = None,
+                  gaps: GapMap | None = None) -> BodyCostMap:
+    """Body cost ``c_b`` on the coarse grid, for a body yawed along start -> goal; ``gaps``
+    (crossable gaps) are seen at their banks' level."""
     p = params or BodyPathParams()
     res = float(height_map.resolution)
     step = max(1, int(round(p.resolution / res)))
     nx, ny = height_map.shape
-    h, _ = _fill_nan(np.asarray(height_map.heights, dtype=float))
+    if gaps is not None and gaps.any:
+        h = gaps.filled
+    else:
+        h, _ = _fill_nan(np.asarray(height_map.heights, dtype=float))
     k = max(1, int(round(p.foot_area / res)))
     k += 1 - k % 2
     ct = ndimage.uniform_filter(cost_map.cost, size=k, mode="nearest")
@@ -94,7 +115,10 @@ def body_cost_map(height_map: HeightMap, cost_map: CostMap, stance_xy: np.ndarra
     II, JJ = np.meshgrid(I, J, indexing="ij")
     valid = np.ones(II.shape, bool)
     t_sum = np.zeros(II.shape)
-    hl = []
+    hl, rise = [], []
+    kw = max(1, int(round(p.rise_window / res)))
+    kw += 1 - kw % 2
+    local = ndimage.maximum_filter(h, size=kw, mode="nearest") - ndimage.minimum_filter(h, size=kw, mode="nearest")
     for fx, fy in np.asarray(stance_xy, float):
         di = int(round((c * fx - s * fy) / res))
         dj = int(round((s * fx + c * fy) / res))
@@ -104,6 +128,7 @@ def body_cost_map(height_map: HeightMap, cost_map: CostMap, stance_xy: np.ndarra
         fi, fj = np.clip(fi, 0, nx - 1), np.clip(fj, 0, ny - 1)
         t_sum += ct[fi, fj]
         hl.append(hm[fi, fj])
+        rise.append(local[fi, fj])
     hl = np.array(hl)  # LF RF LH RH
     width = max(1e-3, float(np.mean(np.abs(stance_xy[[0, 2], 1] - stance_xy[[1, 3], 1]))))
     length = max(1e-3, float(np.mean(np.abs(stance_xy[[0, 1], 0] - stance_xy[[2, 3], 0]))))
@@ -116,7 +141,11 @@ def body_cost_map(height_map: HeightMap, cost_map: CostMap, stance_xy: np.ndarra
     c_goal = np.abs((X - start_xy[0]) * n[0] + (Y - start_xy[1]) * n[1]) / p.goal_ref
     cb = p.w_terrain * t_sum / 4.0 + p.w_goal * c_goal + p.w_rollpitch * c_rp
     max_step = p.max_step if p.max_step is not None else 0.5 * leg_length
-    valid &= (hl.max(axis=0) - hl.min(axis=0)) <= max_step
+    level = (hl.max(axis=0) - hl.min(axis=0)) <= max_step
+    twist = 0.5 * np.abs(hl[0] - hl[1] - hl[2] + hl[3])
+    slope = ((np.maximum(np.abs(roll), np.abs(pitch)) <= p.max_slope) & (twist <= max_step)
+             & (np.max(rise, axis=0) <= max_step))
+    valid &= level | slope
     cb = np.where(valid, cb, np.inf)
     return BodyCostMap(cb, res * step, tuple(height_map.origin), step, yaw)
 
@@ -241,12 +270,12 @@ def _smooth_resample(pts: np.ndarray, window: int, spacing: float) -> np.ndarray
 
 
 def plan_body_path(height_map: HeightMap, cost_map: CostMap, stance_xy: np.ndarray, leg_length: float,
-                   start_xy, goal_xy, params: BodyPathParams | None = None):
+                   start_xy, goal_xy, params: BodyPathParams | None = None, gaps: GapMap | None = None):
     """World CoG path (N, 2) from start to goal, and the body cost map it was searched on."""
     p = params or BodyPathParams()
     _check_inside(height_map, start_xy, "start")
     _check_inside(height_map, goal_xy, "goal")
-    bmap = body_cost_map(height_map, cost_map, stance_xy, leg_length, start_xy, goal_xy, p)
+    bmap = body_cost_map(height_map, cost_map, stance_xy, leg_length, start_xy, goal_xy, p, gaps)
     NX, NY = bmap.cost.shape
     si, sj = bmap.index(*start_xy)
     gi, gj = bmap.index(*goal_xy)
@@ -254,17 +283,20 @@ def plan_body_path(height_map: HeightMap, cost_map: CostMap, stance_xy: np.ndarr
     sj, gj = min(max(sj, 0), NY - 1), min(max(gj, 0), NY - 1)
     gx, gy = float(goal_xy[0]), float(goal_xy[1])
     if not np.isfinite(bmap.cost[gi, gj]):
-        raise PlanningError(f"goal ({gx:.2f}, {gy:.2f}) is not a feasible body position: the robot's "
-                            "feet would be off the map or across a step higher than it can take")
+        raise UnreachableError(f"goal ({gx:.2f}, {gy:.2f}) is not a feasible body position: the robot's "
+                               "feet would be off the map or across a step higher than it can take")
     cost = bmap.cost.copy()
     if not np.isfinite(cost[si, sj]):  # the robot stands there already: let it leave
         fin = bmap.cost[np.isfinite(bmap.cost)]
         cost[si, sj] = float(fin.max()) if fin.size else 0.0
     path, _ = grid_shortest_path(cost, (si, sj), (gi, gj), bmap.resolution, p.w_distance, p.algorithm)
     if path is None:
-        raise PlanningError(f"goal ({gx:.2f}, {gy:.2f}) is unreachable from start "
+        max_step = p.max_step if p.max_step is not None else 0.5 * leg_length
+        why = blocking_feature(height_map, start_xy, goal_xy, gaps.max_gap if gaps is not None else 0.0,
+                               max_step)
+        raise UnreachableError(f"goal ({gx:.2f}, {gy:.2f}) is unreachable from start "
                             f"({float(start_xy[0]):.2f}, {float(start_xy[1]):.2f}): no passable "
-                            "body path over this terrain")
+                            "body path over this terrain" + (f": {why}" if why else ""))
     ij = np.array(path)
     pts = bmap.xy(ij[:, 0], ij[:, 1])
     pts[0] = start_xy

@@ -288,6 +288,21 @@ def _origin(value, field: str, where: str) -> tuple:
     return a
 
 
+def _pose(value, field: str, where: str, hm: HeightMap, yaw: bool) -> np.ndarray:
+    """A sidecar's start ([x, y] or [x, y, yaw]) or goal ([x, y]): finite, on the map."""
+    shape = "[x, y] or [x, y, yaw]" if yaw else "[x, y]"
+    ok = isinstance(value, (list, tuple)) and len(value) in ((2, 3) if yaw else (2,)) and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in value)
+    if not ok:
+        raise TerrainFileError(f"{where}: {field} must be {shape} (finite numbers, m and rad), got {_show(value)}")
+    x0, x1, y0, y1 = hm.extent
+    if not (x0 <= value[0] <= x1 and y0 <= value[1] <= y1):
+        raise TerrainFileError(f"{where}: {field} ({value[0]:g}, {value[1]:g}) is outside the map "
+                               f"(x {x0:.2f}..{x1:.2f} m, y {y0:.2f}..{y1:.2f} m)")
+    v = [float(a) for a in value]
+    return np.array(v + [0.0] * (yaw and len(v) == 2))
+
+
 def _check_shape(p: Path, shape, dtype, max_cells: int) -> None:
     """Before the heights are read: a 2-D grid of numbers, at least 2 x 2, at most ``max_cells``."""
     if dtype is not None and (dtype.kind not in "biuf" or dtype.hasobject):
@@ -325,8 +340,12 @@ def load_terrain_file(path, resolution: float | None = None, origin=None, scale:
                       max_cells: int = MAX_TERRAIN_CELLS) -> Terrain:
     """A :class:`Terrain` from a height-map file (see the module doc for the formats).
 
-    The map is both the simulator's ground (``use_heightfield``) and the planner's map; the
-    start is 0.6 m inside the low-x edge, the goal 0.6 m inside the high-x edge, both centred.
+    The map is both the simulator's ground (``use_heightfield``) and the planner's map. Heights
+    are indexed ``[i, j]``: axis 0 is world x, axis 1 world y, and cell ``[i, j]`` is centred at
+    ``origin + (i, j) * resolution`` (``origin`` is cell ``[0, 0]``'s centre; default: x 0, the map
+    centred on y 0). A PNG's rows run from +y (top) to -y, its columns along +x. The start is the
+    sidecar's ``start`` ([x, y] or [x, y, yaw]), else 0.6 m inside the low-x edge; the goal the
+    sidecar's ``goal``, else 0.6 m inside the high-x edge; both centred in y by default.
     Every problem (unreadable file or sidecar, a grid that is not 2-D or larger than
     ``max_cells``, non-numeric, non-finite or absurd heights, resolution, origin or scale) raises
     :class:`TerrainFileError` (a ValueError) with one line naming the file and the field, before
@@ -415,5 +434,56 @@ def load_terrain_file(path, resolution: float | None = None, origin=None, scale:
     inset = min(0.6, (x1 - x0) / 4)
     start = np.array([x0 + inset, yc, 0.0])
     goal = np.array([x1 - inset, yc])
+    if "start" in side:
+        start = _pose(side["start"], '"start"', in_side, hm, yaw=True)
+    if "goal" in side:
+        goal = _pose(side["goal"], '"goal"', in_side, hm, yaw=False)
     return Terrain(f"file:{p.name}", hm, HeightMap(heights.copy(), resolution, origin), start=start, goal=goal,
-                   use_heightfield=True)
+                   use_heightfield=True, meta=_stairs_meta(side.get("meta"), hm, start[:2], goal))
+
+
+def _stairs_meta(meta, hm: HeightMap, start, goal) -> dict:
+    """Stairs facts for the run report (``rise``, ``steps`` up, ``steps_down``): from the sidecar's
+    ``meta`` (``rise_m``, ``steps_up``, ``steps_down``, as ``footfall terrain generate`` writes
+    them), else found on the straight line from start to goal: flights of three or more rises in
+    a row the same way (treads of 15 cm or more), of one size (within 20 %, above 3 cm, each
+    within 2 cm of run), counted up and down; {} when there are none."""
+    if isinstance(meta, dict) and isinstance(meta.get("rise_m"), (int, float)) and meta["rise_m"] > 0:
+        up, down = meta.get("steps_up", 0), meta.get("steps_down", 0)
+        if isinstance(up, int) and isinstance(down, int):
+            return {"rise": float(meta["rise_m"]), "steps": up, "steps_down": down}
+    a, b = np.asarray(start, float), np.asarray(goal, float)
+    L = float(np.hypot(*(b - a)))
+    if L < 0.1:
+        return {}
+    s = np.arange(0.0, L, 0.5 * hm.resolution)
+    z = np.asarray(hm.height(a[0] + (b[0] - a[0]) * s / L, a[1] + (b[1] - a[1]) * s / L), float)
+    k = max(1, int(round(0.02 / (0.5 * hm.resolution))))
+    jump = z[k:] - z[:-k]
+    from scipy import ndimage
+    rises, where = [], []
+    for big in (jump > 0.03, jump < -0.03):  # a rise, then a drop 2 cm on, are two
+        labels, n = ndimage.label(big)
+        for i in range(1, n + 1):
+            idx = np.flatnonzero(labels == i)
+            rises.append(jump[idx[np.argmax(np.abs(jump[idx]))]])
+            where.append(s[idx[0]])
+    if not rises:
+        return {}
+    order = np.argsort(where)
+    rises, where, n = np.array(rises)[order], np.array(where)[order], len(rises)
+    # flights: three or more rises in a row the same way, treads of 15 cm or more between them
+    # (a block or a trench rises and drops; blocks stacked at random seldom make three)
+    flight = np.zeros(n, bool)
+    start = 0
+    for i in range(1, n + 1):
+        if (i == n or np.sign(rises[i]) != np.sign(rises[i - 1]) or where[i] - where[i - 1] < 0.15
+                or abs(abs(rises[i]) - abs(rises[start])) > 0.2 * abs(rises[start])):
+            if i - start >= 3:
+                flight[start:i] = True
+            start = i
+    if not flight.any():
+        return {}
+    rises = rises[flight]
+    size = float(np.median(np.abs(rises)))
+    return {"rise": size, "steps": int(np.sum(rises > 0)), "steps_down": int(np.sum(rises < 0))}
