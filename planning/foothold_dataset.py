@@ -32,12 +32,11 @@ the CNN's input:
    then not to its left, then the lowest index. With no such cell the label is the cell of
    best traversability score and the leg is flagged ``valid = False``.
 
-**Terrains.** Samples come from the project's courses (``sim_backends.scenarios.make_terrain``
-for Pegasus: stairs, pallet, two pallets, stepping stones, obstacles with every object
-included, flat) and from procedural ones made here (random stairs, block fields, ditches,
-ramps, smooth rubble). Each terrain gets fresh perception noise (0-4 mm); COG poses are sampled
-along the course from start to goal (or across a procedural terrain), heading within +-0.15
-rad, and the submaps are read around the efficient stance's nominal footholds.
+**Terrains.** Samples come from :mod:`~footfall.planning.foothold_terrain` (course-like
+kinds rasterised as the simulator's courses build them, and procedural ones; mirrored, tilted,
+offset and perceived with Gaussian or lidar-like noise). COG poses are sampled along each map,
+heading within +-0.15 rad, and the submaps are read around the efficient stance's nominal
+footholds; all poses of a map are labelled in one vectorised pass.
 
 :func:`build_dataset` writes ``foothold_dataset.npz`` and ``manifest.json`` (counts, seed,
 parameters, the npz's SHA-256); :func:`load_dataset` checks both and raises ``ValueError`` with
@@ -59,6 +58,7 @@ from scipy import ndimage
 
 from footfall.hal.types import HeightMap
 
+from .foothold_terrain import TERRAIN_KINDS, TERRAIN_WEIGHTS, make_sample_terrain, terrain_seed
 from .stance import EFFICIENT, NominalStance
 
 RES = 0.01
@@ -166,26 +166,32 @@ def stitch(submaps: np.ndarray) -> np.ndarray:
 
 # --------------------------------------------------------------------------- labeller
 def traversability(submaps: np.ndarray, p: LabelParams | None = None) -> dict:
-    """Roughness, slope, step height, score and validity of every cell of (4, 8, 30) submaps."""
+    """Roughness, slope, step height, score and validity of every cell of (4, 8, 30) submaps
+    (or a batch (N, 4, 8, 30): every map the same shape as the input)."""
     p = p or LabelParams()
     h = np.asarray(submaps, float)
+    single = h.ndim == 3
+    if single:
+        h = h[None]
     unknown = ~np.isfinite(h)
-    if unknown.any():
-        fill = np.where(unknown, np.nanmin(h) if np.isfinite(h).any() else 0.0, h)
-        h = fill
+    if unknown.any():  # unknown cells: the lowest known height of their sample, then not valid
+        with np.errstate(all="ignore"):
+            low = np.nanmin(np.where(unknown, np.nan, h).reshape(len(h), -1), axis=1)
+        low = np.where(np.isfinite(low), low, 0.0)
+        h = np.where(unknown, low[:, None, None, None], h)
     k = p.footprint
     n = 2 * k + 1
-    size = (1, n, n)
+    size = (1, 1, n, n)
     step = np.maximum(ndimage.maximum_filter(h, size=size, mode="nearest") - h,
                       h - ndimage.minimum_filter(h, size=size, mode="nearest"))
     off = np.arange(-k, k + 1) * RES
     sxx = float(np.sum(off * off))
     ones = np.full(n, 1.0 / n)
-    hc = h - np.mean(h, axis=(1, 2), keepdims=True)
+    hc = h - np.mean(h, axis=(2, 3), keepdims=True)
 
     def corr(a, kr, kc):
-        t = ndimage.correlate1d(a, kr, axis=1, mode="nearest")
-        return ndimage.correlate1d(t, kc, axis=2, mode="nearest")
+        t = ndimage.correlate1d(a, kr, axis=2, mode="nearest")
+        return ndimage.correlate1d(t, kc, axis=3, mode="nearest")
 
     mean = ndimage.uniform_filter(hc, size=size, mode="nearest")
     var = ndimage.uniform_filter(hc * hc, size=size, mode="nearest") - mean * mean
@@ -198,26 +204,33 @@ def traversability(submaps: np.ndarray, p: LabelParams | None = None) -> dict:
               + p.w_step * step / p.step_crit) / (p.w_rough + p.w_slope + p.w_step)
     valid = (rough < p.rough_crit) & (slope < p.slope_crit) & (step < p.step_crit)
     if unknown.any():
-        grown = ndimage.binary_dilation(unknown, structure=np.ones(size, bool))
-        valid &= ~grown
-    return {"rough": rough, "slope": slope, "step": step, "score": np.clip(1.0 - ratios, 0.0, 1.0),
-            "valid": valid, "heights": h}
+        valid &= ~ndimage.binary_dilation(unknown, structure=np.ones(size, bool))
+    out = {"rough": rough, "slope": slope, "step": step, "score": np.clip(1.0 - ratios, 0.0, 1.0),
+           "valid": valid, "heights": h}
+    return {key: v[0] for key, v in out.items()} if single else out
 
 
 def stance_plane(submaps: np.ndarray, stance: NominalStance = EFFICIENT) -> np.ndarray:
-    """(4, 8, 30) height of the plane the efficient stance keeps its COG height over, per cell."""
-    a = np.asarray(submaps, float).reshape(4, -1)
+    """Height of the plane the efficient stance keeps its COG height over, per cell: a plane
+    through the four submaps' median heights at the nominal footholds ((4, 8, 30) or batched)."""
+    a = np.asarray(submaps, float)
+    single = a.ndim == 3
+    a = a.reshape(-1, 4, SUB_ROWS * SUB_COLS)
     if np.isfinite(a).all():
-        med = np.median(a, axis=1)
+        med = np.median(a, axis=2)
     else:
-        med = np.nanmedian(a, axis=1)
-        med = np.where(np.isfinite(med), med, np.nanmean(med) if np.isfinite(med).any() else 0.0)
+        with np.errstate(all="ignore"):
+            med = np.nanmedian(a, axis=2)
+            fill = np.nanmean(med, axis=1, keepdims=True)
+        med = np.where(np.isfinite(med), med, np.where(np.isfinite(fill), fill, 0.0))
     xy = stance.footholds()
-    A = np.column_stack([np.ones(4), xy])
-    coef = np.linalg.lstsq(A, med, rcond=None)[0]
+    coef = med @ np.linalg.pinv(np.column_stack([np.ones(4), xy])).T  # (N, 3)
     dx = OFFSETS[:, 0].reshape(SUB_ROWS, SUB_COLS)
     dy = OFFSETS[:, 1].reshape(SUB_ROWS, SUB_COLS)
-    return coef[0] + coef[1] * (xy[:, 0, None, None] + dx) + coef[2] * (xy[:, 1, None, None] + dy)
+    gx = (xy[:, 0, None, None] + dx)[None]
+    gy = (xy[:, 1, None, None] + dy)[None]
+    plane = coef[:, 0, None, None, None] + coef[:, 1, None, None, None] * gx + coef[:, 2, None, None, None] * gy
+    return plane[0] if single else plane
 
 
 def feasibility_score(omega: float = 1.0) -> np.ndarray:
@@ -227,18 +240,20 @@ def feasibility_score(omega: float = 1.0) -> np.ndarray:
 
 def label_submaps(submaps: np.ndarray, params: LabelParams | None = None,
                   stance: NominalStance = EFFICIENT) -> dict:
-    """Labels of four submaps: ``{"labels": (4,) int, "valid": (4,) bool, ...maps}``."""
+    """Labels of four submaps: ``{"labels": (4,) int, "valid": (4,) bool, ...maps}``; a batch
+    (N, 4, 8, 30) gives (N, 4) labels and validity (one vectorised pass)."""
     p = params or LabelParams()
     t = traversability(submaps, p)
     plane = stance_plane(submaps, stance)
     dz = t["heights"] - plane
     feasible = (dz >= -p.below) & (dz <= p.above)
     ok = t["valid"] & feasible
-    key = np.where(ok, feasibility_score(p.omega) + _TIE, -np.inf).reshape(4, -1)
-    labels = np.argmax(key, axis=1)
-    valid = np.isfinite(key[np.arange(4), labels])
+    lead = ok.shape[:-2]
+    key = np.where(ok, feasibility_score(p.omega) + _TIE, -np.inf).reshape(*lead, -1)
+    labels = np.argmax(key, axis=-1)
+    valid = np.isfinite(np.take_along_axis(key, labels[..., None], axis=-1)[..., 0])
     if not valid.all():
-        fallback = np.argmax((t["score"] - 1e-3 * DIST).reshape(4, -1), axis=1)
+        fallback = np.argmax((t["score"] - 1e-3 * DIST).reshape(*lead, -1), axis=-1)
         labels = np.where(valid, labels, fallback)
     return {"labels": labels.astype(np.int64), "valid": valid, "ok": ok, "feasible": feasible,
             "traversable": t["valid"], "score": t["score"], "plane": plane}
@@ -284,87 +299,7 @@ def select_footholds(height_map: HeightMap, cog_xy, yaw: float, selector,
     return np.column_stack([xy, np.asarray(height_map.heights)[i, j]])
 
 
-# --------------------------------------------------------------------------- terrains
-PROCEDURAL = ("p-stairs", "p-blocks", "p-ditch", "p-ramp", "p-rubble")
-SCENARIO_KINDS = ("stairs", "pallet", "two-pallets", "stepping-stones", "obstacles", "flat")
-TERRAIN_KINDS = SCENARIO_KINDS + PROCEDURAL
-# sampling weights: mostly stairs and step-like ground, some flat
-TERRAIN_WEIGHTS = {"stairs": 3, "pallet": 1, "two-pallets": 1, "stepping-stones": 1, "obstacles": 1,
-                   "flat": 0.5, "p-stairs": 3, "p-blocks": 2, "p-ditch": 1, "p-ramp": 1, "p-rubble": 1}
-
-
-def _grid(x0, x1, y0, y1):
-    nx = int(round((x1 - x0) / RES)) + 1
-    ny = int(round((y1 - y0) / RES)) + 1
-    X, Y = np.meshgrid(x0 + np.arange(nx) * RES, y0 + np.arange(ny) * RES, indexing="ij")
-    return X, Y
-
-
-def _procedural(kind: str, rng) -> tuple:
-    """(heights (nx, ny), origin, x range for the COG, y range for the COG)."""
-    X, Y = _grid(-1.0, 4.0, -1.0, 1.0)
-    h = np.zeros_like(X)
-    if kind == "p-stairs":
-        run, rise = rng.uniform(0.2, 0.4), rng.uniform(0.03, 0.15) * rng.choice([1, 1, -1])
-        x0 = rng.uniform(0.3, 1.0)
-        k = np.floor((X - x0) / run) + 1
-        h = np.clip(k, 0, int(rng.integers(3, 8))) * rise
-        if rise < 0:
-            h -= h.min()
-    elif kind == "p-blocks":
-        for _ in range(int(rng.integers(10, 30))):
-            cx, cy = rng.uniform(-0.5, 3.5), rng.uniform(-0.8, 0.8)
-            a, b = rng.uniform(0.04, 0.3), rng.uniform(0.04, 0.3)
-            yaw = rng.uniform(-0.5, 0.5)
-            c, s = math.cos(yaw), math.sin(yaw)
-            lx, ly = c * (X - cx) + s * (Y - cy), -s * (X - cx) + c * (Y - cy)
-            inside = (np.abs(lx) <= a) & (np.abs(ly) <= b)
-            h[inside] = np.maximum(h[inside], rng.uniform(0.02, 0.15))
-    elif kind == "p-ditch":
-        for _ in range(int(rng.integers(1, 4))):
-            x0, w = rng.uniform(0.0, 3.0), rng.uniform(0.03, 0.15)
-            h[(X >= x0) & (X <= x0 + w)] = -rng.uniform(0.05, 0.3)
-    elif kind == "p-ramp":
-        x0, L = rng.uniform(0.3, 1.0), rng.uniform(0.4, 1.5)
-        ang = math.radians(rng.uniform(5.0, 35.0))
-        h = np.clip(X - x0, 0.0, L) * math.tan(ang)
-    elif kind == "p-rubble":
-        raw = rng.normal(0.0, 1.0, X.shape)
-        sig = rng.uniform(2.0, 6.0)
-        sm = ndimage.gaussian_filter(raw, sig)
-        h = sm / max(sm.std(), 1e-9) * rng.uniform(0.003, 0.02)
-    else:
-        raise ValueError(f"unknown procedural terrain '{kind}'")
-    return h, (float(X[0, 0]), float(Y[0, 0])), (-0.3, 3.3), (-0.25, 0.25)
-
-
-def make_sample_terrain(kind: str, seed: int, robot_cfg=None) -> tuple:
-    """(HeightMap with perception noise, x range, y range) for a terrain kind and seed."""
-    rng = np.random.default_rng(seed)
-    if kind in PROCEDURAL:
-        h, origin, xr, yr = _procedural(kind, rng)
-    else:
-        from footfall.sim_backends.scenarios import make_terrain
-        t = make_terrain(kind, seed=int(seed), robot_cfg=robot_cfg)
-        h = np.asarray(t.true_map.heights, float).copy()
-        origin = tuple(t.true_map.origin)
-        x_start = float(t.start[0])
-        x_goal = float(t.goal[0]) if t.goal is not None else x_start + 3.0
-        xr = (min(x_start, x_goal) - 0.1, max(x_start, x_goal) + 0.1)
-        yr = (-0.1, 0.1)
-    sigma = rng.uniform(0.0, 0.004)
-    h = h + rng.normal(0.0, sigma, h.shape)
-    return HeightMap(h, RES, origin), xr, yr
-
-
-def _pegasus_cfg():
-    try:
-        from footfall.robots import load_robot
-        return load_robot("pegasus")
-    except Exception:  # noqa: BLE001 - the courses fall back to HyQ-sized ones
-        return None
-
-
+# --------------------------------------------------------------------------- sets
 def sample_poses(rng, xr, yr, n: int) -> np.ndarray:
     """(n, 3) COG x, y, yaw: x across the range, y within it, heading +-0.15 rad."""
     return np.column_stack([rng.uniform(*xr, n), rng.uniform(*yr, n), rng.uniform(-0.15, 0.15, n)])
@@ -381,22 +316,42 @@ def _progress(done: int, total: int, t0: float, what: str) -> None:
     sys.stderr.flush()
 
 
-def generate(samples: int, seed: int, per_terrain: int = 40, params: LabelParams | None = None,
-             stance: NominalStance = EFFICIENT, progress: bool = False, kinds=None,
-             keep_easy: float = KEEP_EASY) -> dict:
-    """Arrays of a dataset (not saved): submaps, labels, valid, kind, group, pose.
+def terrain_samples(hm: HeightMap, xr, yr, rng, m: int, params: LabelParams | None = None,
+                    stance: NominalStance = EFFICIENT, keep_easy: float = KEEP_EASY) -> tuple:
+    """Up to ``m`` labelled samples on one map: (submaps (k, 4, 8, 30), labels, valid, poses).
 
     A pose where every leg's label lies within 2 cm of its nominal foothold (the nominal
-    foothold itself would pass the 2 cm metric) is kept with probability ``keep_easy`` only, so
-    that the dataset is about the decisions.
+    foothold itself would pass the 2 cm metric) is kept with probability ``keep_easy`` only.
+    """
+    poses = sample_poses(rng, xr, yr, 6 * m)
+    sub = np.stack([extract_submaps(hm, stance.world_footholds((x, y), yaw), yaw) for x, y, yaw in poses])
+    if not np.isfinite(sub).all():  # off the map: keep the sample's lowest known height
+        with np.errstate(all="ignore"):
+            low = np.nanmin(sub.reshape(len(sub), -1), axis=1)
+        sub = np.where(np.isfinite(sub), sub, np.where(np.isfinite(low), low, 0.0)[:, None, None, None])
+    sub = sub.astype(np.float32)  # the label is the labeller's on exactly the stored input
+    lab = label_submaps(sub, params, stance)
+    easy = np.all(DIST_M[lab["labels"]] <= EASY_RADIUS, axis=1)
+    keep = np.flatnonzero(~easy | (rng.random(len(sub)) < keep_easy))[:m]
+    return sub[keep], lab["labels"][keep], lab["valid"][keep], poses[keep]
+
+
+def generate(samples: int, seed: int, per_terrain: int = 40, params: LabelParams | None = None,
+             stance: NominalStance = EFFICIENT, progress: bool = False, kinds=None,
+             keep_easy: float = KEEP_EASY, benchmark: bool = False, weights=None) -> dict:
+    """Arrays of a set (not saved): submaps, labels, valid, kind, group, pose.
+
+    Terrains come from :mod:`~footfall.planning.foothold_terrain` (kinds drawn with ``weights``,
+    the training mix by default); ``benchmark=True`` draws terrain seeds from the benchmark's
+    half of the seed space, which training sets never use.
     """
     if samples < 1:
         raise ValueError("samples must be at least 1")
     p = params or LabelParams()
     kinds = list(kinds or TERRAIN_KINDS)
-    w = np.array([TERRAIN_WEIGHTS.get(k, 1.0) for k in kinds], float)
-    w /= w.sum()
-    robot_cfg = _pegasus_cfg()
+    unknown = [k for k in kinds if k not in TERRAIN_KINDS]
+    if unknown:
+        raise ValueError(f"unknown terrain kind '{unknown[0]}'; valid: {', '.join(TERRAIN_KINDS)}")
     ss = np.random.SeedSequence(int(seed))
     sub = np.zeros((samples, 4, SUB_ROWS, SUB_COLS), np.float32)
     labels = np.zeros((samples, 4), np.int16)
@@ -408,30 +363,14 @@ def generate(samples: int, seed: int, per_terrain: int = 40, params: LabelParams
     n, g = 0, 0
     last = -1.0
     while n < samples:
-        child = ss.spawn(1)[0]
-        rng = np.random.default_rng(child)
-        kind = kinds[int(rng.choice(len(kinds), p=w))]
-        tseed = int(rng.integers(0, 2 ** 31 - 1))
-        hm, xr, yr = make_sample_terrain(kind, tseed, robot_cfg)
-        m = min(per_terrain, samples - n)
-        kept = 0
-        for x, y, yaw in sample_poses(rng, xr, yr, 6 * m):
-            if kept >= m:
-                break
-            s = extract_submaps(hm, stance.world_footholds((x, y), yaw), yaw)
-            if not np.isfinite(s).all():  # off the map: keep the map's edge height
-                s = np.where(np.isfinite(s), s, np.nanmin(s) if np.isfinite(s).any() else 0.0)
-            lab = label_submaps(s, p, stance)
-            if np.all(DIST_M[lab["labels"]] <= EASY_RADIUS) and rng.random() >= keep_easy:
-                continue
-            kept += 1
-            sub[n] = s
-            labels[n] = lab["labels"]
-            valid[n] = lab["valid"]
-            kind_idx[n] = kinds.index(kind)
-            group[n] = g
-            pose[n] = (x, y, yaw)
-            n += 1
+        rng = np.random.default_rng(ss.spawn(1)[0])
+        kind, tseed = terrain_seed(rng, kinds, TERRAIN_WEIGHTS if weights is None else weights, benchmark)
+        hm, xr, yr = make_sample_terrain(kind, tseed)
+        s, lab, val, ps = terrain_samples(hm, xr, yr, rng, min(per_terrain, samples - n), p, stance, keep_easy)
+        k = len(s)
+        sub[n:n + k], labels[n:n + k], valid[n:n + k], pose[n:n + k] = s, lab, val, ps
+        kind_idx[n:n + k], group[n:n + k] = kinds.index(kind), g
+        n += k
         g += 1
         if progress and (time.perf_counter() - last > 0.2 or n >= samples):
             last = time.perf_counter()
