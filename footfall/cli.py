@@ -290,7 +290,7 @@ def cmd_trials(args) -> int:
 def cmd_foothold(args) -> int:
     from footfall.planning import foothold_cli
     fn = {"dataset": foothold_cli.main_dataset, "train": foothold_cli.main_train,
-          "eval": foothold_cli.main_eval}[args.action]
+          "eval": foothold_cli.main_eval, "benchmark": foothold_cli.main_benchmark}[args.action]
     return fn(args.rest)
 
 
@@ -445,8 +445,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_pegasus_arguments(t)
     t.set_defaults(func=cmd_trials)
 
-    f = sub.add_parser("foothold", help="the CNN foothold classifier: dataset, train, eval")
-    f.add_argument("action", choices=["dataset", "train", "eval"])
+    f = sub.add_parser("foothold", help="the CNN foothold classifier: dataset, train, eval, benchmark")
+    f.add_argument("action", choices=["dataset", "train", "eval", "benchmark"])
     f.add_argument("rest", nargs=argparse.REMAINDER, help="options of the action (see footfall foothold ACTION -h)")
     f.set_defaults(func=cmd_foothold)
     return ap

@@ -2,8 +2,10 @@
 
 Both selectors get the same four submaps (a stairs course, seed 0, around the efficient
 stance's nominal footholds) and return the (4, 2) foothold offsets; each is timed per call
-(median over ``n`` calls after a warm-up) on one thread. Targets (issue 7): CNN <= 1 ms for the
-four legs and >= 20 x faster than the labeller.
+(median over ``n`` calls after a warm-up) on one thread. The CNN is the planner's selector (the
+compiled float32 forward pass of :mod:`~footfall.planning.foothold_fast`); the float32 torch
+forward is timed beside it, and the batched call for 64 COG positions at once per position.
+Target (issue 19): CNN <= 100 us for the four legs (median, quiet machine).
 """
 from __future__ import annotations
 
@@ -11,8 +13,7 @@ import time
 
 import numpy as np
 
-TARGET_MS = 1.0
-TARGET_SPEEDUP = 20.0
+TARGET_MS = 0.1
 
 
 def _time(fn, arg, n: int) -> np.ndarray:
@@ -28,11 +29,10 @@ def _time(fn, arg, n: int) -> np.ndarray:
 
 def bench_input(seed: int = 0) -> np.ndarray:
     """(4, 8, 30) submaps from the stairs course with a foot near a step edge."""
-    from footfall.robots import load_robot
-
-    from .foothold_dataset import extract_submaps, make_sample_terrain
+    from .foothold_dataset import extract_submaps
+    from .foothold_terrain import make_sample_terrain
     from .stance import EFFICIENT
-    hm, xr, _ = make_sample_terrain("stairs", seed, load_robot("pegasus"))
+    hm, xr, _ = make_sample_terrain("stairs", seed)
     x = 0.5 * (xr[0] + xr[1])
     return extract_submaps(hm, EFFICIENT.world_footholds((x, 0.0), 0.0), 0.0)
 
@@ -46,27 +46,34 @@ def run_bench(n: int = 2000, checkpoint=None, threads: int = 1, quiet: bool = Fa
     torch.set_num_threads(int(threads))
     sub = bench_input()
     cnn = CnnFootholdSelector.load(checkpoint)
+    ref = CnnFootholdSelector(cnn.net, backend="torch")
     heur = HeuristicFootholdSelector()
+    many = np.repeat(sub[None].astype(np.float32), 64, axis=0)
     tc = _time(cnn.select, sub, n)
+    tr = _time(ref.select, sub, max(200, n // 5))
+    tb = _time(cnn.select_batch, many, max(50, n // 20)) / len(many)
     th = _time(heur.select, sub, max(200, n // 5))
-    c_ms, h_ms = float(np.median(tc) * 1e3), float(np.median(th) * 1e3)
+    med = lambda t: float(np.median(t) * 1e3)  # noqa: E731
+    p99 = lambda t: float(np.percentile(t, 99) * 1e3)  # noqa: E731
+    c_ms = med(tc)
     out = {
-        "cnn_ms": c_ms, "cnn_p99_ms": float(np.percentile(tc, 99) * 1e3),
-        "heuristic_ms": h_ms, "heuristic_p99_ms": float(np.percentile(th, 99) * 1e3),
-        "speedup": h_ms / c_ms, "target_ms": TARGET_MS, "target_speedup": TARGET_SPEEDUP,
-        "cnn_within_target": c_ms <= TARGET_MS, "speedup_within_target": h_ms / c_ms >= TARGET_SPEEDUP,
+        "cnn_ms": c_ms, "cnn_p99_ms": p99(tc), "cnn_torch_ms": med(tr), "cnn_torch_p99_ms": p99(tr),
+        "cnn_batched_per_position_ms": med(tb), "heuristic_ms": med(th), "heuristic_p99_ms": p99(th),
+        "target_ms": TARGET_MS, "cnn_within_target": c_ms <= TARGET_MS,
+        "same_as_torch": bool(np.array_equal(cnn.select(sub), ref.select(sub))),
         "same_footholds_cells": int(np.sum(np.all(np.isclose(cnn.select(sub), heur.select(sub)), axis=1))),
         "threads": int(threads), "calls": int(n),
     }
     if not quiet:
         ok = lambda b: "ok" if b else "MISSED"  # noqa: E731
         print(f"foothold selection, four legs, one thread ({n} calls, median):")
-        print(f"  CNN        {1e3 * c_ms:8.1f} us  (p99 {1e3 * out['cnn_p99_ms']:.1f} us)   target <= "
+        print(f"  CNN (compiled)    {1e3 * c_ms:8.1f} us  (p99 {1e3 * out['cnn_p99_ms']:.1f} us)   target <= "
               f"{1e3 * TARGET_MS:.0f} us: {ok(out['cnn_within_target'])}")
-        print(f"  heuristic  {1e3 * h_ms:8.1f} us  (p99 {1e3 * out['heuristic_p99_ms']:.1f} us)")
-        print(f"  speed-up   {out['speedup']:8.1f} x   target >= {TARGET_SPEEDUP:.0f} x: "
-              f"{ok(out['speedup_within_target'])}")
-        print(f"  footholds agreeing on this input: {out['same_footholds_cells']}/4")
+        print(f"  CNN, 64 positions in one call: {1e3 * out['cnn_batched_per_position_ms']:8.1f} us per position")
+        print(f"  CNN (torch f32)   {1e3 * out['cnn_torch_ms']:8.1f} us  (p99 {1e3 * out['cnn_torch_p99_ms']:.1f} us)"
+              f"   same cells: {out['same_as_torch']}")
+        print(f"  heuristic         {1e3 * out['heuristic_ms']:8.1f} us  (p99 {1e3 * out['heuristic_p99_ms']:.1f} us)")
+        print(f"  footholds agreeing with the heuristic on this input: {out['same_footholds_cells']}/4")
     return out
 
 

@@ -1,6 +1,7 @@
 """Command-line entry points the ``footfall foothold ...`` sub-commands call.
 
-``main_dataset(argv)``, ``main_train(argv)``, ``main_eval(argv)`` and ``main_bench(argv)`` each
+``main_dataset(argv)``, ``main_train(argv)``, ``main_eval(argv)``, ``main_benchmark(argv)`` and
+``main_bench(argv)`` each
 parse their own arguments (argparse), print a progress bar on stderr and a JSON summary on
 stdout, and return an exit code: 0 on success, 2 with one ``error: ...`` line on a user error
 (bad or corrupt dataset, checkpoint, directory), never a traceback.
@@ -43,21 +44,27 @@ def main_dataset(argv=None) -> int:
 
 
 def main_train(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="footfall foothold train", description="train the foothold CNN")
-    ap.add_argument("--data", required=True, help="dataset directory (footfall foothold dataset --out)")
-    ap.add_argument("--out", required=True, help="checkpoint to write (.pt); <name>.last.pt gets the last epoch")
-    ap.add_argument("--epochs", type=int, default=30)
+    ap = argparse.ArgumentParser(prog="footfall foothold train", description="train the foothold CNN (resumable)")
+    ap.add_argument("--data", required=True, nargs="+", help="dataset directories (footfall foothold dataset --out)")
+    ap.add_argument("--out", required=True, help="checkpoint to write (.pt); <name>.last.pt gets the last epoch "
+                    "and the optimiser: training resumes from it")
+    ap.add_argument("--epochs", type=int, default=12)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--batch-size", type=int, default=128)
-    ap.add_argument("--lr", type=float, default=3e-3)
+    ap.add_argument("--batch-size", type=int, default=512)
+    ap.add_argument("--lr", type=float, default=2e-2)
+    ap.add_argument("--weight-decay", type=float, default=1e-4)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--init", help="start from this checkpoint's weights")
+    ap.add_argument("--max-seconds", type=float, help="stop after the epoch that passes this time (resume later)")
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args(argv)
+    if a.epochs < 1 or a.batch_size < 1 or a.lr <= 0 or a.threads < 1:
+        return _fail("--epochs, --batch-size, --threads must be at least 1 and --lr positive")
     from .foothold_cnn import train
     try:
         m = train(a.data, a.out, epochs=a.epochs, seed=a.seed, progress=not a.quiet, batch_size=a.batch_size,
-                  lr=a.lr, threads=a.threads)
-    except (OSError, ValueError) as e:
+                  lr=a.lr, threads=a.threads, weight_decay=a.weight_decay, max_seconds=a.max_seconds, init=a.init)
+    except (OSError, ValueError, KeyError) as e:
         return _fail(str(e))
     _print(m | {"checkpoint": a.out})
     return 0
@@ -76,18 +83,58 @@ def main_eval(argv=None) -> int:
     torch.set_num_threads(1)
     from .foothold_cnn import CnnFootholdSelector, evaluate
     from .foothold_dataset import generate, load_dataset
+    if a.samples < 1:
+        return _fail("--samples must be at least 1")
     try:
+        sel = CnnFootholdSelector.load(a.checkpoint, backend="torch")
         if a.data:
             data = load_dataset(a.data)
         else:
-            data = generate(a.samples, a.seed, progress=not a.quiet)
+            data = generate(a.samples, a.seed, progress=not a.quiet, benchmark=True)
             data["manifest"] = {"kinds": data["kinds"]}
-        m = evaluate(data=data, selector=CnnFootholdSelector.load(a.checkpoint))
+        m = evaluate(data=data, selector=sel)
     except (OSError, ValueError) as e:
         return _fail(str(e))
     m["checkpoint"] = a.checkpoint or "shipped"
     m["data"] = a.data or f"fresh set: {a.samples} samples, seed {a.seed}"
     _print(m)
+    return 0
+
+
+def main_benchmark(argv=None) -> int:
+    from .foothold_benchmark import DEFAULT_SAMPLES, DEFAULT_SEED
+    ap = argparse.ArgumentParser(prog="footfall foothold benchmark",
+                                 description="accuracy of the CNN, the heuristic and the nominal foothold on a "
+                                             "fixed held-out set (terrains no training set uses)")
+    ap.add_argument("--seed", type=int, default=DEFAULT_SEED, help=f"the set's seed (default {DEFAULT_SEED})")
+    ap.add_argument("--samples", type=int, default=DEFAULT_SAMPLES,
+                    help=f"samples, split evenly over the terrain kinds (default {DEFAULT_SAMPLES})")
+    ap.add_argument("--checkpoint", help="checkpoint (.pt); default: the one shipped with footfall")
+    ap.add_argument("--report", help="write the figures to this JSON file (replaced atomically if it exists)")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    a = ap.parse_args(argv)
+    from pathlib import Path
+    if a.samples < 1:
+        return _fail("--samples must be at least 1")
+    if a.report:
+        rp = Path(a.report)
+        if rp.is_dir():
+            return _fail(f"report {rp}: is a directory")
+        if not rp.parent.is_dir():
+            return _fail(f"report {rp}: directory {rp.parent} does not exist")
+    from .foothold_benchmark import print_report, run_benchmark
+    try:
+        rep = run_benchmark(a.samples, a.seed, a.checkpoint, progress=not a.quiet)
+    except (OSError, ValueError) as e:
+        return _fail(str(e))
+    print_report(rep)
+    if a.report:
+        tmp = Path(a.report).with_name(Path(a.report).name + ".tmp")
+        try:
+            tmp.write_text(json.dumps(rep, indent=2) + "\n")
+            tmp.replace(a.report)
+        except OSError as e:
+            return _fail(f"report {a.report}: {e.strerror or e}")
     return 0
 
 
@@ -110,7 +157,8 @@ def main_bench(argv=None) -> int:
 
 if __name__ == "__main__":
     cmd = sys.argv[1] if len(sys.argv) > 1 else ""
-    fn = {"dataset": main_dataset, "train": main_train, "eval": main_eval, "bench": main_bench}.get(cmd)
+    fn = {"dataset": main_dataset, "train": main_train, "eval": main_eval, "benchmark": main_benchmark,
+          "bench": main_bench}.get(cmd)
     if fn is None:
-        sys.exit(_fail("usage: python -m footfall.planning.foothold_cli dataset|train|eval|bench ..."))
+        sys.exit(_fail("usage: python -m footfall.planning.foothold_cli dataset|train|eval|benchmark|bench ..."))
     sys.exit(fn(sys.argv[2:]))

@@ -1,32 +1,28 @@
-"""The CNN foothold classifier of Chen et al. (section IV.B, Fig. 7), in torch.
+"""The CNN foothold classifier of Chen et al. (section IV.B), in torch: same input, same output.
 
 Input: the 32 x 32 stitched map of the four feet's submaps (see
-:mod:`footfall.planning.foothold_dataset`). Two convolution layers, each followed by ReLU and
-2 x 2 max pooling: 4 kernels 5 x 5 (padding 2, 32 x 32 -> 16 x 16), then 8 kernels 4 x 4
-("same" padding, 16 x 16 -> 8 x 8); the 512 features (dropout 0.2 while training) feed four linear heads of 240 classes,
-one per leg (LF, RF, LH, RH), each class a cell of that leg's 8 x 30 search region. The four
-heads are stored as one 512 -> 4 x 240 linear layer (the same arithmetic, one matrix product).
+:mod:`footfall.planning.foothold_dataset`); output: four heads of 240 classes, one per leg
+(LF, RF, LH, RH), each class a cell of that leg's 8 x 30 search region. The network
+(:class:`FootholdNet`) is fully convolutional over each leg's submap: learned and fixed 5 x 5
+filters per cell (the fixed ones: the footprint's step up and down by stride-1 max pooling, the
+slope and roughness of its plane fit), the height over a stance plane that a small global
+branch fits from each leg's median, mean, max and min, two 1 x 1 layers that score every cell,
+and a learned prior per leg and cell. About 1,400 weights (the paper's two conv layers and
+dense heads held ~490,000, and overfitted the data after six epochs here).
 
-``train(dataset_dir, out_ckpt, epochs, seed)`` trains with AdamW (cosine learning rate) on the
-sum of the four cross-entropies (``mix > 0`` spreads that fraction of each target as a Gaussian
-around the label cell; tried at 0.5: 1 point worse held-out, so off by default), holds out whole terrains (15 % of the dataset's terrain instances) for the
-metrics, and writes a checkpoint after every epoch (the best held-out one is kept at
-``out_ckpt``). ``evaluate(ckpt, dataset_dir)`` reports, per leg, the fraction of predicted
-footholds within 2 cm of the label (the done-when metric), the exact-cell accuracy, and the
-same for the trivial "always the nominal foothold" predictor for comparison.
+``train(dataset_dirs, out_ckpt, epochs, seed)`` trains with AdamW (one-cycle learning rate,
+weight decay) on the sum of the four cross-entropies, holds out whole terrains (10 % of the
+terrain instances) for the metrics, keeps the best held-out epoch at ``out_ckpt`` and the last
+one with the optimiser at ``<out>.last.pt``: a run cut by ``max_seconds`` resumes from it.
+``evaluate(ckpt, dataset_dir)`` reports, per leg, the fractions of predicted footholds within 1,
+2 and 4 cm of the label, the exact-cell accuracy and the nominal foothold's rate beside them.
+The fixed benchmark is :mod:`~footfall.planning.foothold_benchmark`.
 
 :class:`CnnFootholdSelector` ``.load(path=None)`` (the shipped ``foothold_cnn.pt`` by default)
 ``.select(submaps (4, 8, 30)) -> (4, 2)`` forward/lateral offsets [m] from the nominal
-footholds, the interface of :class:`~footfall.planning.foothold_dataset.HeuristicFootholdSelector`.
-
-The shipped ``foothold_cnn.pt`` (2 MB): ``footfall foothold dataset --samples 120000 --seed 1``
-(32 min on a busy 2-core machine), ``footfall foothold train --epochs 14 --seed 0`` (102,159
-training samples, ~50 s an epoch on one thread; best held-out epoch 12, epochs 11-14 all at
-90.0 %). Measured on its held-out terrains (17,841 samples, 71,364 legs): 90.03 % of legs within
-2 cm of the label (the nominal foothold alone: 82.0 %); ``footfall foothold eval`` on fresh sets:
-93.4 % (seed 12345, 1,000 samples), 89.3 % (seed 777, 5,000 samples): the terrain mix of a set
-moves it by a few points. Hardest: block fields, stepping stones, ramps. The checkpoint shipped
-before it (40,000 samples, 16 epochs) gave 89.0 % held-out, 92.4 % and 88.4 % on those fresh sets.
+footholds, the interface of :class:`~footfall.planning.foothold_dataset.HeuristicFootholdSelector`;
+``select_batch`` takes many COG positions at once. It runs the compiled forward pass
+(:mod:`~footfall.planning.foothold_fast`); the torch module is the reference.
 """
 from __future__ import annotations
 
@@ -39,32 +35,106 @@ import numpy as np
 import torch
 from torch import nn
 
-from .foothold_dataset import (DIST_M, HEIGHT_CLIP, HEIGHT_SCALE, INPUT, N_CLASSES, NOMINAL_CLASS, OFFSETS,
-                               SUB_COLS, SUB_ROWS, HeuristicFootholdSelector, _progress, load_dataset, stitch)
+from .foothold_dataset import (DIST_M, INPUT, N_CLASSES, NOM_COL, NOM_ROW, OFFSETS, SUB_COLS, SUB_ROWS,
+                               HeuristicFootholdSelector, load_dataset, stitch)
 
-CKPT_FORMAT = "footfall-foothold-cnn/1"
+CKPT_FORMAT = "footfall-foothold-cnn/2"
 SHIPPED = Path(__file__).with_name("foothold_cnn.pt")
 TOLERANCE = 0.02 + 1e-9  # the done-when radius [m]
 __all__ = ["FootholdNet", "CnnFootholdSelector", "HeuristicFootholdSelector", "train", "evaluate",
            "metrics", "load_checkpoint", "SHIPPED"]
 
 
+# (8, 30) cell coordinates the global branch's per-leg planes are written in: forward, lateral
+_U = torch.from_numpy(((np.arange(SUB_COLS) - NOM_COL) / NOM_COL).astype(np.float32))[None, :].expand(SUB_ROWS, -1)
+_V = torch.from_numpy(((np.arange(SUB_ROWS) - NOM_ROW) / NOM_ROW).astype(np.float32))[:, None].expand(-1, SUB_COLS)
+
+
+def leg_maps(x: torch.Tensor) -> torch.Tensor:
+    """(N, 32, 32) or (N, 1, 32, 32) stitched input -> (N, 4, 8, 30) per-leg height maps."""
+    if x.dim() == 4:
+        x = x[:, 0]
+    pad = (INPUT - SUB_COLS) // 2
+    return x[:, :, pad:pad + SUB_COLS].reshape(-1, 4, SUB_ROWS, SUB_COLS)
+
+
+def leg_stats(legs: torch.Tensor) -> torch.Tensor:
+    """(N, 16): median, mean, max, min of each leg's 240 heights (the median as numpy's)."""
+    flat = legs.flatten(2)
+    srt = torch.sort(flat, dim=2).values
+    mid = N_CLASSES // 2
+    med = 0.5 * (srt[:, :, mid - 1] + srt[:, :, mid])
+    return torch.cat([med, flat.mean(dim=2), srt[:, :, -1], srt[:, :, 0]], dim=1)
+
+
+# the footprint's plane fit, as the labeller does it (``traversability``), in input units
+_OFF = np.arange(-2, 3) * 0.01
+_SXX = float(np.sum(_OFF ** 2))
+_KX = torch.from_numpy(np.tile(_OFF / _SXX / 5, 5).astype(np.float32))  # forward slope
+_KY = torch.from_numpy(np.repeat(_OFF / _SXX / 5, 5).astype(np.float32))  # lateral slope
+_VX = _SXX / 5  # mean square offset [m^2]
+N_FIXED = 5  # step up, step down, slope, roughness (fixed filters), height over the stance plane
+
+
 class FootholdNet(nn.Module):
-    def __init__(self):
+    """Fully convolutional over each leg's 8 x 30 submap, with a global branch for the stance.
+
+    Per cell of each leg's submap (padded by repeating its edge cells, as the labeller reads
+    it) the features are ``k`` learned 5 x 5 convolutions (ReLU) and five fixed ones: the step
+    up and down to the highest and lowest cell of the 5 x 5 footprint (stride-1 max pooling),
+    the slope and the residual roughness of the footprint's least-squares plane (fixed 5 x 5
+    filters), and the height over a plane the global branch fits (a linear layer on each leg's
+    median, mean, max and min gives every leg an offset and two slopes: where the stance keeps
+    its COG height). A two-layer 1 x 1 convolution scores every cell, and each leg's head adds
+    its learned 240-cell prior (the preference for the nominal foothold). Output: logits
+    (N, 4, 240), one head per leg over its candidate grid.
+    """
+
+    def __init__(self, k: int = 2, hidden: int = 12):
         super().__init__()
-        self.conv1 = nn.Conv2d(1, 4, kernel_size=5, padding=2)
-        self.conv2 = nn.Conv2d(4, 8, kernel_size=4)  # "same" padding (1, 2) done in forward
-        self.pool = nn.MaxPool2d(2)
-        self.drop = nn.Dropout(0.2)  # training only
-        self.heads = nn.Linear(8 * (INPUT // 4) ** 2, 4 * N_CLASSES)
+        self.k, self.hidden = int(k), int(hidden)
+        self.conv = nn.Conv2d(1, self.k, kernel_size=5)
+        self.glob = nn.Linear(16, 12)
+        self.mix1 = nn.Conv2d(self.k + N_FIXED, self.hidden, kernel_size=1)
+        self.mix2 = nn.Conv2d(self.hidden, 1, kernel_size=1)
+        self.prior = nn.Parameter(torch.zeros(4, N_CLASSES))
+        self.log_gain = nn.Parameter(torch.zeros(()))  # the cell scores' sharpness (grows fast in log)
+        with torch.no_grad():
+            self.glob.weight.zero_()
+            self.glob.bias.zero_()
+            self.glob.weight[torch.arange(4) * 3, torch.arange(4)] = 1.0  # start: the leg's median
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(N, 32, 32) or (N, 1, 32, 32) -> logits (N, 4, 240)."""
-        if x.dim() == 3:
-            x = x.unsqueeze(1)
-        x = self.pool(torch.relu(self.conv1(x)))
-        x = self.pool(torch.relu(self.conv2(nn.functional.pad(x, (1, 2, 1, 2)))))
-        return self.heads(self.drop(x.flatten(1))).view(-1, 4, N_CLASSES)
+        with torch.no_grad():  # the input's fixed features: no weights in them
+            legs, stats, patches, fixed = fixed_features(x)
+        n = legs.shape[0]
+        plane = self.glob(stats).view(n, 4, 3)
+        ref = plane[:, :, 0, None, None] + plane[:, :, 1, None, None] * _U + plane[:, :, 2, None, None] * _V
+        dz = (legs - ref).reshape(-1, 1)
+        conv = torch.relu(nn.functional.linear(patches, self.conv.weight.view(self.k, 25), self.conv.bias))
+        feats = torch.cat([conv, fixed, dz], 1)  # (4 N 240, k + 5): one row per cell
+        hid = torch.relu(nn.functional.linear(feats, self.mix1.weight.view(self.hidden, -1), self.mix1.bias))
+        score = nn.functional.linear(hid, self.mix2.weight.view(1, self.hidden), self.mix2.bias)
+        return score.view(n, 4, N_CLASSES) * torch.exp(self.log_gain) + self.prior
+
+
+def fixed_features(x: torch.Tensor) -> tuple:
+    """The input's fixed features: legs (N, 4, 8, 30), leg statistics (N, 16), each cell's 5 x 5
+    patch (4 N 240, 25) and its footprint features (4 N 240, 4): the step up and down to the
+    patch's highest and lowest cell [10 cm], the plane fit's slope [m/m] and residual [cm]."""
+    legs = leg_maps(x)
+    n = legs.shape[0]
+    hp = nn.functional.pad(legs.reshape(n * 4, 1, SUB_ROWS, SUB_COLS), (2, 2, 2, 2), mode="replicate")
+    patches = nn.functional.unfold(hp, 5).transpose(1, 2).reshape(-1, 25)
+    h = legs.reshape(-1)
+    gx = (patches @ _KX) * 0.1
+    gy = (patches @ _KY) * 0.1
+    mean = patches.mean(dim=1)
+    var = (patches * patches).mean(dim=1) - mean * mean
+    rough = torch.sqrt(torch.clamp(var * 0.01 - (gx * gx + gy * gy) * _VX, min=0.0)) * 100.0
+    feats = torch.stack([patches.amax(dim=1) - h, h - patches.amin(dim=1), torch.sqrt(gx * gx + gy * gy), rough], 1)
+    return legs, leg_stats(legs), patches, feats
 
 
 def loss_fn(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
@@ -72,34 +142,17 @@ def loss_fn(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
     return nn.functional.cross_entropy(logits.reshape(-1, N_CLASSES), labels.reshape(-1).long()) * 4
 
 
-def soft_targets(sigma_cells: float = 1.0, mix: float = 0.5) -> torch.Tensor:
-    """(240, 240) training targets: ``1 - mix`` on the label cell plus ``mix`` spread as a
-    Gaussian of ``sigma_cells`` over the leg's search region (a near miss is a small error:
-    the metric counts footholds within 2 cm)."""
-    d2 = ((OFFSETS[:, None, :] - OFFSETS[None, :, :]) ** 2).sum(-1) / (0.01 ** 2)
-    g = np.exp(-0.5 * d2 / max(sigma_cells, 1e-6) ** 2)
-    g /= g.sum(axis=1, keepdims=True)
-    t = (1.0 - mix) * np.eye(N_CLASSES) + mix * g
-    return torch.from_numpy(t.astype(np.float32))
-
-
-def soft_loss(logits: torch.Tensor, labels: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
-    logp = torch.log_softmax(logits.reshape(-1, N_CLASSES), dim=1)
-    return -(targets[labels.reshape(-1).long()] * logp).sum(dim=1).mean() * 4
-
-
 # --------------------------------------------------------------------------- checkpoints
-def save_checkpoint(net: FootholdNet, path, meta: dict) -> None:
+def save_checkpoint(net: FootholdNet, path, meta: dict, extra: dict | None = None) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    torch.save({"format": CKPT_FORMAT, "state_dict": net.state_dict(), "meta": meta}, tmp)
+    torch.save({"format": CKPT_FORMAT, "arch": {"k": net.k, "hidden": net.hidden}, "state_dict": net.state_dict(),
+                "meta": meta} | (extra or {}), tmp)
     tmp.replace(path)
 
 
-def load_checkpoint(path) -> tuple:
-    """(FootholdNet in eval mode, meta); ``ValueError`` with one clear message if unusable."""
-    p = Path(path)
+def _read(p: Path) -> dict:
     if not p.is_file():
         raise ValueError(f"foothold checkpoint {p}: not found")
     try:
@@ -109,10 +162,18 @@ def load_checkpoint(path) -> tuple:
                          f"{str(e).splitlines()[0] if str(e) else ''})") from None
     if not isinstance(ck, dict) or ck.get("format") != CKPT_FORMAT or "state_dict" not in ck:
         raise ValueError(f"foothold checkpoint {p}: not a {CKPT_FORMAT} checkpoint")
-    net = FootholdNet()
+    return ck
+
+
+def load_checkpoint(path) -> tuple:
+    """(FootholdNet in eval mode, meta); ``ValueError`` with one clear message if unusable."""
+    p = Path(path)
+    ck = _read(p)
+    arch = ck.get("arch") if isinstance(ck.get("arch"), dict) else {}
     try:
+        net = FootholdNet(int(arch.get("k", 2)), int(arch.get("hidden", 12)))
         net.load_state_dict(ck["state_dict"])
-    except (RuntimeError, KeyError, TypeError) as e:
+    except (RuntimeError, KeyError, TypeError, ValueError) as e:
         raise ValueError(f"foothold checkpoint {p}: weights do not fit the network "
                          f"({str(e).splitlines()[0]})") from None
     if not all(torch.isfinite(v).all() for v in net.state_dict().values()):
@@ -122,76 +183,53 @@ def load_checkpoint(path) -> tuple:
 
 
 # --------------------------------------------------------------------------- selector
-def _mkldnn_off():
-    """oneDNN's convolution costs ~100 us of set-up on a 1 x 32 x 32 input; the plain kernels
-    ~40 us. Switched off around the single-image forward pass only (private torch API, so
-    guarded: without it the default kernels run)."""
-    try:
-        prev = torch._C._get_mkldnn_enabled()
-        torch._C._set_mkldnn_enabled(False)
-        return prev
-    except AttributeError:  # pragma: no cover
-        return None
-
-
-def _mkldnn_restore(prev) -> None:
-    if prev is not None:
-        torch._C._set_mkldnn_enabled(prev)
-
-
 class CnnFootholdSelector:
-    """``select(submaps) -> (4, 2)`` offsets [m] (dx forward, dy lateral) from the nominal footholds."""
+    """``select(submaps) -> (4, 2)`` offsets [m] (dx forward, dy lateral) from the nominal footholds.
+
+    ``backend="fast"`` (default) runs the compiled float32 forward pass of
+    :mod:`~footfall.planning.foothold_fast`; ``"torch"`` the module itself (the reference).
+    """
 
     name = "cnn"
 
-    def __init__(self, net: FootholdNet, meta: dict | None = None):
+    def __init__(self, net: FootholdNet, meta: dict | None = None, backend: str = "fast"):
+        if backend not in ("fast", "torch"):
+            raise ValueError(f"unknown CNN backend '{backend}'; valid: fast, torch")
         self.net = net.eval()
         self.meta = meta or {}
-        # the arithmetic of the forward pass, kept as tensors to skip module dispatch
-        self._w1, self._b1 = net.conv1.weight.detach(), net.conv1.bias.detach()
-        self._w2, self._b2 = net.conv2.weight.detach(), net.conv2.bias.detach()
-        self._wh, self._bh = net.heads.weight.detach(), net.heads.bias.detach()
-        self._x = np.zeros((1, 1, INPUT, INPUT), np.float32)
-        self._xt = torch.from_numpy(self._x)
-        self._pad = (INPUT - SUB_COLS) // 2
+        self.backend = backend
+        self.fast = None
+        if backend == "fast":
+            from .foothold_fast import FastForward
+            self.fast = FastForward(self.net)
 
     @classmethod
-    def load(cls, path=None) -> "CnnFootholdSelector":
+    def load(cls, path=None, backend: str = "fast") -> "CnnFootholdSelector":
         net, meta = load_checkpoint(SHIPPED if path is None else path)
-        return cls(net, meta)
-
-    def _logits(self, x: torch.Tensor) -> torch.Tensor:
-        F = torch.nn.functional
-        y = F.max_pool2d(F.relu(F.conv2d(x, self._w1, self._b1, padding=2)), 2)
-        y = F.max_pool2d(F.relu(F.conv2d(F.pad(y, (1, 2, 1, 2)), self._w2, self._b2)), 2)
-        return F.linear(y.flatten(1), self._wh, self._bh)
+        return cls(net, meta, backend)
 
     def select_classes(self, submaps) -> np.ndarray:
         a = np.asarray(submaps, np.float32)
         if a.shape != (4, SUB_ROWS, SUB_COLS):
             raise ValueError(f"submaps must be (4, {SUB_ROWS}, {SUB_COLS}), got {a.shape}")
-        if not np.isfinite(a).all():
-            a = stitch(a)  # NaN handling in the general path
-            self._x[0, 0] = a
-        else:
-            ref = float(a.mean())
-            rel = self._x[0, 0, :, self._pad:self._pad + SUB_COLS]
-            np.subtract(a.reshape(4 * SUB_ROWS, SUB_COLS), ref, out=rel)
-            rel *= 1.0 / HEIGHT_SCALE
-            np.clip(rel, -HEIGHT_CLIP, HEIGHT_CLIP, out=rel)
-        prev = _mkldnn_off()
-        try:
-            with torch.inference_mode():
-                out = self._logits(self._xt).view(4, N_CLASSES).argmax(dim=1)
-        finally:
-            _mkldnn_restore(prev)
-        return out.numpy()
+        if self.fast is not None and np.isfinite(a).all():
+            return self.fast.classes(a)
+        return self.predict_torch(stitch(a)[None])[0]  # NaN handling in the general path
 
     def select(self, submaps) -> np.ndarray:
         return OFFSETS[self.select_classes(submaps)]
 
-    def predict_batch(self, inputs: np.ndarray, batch: int = 1024) -> np.ndarray:
-        """(N, 4) classes for stitched inputs (N, 32, 32)."""
+    def select_batch(self, submaps) -> np.ndarray:
+        """(N, 4, 2) offsets for (N, 4, 8, 30) submaps (many COG positions in one call)."""
+        a = np.asarray(submaps, np.float32)
+        if a.ndim != 4 or a.shape[1:] != (4, SUB_ROWS, SUB_COLS):
+            raise ValueError(f"submaps must be (N, 4, {SUB_ROWS}, {SUB_COLS}), got {a.shape}")
+        if self.fast is not None and np.isfinite(a).all():
+            return OFFSETS[self.fast.classes_batch(a)]
+        return OFFSETS[self.predict_torch(stitch(a))]
+
+    def predict_torch(self, inputs: np.ndarray, batch: int = 1024) -> np.ndarray:
+        """(N, 4) classes for stitched inputs (N, 32, 32) by the float32 torch forward."""
         out = []
         with torch.inference_mode():
             for k in range(0, len(inputs), batch):
@@ -199,25 +237,36 @@ class CnnFootholdSelector:
                 out.append(self.net(x).argmax(dim=2).numpy())
         return np.concatenate(out) if out else np.zeros((0, 4), int)
 
+    predict_batch = predict_torch
+
 
 # --------------------------------------------------------------------------- metrics
+RADII = {"within_1cm": 0.01, "within_2cm": 0.02, "within_4cm": 0.04}
+
+
+def errors(pred: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """(N, 4) distance [m] between predicted and labelled cells."""
+    d = OFFSETS[np.asarray(pred, int)] - OFFSETS[np.asarray(labels, int)]
+    return np.hypot(d[..., 0], d[..., 1])
+
+
+def within(err: np.ndarray) -> dict:
+    return {k: float(np.mean(err <= r + 1e-9)) for k, r in RADII.items()}
+
+
 def metrics(pred: np.ndarray, labels: np.ndarray, kinds=None, kind_names=None) -> dict:
-    """Per-leg within-2-cm rate, exact accuracy, mean error; the nominal predictor beside them."""
+    """Per-leg within-1/2/4-cm rates, exact accuracy, mean error; the nominal predictor beside them."""
     pred = np.asarray(pred, int)
     labels = np.asarray(labels, int)
-    err = np.hypot(*(OFFSETS[pred] - OFFSETS[labels]).transpose(2, 0, 1))
+    err = errors(pred, labels)
     nominal_err = DIST_M[labels]
     hard = nominal_err > TOLERANCE
-    out = {
-        "legs": int(labels.size),
-        "within_2cm": float(np.mean(err <= TOLERANCE)),
-        "exact": float(np.mean(pred == labels)),
-        "mean_error_m": float(np.mean(err)),
-        "within_2cm_per_leg": [float(v) for v in np.mean(err <= TOLERANCE, axis=0)],
-        "nominal_within_2cm": float(np.mean(nominal_err <= TOLERANCE)),
-        "hard_legs": float(np.mean(hard)),
-        "hard_within_2cm": float(np.mean(err[hard] <= TOLERANCE)) if hard.any() else None,
-    }
+    out = {"legs": int(labels.size), **within(err), "exact": float(np.mean(pred == labels)),
+           "mean_error_m": float(np.mean(err)),
+           "within_2cm_per_leg": [float(v) for v in np.mean(err <= TOLERANCE, axis=0)],
+           "nominal_within_2cm": float(np.mean(nominal_err <= TOLERANCE)),
+           "hard_legs": float(np.mean(hard)),
+           "hard_within_2cm": float(np.mean(err[hard] <= TOLERANCE)) if hard.any() else None}
     if kinds is not None and kind_names is not None:
         per = {}
         for i, name in enumerate(kind_names):
@@ -229,89 +278,131 @@ def metrics(pred: np.ndarray, labels: np.ndarray, kinds=None, kind_names=None) -
     return out
 
 
-def _split(groups: np.ndarray, seed: int, held_out: float = 0.15) -> tuple:
+def _split(groups: np.ndarray, seed: int, held_out: float = 0.1) -> tuple:
     ug = np.unique(groups)
     rng = np.random.default_rng(seed + 7919)
     perm = rng.permutation(ug)
     n_val = max(1, int(round(held_out * len(ug)))) if len(ug) > 1 else 0
-    val_groups = perm[:n_val]
-    val = np.isin(groups, val_groups)
+    val = np.isin(groups, perm[:n_val])
     if not val.any() or val.all():  # a tiny dataset: hold out samples instead
         val = np.zeros(len(groups), bool)
         val[rng.permutation(len(groups))[:max(1, len(groups) // 7)]] = True
     return ~val, val
 
 
-# --------------------------------------------------------------------------- training
-def train(dataset_dir, out_ckpt, epochs: int = 30, seed: int = 0, progress: bool = True,
-          batch_size: int = 128, lr: float = 3e-3, threads: int = 1, log=None, weight_decay: float = 0.0,
-          sigma_cells: float = 1.0, mix: float = 0.0) -> dict:
-    """Train a :class:`FootholdNet`; returns the held-out metrics of the best epoch.
+def _load_many(dirs) -> dict:
+    """One set from several dataset directories (terrain groups kept apart)."""
+    dirs = [dirs] if isinstance(dirs, (str, Path)) else list(dirs)
+    parts = [load_dataset(d) for d in dirs]
+    kinds = parts[0]["manifest"].get("kinds")
+    if any(p["manifest"].get("kinds") != kinds for p in parts):
+        raise ValueError("foothold datasets: their terrain kinds differ; train on sets of one generator")
+    off, groups = 0, []
+    for p in parts:
+        g = np.asarray(p["group"], np.int64)
+        groups.append(g + off)
+        off += int(g.max()) + 1 if len(g) else 0
+    return {"submaps": np.concatenate([p["submaps"] for p in parts]),
+            "labels": np.concatenate([np.asarray(p["labels"], np.int64) for p in parts]),
+            "kind": np.concatenate([np.asarray(p.get("kind", np.zeros(len(p["labels"]), np.int8))) for p in parts]),
+            "group": np.concatenate(groups), "kinds": kinds,
+            "manifests": [p["manifest"] for p in parts]}
 
-    ``out_ckpt`` gets the best held-out checkpoint; ``<out_ckpt>.last.pt`` the latest epoch's.
+
+# --------------------------------------------------------------------------- training
+def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool = True,
+          batch_size: int = 512, lr: float = 2e-2, threads: int = 1, log=None, weight_decay: float = 1e-4,
+          max_seconds: float | None = None, k: int = 2, hidden: int = 12, init=None) -> dict:
+    """Train a :class:`FootholdNet` on one or more dataset directories; resumable.
+
+    ``out_ckpt`` gets the best held-out checkpoint (10 % of the terrain instances held out);
+    ``<out_ckpt>.last.pt`` the latest epoch's with the optimiser's state; ``init`` names a
+    checkpoint to start from (its weights; missing ones keep their start). If that file exists,
+    training resumes after its epoch; with ``max_seconds`` it stops after the epoch that passes
+    that time (run it again to go on). Returns the best epoch's held-out metrics and ``done``.
     """
     torch.set_num_threads(int(threads))
     torch.manual_seed(int(seed))
-    data = load_dataset(dataset_dir)
+    data = _load_many(dataset_dir)
     x_all = stitch(data["submaps"])
-    y_all = np.asarray(data["labels"], np.int64)
-    tr, va = _split(np.asarray(data["group"]), int(seed))
+    y_all = data["labels"]
+    tr, va = _split(data["group"], int(seed))
     xt, yt = torch.from_numpy(x_all[tr]), torch.from_numpy(y_all[tr])
     xv, yv = x_all[va], y_all[va]
-    net = FootholdNet()
-    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=weight_decay)
-    targets = soft_targets(sigma_cells, mix)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, epochs))
-    gen = torch.Generator().manual_seed(int(seed))
-    kind_names = data["manifest"].get("kinds")
     out = Path(out_ckpt)
     last = out.with_name(out.stem + ".last.pt")
-    best = None
-    history = []
+    net = FootholdNet(k, hidden)
+    with torch.no_grad():  # start from each leg's label frequencies (the nominal foothold's rate)
+        counts = np.stack([np.bincount(y_all[tr][:, leg], minlength=N_CLASSES) for leg in range(4)]) + 1.0
+        net.prior.copy_(torch.from_numpy(np.log(counts / counts.sum(axis=1, keepdims=True)).astype(np.float32)))
+    if init is not None:
+        ck = _read(Path(init))
+        net.load_state_dict(ck["state_dict"], strict=False)
+    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=weight_decay)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=int(epochs) * math.ceil(len(xt) / batch_size),
+                                                pct_start=0.1)
+    history, best, start = [], None, 0
+    if last.is_file():
+        ck = _read(last)
+        if int(ck["meta"].get("epochs", -1)) != int(epochs):
+            raise ValueError(f"{last}: a run of {ck['meta'].get('epochs')} epochs; resume it with that "
+                             "--epochs or delete the file to start again")
+        net.load_state_dict(ck["state_dict"])
+        opt.load_state_dict(ck["optim"])
+        sched.load_state_dict(ck["sched"])
+        history = ck["meta"].get("history", [])
+        start = int(ck["meta"]["epoch"])
+        best = ck["meta"].get("best")
     t0 = time.perf_counter()
     n_batches = math.ceil(len(xt) / batch_size)
-    for ep in range(int(epochs)):
+    for ep in range(start, int(epochs)):
         net.train()
+        gen = torch.Generator().manual_seed(int(seed) * 1000 + ep)
         perm = torch.randperm(len(xt), generator=gen)
         total = 0.0
         for b in range(n_batches):
             idx = perm[b * batch_size:(b + 1) * batch_size]
             opt.zero_grad()
-            loss = soft_loss(net(xt[idx]), yt[idx], targets)
+            loss = loss_fn(net(xt[idx]), yt[idx])
             loss.backward()
             opt.step()
+            sched.step()
             total += float(loss.detach()) * len(idx)
-        sched.step()
         net.eval()
-        sel = CnnFootholdSelector(net)
-        m = metrics(sel.predict_batch(xv), yv)
+        m = metrics(CnnFootholdSelector(net, backend="torch").predict_torch(xv), yv)
         with torch.inference_mode():
             m["loss"] = float(loss_fn(net(torch.from_numpy(xv)), torch.from_numpy(yv)))
         m["train_loss"] = total / max(1, len(xt))
         m["epoch"] = ep + 1
-        history.append({k: m[k] for k in ("epoch", "train_loss", "loss", "within_2cm", "exact")})
-        meta = {"epoch": ep + 1, "seed": int(seed), "dataset": data["manifest"], "held_out": m,
-                "train_samples": int(tr.sum()), "held_out_samples": int(va.sum()), "history": history}
-        save_checkpoint(net, last, meta)
-        if best is None or m["within_2cm"] > best["within_2cm"] or (
-                m["within_2cm"] == best["within_2cm"] and m["loss"] < best["loss"]):
-            best = dict(m)
-            save_checkpoint(net, out, meta)
+        history.append({k_: m[k_] for k_ in ("epoch", "train_loss", "loss", "within_2cm", "exact")})
+        improved = best is None or m["within_2cm"] > best["within_2cm"] or (
+            m["within_2cm"] == best["within_2cm"] and m["loss"] < best["loss"])
+        if improved:
+            best = {k_: m[k_] for k_ in ("epoch", "within_2cm", "loss", "exact")}
+        meta = {"epoch": ep + 1, "epochs": int(epochs), "seed": int(seed), "datasets": data["manifests"],
+                "kinds": data["kinds"], "held_out": m, "train_samples": int(tr.sum()),
+                "held_out_samples": int(va.sum()), "history": history, "best": best}
+        if improved:
+            save_checkpoint(net, out, {k_: v for k_, v in meta.items() if k_ != "datasets"})
+        save_checkpoint(net, last, meta, {"optim": opt.state_dict(), "sched": sched.state_dict()})
         line = (f"epoch {ep + 1}/{epochs} train loss {m['train_loss']:.3f} held-out loss {m['loss']:.3f} "
-                f"within 2 cm {100 * m['within_2cm']:.1f} % exact {100 * m['exact']:.1f} % "
+                f"within 2 cm {100 * m['within_2cm']:.2f} % exact {100 * m['exact']:.1f} % "
                 f"({time.perf_counter() - t0:.0f} s)")
         if log is not None:
             log(line)
         if progress:
-            _progress(ep + 1, int(epochs), t0, "train")
-            sys.stderr.write("  " + line + "\n")
+            sys.stderr.write(line + "\n")
+        if max_seconds is not None and time.perf_counter() - t0 > max_seconds:
+            break
     net_best, meta = load_checkpoint(out)
-    best = metrics(CnnFootholdSelector(net_best).predict_batch(xv), yv, np.asarray(data.get("kind"))[va]
-                   if "kind" in data else None, kind_names)
-    best["epoch"] = meta["epoch"]
-    best["seconds"] = round(time.perf_counter() - t0, 1)
-    best["train_samples"], best["held_out_samples"] = int(tr.sum()), int(va.sum())
-    return best
+    res = metrics(CnnFootholdSelector(net_best, backend="torch").predict_torch(xv), yv, data["kind"][va],
+                  data["kinds"])
+    res["epoch"] = meta["epoch"]
+    res["epochs_done"] = len(history)
+    res["done"] = len(history) >= int(epochs)
+    res["seconds"] = round(time.perf_counter() - t0, 1)
+    res["train_samples"], res["held_out_samples"] = int(tr.sum()), int(va.sum())
+    return res
 
 
 def evaluate(ckpt=None, dataset_dir=None, selector=None, data: dict | None = None) -> dict:
@@ -320,13 +411,9 @@ def evaluate(ckpt=None, dataset_dir=None, selector=None, data: dict | None = Non
         if dataset_dir is None:
             raise ValueError("evaluate needs a dataset directory")
         data = load_dataset(dataset_dir)
-    sel = selector or CnnFootholdSelector.load(ckpt)
-    pred = sel.predict_batch(stitch(data["submaps"]))
+    sel = selector or CnnFootholdSelector.load(ckpt, backend="torch")
+    pred = sel.predict_torch(stitch(data["submaps"]))
     names = (data.get("manifest") or {}).get("kinds")
     m = metrics(pred, data["labels"], data.get("kind"), names)
     m["samples"] = int(len(data["labels"]))
     return m
-
-
-def nominal_class() -> int:
-    return NOMINAL_CLASS

@@ -16,7 +16,7 @@ def test_network_shapes():
     net = FootholdNet()
     assert net(torch.zeros(5, 32, 32)).shape == (5, 4, 240)
     assert net(torch.zeros(2, 1, 32, 32)).shape == (2, 4, 240)
-    assert net.conv1.weight.shape == (4, 1, 5, 5) and net.conv2.weight.shape == (8, 4, 4, 4)
+    assert net.conv.weight.shape == (6, 1, 5, 5) and net.prior.shape == (4, 240)
     sel = CnnFootholdSelector(net)
     sub = np.random.default_rng(0).normal(0, 0.02, (4, 8, 30))
     off = sel.select(sub)
@@ -24,6 +24,9 @@ def test_network_shapes():
     with torch.inference_mode():  # the selector's fast path is the module's arithmetic
         ref = net(torch.from_numpy(fd.stitch(sub)[None])).argmax(dim=2).numpy()[0]
     assert np.array_equal(sel.select_classes(sub), ref)
+    assert np.array_equal(CnnFootholdSelector(net, backend="torch").select_classes(sub), ref)
+    with pytest.raises(ValueError, match="unknown CNN backend"):
+        CnnFootholdSelector(net, backend="gpu")
     with pytest.raises(ValueError, match="submaps must be"):
         sel.select(np.zeros((4, 30, 8)))
 
@@ -51,6 +54,7 @@ def test_metrics_by_hand():
     pred = np.array([[nom, nom + 30, nom, nom]])  # 0, 1 cm (one row), 2 cm, 3 cm off
     m = metrics(pred, labels)
     assert m["within_2cm"] == pytest.approx(0.75) and m["exact"] == pytest.approx(0.25)
+    assert m["within_1cm"] == pytest.approx(0.5) and m["within_4cm"] == pytest.approx(1.0)
     assert m["nominal_within_2cm"] == pytest.approx(0.75) and m["hard_within_2cm"] == 0.0
 
 
@@ -69,8 +73,8 @@ def test_corrupt_checkpoints_give_a_clear_error(tmp_path):
     with pytest.raises(ValueError, match="not a footfall-foothold-cnn"):
         load_checkpoint(tmp_path / "other.pt")
     sd = FootholdNet().state_dict()
-    sd["heads.weight"] = torch.zeros(3, 3)
-    torch.save({"format": "footfall-foothold-cnn/1", "state_dict": sd}, tmp_path / "shape.pt")
+    sd["mix1.weight"] = torch.zeros(3, 3)
+    torch.save({"format": "footfall-foothold-cnn/2", "state_dict": sd}, tmp_path / "shape.pt")
     with pytest.raises(ValueError, match="do not fit"):
         load_checkpoint(tmp_path / "shape.pt")
     with pytest.raises(ValueError, match="not found"):
@@ -84,6 +88,13 @@ def test_train_writes_checkpoints(tmp_path):
     assert 0.0 <= m["within_2cm"] <= 1.0 and m["held_out_samples"] > 0
     sel = CnnFootholdSelector.load(tmp_path / "c.pt")
     assert sel.meta["epoch"] >= 1
+    # resumable: a run cut short after its first epoch goes on from there
+    from footfall.planning.foothold_cnn import train
+    kw = dict(epochs=3, seed=0, progress=False, batch_size=16)
+    part = train(tmp_path / "d", tmp_path / "r.pt", max_seconds=0, **kw)
+    assert part["epochs_done"] == 1 and not part["done"]
+    full = train(tmp_path / "d", tmp_path / "r.pt", **kw)
+    assert full["epochs_done"] == 3 and full["done"]
 
 
 def train_small(tmp_path):
@@ -93,7 +104,7 @@ def train_small(tmp_path):
 
 @pytest.fixture(scope="module")
 def held_out():
-    return fd.generate(300, HELD_OUT_SEED, per_terrain=10)  # 30 terrain instances
+    return fd.generate(400, HELD_OUT_SEED, per_terrain=10, benchmark=True)  # 40 held-out terrains
 
 
 def test_shipped_checkpoint_meets_the_2cm_metric(held_out):
@@ -101,6 +112,6 @@ def test_shipped_checkpoint_meets_the_2cm_metric(held_out):
     sel = CnnFootholdSelector.load()
     held_out["manifest"] = {"kinds": held_out["kinds"]}
     m = evaluate(data=held_out, selector=sel)
-    assert m["within_2cm"] >= 0.90, m
+    assert m["within_2cm"] >= 0.90, m  # the benchmark's 22,000 samples: see the README
     # and it does better than always answering the nominal foothold
     assert m["within_2cm"] > m["nominal_within_2cm"]
