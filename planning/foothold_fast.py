@@ -156,7 +156,7 @@ class FastForward:
         self.b1 = f32(net.mix1.bias)
         self.w2 = f32(net.mix2.weight).reshape(-1).copy()
         # the gain folded into the last layer: score * g = (w2 * g) . hid + b2 * g
-        g = float(np.exp(f32(net.log_gain)))
+        g = float(np.exp(float(net.log_gain.detach())))
         self.w2 = (self.w2 * np.float32(g)).astype(np.float32)
         self.b2 = np.float32(f32(net.mix2.bias)[0] * g)
         self.prior = f32(net.prior)

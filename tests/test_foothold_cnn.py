@@ -16,7 +16,7 @@ def test_network_shapes():
     net = FootholdNet()
     assert net(torch.zeros(5, 32, 32)).shape == (5, 4, 240)
     assert net(torch.zeros(2, 1, 32, 32)).shape == (2, 4, 240)
-    assert net.conv.weight.shape == (6, 1, 5, 5) and net.prior.shape == (4, 240)
+    assert net.conv.weight.shape == (2, 1, 5, 5) and net.prior.shape == (4, 240)
     sel = CnnFootholdSelector(net)
     sub = np.random.default_rng(0).normal(0, 0.02, (4, 8, 30))
     off = sel.select(sub)
