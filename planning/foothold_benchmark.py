@@ -84,9 +84,9 @@ def run_benchmark(samples: int = DEFAULT_SAMPLES, seed: int = DEFAULT_SEED, chec
            "agreement": float(np.mean(fast == ref)),
            "seconds": {"set": round(t_set, 1), "cnn_batched_per_sample_us": round(1e6 * t_fast / len(labels), 1)}}
     c = rep["cnn"]
+    worst = min(v["within_2cm"] for v in c["per_kind"].values())
     rep["targets"] = {"within_2cm": 0.93, "within_2cm_every_kind": 0.88, "agreement": 0.995,
-                      "met": bool(c["within_2cm"] >= 0.93 and min(v["within_2cm"] for v in c["per_kind"].values()) >= 0.88
-                                  and rep["agreement"] >= 0.995)}
+                      "met": bool(c["within_2cm"] >= 0.93 and worst >= 0.88 and rep["agreement"] >= 0.995)}
     return rep
 
 

@@ -339,8 +339,8 @@ def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool
         ck = _read(Path(init))
         net.load_state_dict(ck["state_dict"], strict=False)
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=weight_decay)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=int(epochs) * math.ceil(len(xt) / batch_size),
-                                                pct_start=0.1)
+    steps = int(epochs) * math.ceil(len(xt) / batch_size)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=0.1)
     history, best, start = [], None, 0
     if last.is_file():
         ck = _read(last)

@@ -70,6 +70,7 @@ def _forward(sub, wc, bc, wg, bg, w1t, b1, w2, b2, prior, out, work, pad):
             a += wg[m, q] * stats[q]
         plane[m] = a
     feats = np.empty((nf, NCELL), np.float32)
+    rows = np.empty((5, NR + 4, NC), np.float32)
     hid = np.empty(NCELL, np.float32)
     for leg in range(4):
         # the submap padded by two cells of its edge values
@@ -87,24 +88,43 @@ def _forward(sub, wc, bc, wg, bg, w1t, b1, w2, b2, prior, out, work, pad):
                             a += wc[c, di * 5 + dj] * pad[i + di, j + dj]
                     feats[c, i * NC + j] = max(a, np.float32(0.0))
         pa, pb, pc = plane[3 * leg], plane[3 * leg + 1], plane[3 * leg + 2]
+        # the 5 x 5 footprint's statistics, separably: along each padded row, then down the columns
+        for r in range(NR + 4):
+            for j in range(NC):
+                t = pad[r, j]
+                hi = t
+                lo = t
+                s1 = np.float32(0.0)
+                s2 = np.float32(0.0)
+                sx = np.float32(0.0)
+                for dj in range(5):
+                    t = pad[r, j + dj]
+                    hi = max(hi, t)
+                    lo = min(lo, t)
+                    s1 += t
+                    s2 += t * t
+                    sx += t * np.float32((dj - 2) * 0.01)
+                rows[0, r, j] = hi
+                rows[1, r, j] = lo
+                rows[2, r, j] = s1
+                rows[3, r, j] = s2
+                rows[4, r, j] = sx
         for i in range(NR):
             v = np.float32((i - NOM_ROW) / NOM_ROW)
             for j in range(NC):
-                hi = pad[i, j]
-                lo = pad[i, j]
+                hi = rows[0, i, j]
+                lo = rows[1, i, j]
                 s1 = np.float32(0.0)
                 s2 = np.float32(0.0)
                 sx = np.float32(0.0)
                 sy = np.float32(0.0)
                 for di in range(5):
-                    for dj in range(5):
-                        t = pad[i + di, j + dj]
-                        hi = max(hi, t)
-                        lo = min(lo, t)
-                        s1 += t
-                        s2 += t * t
-                        sx += t * np.float32((dj - 2) * 0.01)
-                        sy += t * np.float32((di - 2) * 0.01)
+                    hi = max(hi, rows[0, i + di, j])
+                    lo = min(lo, rows[1, i + di, j])
+                    s1 += rows[2, i + di, j]
+                    s2 += rows[3, i + di, j]
+                    sx += rows[4, i + di, j]
+                    sy += rows[2, i + di, j] * np.float32((di - 2) * 0.01)
                 h = pad[i + 2, j + 2]
                 gx = sx / sxx / np.float32(5.0) * np.float32(0.1)
                 gy = sy / sxx / np.float32(5.0) * np.float32(0.1)
