@@ -45,7 +45,7 @@ from collections import deque
 import numpy as np
 
 from footfall.hal.can import mit, nodes
-from footfall.hal.can.bus import _fileno, frame, open_bus, wait_any
+from footfall.hal.can.bus import _fileno, frame, open_bus, rx_dropped, wait_any
 from footfall.hal.can.config import CanConfig, can_config
 from footfall.hal.can.robot import ERR_WATCHDOG
 from footfall.hal.interface import HalError, RobotInterface
@@ -538,7 +538,7 @@ class Emulator:
              "replies": self.replies, "dropped_replies": self.dropped_replies,
              "partial_steps": self.partial_steps, "free_steps": self.free_steps, "ignored": self.ignored,
              "rejected": dict(self.rejected),
-             "rx_overflow": sum(int(getattr(bus, "rx_overflow", 0)) for bus in self.buses),
+             "rx_overflow": sum(rx_dropped(bus) for bus in self.buses),
              "watchdog_trips": self.watchdog_trips}
         if self.ticker is not None:
             s.update(self.ticker.stats())

@@ -367,3 +367,28 @@ def test_lean_udp_bus_without_the_kernel_filter_never_hands_back_its_own_frames_
         assert a.recv(0.1) is None and a.own_dropped > 0
     finally:
         a.shutdown()
+
+
+def test_rx_dropped_counts_the_kernels_drops_on_python_cans_own_bus_too():
+    import socket
+
+    import can
+    from can.interfaces.udp_multicast.utils import pack_message
+
+    from footfall.hal.can.bus import rx_dropped
+    from footfall.hal.can.udp import LoopbackUdpMulticastBus
+    group, port = "239.74.163.2", int(_channels()[3].split("@")[1]) + 12
+    stock = LoopbackUdpMulticastBus(channel=group, port=port, fd=False)  # python-can's recv, no counter of its own
+    stock._multicast._socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    s = _raw_sender()
+    try:
+        data = pack_message(can.Message(arbitration_id=0x14, data=bytes(8), is_extended_id=False))
+        for _ in range(200):
+            s.sendto(data, (group, port))
+        got = 0
+        while stock.recv(0.05) is not None:
+            got += 1
+        assert 0 < got < 200 and rx_dropped(stock) == 200 - got
+    finally:
+        s.close()
+        stock.shutdown()

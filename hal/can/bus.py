@@ -31,6 +31,8 @@ from __future__ import annotations
 
 import errno
 import select
+import socket
+import struct
 import time
 
 import numpy as np
@@ -225,6 +227,31 @@ class BusState:
         for c in self.COUNTERS:
             setattr(self, c, 0)
         self.foreign_sources0 = foreign_sources(self.bus)
+
+
+SO_MEMINFO, SK_MEMINFO_DROPS = 55, 8  # Linux: a socket's memory counters, the 9th is its drops
+
+
+def _socket_of(bus):
+    for path in (("_sock",), ("socket",), ("_multicast", "_socket")):  # lean udp, socketcan, stock udp
+        obj = bus
+        for name in path:
+            obj = getattr(obj, name, None)
+        if hasattr(obj, "getsockopt"):
+            return obj
+    return None
+
+
+def rx_dropped(bus) -> int:
+    """Frames the kernel dropped for this bus's full receive buffer (SocketCAN or udp_multicast:
+    ``SO_MEMINFO``); 0 where there is no socket (python-can ``virtual``)."""
+    sock = _socket_of(bus)
+    if sock is not None:
+        try:
+            return int(struct.unpack("9I", sock.getsockopt(socket.SOL_SOCKET, SO_MEMINFO, 36))[SK_MEMINFO_DROPS])
+        except (OSError, struct.error):
+            pass
+    return int(getattr(bus, "rx_overflow", 0) or 0)
 
 
 def foreign_sources(bus) -> int:
@@ -670,7 +697,7 @@ class BusManager:
             d["echoes"] += getattr(bs.bus, "own_dropped", 0)  # dropped by a lean udp bus itself
             d["malformed"] += getattr(bs.bus, "bad_datagrams", 0)
             d["foreign_sources"] = bs.foreign_sources()
-            d["rx_overflow"] = int(getattr(bs.bus, "rx_overflow", 0))  # dropped by the kernel: buffer full
+            d["rx_overflow"] = rx_dropped(bs.bus)  # dropped by the kernel: the receive buffer was full
             d.update(load)
             per_bus.append(d)
         tot = {c: sum(p[c] for p in per_bus) for c in ("tx", "rx", "missing", "late", "malformed",
