@@ -193,9 +193,10 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
                     timeout=start_timeout, channels=ccfg.channels, interface=interface, **opts)
         proc, stop_emulator = emu.proc, emu.stop
         try:
+            # frames stamped on the robot's cycle count in lock-step, on the wall clock otherwise (a
+            # late cycle is late in the estimator's time too)
             hal = CanRobot(ccfg, start_timeout_s=start_timeout, log_path=can_log, log_clock=can_log_clock,
-                           enable=False,
-                           frame_loss_pct=frame_loss_pct)
+                           enable=False, stepped_clock=stepped, frame_loss_pct=frame_loss_pct)
         except Exception:
             stop_emulator()
             raise
