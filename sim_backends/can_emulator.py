@@ -248,26 +248,8 @@ class Emulator:
         if why == "wrong_length":
             self.ignored += 1
 
-    def _drain(self) -> int:
-        """Lock-step: take every waiting frame; enter/exit/zero frames are answered at once."""
-        k = 0
-        for b, bus in enumerate(self.buses):
-            while True:
-                msg = bus.recv(0.0)
-                if msg is None:
-                    break
-                h = self._handle(b, msg)
-                if h is not None and h[1]:
-                    self._reply_now.append(h[0])
-                k += 1
-        if self._reply_now:
-            self._send_replies_now()
-        return k
-
-    def _drain_wall(self, due: float) -> int:
-        """Wall clock: take every waiting frame; each frame to a motor gets its reply at ``due``."""
-        k = 0
-        q = self._due
+    def _frames(self):
+        """Take every frame waiting on the buses; yields (joint, special) for each frame to a motor."""
         for b, bus in enumerate(self.buses):
             while True:
                 msg = bus.recv(0.0)
@@ -275,9 +257,21 @@ class Emulator:
                     break
                 h = self._handle(b, msg)
                 if h is not None:
-                    q.append((due, h[0], h[1]))
-                k += 1
-        return k
+                    yield h
+
+    def _drain(self) -> None:
+        """Lock-step: take every waiting frame; enter/exit/zero frames are answered at once."""
+        for j, special in self._frames():
+            if special:
+                self._reply_now.append(j)
+        if self._reply_now:
+            self._send_replies_now()
+
+    def _drain_wall(self, due: float) -> None:
+        """Wall clock: take every waiting frame; each frame to a motor gets its reply at ``due``."""
+        q = self._due
+        for j, special in self._frames():
+            q.append((due, j, special))
 
     # ----------------------------------------------------------------- device law + physics
     def step(self, wall: bool = False) -> None:

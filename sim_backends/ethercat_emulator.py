@@ -565,7 +565,11 @@ class EmulatedSegment:
         self.faults = FaultInjection()
         self._cmd = JointCommand()
         self._tau = np.zeros(n_joints)
-        self.frame = physics.read()
+        # the world behind the drives: without the HAL edge's checks (it must never latch damping;
+        # the host checks what the drives report), as the CAN emulator drives its world
+        self._apply = getattr(physics, "apply", physics.write)
+        self._sense = getattr(physics, "sense", physics.read)
+        self.frame = self._sense()
         self.frames = 0
         self.steps = 0
         self._q = self.frame.joints.q
@@ -744,8 +748,8 @@ class EmulatedSegment:
                 cmd.tau_ff[j] = blk.tau
         if self._hold is not None:
             self._apply_hold(cmd.tau_ff)
-        self.physics.write(cmd)  # kp = kd = 0 (set once: clamping keeps them 0)
-        f = self.physics.read()
+        self._apply(cmd)  # kp = kd = 0 (set once)
+        f = self._sense()
         self.frame = f
         self._q, self._dq = f.joints.q, f.joints.dq
         self.steps += 1
@@ -973,6 +977,10 @@ class EmulatorServer:
         mono = time.monotonic
         frames_at_tick = self.n_frames
         while True:
+            # the ESCs answer frames in hardware whatever the devices' processor does: every frame
+            # waiting is answered before a tick runs, catch-up ticks included
+            if not self._answer_waiting(sock, buf, mv, tick, stop):
+                break
             now = mono()
             if now >= tick.next:
                 if stop.is_set():
@@ -984,27 +992,26 @@ class EmulatorServer:
                 frames_at_tick = self.n_frames
                 seg.free_step()
                 tick.done(now)
-                # the ESCs answer frames in hardware whatever the devices' processor does: a
-                # frame that came during the tick is answered before a catch-up tick runs
-                while True:
-                    try:
-                        n, addr = sock.recvfrom_into(buf)
-                    except (BlockingIOError, InterruptedError):
-                        break
-                    self._answer(buf, mv, n, addr)
                 continue
+            wait_until(tick.next, fds)
+
+    def _answer_waiting(self, sock, buf, mv, tick, stop) -> bool:
+        """Answer every frame waiting on the socket (the drives' cycle locking onto them); False
+        when the socket failed because the server is stopping."""
+        mono = time.monotonic
+        while True:
+            t = mono()
             try:
                 n, addr = sock.recvfrom_into(buf)
             except (BlockingIOError, InterruptedError):
-                wait_until(tick.next, fds)
-                continue
+                return True
             except OSError:
                 if stop.is_set():
-                    break
+                    return False
                 raise
             self._answer(buf, mv, n, addr)
             if self.dc_shift_s is not None:  # the drives' cycle locks onto the master's frames
-                tick.sync(now, self.dc_shift_s)
+                tick.sync(t, self.dc_shift_s)
 
     def inject(self, name: str, *args):
         return self.segment.inject(name, *args)
