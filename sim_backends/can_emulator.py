@@ -45,7 +45,7 @@ from collections import deque
 import numpy as np
 
 from footfall.hal.can import mit, nodes
-from footfall.hal.can.bus import _fileno, frame, open_bus, rx_dropped, wait_any
+from footfall.hal.can.bus import _fileno, frame, open_bus, queued_send, rx_dropped, wait_any
 from footfall.hal.can.config import CanConfig, can_config
 from footfall.hal.can.robot import ERR_WATCHDOG
 from footfall.hal.interface import HalError, RobotInterface
@@ -91,6 +91,8 @@ class Emulator:
                     bus.shutdown()
                 raise
         self.buses = buses
+        self._send = [queued_send(bus) for bus in buses]  # lean udp: queued, one sendmmsg at _flush
+        self._flushes = [bus.flush for bus, send in zip(buses, self._send) if send != bus.send]
         self.cmd_map = [dict() for _ in buses]
         for j in range(n):
             self.cmd_map[int(cfg.bus_of_joint[j])][int(cfg.motor_id[j])] = j
@@ -387,9 +389,14 @@ class Emulator:
             m = self._reply_msgs[j]
             n = self.reply_len[j]
             m.data[:] = raw[8 * j:8 * j + n]
-            self.buses[bj[j]].send(m)
+            self._send[bj[j]](m)
             self.replies += 1
+        self._flush()
         self.last_reply_wall = time.monotonic()
+
+    def _flush(self) -> None:
+        for flush in self._flushes:
+            flush()
 
     def _send_due(self, now: float) -> None:
         """Wall clock: every reply whose time has come, each command its own."""
@@ -437,12 +444,13 @@ class Emulator:
             m.data[:] = nodes.pack_accel(self._accel_sum / self._accel_n, c)
             self._accel_sum[:] = 0.0
             self._accel_n = 0
-        self.buses[self.cfg.imu_bus].send(m)
+        self._send[self.cfg.imu_bus](m)
         vals = f.load_cells.values
         for leg in range(N_LEGS):
             m = self._lc_msgs[leg]
             m.data[:] = nodes.pack_force(float(vals[leg]), c)
-            self.buses[int(self.cfg.loadcell_bus[leg])].send(m)
+            self._send[int(self.cfg.loadcell_bus[leg])](m)
+        self._flush()
 
     # ----------------------------------------------------------------- drivers
     def poll(self) -> int:

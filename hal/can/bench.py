@@ -23,6 +23,7 @@ import numpy as np
 
 from footfall.hal.interface import JointLimits
 from footfall.hal.types import JointCommand
+from footfall.hal.can.bus import queued_send
 
 
 class _TimedPeer:
@@ -100,14 +101,17 @@ def bench_virtual(cycles: int, robot_name: str = "pegasus") -> dict:
         emu.close()
 
 
-def bench_udp(cycles: int, robot_name: str = "pegasus", port: int | None = None, lean: bool = True) -> dict:
-    """``lean``: hal/can/udp.py's LeanUdpMulticastBus on both sides; False: python-can's own bus
-    class (its send and receive) on the same loopback socket."""
+def bench_udp(cycles: int, robot_name: str = "pegasus", port: int | None = None, lean: bool = True,
+              batch: bool = True) -> dict:
+    """``lean``: hal/can/udp.py's LeanUdpMulticastBus on both sides (``batch``: many datagrams a
+    system call); False: python-can's own bus class (its send and receive) on the same loopback
+    socket."""
     from footfall.hal.can.config import can_config
     from footfall.hal.can.robot import CanRobot
     port = port or 45000 + (time.monotonic_ns() // 1000) % 2000 * 4
     cfg = can_config(robot_name, interface="udp_multicast", udp_port=port, reply_timeout_s=0.02)
     cfg.udp_lean = lean
+    cfg.udp_batch = batch
     proc, stop = _spawn_udp(cfg)  # the child gets this very config (same ports)
     robot = None
     try:
@@ -128,7 +132,7 @@ def bench_udp(cycles: int, robot_name: str = "pegasus", port: int | None = None,
             rtt[k] = time.perf_counter() - t0
             host[k] = time.thread_time() - c0
         s = robot.bus.stats()
-        out = {"interface": "udp_multicast", "bus": "lean" if lean else "python-can", "cycles": cycles, "host": _summary(host),
+        out = {"interface": "udp_multicast", "bus": ("lean" if batch else "lean, a call a datagram") if lean else "python-can", "cycles": cycles, "host": _summary(host),
                "round_trip": _summary(rtt), "missing": s["missing"], "late": s["late"]}
         out["bus_load"] = _exact_load(robot, cmds)
         return out
@@ -275,7 +279,7 @@ def bench_no_transport(cycles: int, robot_name: str = "pegasus") -> dict:
         nulls = [_NullBus(f) for f in frames]
         real = [bs.bus for bs in robot.bus.buses]
         for bs, nb in zip(robot.bus.buses, nulls):
-            bs.bus = nb
+            bs.bus, bs.send = nb, nb.send
 
         class _Refill:
             def poll(self):
@@ -295,7 +299,7 @@ def bench_no_transport(cycles: int, robot_name: str = "pegasus") -> dict:
             robot.read()
             host[k] = time.perf_counter() - t0
         for bs, bus in zip(robot.bus.buses, real):
-            bs.bus = bus
+            bs.bus, bs.send = bus, queued_send(bus)
         return {"interface": "none", "cycles": cycles, "host": _summary(host),
                 "frames_per_cycle": sum(len(f) for f in frames)}
     finally:
@@ -303,13 +307,14 @@ def bench_no_transport(cycles: int, robot_name: str = "pegasus") -> dict:
         emu.close()
 
 
-INTERFACES = ("virtual", "udp_multicast", "udp_python-can")
+INTERFACES = ("virtual", "udp_multicast", "udp_one-by-one", "udp_python-can")
 
 
 def run_bench(cycles: int = 2000, robot: str = "pegasus", interfaces=INTERFACES,
               verbose: bool = True, parts: bool = True) -> dict:
-    """Measure and print; returns {"virtual": {...}, "udp_multicast": {...}, "udp_python-can": {...}}
-    (``udp_multicast`` on footfall's lean bus, ``udp_python-can`` on python-can's own class) and,
+    """Measure and print; returns {"virtual": {...}, "udp_multicast": {...}, "udp_one-by-one": {...},
+    "udp_python-can": {...}} (``udp_multicast`` on footfall's lean bus, ``udp_one-by-one`` the same
+    bus with one system call a datagram, ``udp_python-can`` on python-can's own class) and,
     with ``parts``, "no_transport" (the host's own share of a cycle) and "udp_parts" (the cost of
     one datagram sent and received, each part timed alone)."""
     res = {}
@@ -318,7 +323,7 @@ def run_bench(cycles: int = 2000, robot: str = "pegasus", interfaces=INTERFACES,
             if itf == "virtual":
                 res[itf] = bench_virtual(cycles, robot)
             else:
-                res[itf] = bench_udp(cycles, robot, lean=itf == "udp_multicast")
+                res[itf] = bench_udp(cycles, robot, lean=itf != "udp_python-can", batch=itf == "udp_multicast")
         except Exception as e:  # a bench row that cannot run says why instead of aborting
             res[itf] = {"interface": itf, "error": f"{type(e).__name__}: {e}"}
     if parts:

@@ -140,7 +140,9 @@ def open_bus(cfg: CanConfig, b: int):
         if cfg.interface == "udp_multicast":  # never python-can's own socket: it talks to the LAN
             from .udp import LeanUdpMulticastBus, LoopbackUdpMulticastBus
             kw = {k: v for k, v in kw.items() if k != "interface"}
-            return (LeanUdpMulticastBus if cfg.udp_lean else LoopbackUdpMulticastBus)(**kw)
+            if cfg.udp_lean:
+                return LeanUdpMulticastBus(batch=cfg.udp_batch, **kw)
+            return LoopbackUdpMulticastBus(**kw)
         return can.Bus(**kw)
     except OSError as e:
         if cfg.interface == "socketcan":
@@ -203,7 +205,7 @@ def wait_any(buses, timeout: float) -> None:
 class BusState:
     """One bus: its python-can object, lookups and counters."""
 
-    __slots__ = ("index", "channel", "bus", "joints", "reply_map", "cmd_ids", "sensor", "echo",
+    __slots__ = ("index", "channel", "bus", "send", "joints", "reply_map", "cmd_ids", "sensor", "echo",
                  "echo_pending", "tx", "rx", "bits_nom", "bits_worst", "bits_exact", "missing", "late",
                  "malformed", "unknown", "foreign", "duplicate", "echoes", "lost_tx", "lost_rx",
                  "last_foreign_id", "last_duplicate_id", "foreign_sources0")
@@ -213,6 +215,7 @@ class BusState:
 
     def __init__(self, index, channel, bus, joints, echo):
         self.index, self.channel, self.bus, self.joints, self.echo = index, channel, bus, joints, echo
+        self.send = queued_send(bus)
         self.reply_map, self.cmd_ids, self.sensor, self.echo_pending = {}, {}, {}, {}
         self.last_foreign_id = -1
         self.last_duplicate_id = -1
@@ -227,6 +230,13 @@ class BusState:
         for c in self.COUNTERS:
             setattr(self, c, 0)
         self.foreign_sources0 = foreign_sources(self.bus)
+
+
+def queued_send(bus):
+    """The bus's ``queue`` (frames leave together at its ``flush``) where it has one (footfall's
+    lean udp bus), else its ``send``."""
+    q = getattr(bus, "queue", None)
+    return q if callable(q) and callable(getattr(bus, "flush", None)) else bus.send
 
 
 SO_MEMINFO, SK_MEMINFO_DROPS = 55, 8  # Linux: a socket's memory counters, the 9th is its drops
@@ -289,6 +299,7 @@ class BusManager:
                 for bus in buses]
         self.buses = [BusState(b, cfg.channels[b], buses[b], cfg.joints_on_bus(b), echo[b])
                       for b in range(cfg.n_buses)]
+        self._flush = [bs.bus.flush for bs in self.buses if bs.send != bs.bus.send]
         # file descriptors to select on: only for interfaces whose recv reads the socket itself
         # (others may hold frames in a user-space queue that select would not see)
         fds = [_fileno(bs.bus) if cfg.interface in _SELECTABLE else None for bs in self.buses]
@@ -499,7 +510,7 @@ class BusManager:
             if self._faulty and self._drop_tx(bs, j):
                 continue
             m.data[:] = raw[o:o + 8]
-            bs.bus.send(m)
+            bs.send(m)
             bs.tx += 1
             bs.bits_nom += 111
             bs.bits_worst += 135
@@ -509,6 +520,8 @@ class BusManager:
                 bs.echo_pending[m.arbitration_id] = raw[o:o + 8]
             if log is not None:
                 log.sent(m, bs.index, bs.channel)
+        for flush in self._flush:  # buses that queue their frames send them now, one call each
+            flush()
 
     def _begin(self) -> None:
         if self.peer is None:  # in process, the last gather took everything the devices sent

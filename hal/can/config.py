@@ -61,6 +61,9 @@ class CanConfig:
     # udp_multicast through hal/can/udp.py's LeanUdpMulticastBus (same wire format, no local echo
     # decoded); False: python-can's own UdpMulticastBus
     udp_lean: bool = True
+    # the lean bus moves every waiting datagram with one recvmmsg and a cycle's sends with one
+    # sendmmsg (hal/can/udp_wire.py) where the kernel has them; False: one system call a datagram
+    udp_batch: bool = True
 
     # ------------------------------------------------------------------ derived
     @property

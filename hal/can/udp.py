@@ -55,6 +55,9 @@ from can.interfaces.udp_multicast import UdpMulticastBus
 from can.interfaces.udp_multicast.bus import GeneralPurposeUdpMulticastBus
 from can.interfaces.udp_multicast.utils import is_msgpack_installed, pack_message
 
+from . import udp_wire
+from .udp_wire import FAST, FOREIGN, OWN
+
 LOOPBACK = "127.0.0.1"
 _TIMESPEC = struct.Struct("@ll")  # struct timespec
 _U32 = struct.Struct("@I")
@@ -63,6 +66,7 @@ SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 SO_ATTACH_FILTER = getattr(socket, "SO_ATTACH_FILTER", 26)
 SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
 SKF_NET_OFF = -0x100000  # linux/filter.h: offsets from the network header
+_new_message = object.__new__  # a can.Message whose fields the compiled parser checked
 
 
 def multicast_socket(group: str, port: int, interface: str = LOOPBACK, hop_limit: int = 1) -> socket.socket:
@@ -177,11 +181,15 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
     It sends from a socket of its own (the interface's address, an ephemeral port) and its
     receiving socket carries a kernel filter that drops exactly that source: its own frames
     never wake the reader (``kernel_echo_filter``). Where the filter cannot be attached, it drops
-    them by that same source address in user space (``own_dropped``): exact at any queue depth."""
+    them by that same source address in user space (``own_dropped``): exact at any queue depth.
+
+    ``batch`` (default): where the kernel has ``recvmmsg``/``sendmmsg``, a receive takes every
+    waiting datagram in one call and reads python-can's own frames without msgpack
+    (hal/can/udp_wire.py), and :meth:`queue` + :meth:`flush` send a cycle's frames in one call."""
 
     drops_own_frames = True
     def __init__(self, channel: str = UdpMulticastBus.DEFAULT_GROUP_IPv4, port: int = 43113,
-                 hop_limit: int = 1, fd: bool = True, **kwargs):
+                 hop_limit: int = 1, fd: bool = True, batch: bool = True, **kwargs):
         super().__init__(channel=channel, port=port, hop_limit=hop_limit, fd=fd, **kwargs)
         mc = self._multicast
         self._sock = mc._socket
@@ -204,6 +212,16 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
         self._tx = self._sender(mc.interface, port, hop_limit)
         self._own_addr, self._own_port = self._tx.getsockname()
         self.kernel_echo_filter = _attach(self._sock, _own_port_filter(self._own_port, mc.interface))
+        # many datagrams a system call where the kernel has recvmmsg/sendmmsg (udp_wire.py)
+        self._rx = self._txq = None
+        if batch and udp_wire.available():
+            net = int.from_bytes(self._net.network_address.packed, "big")
+            own = int.from_bytes(socket.inet_aton(self._own_addr), "big")
+            self._rx = udp_wire.MmsgReceiver(self._sock, net, int.from_bytes(self._net.netmask.packed, "big"),
+                                             own, self._own_port)
+            self._txq = udp_wire.MmsgSender(self._tx, self._dest)
+        self._k = self._n = 0  # the next unread datagram of the last batch, and the batch's size
+        self._channels: dict = {}  # a channel's bytes -> its str (a few names, decoded once)
 
     @staticmethod
     def _sender(interface: str, port: int, hop_limit: int) -> socket.socket:
@@ -229,11 +247,28 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if msg.is_fd and self._can_protocol is not CanProtocol.CAN_FD:
             raise can.CanOperationError("cannot send FD message over bus with CAN FD disabled")
-        data = pack_message(msg)
+        data = udp_wire.pack_frame(msg) or pack_message(msg)
         try:
             self._tx.sendto(data, self._dest)
         except OSError as exc:
             raise can.CanOperationError(f"Failed to send to IP/UDP socket: {exc}") from exc
+
+    def queue(self, msg: can.Message) -> None:
+        """As :meth:`send`, but the datagram leaves at the next :meth:`flush` (with the others
+        queued, one ``sendmmsg``); sent at once where the kernel has no sendmmsg."""
+        if self._txq is None:
+            return self.send(msg)
+        if msg.is_fd and self._can_protocol is not CanProtocol.CAN_FD:
+            raise can.CanOperationError("cannot send FD message over bus with CAN FD disabled")
+        self._txq.put(udp_wire.pack_frame(msg) or pack_message(msg))
+
+    def flush(self) -> None:
+        """Send what :meth:`queue` holds."""
+        if self._txq is not None and self._txq.queued:
+            try:
+                self._txq.flush()
+            except OSError as exc:
+                raise can.CanOperationError(f"Failed to send to IP/UDP socket: {exc}") from exc
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         if self._filters is not None:
@@ -241,6 +276,88 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
         return self._recv_internal(timeout)[0]
 
     def _recv_internal(self, timeout):
+        if self._rx is None:
+            return self._recv_each(timeout)
+        deadline = None
+        while True:
+            k = self._k
+            if k >= self._n:
+                rx = self._rx
+                try:
+                    n = rx.receive()
+                except OSError as exc:
+                    raise can.CanOperationError(f"Failed to receive from IP/UDP socket: {exc}") from exc
+                if n == 0:
+                    self._n = 0
+                    if timeout is not None and timeout <= 0.0:
+                        return None, False
+                    if deadline is None and timeout is not None:
+                        deadline = time.perf_counter() + timeout
+                    rem = None if deadline is None else deadline - time.perf_counter()
+                    if rem is not None and rem <= 0.0:
+                        return None, False
+                    try:
+                        select.select([self._sock], [], [], rem)
+                    except OSError as exc:
+                        raise can.CanOperationError(f"Failed to wait for IP/UDP socket: {exc}") from exc
+                    continue
+                if rx.out[rx.depth, 0] >= 0:
+                    self.rx_overflow = rx.overflow  # the socket's running count
+                self._n, k = n, 0
+            self._k = k + 1
+            aid, ext, dlc, at, ch_at, ch_len, _size, ns, v = self._rx.rows[k]
+            stamp = ns * 1e-9 if ns else time.time()
+            if v == FAST:
+                if ch_at < 0:
+                    ch = None
+                else:
+                    raw = self._rx.data(k, ch_at, ch_len).tobytes()
+                    ch = self._channels.get(raw)
+                    if ch is None:
+                        try:
+                            ch = raw.decode()
+                        except UnicodeDecodeError:  # not a frame python-can would read
+                            self.bad_datagrams += 1
+                            continue
+                        if len(self._channels) < 64:
+                            self._channels[raw] = ch
+                m = _new_message(can.Message)
+                m.timestamp = stamp
+                m.arbitration_id = aid
+                m.is_extended_id = ext == 1
+                m.is_remote_frame = m.is_error_frame = m.is_fd = m.bitrate_switch = False
+                m.error_state_indicator = False
+                m.is_rx = True
+                m.channel = ch
+                m.dlc = dlc
+                m.data = bytearray(self._rx.data(k, at, dlc))
+                return m, False
+            if v == FOREIGN:
+                self.foreign_sources += 1
+                continue
+            if v == OWN:  # our own frame (no kernel filter here)
+                self.own_dropped += 1
+                continue
+            msg = self._decode(self._rx.raw(k), stamp)
+            if msg is not None:
+                return msg, False
+
+    def _decode(self, raw: bytes, stamp: float):
+        """A datagram the compiled parser left to python-can's rules (another writer's map, an
+        FD, remote or error frame): msgpack and ``Message(check=True)``; None to skip it."""
+        try:
+            d = msgpack.unpackb(raw, raw=False)
+            d["timestamp"] = stamp
+            msg = can.Message(check=True, **d)  # python-can's own validation (its bus rejects the rest)
+        except Exception:  # not a valid python-can frame (another program on the group): skip it
+            self.bad_datagrams += 1
+            return None
+        if msg.is_fd and self._can_protocol is not CanProtocol.CAN_FD:
+            return None
+        return msg
+
+    def _recv_each(self, timeout):
+        """One ``recvmsg`` a datagram (no recvmmsg here)."""
         sock, own_port = self._sock, self._own_port
         deadline = None
         while True:
@@ -277,16 +394,9 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
             if _port == own_port and src == self._own_addr:  # our own frame (no kernel filter here)
                 self.own_dropped += 1
                 continue
-            try:
-                d = msgpack.unpackb(raw, raw=False)
-                d["timestamp"] = time.time() if stamp is None else stamp
-                msg = can.Message(check=True, **d)  # python-can's own validation (its bus rejects the rest)
-            except Exception:  # not a valid python-can frame (another program on the group): skip it
-                self.bad_datagrams += 1
-                continue
-            if msg.is_fd and self._can_protocol is not CanProtocol.CAN_FD:
-                continue
-            return msg, False
+            msg = self._decode(raw, time.time() if stamp is None else stamp)
+            if msg is not None:
+                return msg, False
 
     def shutdown(self) -> None:
         try:
