@@ -262,3 +262,18 @@ def test_a_missing_vcan_interface_says_how_to_create_it():
     # the three buses that did open were closed again: vcan0 is free to use
     b = _raw_bus("vcan0")
     b.shutdown()
+
+
+def test_bench_can_times_socketcan_against_virtual_in_one_run(capsys):
+    """`footfall bench can`'s socketcan row on real vcan, with virtual in the same run: both
+    cycles complete with every reply (the figures and their ratio are printed, not asserted)."""
+    from footfall.hal.can.bench import run_bench
+
+    res = run_bench(cycles=300, interfaces=("virtual", "socketcan"), verbose=True, parts=False)
+    for itf in ("virtual", "socketcan"):
+        assert "error" not in res[itf], res[itf]
+        assert res[itf]["missing"] == 0
+    out = capsys.readouterr().out
+    assert "socketcan / virtual (same run)" in out
+    with capsys.disabled():
+        print("\n" + out)

@@ -9,6 +9,9 @@ by a trivial physics, so the figure is the host's, not pybullet's:
 - ``udp_multicast``: emulator in its own process; ``host_us`` is the host thread's CPU time of a
   cycle, ``round_trip_us`` the wall time from the first send to the last reply decoded
   (includes the emulator process and the loopback).
+- ``socketcan``: as ``virtual`` on vcan0..vcan3 (real SocketCAN, where the kernel has AF_CAN:
+  ``tools/vcan_vm.sh`` runs it in a VM), with its ratio to ``virtual`` in the same run.
+- ``virtual alone``: python-can's virtual bus carrying one cycle's frames, no footfall code.
 - ``no transport``: the same cycle on null buses that hand back one recorded cycle of the
   emulator's frames: the HAL's and bus manager's own share, with no bus at all.
 - udp parts: one datagram's ``sendto``, python-can's ``send``, the lean bus's ``send``, a raw
@@ -68,13 +71,19 @@ def _exact_load(robot, cmds, n=100):
     return _load(robot)
 
 
-def bench_virtual(cycles: int, robot_name: str = "pegasus") -> dict:
+SOCKETCAN_CHANNELS = ("vcan0", "vcan1", "vcan2", "vcan3")
+
+
+def bench_virtual(cycles: int, robot_name: str = "pegasus", interface: str = "virtual") -> dict:
+    """The emulator in this process (its poll's time subtracted): python-can ``virtual``
+    buses, or ``socketcan`` on vcan0..vcan3 (real SocketCAN: the same cycle through the kernel)."""
     from footfall.hal.can.config import can_config
     from footfall.hal.can.robot import CanRobot
     from footfall.sim_backends.can_emulator import Emulator, IntegratorPhysics
 
     tag = f"bench-{time.monotonic_ns()}"
-    cfg = can_config(robot_name, interface="virtual", channels=[f"{tag}-{i}" for i in range(4)])
+    chans = list(SOCKETCAN_CHANNELS) if interface == "socketcan" else [f"{tag}-{i}" for i in range(4)]
+    cfg = can_config(robot_name, interface=interface, channels=chans)
     emu = Emulator(cfg, IntegratorPhysics())
     peer = _TimedPeer(emu)
     robot = CanRobot(cfg, _limits(), peer=peer)
@@ -92,13 +101,50 @@ def bench_virtual(cycles: int, robot_name: str = "pegasus") -> dict:
             robot.write(c)
             robot.read()
             host[k] = time.perf_counter() - t0 - peer.spent
-        out = {"interface": "virtual", "cycles": cycles, "host": _summary(host),
+        out = {"interface": interface, "cycles": cycles, "host": _summary(host),
                "missing": robot.bus.stats()["missing"]}
         out["bus_load"] = _exact_load(robot, cmds)
         return out
     finally:
         robot.close()
         emu.close()
+
+
+def bench_virtual_floor(cycles: int) -> dict:
+    """python-can's ``virtual`` bus alone carrying one cycle's frames (12 commands sent on four
+    buses, 17 replies and sensor frames received, and the empty reads that end each drain):
+    the part of the ``virtual`` figure that is the library's, with no footfall code in it."""
+    import can
+
+    from footfall.hal.can.bus import frame
+
+    tag = f"bench-floor-{time.monotonic_ns()}"
+    ch = [f"{tag}-{i}" for i in range(4)]
+    host = [can.Bus(interface="virtual", channel=c) for c in ch]
+    dev = [can.Bus(interface="virtual", channel=c) for c in ch]
+    cmds = [frame(arbitration_id=i + 1, data=bytearray(8), is_extended_id=False, channel=ch[i % 4]) for i in range(12)]
+    reps = [frame(arbitration_id=0, data=bytearray(6), is_extended_id=False, channel=ch[i % 4]) for i in range(17)]
+    t = np.empty(cycles)
+    try:
+        for k in range(cycles):
+            t0 = time.perf_counter()
+            for i, m in enumerate(cmds):
+                host[i % 4].send(m)
+            t1 = time.perf_counter()
+            for d in dev:  # the devices' side, not timed
+                while d.recv(0.0) is not None:
+                    pass
+            for i, m in enumerate(reps):
+                dev[i % 4].send(m)
+            t2 = time.perf_counter()
+            for h in host:
+                while h.recv(0.0) is not None:
+                    pass
+            t[k] = (t1 - t0) + (time.perf_counter() - t2)
+    finally:
+        for b in host + dev:
+            b.shutdown()
+    return {"interface": "python-can virtual alone", "cycles": cycles, "host": _summary(t)}
 
 
 def bench_udp(cycles: int, robot_name: str = "pegasus", port: int | None = None, lean: bool = True,
@@ -307,7 +353,7 @@ def bench_no_transport(cycles: int, robot_name: str = "pegasus") -> dict:
         emu.close()
 
 
-INTERFACES = ("virtual", "udp_multicast", "udp_one-by-one", "udp_python-can")
+INTERFACES = ("virtual", "socketcan", "udp_multicast", "udp_one-by-one", "udp_python-can")
 
 
 def run_bench(cycles: int = 2000, robot: str = "pegasus", interfaces=INTERFACES,
@@ -320,8 +366,8 @@ def run_bench(cycles: int = 2000, robot: str = "pegasus", interfaces=INTERFACES,
     res = {}
     for itf in interfaces:
         try:
-            if itf == "virtual":
-                res[itf] = bench_virtual(cycles, robot)
+            if itf in ("virtual", "socketcan"):
+                res[itf] = bench_virtual(cycles, robot, itf)
             else:
                 res[itf] = bench_udp(cycles, robot, lean=itf != "udp_python-can", batch=itf == "udp_multicast")
         except Exception as e:  # a bench row that cannot run says why instead of aborting
@@ -329,6 +375,8 @@ def run_bench(cycles: int = 2000, robot: str = "pegasus", interfaces=INTERFACES,
     if parts:
         try:
             res["no_transport"] = bench_no_transport(cycles, robot)
+            if "virtual" in interfaces:
+                res["virtual_floor"] = bench_virtual_floor(cycles)
             if any(i.startswith("udp") for i in interfaces):
                 res["udp_parts"] = bench_udp_parts()
         except Exception as e:
@@ -341,7 +389,7 @@ def run_bench(cycles: int = 2000, robot: str = "pegasus", interfaces=INTERFACES,
 def format_bench(res: dict) -> str:
     lines = ["footfall bench can: one 12-motor MIT-mode cycle (write + read), host side"]
     for itf, r in res.items():
-        if itf in ("no_transport", "udp_parts"):
+        if itf in ("no_transport", "udp_parts", "virtual_floor"):
             continue
         if "error" in r:
             lines.append(f"  {itf:14s} not run: {r['error']}")
@@ -352,7 +400,15 @@ def format_bench(res: dict) -> str:
             rt = r["round_trip"]
             s += f"   (round trip incl. emulator process: median {rt['median_us']:.0f} us, p99 {rt['p99_us']:.0f} us)"
         lines.append(s + f"   [{r['cycles']} cycles, {r['missing']} missing replies]")
+    v, sc = res.get("virtual", {}), res.get("socketcan", {})
+    if "host" in v and "host" in sc:
+        lines.append(f"  socketcan / virtual (same run): {sc['host']['median_us'] / v['host']['median_us']:.2f} "
+                     f"(median)")
     nt, up = res.get("no_transport"), res.get("udp_parts")
+    fl = res.get("virtual_floor")
+    if fl is not None:
+        lines.append(f"  {'virtual alone':14s} host median {fl['host']['median_us']:7.1f} us  p99 {fl['host']['p99_us']:7.1f} us"
+                     f"   (python-can's virtual bus carrying one cycle's 12 + 17 frames, no footfall code)")
     if nt is not None and "error" not in nt:
         h = nt["host"]
         lines.append(f"  {'no transport':14s} host median {h['median_us']:7.1f} us  p99 {h['p99_us']:7.1f} us"
