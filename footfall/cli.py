@@ -208,26 +208,26 @@ def cmd_bench(args) -> int:
     t = args.target
     with _quiet_native_output() if t == "control" else contextlib.nullcontext():
         if t == "control":
-            from footfall.bench import bench_control
+            from footfall.bench.control import bench_control
             res = bench_control(robot=args.robot or "hyq", seconds=args.seconds)
         elif t == "can":
-            from footfall.hal.can.bench import run_bench
+            from footfall.bench.can import run_bench
             res = run_bench(cycles=args.cycles, robot=args.robot or "pegasus")
         elif t == "ethercat":
-            from footfall.hal.ethercat.bench import run_bench
+            from footfall.bench.ethercat import run_bench
             res = run_bench(cycles=args.cycles, robot="hyq")
         elif t == "log":
-            from footfall.bench import bench_log
-            with _quiet_native_output():
-                res = bench_log(robot=args.robot or "hyq", seconds=args.seconds if args.seconds != 10.0 else 60.0)
+            from footfall.bench.log import format_bench, run_bench
+            res = run_bench(seconds=args.seconds)
+            print(format_bench(res))
         elif t == "estimator":
-            from footfall.bench_estimator import run_bench
+            from footfall.bench.estimator import run_bench
             res = run_bench(robot=args.robot or "hyq")
         elif t == "plan":
-            from footfall.planning.bench import run_bench
+            from footfall.bench.plan import run_bench
             res = run_bench(robot=args.robot or "hyq")
         elif t == "realtime":
-            from footfall.bench_realtime import run_bench
+            from footfall.bench.realtime import run_bench
             with _quiet_native_output():
                 res = run_bench(robots=[args.robot] if args.robot else None, cpu=args.cpu, plot_path=args.plot)
         else:  # foothold

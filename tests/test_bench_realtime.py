@@ -8,7 +8,7 @@ KEYS = ("robot", "backend", "success", "ticks", "overruns", "overrun_pct", "tick
 @pytest.mark.slow
 @pytest.mark.parametrize("robot,backend", [("pegasus", "can-udp"), ("hyq", "ethercat-udp")])
 def test_a_short_realtime_walk_reports_every_figure(robot, backend, tmp_path):
-    from footfall.bench_realtime import bench_one, plot
+    from footfall.bench.realtime import bench_one, plot
     row, keep = bench_one(robot, backend, 2.0, goal_m=0.05, limit_s=1.5)
     for k in KEYS:
         assert k in row, k

@@ -313,7 +313,7 @@ def test_hyq_config_over_the_bus():
 
 
 def test_bench_can_reports_the_virtual_cycle_and_the_hosts_own_share():
-    from footfall.hal.can.bench import format_bench, run_bench
+    from footfall.bench.can import format_bench, run_bench
     res = run_bench(cycles=30, interfaces=("virtual",), verbose=False)
     assert res["virtual"]["missing"] == 0 and res["virtual"]["host"]["median_us"] > 0
     nt = res["no_transport"]

@@ -160,7 +160,7 @@ def test_lean_udp_bus_kernel_filter_drops_only_its_own_source():
 
 
 def test_bench_udp_parts_times_each_datagram_part():
-    from footfall.hal.can.bench import bench_udp_parts
+    from footfall.bench.can import bench_udp_parts
     r = bench_udp_parts(port=int(_channels()[2].split("@")[1]), reps=5)
     for k in ("sendto_s", "python_can_send_s", "lean_send_s", "recv_s", "lean_recv_decode_s"):
         assert 0 < r[k] < 0.01, k

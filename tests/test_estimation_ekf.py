@@ -293,7 +293,7 @@ def test_state_output_and_orientation_stays_unit(runs, truth):
 
 
 def test_bench_reports_cost():
-    from footfall.bench_estimator import run_bench
+    from footfall.bench.estimator import run_bench
     res = run_bench(duration=0.5, verbose=False)
     assert res["median_us"] > 0 and res["p99_us"] >= res["median_us"]
     assert {"median_us", "p99_us", "mean_us", "ticks", "meets_target"} <= set(res)

@@ -1,5 +1,5 @@
 """The bench runs and reports what the CLI prints (a short run: figures are not checked here)."""
-from footfall.hal.ethercat.bench import run_bench
+from footfall.bench.ethercat import run_bench
 
 
 def test_bench_reports_median_and_p99(capsys):

@@ -50,7 +50,7 @@ def test_default_is_ethercats_port_on_loopback():
     assert (args.host, args.port) == ("127.0.0.1", 34980)
     import inspect
 
-    from footfall.hal.ethercat.bench import run_bench
+    from footfall.bench.ethercat import run_bench
     from footfall.sim_backends.ethercat_emulator import build_devices, spawn_emulator
     for f in (run_bench, build_devices, spawn_emulator, EmulatorServer):
         p = inspect.signature(f).parameters

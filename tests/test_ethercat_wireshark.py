@@ -95,7 +95,7 @@ def test_capture_decodes_as_ethercat_with_no_warning(tshark, tmp_path, hyq):
                 break
         time.sleep(0.5)
         # footfall bench ethercat (its segment in this process, the default port)
-        from footfall.hal.ethercat.bench import run_bench
+        from footfall.bench.ethercat import run_bench
         from footfall.hal.interface import HalError
         try:
             res = run_bench(cycles=300, in_process=True, fallback_port=False, print_result=False)

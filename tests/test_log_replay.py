@@ -265,7 +265,7 @@ def test_plots_data_equal_the_log(log_path, tmp_path):
 
 
 def test_bench_smoke():
-    from footfall.bench_log import format_bench, run_bench
+    from footfall.bench.log import format_bench, run_bench
     r = run_bench(seconds=0.4, work_us=100.0)
     assert r["with"]["n"] == r["without"]["n"] >= 300 and r["dropped"] == 0
     assert r["messages"] == r["with"]["n"] * 10

@@ -147,7 +147,7 @@ def test_plot_plan(tmp_path, cfg, pallet_plans):
 
 
 def test_bench_small():
-    from footfall.planning.bench import run_bench
+    from footfall.bench.plan import run_bench
 
     r = run_bench(repeats=1, replans=20, verbose=False)
     assert r["plan_s"] > 0.0 and r["replan_s"] > 0.0  # figures only: speed is the benchmark's job

@@ -267,7 +267,7 @@ def test_a_missing_vcan_interface_says_how_to_create_it():
 def test_bench_can_times_socketcan_against_virtual_in_one_run(capsys):
     """`footfall bench can`'s socketcan row on real vcan, with virtual in the same run: both
     cycles complete with every reply (the figures and their ratio are printed, not asserted)."""
-    from footfall.hal.can.bench import run_bench
+    from footfall.bench.can import run_bench
 
     res = run_bench(cycles=300, interfaces=("virtual", "socketcan"), verbose=True, parts=False)
     for itf in ("virtual", "socketcan"):

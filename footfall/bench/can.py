@@ -26,6 +26,7 @@ import numpy as np
 
 from footfall.hal.interface import JointLimits
 from footfall.hal.types import JointCommand
+from footfall.bench import summary
 from footfall.hal.can.bus import queued_send
 
 
@@ -51,8 +52,7 @@ def _command(k: int) -> JointCommand:
 
 
 def _summary(x) -> dict:
-    x = np.asarray(x) * 1e6
-    return {"median_us": float(np.median(x)), "p99_us": float(np.percentile(x, 99)), "mean_us": float(x.mean())}
+    return summary(x, "s")
 
 
 def _load(robot) -> list:

@@ -36,7 +36,7 @@ def _has_af_can() -> bool:
 def bench_one(robot: str, backend: str, max_overrun_pct: float, cpu: int | None = None,
               goal_m: float = GOAL_M, limit_s: float = LIMIT_S) -> tuple[dict, dict]:
     """One walk; returns (row for the report, per-tick arrays for the plot)."""
-    from .runner import RunOptions, run, terrain_for
+    from footfall.runner import RunOptions, run, terrain_for
     from footfall.robots import load_robot
 
     start = terrain_for(RunOptions(), load_robot(robot)).start

@@ -1,7 +1,7 @@
 """``footfall bench estimator``: the EKF's cost per 1 kHz tick on a synthetic crawl."""
 from __future__ import annotations
 
-import numpy as np
+from footfall.bench import summary
 
 
 def run_bench(robot: str = "hyq", duration: float = 3.0, verbose: bool = True) -> dict:
@@ -17,12 +17,8 @@ def run_bench(robot: str = "hyq", duration: float = 3.0, verbose: bool = True) -
     truth = synthetic_walk(model, duration=duration)
     run = run_filter(model, truth, SensorSuite(SensorNoise.for_robot(robot), 0), nees_every=0)
     us = run.tick_us[200:] if len(run.tick_us) > 400 else run.tick_us
-    res = {
-        "robot": robot, "compiled": run.ekf.compiled, "ticks": int(len(us)),
-        "median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)),
-        "mean_us": float(np.mean(us)), "max_us": float(np.max(us)),
-        "target_median_us": 100.0,
-    }
+    res = {"robot": robot, "compiled": run.ekf.compiled, "ticks": int(len(us)), **summary(us, "us"),
+           "target_median_us": 100.0}
     res["meets_target"] = res["median_us"] <= res["target_median_us"]
     if verbose:
         print(f"EKF ({robot}, 27-state, 1 kHz, compiled): median {res['median_us']:.1f} us, "

@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 
+from footfall.bench import summary
 from footfall.hal.types import (ImuSample, JointCommand, JointStates, LoadCellSample, Reference, RobotState,
                                 SensorFrame)
 from footfall.recorder import Recorder
@@ -47,11 +48,7 @@ def _calibrate(step, work_us: float) -> int:
 
 
 def _stats(v) -> dict:
-    v = np.asarray(v, dtype=float) / 1e3
-    if not len(v):
-        return {"n": 0, "median_us": float("nan"), "p99_us": float("nan")}
-    return {"n": int(len(v)), "median_us": float(np.median(v)), "p99_us": float(np.percentile(v, 99)),
-            "max_us": float(v.max())}
+    return summary(v, "ns")
 
 
 def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1e-3, block_s: float = 0.5,

@@ -14,13 +14,12 @@ import time
 
 import numpy as np
 
-from .frames import ETHERCAT_UDP_PORT
+from footfall.bench import summary
+from footfall.hal.ethercat.frames import ETHERCAT_UDP_PORT
 
 
 def _stats(ns: np.ndarray) -> dict:
-    us = ns / 1e3
-    return {"median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)),
-            "mean_us": float(us.mean()), "max_us": float(us.max())}
+    return summary(ns, "ns")
 
 
 def run_bench(cycles: int = 2000, robot: str = "hyq", in_process: bool = False, mode: str = "cst",
@@ -31,13 +30,12 @@ def run_bench(cycles: int = 2000, robot: str = "hyq", in_process: bool = False, 
     The segment serves on ``udp://host:port`` (EtherCAT's 0x88A4 by default, where Wireshark
     dissects it); ``fallback_port``: a free port when that one is taken (another segment on this
     host), said in the output."""
-    # the emulator lives in sim_backends (above hal): imported here, only for the bench
     from footfall.hal.interface import JointLimits
     from footfall.hal.types import JointCommand
     from footfall.robots import load_robot
     from footfall.sim_backends import ethercat_emulator as emu
 
-    from .robot import EthercatRobot
+    from footfall.hal.ethercat.robot import EthercatRobot
 
     cfg = load_robot(robot)
     nj = len(cfg.joint_names)

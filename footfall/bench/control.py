@@ -15,11 +15,11 @@ import time
 
 import numpy as np
 
+from footfall.bench import summary
+
 
 def _stats(us) -> dict:
-    a = np.asarray(us)
-    return {"median_us": round(float(np.median(a)), 1), "p99_us": round(float(np.percentile(a, 99)), 1),
-            "max_us": round(float(a.max()), 1)}
+    return summary(us, "us", digits=1)
 
 
 def bench_control(robot: str = "hyq", seconds: float = 10.0, vmc=None, out=print) -> dict:
@@ -139,33 +139,3 @@ def bench_control(robot: str = "hyq", seconds: float = 10.0, vmc=None, out=print
             f"p99 {r['tick_us_p99']:.1f} us, max {r['tick_us_max']:.1f} us;  real-time factor {r['real_time_factor']:.2f}")
     out("  targets: whole tick p99 <= 250 us with either VMC mode, closed-loop real-time factor >= 2")
     return results
-
-
-def bench_log(robot: str = "hyq", seconds: float = 60.0, out=print) -> dict:
-    """The same walk with and without ``--log``: tick p50/p99 of each, and what the log holds."""
-    import os
-    import tempfile
-
-    from footfall.loginfo import info
-    from footfall.runner import RunOptions, run
-
-    goal = (seconds * 0.06, 0.0)  # beyond a walk of ``seconds`` at HyQ's ~5 cm/s: it ends on the time limit
-    res = {"robot": robot, "seconds": seconds}
-    with tempfile.TemporaryDirectory() as d:
-        path = os.path.join(d, "bench.mcap")
-        for name, log in (("without_log", None), ("with_log", path)):
-            r = run(RunOptions(robot=robot, goal=goal, duration=seconds, progress=False, log=log))
-            res[name] = {k: r["control"][k] for k in ("tick_us_p50", "tick_us_p99", "tick_us_max")}
-            res[name]["sim_time_s"] = r["sim_time_s"]
-        i = info(path)
-        res["log"] = {"bytes": i.get("size_bytes"), "messages": i.get("messages"),
-                      "channels": {c["topic"]: round(c["rate_hz"], 1) for c in i["channels"]}}
-    a, b = res["without_log"], res["with_log"]
-    res["p99_ratio"] = round(b["tick_us_p99"] / a["tick_us_p99"], 3) if a["tick_us_p99"] else None
-    out(f"footfall bench log ({robot}, {a['sim_time_s']:.0f} s walk each)")
-    out(f"  without --log: tick p50 {a['tick_us_p50']:.0f} us, p99 {a['tick_us_p99']:.0f} us")
-    out(f"  with --log:    tick p50 {b['tick_us_p50']:.0f} us, p99 {b['tick_us_p99']:.0f} us "
-        f"(p99 x{res['p99_ratio']}; target within 10 %)")
-    out(f"  log: {res['log']['messages']} messages, {res['log']['bytes'] / 1e6:.1f} MB; "
-        + ", ".join(f"{k} {v} Hz" for k, v in res["log"]["channels"].items() if v >= 100))
-    return res

@@ -17,9 +17,9 @@ def run_bench(robot: str = "hyq", scenario: str = "pallet", seed: int = 0, repea
               replans: int = 200, verbose: bool = True) -> dict:
     """Median wall time of ``plan`` and of ``replan_from``; printed, and returned as a dict."""
     from footfall.robots import load_robot
-    from footfall.sim_backends.scenarios import make_terrain  # a runtime tool: may use the courses
+    from footfall.sim_backends.scenarios import make_terrain
 
-    from .planner import plan_with_info, replan_from
+    from footfall.planning.planner import plan_with_info, replan_from
 
     cfg = load_robot(robot)
     terrain = make_terrain(scenario, seed, cfg)
