@@ -274,7 +274,9 @@ class MmsgReceiver:
         self._recvmmsg.restype = ctypes.c_int
         self._dontwait = socket.MSG_DONTWAIT
         self.rows: list = []
-        self.receive()  # compile (or load) the parser now, not at the first frame
+        # compile (or load) the parser now: its first call takes seconds with the GIL held
+        parse_batch(0, depth, self.mem, self.out, net, mask, own_ip, own_port)
+        self.receive()
 
     def receive(self) -> int:
         """Take what is waiting (up to ``depth`` datagrams) without blocking; returns how many."""
