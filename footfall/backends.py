@@ -126,7 +126,7 @@ def sim_physics_factory(robot: str, scenario: str = "flat", seed: int = 0):
     def make(*_args):
         from footfall.robots import load_robot
         from footfall.robots.model import RobotModel
-        from footfall.runner import make_terrain
+        from footfall.courses import make_terrain
         from footfall.sim_backends.pybullet_backend import PybulletRobot, SimOptions
         cfg = load_robot(robot)
         model = RobotModel(cfg)
@@ -154,7 +154,7 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
     # where the devices' own process runs (--realtime): only for the backends that spawn one
     own_process = {k: emulator.pop(k) for k in ("cpus", "rt_priority") if k in emulator}
     if name not in BACKENDS:
-        from footfall.runner import UserError
+        from footfall.errors import UserError
         raise UserError(f"unknown backend '{name}'; valid backends: {', '.join(BACKENDS)}")
     make_sim = _sim_factory(cfg, terrain, sim_options, q0)
     if name == "pybullet":
@@ -176,6 +176,7 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
     if name in ("can-udp", "socketcan"):
         from footfall.hal.can.config import can_config
         from footfall.hal.can.robot import CanRobot
+        from footfall.sim_backends.can_emulator import build_devices as can_devices
         from footfall.sim_backends.emulator_process import spawn
         interface = "udp_multicast" if name == "can-udp" else "socketcan"
         deadline = 0.05 if reply_timeout_s is None else float(reply_timeout_s)
@@ -188,7 +189,7 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
         if not stepped:
             opts.update(own_process)
         start_timeout = max(30.0, 600 * deadline)
-        emu = spawn("can", cfg, _sim_factory(cfg, terrain, sim_options, q0, link, 1 if stepped else 4),
+        emu = spawn(can_devices, cfg, _sim_factory(cfg, terrain, sim_options, q0, link, 1 if stepped else 4),
                     start_method="fork",
                     timeout=start_timeout, channels=ccfg.channels, interface=interface, **opts)
         proc, stop_emulator = emu.proc, emu.stop
@@ -213,8 +214,9 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
     from footfall.hal.ethercat.robot import EthercatRobot
     if not stepped:  # the segment in its own process, on its own clock; the truth through shared memory
         from footfall.sim_backends.emulator_process import spawn
+        from footfall.sim_backends.ethercat_emulator import build_devices as ethercat_devices
         link = TruthLink()
-        emu = spawn("ethercat", cfg, _sim_factory(cfg, terrain, sim_options, q0, link, 4), start_method="fork",
+        emu = spawn(ethercat_devices, cfg, _sim_factory(cfg, terrain, sim_options, q0, link, 4), start_method="fork",
                     host="127.0.0.1", port=ETHERCAT_UDP_PORT, fallback_port=True,
                     **{"clock": "wall", **emulator, **own_process})
         try:

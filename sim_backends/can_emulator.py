@@ -45,7 +45,7 @@ from collections import deque
 import numpy as np
 
 from footfall.hal.can import mit, nodes
-from footfall.hal.can.bus import _fileno, frame, open_bus, queued_send, rx_dropped, wait_any
+from footfall.hal.can.buses import _fileno, frame, open_bus, queued_send, rx_dropped, wait_any
 from footfall.hal.can.config import CanConfig, can_config
 from footfall.hal.can.robot import ERR_WATCHDOG
 from footfall.hal.interface import HalError, RobotInterface
@@ -587,7 +587,7 @@ def emulate_main(robot_name: str, channels=None, interface: str | None = None, p
     :class:`Emulator` (``clock="wall"`` by default). Raises ``HalError`` with a message saying
     how to create a missing interface/channel. Returns the emulator's counters.
     """
-    return _shell_main("can", robot_name, physics_factory, stop_event=stop_event, quiet=quiet,
+    return _shell_main(build_devices, robot_name, physics_factory, stop_event=stop_event, quiet=quiet,
                        channels=channels, interface=interface, **emulator_kwargs)
 
 
@@ -597,6 +597,6 @@ def spawn_emulator(robot: str, channels=None, interface: str = "udp_multicast", 
     (process, stop_event); ``stop_event.set(); process.join()`` ends it, ``process.kill()``
     simulates a crash. :func:`footfall.sim_backends.emulator_process.spawn` gives the handle
     with the control pipe (``stats``) instead."""
-    h = spawn("can", robot, physics_factory, start_method="fork", timeout=start_timeout_s,
+    h = spawn(build_devices, robot, physics_factory, start_method="fork", timeout=start_timeout_s,
               channels=channels, interface=interface, **emulator_kwargs)
     return h.proc, h.stop_event

@@ -1,9 +1,9 @@
 """What the emulated buses share: the process shell, the device clock and a stand-in physics.
 
-One shell serves both buses (``bus="can"``: MIT-mode motors and sensor nodes,
-:mod:`footfall.sim_backends.can_emulator`; ``bus="ethercat"``: a CiA 402 segment on UDP,
-:mod:`footfall.sim_backends.ethercat_emulator`): :func:`emulate_main` builds the physics and the
-devices, ends cleanly on SIGINT and SIGTERM (also where the shell started it with SIGINT
+One shell serves both buses, given the bus's ``build_devices`` (MIT-mode motors and sensor
+nodes: :func:`footfall.sim_backends.can_emulator.build_devices`; a CiA 402 segment on UDP:
+:func:`footfall.sim_backends.ethercat_emulator.build_devices`; the shell imports neither):
+:func:`emulate_main` builds the physics and the devices, ends cleanly on SIGINT and SIGTERM (also where the shell started it with SIGINT
 ignored, as a non-interactive shell does for a job in the background), answers a control pipe
 (``stats``, fault injections, ``stop``) and says when it serves; :func:`spawn` runs it in a
 process of its own and returns an :class:`EmulatorProcess`.
@@ -223,24 +223,20 @@ def serve_control(conn, target, stop) -> None:
 
 
 # --------------------------------------------------------------------------- the shell
-def _builder(bus: str):
-    if bus == "can":
-        from footfall.sim_backends.can_emulator import build_devices
-    elif bus == "ethercat":
-        from footfall.sim_backends.ethercat_emulator import build_devices
-    else:
-        raise ValueError(f"unknown emulated bus '{bus}'; use 'can' or 'ethercat'")
-    return build_devices
+def _label(build) -> str:
+    """The bus a ``build_devices`` serves, for names and messages (``can``, ``ethercat``)."""
+    return getattr(build, "__module__", "devices").rsplit(".", 1)[-1].replace("_emulator", "")
 
 
-def emulate_main(bus: str, robot, physics_factory=None, *, stop_event=None, ready=None, control=None,
+def emulate_main(build, robot, physics_factory=None, *, stop_event=None, ready=None, control=None,
                  quiet: bool = False, **options) -> dict:
     """Serve a robot's emulated devices until SIGINT, SIGTERM, ``stop_event`` or a ``stop`` on
     ``control``; returns their counters.
 
-    ``robot``: a robot name or a RobotConfig. ``physics_factory(cfg)`` (or a no-argument
+    ``build``: the bus's ``build_devices(cfg, physics, **options)``. ``robot``: a robot name or
+    a RobotConfig. ``physics_factory(cfg)`` (or a no-argument
     callable) builds the RobotInterface that drives the devices (default
-    :class:`IntegratorPhysics`). ``options`` go to the bus's ``build_devices`` (``clock``,
+    :class:`IntegratorPhysics`). ``options`` go to ``build`` (``clock``,
     channels or host and port, fault injection, ...). ``ready``: a Connection that gets
     ``("ok", address)`` once the devices serve, or ``("error", message)``. Raises HalError when
     a bus or an address cannot be opened. ``cpus`` and ``rt_priority`` (options too): the CPUs
@@ -252,7 +248,6 @@ def emulate_main(bus: str, robot, physics_factory=None, *, stop_event=None, read
     cpus, priority = options.pop("cpus", None), options.pop("rt_priority", None)
     placement = place(cpus, priority) if (cpus or priority is not None) else None
     cfg = load_robot(robot) if isinstance(robot, str) else robot
-    build = _builder(bus)
     # the stop signals first: one that comes while the world is built (seconds) must not be lost
     stop = stop_event if stop_event is not None else threading.Event()
     old = {}
@@ -302,9 +297,9 @@ def emulate_main(bus: str, robot, physics_factory=None, *, stop_event=None, read
     return stats
 
 
-def _child(bus, robot, physics_factory, stop, ready, control, options):
+def _child(build, robot, physics_factory, stop, ready, control, options):
     try:
-        emulate_main(bus, robot, physics_factory, stop_event=stop, ready=ready, control=control, quiet=True,
+        emulate_main(build, robot, physics_factory, stop_event=stop, ready=ready, control=control, quiet=True,
                      **options)
     except HalError:  # told to the parent through ``ready``
         sys.exit(2)
@@ -362,9 +357,10 @@ class EmulatorProcess:
         self.proc.join(5.0)
 
 
-def spawn(bus: str, robot, physics_factory=None, *, start_method: str = "fork", timeout: float = 60.0,
+def spawn(build, robot, physics_factory=None, *, start_method: str = "fork", timeout: float = 60.0,
           **options) -> EmulatorProcess:
-    """Start :func:`emulate_main` in a process of its own; returns once the devices serve.
+    """Start :func:`emulate_main` (``build``: the bus's ``build_devices``) in a process of its
+    own; returns once the devices serve.
 
     ``start_method="spawn"`` needs a picklable ``physics_factory`` (a module-level function) and
     a robot name; ``fork`` takes closures (the runner's simulator with its truth link). Raises
@@ -375,8 +371,9 @@ def spawn(bus: str, robot, physics_factory=None, *, start_method: str = "fork", 
     r_parent, r_child = ctx.Pipe(duplex=False)
     c_parent, c_child = ctx.Pipe()
     name = robot if isinstance(robot, str) else robot.name
+    bus = _label(build)
     proc = ctx.Process(target=_child, name=f"footfall-emulate-{bus}-{name}", daemon=True,
-                       args=(bus, robot, physics_factory, stop, r_child, c_child, options))
+                       args=(build, robot, physics_factory, stop, r_child, c_child, options))
     proc.start()
     r_child.close()
     c_child.close()

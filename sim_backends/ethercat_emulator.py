@@ -1083,7 +1083,7 @@ def emulate_main(robot_name: str, physics_factory=None, host: str = "127.0.0.1",
     injections, ``stats`` and ``stop``. ``options``: ``clock`` (``"stepped"`` by default,
     ``"wall"``), the drives' keywords. Raises :class:`HalError` when the address cannot be bound; returns 0.
     """
-    _shell_main("ethercat", robot_name, physics_factory, stop_event=stop_event, ready=ready,
+    _shell_main(build_devices, robot_name, physics_factory, stop_event=stop_event, ready=ready,
                 control=control, quiet=quiet, host=host, port=port, **options)
     return 0
 
@@ -1097,5 +1097,5 @@ def spawn_emulator(robot_name: str, physics_factory=None, host: str = "127.0.0.1
     With ``start_method="spawn"`` (default) ``physics_factory`` must be picklable (a
     module-level function); ``"fork"`` takes closures. ``options``: ``clock`` (``"stepped"``
     by default, ``"wall"``), the drives' keywords."""
-    return spawn("ethercat", robot_name, physics_factory, start_method=start_method, timeout=timeout,
+    return spawn(build_devices, robot_name, physics_factory, start_method=start_method, timeout=timeout,
                  host=host, port=port, **options)

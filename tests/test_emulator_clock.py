@@ -19,13 +19,15 @@ import pytest
 pytest.importorskip("msgpack", reason="python-can's udp_multicast needs msgpack")
 
 from footfall.hal.can import mit  # noqa: E402
-from footfall.hal.can.bus import open_bus  # noqa: E402
+from footfall.hal.can.buses import open_bus  # noqa: E402
 from footfall.hal.can.config import can_config  # noqa: E402
 from footfall.hal.can.robot import CanRobot  # noqa: E402
 from footfall.hal.interface import JointLimits  # noqa: E402
 from footfall.hal.types import JointCommand  # noqa: E402
+from footfall.sim_backends.can_emulator import build_devices as can_devices  # noqa: E402
 from footfall.sim_backends.emulator_process import (DEFAULT_REPLY_LATENCY_S, IntegratorPhysics,  # noqa: E402
                                                     spawn)
+from footfall.sim_backends.ethercat_emulator import build_devices as ethercat_devices  # noqa: E402
 
 N_CMDS = 40
 
@@ -54,7 +56,7 @@ class _ClockedPhysics(IntegratorPhysics):
 
 def _spawn_can(chans, clock, t_ns=None, **kw):
     factory = (lambda: _ClockedPhysics(t_ns)) if t_ns is not None else (lambda: IntegratorPhysics(inertia=0.05))
-    return spawn("can", "pegasus", factory, start_method="fork", timeout=30.0, channels=chans,
+    return spawn(can_devices, "pegasus", factory, start_method="fork", timeout=30.0, channels=chans,
                  interface="udp_multicast", clock=clock, **kw)
 
 
@@ -222,7 +224,7 @@ def test_ethercat_segment_in_its_own_process_cycles_on_its_own_clock():
     big = np.full(12, 3.0)
     lim = JointLimits(-big, big, np.full(12, 150.0), np.full(12, 30.0))
     for clock in ("stepped", "wall"):
-        emu = spawn("ethercat", "hyq", integrator_physics, start_method="fork", host="127.0.0.1", port=0,
+        emu = spawn(ethercat_devices, "hyq", integrator_physics, start_method="fork", host="127.0.0.1", port=0,
                     clock=clock)
         r = None
         try:
