@@ -16,6 +16,8 @@ from footfall.hal.types import BodyPose
 from footfall.robots import load_robot
 from footfall.robots.model import RobotModel
 
+from .courses import make_terrain, scenario_names, start_pose, terrain_for  # noqa: F401 (the runner's API)
+from .errors import UserError
 from .scheduler import WATCHDOG_MS, PlannerSlot, Scheduler, SteppedClock, WallClock
 
 from .backends import BACKENDS, make_backend
@@ -27,10 +29,6 @@ GOAL_TOLERANCE = 0.10
 AFTER_LATCH_NS = 1_000_000_000  # a run goes on this long after a safety latch (to see the fall)
 STAND_S = 0.5  # after enabling, the robot stands this long where it is before the plan moves it
 GAIN_RAMP_S = 0.25  # ... its joint PD gains rising from 0 to full over the first part of it
-
-
-class UserError(Exception):
-    """A mistake in the command line or the inputs: one clear message, exit code 2."""
 
 
 @dataclass
@@ -155,53 +153,6 @@ def _lidar_survey(opt, model, backend, est, terrain, truth, start_body):
         sys.stderr.write(f"[footfall] lidar map: {info['scans']} scans, coverage {info['coverage']:.0%}, "
                          f"RMS height error {info['rms_height_error_m']} m\n")
     return hm, info
-
-
-def scenario_names() -> tuple:
-    try:
-        from footfall.sim_backends import scenarios
-    except ImportError:
-        return ("flat",)
-    return ("flat",) + tuple(s for s in scenarios.SCENARIOS if s != "flat")
-
-
-def make_terrain(name: str, seed: int, cfg):
-    from footfall.sim_backends import terrain as T
-    if name == "flat":
-        return T.flat(seed=seed)
-    try:
-        from footfall.sim_backends import scenarios
-    except ImportError:
-        scenarios = None
-    valid = ("flat",) + tuple(s for s in getattr(scenarios, "SCENARIOS", ()) if s != "flat")
-    if scenarios is None or name not in valid:
-        raise UserError(f"unknown scenario '{name}'; valid scenarios: {', '.join(valid)}")
-    return scenarios.make_terrain(name, seed, cfg)
-
-
-def terrain_for(opt: RunOptions, cfg):
-    """The run's ground: ``opt.terrain`` (a user's height-map file) or the scenario ``opt.scenario``."""
-    if not opt.terrain:
-        return make_terrain(opt.scenario, opt.seed, cfg)
-    if opt.scenario != "flat":
-        raise UserError(f"--terrain {opt.terrain} replaces --scenario {opt.scenario}: give one of them")
-    from footfall.sim_backends.scenarios import load_terrain_file
-    try:
-        return load_terrain_file(opt.terrain, resolution=opt.terrain_resolution, scale=opt.terrain_scale)
-    except ValueError as e:
-        raise UserError(str(e)) from None
-
-
-def start_pose(terrain, start) -> np.ndarray:
-    """``--start X Y [YAW]`` as (x, y, yaw), checked to lie on the terrain."""
-    s = [float(v) for v in start]
-    if len(s) not in (2, 3) or not all(math.isfinite(v) for v in s):
-        raise UserError(f"--start {' '.join(map(str, start))}: expected X Y [YAW], finite numbers")
-    if not terrain.true_map.contains(s[0], s[1]):
-        x0, x1, y0, y1 = terrain.true_map.extent
-        raise UserError(f"start ({s[0]:.2f}, {s[1]:.2f}) is outside the terrain "
-                        f"(x in [{x0:.2f}, {x1:.2f}], y in [{y0:.2f}, {y1:.2f}])")
-    return np.array(s + [0.0] * (3 - len(s)))
 
 
 def _check_choice(kind: str, value: str, valid) -> None:
