@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from footfall.hal.can import mit, nodes
-from footfall.hal.can.bus import frame_bits, frame_bits_exact
+from footfall.hal.can.bits import frame_bits, frame_bits_exact
 from footfall.hal.can.config import can_config
 
 MODELS = [mit.get_model(n) for n in ("ak80-9", "ak10-9", "hyq-scale", "mini-cheetah")]
@@ -182,7 +182,7 @@ def test_vectorized_replies_match_reference_bit_for_bit():
 def test_frame_deep_copy_is_an_independent_message_with_the_same_fields():
     import copy
 
-    from footfall.hal.can.bus import frame
+    from footfall.hal.can.buses import frame
 
     m = frame(arbitration_id=0x123, data=bytearray(b"\x01\x02\x03"), is_extended_id=False, channel="vcan1")
     m.timestamp = 12.5

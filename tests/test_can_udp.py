@@ -188,7 +188,7 @@ def test_udp_buses_stay_on_loopback_and_drop_other_sources():
     import can
     from can.interfaces.udp_multicast.utils import pack_message
 
-    from footfall.hal.can.bus import open_bus
+    from footfall.hal.can.buses import open_bus
     group, port = "239.74.163.2", int(_channels()[3].split("@")[1])
     cfg = can_config("pegasus", interface="udp_multicast", channels=[f"{group}@{port}"] * 4)
     buses = [open_bus(cfg, 0)]
@@ -297,7 +297,7 @@ def test_emulator_counts_every_frame_it_does_not_act_on_by_reason():
 
     import can
 
-    from footfall.hal.can.bus import open_bus
+    from footfall.hal.can.buses import open_bus
     from footfall.sim_backends.can_emulator import Emulator
     ch = _channels()
     ch = [f"239.74.163.2@{int(c.split('@')[1]) + 8}" for c in ch]
@@ -375,7 +375,7 @@ def test_rx_dropped_counts_the_kernels_drops_on_python_cans_own_bus_too():
     import can
     from can.interfaces.udp_multicast.utils import pack_message
 
-    from footfall.hal.can.bus import rx_dropped
+    from footfall.hal.can.buses import rx_dropped
     from footfall.hal.can.udp import LoopbackUdpMulticastBus
     group, port = "239.74.163.2", int(_channels()[3].split("@")[1]) + 12
     stock = LoopbackUdpMulticastBus(channel=group, port=port, fd=False)  # python-can's recv, no counter of its own

@@ -27,7 +27,7 @@ import numpy as np
 from footfall.hal.interface import JointLimits
 from footfall.hal.types import JointCommand
 from footfall.bench import summary
-from footfall.hal.can.bus import queued_send
+from footfall.hal.can.buses import queued_send
 
 
 class _TimedPeer:
@@ -116,7 +116,7 @@ def bench_virtual_floor(cycles: int) -> dict:
     the part of the ``virtual`` figure that is the library's, with no footfall code in it."""
     import can
 
-    from footfall.hal.can.bus import frame
+    from footfall.hal.can.buses import frame
 
     tag = f"bench-floor-{time.monotonic_ns()}"
     ch = [f"{tag}-{i}" for i in range(4)]

@@ -41,7 +41,8 @@ from footfall.hal.types import (LEGS, CommandMode, ImuSample, JointCommand, Join
                                 LoadCellSample, SensorFrame)
 
 from . import mit
-from .bus import BusManager, frame, open_bus
+from .bus import BusManager
+from .buses import frame, open_bus
 from .config import CanConfig
 
 _TRANSPORT = {"udp_multicast": "can-udp", "socketcan": "socketcan"}  # footfall emulate --transport

@@ -1,0 +1,157 @@
+"""python-can buses as footfall uses them: opening one with an error that says how to fix it,
+waiting on several, sending queued where a bus can, the kernel's counters, and a frame type
+whose copy is cheap."""
+from __future__ import annotations
+
+import errno
+import select
+import socket
+import struct
+import time
+
+from footfall.hal.interface import HalError
+
+from .config import CanConfig
+
+_FRAME_CLASS = None
+
+
+def frame(**kw):
+    """A ``can.Message`` whose deep copy is cheap (same fields, its own payload).
+
+    python-can's ``virtual`` bus deep-copies every frame for each receiver, and the generic
+    ``copy.deepcopy`` of the ``bytearray`` payload is most of a send (16.6 us of 32.6 us per
+    send + receive on this machine; 4.6 us this way). Other interfaces never copy."""
+    global _FRAME_CLASS
+    if _FRAME_CLASS is None:
+        import can
+
+        class Frame(can.Message):
+            __slots__ = ()
+
+            def __deepcopy__(self, memo):
+                return can.Message(timestamp=self.timestamp, arbitration_id=self.arbitration_id,
+                                   is_extended_id=self.is_extended_id, is_remote_frame=self.is_remote_frame,
+                                   is_error_frame=self.is_error_frame, channel=self.channel, dlc=self.dlc,
+                                   data=bytearray(self.data), is_fd=self.is_fd, is_rx=self.is_rx,
+                                   bitrate_switch=self.bitrate_switch,
+                                   error_state_indicator=self.error_state_indicator)
+
+        _FRAME_CLASS = Frame
+    return _FRAME_CLASS(**kw)
+
+
+def _vcan_help(channel: str) -> str:
+    return (f"create it with `sudo ip link add dev {channel} type vcan; sudo ip link set {channel} up` "
+            f"(kernel module vcan), or use a real interface")
+
+
+def open_bus(cfg: CanConfig, b: int):
+    """python-can Bus for bus ``b``; a missing interface/channel raises HalError saying how to fix it."""
+    import can
+
+    kw = cfg.bus_args(b)
+    ch = cfg.channels[b]
+    try:
+        if cfg.interface == "udp_multicast":  # never python-can's own socket: it talks to the LAN
+            from .udp import LeanUdpMulticastBus, LoopbackUdpMulticastBus
+            kw = {k: v for k, v in kw.items() if k != "interface"}
+            if cfg.udp_lean:
+                return LeanUdpMulticastBus(batch=cfg.udp_batch, **kw)
+            return LoopbackUdpMulticastBus(**kw)
+        return can.Bus(**kw)
+    except OSError as e:
+        if cfg.interface == "socketcan":
+            if e.errno == errno.EAFNOSUPPORT:
+                raise HalError(
+                    f"SocketCAN is not available on this kernel (no AF_CAN, errno {e.errno}) so CAN "
+                    f"channel '{ch}' cannot be opened. On a Linux box with CAN support: `sudo modprobe vcan; "
+                    f"sudo ip link add dev {ch} type vcan; sudo ip link set {ch} up`. Without SocketCAN use "
+                    f"--backend can-udp (python-can udp_multicast) or --backend can-virtual.") from None
+            if e.errno == errno.ENODEV:
+                raise HalError(f"CAN interface '{ch}' not found: {_vcan_help(ch)}") from None
+            if e.errno == errno.ENETDOWN:
+                raise HalError(f"CAN interface '{ch}' is down: `sudo ip link set {ch} up`") from None
+        raise HalError(f"cannot open CAN bus '{ch}' on interface {cfg.interface}: {e}") from None
+    except can.CanInterfaceNotImplementedError as e:
+        raise HalError(f"python-can interface '{cfg.interface}' is not available: {e}") from None
+    except can.CanInitializationError as e:
+        cause = e.__cause__
+        hint = _vcan_help(ch) if cfg.interface == "socketcan" else "check the channel and the network"
+        raise HalError(f"cannot open CAN bus '{ch}' ({cfg.interface}): {e}"
+                       f"{f' ({cause})' if cause else ''}; {hint}") from None
+    except RuntimeError as e:  # udp_multicast without msgpack
+        if "msgpack" in str(e):
+            raise HalError("python-can's udp_multicast interface needs msgpack: `pip install msgpack`") from None
+        raise HalError(f"cannot open CAN bus '{ch}' ({cfg.interface}): {e}") from None
+
+
+_SELECTABLE = ("socketcan", "udp_multicast")  # python-can interfaces that read straight from their fd
+
+
+def _fileno(bus) -> int | None:
+    try:
+        fd = bus.fileno()
+    except (NotImplementedError, AttributeError, OSError):
+        return None
+    return fd if isinstance(fd, int) and fd >= 0 else None
+
+
+def wait_any(buses, timeout: float) -> None:
+    """Block until one of the buses has a frame or ``timeout`` passes (select where possible)."""
+    if timeout <= 0:
+        return
+    fds = []
+    for bus in buses:
+        try:
+            fd = bus.fileno()
+        except (NotImplementedError, AttributeError):
+            fd = -1
+        if fd is None or fd < 0:
+            fds = None
+            break
+        fds.append(fd)
+    if fds:
+        select.select(fds, [], [], timeout)
+    else:
+        time.sleep(min(timeout, 50e-6))
+
+
+def queued_send(bus):
+    """The bus's ``queue`` (frames leave together at its ``flush``) where it has one (footfall's
+    lean udp bus), else its ``send``."""
+    q = getattr(bus, "queue", None)
+    return q if callable(q) and callable(getattr(bus, "flush", None)) else bus.send
+
+
+SO_MEMINFO, SK_MEMINFO_DROPS = 55, 8  # Linux: a socket's memory counters, the 9th is its drops
+
+
+def _socket_of(bus):
+    for path in (("_sock",), ("socket",), ("_multicast", "_socket")):  # lean udp, socketcan, stock udp
+        obj = bus
+        for name in path:
+            obj = getattr(obj, name, None)
+        if hasattr(obj, "getsockopt"):
+            return obj
+    return None
+
+
+def rx_dropped(bus) -> int:
+    """Frames the kernel dropped for this bus's full receive buffer (SocketCAN or udp_multicast:
+    ``SO_MEMINFO``); 0 where there is no socket (python-can ``virtual``)."""
+    sock = _socket_of(bus)
+    if sock is not None:
+        try:
+            return int(struct.unpack("9I", sock.getsockopt(socket.SOL_SOCKET, SO_MEMINFO, 36))[SK_MEMINFO_DROPS])
+        except (OSError, struct.error):
+            pass
+    return int(getattr(bus, "rx_overflow", 0) or 0)
+
+
+def foreign_sources(bus) -> int:
+    """A udp_multicast bus's count of datagrams from outside its interface (0 for other buses)."""
+    n = getattr(bus, "foreign_sources", None)
+    if n is None:
+        n = getattr(getattr(bus, "_multicast", None), "foreign_sources", 0)
+    return int(n) if isinstance(n, int) else 0
