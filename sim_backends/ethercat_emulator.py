@@ -68,9 +68,9 @@ import numpy as np
 from footfall.hal.ethercat import cia402
 from footfall.hal.ethercat.frames import (DATAGRAM_HEADER_SIZE, ETHERCAT_UDP_PORT, FLAG_MORE,
                                           HEADER_SIZE, LEN_MASK, Cmd)
-from footfall.hal.ethercat.master import (AL_CODE_SM_WATCHDOG, DIAG, ESC_MEMORY, REG_AL_STATUS,
-                                          REG_DC_SYSTEM_TIME, REG_DIAG, AlState,
-                                          segment_for)
+from footfall.hal.ethercat.esc import (AL_CODE_SM_WATCHDOG, DIAG, ESC_MEMORY, REG_AL_STATUS, REG_DC_SYSTEM_TIME, REG_DIAG,
+    AlState)
+from footfall.hal.ethercat.segment import segment_for
 from footfall.hal.interface import RobotInterface
 from footfall.hal.types import JointCommand, SensorFrame
 from footfall.sim_backends.emulator_process import (DEFAULT_MAX_CATCHUP, EmulatorProcess, IntegratorPhysics,

@@ -10,12 +10,10 @@ import numpy as np
 from footfall.hal.ethercat import cia402
 from footfall.hal.ethercat.cia402 import Cia402StateMachine
 from footfall.hal.ethercat.cia402 import State as DS
-from footfall.hal.ethercat.master import (AL_ERROR, ESC_MEMORY, FMMU,
-                                          FMMU_READ, FMMU_WRITE, REG_AL_CONTROL, REG_AL_STATUS,
-                                          REG_AL_STATUS_CODE, REG_FMMU,
-                                          REG_SII_CONTROL, REG_SII_DATA, REG_SM, REG_STATION_ADDRESS,
-                                          SII_BUSY, SII_COMMAND, SII_ERROR_ACK, SII_R64, SII_READ, SM, SM2_START, SM3_START, AlState,
-                                          SlaveDescription)
+from footfall.hal.ethercat.esc import (AL_ERROR, ESC_MEMORY, FMMU, FMMU_READ, FMMU_WRITE, REG_AL_CONTROL, REG_AL_STATUS,
+    REG_AL_STATUS_CODE, REG_FMMU, REG_SII_CONTROL, REG_SII_DATA, REG_SM, REG_STATION_ADDRESS,
+    SII_BUSY, SII_COMMAND, SII_ERROR_ACK, SII_R64, SII_READ, SM, SM2_START, SM3_START, AlState)
+from footfall.hal.ethercat.segment import SlaveDescription
 from footfall.hal.types import JointStates, SensorFrame
 
 

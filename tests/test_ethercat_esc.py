@@ -6,8 +6,10 @@ from collections import deque
 import pytest
 
 from footfall.hal.ethercat.frames import MAX_FRAME, Cmd, Datagram, auto_increment_address, decode_frame, encode_frame
-from footfall.hal.ethercat.master import (REG_SII_CONTROL, REG_SII_DATA, SII_BUSY, SII_ERROR_ACK, SII_READ,
-                                          SII_VENDOR_WORD, STATION_BASE, Master, segment_for)
+from footfall.hal.ethercat.esc import (REG_SII_CONTROL, REG_SII_DATA, SII_BUSY, SII_ERROR_ACK, SII_READ, SII_VENDOR_WORD,
+    STATION_BASE)
+from footfall.hal.ethercat.segment import segment_for
+from footfall.hal.ethercat.master import Master
 from footfall.hal.interface import HalError
 from footfall.robots import load_robot
 from footfall.sim_backends.ethercat_emulator import EmulatedSegment, IntegratorPhysics

@@ -7,7 +7,7 @@ import pytest
 
 from footfall.hal.ethercat import cia402
 from footfall.hal.ethercat.frames import Cmd, Datagram, decode_frame, encode_frame
-from footfall.hal.ethercat.master import AlState, REG_AL_CONTROL, REG_AL_STATUS
+from footfall.hal.ethercat.esc import REG_AL_CONTROL, REG_AL_STATUS, AlState
 from footfall.hal.ethercat.robot import EthercatRobot
 from footfall.hal.interface import HalError, JointLimits, RobotInterface
 from footfall.hal.types import (CommandMode, ImuSample, JointCommand, JointStates, LoadCellSample,

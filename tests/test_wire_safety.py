@@ -390,7 +390,7 @@ def test_can_udp_datagram_from_another_host_is_latched(udp_rig):
 
 # --------------------------------------------------------------------------- EtherCAT
 from footfall.hal.ethercat import cia402  # noqa: E402
-from footfall.hal.ethercat.master import AlState  # noqa: E402
+from footfall.hal.ethercat.esc import AlState  # noqa: E402
 from footfall.hal.ethercat.robot import EthercatRobot  # noqa: E402
 from footfall.sim_backends.ethercat_emulator import EmulatedSegment, EmulatorServer  # noqa: E402
 from footfall.sim_backends.ethercat_emulator import IntegratorPhysics as EcPhysics  # noqa: E402

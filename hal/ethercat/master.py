@@ -1,6 +1,6 @@
 """The EtherCAT-style master: bring-up INIT -> PRE-OP -> SAFE-OP -> OP, process image, cyclic LRW.
 
-The segment is described up front (what an ENI file does for a commercial master):
+The segment is described up front (:mod:`.segment`, what an ENI file does for a commercial master):
 :func:`segment_for` lists the slaves of a robot (12 CiA 402 drives, an IMU, a load-cell box)
 with their identity and PDO layouts. :class:`Master` then
 
@@ -39,17 +39,19 @@ read through views onto the receive buffer.
 """
 from __future__ import annotations
 
-import enum
 import struct
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
 from footfall.hal.interface import HalError
 
-from . import cia402
-from .cia402 import PdoEntry, PdoLayout
+from .esc import (AL_CODE_SM_WATCHDOG, AL_ERROR, AL_STATE_NAMES, AlState, DIAG, FMMU, FMMU_READ, FMMU_WRITE,
+                  REG_AL_CONTROL, REG_AL_STATUS, REG_DC_SYSTEM_TIME, REG_DIAG, REG_FMMU, REG_SII_CONTROL,
+                  REG_SII_DATA, REG_SM, REG_STATION_ADDRESS, REG_TYPE, SII_BUSY, SII_ERROR_ACK, SII_ERROR_MASK,
+                  SII_R64, SII_READ, SII_VENDOR_WORD, SM, SM2_START, SM3_START, SM_CONTROL_IN, SM_CONTROL_OUT,
+                  STATION_BASE, al_code_text, al_state_name)
+from .segment import ProcessImage, SlaveDescription
 from .frames import (DATAGRAM_HEADER_SIZE, DATAGRAM_OVERHEAD, FLAG_MORE, HEADER_SIZE, LEN_MASK, MAX_FRAME,
                      Cmd, CyclicFrame, Datagram, UdpTransport, auto_increment_address, decode_frame,
                      encode_frame)
@@ -57,83 +59,6 @@ from .frames import (DATAGRAM_HEADER_SIZE, DATAGRAM_OVERHEAD, FLAG_MORE, HEADER_
 _HDR = struct.Struct("<H")
 _DGH = struct.Struct("<BBHHHH")  # cmd, idx, adp, ado, len/flags, irq
 _WKC = struct.Struct("<H")
-
-# --------------------------------------------------------------------------- ESC registers
-REG_TYPE = 0x0000
-REG_STATION_ADDRESS = 0x0010
-REG_AL_CONTROL = 0x0120
-REG_AL_STATUS = 0x0130
-REG_AL_STATUS_CODE = 0x0134
-REG_SII_CONTROL = 0x0502  # u16 control/status, then u32 address at 0x0504, data at 0x0508
-REG_SII_ADDRESS = 0x0504
-REG_SII_DATA = 0x0508
-REG_FMMU = 0x0600  # 16 bytes per FMMU
-REG_SM = 0x0800  # 8 bytes per sync manager
-REG_DC_SYSTEM_TIME = 0x0910  # u64 ns
-# diagnosis of an EtherCAT-over-UDP segment, in the first slave's user RAM (the emulated gateway
-# port): u16 frames from a source other than the segment's master (dropped, not executed),
-# u16 frames of the master with an index out of its sequence, u32 + u16 the last foreign source
-REG_DIAG = 0x0F80
-DIAG = struct.Struct("<HHIH")
-ESC_MEMORY = 0x2000
-SM2_START = 0x1100  # process data outputs (master -> slave)
-SM3_START = 0x1400  # process data inputs (slave -> master)
-# 0x0502 EEPROM control/status (ESC datasheet section II): bit 6 the ESC reads 8 bytes per command
-# (else 4), bits 8..10 the command (read 0x0100), bits 11..14 error flags (checksum, not loaded,
-# missing acknowledge / invalid command, write enable), bit 15 busy
-SII_R64 = 0x0040
-SII_READ = 0x0100
-SII_COMMAND = 0x0700
-SII_ERROR_ACK = 0x2000
-SII_ERROR_MASK = 0x7800
-SII_BUSY = 0x8000
-SII_VENDOR_WORD = 0x0008  # SII words 8..11: vendor id, product code (u32 each)
-STATION_BASE = 0x1001
-LOGICAL_BASE = 0x00010000
-
-FMMU = struct.Struct("<IHBBHBBBxxx")  # log start, length, log start bit, log end bit, phys start, phys bit, type, activate
-SM = struct.Struct("<HHBBBB")  # phys start, length, control, status, activate, PDI control
-FMMU_READ = 1  # master reads: slave -> frame (inputs)
-FMMU_WRITE = 2  # master writes: frame -> slave (outputs)
-SM_CONTROL_OUT = 0x64  # buffered, ECAT writes, watchdog
-SM_CONTROL_IN = 0x20  # buffered, ECAT reads
-
-
-class AlState(enum.IntEnum):
-    INIT = 0x01
-    PRE_OP = 0x02
-    BOOT = 0x03
-    SAFE_OP = 0x04
-    OP = 0x08
-
-
-AL_ERROR = 0x10  # AL status bit 4: error indication; AL control bit 4: error acknowledge
-AL_STATE_NAMES = {1: "INIT", 2: "PRE-OP", 3: "BOOT", 4: "SAFE-OP", 8: "OP"}
-AL_STATUS_CODES = {
-    0x0000: "no error",
-    0x0001: "unspecified error",
-    0x0011: "invalid requested state change",
-    0x0012: "unknown requested state",
-    0x0016: "invalid mailbox configuration",
-    0x0017: "invalid sync manager configuration",
-    0x001B: "sync manager watchdog",
-    0x001D: "invalid output configuration",
-    0x001E: "invalid input configuration",
-    0x0030: "invalid DC SYNC configuration",
-}
-
-
-def al_state_name(status: int) -> str:
-    name = AL_STATE_NAMES.get(status & 0x0F, f"state 0x{status & 0x0F:X}")
-    return name + (" + ERROR" if status & AL_ERROR else "")
-
-
-def al_code_text(code: int) -> str:
-    return f"0x{code:04X} ({AL_STATUS_CODES.get(code, 'vendor specific')})"
-
-
-AL_CODE_SM_WATCHDOG = 0x001B
-
 
 def drive_label(name: str) -> str:
     """``rf_hfe_joint`` -> ``RF_HFE``: how fault messages name a drive."""
@@ -146,82 +71,6 @@ def _ip(v: int) -> str:
 
 def _addr(a) -> str:
     return f"udp://{a[0]}:{a[1]}" if a else "an unknown source"
-
-
-# --------------------------------------------------------------------------- segment description
-VENDOR_FOOTFALL = 0x00000F0F  # an unregistered id for the emulated devices
-PRODUCT_DRIVE = 0x00402001
-PRODUCT_IMU = 0x00000101
-PRODUCT_LOADCELL = 0x00000201
-
-IMU_TXPDO = PdoLayout(0x1A00, tuple(
-    [PdoEntry(0x6000, i + 1, f"q{'xyzw'[i]}", "f") for i in range(4)]
-    + [PdoEntry(0x6010, i + 1, f"w{'xyz'[i]}", "f") for i in range(3)]
-    + [PdoEntry(0x6020, i + 1, f"a{'xyz'[i]}", "f") for i in range(3)]
-    + [PdoEntry(0x6030, 1, "counter", "H"), PdoEntry(0x6030, 2, "status", "H")]))
-
-
-def loadcell_txpdo(n: int) -> PdoLayout:
-    return PdoLayout(0x1A00, tuple([PdoEntry(0x6000, i + 1, f"f{i}", "f") for i in range(n)]
-                                   + [PdoEntry(0x6010, 1, "status", "H")]))
-
-
-@dataclass(frozen=True)
-class SlaveDescription:
-    name: str
-    kind: str  # "drive", "imu", "loadcell"
-    product_code: int
-    rx: PdoLayout | None  # outputs (RxPDO)
-    tx: PdoLayout | None  # inputs (TxPDO)
-    vendor_id: int = VENDOR_FOOTFALL
-
-    @property
-    def out_size(self) -> int:
-        return self.rx.size if self.rx else 0
-
-    @property
-    def in_size(self) -> int:
-        return self.tx.size if self.tx else 0
-
-    @property
-    def expected_wkc(self) -> int:
-        return (1 if self.in_size else 0) + (2 if self.out_size else 0)
-
-
-def segment_for(cfg, n_load_cells: int = 4) -> list[SlaveDescription]:
-    """The slaves of a robot in wiring order: one drive per joint (canonical order), IMU, load cells."""
-    s = [SlaveDescription(n, "drive", PRODUCT_DRIVE, cia402.DRIVE_RXPDO, cia402.DRIVE_TXPDO)
-         for n in cfg.joint_names]
-    s.append(SlaveDescription("imu", "imu", PRODUCT_IMU, None, IMU_TXPDO))
-    s.append(SlaveDescription("load_cells", "loadcell", PRODUCT_LOADCELL, None, loadcell_txpdo(n_load_cells)))
-    return s
-
-
-@dataclass
-class Mapping:
-    """Where one slave's PDOs sit: logical addresses and byte offsets in the LRW data."""
-
-    out_logical: int
-    out_offset: int
-    in_logical: int
-    in_offset: int
-
-
-class ProcessImage:
-    """All outputs first, then all inputs, contiguous from :data:`LOGICAL_BASE`."""
-
-    def __init__(self, slaves: list[SlaveDescription], base: int = LOGICAL_BASE):
-        self.base = base
-        self.out_size = sum(s.out_size for s in slaves)
-        self.in_size = sum(s.in_size for s in slaves)
-        self.size = self.out_size + self.in_size
-        self.mappings: list[Mapping] = []
-        o, i = 0, self.out_size
-        for s in slaves:
-            self.mappings.append(Mapping(base + o, o, base + i, i))
-            o += s.out_size
-            i += s.in_size
-        self.expected_wkc = sum(s.expected_wkc for s in slaves)
 
 
 # --------------------------------------------------------------------------- master

@@ -44,7 +44,9 @@ from footfall.hal.types import (CommandMode, ImuSample, JointCommand, JointState
 from . import cia402
 from .cia402 import State as DS
 from .frames import ETHERCAT_UDP_PORT
-from .master import AlState, Master, segment_for
+from .esc import AlState
+from .master import Master
+from .segment import segment_for
 
 WIRE_FAULTS = ("motor-silent", "frame-loss", "forged-reply", "second-commander")
 FORGED_OFFSET = 0.3  # [rad] a forged reply's position is off by this much
