@@ -44,8 +44,9 @@ from collections import deque
 
 import numpy as np
 
-from footfall.hal.can import mit, nodes
+from footfall.hal.can import mit
 from footfall.hal.can.buses import _fileno, frame, open_bus, queued_send, rx_dropped, wait_any
+from footfall.sim_backends.can_nodes import SensorNodes
 from footfall.hal.can.config import CanConfig, can_config
 from footfall.hal.can.robot import ERR_WATCHDOG
 from footfall.hal.interface import HalError, RobotInterface
@@ -159,17 +160,7 @@ class Emulator:
         self.frame: SensorFrame = self._sense()
         self._reply_msgs = [frame(arbitration_id=cfg.master_id, data=bytearray(self.reply_len[j]),
                                   is_extended_id=False) for j in range(n)]
-        self._imu_msgs = {k: frame(arbitration_id=aid, data=bytearray(nodes.IMU_DLC), is_extended_id=False)
-                          for k, aid in cfg.imu_ids().items()}
-        self._lc_msgs = [frame(arbitration_id=cfg.loadcell_id(leg), data=bytearray(nodes.LOADCELL_DLC),
-                               is_extended_id=False) for leg in range(N_LEGS)]
-        self._imu_k = 0
-        # the IMU node sends each rate as the mean since its last frame of that kind (a real IMU's
-        # decimation filter): an instantaneous sample every third cycle aliases the simulator's
-        # contact impulses into the accelerometer, several degrees of roll error in the EKF
-        self._gyro_sum, self._accel_sum = np.zeros(3), np.zeros(3)
-        self._gyro_n = self._accel_n = 0
-        self._counter = 0
+        self.nodes = SensorNodes(cfg)
         self.steps = 0
         self.commands = 0
         self.specials = 0
@@ -424,32 +415,7 @@ class Emulator:
             self.drop_reply_prob = drop
 
     def _send_sensors(self) -> None:
-        f = self.frame
-        c = self._counter = (self._counter + 1) & 0xFF
-        sched = self.cfg.imu_schedule
-        kind = sched[self._imu_k % len(sched)]
-        self._imu_k += 1
-        m = self._imu_msgs[kind]
-        self._gyro_sum += f.imu.angular_velocity
-        self._accel_sum += f.imu.linear_acceleration
-        self._gyro_n += 1
-        self._accel_n += 1
-        if kind == "quat":
-            m.data[:] = nodes.pack_quat(f.imu.orientation)
-        elif kind == "gyro":
-            m.data[:] = nodes.pack_gyro(self._gyro_sum / self._gyro_n, c)
-            self._gyro_sum[:] = 0.0
-            self._gyro_n = 0
-        else:
-            m.data[:] = nodes.pack_accel(self._accel_sum / self._accel_n, c)
-            self._accel_sum[:] = 0.0
-            self._accel_n = 0
-        self._send[self.cfg.imu_bus](m)
-        vals = f.load_cells.values
-        for leg in range(N_LEGS):
-            m = self._lc_msgs[leg]
-            m.data[:] = nodes.pack_force(float(vals[leg]), c)
-            self._send[int(self.cfg.loadcell_bus[leg])](m)
+        self.nodes.send(self.frame, self._send)
         self._flush()
 
     # ----------------------------------------------------------------- drivers
