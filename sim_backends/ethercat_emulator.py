@@ -228,7 +228,7 @@ class EmulatedSegment:
         return plan
 
     # -- hooks
-    def leave_op(self, i: int, state: int = AlState.SAFE_OP, code: int = 0x001B) -> None:
+    def leave_op(self, i: int, state: int = AlState.SAFE_OP, code: int = AL_CODE_SM_WATCHDOG) -> None:
         """Slave ``i`` drops out of OP on its own (e.g. its watchdog), with an error."""
         self.slaves[i].set_state(int(state), True, code)
 

@@ -10,7 +10,7 @@ import numpy as np
 from footfall.hal.ethercat import cia402
 from footfall.hal.ethercat.cia402 import Cia402StateMachine
 from footfall.hal.ethercat.cia402 import State as DS
-from footfall.hal.ethercat.esc import (AL_ERROR, ESC_MEMORY, FMMU, FMMU_READ, FMMU_WRITE, REG_AL_CONTROL, REG_AL_STATUS,
+from footfall.hal.ethercat.esc import (AlCode, AL_ERROR, ESC_MEMORY, FMMU, FMMU_READ, FMMU_WRITE, REG_AL_CONTROL, REG_AL_STATUS,
     REG_AL_STATUS_CODE, REG_FMMU, REG_SII_CONTROL, REG_SII_DATA, REG_SM, REG_STATION_ADDRESS,
     SII_BUSY, SII_COMMAND, SII_ERROR_ACK, SII_R64, SII_READ, SM, SM2_START, SM3_START, AlState)
 from footfall.hal.ethercat.segment import SlaveDescription
@@ -27,6 +27,16 @@ _SII_END = REG_SII_DATA + 8
 # an SII read keeps 0x0502's busy bit set for the frame that brought the command and the next
 # one: a master that reads 0x0508 without waiting for the busy bit to clear gets stale data
 SII_BUSY_FRAMES = 2
+
+
+def _mapping(sm, fmmus, start: int, size: int, kind: int):
+    """(logical start, size, physical start) of a process-data area: its sync manager active at
+    ``start`` with ``size`` bytes and an active FMMU of ``kind`` onto it; None when not so."""
+    sm_start, length, _, _, act, _ = sm
+    if not act or sm_start != start or length != size:
+        return None
+    f = [x for x in fmmus if x[7] and x[6] == kind and x[4] == start and x[1] == size]
+    return (f[0][0], size, start) if f else None
 
 
 # --------------------------------------------------------------------------- one slave
@@ -150,7 +160,7 @@ class EmulatedSlave:
         if self.al_error and not ack and req >= self.al_state:
             return  # an error must be acknowledged before going up
         if req not in (1, 2, 3, 4, 8):
-            self._refuse(0x0012)
+            self._refuse(AlCode.UNKNOWN_STATE)
             return
         cur = self.al_state
         if req == cur:
@@ -158,7 +168,7 @@ class EmulatedSlave:
                 self.set_state(cur)
             return
         if req > cur and (cur, req) not in _VALID_UP:
-            self._refuse(0x0011)
+            self._refuse(AlCode.INVALID_STATE_CHANGE)
             return
         if req in self.refuse:
             self._refuse(self.refuse[req])
@@ -169,7 +179,7 @@ class EmulatedSlave:
                 self._refuse(code)
                 return
         if req == AlState.OP and self.desc.out_size and not self.outputs_seen:
-            self._refuse(0x001B)  # no valid outputs within the watchdog
+            self._refuse(AlCode.SM_WATCHDOG)  # no valid outputs within the watchdog
             return
         self.set_state(req)
 
@@ -185,22 +195,14 @@ class EmulatedSlave:
         self.out_map = self.in_map = None
         self.on_change()
         if d.out_size:
-            start, length, _, _, act, _ = sms[2]
-            if not act or start != SM2_START or length != d.out_size:
-                return 0x001D
-            f = [x for x in fmmus if x[7] and x[6] == FMMU_WRITE and x[4] == SM2_START and x[1] == d.out_size]
-            if not f:
-                return 0x001D
-            self.out_map = (f[0][0], d.out_size, SM2_START)
+            self.out_map = _mapping(sms[2], fmmus, SM2_START, d.out_size, FMMU_WRITE)
+            if self.out_map is None:
+                return AlCode.INVALID_OUTPUT_CONFIG
         if d.in_size:
-            start, length, _, _, act, _ = sms[3]
-            if not act or start != SM3_START or length != d.in_size:
-                return 0x001E
-            f = [x for x in fmmus if x[7] and x[6] == FMMU_READ and x[4] == SM3_START and x[1] == d.in_size]
-            if not f:
-                return 0x001E
-            self.in_map = (f[0][0], d.in_size, SM3_START)
-        return 0
+            self.in_map = _mapping(sms[3], fmmus, SM3_START, d.in_size, FMMU_READ)
+            if self.in_map is None:
+                return AlCode.INVALID_INPUT_CONFIG
+        return AlCode.NO_ERROR
 
     # -- cyclic application: called once per cycle by the segment (the drives: _DriveBlock)
     def sync_inputs(self, frame: SensorFrame) -> None:

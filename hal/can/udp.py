@@ -289,17 +289,9 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
                     raise can.CanOperationError(f"Failed to receive from IP/UDP socket: {exc}") from exc
                 if n == 0:
                     self._n = 0
-                    if timeout is not None and timeout <= 0.0:
+                    waited, deadline = self._wait(timeout, deadline)
+                    if not waited:
                         return None, False
-                    if deadline is None and timeout is not None:
-                        deadline = time.perf_counter() + timeout
-                    rem = None if deadline is None else deadline - time.perf_counter()
-                    if rem is not None and rem <= 0.0:
-                        return None, False
-                    try:
-                        select.select([self._sock], [], [], rem)
-                    except OSError as exc:
-                        raise can.CanOperationError(f"Failed to wait for IP/UDP socket: {exc}") from exc
                     continue
                 if rx.out[rx.depth, 0] >= 0:
                     self.rx_overflow = rx.overflow  # the socket's running count
@@ -342,6 +334,22 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
             if msg is not None:
                 return msg, False
 
+    def _wait(self, timeout, deadline):
+        """Nothing was waiting: wait on the socket until ``timeout`` (None: for ever) from the
+        first wait. Returns (False, _) when the time is up, else (True, the deadline)."""
+        if timeout is not None and timeout <= 0.0:
+            return False, deadline
+        if deadline is None and timeout is not None:
+            deadline = time.perf_counter() + timeout
+        rem = None if deadline is None else deadline - time.perf_counter()
+        if rem is not None and rem <= 0.0:
+            return False, deadline
+        try:
+            select.select([self._sock], [], [], rem)
+        except OSError as exc:
+            raise can.CanOperationError(f"Failed to wait for IP/UDP socket: {exc}") from exc
+        return True, deadline
+
     def _decode(self, raw: bytes, stamp: float):
         """A datagram the compiled parser left to python-can's rules (another writer's map, an
         FD, remote or error frame): msgpack and ``Message(check=True)``; None to skip it."""
@@ -364,17 +372,9 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
             try:
                 raw, anc, _flags, (src, _port) = sock.recvmsg(self._max, self._anc, socket.MSG_DONTWAIT)
             except BlockingIOError:
-                if timeout is not None and timeout <= 0.0:
+                waited, deadline = self._wait(timeout, deadline)
+                if not waited:
                     return None, False
-                if deadline is None and timeout is not None:
-                    deadline = time.perf_counter() + timeout
-                rem = None if deadline is None else deadline - time.perf_counter()
-                if rem is not None and rem <= 0.0:
-                    return None, False
-                try:
-                    select.select([sock], [], [], rem)
-                except OSError as exc:
-                    raise can.CanOperationError(f"Failed to wait for IP/UDP socket: {exc}") from exc
                 continue
             except OSError as exc:
                 raise can.CanOperationError(f"Failed to receive from IP/UDP socket: {exc}") from exc

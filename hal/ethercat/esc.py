@@ -56,17 +56,33 @@ class AlState(enum.IntEnum):
 
 AL_ERROR = 0x10  # AL status bit 4: error indication; AL control bit 4: error acknowledge
 AL_STATE_NAMES = {1: "INIT", 2: "PRE-OP", 3: "BOOT", 4: "SAFE-OP", 8: "OP"}
+
+
+class AlCode(enum.IntEnum):
+    """AL status codes (register 0x0134) a slave gives for a refused or left state (ETG.1000.6)."""
+    NO_ERROR = 0x0000
+    UNSPECIFIED = 0x0001
+    INVALID_STATE_CHANGE = 0x0011
+    UNKNOWN_STATE = 0x0012
+    INVALID_MAILBOX_CONFIG = 0x0016
+    INVALID_SM_CONFIG = 0x0017
+    SM_WATCHDOG = 0x001B
+    INVALID_OUTPUT_CONFIG = 0x001D
+    INVALID_INPUT_CONFIG = 0x001E
+    INVALID_DC_SYNC_CONFIG = 0x0030
+
+
 AL_STATUS_CODES = {
-    0x0000: "no error",
-    0x0001: "unspecified error",
-    0x0011: "invalid requested state change",
-    0x0012: "unknown requested state",
-    0x0016: "invalid mailbox configuration",
-    0x0017: "invalid sync manager configuration",
-    0x001B: "sync manager watchdog",
-    0x001D: "invalid output configuration",
-    0x001E: "invalid input configuration",
-    0x0030: "invalid DC SYNC configuration",
+    AlCode.NO_ERROR: "no error",
+    AlCode.UNSPECIFIED: "unspecified error",
+    AlCode.INVALID_STATE_CHANGE: "invalid requested state change",
+    AlCode.UNKNOWN_STATE: "unknown requested state",
+    AlCode.INVALID_MAILBOX_CONFIG: "invalid mailbox configuration",
+    AlCode.INVALID_SM_CONFIG: "invalid sync manager configuration",
+    AlCode.SM_WATCHDOG: "sync manager watchdog",
+    AlCode.INVALID_OUTPUT_CONFIG: "invalid output configuration",
+    AlCode.INVALID_INPUT_CONFIG: "invalid input configuration",
+    AlCode.INVALID_DC_SYNC_CONFIG: "invalid DC SYNC configuration",
 }
 
 
@@ -79,4 +95,4 @@ def al_code_text(code: int) -> str:
     return f"0x{code:04X} ({AL_STATUS_CODES.get(code, 'vendor specific')})"
 
 
-AL_CODE_SM_WATCHDOG = 0x001B
+AL_CODE_SM_WATCHDOG = AlCode.SM_WATCHDOG
