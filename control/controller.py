@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from footfall.hal.spatial import rpy_to_matrix
-from footfall.hal.types import JointCommand, RobotState
+from footfall.hal.types import GRAVITY, JointCommand, RobotState
 
 from . import vmc_kernel as K
 from .trajectory import TrajectoryGenerator
@@ -41,7 +41,7 @@ class Controller:
         self.com_offset = com_offset(model)
         self.gains = gains or VmcGains()
         self.vmc_mode = vmc
-        self.distributor = make_distributor(vmc, cfg.friction * 0.8, fz_max or 1.5 * self.mass * 9.81, cfg.tau_max)
+        self.distributor = make_distributor(vmc, cfg.friction * 0.8, fz_max or 1.5 * self.mass * GRAVITY, cfg.tau_max)
         self.traj = TrajectoryGenerator(model, self.com_offset)
         self.cmd = JointCommand()
         self.tau_fb = np.zeros(12)

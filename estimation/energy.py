@@ -34,7 +34,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-G = 9.81
+from footfall.hal.types import GRAVITY
+
+G = GRAVITY
 NEGATIVE_MODES = ("clip", "bus", "regen", "abs")
 
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from footfall.hal.spatial import quat_to_rpy
-from footfall.hal.types import BodyPose
+from footfall.hal.types import RH, BodyPose
 from footfall.robots import load_robot
 from footfall.robots.model import RobotModel
 
@@ -418,7 +418,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
             state = real  # falls and heights are judged on the truth
         if meter is not None and ctl.traj.k != cycle["k"]:
             cycle["k"] = ctl.traj.k
-            if ctl.traj.current.swing_leg == 3:  # a gait cycle starts with each RH swing
+            if ctl.traj.current.swing_leg == RH:  # a gait cycle starts with each RH swing
                 meter.mark_cycle(cog_xy(state))
         if rec is not None:
             rec.log_state("truth", state)

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 LEGS = ("LF", "RF", "LH", "RH")
+LF, RF, LH, RH = range(4)  # leg indices, in that order
 N_LEGS = 4
 N_JOINTS = 12
 JOINT_NAMES = tuple(f"{leg}_{j}" for leg in LEGS for j in ("HAA", "HFE", "KFE"))

@@ -35,7 +35,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from footfall.hal.types import LEGS
+from footfall.hal.types import GRAVITY, LEGS
 
 LF, RF, LH, RH = 0, 1, 2, 3
 SWING_ORDER = (RH, RF, LH, LF)
@@ -166,7 +166,7 @@ def static_joint_power(robot_model, stance, legs_in_support=(0, 1, 2, 3)) -> dic
     robot_model.update(np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]), q)
     legs = list(legs_in_support)
     f = np.zeros((4, 3))
-    f[legs, 2] = robot_model.mass * 9.81 / len(legs)
+    f[legs, 2] = robot_model.mass * GRAVITY / len(legs)
     J = robot_model.foot_jacobians
     tau = -np.einsum("lji,lj->li", J, f).ravel()
     m = cfg.motor

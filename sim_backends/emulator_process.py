@@ -40,7 +40,7 @@ import time
 import numpy as np
 
 from footfall.hal.interface import HalError, JointLimits, RobotInterface
-from footfall.hal.types import (CommandMode, ImuSample, JointCommand, JointStates, LoadCellSample,
+from footfall.hal.types import (GRAVITY, CommandMode, ImuSample, JointCommand, JointStates, LoadCellSample,
                                 SensorFrame, hybrid_torque)
 
 CLOCKS = ("stepped", "wall")
@@ -157,7 +157,7 @@ class IntegratorPhysics(RobotInterface):
         self.t_ns = 0
         # constant parts of the frame, shared (read-only by contract of this stand-in)
         self._temp, self._fault = np.full(n, 25.0), np.zeros(n, dtype=np.int32)
-        self._quat, self._zero3, self._g = np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), np.array([0.0, 0.0, 9.81])
+        self._quat, self._zero3, self._g = np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), np.array([0.0, 0.0, GRAVITY])
         self._load = np.full(4, float(load_n))
 
     def clamp(self, cmd: JointCommand) -> JointCommand:

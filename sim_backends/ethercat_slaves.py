@@ -349,7 +349,7 @@ class _DriveBlock:
         en, braking = self._enabled, self._braking
         act, brk, op = [0.0] * len(drives), [0.0] * len(drives), [False] * len(drives)
         for k, d in enumerate(drives):
-            if d.al_state == 8:
+            if d.al_state == AlState.OP:
                 cw = cws[k]
                 op[k] = True
             else:

@@ -22,9 +22,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from footfall.hal.types import ImuSample, SensorFrame
+from footfall.hal.types import GRAVITY, ImuSample, SensorFrame
 
-G = 9.81
+G = GRAVITY
 DEG = math.pi / 180.0
 
 

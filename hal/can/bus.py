@@ -35,7 +35,7 @@ import time
 import numpy as np
 
 from footfall.hal.interface import HalError
-from footfall.hal.types import CommandMode, JointCommand, N_JOINTS, N_LEGS
+from footfall.hal.types import GRAVITY, CommandMode, JointCommand, N_JOINTS, N_LEGS
 
 from . import mit, nodes
 from .bits import CMD_BITS_NOMINAL, CMD_BITS_WORST, NOMINAL_BITS, NOMINAL_BITS_EXT, WORST_BITS, WORST_BITS_EXT, frame_bits_exact
@@ -166,7 +166,7 @@ class BusManager:
         self.error = np.zeros(n, dtype=np.int32)
         self.imu_quat = np.array([0.0, 0.0, 0.0, 1.0])
         self.imu_gyro = np.zeros(3)
-        self.imu_accel = np.array([0.0, 0.0, 9.81])
+        self.imu_accel = np.array([0.0, 0.0, GRAVITY])
         self.imu_status = 0
         self.imu_seen = 0  # frames received
         self.load = np.zeros(N_LEGS)
