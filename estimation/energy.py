@@ -145,7 +145,7 @@ class EnergyMeter:
     def for_robot(cls, robot_cfg, mass: float | None = None, **kw) -> "EnergyMeter":
         m = mass if mass is not None else (robot_cfg.mass or None)
         if not m:
-            raise ValueError("robot mass unknown: build a RobotModel first or pass mass=")
+            raise ValueError(f"robot mass unknown: {robot_cfg.name}'s URDF gives no link masses; pass mass=")
         return cls(Motor.from_config(robot_cfg), float(m), **kw)
 
     def add(self, tau, dq) -> None:

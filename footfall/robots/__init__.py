@@ -5,7 +5,9 @@ stack beside ``footfall.hal``: controllers, estimators and backends all read the
 """
 from __future__ import annotations
 
+import functools
 import tomllib
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -94,11 +96,29 @@ class RobotConfig:
     sensors: SensorSpec | None = None
     # [estimation] (optional): overrides of estimation.ekf.EkfParams fields for this robot
     estimation: dict = field(default_factory=dict)
-    # filled from the URDF by RobotModel
+    # from the URDF (its joints' <limit> and its links' masses), by load_robot
     q_min: np.ndarray | None = None
     q_max: np.ndarray | None = None
     dq_max: np.ndarray | None = None
     mass: float = 0.0
+
+
+@functools.lru_cache(maxsize=8)
+def urdf_limits(path: str, joint_names: tuple) -> tuple:
+    """(q_min, q_max, dq_max, total mass) of ``joint_names`` in the URDF at ``path``, read from
+    its ``<limit lower upper velocity>`` and its links' ``<inertial><mass>`` (what pinocchio
+    builds its model from)."""
+    root = ET.parse(path).getroot()
+    joints = {j.get("name"): j.find("limit") for j in root.findall("joint")}  # not <transmission>'s
+    missing = [n for n in joint_names if joints.get(n) is None]
+    if missing:
+        raise ValueError(f"{path}: joints {missing} have no <limit> (or are not in the file)")
+    lim = [joints[n] for n in joint_names]
+    q_min = np.array([float(x.get("lower")) for x in lim])
+    q_max = np.array([float(x.get("upper")) for x in lim])
+    dq_max = np.array([float(x.get("velocity")) for x in lim])
+    mass = sum(float(m.get("value")) for link in root.findall("link") for m in link.findall("inertial/mass"))
+    return q_min, q_max, dq_max, mass
 
 
 def _resolve_urdf(spec: str) -> Path:
@@ -130,8 +150,11 @@ def load_robot(name: str) -> RobotConfig:
         if bad:
             raise ValueError(f"{name}.toml [sensors]: unknown key(s) {', '.join(bad)}; known: {', '.join(sorted(known))}")
         sensors = SensorSpec(**{k: float(v) for k, v in raw["sensors"].items()})
+    urdf = _resolve_urdf(raw["urdf"])
+    q_min, q_max, dq_max, mass = (np.copy(v) if isinstance(v, np.ndarray) else v
+                                  for v in urdf_limits(str(urdf), tuple(raw["joint_names"])))
     return RobotConfig(
-        name=raw["name"], urdf_path=_resolve_urdf(raw["urdf"]), base_link=raw["base_link"],
+        name=raw["name"], urdf_path=urdf, base_link=raw["base_link"],
         joint_names=list(raw["joint_names"]), foot_frames=list(raw["foot_frames"]),
         foot_radius=float(raw["foot_radius"]), leg_length=float(raw["leg_length"]),
         body_height=float(raw["body_height"]), stance=np.asarray(raw["stance"], dtype=float),
@@ -140,5 +163,5 @@ def load_robot(name: str) -> RobotConfig:
         friction=float(raw["friction"]), knee_sign=np.asarray(raw["knee_sign"], dtype=float),
         gait=GaitConfig(**raw["gait"]), motor=motor, sim=raw.get("sim", {}),
         ik=raw.get("ik", {}), planning=raw.get("planning", {}), sensors=sensors,
-        estimation=raw.get("estimation", {}),
+        estimation=raw.get("estimation", {}), q_min=q_min, q_max=q_max, dq_max=dq_max, mass=mass,
     )

@@ -66,7 +66,6 @@ class RobotModel:
         self.q_max = m.upperPositionLimit[self.iq].copy()
         self.dq_max = m.velocityLimit[self.iv].copy()
         self.mass = float(pin.computeTotalMass(m))
-        cfg.q_min, cfg.q_max, cfg.dq_max, cfg.mass = self.q_min, self.q_max, self.dq_max, self.mass
         ik_cfg = getattr(cfg, "ik", None) or {}
         self._ik_max_step = float(ik_cfg["max_step"]) if ik_cfg.get("max_step") is not None else None
         self._ik_active_set = bool(ik_cfg.get("active_set", False))

@@ -57,13 +57,10 @@ FORGED_OFFSET = 0.3  # [rad] a forged reply's position is off by this much
 
 
 def joint_limits(robot: str) -> JointLimits:
-    """JointLimits of a robot description (URDF limits through pinocchio, torque from the TOML)."""
+    """JointLimits of a robot description (the URDF's limits, torque from the TOML)."""
     from footfall.robots import load_robot
-    from footfall.robots.model import RobotModel
 
     cfg = load_robot(robot)
-    if cfg.q_min is None:
-        RobotModel(cfg)
     return JointLimits(q_min=cfg.q_min.copy(), q_max=cfg.q_max.copy(), tau_max=cfg.tau_max.copy(),
                        dq_max=cfg.dq_max.copy())
 

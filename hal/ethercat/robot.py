@@ -53,10 +53,7 @@ FORGED_OFFSET = 0.3  # [rad] a forged reply's position is off by this much
 
 
 def limits_from_config(cfg) -> JointLimits:
-    """JointLimits from a RobotConfig; fills q_min/q_max from the URDF (pinocchio) if not yet done."""
-    if cfg.q_min is None:
-        from footfall.robots.model import RobotModel
-        RobotModel(cfg)
+    """JointLimits from a RobotConfig (the URDF's limits, torque from the TOML)."""
     return JointLimits(np.asarray(cfg.q_min, float), np.asarray(cfg.q_max, float),
                        np.asarray(cfg.tau_max, float), np.asarray(cfg.dq_max, float))
 
