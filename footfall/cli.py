@@ -16,7 +16,13 @@ import os
 import sys
 import traceback
 
-from footfall.robots import ROBOTS
+# The 1 kHz loop does many tiny linear-algebra calls: a threaded BLAS only adds latency (an EKF
+# tick's p99 went from ~0.5 to ~4 ms with it). Set before numpy loads (footfall.robots imports
+# it); a variable already set is kept.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+from footfall.robots import ROBOTS  # noqa: E402
 
 EXIT_OK, EXIT_NOT_REACHED, EXIT_USER, EXIT_SAFETY, EXIT_INTERNAL = 0, 1, 2, 3, 4
 MAX_DURATION_S = 86400.0  # --duration: at most one day of simulated time

@@ -1,6 +1,10 @@
 import os
 
-import pytest
+# as the footfall command (footfall/cli.py): single-threaded BLAS, set before numpy loads
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import pytest  # noqa: E402
 
 
 @pytest.fixture(autouse=True, scope="session")
