@@ -18,7 +18,7 @@ from footfall.robots.model import RobotModel
 
 from .courses import make_terrain, scenario_names, start_pose, terrain_for  # noqa: F401 (the runner's API)
 from .errors import UserError
-from .scheduler import WATCHDOG_MS, PlannerSlot, Scheduler, SteppedClock, WallClock
+from .scheduler import WATCHDOG_MS, Scheduler, SteppedClock, WallClock
 
 from .backends import BACKENDS, make_backend
 STATE_SOURCES = ("ekf", "ground-truth")
@@ -396,7 +396,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
     watchdog_ms = opt.watchdog_ms
     if watchdog_ms is None and opt.reply_timeout is not None and clock.stepped:
         watchdog_ms = max(WATCHDOG_MS["stepped"], 2e3 * opt.reply_timeout + 50.0)  # slow emulation (VM)
-    sched = Scheduler(hal, est, ctl, clock, PlannerSlot(inline=clock.stepped),
+    sched = Scheduler(hal, est, ctl, clock,
                       on_tick=on_tick if (rec is not None or meter is not None) else None,
                       watchdog_ms=watchdog_ms, gain_ramp_s=GAIN_RAMP_S)
     session.scheduler = sched

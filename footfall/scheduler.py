@@ -1,4 +1,4 @@
-"""One multi-rate loop: 1 kHz control, 250 Hz trajectories, an event-driven planner slot.
+"""One multi-rate loop: 1 kHz control and 250 Hz trajectories.
 
 The loop is read -> estimate -> (every 4th tick) reference -> control -> write, the same on
 every backend. Only the clock differs:
@@ -8,15 +8,14 @@ every backend. Only the clock differs:
 - :class:`WallClock` (hardware): absolute deadlines on ``time.perf_counter_ns``; a tick that
   ends past its deadline is an overrun, counted, and the next deadline stays on the grid.
 
-The planner never runs on the control thread in wall-clock mode: :class:`PlannerSlot` runs
-requests on a worker thread and the loop polls for results at 250 Hz. In stepped mode it runs
-them inline, so simulations stay deterministic.
+Re-planning never runs in the loop on the wall clock: the foothold adaptation sends its requests
+to a planner process (:mod:`footfall.planner_process`) and looks for the answer at 250 Hz; in
+stepped mode it runs them inline, so simulations stay deterministic.
 """
 from __future__ import annotations
 
 import gc
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
@@ -90,41 +89,6 @@ class WallClock:
         return on_time
 
 
-class PlannerSlot:
-    """Runs planning requests off the control thread (inline when the clock is stepped)."""
-
-    def __init__(self, inline: bool):
-        self.inline = inline
-        self._pool = None if inline else ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner")
-        self._pending: list[tuple[Future, object]] = []
-
-    def submit(self, fn, *args, on_done=None) -> Future:
-        if self.inline:
-            fut: Future = Future()
-            try:
-                fut.set_result(fn(*args))
-            except Exception as e:  # surfaced to the caller through the future
-                fut.set_exception(e)
-        else:
-            fut = self._pool.submit(fn, *args)
-        self._pending.append((fut, on_done))
-        return fut
-
-    def poll(self) -> None:
-        keep = []
-        for fut, cb in self._pending:
-            if fut.done():
-                if cb is not None:
-                    cb(fut.result())
-            else:
-                keep.append((fut, cb))
-        self._pending = keep
-
-    def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
-
-
 class TickStats:
     """Per-tick cost, preallocated; p50/p99/max at the end."""
 
@@ -173,14 +137,12 @@ class Scheduler:
     ``gc_every`` ticks (stepped).
     """
 
-    def __init__(self, robot, estimator, controller, clock, planner: PlannerSlot | None = None,
-                 on_traj_tick=None, on_tick=None, watchdog_ms: float | None = None,
+    def __init__(self, robot, estimator, controller, clock, *, on_traj_tick=None, on_tick=None, watchdog_ms: float | None = None,
                  gain_ramp_s: float = 0.0, on_monitor=None):
         self.robot = robot
         self.estimator = estimator
         self.controller = controller
         self.clock = clock
-        self.planner = planner or PlannerSlot(inline=getattr(clock, "stepped", True))
         self.on_traj_tick = on_traj_tick  # called at 250 Hz with (stamp_ns, frame, state)
         self.on_tick = on_tick  # called at 1 kHz after write, with (stamp_ns, frame, state, cmd)
         # called at 250 Hz with (stamp_ns, frame, state): what watches the run (falls, metrics,
@@ -242,7 +204,6 @@ class Scheduler:
                     if est_fault is not None:
                         robot.latch(est_fault, t)
                 if tick % TRAJ_DIVIDER == 0:
-                    self.planner.poll()
                     ctl.update_reference(t)
                     self.counts["250Hz"] += 1
                     if self.on_traj_tick is not None:
@@ -288,7 +249,6 @@ class Scheduler:
             if gc_was:
                 gc.enable()
             gc.unfreeze()
-            self.planner.close()
 
     def _ramp(self, cmd, a: float):
         """``cmd`` with its PD gains scaled by ``a``, in a buffer of the scheduler's own."""

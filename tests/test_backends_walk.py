@@ -1,6 +1,7 @@
 """The unchanged controller walks over every backend; only the HAL differs."""
 import pytest
 
+from footfall.hal.interface import HalError
 from footfall.runner import RunOptions, UserError, run
 
 
@@ -49,7 +50,7 @@ def test_socketcan_without_af_can_says_how_to_create_it():
         pytest.skip("this kernel has AF_CAN; the message is for kernels without it")
     except (OSError, AttributeError):
         pass
-    with pytest.raises(Exception) as e:
+    with pytest.raises(HalError) as e:
         run(RunOptions(robot="pegasus", backend="socketcan", goal=(0.3, 0.0), duration=5, progress=False))
     assert "ip link add dev vcan0 type vcan" in str(e.value)
 

@@ -5,7 +5,7 @@ import numpy as np
 
 from footfall.hal.interface import JointLimits, RobotInterface
 from footfall.hal.types import ImuSample, JointCommand, JointStates, LoadCellSample, SensorFrame
-from footfall.scheduler import PlannerSlot, Scheduler, SteppedClock, WallClock
+from footfall.scheduler import Scheduler, SteppedClock, WallClock
 
 
 class CountingRobot(RobotInterface):
@@ -77,16 +77,3 @@ def test_wall_clock_on_time_when_work_is_short():
     # hang -- on a loaded machine the run overruns; `footfall bench control` gives the figures)
     assert 0.19 < time.perf_counter() - t0 < 10.0
     assert s.counts["1000Hz"] == 200
-
-
-def test_planner_slot_runs_off_thread_in_wall_mode():
-    import threading
-    seen = {}
-    slot = PlannerSlot(inline=False)
-    fut = slot.submit(lambda: threading.current_thread().name, on_done=lambda r: seen.setdefault("name", r))
-    fut.result(timeout=5)
-    slot.poll()
-    assert seen["name"].startswith("planner")
-    slot.close()
-    inline = PlannerSlot(inline=True)
-    assert inline.submit(lambda: threading.current_thread().name).result() == threading.current_thread().name
