@@ -52,6 +52,19 @@ def hyq():
     return RobotModel(load_robot("hyq"))
 
 
+@pytest.fixture(scope="module")
+def cfg():
+    """HyQ's description, fresh for each test module (a module may change it)."""
+    from footfall.robots import load_robot
+    return load_robot("hyq")
+
+
+@pytest.fixture(scope="session")
+def model(hyq):
+    """HyQ's model (the session's ``hyq``)."""
+    return hyq
+
+
 @pytest.fixture(scope="session")
 def pegasus():
     from footfall.robots import load_robot

@@ -1,15 +1,9 @@
 """Contact detection with hysteresis, from joint torques through the leg Jacobian and from load cells."""
 import numpy as np
-import pytest
 
 from footfall.estimation.contact import ContactDetector, ContactParams
 from footfall.hal.types import ImuSample, JointStates, LoadCellSample, SensorFrame
 from footfall.robots.model import RobotModel
-
-
-@pytest.fixture(scope="module")
-def model(hyq):
-    return hyq
 
 
 def _trace(model, n=3000, seed=0):

@@ -20,11 +20,6 @@ BURN_IN = 1.0  # s
 
 
 @pytest.fixture(scope="module")
-def model(hyq):
-    return hyq
-
-
-@pytest.fixture(scope="module")
 def truth(model):
     return synthetic_walk(model, duration=DURATION)
 

@@ -11,7 +11,6 @@ from footfall.hal.ethercat.esc import (REG_SII_CONTROL, REG_SII_DATA, SII_BUSY, 
 from footfall.hal.ethercat.segment import segment_for
 from footfall.hal.ethercat.master import Master
 from footfall.hal.interface import HalError
-from footfall.robots import load_robot
 from footfall.sim_backends.ethercat_emulator import EmulatedSegment, IntegratorPhysics
 
 N = 14  # HyQ: 12 drives, IMU, load cells
@@ -44,11 +43,6 @@ class Loopback:
 
     def close(self):
         pass
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_robot("hyq")
 
 
 @pytest.fixture

@@ -12,7 +12,6 @@ from footfall.hal.ethercat.robot import EthercatRobot
 from footfall.hal.interface import HalError, JointLimits, RobotInterface
 from footfall.hal.types import (CommandMode, ImuSample, JointCommand, JointStates, LoadCellSample,
                                 SensorFrame, hybrid_torque)
-from footfall.robots import load_robot
 from footfall.sim_backends.ethercat_emulator import (EmulatedSegment, EmulatorServer, integrator_physics,
                                                      spawn_emulator)
 
@@ -45,11 +44,6 @@ class DoubleIntegrator(RobotInterface):
         return SensorFrame(t, JointStates(q=self.q.copy(), dq=self.dq.copy(), tau=self.tau.copy(), stamp_ns=t),
                            ImuSample(QUAT.copy(), np.array([0.1, -0.2, 0.3]), np.array([0.0, 0.5, 9.8]), t),
                            LoadCellSample(np.array([10.0, 20.0, 30.0, 40.0]), stamp_ns=t))
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_robot("hyq")
 
 
 @pytest.fixture

@@ -16,7 +16,6 @@ from footfall.hal.ethercat.frames import ETHERCAT_UDP_PORT
 from footfall.hal.ethercat.robot import EthercatRobot
 from footfall.hal.interface import HalError, JointLimits
 from footfall.hal.types import JointCommand
-from footfall.robots import load_robot
 from footfall.sim_backends.ethercat_emulator import EmulatedSegment, EmulatorServer, IntegratorPhysics, bind_segment
 
 
@@ -27,11 +26,6 @@ def _child_env():
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in [env.get("PYTHONPATH")] if p])
     return env
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_robot("hyq")
 
 
 @pytest.fixture

@@ -5,14 +5,8 @@ import pytest
 from footfall.hal.types import HeightMap
 from footfall.planning.footsteps import FootholdSearch, FootstepParams, inradius
 from footfall.planning.terrain_cost import terrain_cost
-from footfall.robots import load_robot
 
 RES = 0.01
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_robot("hyq")
 
 
 def _search(cfg, h):

@@ -7,13 +7,7 @@ from footfall.hal.types import HeightMap, Plan
 from footfall.planning.body_path import PlanningError
 from footfall.planning.body_pose import BodyPoseParams, edge_distances, shift_target, support_margin
 from footfall.planning.planner import PlannerOptions, plan, plan_with_info, replan_from
-from footfall.robots import load_robot
 from footfall.sim_backends.scenarios import make_terrain
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_robot("hyq")
 
 
 @pytest.fixture(scope="module")

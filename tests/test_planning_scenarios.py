@@ -10,11 +10,6 @@ from footfall.sim_backends.scenarios import SCENARIOS, load_terrain_file, make_t
 from footfall.sim_backends.terrain import Terrain
 
 
-@pytest.fixture(scope="module")
-def cfg():
-    return load_robot("hyq")
-
-
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_builds_for_several_seeds(name, cfg):
     maps = []
