@@ -168,7 +168,7 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
         sim = make_sim()
         ccfg = can_config(cfg.name, "virtual", channels)
         emu = Emulator(ccfg, sim, cfg.motor, **emulator)
-        hal = CanRobot(ccfg, peer=emu, log_path=can_log, log_clock=can_log_clock, enable=False,  # the runner enables it
+        hal = CanRobot(ccfg, peer=emu, log_path=can_log, log_clock=can_log_clock,  # the runner enables it
                        frame_loss_pct=frame_loss_pct)
         return Backend(hal, sim.ground_truth, sim.trunk_contact, [sim.close, emu.close, hal.close],
                        stats=hal.stats, sim=sim)
@@ -197,7 +197,7 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
             # frames stamped on the robot's cycle count in lock-step, on the wall clock otherwise (a
             # late cycle is late in the estimator's time too)
             hal = CanRobot(ccfg, start_timeout_s=start_timeout, log_path=can_log, log_clock=can_log_clock,
-                           enable=False, stepped_clock=stepped, frame_loss_pct=frame_loss_pct)
+                           stepped_clock=stepped, frame_loss_pct=frame_loss_pct)
         except Exception:
             stop_emulator()
             raise
@@ -220,8 +220,9 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
                     host="127.0.0.1", port=ETHERCAT_UDP_PORT, fallback_port=True,
                     **{"clock": "wall", **emulator, **own_process})
         try:
-            hal = EthercatRobot(cfg, "127.0.0.1", emu.port, enable=False, frame_loss_pct=frame_loss_pct,
+            hal = EthercatRobot(cfg, "127.0.0.1", emu.port, frame_loss_pct=frame_loss_pct,
                                 split_cycle=True)  # the frame travels while the host sleeps
+            hal.configure()  # the segment in OP, the drives off: the runner enables them
         except Exception:
             emu.stop()
             raise
@@ -237,8 +238,8 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
     seg = EmulatedSegment.for_robot(cfg, sim)
     srv = EmulatorServer(seg, "127.0.0.1", ETHERCAT_UDP_PORT, fallback_port=True).start()
     try:
-        hal = EthercatRobot(cfg, "127.0.0.1", srv.port, enable=False,  # segment in OP, drives off
-                            frame_loss_pct=frame_loss_pct)
+        hal = EthercatRobot(cfg, "127.0.0.1", srv.port, frame_loss_pct=frame_loss_pct)
+        hal.configure()  # the segment in OP, the drives off: the runner enables them
     except Exception:
         srv.stop()
         sim.close()

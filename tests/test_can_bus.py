@@ -57,6 +57,7 @@ def setup(robot="pegasus", **emu_kw):
     phys = DoubleIntegrator()
     emu = Emulator(cfg, phys, load_robot(robot).motor, **emu_kw)
     rob = CanRobot(cfg, limits(), peer=emu)
+    rob.enable()
     return cfg, phys, emu, rob
 
 
@@ -114,6 +115,7 @@ def test_imu_node_sends_the_mean_since_its_last_frame_not_an_aliased_sample():
     cfg = can_config("pegasus", interface="virtual", channels=[f"{tag}-{i}" for i in range(4)])
     emu = Emulator(cfg, Impulses(), load_robot("pegasus").motor)
     rob = CanRobot(cfg, limits(), peer=emu)
+    rob.enable()
     try:
         ax, wy = [], []
         for _ in range(300):
@@ -137,6 +139,7 @@ def test_motor_direction_and_offset_are_mapped():
     phys = DoubleIntegrator(q0=0.0)
     emu = Emulator(cfg, phys)
     rob = CanRobot(cfg, limits(), peer=emu)
+    rob.enable()
     try:
         f = run(rob, hold(0.25), 400)
         assert np.allclose(f.joints.q, 0.25, atol=0.01) and np.allclose(phys.q, 0.25, atol=0.01)
@@ -277,7 +280,7 @@ def test_set_zero_and_exit_motor_mode():
 def test_no_devices_is_a_clear_error():
     cfg = can_config("pegasus", interface="virtual", channels=[f"empty{next(_ids)}-{i}" for i in range(4)])
     with pytest.raises(HalError, match="no motor answered.*footfall emulate --robot pegasus --transport "):
-        CanRobot(cfg, limits(), start_timeout_s=0.1)
+        CanRobot(cfg, limits(), start_timeout_s=0.1).enable()
 
 
 def test_missing_socketcan_interface_says_how_to_create_it():
@@ -292,6 +295,7 @@ def test_raw_traffic_is_logged(tmp_path):
     emu = Emulator(cfg, DoubleIntegrator())
     path = tmp_path / "traffic.log"
     rob = CanRobot(cfg, limits(), peer=emu, log_path=path)
+    rob.enable()
     run(rob, hold(0.1), 10)
     rob.close()
     emu.close()

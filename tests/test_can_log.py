@@ -21,6 +21,7 @@ def test_can_log_reads_back_with_direction_and_one_time_order(tmp_path, suffix, 
                       dq_max=np.full(12, 20.0))
     path = tmp_path / f"run{suffix}"
     rob = CanRobot(cfg, lim, peer=emu, log_path=path, log_clock=clock)
+    rob.enable()
     cycles = 200
     t0 = time.time()
     try:

@@ -49,6 +49,7 @@ def test_socketcan_round_trip_with_emulator_process():
     rob = None
     try:
         rob = CanRobot(cfg, lim, start_timeout_s=30.0)
+        rob.enable()
         cmd = JointCommand(q_des=np.full(12, 0.3), kp=np.full(12, 60.0), kd=np.full(12, 2.0))
         for _ in range(300):
             rob.write(cmd.copy())

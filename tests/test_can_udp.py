@@ -30,6 +30,7 @@ def test_udp_multicast_round_trip_and_emulator_killed():
     rob = None
     try:
         rob = CanRobot(cfg, lim, start_timeout_s=20.0)
+        rob.enable()
         cmd = JointCommand(q_des=np.full(12, 0.3), kp=np.full(12, 60.0), kd=np.full(12, 2.0))
         for _ in range(300):
             rob.write(cmd.copy())

@@ -145,6 +145,7 @@ def test_free_running_physics_advances_without_commands_and_the_watchdog_damps()
         # a host enables and commands the motors, then goes silent
         cfg = can_config("pegasus", interface="udp_multicast", channels=chans, reply_timeout_s=0.02)
         rob = CanRobot(cfg, _limits(), start_timeout_s=20.0)
+        rob.enable()
         hold = JointCommand(q_des=np.full(12, 0.2), kp=np.full(12, 20.0), kd=np.full(12, 1.0))
         for _ in range(100):
             rob.write(hold.copy())
@@ -175,6 +176,7 @@ def test_lock_stepped_emulator_moves_only_with_commands():
         assert t_ns.value == 0 and emu.stats()["steps"] == 0
         cfg = can_config("pegasus", interface="udp_multicast", channels=chans, reply_timeout_s=0.02)
         rob = CanRobot(cfg, _limits(), start_timeout_s=20.0)
+        rob.enable()
         time.sleep(0.2)  # enabled, no command yet: still nothing
         assert t_ns.value == 0
         hold = JointCommand(q_des=np.full(12, 0.2), kp=np.full(12, 20.0), kd=np.full(12, 1.0))
@@ -199,6 +201,7 @@ def test_a_slow_host_does_not_slow_the_free_running_world():
     try:
         cfg = can_config("pegasus", interface="udp_multicast", channels=chans, reply_timeout_s=0.02)
         rob = CanRobot(cfg, _limits(), start_timeout_s=20.0)
+        rob.enable()
         hold = JointCommand(q_des=np.full(12, 0.1), kp=np.full(12, 20.0), kd=np.full(12, 1.0))
         s0, a, w0 = emu.stats()["steps"], t_ns.value, time.monotonic()
         for _ in range(40):
@@ -235,6 +238,7 @@ def test_ethercat_segment_in_its_own_process_cycles_on_its_own_clock():
             else:
                 assert s0 > 100  # no master yet: the segment cycles anyway
             r = EthercatRobot(cfg, "127.0.0.1", emu.port, limits=lim, timeout_s=0.05)
+            r.enable()
             cmd = JointCommand(q_des=np.full(12, 0.2), kp=np.full(12, 30.0), kd=np.full(12, 3.0))
             st0, w0 = emu.stats(), time.monotonic()
             for _ in range(300):  # as fast as the frames go: faster than 1 kHz

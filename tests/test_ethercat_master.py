@@ -57,8 +57,10 @@ def rig(cfg):
         big = np.full(N, 3.0)
         kw.setdefault("limits", JointLimits(-big, big, np.full(N, 150.0), np.full(N, 30.0)))
         kw.setdefault("timeout_s", 0.02)
+        enable = kw.pop("enable", True)  # False: the segment to OP only (configure)
         r = EthercatRobot(cfg, "127.0.0.1", srv.port, **kw)
         robots.append(r)
+        r.enable() if enable else r.configure()
         return r
     yield phys, seg, srv, connect
     for r in robots:
@@ -259,9 +261,9 @@ def test_transport_that_cannot_be_opened(cfg):
     port = s.getsockname()[1]
     s.close()  # nobody listens there now
     with pytest.raises(HalError, match=rf"udp://127.0.0.1:{port} does not answer"):
-        EthercatRobot(cfg, "127.0.0.1", port, limits=lim, timeout_s=0.01)
+        EthercatRobot(cfg, "127.0.0.1", port, limits=lim, timeout_s=0.01).enable()
     with pytest.raises(HalError, match="cannot be opened"):
-        EthercatRobot(cfg, "127.0.0.1", 70000, limits=lim)  # no name lookup: nothing leaves the host
+        EthercatRobot(cfg, "127.0.0.1", 70000, limits=lim).enable()  # no name lookup: nothing leaves the host
 
 
 def test_slave_that_never_reaches_op_is_named(rig):
@@ -295,6 +297,7 @@ def test_emulator_in_its_own_process(cfg):
         big = np.full(N, 1e3)
         r = EthercatRobot(cfg, "127.0.0.1", proc.port, limits=JointLimits(-big, big, np.full(N, 150.0), big),
                           timeout_s=0.2)
+        r.enable()
         f = _run(r, _cmd(q=0.2, kp=20.0, kd=2.0), 300)
         assert not r.has_error and abs(f.joints.q - 0.2).max() < 0.05
         proc.inject("corrupt_wkc", 3)

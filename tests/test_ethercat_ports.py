@@ -92,6 +92,7 @@ def test_two_segments_at_once_each_serve_their_own_master(cfg):
         assert ports[0] != ports[1] and all(s.host == "127.0.0.1" for s in servers)
         for s in servers:
             robots.append(EthercatRobot(cfg, "127.0.0.1", s.port, limits=limits, timeout_s=0.05))
+            robots[-1].enable()
         cmd = JointCommand(tau_ff=np.full(nj, 1.0))
         for _ in range(50):
             for r in robots:

@@ -118,6 +118,7 @@ def test_capture_decodes_as_ethercat_with_no_warning(tshark, tmp_path, hyq):
             big = np.full(nj, 1e3)
             r = EthercatRobot(cfg, limits=JointLimits(-big, big, np.asarray(cfg.tau_max, float), big),
                               timeout_s=0.05)
+            r.enable()
             for _ in range(300):
                 r.write(JointCommand(tau_ff=np.zeros(nj)))
                 r.read()

@@ -43,6 +43,7 @@ def _robot(split: bool):
     big = np.full(12, 3.0)
     r = EthercatRobot(cfg, "127.0.0.1", srv.port, limits=JointLimits(-big, big, np.full(12, 150.0), np.full(12, 30.0)),
                       split_cycle=split)
+    r.enable()
     return r, srv
 
 

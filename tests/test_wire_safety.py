@@ -37,7 +37,11 @@ def can_rig(robot_kw=None, **emu_kw):
     cfg = can_config("pegasus", interface="virtual", channels=channels("ws"))
     phys = IntegratorPhysics(inertia=0.05)
     emu = Emulator(cfg, phys, load_robot("pegasus").motor, **emu_kw)
-    rob = CanRobot(cfg, limits(), peer=emu, **(robot_kw or {}))
+    robot_kw = dict(robot_kw or {})
+    enable = robot_kw.pop("enable", True)
+    rob = CanRobot(cfg, limits(), peer=emu, **robot_kw)
+    if enable:
+        rob.enable()
     return cfg, phys, emu, rob
 
 
@@ -150,7 +154,7 @@ def test_can_frame_loss_5pct_both_ways_from_start_up_is_survived():
 def test_can_enable_is_a_separate_step():
     cfg = can_config("pegasus", interface="virtual", channels=channels("en"))
     emu = Emulator(cfg, IntegratorPhysics(), load_robot("pegasus").motor)
-    rob = CanRobot(cfg, limits(), peer=emu, enable=False)
+    rob = CanRobot(cfg, limits(), peer=emu)
     try:
         assert not rob.enabled and not emu.enabled.any() and emu.specials == 0
         rob.write(hold())  # nothing goes out before enable()
@@ -201,7 +205,7 @@ class HandDevices:
 def hand_rig():
     cfg = can_config("pegasus", interface="virtual", channels=channels("hd"), reply_timeout_s=0.002)
     dev = HandDevices(cfg)
-    rob = CanRobot(cfg, limits(), enable=False)
+    rob = CanRobot(cfg, limits())
     rob.enabled = True  # the handshake is played by hand below: skip it
     return cfg, dev, rob
 
@@ -290,6 +294,7 @@ def test_can_drive_watchdog_free_running_counts_wall_time():
     rob = None
     try:
         rob = CanRobot(cfg, limits(), start_timeout_s=5.0)
+        rob.enable()
         run(rob, 100)
         assert not emu.tripped.any()
         t0 = time.monotonic()
@@ -326,8 +331,11 @@ def udp_rig():
                                     gather_timeout_s=0.005)  # a partial set (a lost command) waits 5 ms
         cfg = can_config("pegasus", interface="udp_multicast", channels=chans, reply_timeout_s=0.02)
         made.append((proc, stop, None))
+        enable = robot_kw.pop("enable", True)
         rob = CanRobot(cfg, limits(), start_timeout_s=20.0, **robot_kw)
         made[-1] = (proc, stop, rob)
+        if enable:
+            rob.enable()
         return cfg, rob
     yield make
     for proc, stop, rob in made:
@@ -415,8 +423,10 @@ def ec_rig(hyq_cfg):
         big = np.full(NJ, 3.0)
         robot_kw.setdefault("limits", JointLimits(-big, big, np.full(NJ, 150.0), np.full(NJ, 30.0)))
         robot_kw.setdefault("timeout_s", 0.01)
+        enable = robot_kw.pop("enable", True)  # False: the segment to OP only (configure)
         r = EthercatRobot(hyq_cfg, "127.0.0.1", srv.port, **robot_kw)
         made[-1][1] = r
+        r.enable() if enable else r.configure()
         return phys, seg, srv, r
     yield make
     for srv, r in made:
@@ -589,6 +599,7 @@ def test_ethercat_returning_frame_that_answers_no_frame_of_the_master_is_latched
     tr = LoopTransport(seg)
     big = np.full(NJ, 3.0)
     r = EthercatRobot(hyq_cfg, transport=tr, limits=JointLimits(-big, big, np.full(NJ, 150.0), big))
+    r.enable()
     try:
         ec_run(r, 20)
         assert not r.has_error
@@ -608,6 +619,7 @@ def test_ethercat_late_answer_of_a_resent_frame_is_not_a_fault(hyq_cfg):
     big = np.full(NJ, 3.0)
     r = EthercatRobot(hyq_cfg, transport=tr, limits=JointLimits(-big, big, np.full(NJ, 150.0), big),
                       timeout_s=0.001)
+    r.enable()
     try:
         ec_run(r, 20)
         held = []

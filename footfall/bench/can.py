@@ -87,6 +87,7 @@ def bench_virtual(cycles: int, robot_name: str = "pegasus", interface: str = "vi
     emu = Emulator(cfg, IntegratorPhysics())
     peer = _TimedPeer(emu)
     robot = CanRobot(cfg, _limits(), peer=peer)
+    robot.enable()
     cmds = [_command(k) for k in range(64)]
     try:
         for k in range(200):  # warm-up
@@ -162,6 +163,7 @@ def bench_udp(cycles: int, robot_name: str = "pegasus", port: int | None = None,
     robot = None
     try:
         robot = CanRobot(cfg, _limits(), start_timeout_s=10.0)
+        robot.enable()
         cmds = [_command(k) for k in range(64)]
         for k in range(200):
             robot.write(cmds[k % 64].copy())
@@ -317,6 +319,7 @@ def bench_no_transport(cycles: int, robot_name: str = "pegasus") -> dict:
     cfg = can_config(robot_name, interface="virtual", channels=[f"{tag}-{i}" for i in range(4)])
     emu = Emulator(cfg, IntegratorPhysics())
     robot = CanRobot(cfg, _limits(), peer=emu)
+    robot.enable()
     try:
         robot.bus.send_commands(_command(0))  # one real cycle, kept frame by frame
         frames = []

@@ -57,6 +57,7 @@ def run_bench(cycles: int = 2000, robot: str = "hyq", in_process: bool = False, 
     try:
         r = EthercatRobot(cfg, host, port, mode=mode, limits=limits, timeout_s=0.05,
                           max_faults_in_row=10 ** 9)
+        r.enable()
         cmd = JointCommand(q_des=np.full(nj, 0.3), kp=np.full(nj, 30.0), kd=np.full(nj, 2.0),
                            tau_ff=np.full(nj, 1.0))
         warm = min(200, cycles)

@@ -12,10 +12,10 @@ the ``SensorFrame``. Faults at the device edge latch the base class's damping mo
 - a motor reporting an error code (over-temperature, over-current, its command watchdog
   expired, ...), an IMU fault.
 
-Lifecycle (configure, then activate, as ros2_control has it): ``CanRobot(cfg, enable=False)``
-opens the buses and sends nothing; :meth:`CanRobot.enable` is the enter-motor-mode handshake
-(resent to the motors that did not answer until all did: it survives lost frames). The default
-``enable=True`` does both at construction. Before ``enable()`` a ``write()`` sends nothing.
+Lifecycle (configure, then activate, as ros2_control has it): ``CanRobot(cfg)`` opens the buses
+and sends nothing; :meth:`CanRobot.enable` is the enter-motor-mode handshake (resent to the
+motors that did not answer until all did: it survives lost frames), an explicit step. Before
+``enable()`` a ``write()`` sends nothing.
 
 Wire faults for tests and ``footfall run --fault`` (:meth:`CanRobot.wire_fault`): a silent
 motor, lost frames, a forged reply and a second commander, the last two from a second python-can
@@ -26,6 +26,7 @@ Typical use::
     cfg = can_config("pegasus", interface="virtual")
     emu = Emulator(cfg, physics)                  # devices on the far side, same process
     robot = CanRobot(cfg, limits, peer=emu)       # peer.poll() runs after each send
+    robot.enable()                                # enter motor mode
     frame = robot.read(); robot.write(cmd); ...
 
 With an emulator (or real motors) in another process, leave ``peer`` out.
@@ -68,11 +69,11 @@ def joint_limits(robot: str) -> JointLimits:
 class CanRobot(RobotInterface):
     def __init__(self, cfg: CanConfig, limits: JointLimits | None = None, *, peer=None,
                  manager: BusManager | None = None, stepped_clock: bool = True,
-                 check_joint_limits: bool = True, log_path=None, log_clock: str = "wall", start: bool = True,
-                 enable: bool = True, start_timeout_s: float = 2.0, exit_on_close: bool = True,
+                 check_joint_limits: bool = True, log_path=None, log_clock: str = "wall",
+                 start_timeout_s: float = 2.0, exit_on_close: bool = True,
                  frame_loss_pct: float = 0.0, fault_seed: int = 0):
-        """``enable=False`` (or ``start=False``, the older name): open the buses only; call
-        :meth:`enable` later. ``frame_loss_pct``: lose that share of the frames in both
+        """The robot's buses, opened; nothing is sent until :meth:`enable` brings the motors up
+        (enter motor mode). ``frame_loss_pct``: lose that share of the frames in both
         directions from the start (the ``frame-loss`` wire fault, start-up included)."""
         if limits is None:
             limits = joint_limits(cfg.robot)
@@ -104,12 +105,6 @@ class CanRobot(RobotInterface):
         self.wire_faults_on: dict = {}  # kind -> (joint, pct)
         if frame_loss_pct:
             self.wire_fault("frame-loss", True, pct=frame_loss_pct)
-        if start and enable:
-            try:
-                self.enable(start_timeout_s)
-            except HalError:
-                self.bus.close()
-                raise
 
     # ----------------------------------------------------------------- lifecycle
     def enable(self, timeout_s: float | None = None) -> None:

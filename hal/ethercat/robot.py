@@ -20,11 +20,12 @@ master, a second master sending to the segment) put a line in ``SensorFrame.faul
 class latches it and every later command is the damping command. ``clear_faults()`` also resets
 and re-enables the drives.
 
-Lifecycle (configure, then activate, as ros2_control has it): the constructor brings the segment
-to OP with the cyclic exchange running and the drives not enabled (inputs can be read);
-:meth:`EthercatRobot.enable` walks the drives to *Operation enabled*. ``enable=True`` (the
-default) does both at construction. Before ``enable()`` a ``write()`` keeps the cycle going with
-safe outputs (controlword 0, zero torque): the drives stay disabled, the inputs stay fresh.
+Lifecycle (configure, then activate, as ros2_control has it): the constructor builds the master
+and sends nothing; :meth:`EthercatRobot.configure` brings the segment to OP with the cyclic
+exchange running and the drives not enabled (inputs can be read); :meth:`EthercatRobot.enable`
+walks the drives to *Operation enabled* (configuring first if that was not done). Between the
+two a ``write()`` keeps the cycle going with safe outputs (controlword 0, zero torque): the
+drives stay disabled, the inputs stay fresh.
 
 Wire faults for tests and ``footfall run --fault`` (:meth:`EthercatRobot.wire_fault`): a silent
 drive (it stops processing datagrams), lost frames (host-side, seeded), a forged reply (a second
@@ -75,10 +76,11 @@ class EthercatRobot(RobotInterface):
                  mode: str = "cst", limits: JointLimits | None = None, timeout_s: float = 0.02,
                  max_faults_in_row: int = 3, enable_cycles: int = 100, transport=None,
                  rated_torque: float = cia402.DEFAULT_RATED_TORQUE, check_joint_limits: bool = True,
-                 enable: bool = True, cycle_retries: int = 2, frame_loss_pct: float = 0.0,
+                 cycle_retries: int = 2, frame_loss_pct: float = 0.0,
                  fault_seed: int = 0, split_cycle: bool = False):
-        """``enable=False``: bring the segment to OP only (drives disabled); call :meth:`enable`
-        later. ``split_cycle`` (a segment on its own clock): ``write()`` sends the cyclic frame
+        """The robot's segment, not yet brought up (nothing is sent): :meth:`configure` brings it
+        to OP with the drives disabled, :meth:`enable` walks the drives to Operation enabled
+        (configuring first where that was not done). ``split_cycle`` (a segment on its own clock): ``write()`` sends the cyclic frame
         and the next ``read()`` takes its answer, which came back while the host slept (as SOEM's
         send at the end of a cycle, receive at the start of the next); False: ``write()`` waits for
         it (lock-step: the frame steps the segment). ``cycle_retries``: resends of a cyclic frame that did not come back within
@@ -136,21 +138,32 @@ class EthercatRobot(RobotInterface):
         self.wire_faults_on: dict = {}
         if frame_loss_pct:
             self.wire_fault("frame-loss", True, pct=frame_loss_pct)
+        self.configured = False
+
+    # ----------------------------------------------------------------- lifecycle
+    def configure(self) -> None:
+        """Bring the segment to OP, the cyclic exchange running and the drives disabled (the
+        master's bring-up: slaves counted and identified, process image mapped). HalError says
+        what failed; the transport is closed then."""
+        if self.configured:
+            return
+        m = self.master
         try:
             m.open()
             self._unpack()
-            if enable:
-                self.enable()
         except BaseException:
             m.close()
             raise
+        self.configured = True
 
-    # ----------------------------------------------------------------- lifecycle
     def enable(self) -> None:
-        """Walk every drive to Operation enabled (the segment back to OP first if a slave left it,
-        e.g. on its sync-manager watchdog while nothing was sent). HalError names laggards."""
+        """Walk every drive to Operation enabled (configuring the segment first, or bringing it
+        back to OP if a slave left it, e.g. on its sync-manager watchdog while nothing was sent).
+        HalError names laggards."""
         m = self.master
-        if any(st != AlState.OP for st, _ in m.read_al_status()):
+        if not self.configured:
+            self.configure()
+        elif any(st != AlState.OP for st, _ in m.read_al_status()):
             self._back_to_op()
         self.enable_drives()
         self.enabled = True
