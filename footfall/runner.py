@@ -12,19 +12,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from footfall.hal.spatial import quat_to_rpy
-from footfall.hal.types import RH, BodyPose
+from footfall.hal.types import BodyPose
 from footfall.robots import load_robot
 from footfall.robots.model import RobotModel
 
 from .courses import make_terrain, scenario_names, start_pose, terrain_for  # noqa: F401 (the runner's API)
 from .errors import UserError
+from .monitor import FALL_ANGLE, WalkMonitor  # noqa: F401 (FALL_ANGLE: the runner's API)
 from .scheduler import WATCHDOG_MS, Scheduler, SteppedClock, WallClock
 
 from .backends import BACKENDS, make_backend
 STATE_SOURCES = ("ekf", "ground-truth")
 VMC_MODES = ("lstsq", "qp")
 PLANNERS = ("crawl", "paper")
-FALL_ANGLE = 0.5
 GOAL_TOLERANCE = 0.10
 AFTER_LATCH_NS = 1_000_000_000  # a run goes on this long after a safety latch (to see the fall)
 STAND_S = 0.5  # after enabling, the robot stands this long where it is before the plan moves it
@@ -126,8 +126,8 @@ def _lidar_survey(opt, model, backend, est, terrain, truth, start_body):
             points[0] += mapper.add_scan(scan, base_pose=(state.position, state.orientation),
                                          base_cov=state.covariance)
 
-    sched = Scheduler(backend.hal, est, session.controller, SteppedClock(), on_tick=on_tick)
-    sched.on_traj_tick = session.on_traj_tick
+    sched = Scheduler(backend.hal, est, session.controller, SteppedClock(), on_tick=on_tick,
+                      on_traj_tick=session.on_traj_tick)
     sched.run(lidar.params.spin_period_s + 0.1)
     raw = mapper.height_map()
     seen = np.isfinite(raw.heights)
@@ -318,7 +318,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
             raise UserError(str(e)) from None
     meter = None
     if cfg.motor is not None:  # electric robot: energy and cost of transport per gait cycle
-        from footfall.estimation.energy import EnergyMeter, motor_current
+        from footfall.estimation.energy import EnergyMeter
         meter = EnergyMeter.for_robot(cfg, mass=model.mass)
 
     def configure(warm_plan) -> None:
@@ -384,7 +384,6 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
         rec.log_plan(plan, 0)
         rec.log_map("planner", terrain.planner_map, 0)
     injector = getattr(hal, "injector", None)
-    cycle = {"k": -1}
 
     def on_tick(t, frame, state, cmd):
         if meter is not None:
@@ -392,62 +391,17 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
         if rec is not None:
             session.on_tick(t, frame, state, cmd)
 
+    monitor = WalkMonitor(backend, hal, terrain, ctl, off, truth, est_rec, meter, rec)
+    cog_xy = monitor.cog_xy
     clock = WallClock(realtime=True, cpu=host_cpu) if opt.realtime else SteppedClock()
     watchdog_ms = opt.watchdog_ms
     if watchdog_ms is None and opt.reply_timeout is not None and clock.stepped:
         watchdog_ms = max(WATCHDOG_MS["stepped"], 2e3 * opt.reply_timeout + 50.0)  # slow emulation (VM)
     sched = Scheduler(hal, est, ctl, clock,
                       on_tick=on_tick if (rec is not None or meter is not None) else None,
+                      on_traj_tick=session.on_traj_tick, on_monitor=monitor,
                       watchdog_ms=watchdog_ms, gain_ramp_s=GAIN_RAMP_S)
     session.scheduler = sched
-
-    falls = {"n": 0, "reason": ""}
-    from footfall.hal.spatial import quat_to_matrix
-
-    def cog_xy(state):
-        return (state.position + quat_to_matrix(state.orientation) @ off)[:2]
-
-    track = {"h_min": math.inf, "rp_max": 0.0, "start": cog_xy(truth), "level": 0, "now": 0, "n": 0}
-    rise = float(terrain.meta.get("rise", 0.0)) if terrain.meta else 0.0
-
-    def monitor(t, frame, state):
-        """At 250 Hz: the estimator's error, energy per gait cycle, the log, falls and heights."""
-        if est_rec is not None:
-            real = backend.truth(feet=False)
-            est_rec.add(state, real)
-            state = real  # falls and heights are judged on the truth
-        if meter is not None and ctl.traj.k != cycle["k"]:
-            cycle["k"] = ctl.traj.k
-            if ctl.traj.current.swing_leg == RH:  # a gait cycle starts with each RH swing
-                meter.mark_cycle(cog_xy(state))
-        if rec is not None:
-            rec.log_state("truth", state)
-            if meter is not None:
-                i = motor_current(frame.joints.tau, meter.motor)
-                watts = meter.motor.resistance * i * i + np.maximum(frame.joints.tau * frame.joints.dq, 0.0)
-                rec.log_array("/motor/power", t, watts)
-        track["n"] += 1
-        if rise > 0.0 and track["n"] % 25 == 0:  # stairs: the highest step all four feet stood on
-            feet = backend.truth().feet
-            low = min(terrain.ground_height(f[0], f[1]) for f in feet)
-            track["now"] = int(math.floor(low / rise + 0.5))
-            track["level"] = max(track["level"], track["now"])
-        rp = quat_to_rpy(state.orientation)
-        track["rp_max"] = max(track["rp_max"], abs(rp[0]), abs(rp[1]))
-        h = state.position[2] - terrain.ground_height(state.position[0], state.position[1])
-        track["h_min"] = min(track["h_min"], h)
-        if not falls["n"]:
-            if abs(rp[0]) > FALL_ANGLE or abs(rp[1]) > FALL_ANGLE:
-                falls["n"], falls["reason"] = 1, f"fell: roll/pitch {max(abs(rp[0]), abs(rp[1])):.2f} rad > {FALL_ANGLE}"
-            elif backend.trunk_contact():
-                falls["n"], falls["reason"] = 1, "fell: trunk touched the ground"
-            if falls["n"]:
-                falls["t"] = t * 1e-9
-                if not hal.has_error:  # after a latch the run ends on its own clock (stop())
-                    sched.stop_requested = True
-
-    sched.on_traj_tick = session.on_traj_tick
-    sched.on_monitor = monitor
     t_wall = time.perf_counter()
     settle = {"t": None}
 
@@ -499,8 +453,8 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
     sim_time = sched.counts["1000Hz"] * 1e-3
     com_final = cog_xy(final)
     dist_goal = float(np.linalg.norm(goal - com_final))
-    distance = float(np.linalg.norm(com_final - track["start"]))
-    success = falls["n"] == 0 and dist_goal <= GOAL_TOLERANCE and hal.fault_reasons == []
+    distance = float(np.linalg.norm(com_final - monitor.start))
+    success = monitor.falls == 0 and dist_goal <= GOAL_TOLERANCE and hal.fault_reasons == []
     safety = _safety_report(hal, sched, injector, backend)
     if safety["latched"]:
         reason = f"safety: {safety['reasons'][0]}"
@@ -509,12 +463,12 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
             if safety.get("fault_to_damping_ms") is not None:
                 reason += f"; damping {safety['fault_to_damping_ms']:.0f} ms after the fault"
             reason += ")"
-        if falls["n"]:
-            reason += f"; then {falls['reason']}"
-            if falls.get("t") is not None and safety.get("latched_at_s") is not None:
-                reason += f" {falls['t'] - safety['latched_at_s']:.1f} s later"
-    elif falls["n"]:
-        reason = falls["reason"]
+        if monitor.falls:
+            reason += f"; then {monitor.fall_reason}"
+            if monitor.fall_t is not None and safety.get("latched_at_s") is not None:
+                reason += f" {monitor.fall_t - safety['latched_at_s']:.1f} s later"
+    elif monitor.falls:
+        reason = monitor.fall_reason
     elif dist_goal > GOAL_TOLERANCE:
         reason = (f"time limit: {dist_goal:.2f} m from the goal after {sim_time:.1f} s"
                   if not ctl.ref.done else f"plan finished {dist_goal:.2f} m from the goal")
@@ -533,14 +487,11 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
         "avg_speed_cm_s": round(100 * distance / walk_time, 3) if walk_time > 0 else 0.0,
         "sim_time_s": round(sim_time, 3), "wall_time_s": round(wall, 3),
         "real_time_factor": round(sim_time / wall, 3) if wall > 0 else 0.0,
-        "falls": falls["n"],
-        "base_height_min_m": round(float(track["h_min"]), 4),
-        "max_roll_pitch_rad": round(float(track["rp_max"]), 4),
+        "falls": monitor.falls,
+        "base_height_min_m": round(float(monitor.h_min), 4),
+        "max_roll_pitch_rad": round(float(monitor.rp_max), 4),
         "steps": steps,
-        **({"stairs": {"steps_climbed": track["level"], "steps_total": int(terrain.meta.get("steps", 0)),
-                       "steps_descended": track["level"] - track["now"],
-                       "steps_down_total": int(terrain.meta.get("steps_down", 0)),
-                       "rise_m": rise}} if rise > 0.0 else {}),
+        **monitor.stairs(),
         "safety": safety,
         "planner": opt.planner, **({"plan": planner_info} if planner_info else {}),
         "events": dict(adapt.events),

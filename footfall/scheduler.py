@@ -146,8 +146,9 @@ class Scheduler:
         self.on_traj_tick = on_traj_tick  # called at 250 Hz with (stamp_ns, frame, state)
         self.on_tick = on_tick  # called at 1 kHz after write, with (stamp_ns, frame, state, cmd)
         # called at 250 Hz with (stamp_ns, frame, state): what watches the run (falls, metrics,
-        # logs), not the control. Lock-step: right after on_traj_tick; wall clock: two ticks
-        # later, so that no tick carries both the reference update and the monitor
+        # logs), not the control; it returns True to end the run. Lock-step: right after
+        # on_traj_tick; wall clock: two ticks later, so that no tick carries both the reference
+        # update and the monitor
         self.on_monitor = on_monitor
         self.monitor_phase = 0 if getattr(clock, "stepped", True) else TRAJ_DIVIDER // 2
         self.counts = {"1000Hz": 0, "250Hz": 0}
@@ -209,7 +210,8 @@ class Scheduler:
                     if self.on_traj_tick is not None:
                         self.on_traj_tick(t, frame, state)
                 if self.on_monitor is not None and tick % TRAJ_DIVIDER == self.monitor_phase:
-                    self.on_monitor(t, frame, state)
+                    if self.on_monitor(t, frame, state):  # the monitor ends the run (a fall)
+                        self.stop_requested = True
                 cmd = ctl.tick(state, t)
                 t1 = perf()
                 late = t1 - t_due
