@@ -63,7 +63,8 @@ class RunOptions:
     faults: list = field(default_factory=list)  # --fault KIND[:key=value...] texts (footfall/faults.py)
     watchdog_ms: float | None = None  # host tick watchdog: a tick this late latches damping
     overwrite: bool = False  # --log may replace an existing file
-    extra: dict = field(default_factory=dict)
+    planner_options: dict = field(default_factory=dict)  # keyword arguments for the paper's planner
+    emulator: dict = field(default_factory=dict)  # the device emulator's (fault injection, latency)
 
 
 def _paper_plan(opt, cfg, terrain, truth, start_body, goal):
@@ -74,8 +75,8 @@ def _paper_plan(opt, cfg, terrain, truth, start_body, goal):
 
     t0 = _time.perf_counter()
     start = np.array([start_body.position[0], start_body.position[1], float(terrain.start[2])])
-    options = dict(opt.extra.get("planner_options") or {})
-    kind = opt.foothold or opt.extra.get("foothold")
+    options = dict(opt.planner_options)
+    kind = opt.foothold
     if kind:
         options["foothold"] = kind
     from footfall.planning.planner import UnreachableError, plan_with_info
@@ -236,7 +237,7 @@ def _placement(opt) -> tuple:
     so that everything it forks (the emulated devices, the planner, the log writer) runs there,
     and the emulated devices get SCHED_FIFO below the loop's priority, as hardware with a
     processor of its own. Lock-step: no placement."""
-    emulator = dict(opt.extra.get("emulator") or {})
+    emulator = dict(opt.emulator)
     from footfall.hal import rt
     allowed = rt.allowed_cpus()
     if opt.cpu is not None and allowed and opt.cpu not in allowed:

@@ -43,8 +43,8 @@ def _one(args: tuple) -> dict:
         from footfall.runner import RunOptions, run
 
         opt = RunOptions(robot=robot, scenario=scenario, seed=seed, progress=False,
-                         goal=tuple(goal) if goal is not None else None, extra=dict(extra or {}))
-        for k, v in (options or {}).items():  # vmc, state, noise: RunOptions fields
+                         goal=tuple(goal) if goal is not None else None)
+        for k, v in {**(extra or {}), **(options or {})}.items():  # vmc, state, noise, emulator: RunOptions fields
             setattr(opt, k, v)
         if duration is not None:
             opt.duration = duration

@@ -5,8 +5,8 @@ from footfall.hal.interface import HalError
 from footfall.runner import RunOptions, UserError, run
 
 
-def _walk(robot, backend, goal, **extra):
-    r = run(RunOptions(robot=robot, backend=backend, goal=goal, duration=40, progress=False, extra=extra))
+def _walk(robot, backend, goal, **options):
+    r = run(RunOptions(robot=robot, backend=backend, goal=goal, duration=40, progress=False, **options))
     assert r["success"], r["reason"]
     return r
 

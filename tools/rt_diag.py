@@ -45,7 +45,7 @@ cpu = int(sys.argv[4]) if len(sys.argv) > 4 else None
 start = terrain_for(RunOptions(), load_robot(robot)).start
 import os, json
 o = RunOptions(robot=robot, backend=backend, realtime=True, cpu=cpu, goal=(start[0] + g, start[1]), duration=float(os.environ.get("DUR", 60)), progress=False, watchdog_ms=float(os.environ.get("WD", 5)))
-if os.environ.get("EMU"): o.extra["emulator"] = json.loads(os.environ["EMU"])
+if os.environ.get("EMU"): o.emulator = json.loads(os.environ["EMU"])
 r = frun(o)
 s = keep[-1]
 us = s.stats.us[:s.stats.n]; jit = s.jitter.us[:s.jitter.n]
