@@ -31,7 +31,7 @@ import numpy as np
 
 from footfall.hal.types import RobotState
 
-BACKENDS = ("pybullet", "can-virtual", "can-udp", "socketcan", "ethercat-udp")
+from .options import BACKENDS  # noqa: F401 (the backends' names, defined once)
 
 _N_TRUTH = 3 + 4 + 3 + 3 + 4 + 1 + 1 + 12
 

@@ -342,7 +342,9 @@ def cmd_terrain(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from footfall.runner import BACKENDS, STATE_SOURCES, VMC_MODES, scenario_names
+    from footfall.courses import scenario_names
+    from footfall.options import (BACKENDS, BENCH_TARGETS, CAN_LOG_CLOCKS, DEVICE_CLOCKS, EMULATOR_PHYSICS,
+                                  FOOTHOLDS, MAPS, STANCES, STATE_SOURCES, TRANSPORTS, VMC_MODES)
 
     ap = _Parser(prog="footfall", description="Torque-controlled quadruped locomotion.",
                  epilog="exit codes: 0 goal reached (or done), 1 goal not reached, 2 bad input, "
@@ -381,17 +383,17 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--channels", help="CAN channels, comma-separated (default: one bus per leg)")
     r.add_argument("--can-log", metavar="FILE", help="record raw CAN traffic (.log candump, .asc, .blf; "
                    "commands Tx, the rest Rx, one time order over all buses)")
-    r.add_argument("--can-log-clock", choices=("robot", "wall"), default=None,
+    r.add_argument("--can-log-clock", choices=CAN_LOG_CLOCKS, default=None,
                    help="time stamps of --can-log: the robot's clock (default in lock-step) or Unix wall "
                         "time (default with --realtime)")
     r.add_argument("--reply-timeout", type=_positive_seconds, metavar="S",
                    help="can-udp / socketcan: deadline for the motors' replies, and the emulator's for a "
                         "whole command set (default 0.05 s); raise it where the emulation runs below 1 kHz")
-    r.add_argument("--stance", choices=["efficient", "baseline"],
+    r.add_argument("--stance", choices=STANCES,
                    help="Pegasus paper's nominal stance (default: the robot config's)")
-    r.add_argument("--foothold", choices=["planner", "cnn", "heuristic"], default=None,
+    r.add_argument("--foothold", choices=FOOTHOLDS, default=None,
                    help="footholds from the planner's search (default), or refined by the CNN / its labeller")
-    r.add_argument("--map", default="offline", choices=["offline", "lidar"],
+    r.add_argument("--map", default="offline", choices=MAPS,
                    help="planner's map: the offline one, or one lidar rotation at the start")
     r.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="inject a fault: KIND[:joint=J][:at=S][:for=S][:pct=P][:ms=M], KIND one of nan-command, "
@@ -409,8 +411,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_run)
 
     b = sub.add_parser("bench", help="print timing figures (median and p99)")
-    b.add_argument("target", choices=["control", "can", "ethercat", "log", "estimator", "plan", "foothold",
-                                      "realtime"],
+    b.add_argument("target", choices=BENCH_TARGETS,
                    help="realtime: --realtime walks against emulators in their own process (overruns, latency)")
     b.add_argument("--robot", default=None, choices=ROBOTS)
     b.add_argument("--seconds", type=float, default=10.0, help="seconds to time (control: simulated walking)")
@@ -443,7 +444,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Run a robot's emulated devices (MIT-mode motors and sensor nodes on CAN, "
                                    "or a CiA 402 EtherCAT segment on UDP) until SIGINT or SIGTERM.")
     e.add_argument("--robot", default="pegasus", choices=ROBOTS)
-    e.add_argument("--transport", default="can", choices=["can", "can-udp", "socketcan", "ethercat-udp"],
+    e.add_argument("--transport", default="can", choices=TRANSPORTS,
                    help="can: python-can's configured interface (or udp_multicast)")
     e.add_argument("--channels", help="comma-separated CAN channels (default: one per leg)")
     e.add_argument("--host", default="127.0.0.1")
@@ -452,7 +453,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "0: any free port; one in use is an error)")
     e.add_argument("--scenario", default="flat", choices=scenario_names())
     e.add_argument("--seed", type=_seed, default=0)
-    e.add_argument("--clock", default="wall", choices=["wall", "stepped"],
+    e.add_argument("--clock", default="wall", choices=DEVICE_CLOCKS,
                    help="wall (default): the devices run on their own clock, as hardware does: physics at "
                         "1 kHz of wall time whether or not commands come (absolute deadlines; the "
                         "emulator's own overruns are counted), each motor answers every command frame "
@@ -464,7 +465,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--reply-latency-us", type=_positive("microseconds", 100000.0), default=150.0, metavar="US",
                    help="CAN, wall clock: how long after a command frame its motor's reply goes (default "
                         "150; real drives answer in ~100-300)")
-    e.add_argument("--physics", default="pybullet", choices=["pybullet", "integrator"],
+    e.add_argument("--physics", default="pybullet", choices=EMULATOR_PHYSICS,
                    help="what drives the devices: the pybullet world (--scenario, --seed), or twelve "
                         "free rotors (bring-up, protocol tests)")
     e.set_defaults(func=cmd_emulate)

@@ -19,12 +19,10 @@ from footfall.robots.model import RobotModel
 from .courses import make_terrain, scenario_names, start_pose, terrain_for  # noqa: F401 (the runner's API)
 from .errors import UserError
 from .monitor import FALL_ANGLE, WalkMonitor  # noqa: F401 (FALL_ANGLE: the runner's API)
+from .options import PLANNERS, STATE_SOURCES, VMC_MODES  # noqa: F401 (the runner's API)
 from .scheduler import WATCHDOG_MS, Scheduler, SteppedClock, WallClock
 
 from .backends import BACKENDS, make_backend
-STATE_SOURCES = ("ekf", "ground-truth")
-VMC_MODES = ("lstsq", "qp")
-PLANNERS = ("crawl", "paper")
 GOAL_TOLERANCE = 0.10
 AFTER_LATCH_NS = 1_000_000_000  # a run goes on this long after a safety latch (to see the fall)
 STAND_S = 0.5  # after enabling, the robot stands this long where it is before the plan moves it

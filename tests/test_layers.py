@@ -102,3 +102,9 @@ def test_no_module_is_over_the_limit(limit):
     long = sorted((len(p.read_text().splitlines()), n) for n, (p, _) in MODULES.items()
                   if len(p.read_text().splitlines()) > limit)
     assert not long, "modules over the limit: " + ", ".join(f"{n} ({k} lines)" for k, n in long)
+
+
+def test_the_stances_offered_are_the_planners():
+    from footfall.options import STANCES
+    from footfall.planning.stance import STANCES as PLANNED
+    assert STANCES == tuple(PLANNED)
