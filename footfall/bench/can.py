@@ -12,6 +12,8 @@ by a trivial physics, so the figure is the host's, not pybullet's:
 - ``socketcan``: as ``virtual`` on vcan0..vcan3 (real SocketCAN, where the kernel has AF_CAN:
   ``tools/vcan_vm.sh`` runs it in a VM), with its ratio to ``virtual`` in the same run.
 - ``virtual alone``: python-can's virtual bus carrying one cycle's frames, no footfall code.
+- ``udp wire alone``: the udp cycle's datagrams (12 out on four groups, 17 back from a device
+  process), batched system calls, nothing decoded: the kernel's and the VM's share.
 - ``no transport``: the same cycle on null buses that hand back one recorded cycle of the
   emulator's frames: the HAL's and bus manager's own share, with no bus at all.
 - udp parts: one datagram's ``sendto``, python-can's ``send``, the lean bus's ``send``, a raw
@@ -213,6 +215,82 @@ def _spawn_udp(cfg):
     return proc, stop
 
 
+def _wire_child(group_ports, stop, ready):
+    """The devices' side of :func:`bench_udp_wire`: each bus answers its 3 commands with its 3
+    replies (bus 0 also with the 5 sensor frames), prepacked, one sendmmsg a bus."""
+    import select
+
+    import can
+
+    from footfall.hal.can.udp import LeanUdpMulticastBus
+    from footfall.hal.can.udp_wire import pack_frame
+
+    buses = [LeanUdpMulticastBus(channel=g, port=p) for g, p in group_ports]
+    reply = pack_frame(can.Message(arbitration_id=0, data=bytes(6), is_extended_id=False, timestamp=0.0))
+    fds = [b._sock.fileno() for b in buses]
+    ready.set()
+    got = [0] * len(buses)
+    while not stop.is_set():
+        for fd in select.select(fds, [], [], 0.05)[0]:
+            k = fds.index(fd)
+            got[k] += buses[k]._rx.receive()
+        if sum(got) >= 12:
+            for k, b in enumerate(buses):
+                for _ in range(3 + (5 if k == 0 else 0)):
+                    b._txq.put(reply)
+                b._txq.flush()
+            got = [g - 3 for g in got]
+    for b in buses:
+        b.shutdown()
+
+
+def bench_udp_wire(cycles: int) -> dict:
+    """The udp_multicast cycle's wire work alone: 12 prepacked datagrams sent on four groups (one
+    sendmmsg a group), then waiting for and taking the devices' 17 (recvmmsg), nothing decoded,
+    no HAL: the part of the ``udp_multicast`` figure that is the kernel's and the VM's."""
+    import multiprocessing
+    import select
+
+    import can
+
+    from footfall.hal.can.udp import LeanUdpMulticastBus
+    from footfall.hal.can.udp_wire import available, pack_frame
+
+    if not available():
+        raise RuntimeError("no recvmmsg/sendmmsg on this platform")
+    base = 46000 + (time.monotonic_ns() // 1000) % 2000 * 4
+    group_ports = [("239.74.163.2", base + i) for i in range(4)]
+    ctx = multiprocessing.get_context("fork")
+    stop, ready = ctx.Event(), ctx.Event()
+    proc = ctx.Process(target=_wire_child, args=(group_ports, stop, ready), daemon=True)
+    proc.start()
+    buses = [LeanUdpMulticastBus(channel=g, port=p) for g, p in group_ports]
+    cmd = pack_frame(can.Message(arbitration_id=1, data=bytes(8), is_extended_id=False, timestamp=0.0))
+    fds = [b._sock.fileno() for b in buses]
+    try:
+        if not ready.wait(10.0):
+            raise RuntimeError("the device side did not start")
+        host, rtt = np.empty(cycles), np.empty(cycles)
+        for k in range(cycles + 200):
+            c0, t0 = time.thread_time(), time.perf_counter()
+            for b in buses:
+                for _ in range(3):
+                    b._txq.put(cmd)
+                b._txq.flush()
+            n, end = 0, t0 + 0.02
+            while n < 17 and time.perf_counter() < end:
+                for fd in select.select(fds, [], [], 0.005)[0]:
+                    n += buses[fds.index(fd)]._rx.receive()
+            if k >= 200:  # after a warm-up
+                host[k - 200], rtt[k - 200] = time.thread_time() - c0, time.perf_counter() - t0
+        return {"interface": "udp wire alone", "cycles": cycles, "host": _summary(host), "round_trip": _summary(rtt)}
+    finally:
+        stop.set()
+        proc.join(2.0)
+        for b in buses:
+            b.shutdown()
+
+
 def _per_call(fn, n: int, reps: int, between=None) -> float:
     """Median seconds per call of ``fn`` over ``reps`` bursts of ``n`` calls."""
     x = np.empty(reps)
@@ -382,6 +460,7 @@ def run_bench(cycles: int = 2000, robot: str = "pegasus", interfaces=INTERFACES,
                 res["virtual_floor"] = bench_virtual_floor(cycles)
             if any(i.startswith("udp") for i in interfaces):
                 res["udp_parts"] = bench_udp_parts()
+                res["udp_wire"] = bench_udp_wire(cycles)
         except Exception as e:
             res["udp_parts"] = {"error": f"{type(e).__name__}: {e}"}
     if verbose:
@@ -392,7 +471,7 @@ def run_bench(cycles: int = 2000, robot: str = "pegasus", interfaces=INTERFACES,
 def format_bench(res: dict) -> str:
     lines = ["footfall bench can: one 12-motor MIT-mode cycle (write + read), host side"]
     for itf, r in res.items():
-        if itf in ("no_transport", "udp_parts", "virtual_floor"):
+        if itf in ("no_transport", "udp_parts", "virtual_floor", "udp_wire"):
             continue
         if "error" in r:
             lines.append(f"  {itf:14s} not run: {r['error']}")
@@ -408,6 +487,11 @@ def format_bench(res: dict) -> str:
         lines.append(f"  socketcan / virtual (same run): {sc['host']['median_us'] / v['host']['median_us']:.2f} "
                      f"(median)")
     nt, up = res.get("no_transport"), res.get("udp_parts")
+    uw = res.get("udp_wire")
+    if uw is not None and "host" in uw:
+        lines.append(f"  {'udp wire alone':14s} host median {uw['host']['median_us']:7.1f} us  p99 {uw['host']['p99_us']:7.1f} us"
+                     f"   (12 datagrams out, the devices' 17 back, nothing decoded: the kernel's and the VM's share;"
+                     f" round trip median {uw['round_trip']['median_us']:.0f} us)")
     fl = res.get("virtual_floor")
     if fl is not None:
         lines.append(f"  {'virtual alone':14s} host median {fl['host']['median_us']:7.1f} us  p99 {fl['host']['p99_us']:7.1f} us"
