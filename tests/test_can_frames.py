@@ -191,3 +191,18 @@ def test_frame_deep_copy_is_an_independent_message_with_the_same_fields():
         (0x123, b"\x01\x02\x03", 3, "vcan1", 12.5, False)
     m.data[0] = 0xFF
     assert c.data[0] == 0x01  # its own payload: the sender reuses its frame objects
+
+
+def test_vectorized_decoder_matches_reference_bit_for_bit():
+    models = [mit.get_model("ak10-9")] * 6 + [mit.get_model("ak80-9")] * 3 + [mit.get_model("mini-cheetah")] * 3
+    rg = mit.Ranges(models)
+    rng = np.random.default_rng(5)
+    p, v, t, temp, err = np.zeros(12), np.zeros(12), np.zeros(12), np.zeros(12), np.zeros(12, dtype=np.int32)
+    for _ in range(200):
+        raw = rng.integers(0, 256, (12, 8), dtype=np.uint8)
+        rg.unpack_replies(raw, p, v, t, temp, err)
+        for j in range(12):
+            _, pr, vr, tr, tempr, errr = mit.unpack_reply(models[j], bytes(raw[j, :models[j].reply_len]))
+            assert (p[j], v[j], t[j]) == (pr, vr, tr)
+            if models[j].reply == "cubemars":
+                assert (temp[j], err[j]) == (tempr, errr)

@@ -35,6 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import mit_kernel
+
 F32 = np.float32
 
 P_BITS, V_BITS, KP_BITS, KD_BITS, T_BITS = 16, 12, 12, 12, 12
@@ -224,13 +226,15 @@ class Ranges:
         self._span5 = np.stack([self.span[f] for f in cf])
         self._full5 = np.array([[self.full[f]] for f in cf], dtype=F32)
         self._X = np.zeros((5, self.n), dtype=F32)
-        self._U = np.zeros((5, self.n), dtype=np.uint64)
-        self._W = np.zeros(self.n, dtype=np.uint64)
+        self._out = np.zeros(8 * self.n, dtype=np.uint8)
         rf = ("p", "v", "t")
         self._rlo = np.stack([self.lo[f] for f in rf])
         self._rspan = np.stack([self.span[f] for f in rf])
         self._rfull = np.array([[self.full[f]] for f in rf], dtype=F32)
-        self._R = np.zeros((3, self.n), dtype=F32)
+        self._temp_scratch = np.zeros(self.n)
+        self._err_scratch = np.zeros(self.n, dtype=np.int32)
+        self.pack_commands(*(np.zeros(self.n),) * 5)  # compile (or load) the kernels now
+        self.unpack_replies(np.zeros((self.n, 8), dtype=np.uint8), *(np.zeros(self.n),) * 3)
 
     def to_uint(self, field: str, x: np.ndarray) -> np.ndarray:
         """clamp, then (x - min) * (2^bits - 1) / span, truncated; float32 throughout.
@@ -271,22 +275,9 @@ class Ranges:
         X[2] = kp
         X[3] = kd
         X[4] = t
-        if not math.isfinite(np.add.reduce(X, axis=None, dtype=np.float64)):
+        if mit_kernel.pack_commands(X, self._lo5, self._hi5, self._full5, self._span5, self._out) >= 0:
             _refuse_nonfinite(X, _FIELD_NAMES, "command")
-        np.fmax(X, self._lo5, out=X)
-        np.fmin(X, self._hi5, out=X)
-        np.subtract(X, self._lo5, out=X)
-        np.multiply(X, self._full5, out=X)
-        np.divide(X, self._span5, out=X)
-        U = self._U
-        U[:] = X  # truncation toward zero (X >= 0)
-        W = self._W
-        np.left_shift(U[0], 48, out=W)
-        W |= U[1] << 36
-        W |= U[2] << 24
-        W |= U[3] << 12
-        W |= U[4]
-        return W.astype(">u8").tobytes()
+        return self._out.tobytes()
 
     def pack_replies(self, ids, p, v, t, temp, err) -> bytes:
         """Motor side: all motors' reply payloads as 8-byte rows (cubemars layout; a "mit" motor
@@ -310,22 +301,10 @@ class Ranges:
 
     def unpack_replies(self, raw: np.ndarray, p_out, v_out, t_out, temp_out=None, err_out=None):
         """Decode an (n, 8) uint8 array of reply payloads (row j = joint j) into the outputs."""
-        W = raw.view(">u8")[:, 0].astype(np.uint64)
-        R = self._R
-        R[0] = (W >> np.uint64(40)) & np.uint64(0xFFFF)
-        R[1] = (W >> np.uint64(28)) & np.uint64(0xFFF)
-        R[2] = (W >> np.uint64(16)) & np.uint64(0xFFF)
-        np.multiply(R, self._rspan, out=R)
-        np.divide(R, self._rfull, out=R)
-        np.add(R, self._rlo, out=R)
-        p_out[:] = R[0]
-        v_out[:] = R[1]
-        t_out[:] = R[2]
-        if temp_out is not None:
-            temp_out[:] = (W >> np.uint64(8)) & np.uint64(0xFF)
-            temp_out -= TEMP_OFFSET
-        if err_out is not None:
-            err_out[:] = W & np.uint64(0xFF)
+        temp = self._temp_scratch if temp_out is None else temp_out
+        err = self._err_scratch if err_out is None else err_out
+        mit_kernel.unpack_replies(raw, self._rlo, self._rfull, self._rspan, p_out, v_out, t_out, temp, err,
+                                  float(TEMP_OFFSET))
 
 
 def special_kind(data) -> str | None:

@@ -1,0 +1,52 @@
+"""The MIT-mode firmware arithmetic for all motors at once, compiled: the bus manager's encode
+of a cycle's commands and decode of its replies (hal/can/mit.py's ``Ranges``; the scalar
+functions there are the reference, held equal bit for bit in tests/test_can_frames.py).
+
+float32 throughout, in the firmware's order: clamp, subtract the minimum, multiply by
+2^bits - 1, divide by the span, truncate."""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+SHIFTS = (48, 36, 24, 12, 0)  # p 16 bits, v, kp, kd, t 12 bits each: one big-endian uint64
+
+
+@njit(cache=True)
+def pack_commands(X, lo, hi, full, span, out) -> int:
+    """X: (5, n) float32 field values (p, v, kp, kd, t rows); out: n * 8 bytes. Returns -1, or
+    the flat index (field * n + motor) of the first non-finite value (nothing packed then)."""
+    n = X.shape[1]
+    for f in range(5):
+        for j in range(n):
+            if not np.isfinite(X[f, j]):
+                return f * n + j
+    for j in range(n):
+        w = np.uint64(0)
+        for f in range(5):
+            x = X[f, j]
+            if x < lo[f, j]:
+                x = lo[f, j]
+            if x > hi[f, j]:
+                x = hi[f, j]
+            x = (x - lo[f, j]) * full[f, 0] / span[f, j]
+            w |= np.uint64(x) << np.uint64(SHIFTS[f])
+        for b in range(8):
+            out[8 * j + b] = np.uint8((w >> np.uint64(56 - 8 * b)) & np.uint64(0xFF))
+    return -1
+
+
+@njit(cache=True)
+def unpack_replies(raw, lo, full, span, p_out, v_out, t_out, temp_out, err_out, temp_offset) -> None:
+    """raw: (n, 8) uint8 reply payloads (row j = joint j, cubemars layout; a "mit" reply's last
+    two bytes unused); lo/full/span: (3, n) / (3, 1) / (3, n) float32 for p, v, t."""
+    for j in range(raw.shape[0]):
+        r = raw[j]
+        pi = (np.uint32(r[1]) << 8) | np.uint32(r[2])
+        vi = (np.uint32(r[3]) << 4) | (np.uint32(r[4]) >> 4)
+        ti = ((np.uint32(r[4]) & 0xF) << 8) | np.uint32(r[5])
+        p_out[j] = np.float32(pi) * span[0, j] / full[0, 0] + lo[0, j]
+        v_out[j] = np.float32(vi) * span[1, j] / full[1, 0] + lo[1, j]
+        t_out[j] = np.float32(ti) * span[2, j] / full[2, 0] + lo[2, j]
+        temp_out[j] = float(r[6]) - temp_offset
+        err_out[j] = r[7]
