@@ -118,10 +118,9 @@ def wait_any(buses, timeout: float) -> None:
 
 
 def queued_send(bus):
-    """The bus's ``queue`` (frames leave together at its ``flush``) where it has one (footfall's
-    lean udp bus), else its ``send``."""
-    q = getattr(bus, "queue", None)
-    return q if callable(q) and callable(getattr(bus, "flush", None)) else bus.send
+    """The bus's ``queue`` (frames leave together at its ``flush``) where it says it queues
+    (``queues_frames``: footfall's lean udp bus), else its ``send``."""
+    return bus.queue if getattr(bus, "queues_frames", False) is True else bus.send
 
 
 SO_MEMINFO, SK_MEMINFO_DROPS = 55, 8  # Linux: a socket's memory counters, the 9th is its drops

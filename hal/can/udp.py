@@ -188,6 +188,7 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
     (hal/can/udp_wire.py), and :meth:`queue` + :meth:`flush` send a cycle's frames in one call."""
 
     drops_own_frames = True
+    queues_frames = True  # queue() + flush(): a cycle's frames in one sendmmsg (buses.queued_send)
     def __init__(self, channel: str = UdpMulticastBus.DEFAULT_GROUP_IPv4, port: int = 43113,
                  hop_limit: int = 1, fd: bool = True, batch: bool = True, **kwargs):
         super().__init__(channel=channel, port=port, hop_limit=hop_limit, fd=fd, **kwargs)
