@@ -68,7 +68,7 @@ N_CLASSES = SUB_ROWS * SUB_COLS  # 240
 INPUT = 32
 D_NORM = (SUB_ROWS + SUB_COLS) / 2.0  # 19 cells
 HEIGHT_SCALE = 0.1  # input heights in units of 10 cm
-HEIGHT_CLIP = 3.0  # +-0.3 m
+HEIGHT_CLIP = 10.0  # +-1 m (at +-0.3 m, 7 % of the benchmark ramps' legs had clipped cells)
 NOMINAL_CLASS = NOM_ROW * SUB_COLS + NOM_COL
 KEEP_EASY = 0.1  # fraction of the easy poses kept in a dataset
 EASY_RADIUS = 0.02 + 1e-9  # easy: every leg's label within 2 cm of its nominal foothold [m]
@@ -138,9 +138,9 @@ def reference_height(submaps: np.ndarray) -> float:
 def stitch(submaps: np.ndarray) -> np.ndarray:
     """(32, 32) float32 CNN input from (4, 8, 30) heights (or (N, 4, 8, 30) -> (N, 32, 32)).
 
-    Heights relative to the mean of the four submaps, in units of 10 cm, clipped to +-3
-    (unknown cells: -3, a hole); the submaps stacked LF, RF, LH, RH into 32 rows x 30 columns
-    and one zero column padded on each side.
+    Heights relative to the mean of the four submaps, in units of 10 cm, clipped to
+    +-``HEIGHT_CLIP`` (+-1 m; unknown cells: -1 m, a hole); the submaps stacked LF, RF, LH, RH
+    into 32 rows x 30 columns and one zero column padded on each side.
     """
     a = np.asarray(submaps, np.float32)
     batched = a.ndim == 4

@@ -31,8 +31,9 @@ NCELL = NR * NC
 
 
 @njit(cache=True, fastmath=False)
-def _forward(sub, wc, bc, wg, bg, w1t, b1, w2, b2, prior, out, work, pad):
-    """Classes (4,) of one sample ``sub`` (4, 8, 30) float32 into ``out``."""
+def _forward(sub, wc, bc, wg, bg, w1t, b1, w2, b2, prior, scale, out, work, pad):
+    """Classes (4,) of one sample ``sub`` (4, 8, 30) float32 into ``out``; ``scale``: the input's
+    1 / HEIGHT_SCALE and HEIGHT_CLIP (arguments, not globals: a cached kernel would keep old ones)."""
     k = wc.shape[0]
     hidden = b1.shape[0]
     nf = k + 5
@@ -46,8 +47,8 @@ def _forward(sub, wc, bc, wg, bg, w1t, b1, w2, b2, prior, out, work, pad):
             for j in range(NC):
                 tot += sub[leg, i, j]
     ref = np.float32(tot / (4 * NCELL))
-    inv = np.float32(1.0 / HEIGHT_SCALE)
-    clip = np.float32(HEIGHT_CLIP)
+    inv = scale[0]
+    clip = scale[1]
     x = work[0]  # (4, 240)
     stats = np.empty(16, np.float32)
     for leg in range(4):
@@ -159,9 +160,9 @@ def _forward(sub, wc, bc, wg, bg, w1t, b1, w2, b2, prior, out, work, pad):
 
 
 @njit(cache=True)
-def _forward_batch(subs, wc, bc, wg, bg, w1t, b1, w2, b2, prior, out, work, pad):
+def _forward_batch(subs, wc, bc, wg, bg, w1t, b1, w2, b2, prior, scale, out, work, pad):
     for n in range(subs.shape[0]):
-        _forward(subs[n], wc, bc, wg, bg, w1t, b1, w2, b2, prior, out[n], work, pad)
+        _forward(subs[n], wc, bc, wg, bg, w1t, b1, w2, b2, prior, scale, out[n], work, pad)
 
 
 class FastForward:
@@ -180,10 +181,12 @@ class FastForward:
         self.w2 = (self.w2 * np.float32(g)).astype(np.float32)
         self.b2 = np.float32(f32(net.mix2.bias)[0] * g)
         self.prior = f32(net.prior)
+        self.scale = np.array([1.0 / HEIGHT_SCALE, HEIGHT_CLIP], np.float32)
         self._work = np.zeros((2, 4, NCELL), np.float32)
         self._pad = np.zeros((NR + 4, NC + 4), np.float32)
         self._out = np.zeros(4, np.int64)
-        self._args = (self.wc, self.bc, self.wg, self.bg, self.w1t, self.b1, self.w2, self.b2, self.prior)
+        self._args = (self.wc, self.bc, self.wg, self.bg, self.w1t, self.b1, self.w2, self.b2, self.prior,
+                      self.scale)
 
     def classes(self, submaps: np.ndarray) -> np.ndarray:
         """(4,) classes of finite (4, 8, 30) float32 submaps (a fresh array each call)."""

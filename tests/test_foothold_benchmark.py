@@ -76,6 +76,8 @@ def test_compiled_forward_agrees_with_the_torch_reference():
             p.add_(0.3 * torch.randn_like(p))
     rnd = CnnFootholdSelector(net)
     assert np.mean(rnd.fast.classes_batch(d["submaps"]) == rnd.predict_torch(fd.stitch(d["submaps"]))) >= 0.995
+    tall = d["submaps"] * 8.0  # heights far beyond +-0.3 m: the compiled pass scales and clips as stitch does
+    assert np.mean(sel.fast.classes_batch(tall) == sel.predict_torch(fd.stitch(tall))) >= 0.995
 
 
 def test_non_finite_submaps_take_the_reference_path():

@@ -73,6 +73,8 @@ def test_stitch_and_extract():
     assert x.shape == (32, 32) and x.dtype == np.float32
     assert np.allclose(x[:, 0], 0) and np.allclose(x[:8, 1:31], 0.4) and np.allclose(x[16:24, 1:31], -0.4)  # mean 0.04
     assert fd.stitch(np.stack([sub, sub])).shape == (2, 32, 32)
+    ramp = sub + np.linspace(-0.5, 0.5, 4)[:, None, None]  # a steep ramp's +-0.5 m is not clipped
+    assert np.allclose(fd.stitch(ramp)[:8, 1:31], fd.stitch(sub)[:8, 1:31] - 5.0, atol=1e-5)
 
 
 def test_dataset_is_reproducible_and_checked(tmp_path):
