@@ -54,16 +54,22 @@ def main_train(argv=None) -> int:
     ap.add_argument("--lr", type=float, default=2e-2)
     ap.add_argument("--weight-decay", type=float, default=1e-4)
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--init", help="start from this checkpoint's weights")
+    ap.add_argument("--init", help="start from this checkpoint's weights, or 'labeller': the labeller's "
+                    "rule written into the weights (planning/foothold_init.py)")
+    ap.add_argument("--aux-weight", type=float, default=1.0,
+                    help="weight of the validity head's loss (the labeller's masks of every cell; 0: off)")
+    ap.add_argument("--hidden", type=int, default=12, help="hidden units of the 1 x 1 scoring layers")
     ap.add_argument("--max-seconds", type=float, help="stop after the epoch that passes this time (resume later)")
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args(argv)
-    if a.epochs < 1 or a.batch_size < 1 or a.lr <= 0 or a.threads < 1:
-        return _fail("--epochs, --batch-size, --threads must be at least 1 and --lr positive")
+    if a.epochs < 1 or a.batch_size < 1 or a.lr <= 0 or a.threads < 1 or a.hidden < 1 or a.aux_weight < 0:
+        return _fail("--epochs, --batch-size, --threads, --hidden must be at least 1, --lr positive and "
+                     "--aux-weight not negative")
     from .foothold_cnn import train
     try:
         m = train(a.data, a.out, epochs=a.epochs, seed=a.seed, progress=not a.quiet, batch_size=a.batch_size,
-                  lr=a.lr, threads=a.threads, weight_decay=a.weight_decay, max_seconds=a.max_seconds, init=a.init)
+                  lr=a.lr, threads=a.threads, weight_decay=a.weight_decay, max_seconds=a.max_seconds, init=a.init,
+                  hidden=a.hidden, aux_weight=a.aux_weight)
     except (OSError, ValueError, KeyError) as e:
         return _fail(str(e))
     _print(m | {"checkpoint": a.out})

@@ -97,6 +97,7 @@ class FootholdNet(nn.Module):
         self.glob = nn.Linear(16, 12)
         self.mix1 = nn.Conv2d(self.k + N_FIXED, self.hidden, kernel_size=1)
         self.mix2 = nn.Conv2d(self.hidden, 1, kernel_size=1)
+        self.aux = nn.Linear(self.hidden, 2)  # training only: each cell's traversable / stance-feasible logits
         self.prior = nn.Parameter(torch.zeros(4, N_CLASSES))
         self.log_gain = nn.Parameter(torch.zeros(()))  # the cell scores' sharpness (grows fast in log)
         with torch.no_grad():
@@ -104,8 +105,9 @@ class FootholdNet(nn.Module):
             self.glob.bias.zero_()
             self.glob.weight[torch.arange(4) * 3, torch.arange(4)] = 1.0  # start: the leg's median
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(N, 32, 32) or (N, 1, 32, 32) -> logits (N, 4, 240)."""
+    def forward(self, x: torch.Tensor, aux: bool = False):
+        """(N, 32, 32) or (N, 1, 32, 32) -> logits (N, 4, 240); with ``aux`` also the validity
+        head's logits (N, 4, 240, 2): is the cell traversable, is it stance-feasible."""
         with torch.no_grad():  # the input's fixed features: no weights in them
             legs, stats, patches, fixed = fixed_features(x)
         n = legs.shape[0]
@@ -116,7 +118,8 @@ class FootholdNet(nn.Module):
         feats = torch.cat([conv, fixed, dz], 1)  # (4 N 240, k + 5): one row per cell
         hid = torch.relu(nn.functional.linear(feats, self.mix1.weight.view(self.hidden, -1), self.mix1.bias))
         score = nn.functional.linear(hid, self.mix2.weight.view(1, self.hidden), self.mix2.bias)
-        return score.view(n, 4, N_CLASSES) * torch.exp(self.log_gain) + self.prior
+        logits = score.view(n, 4, N_CLASSES) * torch.exp(self.log_gain) + self.prior
+        return (logits, self.aux(hid).view(n, 4, N_CLASSES, 2)) if aux else logits
 
 
 def fixed_features(x: torch.Tensor) -> tuple:
@@ -140,6 +143,23 @@ def fixed_features(x: torch.Tensor) -> tuple:
 def loss_fn(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
     """Sum over the four legs of the mean cross-entropy."""
     return nn.functional.cross_entropy(logits.reshape(-1, N_CLASSES), labels.reshape(-1).long()) * 4
+
+
+def aux_loss(aux_logits: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
+    """The validity head's loss: four times the mean binary cross-entropy over every cell of the
+    labeller's masks (N, 4, 240, 2) (traversable, stance-feasible)."""
+    return nn.functional.binary_cross_entropy_with_logits(aux_logits, masks.float()) * 4
+
+
+def validity_masks(submaps: np.ndarray, chunk: int = 4096) -> np.ndarray:
+    """(N, 4, 240, 2) bool: the labeller's traversable and stance-feasible masks of every cell."""
+    from .foothold_dataset import label_submaps
+    out = np.zeros((len(submaps), 4, N_CLASSES, 2), bool)
+    for k in range(0, len(submaps), chunk):
+        lab = label_submaps(submaps[k:k + chunk])
+        out[k:k + chunk, :, :, 0] = lab["traversable"].reshape(-1, 4, N_CLASSES)
+        out[k:k + chunk, :, :, 1] = lab["feasible"].reshape(-1, 4, N_CLASSES)
+    return out
 
 
 # --------------------------------------------------------------------------- checkpoints
@@ -172,7 +192,11 @@ def load_checkpoint(path) -> tuple:
     arch = ck.get("arch") if isinstance(ck.get("arch"), dict) else {}
     try:
         net = FootholdNet(int(arch.get("k", 2)), int(arch.get("hidden", 12)))
-        net.load_state_dict(ck["state_dict"])
+        sd = dict(ck["state_dict"])
+        for key, v in net.state_dict().items():  # a checkpoint without the (training-only) validity head
+            if key.startswith("aux.") and key not in sd:
+                sd[key] = v
+        net.load_state_dict(sd)
     except (RuntimeError, KeyError, TypeError, ValueError) as e:
         raise ValueError(f"foothold checkpoint {p}: weights do not fit the network "
                          f"({str(e).splitlines()[0]})") from None
@@ -312,14 +336,18 @@ def _load_many(dirs) -> dict:
 # --------------------------------------------------------------------------- training
 def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool = True,
           batch_size: int = 512, lr: float = 2e-2, threads: int = 1, log=None, weight_decay: float = 1e-4,
-          max_seconds: float | None = None, k: int = 2, hidden: int = 12, init=None) -> dict:
+          max_seconds: float | None = None, k: int = 2, hidden: int = 12, init=None,
+          aux_weight: float = 1.0) -> dict:
     """Train a :class:`FootholdNet` on one or more dataset directories; resumable.
 
     ``out_ckpt`` gets the best held-out checkpoint (10 % of the terrain instances held out);
     ``<out_ckpt>.last.pt`` the latest epoch's with the optimiser's state; ``init`` names a
-    checkpoint to start from (its weights; missing ones keep their start). If that file exists,
-    training resumes after its epoch; with ``max_seconds`` it stops after the epoch that passes
-    that time (run it again to go on). Returns the best epoch's held-out metrics and ``done``.
+    checkpoint to start from (its weights; missing ones keep their start), or ``"labeller"``
+    the labeller's rule (:func:`~footfall.planning.foothold_init.labeller_net`). The loss adds
+    ``aux_weight`` times the validity head's (:func:`aux_loss` on the labeller's masks of every
+    cell, recomputed from the submaps: what the labeller rejects). If that file exists,
+    training resumes where it stopped; with ``max_seconds`` it stops at the first batch past that
+    time, inside an epoch if need be (run it again to go on). Returns the best epoch's held-out metrics and ``done``.
     """
     torch.set_num_threads(int(threads))
     torch.manual_seed(int(seed))
@@ -328,6 +356,7 @@ def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool
     y_all = data["labels"]
     tr, va = _split(data["group"], int(seed))
     xt, yt = torch.from_numpy(x_all[tr]), torch.from_numpy(y_all[tr])
+    mt = torch.from_numpy(validity_masks(data["submaps"][tr])) if aux_weight > 0 else None
     xv, yv = x_all[va], y_all[va]
     out = Path(out_ckpt)
     last = out.with_name(out.stem + ".last.pt")
@@ -335,13 +364,16 @@ def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool
     with torch.no_grad():  # start from each leg's label frequencies (the nominal foothold's rate)
         counts = np.stack([np.bincount(y_all[tr][:, leg], minlength=N_CLASSES) for leg in range(4)]) + 1.0
         net.prior.copy_(torch.from_numpy(np.log(counts / counts.sum(axis=1, keepdims=True)).astype(np.float32)))
-    if init is not None:
+    if init == "labeller":  # the labeller's rule written into the weights (foothold_init)
+        from .foothold_init import labeller_net
+        net = labeller_net(k, hidden)
+    elif init is not None:
         ck = _read(Path(init))
         net.load_state_dict(ck["state_dict"], strict=False)
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=weight_decay)
     steps = int(epochs) * math.ceil(len(xt) / batch_size)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=0.1)
-    history, best, start = [], None, 0
+    history, best, start, b0, total0 = [], None, 0, 0, 0.0
     if last.is_file():
         ck = _read(last)
         if int(ck["meta"].get("epochs", -1)) != int(epochs):
@@ -353,21 +385,40 @@ def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool
         history = ck["meta"].get("history", [])
         start = int(ck["meta"]["epoch"])
         best = ck["meta"].get("best")
+        b0, total0 = int(ck["meta"].get("batch", 0)), float(ck["meta"].get("partial_loss", 0.0))
     t0 = time.perf_counter()
     n_batches = math.ceil(len(xt) / batch_size)
+    cut = False
     for ep in range(start, int(epochs)):
         net.train()
         gen = torch.Generator().manual_seed(int(seed) * 1000 + ep)
         perm = torch.randperm(len(xt), generator=gen)
-        total = 0.0
-        for b in range(n_batches):
+        first = b0 if ep == start else 0  # an epoch cut by max_seconds goes on at its next batch
+        total = total0 if ep == start else 0.0
+        for b in range(first, n_batches):
+            if max_seconds is not None and b > first and time.perf_counter() - t0 > max_seconds:
+                meta = {"epoch": ep, "epochs": int(epochs), "batch": b, "partial_loss": total, "seed": int(seed),
+                        "history": history, "best": best, "aux_weight": float(aux_weight)}
+                save_checkpoint(net, last, meta, {"optim": opt.state_dict(), "sched": sched.state_dict()})
+                if progress:
+                    sys.stderr.write(f"epoch {ep + 1}/{epochs}: stopped after batch {b}/{n_batches} "
+                                     f"({time.perf_counter() - t0:.0f} s); run again to go on\n")
+                cut = True
+                break
             idx = perm[b * batch_size:(b + 1) * batch_size]
             opt.zero_grad()
-            loss = loss_fn(net(xt[idx]), yt[idx])
+            if mt is None:
+                loss = ce = loss_fn(net(xt[idx]), yt[idx])
+            else:
+                logits, aux = net(xt[idx], aux=True)
+                ce = loss_fn(logits, yt[idx])
+                loss = ce + aux_weight * aux_loss(aux, mt[idx])
             loss.backward()
             opt.step()
             sched.step()
-            total += float(loss.detach()) * len(idx)
+            total += float(ce.detach()) * len(idx)  # the cross-entropy part, comparable with held-out
+        if cut:
+            break
         net.eval()
         m = metrics(CnnFootholdSelector(net, backend="torch").predict_torch(xv), yv)
         with torch.inference_mode():
@@ -380,6 +431,7 @@ def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool
         if improved:
             best = {k_: m[k_] for k_ in ("epoch", "within_2cm", "loss", "exact")}
         meta = {"epoch": ep + 1, "epochs": int(epochs), "seed": int(seed), "datasets": data["manifests"],
+                "aux_weight": float(aux_weight),
                 "kinds": data["kinds"], "held_out": m, "train_samples": int(tr.sum()),
                 "held_out_samples": int(va.sum()), "history": history, "best": best}
         if improved:
@@ -394,6 +446,8 @@ def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool
             sys.stderr.write(line + "\n")
         if max_seconds is not None and time.perf_counter() - t0 > max_seconds:
             break
+    if not out.is_file():  # cut inside the first epoch: nothing to score yet
+        return {"epochs_done": len(history), "done": False, "seconds": round(time.perf_counter() - t0, 1)}
     net_best, meta = load_checkpoint(out)
     res = metrics(CnnFootholdSelector(net_best, backend="torch").predict_torch(xv), yv, data["kind"][va],
                   data["kinds"])

@@ -4,8 +4,9 @@ import pytest
 import torch
 
 from footfall.planning import foothold_dataset as fd
-from footfall.planning.foothold_cnn import (SHIPPED, CnnFootholdSelector, FootholdNet, evaluate, load_checkpoint,
-                                            loss_fn, metrics, save_checkpoint)
+from footfall.planning.foothold_cnn import (SHIPPED, CnnFootholdSelector, FootholdNet, aux_loss, evaluate,
+                                            load_checkpoint, loss_fn, metrics, save_checkpoint, validity_masks)
+from footfall.planning.foothold_init import labeller_net
 
 torch.set_num_threads(1)
 
@@ -29,6 +30,42 @@ def test_network_shapes():
         CnnFootholdSelector(net, backend="gpu")
     with pytest.raises(ValueError, match="submaps must be"):
         sel.select(np.zeros((4, 30, 8)))
+
+
+def test_validity_head_and_masks():
+    d = fd.generate(32, 4, per_terrain=16)
+    x = torch.from_numpy(fd.stitch(d["submaps"]))
+    logits, aux = FootholdNet()(x, aux=True)
+    assert logits.shape == (32, 4, 240) and aux.shape == (32, 4, 240, 2)
+    m = validity_masks(d["submaps"], chunk=5)
+    lab = fd.label_submaps(d["submaps"])
+    assert m.shape == (32, 4, 240, 2)
+    assert np.array_equal(m[..., 0], lab["traversable"].reshape(32, 4, 240))
+    assert np.array_equal(m[..., 1], lab["feasible"].reshape(32, 4, 240))
+    assert float(aux_loss(aux, torch.from_numpy(m)).detach()) > 0
+
+
+def test_labeller_start_picks_the_labels(held_out):
+    """The labeller's rule in the weights: its argmax is the label on every leg with a valid cell."""
+    sel = CnnFootholdSelector(labeller_net())
+    sub = held_out["submaps"]
+    lab = fd.label_submaps(sub)
+    fast = sel.fast.classes_batch(sub)
+    assert np.array_equal(fast, sel.predict_torch(fd.stitch(sub)))
+    assert np.mean(fast[lab["valid"]] == lab["labels"][lab["valid"]]) >= 0.999
+    with pytest.raises(ValueError, match="6 hidden units"):
+        labeller_net(hidden=4)
+
+
+def test_a_checkpoint_without_the_validity_head_loads(tmp_path):
+    net = FootholdNet()
+    sd = {k: v for k, v in net.state_dict().items() if not k.startswith("aux.")}
+    torch.save({"format": "footfall-foothold-cnn/2", "arch": {"k": 2, "hidden": 12}, "state_dict": sd, "meta": {}},
+               tmp_path / "old.pt")
+    old, _ = load_checkpoint(tmp_path / "old.pt")
+    x = torch.from_numpy(fd.stitch(fd.generate(8, 5, per_terrain=8)["submaps"]))
+    with torch.no_grad():
+        assert torch.equal(old(x), net.eval()(x))
 
 
 def test_a_training_step_lowers_the_loss():
@@ -88,18 +125,24 @@ def test_train_writes_checkpoints(tmp_path):
     assert 0.0 <= m["within_2cm"] <= 1.0 and m["held_out_samples"] > 0
     sel = CnnFootholdSelector.load(tmp_path / "c.pt")
     assert sel.meta["epoch"] >= 1
-    # resumable: a run cut short after its first epoch goes on from there
+    # resumable: a run cut after one batch goes on from there, inside the epoch, to the same weights
     from footfall.planning.foothold_cnn import train
-    kw = dict(epochs=3, seed=0, progress=False, batch_size=16)
+    kw = dict(epochs=2, seed=0, progress=False, batch_size=16, init="labeller")
     part = train(tmp_path / "d", tmp_path / "r.pt", max_seconds=0, **kw)
-    assert part["epochs_done"] == 1 and not part["done"]
-    full = train(tmp_path / "d", tmp_path / "r.pt", **kw)
-    assert full["epochs_done"] == 3 and full["done"]
+    assert part["epochs_done"] == 0 and not part["done"] and not (tmp_path / "r.pt").exists()
+    while not part["done"]:
+        part = train(tmp_path / "d", tmp_path / "r.pt", max_seconds=0, **kw)
+    assert part["epochs_done"] == 2
+    full = train(tmp_path / "d", tmp_path / "u.pt", **kw)
+    assert full["done"] and full["epochs_done"] == 2
+    a = torch.load(tmp_path / "r.last.pt", weights_only=True)["state_dict"]
+    b = torch.load(tmp_path / "u.last.pt", weights_only=True)["state_dict"]
+    assert all(torch.allclose(a[k], b[k], rtol=1e-5, atol=1e-6) for k in a)
 
 
 def train_small(tmp_path):
     from footfall.planning.foothold_cnn import train
-    return train(tmp_path / "d", tmp_path / "c.pt", epochs=2, seed=0, progress=False, batch_size=16)
+    return train(tmp_path / "d", tmp_path / "c.pt", epochs=2, seed=0, progress=False, batch_size=16, aux_weight=0.0)
 
 
 @pytest.fixture(scope="module")
