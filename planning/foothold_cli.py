@@ -48,7 +48,8 @@ def main_train(argv=None) -> int:
     ap.add_argument("--data", required=True, nargs="+", help="dataset directories (footfall foothold dataset --out)")
     ap.add_argument("--out", required=True, help="checkpoint to write (.pt); <name>.last.pt gets the last epoch "
                     "and the optimiser: training resumes from it")
-    ap.add_argument("--epochs", type=int, default=12)
+    ap.add_argument("--epochs", type=int, default=12,
+                    help="0: write the --init start itself as the checkpoint, scored on the held-out split")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--batch-size", type=int, default=512)
     ap.add_argument("--lr", type=float, default=2e-2)
@@ -59,12 +60,15 @@ def main_train(argv=None) -> int:
     ap.add_argument("--aux-weight", type=float, default=1.0,
                     help="weight of the validity head's loss (the labeller's masks of every cell; 0: off)")
     ap.add_argument("--hidden", type=int, default=12, help="hidden units of the 1 x 1 scoring layers")
-    ap.add_argument("--max-seconds", type=float, help="stop after the epoch that passes this time (resume later)")
+    ap.add_argument("--max-seconds", type=float, help="stop at the first batch past this time, "
+                    "inside an epoch if need be (run it again to go on)")
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args(argv)
-    if a.epochs < 1 or a.batch_size < 1 or a.lr <= 0 or a.threads < 1 or a.hidden < 1 or a.aux_weight < 0:
-        return _fail("--epochs, --batch-size, --threads, --hidden must be at least 1, --lr positive and "
-                     "--aux-weight not negative")
+    if a.epochs < 0 or a.batch_size < 1 or a.lr <= 0 or a.threads < 1 or a.hidden < 1 or a.aux_weight < 0:
+        return _fail("--batch-size, --threads, --hidden must be at least 1, --epochs and --aux-weight not "
+                     "negative, --lr positive")
+    if a.epochs == 0 and a.init is None:
+        return _fail("--epochs 0 writes the start as the checkpoint: give it one with --init")
     from .foothold_cnn import train
     try:
         m = train(a.data, a.out, epochs=a.epochs, seed=a.seed, progress=not a.quiet, batch_size=a.batch_size,

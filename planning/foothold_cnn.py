@@ -345,7 +345,8 @@ def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool
     checkpoint to start from (its weights; missing ones keep their start), or ``"labeller"``
     the labeller's rule (:func:`~footfall.planning.foothold_init.labeller_net`). The loss adds
     ``aux_weight`` times the validity head's (:func:`aux_loss` on the labeller's masks of every
-    cell, recomputed from the submaps: what the labeller rejects). If that file exists,
+    cell, recomputed from the submaps: what the labeller rejects). ``epochs=0`` writes the start
+    itself as the checkpoint, scored on the held-out split. If that file exists,
     training resumes where it stopped; with ``max_seconds`` it stops at the first batch past that
     time, inside an epoch if need be (run it again to go on). Returns the best epoch's held-out metrics and ``done``.
     """
@@ -356,7 +357,6 @@ def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool
     y_all = data["labels"]
     tr, va = _split(data["group"], int(seed))
     xt, yt = torch.from_numpy(x_all[tr]), torch.from_numpy(y_all[tr])
-    mt = torch.from_numpy(validity_masks(data["submaps"][tr])) if aux_weight > 0 else None
     xv, yv = x_all[va], y_all[va]
     out = Path(out_ckpt)
     last = out.with_name(out.stem + ".last.pt")
@@ -370,6 +370,15 @@ def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool
     elif init is not None:
         ck = _read(Path(init))
         net.load_state_dict(ck["state_dict"], strict=False)
+    if int(epochs) == 0:  # the start itself (e.g. init="labeller") as the checkpoint, scored on the held-out split
+        net.eval()
+        res = metrics(CnnFootholdSelector(net, backend="torch").predict_torch(xv), yv, data["kind"][va], data["kinds"])
+        save_checkpoint(net, out, {"epoch": 0, "epochs": 0, "seed": int(seed), "init": str(init),
+                                   "kinds": data["kinds"], "held_out": {k_: res[k_] for k_ in ("within_2cm", "exact")},
+                                   "train_samples": int(tr.sum()), "held_out_samples": int(va.sum()), "history": []})
+        return res | {"epoch": 0, "epochs_done": 0, "done": True, "train_samples": int(tr.sum()),
+                      "held_out_samples": int(va.sum())}
+    mt = torch.from_numpy(validity_masks(data["submaps"][tr])) if aux_weight > 0 else None
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=weight_decay)
     steps = int(epochs) * math.ceil(len(xt) / batch_size)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=0.1)
@@ -431,7 +440,7 @@ def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool
         if improved:
             best = {k_: m[k_] for k_ in ("epoch", "within_2cm", "loss", "exact")}
         meta = {"epoch": ep + 1, "epochs": int(epochs), "seed": int(seed), "datasets": data["manifests"],
-                "aux_weight": float(aux_weight),
+                "aux_weight": float(aux_weight), "init": None if init is None else str(init),
                 "kinds": data["kinds"], "held_out": m, "train_samples": int(tr.sum()),
                 "held_out_samples": int(va.sum()), "history": history, "best": best}
         if improved:

@@ -38,7 +38,9 @@ def labeller_net(k: int = 2, hidden: int = 12, params: LabelParams | None = None
     if hidden < 6:
         raise ValueError("the labeller's rule needs at least 6 hidden units")
     p = params or LabelParams()
-    net = FootholdNet(k, hidden)
+    with torch.random.fork_rng():  # the spare units' random start: the same every time
+        torch.manual_seed(0)
+        net = FootholdNet(k, hidden)
     xy = stance.footholds()
     pinv = np.linalg.pinv(np.column_stack([np.ones(4), xy]))  # (3, 4): plane coefficients from the medians
     wg = np.zeros((12, 16))

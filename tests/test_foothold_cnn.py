@@ -57,6 +57,17 @@ def test_labeller_start_picks_the_labels(held_out):
         labeller_net(hidden=4)
 
 
+def test_epochs_zero_writes_the_start(tmp_path):
+    from footfall.planning.foothold_cnn import train
+    fd.build_dataset(24, 8, tmp_path / "d", progress=False, per_terrain=12)
+    m = train(tmp_path / "d", tmp_path / "z.pt", epochs=0, init="labeller", progress=False)
+    assert m["done"] and m["epoch"] == 0 and not (tmp_path / "z.last.pt").exists()
+    net, meta = load_checkpoint(tmp_path / "z.pt")
+    assert meta["epoch"] == 0 and meta["init"] == "labeller"
+    ref = labeller_net().state_dict()
+    assert all(torch.equal(v, ref[k]) for k, v in net.state_dict().items())
+
+
 def test_a_checkpoint_without_the_validity_head_loads(tmp_path):
     net = FootholdNet()
     sd = {k: v for k, v in net.state_dict().items() if not k.startswith("aux.")}
@@ -155,6 +166,6 @@ def test_shipped_checkpoint_meets_the_2cm_metric(held_out):
     sel = CnnFootholdSelector.load()
     held_out["manifest"] = {"kinds": held_out["kinds"]}
     m = evaluate(data=held_out, selector=sel)
-    assert m["within_2cm"] >= 0.90, m  # the benchmark's 22,000 samples: see the README
+    assert m["within_2cm"] >= 0.95, m  # the benchmark's 22,000 samples: see the README
     # and it does better than always answering the nominal foothold
     assert m["within_2cm"] > m["nominal_within_2cm"]

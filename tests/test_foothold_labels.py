@@ -112,6 +112,12 @@ def test_dataset_cli(tmp_path, capsys):
     assert main_eval(["--data", str(tmp_path / "d"), "--checkpoint", str(tmp_path / "bad.pt")]) == 2
     assert "error: foothold checkpoint" in capsys.readouterr().err
     assert main_train(["--data", str(tmp_path / "missing"), "--out", str(tmp_path / "x.pt"), "--quiet"]) == 2
+    capsys.readouterr()
+    assert main_train(["--data", str(tmp_path / "d"), "--out", str(tmp_path / "x.pt"), "--epochs", "0"]) == 2
+    assert "give it one with --init" in capsys.readouterr().err and not (tmp_path / "x.pt").exists()
+    assert main_train(["--data", str(tmp_path / "d"), "--out", str(tmp_path / "x.pt"), "--epochs", "0",
+                       "--init", "labeller", "--quiet"]) == 0
+    assert json.loads(capsys.readouterr().out)["epoch"] == 0 and (tmp_path / "x.pt").is_file()
 
 
 def test_select_footholds_on_a_map():
