@@ -346,9 +346,10 @@ def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool
     the labeller's rule (:func:`~footfall.planning.foothold_init.labeller_net`). The loss adds
     ``aux_weight`` times the validity head's (:func:`aux_loss` on the labeller's masks of every
     cell, recomputed from the submaps: what the labeller rejects). ``epochs=0`` writes the start
-    itself as the checkpoint, scored on the held-out split. If that file exists,
+    itself as the checkpoint, scored on the held-out split. If ``<out_ckpt>.last.pt`` exists,
     training resumes where it stopped; with ``max_seconds`` it stops at the first batch past that
-    time, inside an epoch if need be (run it again to go on). Returns the best epoch's held-out metrics and ``done``.
+    time, inside an epoch if need be (run it again to go on). Returns the best epoch's held-out
+    metrics and ``done``.
     """
     torch.set_num_threads(int(threads))
     torch.manual_seed(int(seed))
