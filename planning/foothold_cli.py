@@ -71,9 +71,13 @@ def main_train(argv=None) -> int:
         return _fail("--epochs 0 writes the start as the checkpoint: give it one with --init")
     from .foothold_cnn import train
     try:
+        init_net = None
+        if a.init == "labeller":
+            from .foothold_init import labeller_net
+            init_net = labeller_net(2, a.hidden)
         m = train(a.data, a.out, epochs=a.epochs, seed=a.seed, progress=not a.quiet, batch_size=a.batch_size,
                   lr=a.lr, threads=a.threads, weight_decay=a.weight_decay, max_seconds=a.max_seconds, init=a.init,
-                  hidden=a.hidden, aux_weight=a.aux_weight)
+                  hidden=a.hidden, aux_weight=a.aux_weight, init_net=init_net)
     except (OSError, ValueError, KeyError) as e:
         return _fail(str(e))
     _print(m | {"checkpoint": a.out})

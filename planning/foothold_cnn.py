@@ -337,13 +337,14 @@ def _load_many(dirs) -> dict:
 def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool = True,
           batch_size: int = 512, lr: float = 2e-2, threads: int = 1, log=None, weight_decay: float = 1e-4,
           max_seconds: float | None = None, k: int = 2, hidden: int = 12, init=None,
-          aux_weight: float = 1.0) -> dict:
+          aux_weight: float = 1.0, init_net=None) -> dict:
     """Train a :class:`FootholdNet` on one or more dataset directories; resumable.
 
     ``out_ckpt`` gets the best held-out checkpoint (10 % of the terrain instances held out);
     ``<out_ckpt>.last.pt`` the latest epoch's with the optimiser's state; ``init`` names a
-    checkpoint to start from (its weights; missing ones keep their start), or ``"labeller"``
-    the labeller's rule (:func:`~footfall.planning.foothold_init.labeller_net`). The loss adds
+    checkpoint to start from (its weights; missing ones keep their start); ``init_net`` a
+    :class:`FootholdNet` to start from instead (``init`` then only names it in the checkpoint:
+    ``"labeller"`` with :func:`~footfall.planning.foothold_init.labeller_net`). The loss adds
     ``aux_weight`` times the validity head's (:func:`aux_loss` on the labeller's masks of every
     cell, recomputed from the submaps: what the labeller rejects). ``epochs=0`` writes the start
     itself as the checkpoint, scored on the held-out split. If ``<out_ckpt>.last.pt`` exists,
@@ -365,9 +366,8 @@ def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool
     with torch.no_grad():  # start from each leg's label frequencies (the nominal foothold's rate)
         counts = np.stack([np.bincount(y_all[tr][:, leg], minlength=N_CLASSES) for leg in range(4)]) + 1.0
         net.prior.copy_(torch.from_numpy(np.log(counts / counts.sum(axis=1, keepdims=True)).astype(np.float32)))
-    if init == "labeller":  # the labeller's rule written into the weights (foothold_init)
-        from .foothold_init import labeller_net
-        net = labeller_net(k, hidden)
+    if init_net is not None:  # e.g. the labeller's rule written into the weights (foothold_init)
+        net = init_net
     elif init is not None:
         ck = _read(Path(init))
         net.load_state_dict(ck["state_dict"], strict=False)

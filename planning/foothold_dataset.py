@@ -276,17 +276,6 @@ class HeuristicFootholdSelector:
         return OFFSETS[self.select_classes(submaps)]
 
 
-def make_selector(kind: str = "cnn", checkpoint=None):
-    """``"heuristic"`` or ``"cnn"`` (the shipped checkpoint unless ``checkpoint`` names one)."""
-    k = str(kind).lower()
-    if k == "heuristic":
-        return HeuristicFootholdSelector()
-    if k == "cnn":
-        from .foothold_cnn import CnnFootholdSelector
-        return CnnFootholdSelector.load(checkpoint)
-    raise ValueError(f"unknown foothold selector '{kind}'; valid: cnn, heuristic")
-
-
 def select_footholds(height_map: HeightMap, cog_xy, yaw: float, selector,
                      stance: NominalStance = EFFICIENT) -> np.ndarray:
     """(4, 3) world footholds (x, y, ground z) the selector picks around the stance at a COG pose."""

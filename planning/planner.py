@@ -307,7 +307,7 @@ def _selector(foothold):
     if foothold is None or (isinstance(foothold, str) and foothold == "planner"):
         return None
     if isinstance(foothold, str):
-        from .foothold_dataset import make_selector
+        from .footholds import make_selector
         try:
             return make_selector(foothold)
         except ValueError as e:

@@ -60,7 +60,7 @@ def test_labeller_start_picks_the_labels(held_out):
 def test_epochs_zero_writes_the_start(tmp_path):
     from footfall.planning.foothold_cnn import train
     fd.build_dataset(24, 8, tmp_path / "d", progress=False, per_terrain=12)
-    m = train(tmp_path / "d", tmp_path / "z.pt", epochs=0, init="labeller", progress=False)
+    m = train(tmp_path / "d", tmp_path / "z.pt", epochs=0, init="labeller", init_net=labeller_net(), progress=False)
     assert m["done"] and m["epoch"] == 0 and not (tmp_path / "z.last.pt").exists()
     net, meta = load_checkpoint(tmp_path / "z.pt")
     assert meta["epoch"] == 0 and meta["init"] == "labeller"
@@ -138,13 +138,14 @@ def test_train_writes_checkpoints(tmp_path):
     assert sel.meta["epoch"] >= 1
     # resumable: a run cut after one batch goes on from there, inside the epoch, to the same weights
     from footfall.planning.foothold_cnn import train
-    kw = dict(epochs=2, seed=0, progress=False, batch_size=16, init="labeller")
-    part = train(tmp_path / "d", tmp_path / "r.pt", max_seconds=0, **kw)
+    def kw():  # a fresh start each call, as the command line builds it
+        return dict(epochs=2, seed=0, progress=False, batch_size=16, init="labeller", init_net=labeller_net())
+    part = train(tmp_path / "d", tmp_path / "r.pt", max_seconds=0, **kw())
     assert part["epochs_done"] == 0 and not part["done"] and not (tmp_path / "r.pt").exists()
     while not part["done"]:
-        part = train(tmp_path / "d", tmp_path / "r.pt", max_seconds=0, **kw)
+        part = train(tmp_path / "d", tmp_path / "r.pt", max_seconds=0, **kw())
     assert part["epochs_done"] == 2
-    full = train(tmp_path / "d", tmp_path / "u.pt", **kw)
+    full = train(tmp_path / "d", tmp_path / "u.pt", **kw())
     assert full["done"] and full["epochs_done"] == 2
     a = torch.load(tmp_path / "r.last.pt", weights_only=True)["state_dict"]
     b = torch.load(tmp_path / "u.last.pt", weights_only=True)["state_dict"]

@@ -126,12 +126,13 @@ def test_select_footholds_on_a_map():
     h = np.zeros((300, 200))
     h[140:147, :] = -0.2  # a ditch under the front feet's nominal footholds (x = 0.40..0.46)
     hm = HeightMap(h, 0.01, (-1.0, -1.0))
-    sel = fd.make_selector("heuristic")
+    from footfall.planning.footholds import make_selector
+    sel = make_selector("heuristic")
     f = fd.select_footholds(hm, (0.0, 0.0), 0.0, sel)
     nominal = EFFICIENT.world_footholds((0.0, 0.0))
     assert f.shape == (4, 3) and np.allclose(f[2:, :2], nominal[2:]) and np.allclose(f[:, 2], 0.0)
     assert np.all((f[:2, 0] < 0.38) | (f[:2, 0] > 0.48))  # front feet clear of the ditch and its rim
     with pytest.raises(ValueError, match="unknown foothold selector"):
-        fd.make_selector("oracle")
-    cnn = fd.make_selector("cnn")
+        make_selector("oracle")
+    cnn = make_selector("cnn")
     assert cnn.select(fd.extract_submaps(hm, nominal, 0.0)).shape == (4, 2)
