@@ -304,16 +304,6 @@ class _StartAction(argparse.Action):
         setattr(namespace, self.dest, tuple(values))
 
 
-def _difficulty(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
-    if not (math.isfinite(v) and 0.0 <= v <= 1.0):
-        raise argparse.ArgumentTypeError(f"{text}: must be a number in [0, 1]")
-    return v
-
-
 def cmd_terrain(args) -> int:
     from pathlib import Path
 
@@ -336,6 +326,7 @@ def cmd_terrain(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from footfall.campaign import difficulty_arg
     from footfall.runner import BACKENDS, STATE_SOURCES, VMC_MODES, scenario_names
 
     ap = _Parser(prog="footfall", description="Torque-controlled quadruped locomotion.",
@@ -481,20 +472,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", metavar="PLAN.png")
     p.set_defaults(func=cmd_plan)
 
-    t = sub.add_parser("trials", help="seeded trials in parallel, a Table I-style result")
+    t = sub.add_parser("trials", help="seeded trials in parallel: a Table I-style result, or a terrain campaign",
+                       description="Seeded runs of one course (--scenario), of height maps (--terrain FILE, "
+                                   "--terrains DIR) or of generated courses (--generate KIND --levels K): success "
+                                   "and speed as a table, a JSON report (--report) and, for terrain campaigns, a "
+                                   "plot of success against difficulty (--plot). Exit 0 when the trials ran "
+                                   "(whatever their outcomes), 2 on bad input, 4 on an internal error.")
     t.add_argument("--robot", default="hyq", choices=ROBOTS)
-    t.add_argument("--scenario", default="pallet", choices=scenario_names())
-    t.add_argument("--trials", type=int, default=10)
+    t.add_argument("--scenario", default=None, choices=scenario_names(), help="a built-in course (default pallet)")
+    t.add_argument("--trials", type=int, default=10,
+                   help="runs per course (seeds SEED ... SEED+N-1); --generate: courses per kind and level")
     t.add_argument("--seed", type=_seed, default=0, help="first seed; trial i uses seed + i")
     t.add_argument("--workers", type=int, default=2)
     t.add_argument("--vmc", default="lstsq", choices=VMC_MODES)
     t.add_argument("--state", default="ekf", choices=STATE_SOURCES)
     t.add_argument("--duration", type=_duration, default=None, metavar="S",
                    help="time limit per run, simulated seconds, at most 86400 (default: as footfall run)")
-    t.add_argument("--ray", nargs="?", const="auto", metavar="ADDRESS", help="spread trials over a Ray cluster")
-    t.add_argument("--report", metavar="TABLE.json")
-    from footfall.trials import add_pegasus_arguments
-    add_pegasus_arguments(t)
+    t.add_argument("--start", nargs="+", type=_finite, action=_StartAction, metavar="X_Y_YAW",
+                   help="X Y [YAW]: start pose of every run (as footfall run)")
+    t.add_argument("--goal", nargs=2, type=_finite, metavar=("X", "Y"), help="goal of every run (as footfall run)")
+    t.add_argument("--report", metavar="REPORT.json", help="the JSON report (an existing one only with --overwrite)")
+    from footfall.trials import add_common_arguments
+    add_common_arguments(t)
     t.set_defaults(func=cmd_trials)
 
     tr = sub.add_parser("terrain", help="generated height maps for --terrain (footfall terrain generate -h)")
@@ -502,7 +501,7 @@ def build_parser() -> argparse.ArgumentParser:
         "generate", help="a course of one kind at a difficulty (0-1), as .npy + sidecar .json")
     tg.add_argument("--kind", required=True, choices=["rough", "stairs", "gaps", "stones", "ramps", "mixed"],
                     help="what difficulty scales is listed per kind in the README")
-    tg.add_argument("--difficulty", type=_difficulty, default=0.5, metavar="D", help="0 (easiest) to 1 (default 0.5)")
+    tg.add_argument("--difficulty", type=difficulty_arg, default=0.5, metavar="D", help="0 (easiest) to 1 (default 0.5)")
     tg.add_argument("--seed", type=_seed, default=0)
     tg.add_argument("--out", required=True, metavar="FILE.npy")
     tg.add_argument("--overwrite", action="store_true", help="replace an existing FILE.npy / FILE.json")

@@ -9,8 +9,10 @@ worker count or on the order the runs finish in). A progress bar goes to stderr.
      "avg_speed_cm_s" (mean over the successful trials), "avg_speed_all_cm_s", "paper": {...} | None,
      "wall_time_s", "table" (markdown), "runs": [{"seed", "outcome", "reason", "report"}, ...]}
 
-``ray_address`` (``--ray [ADDRESS]``) spreads the same runs over a Ray cluster instead (the
-optional extra ``footfall[ray]``); ray is imported only then.
+``ray_address`` (``--ray [ADDRESS]``) spreads the same runs over Ray instead (the optional extra
+``footfall[ray]``; ray is imported only then): no address starts a local instance, an address
+joins that cluster. Terrain campaigns (``--terrain``, ``--terrains``, ``--generate``) are
+``footfall/campaign.py``; they use the same workers.
 """
 from __future__ import annotations
 
@@ -34,20 +36,25 @@ class TrialsError(Exception):
     """A user mistake (bad counts, ray missing): one clear message."""
 
 
-def _one(args: tuple) -> dict:
-    """Worker body: one seeded run; never raises (a crash is an outcome of its own)."""
-    robot, scenario, seed, duration, extra, goal, options = args
+def _one(job: dict) -> dict:
+    """Worker body: one seeded run; never raises (a crash is an outcome of its own).
+
+    ``job``: robot, scenario, seed, and optionally duration, extra, goal, start, terrain (a
+    height-map file on this machine) and options (RunOptions fields: vmc, state, noise, ...)."""
+    seed = job["seed"]
     try:
         import contextlib
 
         from footfall.runner import RunOptions, run
 
-        opt = RunOptions(robot=robot, scenario=scenario, seed=seed, progress=False,
-                         goal=tuple(goal) if goal is not None else None, extra=dict(extra or {}))
-        for k, v in (options or {}).items():  # vmc, state, noise: RunOptions fields
+        goal, start = job.get("goal"), job.get("start")
+        opt = RunOptions(robot=job["robot"], scenario=job.get("scenario") or "flat", seed=seed, progress=False,
+                         terrain=job.get("terrain"), goal=tuple(goal) if goal is not None else None,
+                         start=tuple(start) if start is not None else None, extra=dict(job.get("extra") or {}))
+        for k, v in (job.get("options") or {}).items():  # vmc, state, noise: RunOptions fields
             setattr(opt, k, v)
-        if duration is not None:
-            opt.duration = duration
+        if job.get("duration") is not None:
+            opt.duration = job["duration"]
         with open(os.devnull, "w") as null, contextlib.redirect_stdout(null):
             rep = run(opt)
         outcome = "success" if rep.get("success") else "failure"
@@ -102,44 +109,65 @@ class _Bar:
 def _note(r: dict) -> str:
     rep = r.get("report") or {}
     v = f", {rep['avg_speed_cm_s']:.2f} cm/s" if "avg_speed_cm_s" in rep else ""
-    return f"seed {r['seed']}: {r['outcome']} - {r['reason']}{v}"
+    where = f"{r['course']} " if r.get("course") else ""
+    return f"{where}seed {r['seed']}: {r['outcome']} - {r['reason']}{v}"
 
 
-def _run_local(jobs: list, workers: int, bar: _Bar) -> list:
+def _finish(r: dict, bar: _Bar, results: list, on_result) -> None:
+    results.append(r)
+    bar.step(r["outcome"] == "success", _note(r))
+    if on_result is not None:
+        on_result(r)
+
+
+def _run_local(jobs: list, workers: int, bar: _Bar, fn=_one, on_result=None) -> list:
+    """``fn(job)`` for every job, in ``workers`` fresh processes (one per job); ``on_result`` is
+    called in this process with each result as it comes."""
     results = []
     if workers <= 1:
         for j in jobs:
-            r = _one(j)
-            results.append(r)
-            bar.step(r["outcome"] == "success", _note(r))
+            _finish(fn(j), bar, results, on_result)
         return results
     ctx = mp.get_context("spawn")
     with ctx.Pool(processes=workers, initializer=_quiet_worker, maxtasksperchild=1) as pool:
-        for r in pool.imap_unordered(_one, jobs):
-            results.append(r)
-            bar.step(r["outcome"] == "success", _note(r))
+        for r in pool.imap_unordered(fn, jobs):
+            _finish(r, bar, results, on_result)
     return results
 
 
-def _run_ray(jobs: list, address: str | None, bar: _Bar) -> list:
+def _run_ray(jobs: list, address: str | None, bar: _Bar, fn=_one, on_result=None, workers: int = 1) -> list:
+    """The same jobs as Ray tasks, each in a fresh worker process (``max_calls=1``, as the local
+    pool's ``maxtasksperchild=1``). ``address`` None or empty: a local Ray instance of ``workers``
+    CPUs on 127.0.0.1, shut down at the end; else that cluster (``auto``: the one ``ray start``
+    left on this machine or ``RAY_ADDRESS``)."""
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # nothing leaves the machine
     try:
         import ray
     except ImportError:
         raise TrialsError("--ray needs the optional extra: pip install 'footfall[ray]' (or pip install ray)") from None
+    started = False
     try:
         if not ray.is_initialized():
-            ray.init(address=address or None, ignore_reinit_error=True, log_to_driver=False)
+            if address:
+                ray.init(address=address, log_to_driver=False)
+            else:
+                ray.init(address="local", num_cpus=max(1, workers), include_dashboard=False,
+                         _node_ip_address="127.0.0.1", log_to_driver=False)
+                started = True
     except Exception as e:  # noqa: BLE001
-        raise TrialsError(f"cannot connect to the Ray cluster{' at ' + address if address else ''}: {e}") from None
-    remote = ray.remote(_one)
-    pending = [remote.remote(j) for j in jobs]
-    results = []
-    while pending:
-        ready, pending = ray.wait(pending, num_returns=1)
-        r = ray.get(ready[0])
-        results.append(r)
-        bar.step(r["outcome"] == "success", _note(r))
-    return results
+        where = f" at {address}" if address else " (a local instance)"
+        raise TrialsError(f"cannot start or join Ray{where}: {' '.join(str(e).split())[:300]}") from None
+    try:
+        remote = ray.remote(max_calls=1, num_cpus=1)(fn)
+        pending = [remote.remote(j) for j in jobs]
+        results = []
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            _finish(ray.get(ready[0]), bar, results, on_result)
+        return results
+    finally:
+        if started:
+            ray.shutdown()
 
 
 def table(report: dict) -> str:
@@ -170,13 +198,14 @@ def run_trials(robot: str, scenario: str, trials: int, seed: int = 0, workers: i
                ray_address: str | None = None, progress: bool = True, duration: float | None = DURATION,
                extra: dict | None = None, use_ray: bool | None = None, goal=None,
                vmc: str | None = None, state: str | None = None, noise: bool | None = None,
-               stance: str | None = None, foothold: str | None = None, label: str | None = None) -> dict:
+               stance: str | None = None, foothold: str | None = None, label: str | None = None,
+               start=None) -> dict:
     """Run ``trials`` seeded runs (seeds ``seed`` ...) and return the report (see module doc).
 
-    ``ray_address`` given (or ``use_ray``) runs them on Ray; an empty address means a local
-    Ray instance / the cluster in ``RAY_ADDRESS``. ``duration`` is the run time limit (simulated
-    seconds), ``goal`` an (x, y) replacing the course's own; ``vmc``, ``state``, ``noise`` the
-    run options of that name (None: ``footfall run``'s defaults).
+    ``ray_address`` given (or ``use_ray``) runs them on Ray; an empty address starts a local
+    Ray instance (see ``_run_ray``). ``duration`` is the run time limit (simulated
+    seconds), ``goal`` an (x, y) and ``start`` an (x, y[, yaw]) replacing the course's own;
+    ``vmc``, ``state``, ``noise`` the run options of that name (None: ``footfall run``'s defaults).
     """
     if trials < 1:
         raise TrialsError(f"--trials must be at least 1, got {trials}")
@@ -194,11 +223,12 @@ def run_trials(robot: str, scenario: str, trials: int, seed: int = 0, workers: i
     known = {f.name for f in fields(RunOptions)}
     options = {k: v for k, v in (("vmc", vmc), ("state", state), ("noise", noise), ("stance", stance),
                                  ("foothold", foothold)) if v is not None and k in known}
-    jobs = [(robot, scenario, seed + i, duration, extra, goal, options) for i in range(trials)]
+    jobs = [{"robot": robot, "scenario": scenario, "seed": seed + i, "duration": duration, "extra": extra,
+             "goal": goal, "start": start, "options": options} for i in range(trials)]
     t0 = time.perf_counter()
     bar = _Bar(trials, label or f"{robot} {scenario}", progress)
     if use_ray or ray_address is not None:
-        results = _run_ray(jobs, ray_address, bar)
+        results = _run_ray(jobs, ray_address, bar, workers=workers)
     else:
         results = _run_local(jobs, min(workers, trials), bar)
     results.sort(key=lambda r: r["seed"])
@@ -310,30 +340,52 @@ def plot_cot_cycles(cmp: dict, path) -> None:
 
 
 def main_args(args) -> int:
-    """``footfall trials`` from parsed arguments (robot, scenario, trials, seed, workers and,
-    when present, duration, vmc, state, noise, ray, report, quiet): prints the table, writes the
-    JSON report; a user mistake is one line on stderr and exit code 2."""
+    """``footfall trials`` from parsed arguments (robot, scenario or a terrain source, trials, seed,
+    workers and, when present, duration, vmc, state, noise, start, goal, ray, report, plot,
+    overwrite, quiet): prints the table, writes the JSON report (and plot); a user mistake is one
+    line on stderr and exit code 2. An existing report or plot is replaced only with --overwrite
+    (or, the report, continued with --resume)."""
+    from footfall import campaign
     from footfall.outputs import Output, OutputError, check_outputs, write_json
 
     g = lambda name, default=None: getattr(args, name, default)  # noqa: E731
+    hint = ", pass --overwrite to replace it"
     try:  # before the trials: their result must be writable
-        check_outputs([Output("--report", g("report")), Output("--plot", g("plot"))])
+        inputs = [("the terrain file (--terrain)", g("terrain"))] if g("terrain") else []
+        check_outputs([Output("--report", g("report"), bool(g("overwrite") or g("resume")),
+                              hint + (" or --resume to continue it" if campaign.requested(args) else "")),
+                       Output("--plot", g("plot"), bool(g("overwrite")), hint)], inputs)
     except OutputError as e:
         sys.stderr.write(f"footfall trials: error: {e}\n")
         return 2
     try:
         kw = dict(duration=g("duration") if g("duration") is not None else DURATION,
                   vmc=g("vmc"), state=g("state"), noise=g("noise"), foothold=g("foothold"))
+        if campaign.requested(args):
+            if g("compare_stances"):
+                raise TrialsError("--compare-stances runs a --scenario; it does not take a terrain campaign")
+            options = {k: v for k, v in (("vmc", kw["vmc"]), ("state", kw["state"]), ("noise", kw["noise"]),
+                                         ("stance", g("stance")), ("foothold", kw["foothold"])) if v is not None}
+            options["duration_s"] = kw["duration"]
+            return campaign.main_args(args, options)
+        if g("resume") or g("max_runs") is not None:
+            raise TrialsError("--resume and --max-runs continue terrain campaigns (--terrain, --terrains, --generate)")
+        if g("levels") is not None or g("difficulty"):
+            raise TrialsError("--levels and --difficulty choose the generated courses: add --generate KIND")
+        scenario = g("scenario") or "pallet"
+        start, goal = g("start"), g("goal")
         if g("compare_stances"):
             if g("stance"):
                 raise TrialsError("--compare-stances runs both stances; leave out --stance")
-            rep = compare_stances(args.robot, args.scenario, args.trials, args.seed, args.workers,
-                                  progress=not g("quiet", False), plot=g("plot"), ray_address=g("ray"), **kw)
+            rep = compare_stances(args.robot, scenario, args.trials, args.seed, args.workers,
+                                  progress=not g("quiet", False), plot=g("plot"), ray_address=g("ray"),
+                                  start=start, goal=goal, **kw)
         else:
             if g("plot"):
-                raise TrialsError("--plot draws the COT per gait cycle of --compare-stances; add that flag")
-            rep = run_trials(args.robot, args.scenario, args.trials, args.seed, args.workers,
-                             ray_address=g("ray"), progress=not g("quiet", False), stance=g("stance"), **kw)
+                raise TrialsError("--plot draws the COT per gait cycle of --compare-stances, or success against "
+                                  "difficulty of a terrain campaign; add one of those")
+            rep = run_trials(args.robot, scenario, args.trials, args.seed, args.workers, ray_address=g("ray"),
+                             progress=not g("quiet", False), stance=g("stance"), start=start, goal=goal, **kw)
     except TrialsError as e:
         sys.stderr.write(f"footfall trials: error: {e}\n")
         return 2
@@ -359,7 +411,7 @@ def add_arguments(ap) -> None:
     from footfall.robots import ROBOTS
     from footfall.runner import scenario_names
     ap.add_argument("--robot", default="hyq", choices=ROBOTS)
-    ap.add_argument("--scenario", default="pallet", choices=scenario_names())
+    ap.add_argument("--scenario", default=None, choices=scenario_names(), help="a course (default pallet)")
     ap.add_argument("--trials", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0, help="first seed; trial i uses seed + i")
     ap.add_argument("--workers", type=int, default=max(1, os.cpu_count() or 1))
@@ -368,9 +420,17 @@ def add_arguments(ap) -> None:
     ap.add_argument("--report", metavar="FILE.json")
     ap.add_argument("--vmc", default=None, help="foot-force distribution (default: footfall run's)")
     ap.add_argument("--state", default=None, help="state source (default: footfall run's)")
+    add_common_arguments(ap)
+
+
+def add_common_arguments(ap) -> None:
+    """The options ``footfall trials`` and ``python -m footfall.trials`` share."""
+    from footfall import campaign
     ap.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
-                    help="run on a Ray cluster (optional extra footfall[ray]); no address: local/RAY_ADDRESS")
+                    help="run on Ray (optional extra footfall[ray]): no ADDRESS starts a local instance on "
+                         "127.0.0.1 (--workers CPUs), an ADDRESS (host:port, or auto) joins that cluster")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    campaign.add_arguments(ap)
     add_pegasus_arguments(ap)
 
 
@@ -382,7 +442,8 @@ def add_pegasus_arguments(ap) -> None:
                     help="footholds from the planner's search (default), the CNN or its labeller")
     ap.add_argument("--compare-stances", action="store_true",
                     help="run the seeds with the efficient and the baseline stance; print the COT of each")
-    ap.add_argument("--plot", metavar="COT.png", help="with --compare-stances: COT per gait cycle (Fig. 9)")
+    ap.add_argument("--plot", metavar="FILE.png", help="with --compare-stances: COT per gait cycle (Fig. 9); with a "
+                    "terrain campaign: success against difficulty")
 
 
 if __name__ == "__main__":

@@ -72,6 +72,24 @@ def slope_of(difficulty: float) -> float:
     return 4.0 + 16.0 * difficulty
 
 
+def describe(kind: str, difficulty: float) -> str:
+    """What ``difficulty`` means for ``kind``, in a few words ("rise 10 cm")."""
+    d = float(difficulty)
+    if kind == "rough":
+        return f"blocks <= {100 * (0.02 + 0.08 * d):.0f} cm, undulation {100 * (0.005 + 0.03 * d):.1f} cm"
+    if kind == "stairs":
+        return f"4 x {100 * rise_of(d):.0f} cm up and down"
+    if kind == "gaps":
+        return f"3 trenches {100 * gap_width_of(d):.0f} cm wide"
+    if kind == "stones":
+        return f"stones {100 * (0.30 - 0.10 * d):.0f} cm, gaps {100 * (0.02 + 0.08 * d):.0f} cm"
+    if kind == "ramps":
+        return f"{slope_of(d):.0f} deg up and down"
+    if kind == "mixed":
+        return f"rough, stairs {100 * rise_of(d):.0f} cm, gap {100 * gap_width_of(d):.0f} cm, {slope_of(d):.0f} deg"
+    raise ValueError(f"unknown terrain kind '{kind}'")
+
+
 # ------------------------------------------------------------------ sections: (profile, meta)
 # Each section builder returns heights (n, ny) starting at height 0 relative to the course so far,
 # and facts; sections are laid one after another along x.

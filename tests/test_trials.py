@@ -6,9 +6,19 @@ import pytest
 from footfall.trials import PAPER, TrialsError, run_trials
 
 
-def test_two_short_trials_in_two_workers():
-    rep = run_trials("hyq", "flat", trials=2, seed=3, workers=2, progress=False, duration=12.0,
-                     goal=(0.30, 0.0))
+SHORT = dict(trials=2, seed=3, workers=2, progress=False, duration=12.0, goal=(0.30, 0.0))
+# what a lock-step run decides is the same in any process; wall-clock figures are not
+SAME = ("success", "reason", "distance_m", "goal_error_m", "avg_speed_cm_s", "sim_time_s", "steps", "falls",
+        "base_height_min_m", "max_roll_pitch_rad")
+
+
+@pytest.fixture(scope="module")
+def local():
+    return run_trials("hyq", "flat", **SHORT)
+
+
+def test_two_short_trials_in_two_workers(local):
+    rep = local
     json.dumps(rep)  # the report is plain JSON
     assert rep["trials"] == 2 and rep["workers"] == 2 and rep["backend"] == "local"
     assert 0.0 <= rep["success_rate"] <= 1.0
@@ -45,3 +55,14 @@ def test_ray_missing_is_a_clear_error(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_ray)
     with pytest.raises(TrialsError, match=r"footfall\[ray\]"):
         run_trials("hyq", "flat", trials=1, progress=False, ray_address="")
+
+
+def test_ray_local_instance_gives_the_local_workers_results(local):
+    pytest.importorskip("ray", reason="ray is not installed (the optional extra: pip install 'footfall[ray]')")
+    rep = run_trials("hyq", "flat", ray_address="", **SHORT)  # no address: a local instance, shut down after
+    assert rep["backend"] == "ray" and [r["seed"] for r in rep["runs"]] == [3, 4]
+    for a, b in zip(local["runs"], rep["runs"]):
+        assert a["outcome"] == b["outcome"] == "success", (a["reason"], b["reason"])
+        assert {k: a["report"][k] for k in SAME} == {k: b["report"][k] for k in SAME}
+    import ray
+    assert not ray.is_initialized()
