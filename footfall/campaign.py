@@ -170,13 +170,15 @@ def courses_and_jobs(args, options: dict) -> tuple[dict, list[dict]]:
         kinds = list(dict.fromkeys(g("generate")))
         ds = difficulties_of(g("levels"), g("difficulty"))
         desc.update(kinds=kinds, difficulties=ds)
-        courses = [(generated_course(k, d, seed + i), seed + i) for k in kinds for d in ds for i in range(n)]
+        # course by course over every kind and level: a campaign cut short (--max-runs) still
+        # has each (kind, level) with about the same number of runs
+        courses = [(generated_course(k, d, seed + i), seed + i) for i in range(n) for k in kinds for d in ds]
     else:
         files = [file_course(g("terrain"))] if g("terrain") else dir_courses(g("terrains"))
         desc.update(kinds=list(dict.fromkeys(c["kind"] for c in files)),
                     difficulties=sorted({c["difficulty"] for c in files if c["difficulty"] is not None}),
                     files=[c["course"] for c in files])
-        courses = [(c, seed + i) for c in files for i in range(n)]
+        courses = [(c, seed + i) for i in range(n) for c in files]
     checked = set()
     for c, _ in courses:
         if (start or goal) and c["course"] not in checked:
