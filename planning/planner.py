@@ -218,12 +218,54 @@ def _shorten_step(robot_cfg, o: PlannerOptions, stances: list, legs: list, i: in
     return q, m, fits, body
 
 
+def ground_slope(search, xy: np.ndarray, d: float = 0.02) -> np.ndarray:
+    """Slope of the ground itself [rad] at each point ``xy`` (n, 2): from the height differences
+    ``d`` ahead and behind along x and y, the smaller where they agree in sign, else 0 (a step
+    edge beside a level tread is no slope)."""
+    xy = np.atleast_2d(np.asarray(xy, float))
+    g = []
+    for ax in (0, 1):
+        e = np.zeros(2)
+        e[ax] = d
+        h0, hp, hm = search.ground(xy), search.ground(xy + e), search.ground(xy - e)
+        fwd, bwd = hp - h0, h0 - hm
+        g.append(np.where(fwd * bwd > 0, np.sign(fwd) * np.minimum(np.abs(fwd), np.abs(bwd)), 0.0) / d)
+    return np.arctan(np.hypot(g[0], g[1]))
+
+
+def on_slope(search, stance: np.ndarray, bp: BodyPoseParams, spacing: float = 0.02) -> bool:
+    """Whether the ground under ``stance`` is a slope (a ramp), not level treads: on the lines
+    hind -> front and left -> right between the feet, a quarter or more of the ground slopes more
+    than ``bp.slope_min`` (a stance may span a whole ramp with its feet on the flat at either end)."""
+    if bp.slope_tilt is None or search is None:
+        return False
+    f = np.asarray(stance, float)[:, :2]
+    pts = []
+    for a, b in ((f[[2, 3]].mean(axis=0), f[[0, 1]].mean(axis=0)), (f[[0, 2]].mean(axis=0), f[[1, 3]].mean(axis=0))):
+        n = max(2, int(np.hypot(*(b - a)) / spacing) + 1)
+        pts.append(a + np.linspace(0.0, 1.0, n)[:, None] * (b - a))
+    return bool(np.mean(ground_slope(search, np.vstack(pts)) > bp.slope_min) >= 0.25)
+
+
+def _slope_options(o: PlannerOptions) -> PlannerOptions:
+    """``o`` with the body's tilt clamped at ``slope_tilt`` (see :class:`BodyPoseParams`)."""
+    from dataclasses import replace
+    return replace(o, body_pose=replace(o.body_pose, max_tilt=min(o.body_pose.max_tilt, o.body_pose.slope_tilt)))
+
+
 def _pose_states(robot_cfg, o: PlannerOptions, stances: list, legs: list, margin: float, info: dict,
                  prev_body, search=None):
-    """States for stances[0] -> stances[1] -> ... where legs[i] reaches stances[i + 1]."""
+    """States for stances[0] -> stances[1] -> ... where legs[i] reaches stances[i + 1]; on a
+    slope (:func:`on_slope`, the stance before or after the swing) the body tilts at most
+    ``slope_tilt``."""
     states = []
+    sloped = [on_slope(search, st, o.body_pose) for st in stances]
+    o_slope = _slope_options(o) if any(sloped) else o
     for i, leg in enumerate(legs):
-        q, m, fits, body = _shorten_step(robot_cfg, o, stances, legs, i, margin, search, info)
+        oi = o_slope if sloped[i] or sloped[i + 1] else o
+        if oi is not o:
+            info["slope_states"] = info.get("slope_states", 0) + 1
+        q, m, fits, body = _shorten_step(robot_cfg, oi, stances, legs, i, margin, search, info)
         cur, nxt = stances[i], stances[i + 1]
         if not fits:
             info["margin_violations"] += 1
@@ -326,6 +368,17 @@ def plan(height_map: HeightMap, robot_cfg, start_xyyaw, goal_xy, options=None) -
     return plan_with_info(height_map, robot_cfg, start_xyyaw, goal_xy, options)[0]
 
 
+def _planned_on_slope(shift: State, swing: State, robot_cfg, bp: BodyPoseParams) -> bool:
+    """Whether the plan tilted this shift's body at most ``slope_tilt`` (it stood on a slope):
+    its attitude is within that, and ``max_tilt`` would have tilted it more. The re-plan has no
+    map to ask, and keeps the plan's rule."""
+    if bp.slope_tilt is None or bp.slope_tilt >= bp.max_tilt:
+        return False
+    free = _shift_body(shift.stance, swing.stance, np.zeros(2), robot_cfg, bp).rpy[:2]
+    eps = 1e-9
+    return bool(np.max(np.abs(free)) > bp.slope_tilt + eps and np.max(np.abs(shift.body.rpy[:2])) <= bp.slope_tilt + eps)
+
+
 def replan_from(plan_: Plan, index: int, leg: int, foot, robot_cfg, options=None) -> Plan:
     """Local re-plan after a contact event of ``leg`` during (or at the end of) state ``index``.
 
@@ -366,7 +419,9 @@ def replan_from(plan_: Plan, index: int, leg: int, foot, robot_cfg, options=None
         s = states[j]
         if s.swing_leg is None and j + 1 < n and states[j + 1].swing_leg is not None:
             nxt = states[j + 1]
-            _, _, _, body = _shift(s.stance, nxt.swing_leg, nxt.stance, margin, robot_cfg, bp)
+            bpj = _slope_options(o).body_pose if _planned_on_slope(plan_.states[j], plan_.states[j + 1],
+                                                                      robot_cfg, bp) else bp
+            _, _, _, body = _shift(s.stance, nxt.swing_leg, nxt.stance, margin, robot_cfg, bpj)
             states[j] = State(s.stance, body, None, s.duration, s.clearance, s.outward)
             prev = states[j + 1]
             if j + 1 == end:  # the leg's next swing starts from the sensed foothold
