@@ -120,24 +120,63 @@ def _finish(r: dict, bar: _Bar, results: list, on_result) -> None:
         on_result(r)
 
 
+def _child(fn, job: dict, conn) -> None:
+    """A worker process: ``fn(job)`` sent back through ``conn``."""
+    _quiet_worker()
+    try:
+        conn.send(fn(job))
+    finally:
+        conn.close()
+
+
+def _died(job: dict, exitcode) -> dict:
+    """The result of a job whose process died without answering (a crash in native code, killed)."""
+    why = f"signal {-exitcode}" if isinstance(exitcode, int) and exitcode < 0 else f"exit code {exitcode}"
+    return {**{k: job[k] for k in ("course", "kind", "difficulty") if k in job}, "seed": job["seed"],
+            "outcome": "error", "reason": f"worker process died ({why})", "report": None}
+
+
 def _run_local(jobs: list, workers: int, bar: _Bar, fn=_one, on_result=None) -> list:
-    """``fn(job)`` for every job, in ``workers`` fresh processes (one per job); ``on_result`` is
-    called in this process with each result as it comes."""
+    """``fn(job)`` for every job, each in a fresh process (``spawn``), ``workers`` at a time;
+    ``on_result`` is called in this process with each result as it comes. A process that dies
+    without answering is an "error" outcome of its job; the others go on."""
+    from multiprocessing.connection import wait
+
     results = []
     if workers <= 1:
         for j in jobs:
             _finish(fn(j), bar, results, on_result)
         return results
     ctx = mp.get_context("spawn")
-    with ctx.Pool(processes=workers, initializer=_quiet_worker, maxtasksperchild=1) as pool:
-        for r in pool.imap_unordered(fn, jobs):
-            _finish(r, bar, results, on_result)
+    queue, running = list(jobs)[::-1], {}
+    try:
+        while queue or running:
+            while queue and len(running) < workers:
+                job = queue.pop()
+                here, there = ctx.Pipe(duplex=False)
+                p = ctx.Process(target=_child, args=(fn, job, there), daemon=True)
+                p.start()
+                there.close()
+                running[here] = (p, job)
+            for conn in wait(list(running)):
+                p, job = running.pop(conn)
+                try:
+                    r = conn.recv()
+                except (EOFError, OSError):
+                    r = None
+                conn.close()
+                p.join()
+                _finish(r if r is not None else _died(job, p.exitcode), bar, results, on_result)
+    finally:
+        for p, _ in running.values():
+            p.terminate()
+            p.join()
     return results
 
 
 def _run_ray(jobs: list, address: str | None, bar: _Bar, fn=_one, on_result=None, workers: int = 1) -> list:
-    """The same jobs as Ray tasks, each in a fresh worker process (``max_calls=1``, as the local
-    pool's ``maxtasksperchild=1``). ``address`` None or empty: a local Ray instance of ``workers``
+    """The same jobs as Ray tasks, each in a fresh worker process (``max_calls=1``, as each local
+    job has a process of its own). ``address`` None or empty: a local Ray instance of ``workers``
     CPUs on 127.0.0.1, shut down at the end; else that cluster (``auto``: the one ``ray start``
     left on this machine or ``RAY_ADDRESS``)."""
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # nothing leaves the machine

@@ -66,3 +66,18 @@ def test_ray_local_instance_gives_the_local_workers_results(local):
         assert {k: a["report"][k] for k in SAME} == {k: b["report"][k] for k in SAME}
     import ray
     assert not ray.is_initialized()
+
+
+def dies_on_odd_seeds(job):
+    import os
+    if job["seed"] % 2:
+        os._exit(7)  # as a crash in native code would: no answer
+    return {"seed": job["seed"], "outcome": "success", "reason": "fine", "report": {"avg_speed_cm_s": 1.0}}
+
+
+def test_a_worker_that_dies_is_an_error_outcome_not_a_hang():
+    from footfall.trials import _Bar, _run_local
+    jobs = [{"seed": s} for s in range(4)]
+    got = sorted(_run_local(jobs, 2, _Bar(4, "t", False), fn=dies_on_odd_seeds), key=lambda r: r["seed"])
+    assert [r["outcome"] for r in got] == ["success", "error", "success", "error"]
+    assert got[1]["reason"] == "worker process died (exit code 7)"
