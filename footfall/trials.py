@@ -198,11 +198,16 @@ def _run_ray(jobs: list, address: str | None, bar: _Bar, fn=_one, on_result=None
         raise TrialsError(f"cannot start or join Ray{where}: {' '.join(str(e).split())[:300]}") from None
     try:
         remote = ray.remote(max_calls=1, num_cpus=1)(fn)
-        pending = [remote.remote(j) for j in jobs]
-        results = []
+        job_of = {remote.remote(j): j for j in jobs}
+        pending, results = list(job_of), []
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
-            _finish(ray.get(ready[0]), bar, results, on_result)
+            try:
+                r = ray.get(ready[0])
+            except Exception as e:  # noqa: BLE001 - the worker died (RayTaskError, WorkerCrashedError)
+                r = _died(job_of[ready[0]], None)
+                r["reason"] = f"Ray task failed: {type(e).__name__}: {' '.join(str(e).split())[:200]}"
+            _finish(r, bar, results, on_result)
         return results
     finally:
         if started:
