@@ -34,10 +34,12 @@ class BodyPoseParams:
     alphas: tuple = (0.5, 0.35, 0.2, 0.0)  # from triangle centre towards the next stance's mean
     max_tilt: float = 0.35  # |roll|, |pitch| clamp [rad]
     # on sloped ground (ramps: a quarter or more of the ground between the feet slopes more than
-    # slope_min, planner.on_slope) the clamp is slope_tilt: HyQ's body pitched with a 20 degree ramp (0.35 rad)
-    # tipped over backwards at its foot (0.50 rad); at 0.2 it climbs. Stairs, pallets and stones
-    # have level treads: the clamp stays max_tilt there. None: off
-    slope_tilt: float | None = 0.2
+    # slope_min, planner.on_slope) the clamp is slope_tilt; None: the robot's [planning]
+    # slope_tilt, else none. HyQ (0.2): its tall body pitched with a 20 degree ramp (0.35 rad)
+    # tipped over backwards at its foot (0.50 rad); at 0.2 it climbs. Pegasus walks ramps at
+    # max_tilt (at 0.2 its EKF diverged on the way down). Stairs, pallets and stones have level
+    # treads: the clamp stays max_tilt there
+    slope_tilt: float | None = None
     slope_min: float = 0.15  # [rad]
     # kinematic reachability (closed-form IK, planning.kinematics): a shift whose body leaves a
     # joint of a stance foot or of the swing target closer than this to its limit [rad] is

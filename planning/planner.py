@@ -247,6 +247,17 @@ def on_slope(search, stance: np.ndarray, bp: BodyPoseParams, spacing: float = 0.
     return bool(np.mean(ground_slope(search, np.vstack(pts)) > bp.slope_min) >= 0.25)
 
 
+def _robot_slope_tilt(o: PlannerOptions, robot_cfg) -> PlannerOptions:
+    """``o`` with ``body_pose.slope_tilt`` from the robot's ``[planning]`` where the options leave it None."""
+    if o.body_pose.slope_tilt is not None:
+        return o
+    tilt = (getattr(robot_cfg, "planning", None) or {}).get("slope_tilt")
+    if tilt is None:
+        return o
+    from dataclasses import replace
+    return replace(o, body_pose=replace(o.body_pose, slope_tilt=float(tilt)))
+
+
 def _slope_options(o: PlannerOptions) -> PlannerOptions:
     """``o`` with the body's tilt clamped at ``slope_tilt`` (see :class:`BodyPoseParams`)."""
     from dataclasses import replace
@@ -283,7 +294,7 @@ def plan_with_info(height_map: HeightMap, robot_cfg, start_xyyaw, goal_xy, optio
     """:func:`plan`, plus what was computed on the way (cost maps, footsteps, timings)."""
     import time
 
-    o = _options(options)
+    o = _robot_slope_tilt(_options(options), robot_cfg)
     if o.algorithm is not None:
         o.body_path.algorithm = o.algorithm
     selector, fstats = _selector(o.foothold), {}  # (loading a checkpoint is not planning time)
@@ -390,7 +401,7 @@ def replan_from(plan_: Plan, index: int, leg: int, foot, robot_cfg, options=None
     Returns a new Plan (the input is not modified); ~2 ms for HyQ on this project's machine
     (``footfall bench plan``).
     """
-    o = _options(options)
+    o = _robot_slope_tilt(_options(options), robot_cfg)
     states = list(plan_.states)
     n = len(states)
     if not 0 <= index < n:

@@ -94,29 +94,31 @@ def test_stairs_and_ramps_plan_up_and_down(robot, kind, d):
 
 
 def test_the_body_tilts_less_on_a_ramp_than_on_stairs():
-    """On sloped ground (a 20 degree ramp) the body tilts at most slope_tilt (HyQ tipped over
-    backwards at 0.35 rad); on stairs' level treads the clamp stays max_tilt; a re-plan after a
-    touchdown keeps the plan's rule."""
-    from footfall.planning.body_pose import BodyPoseParams
+    """On sloped ground (a 20 degree ramp) HyQ's body tilts at most its [planning] slope_tilt (it
+    tipped over backwards at 0.35 rad); on stairs' level treads the clamp stays max_tilt; a
+    re-plan after a touchdown keeps the plan's rule; Pegasus has no such clamp."""
     from footfall.planning.planner import replan_from
     cfg = load_robot("hyq")
-    bp = BodyPoseParams()
+    slope_tilt = cfg.planning["slope_tilt"]
     t = G.generate("ramps", 1.0, 0)
     p, info = plan_with_info(HeightMap(t.heights, t.resolution, t.origin), cfg, t.start, t.goal)
     tilt = max(np.abs(s.body.rpy[:2]).max() for s in p.states)
-    assert info["slope_states"] > 10 and tilt <= bp.slope_tilt + 1e-9
+    assert info["slope_states"] > 10 and tilt <= slope_tilt + 1e-9
     off, _ = plan_with_info(HeightMap(t.heights, t.resolution, t.origin), cfg, t.start, t.goal,
-                            {"body_pose": {"slope_tilt": None}})
+                            {"body_pose": {"slope_tilt": 0.35}})
     assert max(np.abs(s.body.rpy[:2]).max() for s in off.states) > 0.3  # the feet slope 0.35 rad
-    k = next(i for i, s in enumerate(p.states) if s.swing_leg is not None and abs(s.body.rpy[1]) >= bp.slope_tilt - 1e-9)
+    k = next(i for i, s in enumerate(p.states) if s.swing_leg is not None and abs(s.body.rpy[1]) >= slope_tilt - 1e-9)
     foot = p.states[k].stance[p.states[k].swing_leg].copy()
     foot[2] += 0.01  # an early touchdown
     q = replan_from(p, k, p.states[k].swing_leg, foot, cfg)
-    assert max(np.abs(s.body.rpy[:2]).max() for s in q.states) <= bp.slope_tilt + 1e-9
+    assert max(np.abs(s.body.rpy[:2]).max() for s in q.states) <= slope_tilt + 1e-9
     s = G.generate("stairs", 11 / 12, 0)
     a, ia = plan_with_info(HeightMap(s.heights, s.resolution, s.origin), cfg, s.start, s.goal)
     b, _ = plan_with_info(HeightMap(s.heights, s.resolution, s.origin), cfg, s.start, s.goal,
-                          {"body_pose": {"slope_tilt": None}})
+                          {"body_pose": {"slope_tilt": 0.35}})
     assert ia.get("slope_states", 0) == 0
     assert all(np.array_equal(x.body.rpy, y.body.rpy) and np.array_equal(x.body.position, y.body.position)
                for x, y in zip(a.states, b.states))
+    peg = load_robot("pegasus")
+    _, ip = plan_with_info(HeightMap(t.heights, t.resolution, t.origin), peg, t.start, t.goal)
+    assert ip.get("slope_states", 0) == 0
