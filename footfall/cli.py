@@ -491,6 +491,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--start", nargs="+", type=_finite, action=_StartAction, metavar="X_Y_YAW",
                    help="X Y [YAW]: start pose of every run (as footfall run)")
     t.add_argument("--goal", nargs=2, type=_finite, metavar=("X", "Y"), help="goal of every run (as footfall run)")
+    t.add_argument("--watchdog-ms", type=_milliseconds, default=None, metavar="MS",
+                   help="as footfall run's (a lock-step tick this late in wall time latches damping: raise it on "
+                        "a machine whose processes may be paused)")
     t.add_argument("--report", metavar="REPORT.json", help="the JSON report (an existing one only with --overwrite)")
     from footfall.trials import add_common_arguments
     add_common_arguments(t)

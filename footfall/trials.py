@@ -409,7 +409,8 @@ def main_args(args) -> int:
             if g("compare_stances"):
                 raise TrialsError("--compare-stances runs a --scenario; it does not take a terrain campaign")
             options = {k: v for k, v in (("vmc", kw["vmc"]), ("state", kw["state"]), ("noise", kw["noise"]),
-                                         ("stance", g("stance")), ("foothold", kw["foothold"])) if v is not None}
+                                         ("stance", g("stance")), ("foothold", kw["foothold"]),
+                                         ("watchdog_ms", g("watchdog_ms"))) if v is not None}
             options["duration_s"] = kw["duration"]
             return campaign.main_args(args, options)
         if g("resume") or g("max_runs") is not None:
