@@ -1,14 +1,14 @@
 """``footfall info run.mcap``: channels, message counts, rates and duration of a log.
 
-Reads the file sequentially (``footfall.hal.replay.iter_messages``), so a file cut short by a
-killed run is read up to its last complete chunk; a file that is not MCAP, is corrupt or holds
-no complete chunk raises ``LogError`` with one message.
+Reads the file sequentially (``footfall.hal.log.reader.iter_messages``, through the ``mcap``
+library), so a file cut short by a killed run is read up to its last complete chunk; a file that
+is not MCAP, is corrupt or holds no complete chunk raises ``LogError`` with one message.
 """
 from __future__ import annotations
 
 import sys
 
-from footfall.hal.replay import LogError, ReadStatus, iter_messages
+from footfall.hal.log.reader import LogError, ReadStatus, iter_messages
 
 __all__ = ["LogError", "info", "format_info", "main"]
 

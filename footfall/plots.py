@@ -17,13 +17,13 @@ read back from the plotted matplotlib artists, so a test can check them against 
 """
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from footfall.hal.replay import LogError, ReadStatus, iter_messages, num, num_array
+from footfall.hal.log.reader import LogError, ReadStatus, decoded
+from footfall.hal.log.records import COMMAND, PLAN, REFERENCE, TIMING
 
 LEGS = ("LF", "RF", "LH", "RH")
 JOINTS = ("HAA", "HFE", "KFE")
@@ -39,48 +39,48 @@ class PlotFiles(list):
 
 
 def read_log(path, status: ReadStatus | None = None) -> dict:
-    """The series the plots use, straight from the log."""
-    topics = ("/control/command", "/control/reference", "/state/estimate", "/state/truth", "/timing",
-              "/planning/plan", "/motor/power")
+    """The series the plots use, straight from the log (each message decoded by its declaration)."""
+    topics = (COMMAND.topic, REFERENCE.topic, "/state/estimate", "/state/truth", TIMING.topic, PLAN.topic,
+              "/motor/power")
     acc: dict[str, list] = {t: [] for t in topics}
     st = status if status is not None else ReadStatus()
-    for c, _t, data in iter_messages(path, topics, st):
-        acc[c.topic].append(json.loads(data))
+    for topic, _t, m in decoded(path, topics, st):
+        acc[topic].append(m)
     out = {"metadata": st.metadata}
-    cm = acc["/control/command"]
+
+    def col(ms, k, dtype=None):
+        return np.array([m[k] for m in ms], dtype=dtype)
+
+    cm = acc[COMMAND.topic]
     if cm:
-        out["command"] = {"stamp_ns": np.array([m["stamp_ns"] for m in cm], dtype=np.int64)}
+        out["command"] = {"stamp_ns": col(cm, "stamp_ns", np.int64)}
         for k in ("tau_ff", "tau_fb", "tau_total"):
             if all(k in m for m in cm):
-                out["command"][k] = np.array([num_array(m[k]) for m in cm])
-    rf = acc["/control/reference"]
+                out["command"][k] = col(cm, k)
+    rf = acc[REFERENCE.topic]
     if rf:
-        out["reference"] = {"stamp_ns": np.array([m["stamp_ns"] for m in rf], dtype=np.int64),
-                            "stance": np.array([m["stance"] for m in rf], dtype=bool),
-                            "swing_leg": np.array([m["swing_leg"] for m in rf], dtype=int)}
+        out["reference"] = {"stamp_ns": col(rf, "stamp_ns", np.int64), "stance": col(rf, "stance", bool),
+                            "swing_leg": col(rf, "swing_leg", int)}
     for name in ("estimate", "truth"):
         ms = acc[f"/state/{name}"]
         if ms:
-            out[name] = {"stamp_ns": np.array([m["stamp_ns"] for m in ms], dtype=np.int64),
-                         "position": np.array([num_array(m["position"]) for m in ms]),
-                         "feet": np.array([[num_array(f) for f in m["feet"]] for m in ms]),
-                         "contacts": np.array([m["contacts"] for m in ms], dtype=bool)}
-    tm = acc["/timing"]
+            out[name] = {"stamp_ns": col(ms, "stamp_ns", np.int64), "position": col(ms, "position"),
+                         "feet": col(ms, "feet"), "contacts": col(ms, "contacts", bool)}
+    tm = acc[TIMING.topic]
     if tm:
-        out["timing"] = {"stamp_ns": np.array([m["stamp_ns"] for m in tm], dtype=np.int64),
-                         "tick_us": np.array([num(m["tick_us"]) for m in tm])}
-    pl = acc["/planning/plan"]
+        out["timing"] = {"stamp_ns": col(tm, "stamp_ns", np.int64), "tick_us": col(tm, "tick_us", float)}
+    pl = acc[PLAN.topic]
     if pl:
         last = pl[-1]
-        fh = [(leg, num_array(stance[leg])) for stance, leg in zip(last["stances"], last["swing_leg"]) if leg >= 0]
-        out["plan"] = {"stamp_ns": int(last["stamp_ns"]),
+        fh = [(leg, stance[leg]) for stance, leg in zip(last["stances"], last["swing_leg"]) if leg >= 0]
+        out["plan"] = {"stamp_ns": last["stamp_ns"],
                        "foothold_leg": np.array([l for l, _ in fh], dtype=int),
                        "footholds": np.array([p for _, p in fh]).reshape(-1, 3),
-                       "body_position": np.array([num_array(b) for b in last["body_position"]]).reshape(-1, 3)}
+                       "body_position": last["body_position"].reshape(-1, 3)}
     pw = acc["/motor/power"]
     if pw:
-        out["power"] = {"stamp_ns": np.array([m["stamp_ns"] for m in pw], dtype=np.int64),
-                        "total_w": np.array([float(np.sum(num_array(m["data"]))) for m in pw])}
+        out["power"] = {"stamp_ns": col(pw, "stamp_ns", np.int64),
+                        "total_w": np.array([float(np.sum(m["data"])) for m in pw])}
     return out
 
 

@@ -8,18 +8,18 @@ printed and the exit code is 1 when one exceeds its tolerance (estimate: exact; 
 """
 from __future__ import annotations
 
-import json
 import sys
 import time
 
-from footfall.hal.replay import LogError, ReadStatus, ReplayEnded, ReplayRobot, iter_messages
+from footfall.hal.log.reader import LogError, ReadStatus, decoded
+from footfall.hal.log.records import EVENT, STATE
+from footfall.hal.replay import ReplayEnded, ReplayRobot
 
 
 def _session_start(path: str) -> tuple[dict, dict]:
     status = ReadStatus()
     start = None
-    for _c, _t, data in iter_messages(path, {"/events"}, status):
-        m = json.loads(data)
+    for _topic, _t, m in decoded(path, {EVENT.topic}, status):
         if m.get("kind") == "session_start":
             start = m.get("fields", {})
             break
@@ -36,7 +36,9 @@ def replay(path: str, check: bool = False, start: float | None = None, end: floa
     from footfall.robots.model import RobotModel
     from footfall.scheduler import Scheduler, SteppedClock, WallClock
 
-    from .session import EkfEstimator, Session, plan_from_dict, state_from_dict
+    from footfall.hal.log.records import plan_from_dict, state_from_dict
+
+    from .session import EkfEstimator, Session
 
     meta, begin = _session_start(path)
     if begin.get("replayable") is False:
@@ -120,15 +122,11 @@ class _RecordedState:
     """For logs made with ``--state ground-truth``: the recorded estimate is the state source."""
 
     def __init__(self, path):
-        from footfall.hal.replay import num_array
-        from footfall.hal.types import RobotState
+        from footfall.hal.log.reader import messages
         self.by_stamp = {}
-        for _c, _t, data in iter_messages(path, {"/state/estimate"}):
-            m = json.loads(data)
-            self.by_stamp[int(m["stamp_ns"])] = RobotState(
-                num_array(m["position"]), num_array(m["orientation"]), num_array(m["linear_velocity"]),
-                num_array(m["angular_velocity"]), num_array(m["q"]), num_array(m["dq"]),
-                stamp_ns=int(m["stamp_ns"]))
+        for _topic, _t, m in messages(path, {STATE.topic.format(name="estimate")}):
+            s = STATE.to_object(m)
+            self.by_stamp[s.stamp_ns] = s
 
     def update(self, frame):
         s = self.by_stamp.get(int(frame.stamp_ns))

@@ -15,15 +15,15 @@ Typical use from the replay command::
 from __future__ import annotations
 
 import fnmatch
-import json
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from footfall.hal.replay import iter_messages, num_array
+from footfall.hal.log.reader import decoded
+from footfall.hal.log.records import COMMAND, STATE
 
-COMMAND_FIELDS = ("q_des", "dq_des", "kp", "kd", "tau_ff", "tau_fb", "tau_total")
-STATE_FIELDS = ("position", "orientation", "linear_velocity", "angular_velocity", "q", "dq", "feet", "contacts")
+COMMAND_FIELDS = tuple(x.name for x in COMMAND.fields if x.type == "f")  # q_des .. tau_ff, tau_fb, tau_total
+STATE_FIELDS = tuple(x.name for x in STATE.fields if x.shape and not x.optional)  # position .. contacts
 
 #: The issue's bar: the estimator exactly, the joint commands to 1e-9 (first match wins).
 DEFAULT_TOLERANCES = {"estimate.*": 0.0, "command.*": 1e-9, "*": 1e-9}
@@ -42,24 +42,18 @@ def recorded_outputs(path, channels=("command", "estimate"), start_ns=None, end_
     ``/state/<name>`` as ``<name>.*`` for each name in ``channels``."""
     topics = {}
     for ch in channels:
-        topics["/control/command" if ch == "command" else f"/state/{ch}"] = ch
+        topics[COMMAND.topic if ch == "command" else STATE.topic.format(name=ch)] = ch
     rows: dict[str, list] = {}
     stamps: dict[str, list] = {}
-    for c, _t, data in iter_messages(path, topics):
-        ch = topics[c.topic]
-        m = json.loads(data)
-        s = int(m["stamp_ns"])
+    for topic, _t, m in decoded(path, topics):
+        ch = topics[topic]
+        s = m["stamp_ns"]
         if (start_ns is not None and s < start_ns) or (end_ns is not None and s > end_ns):
             continue
-        fields = COMMAND_FIELDS if ch == "command" else STATE_FIELDS
-        for f in fields:
-            if f not in m:
-                continue
-            v = m[f]
-            a = (np.array(v, dtype=float) if f == "contacts" else
-                 np.array([num_array(r) for r in v]) if f == "feet" else num_array(v))
-            rows.setdefault(f"{ch}.{f}", []).append(a)
-            stamps.setdefault(f"{ch}.{f}", []).append(s)
+        for f in (COMMAND_FIELDS if ch == "command" else STATE_FIELDS):
+            if f in m:
+                rows.setdefault(f"{ch}.{f}", []).append(m[f])
+                stamps.setdefault(f"{ch}.{f}", []).append(s)
     out = Outputs()
     for k, v in rows.items():
         out[k] = (np.array(stamps[k], dtype=np.int64), np.array(v, dtype=float))

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from footfall.hal.types import BodyPose, Plan, RobotState, State
+from footfall.hal.log.records import plan_from_dict, plan_to_dict, state_from_dict, state_to_dict
+from footfall.hal.types import Plan, RobotState
 
 
 class EkfEstimator:
@@ -92,38 +93,6 @@ class Session:
                      stamp_ns=frame.stamp_ns, tick_us=tick_us)
 
 
-# ----------------------------------------------------------------------------- plans as data
-def plan_to_dict(plan: Plan) -> dict:
-    return {
-        "states": [{"stance": s.stance.tolist(), "body_position": s.body.position.tolist(),
-                    "body_rpy": s.body.rpy.tolist(), "swing_leg": s.swing_leg, "duration": s.duration,
-                    "clearance": s.clearance, "outward": s.outward} for s in plan.states],
-        "goal": None if plan.goal is None else np.asarray(plan.goal, dtype=float).tolist(),
-        "body_path": None if plan.body_path is None else np.asarray(plan.body_path, dtype=float).tolist(),
-    }
-
-
-def plan_from_dict(d: dict) -> Plan:
-    try:
-        states = [State(np.array(s["stance"], dtype=float),
-                        BodyPose(np.array(s["body_position"], dtype=float), np.array(s["body_rpy"], dtype=float)),
-                        None if s["swing_leg"] is None else int(s["swing_leg"]), float(s["duration"]),
-                        float(s["clearance"]), float(s["outward"])) for s in d["states"]]
-    except (KeyError, TypeError, ValueError) as e:
-        raise ValueError(f"not a footfall plan: {e}") from None
-    goal = None if d.get("goal") is None else np.array(d["goal"], dtype=float)
-    path = None if d.get("body_path") is None else np.array(d["body_path"], dtype=float)
-    return Plan(states, goal=goal, body_path=path)
-
-
-def state_to_dict(s: RobotState) -> dict:
-    return {"position": s.position.tolist(), "orientation": s.orientation.tolist(),
-            "linear_velocity": s.linear_velocity.tolist(), "angular_velocity": s.angular_velocity.tolist(),
-            "q": np.asarray(s.q).tolist(), "dq": np.asarray(s.dq).tolist(), "feet": np.asarray(s.feet).tolist(),
-            "contacts": np.asarray(s.contacts, dtype=bool).tolist(), "stamp_ns": int(s.stamp_ns)}
-
-
-def state_from_dict(d: dict) -> RobotState:
-    return RobotState(np.array(d["position"]), np.array(d["orientation"]), np.array(d["linear_velocity"]),
-                      np.array(d["angular_velocity"]), np.array(d["q"]), np.array(d["dq"]),
-                      np.array(d["feet"]), np.array(d["contacts"], dtype=bool), stamp_ns=int(d["stamp_ns"]))
+# the session_start event's encodings of the plan and the start state (the log format's, in hal.log)
+__all__ = ["EkfEstimator", "GroundTruthEstimator", "Session", "plan_from_dict", "plan_to_dict",
+           "state_from_dict", "state_to_dict"]

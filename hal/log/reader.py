@@ -1,0 +1,209 @@
+"""Read a footfall log through the ``mcap`` library, tolerating a file cut short.
+
+``iter_messages`` reads a file sequentially with ``mcap``'s ``StreamReader`` (chunks handed
+over whole, their CRCs checked when ``breakup_chunk`` opens them). On a file cut short (a run
+killed with SIGKILL) it stops after the last complete chunk and says so in a
+:class:`ReadStatus`. ``messages`` parses a topic's JSON messages, ``decoded`` decodes them by
+their record declaration (``records``), ``load_frames`` and
+``load_commands`` rebuild what the replay backend needs. A file that is not MCAP, is corrupt or
+holds no complete chunk raises :class:`LogError` with one message.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+
+from mcap.exceptions import McapError
+from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
+
+from .records import BY_SCHEMA, COMMAND, FAULTS, FRAME, SCAN
+
+MAGIC = b"\x89MCAP0\r\n"
+
+
+class LogError(ValueError):
+    """A log that cannot be read: not MCAP, corrupt, or cut before its first complete chunk."""
+
+
+@dataclass
+class ChannelInfo:
+    id: int
+    topic: str
+    message_encoding: str
+    schema_name: str
+    schema_encoding: str
+    schema: bytes = b""
+
+
+@dataclass
+class ReadStatus:
+    """What a sequential read found: complete file or where it stopped."""
+
+    complete: bool = False
+    truncated: bool = False
+    note: str = ""
+    chunks: int = 0
+    bytes_read: int = 0
+    size: int = 0
+    library: str = ""
+    profile: str = ""
+    metadata: dict = field(default_factory=dict)
+
+
+class _Cut(Exception):
+    """The file ended inside a record."""
+
+
+class _Exact:
+    """A file that raises ``_Cut`` on a short read, so a cut record is never taken for a whole one."""
+
+    def __init__(self, f):
+        self.f, self.pos = f, 0
+
+    def read(self, n: int = -1) -> bytes:
+        b = self.f.read(n)
+        self.pos += len(b)
+        if n >= 0 and len(b) < n:
+            raise _Cut()
+        return b
+
+
+def iter_messages(path, topics=None, status: ReadStatus | None = None):
+    """Yield ``(channel: ChannelInfo, log_time_ns, data: bytes)`` for every message, in file order.
+
+    ``topics``: only these topics. ``status`` (a ReadStatus) is filled in as the read goes: on a
+    file cut short it ends with ``truncated=True`` after the last complete chunk."""
+    st = status if status is not None else ReadStatus()
+    want = None if topics is None else set(topics)
+    path = str(path)
+    try:
+        f = open(path, "rb")
+    except OSError as e:
+        raise LogError(f"{path}: cannot open: {e.strerror}") from None
+    with f:
+        f.seek(0, 2)
+        st.size = size = f.tell()
+        f.seek(0)
+        magic = f.read(8)
+        if magic != MAGIC:
+            if magic and len(magic) < 8 and MAGIC.startswith(magic):
+                raise LogError(f"{path}: truncated MCAP file ({size} bytes, not even a header)")
+            raise LogError(f"{path}: not an MCAP file (it does not start with the MCAP magic bytes)")
+        src = _Exact(f)
+        src.pos = 8
+        schemas: dict[int, Schema] = {}
+        channels: dict[int, ChannelInfo] = {}
+
+        def add(rec):
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                s = schemas.get(rec.schema_id)
+                channels[rec.id] = ChannelInfo(rec.id, rec.topic, rec.message_encoding, s.name if s else "",
+                                               s.encoding if s else "", s.data if s else b"")
+
+        def message(m: Message):
+            c = channels.get(m.channel_id)
+            if c is None:
+                raise LogError(f"{path}: corrupt chunk: message on unknown channel {m.channel_id}")
+            return c
+
+        records = StreamReader(src, skip_magic=True, emit_chunks=True, validate_crcs=True).records
+        while True:
+            at = src.pos
+            try:
+                rec = next(records)
+            except StopIteration:  # pragma: no cover - the reader stops only at a footer
+                break
+            except _Cut:
+                st.truncated = True
+                st.bytes_read = at
+                what = "no footer" if src.pos == at else "an incomplete record"
+                st.note = (f"file is truncated: {what} at byte {at} of {size}; read {st.chunks} complete "
+                           f"chunk(s), the rest is lost")
+                break
+            except (McapError, ValueError, UnicodeDecodeError) as e:
+                raise LogError(f"{path}: corrupt record at byte {at}: {e}") from None
+            if isinstance(rec, Chunk):
+                try:
+                    inner = breakup_chunk(rec, validate_crc=True)
+                except CRCValidationError:
+                    raise LogError(f"{path}: corrupt chunk at byte {at}: CRC mismatch") from None
+                except Exception as e:  # a chunk that does not decompress or parse
+                    raise LogError(f"{path}: corrupt chunk at byte {at}: {e}") from None
+                st.chunks += 1
+                for r in inner:
+                    if isinstance(r, Message):
+                        c = message(r)
+                        if want is None or c.topic in want:
+                            yield c, r.log_time, r.data
+                    else:
+                        add(r)
+            elif isinstance(rec, Message):
+                c = message(rec)
+                if want is None or c.topic in want:
+                    yield c, rec.log_time, rec.data
+            elif isinstance(rec, Header):
+                st.profile, st.library = rec.profile, rec.library
+            elif isinstance(rec, Metadata):
+                st.metadata[rec.name] = dict(rec.metadata)
+            elif isinstance(rec, Footer):
+                if f.read(8) != MAGIC:
+                    st.truncated, st.bytes_read = True, src.pos
+                    st.note = f"file is truncated: footer without the closing magic at byte {src.pos} of {size}"
+                else:
+                    st.complete, st.bytes_read = True, src.pos + 8
+                break
+            else:
+                add(rec)
+            st.bytes_read = src.pos
+        if st.chunks == 0 and not st.complete:
+            raise LogError(f"{path}: {st.note or 'no data'}; no complete chunk to read")
+
+
+def messages(path, topics, status: ReadStatus | None = None):
+    """``(topic, log_time_ns, message dict)`` for the JSON messages on ``topics``."""
+    for c, t, data in iter_messages(path, topics, status):
+        yield c.topic, t, json.loads(data)
+
+
+def decoded(path, topics=None, status: ReadStatus | None = None):
+    """``(topic, log_time_ns, fields)``: each message decoded by the declaration of its schema
+    (numbers as numpy arrays; Foxglove's messages as plain dicts)."""
+    for c, t, data in iter_messages(path, topics, status):
+        rec = BY_SCHEMA.get(c.schema_name)
+        m = json.loads(data)
+        yield c.topic, t, (m if rec is None else rec.decode(m))
+
+
+def load_frames(path, start: float | None = None, end: float | None = None, status: ReadStatus | None = None):
+    """All recorded SensorFrames (scans and faults attached) between ``start`` and ``end``
+    seconds after the first frame, in recorded order."""
+    frames = []
+    scans: dict[int, list] = {}
+    faults: dict[int, list] = {}
+    for topic, _t, m in messages(path, (FRAME.topic, SCAN.topic, FAULTS.topic), status):
+        if topic == FRAME.topic:
+            frames.append(FRAME.to_object(m))
+        elif topic == SCAN.topic:
+            scans.setdefault(int(m["frame_stamp_ns"]), []).append((int(m["index"]), SCAN.to_object(m)))
+        else:
+            faults.setdefault(int(m["frame_stamp_ns"]), []).extend(m["faults"])
+    for fr in frames:
+        if fr.stamp_ns in scans:
+            fr.scans = [s for _, s in sorted(scans.pop(fr.stamp_ns), key=lambda x: x[0])]
+        if fr.stamp_ns in faults:
+            fr.faults = list(faults.pop(fr.stamp_ns))
+    if frames and (start is not None or end is not None):
+        t0 = frames[0].stamp_ns
+        lo = -math.inf if start is None else t0 + start * 1e9
+        hi = math.inf if end is None else t0 + end * 1e9
+        frames = [f for f in frames if lo <= f.stamp_ns <= hi]
+    return frames
+
+
+def load_commands(path, status: ReadStatus | None = None) -> list[dict]:
+    """The recorded ``/control/command`` messages, decoded (numpy arrays; tau_fb, tau_total too)."""
+    return [COMMAND.decode(m) for _topic, _t, m in messages(path, (COMMAND.topic,), status)]
