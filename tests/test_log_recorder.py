@@ -4,7 +4,9 @@ from __future__ import annotations
 import base64
 import json
 import math
+from pathlib import Path
 
+import jsonschema
 import numpy as np
 import pytest
 from mcap.reader import make_reader
@@ -13,84 +15,33 @@ from footfall.hal.types import (BodyPose, HeightMap, ImuSample, JointCommand, Jo
                                 LoadCellSample, Plan, Reference, RobotState, SensorFrame, State)
 from footfall.recorder import SCHEMAS, Recorder
 
-try:
-    import jsonschema
-except ImportError:  # the lead adds jsonschema to the test extras; until then a small validator
-    jsonschema = None
-
-
-# ------------------------------------------------------------------ a small JSON-schema validator
-_TYPES = {"object": dict, "array": list, "string": str, "boolean": bool, "null": type(None)}
-
-
-def _is(v, t):
-    if t == "number":
-        return isinstance(v, (int, float)) and not isinstance(v, bool)
-    if t == "integer":
-        return isinstance(v, int) and not isinstance(v, bool)
-    return isinstance(v, _TYPES[t])
-
-
-def mini_validate(v, s, path="$"):
-    """The subset of JSON Schema the footfall and foxglove schemas use."""
-    if "anyOf" in s:
-        errs = []
-        for sub in s["anyOf"]:
-            try:
-                mini_validate(v, sub, path)
-                break
-            except AssertionError as e:
-                errs.append(str(e))
-        else:
-            raise AssertionError(f"{path}: matches none of anyOf: {errs}")
-    if "oneOf" in s:
-        ok = 0
-        for sub in s["oneOf"]:
-            try:
-                mini_validate(v, sub, path)
-                ok += 1
-            except AssertionError:
-                pass
-        assert ok == 1, f"{path}: {v!r} matches {ok} of oneOf"
-    if "const" in s:
-        assert v == s["const"] and type(v) is type(s["const"]), f"{path}: {v!r} != const {s['const']!r}"
-    if "enum" in s:
-        assert v in s["enum"], f"{path}: {v!r} not in {s['enum']}"
-    if "type" in s:
-        ts = s["type"] if isinstance(s["type"], list) else [s["type"]]
-        assert any(_is(v, t) for t in ts), f"{path}: {v!r} is not {ts}"
-    if isinstance(v, (int, float)) and not isinstance(v, bool):
-        if "minimum" in s:
-            assert v >= s["minimum"], f"{path}: {v} < {s['minimum']}"
-        if "maximum" in s:
-            assert v <= s["maximum"], f"{path}: {v} > {s['maximum']}"
-    if isinstance(v, dict):
-        for k in s.get("required", []):
-            assert k in v, f"{path}: missing required {k!r}"
-        for k, sub in s.get("properties", {}).items():
-            if k in v:
-                mini_validate(v[k], sub, f"{path}.{k}")
-    if isinstance(v, list) and "items" in s:
-        for i, x in enumerate(v):
-            mini_validate(x, s["items"], f"{path}[{i}]")
+_VALIDATORS: dict = {}
 
 
 def validate(msg, schema):
-    if jsonschema is not None:
-        jsonschema.validate(msg, schema)
-    else:
-        mini_validate(msg, schema)
+    """Check ``msg`` against ``schema`` (one checked validator per schema: checking the schema
+    itself on every message would dominate the test)."""
+    key = json.dumps(schema, sort_keys=True)
+    v = _VALIDATORS.get(key)
+    if v is None:
+        cls = jsonschema.validators.validator_for(schema)
+        cls.check_schema(schema)
+        v = _VALIDATORS[key] = cls(schema)
+    v.validate(msg)
 
 
-def test_mini_validator_rejects_bad_messages():
+def test_schema_validation_rejects_bad_messages():
     s = SCHEMAS["foxglove.FrameTransform"]
     good = {"timestamp": {"sec": 1, "nsec": 2}, "parent_frame_id": "world", "child_frame_id": "base",
             "translation": {"x": 0, "y": 0, "z": 0.5}, "rotation": {"x": 0, "y": 0, "z": 0, "w": 1.0}}
     validate(good, s)
     for bad in ({**good, "translation": {"x": 0, "y": 0}}, {**good, "timestamp": {"sec": -1, "nsec": 0}},
                 {**good, "child_frame_id": 3}):
-        with pytest.raises(Exception):
+        with pytest.raises(jsonschema.ValidationError):
             validate(bad, s)
+    c = SCHEMAS["footfall.JointCommand"]
+    with pytest.raises(jsonschema.ValidationError):  # a non-finite torque must be one of the three strings
+        validate({"stamp_ns": 0, "mode": 0, "q_des": ["nan"], "dq_des": [], "kp": [], "kd": [], "tau_ff": []}, c)
 
 
 # ------------------------------------------------------------------ synthetic data
@@ -289,3 +240,72 @@ def test_full_ring_drops_and_counts(tmp_path):
         rec.log_frame(f)
     s = rec.close()
     assert rec.stats()["dropped"] > 0 and s["dropped"] == rec.stats()["dropped"]
+
+
+# ------------------------------------------------------------------ one declaration per record kind
+def test_each_declaration_packs_unpacks_and_decodes_to_what_was_logged():
+    from footfall.hal.log.records import COMMAND, FRAME, REFERENCE, SCAN, STATE, TIMING
+    names: list[str] = []
+
+    def name_id(s):
+        if s not in names:
+            names.append(s)
+        return names.index(s)
+
+    def through_ring(rec, *args):
+        h, arrays, n = rec.pack(*args)
+        p = np.concatenate(arrays).astype(np.float64)
+        assert len(h) == 8 and p.shape == (n,)
+        return json.loads(json.dumps(rec.unpack(np.array(h), p, names.__getitem__)))
+
+    f = synthetic_frame(7)
+    got = FRAME.to_object(through_ring(FRAME, f, name_id))
+    assert got.stamp_ns == f.stamp_ns and got.load_cells.kind == f.load_cells.kind
+    for a, b in ((got.joints.q, f.joints.q), (got.joints.fault, f.joints.fault), (got.imu.orientation, f.imu.orientation),
+                 (got.load_cells.values, f.load_cells.values)):
+        assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
+    s = f.scans[0]
+    m = through_ring(SCAN, s, name_id, f.stamp_ns, 0)
+    assert (m["frame_stamp_ns"], m["index"]) == (f.stamp_ns, 0) and m["ranges"][1] == "Infinity"
+    got = SCAN.to_object(m)
+    assert np.array_equal(got.ranges, s.ranges, equal_nan=True) and got.stamp_ns == s.stamp_ns
+    c, fb, tot = synthetic_command(3)
+    d = COMMAND.decode(through_ring(COMMAND, c, name_id, fb, None))
+    assert d["tau_fb"].tobytes() == fb.tobytes() and "tau_total" not in d and d["mode"] == c.mode
+    assert COMMAND.to_object(through_ring(COMMAND, c, name_id)).tau_ff.tobytes() == c.tau_ff.tobytes()
+    st = synthetic_state(9)
+    st.covariance = np.diag(np.arange(1.0, 28.0))
+    m = through_ring(STATE, st, name_id, "estimate")
+    assert m["covariance_diag"] == list(np.arange(1.0, 28.0)) and names[-1] == "estimate"
+    got = STATE.to_object(m)
+    assert got.feet.tobytes() == st.feet.tobytes() and np.array_equal(got.contacts, st.contacts)
+    r = synthetic_reference(70)
+    got = REFERENCE.to_object(through_ring(REFERENCE, r, name_id))
+    assert (got.swing_leg, got.swing_phase, got.done, got.stance.tolist()) == (r.swing_leg, r.swing_phase, r.done,
+                                                                                r.stance.tolist())
+    assert through_ring(TIMING, None, name_id, 5, 1.5, float("nan")) == {"stamp_ns": 5, "tick_us": 1.5, "late_us": "NaN"}
+
+
+def test_schemas_are_the_declarations():
+    from footfall.hal.log.records import RECORDS
+    for rec in RECORDS:
+        assert SCHEMAS[rec.schema_name] == rec.json_schema()
+        assert set(SCHEMAS[rec.schema_name]["properties"]) == {f.name for f in rec.fields}
+
+
+def test_a_log_of_the_previous_recorder_reads_and_equals_a_new_one(tmp_path):
+    """tests/data/log_fc4d1d5.mcap: ``write_log(path, n=30)`` run by the recorder before its format
+    was declared in hal/log (commit fc4d1d5). The same calls now write the same messages, and
+    the readers read the old file."""
+    from footfall.hal.replay import load_frames
+    old = Path(__file__).parent / "data" / "log_fc4d1d5.mcap"
+    new = tmp_path / "new.mcap"
+    write_log(new, n=30)
+    a, b = read_all(old), read_all(new)
+    assert a.keys() == b.keys()
+    for topic in a:
+        assert [m.data for _, _, m in a[topic]] == [m.data for _, _, m in b[topic]], topic
+        assert {(s.name, s.data) for s, _, _ in a[topic]} == {(s.name, s.data) for s, _, _ in b[topic]}
+    frames = load_frames(old)
+    assert len(frames) == 30 and frames[7].scans and frames[11].faults
+    assert frames[29].joints.q.tobytes() == synthetic_frame(29).joints.q.tobytes()

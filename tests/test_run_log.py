@@ -55,16 +55,15 @@ def test_info_lists_channels(run_log):
 
 
 def test_plots_from_the_run_match_the_log(run_log, tmp_path):
-    from footfall.hal.replay import iter_messages, num_array
+    from footfall.hal.log.reader import decoded
     from footfall.plots import make_plots
     files = make_plots(run_log, tmp_path)
     names = {os.path.basename(str(f)) for f in files}
     assert {"knee_torque.png", "body_height.png", "path_footholds.png", "tick_histogram.png"} <= names
     fb, ff = [], []
-    for _c, _t, data in iter_messages(run_log, {"/control/command"}):
-        m = json.loads(data)
-        fb.append(num_array(m["tau_fb"])[2])
-        ff.append(num_array(m["tau_ff"])[2])
+    for _topic, _t, m in decoded(run_log, {"/control/command"}):
+        fb.append(m["tau_fb"][2])
+        ff.append(m["tau_ff"][2])
     kt = {k: v[1] for k, v in files.data["knee_torque"].items() if isinstance(v, tuple)}
     assert np.allclose(kt["feedback (PD)"], fb) and np.allclose(kt["feed-forward (VMC)"], ff)
     assert np.allclose(kt["total"], np.array(fb) + np.array(ff))
