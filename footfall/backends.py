@@ -126,7 +126,7 @@ def sim_physics_factory(robot: str, scenario: str = "flat", seed: int = 0):
     def make(*_args):
         from footfall.robots import load_robot
         from footfall.robots.model import RobotModel
-        from footfall.runner import make_terrain
+        from footfall.courses import make_terrain
         from footfall.sim_backends.pybullet_backend import PybulletRobot, SimOptions
         cfg = load_robot(robot)
         model = RobotModel(cfg)
@@ -154,7 +154,7 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
     # where the devices' own process runs (--realtime): only for the backends that spawn one
     own_process = {k: emulator.pop(k) for k in ("cpus", "rt_priority") if k in emulator}
     if name not in BACKENDS:
-        from footfall.runner import UserError
+        from footfall.errors import UserError
         raise UserError(f"unknown backend '{name}'; valid backends: {', '.join(BACKENDS)}")
     make_sim = _sim_factory(cfg, terrain, sim_options, q0)
     if name == "pybullet":
@@ -168,7 +168,7 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
         sim = make_sim()
         ccfg = can_config(cfg.name, "virtual", channels)
         emu = Emulator(ccfg, sim, cfg.motor, **emulator)
-        hal = CanRobot(ccfg, peer=emu, log_path=can_log, log_clock=can_log_clock, enable=False,  # the runner enables it
+        hal = CanRobot(ccfg, peer=emu, log_path=can_log, log_clock=can_log_clock,  # the runner enables it
                        frame_loss_pct=frame_loss_pct)
         return Backend(hal, sim.ground_truth, sim.trunk_contact, [sim.close, emu.close, hal.close],
                        stats=hal.stats, sim=sim)
@@ -176,6 +176,7 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
     if name in ("can-udp", "socketcan"):
         from footfall.hal.can.config import can_config
         from footfall.hal.can.robot import CanRobot
+        from footfall.sim_backends.can_emulator import build_devices as can_devices
         from footfall.sim_backends.emulator_process import spawn
         interface = "udp_multicast" if name == "can-udp" else "socketcan"
         deadline = 0.05 if reply_timeout_s is None else float(reply_timeout_s)
@@ -188,7 +189,7 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
         if not stepped:
             opts.update(own_process)
         start_timeout = max(30.0, 600 * deadline)
-        emu = spawn("can", cfg, _sim_factory(cfg, terrain, sim_options, q0, link, 1 if stepped else 4),
+        emu = spawn(can_devices, cfg, _sim_factory(cfg, terrain, sim_options, q0, link, 1 if stepped else 4),
                     start_method="fork",
                     timeout=start_timeout, channels=ccfg.channels, interface=interface, **opts)
         proc, stop_emulator = emu.proc, emu.stop
@@ -196,7 +197,7 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
             # frames stamped on the robot's cycle count in lock-step, on the wall clock otherwise (a
             # late cycle is late in the estimator's time too)
             hal = CanRobot(ccfg, start_timeout_s=start_timeout, log_path=can_log, log_clock=can_log_clock,
-                           enable=False, stepped_clock=stepped, frame_loss_pct=frame_loss_pct)
+                           stepped_clock=stepped, frame_loss_pct=frame_loss_pct)
         except Exception:
             stop_emulator()
             raise
@@ -213,13 +214,15 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
     from footfall.hal.ethercat.robot import EthercatRobot
     if not stepped:  # the segment in its own process, on its own clock; the truth through shared memory
         from footfall.sim_backends.emulator_process import spawn
+        from footfall.sim_backends.ethercat_emulator import build_devices as ethercat_devices
         link = TruthLink()
-        emu = spawn("ethercat", cfg, _sim_factory(cfg, terrain, sim_options, q0, link, 4), start_method="fork",
+        emu = spawn(ethercat_devices, cfg, _sim_factory(cfg, terrain, sim_options, q0, link, 4), start_method="fork",
                     host="127.0.0.1", port=ETHERCAT_UDP_PORT, fallback_port=True,
                     **{"clock": "wall", **emulator, **own_process})
         try:
-            hal = EthercatRobot(cfg, "127.0.0.1", emu.port, enable=False, frame_loss_pct=frame_loss_pct,
+            hal = EthercatRobot(cfg, "127.0.0.1", emu.port, frame_loss_pct=frame_loss_pct,
                                 split_cycle=True)  # the frame travels while the host sleeps
+            hal.configure()  # the segment in OP, the drives off: the runner enables them
         except Exception:
             emu.stop()
             raise
@@ -235,8 +238,8 @@ def make_backend(name: str, cfg, terrain, sim_options, q0, channels=None, can_lo
     seg = EmulatedSegment.for_robot(cfg, sim)
     srv = EmulatorServer(seg, "127.0.0.1", ETHERCAT_UDP_PORT, fallback_port=True).start()
     try:
-        hal = EthercatRobot(cfg, "127.0.0.1", srv.port, enable=False,  # segment in OP, drives off
-                            frame_loss_pct=frame_loss_pct)
+        hal = EthercatRobot(cfg, "127.0.0.1", srv.port, frame_loss_pct=frame_loss_pct)
+        hal.configure()  # the segment in OP, the drives off: the runner enables them
     except Exception:
         srv.stop()
         sim.close()

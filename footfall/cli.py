@@ -16,7 +16,13 @@ import os
 import sys
 import traceback
 
-from footfall.robots import ROBOTS
+# The 1 kHz loop does many tiny linear-algebra calls: a threaded BLAS only adds latency (an EKF
+# tick's p99 went from ~0.5 to ~4 ms with it). Set before numpy loads (footfall.robots imports
+# it); a variable already set is kept.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+from footfall.robots import ROBOTS  # noqa: E402
 
 EXIT_OK, EXIT_NOT_REACHED, EXIT_USER, EXIT_SAFETY, EXIT_INTERNAL = 0, 1, 2, 3, 4
 MAX_DURATION_S = 86400.0  # --duration: at most one day of simulated time
@@ -208,26 +214,26 @@ def cmd_bench(args) -> int:
     t = args.target
     with _quiet_native_output() if t == "control" else contextlib.nullcontext():
         if t == "control":
-            from footfall.bench import bench_control
+            from footfall.bench.control import bench_control
             res = bench_control(robot=args.robot or "hyq", seconds=args.seconds)
         elif t == "can":
-            from footfall.hal.can.bench import run_bench
+            from footfall.bench.can import run_bench
             res = run_bench(cycles=args.cycles, robot=args.robot or "pegasus")
         elif t == "ethercat":
-            from footfall.hal.ethercat.bench import run_bench
+            from footfall.bench.ethercat import run_bench
             res = run_bench(cycles=args.cycles, robot="hyq")
         elif t == "log":
-            from footfall.bench import bench_log
-            with _quiet_native_output():
-                res = bench_log(robot=args.robot or "hyq", seconds=args.seconds if args.seconds != 10.0 else 60.0)
+            from footfall.bench.log import format_bench, run_bench
+            res = run_bench(seconds=args.seconds)
+            print(format_bench(res))
         elif t == "estimator":
-            from footfall.bench_estimator import run_bench
+            from footfall.bench.estimator import run_bench
             res = run_bench(robot=args.robot or "hyq")
         elif t == "plan":
-            from footfall.planning.bench import run_bench
+            from footfall.bench.plan import run_bench
             res = run_bench(robot=args.robot or "hyq")
         elif t == "realtime":
-            from footfall.bench_realtime import run_bench
+            from footfall.bench.realtime import run_bench
             with _quiet_native_output():
                 res = run_bench(robots=[args.robot] if args.robot else None, cpu=args.cpu, plot_path=args.plot)
         else:  # foothold

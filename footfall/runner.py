@@ -16,21 +16,19 @@ from footfall.hal.types import BodyPose
 from footfall.robots import load_robot
 from footfall.robots.model import RobotModel
 
-from .scheduler import WATCHDOG_MS, PlannerSlot, Scheduler, SteppedClock, WallClock
+from .courses import make_terrain, scenario_names, start_pose, terrain_for  # noqa: F401 (the runner's API)
+from .errors import UserError
+from .monitor import FALL_ANGLE, WalkMonitor  # noqa: F401 (FALL_ANGLE: the runner's API)
+from .scheduler import WATCHDOG_MS, Scheduler, SteppedClock, WallClock
 
 from .backends import BACKENDS, make_backend
 STATE_SOURCES = ("ekf", "ground-truth")
 VMC_MODES = ("lstsq", "qp")
 PLANNERS = ("crawl", "paper")
-FALL_ANGLE = 0.5
 GOAL_TOLERANCE = 0.10
 AFTER_LATCH_NS = 1_000_000_000  # a run goes on this long after a safety latch (to see the fall)
 STAND_S = 0.5  # after enabling, the robot stands this long where it is before the plan moves it
 GAIN_RAMP_S = 0.25  # ... its joint PD gains rising from 0 to full over the first part of it
-
-
-class UserError(Exception):
-    """A mistake in the command line or the inputs: one clear message, exit code 2."""
 
 
 @dataclass
@@ -65,7 +63,8 @@ class RunOptions:
     faults: list = field(default_factory=list)  # --fault KIND[:key=value...] texts (footfall/faults.py)
     watchdog_ms: float | None = None  # host tick watchdog: a tick this late latches damping
     overwrite: bool = False  # --log may replace an existing file
-    extra: dict = field(default_factory=dict)
+    planner_options: dict = field(default_factory=dict)  # keyword arguments for the paper's planner
+    emulator: dict = field(default_factory=dict)  # the device emulator's (fault injection, latency)
 
 
 def _paper_plan(opt, cfg, terrain, truth, start_body, goal):
@@ -76,8 +75,8 @@ def _paper_plan(opt, cfg, terrain, truth, start_body, goal):
 
     t0 = _time.perf_counter()
     start = np.array([start_body.position[0], start_body.position[1], float(terrain.start[2])])
-    options = dict(opt.extra.get("planner_options") or {})
-    kind = opt.foothold or opt.extra.get("foothold")
+    options = dict(opt.planner_options)
+    kind = opt.foothold
     if kind:
         options["foothold"] = kind
     from footfall.planning.planner import UnreachableError, plan_with_info
@@ -128,8 +127,8 @@ def _lidar_survey(opt, model, backend, est, terrain, truth, start_body):
             points[0] += mapper.add_scan(scan, base_pose=(state.position, state.orientation),
                                          base_cov=state.covariance)
 
-    sched = Scheduler(backend.hal, est, session.controller, SteppedClock(), on_tick=on_tick)
-    sched.on_traj_tick = session.on_traj_tick
+    sched = Scheduler(backend.hal, est, session.controller, SteppedClock(), on_tick=on_tick,
+                      on_traj_tick=session.on_traj_tick)
     sched.run(lidar.params.spin_period_s + 0.1)
     raw = mapper.height_map()
     seen = np.isfinite(raw.heights)
@@ -155,53 +154,6 @@ def _lidar_survey(opt, model, backend, est, terrain, truth, start_body):
         sys.stderr.write(f"[footfall] lidar map: {info['scans']} scans, coverage {info['coverage']:.0%}, "
                          f"RMS height error {info['rms_height_error_m']} m\n")
     return hm, info
-
-
-def scenario_names() -> tuple:
-    try:
-        from footfall.sim_backends import scenarios
-    except ImportError:
-        return ("flat",)
-    return ("flat",) + tuple(s for s in scenarios.SCENARIOS if s != "flat")
-
-
-def make_terrain(name: str, seed: int, cfg):
-    from footfall.sim_backends import terrain as T
-    if name == "flat":
-        return T.flat(seed=seed)
-    try:
-        from footfall.sim_backends import scenarios
-    except ImportError:
-        scenarios = None
-    valid = ("flat",) + tuple(s for s in getattr(scenarios, "SCENARIOS", ()) if s != "flat")
-    if scenarios is None or name not in valid:
-        raise UserError(f"unknown scenario '{name}'; valid scenarios: {', '.join(valid)}")
-    return scenarios.make_terrain(name, seed, cfg)
-
-
-def terrain_for(opt: RunOptions, cfg):
-    """The run's ground: ``opt.terrain`` (a user's height-map file) or the scenario ``opt.scenario``."""
-    if not opt.terrain:
-        return make_terrain(opt.scenario, opt.seed, cfg)
-    if opt.scenario != "flat":
-        raise UserError(f"--terrain {opt.terrain} replaces --scenario {opt.scenario}: give one of them")
-    from footfall.sim_backends.scenarios import load_terrain_file
-    try:
-        return load_terrain_file(opt.terrain, resolution=opt.terrain_resolution, scale=opt.terrain_scale)
-    except ValueError as e:
-        raise UserError(str(e)) from None
-
-
-def start_pose(terrain, start) -> np.ndarray:
-    """``--start X Y [YAW]`` as (x, y, yaw), checked to lie on the terrain."""
-    s = [float(v) for v in start]
-    if len(s) not in (2, 3) or not all(math.isfinite(v) for v in s):
-        raise UserError(f"--start {' '.join(map(str, start))}: expected X Y [YAW], finite numbers")
-    if not terrain.true_map.contains(s[0], s[1]):
-        x0, x1, y0, y1 = terrain.true_map.extent
-        raise UserError(f"start ({s[0]:.2f}, {s[1]:.2f}) is outside the terrain "
-                        f"(x in [{x0:.2f}, {x1:.2f}], y in [{y0:.2f}, {y1:.2f}])")
-    return np.array(s + [0.0] * (3 - len(s)))
 
 
 def _check_choice(kind: str, value: str, valid) -> None:
@@ -285,7 +237,7 @@ def _placement(opt) -> tuple:
     so that everything it forks (the emulated devices, the planner, the log writer) runs there,
     and the emulated devices get SCHED_FIFO below the loop's priority, as hardware with a
     processor of its own. Lock-step: no placement."""
-    emulator = dict(opt.extra.get("emulator") or {})
+    emulator = dict(opt.emulator)
     from footfall.hal import rt
     allowed = rt.allowed_cpus()
     if opt.cpu is not None and allowed and opt.cpu not in allowed:
@@ -367,7 +319,7 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
             raise UserError(str(e)) from None
     meter = None
     if cfg.motor is not None:  # electric robot: energy and cost of transport per gait cycle
-        from footfall.estimation.energy import EnergyMeter, motor_current
+        from footfall.estimation.energy import EnergyMeter
         meter = EnergyMeter.for_robot(cfg, mass=model.mass)
 
     def configure(warm_plan) -> None:
@@ -433,7 +385,6 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
         rec.log_plan(plan, 0)
         rec.log_map("planner", terrain.planner_map, 0)
     injector = getattr(hal, "injector", None)
-    cycle = {"k": -1}
 
     def on_tick(t, frame, state, cmd):
         if meter is not None:
@@ -441,62 +392,17 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
         if rec is not None:
             session.on_tick(t, frame, state, cmd)
 
+    monitor = WalkMonitor(backend, hal, terrain, ctl, off, truth, est_rec, meter, rec)
+    cog_xy = monitor.cog_xy
     clock = WallClock(realtime=True, cpu=host_cpu) if opt.realtime else SteppedClock()
     watchdog_ms = opt.watchdog_ms
     if watchdog_ms is None and opt.reply_timeout is not None and clock.stepped:
         watchdog_ms = max(WATCHDOG_MS["stepped"], 2e3 * opt.reply_timeout + 50.0)  # slow emulation (VM)
-    sched = Scheduler(hal, est, ctl, clock, PlannerSlot(inline=clock.stepped),
+    sched = Scheduler(hal, est, ctl, clock,
                       on_tick=on_tick if (rec is not None or meter is not None) else None,
+                      on_traj_tick=session.on_traj_tick, on_monitor=monitor,
                       watchdog_ms=watchdog_ms, gain_ramp_s=GAIN_RAMP_S)
     session.scheduler = sched
-
-    falls = {"n": 0, "reason": ""}
-    from footfall.hal.spatial import quat_to_matrix
-
-    def cog_xy(state):
-        return (state.position + quat_to_matrix(state.orientation) @ off)[:2]
-
-    track = {"h_min": math.inf, "rp_max": 0.0, "start": cog_xy(truth), "level": 0, "now": 0, "n": 0}
-    rise = float(terrain.meta.get("rise", 0.0)) if terrain.meta else 0.0
-
-    def monitor(t, frame, state):
-        """At 250 Hz: the estimator's error, energy per gait cycle, the log, falls and heights."""
-        if est_rec is not None:
-            real = backend.truth(feet=False)
-            est_rec.add(state, real)
-            state = real  # falls and heights are judged on the truth
-        if meter is not None and ctl.traj.k != cycle["k"]:
-            cycle["k"] = ctl.traj.k
-            if ctl.traj.current.swing_leg == 3:  # a gait cycle starts with each RH swing
-                meter.mark_cycle(cog_xy(state))
-        if rec is not None:
-            rec.log_state("truth", state)
-            if meter is not None:
-                i = motor_current(frame.joints.tau, meter.motor)
-                watts = meter.motor.resistance * i * i + np.maximum(frame.joints.tau * frame.joints.dq, 0.0)
-                rec.log_array("/motor/power", t, watts)
-        track["n"] += 1
-        if rise > 0.0 and track["n"] % 25 == 0:  # stairs: the highest step all four feet stood on
-            feet = backend.truth().feet
-            low = min(terrain.ground_height(f[0], f[1]) for f in feet)
-            track["now"] = int(math.floor(low / rise + 0.5))
-            track["level"] = max(track["level"], track["now"])
-        rp = quat_to_rpy(state.orientation)
-        track["rp_max"] = max(track["rp_max"], abs(rp[0]), abs(rp[1]))
-        h = state.position[2] - terrain.ground_height(state.position[0], state.position[1])
-        track["h_min"] = min(track["h_min"], h)
-        if not falls["n"]:
-            if abs(rp[0]) > FALL_ANGLE or abs(rp[1]) > FALL_ANGLE:
-                falls["n"], falls["reason"] = 1, f"fell: roll/pitch {max(abs(rp[0]), abs(rp[1])):.2f} rad > {FALL_ANGLE}"
-            elif backend.trunk_contact():
-                falls["n"], falls["reason"] = 1, "fell: trunk touched the ground"
-            if falls["n"]:
-                falls["t"] = t * 1e-9
-                if not hal.has_error:  # after a latch the run ends on its own clock (stop())
-                    sched.stop_requested = True
-
-    sched.on_traj_tick = session.on_traj_tick
-    sched.on_monitor = monitor
     t_wall = time.perf_counter()
     settle = {"t": None}
 
@@ -548,8 +454,8 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
     sim_time = sched.counts["1000Hz"] * 1e-3
     com_final = cog_xy(final)
     dist_goal = float(np.linalg.norm(goal - com_final))
-    distance = float(np.linalg.norm(com_final - track["start"]))
-    success = falls["n"] == 0 and dist_goal <= GOAL_TOLERANCE and hal.fault_reasons == []
+    distance = float(np.linalg.norm(com_final - monitor.start))
+    success = monitor.falls == 0 and dist_goal <= GOAL_TOLERANCE and hal.fault_reasons == []
     safety = _safety_report(hal, sched, injector, backend)
     if safety["latched"]:
         reason = f"safety: {safety['reasons'][0]}"
@@ -558,12 +464,12 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
             if safety.get("fault_to_damping_ms") is not None:
                 reason += f"; damping {safety['fault_to_damping_ms']:.0f} ms after the fault"
             reason += ")"
-        if falls["n"]:
-            reason += f"; then {falls['reason']}"
-            if falls.get("t") is not None and safety.get("latched_at_s") is not None:
-                reason += f" {falls['t'] - safety['latched_at_s']:.1f} s later"
-    elif falls["n"]:
-        reason = falls["reason"]
+        if monitor.falls:
+            reason += f"; then {monitor.fall_reason}"
+            if monitor.fall_t is not None and safety.get("latched_at_s") is not None:
+                reason += f" {monitor.fall_t - safety['latched_at_s']:.1f} s later"
+    elif monitor.falls:
+        reason = monitor.fall_reason
     elif dist_goal > GOAL_TOLERANCE:
         reason = (f"time limit: {dist_goal:.2f} m from the goal after {sim_time:.1f} s"
                   if not ctl.ref.done else f"plan finished {dist_goal:.2f} m from the goal")
@@ -582,14 +488,11 @@ def _walk(opt, cfg, model, backend, terrain, goal, q0, Controller, crawl_plan, f
         "avg_speed_cm_s": round(100 * distance / walk_time, 3) if walk_time > 0 else 0.0,
         "sim_time_s": round(sim_time, 3), "wall_time_s": round(wall, 3),
         "real_time_factor": round(sim_time / wall, 3) if wall > 0 else 0.0,
-        "falls": falls["n"],
-        "base_height_min_m": round(float(track["h_min"]), 4),
-        "max_roll_pitch_rad": round(float(track["rp_max"]), 4),
+        "falls": monitor.falls,
+        "base_height_min_m": round(float(monitor.h_min), 4),
+        "max_roll_pitch_rad": round(float(monitor.rp_max), 4),
         "steps": steps,
-        **({"stairs": {"steps_climbed": track["level"], "steps_total": int(terrain.meta.get("steps", 0)),
-                       "steps_descended": track["level"] - track["now"],
-                       "steps_down_total": int(terrain.meta.get("steps_down", 0)),
-                       "rise_m": rise}} if rise > 0.0 else {}),
+        **monitor.stairs(),
         "safety": safety,
         "planner": opt.planner, **({"plan": planner_info} if planner_info else {}),
         "events": dict(adapt.events),

@@ -1,6 +1,10 @@
 import os
 
-import pytest
+# as the footfall command (footfall/cli.py): single-threaded BLAS, set before numpy loads
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import pytest  # noqa: E402
 
 
 @pytest.fixture(autouse=True, scope="session")
@@ -46,6 +50,19 @@ def hyq():
     from footfall.robots import load_robot
     from footfall.robots.model import RobotModel
     return RobotModel(load_robot("hyq"))
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    """HyQ's description, fresh for each test module (a module may change it)."""
+    from footfall.robots import load_robot
+    return load_robot("hyq")
+
+
+@pytest.fixture(scope="session")
+def model(hyq):
+    """HyQ's model (the session's ``hyq``)."""
+    return hyq
 
 
 @pytest.fixture(scope="session")

@@ -1,11 +1,12 @@
 """The unchanged controller walks over every backend; only the HAL differs."""
 import pytest
 
+from footfall.hal.interface import HalError
 from footfall.runner import RunOptions, UserError, run
 
 
-def _walk(robot, backend, goal, **extra):
-    r = run(RunOptions(robot=robot, backend=backend, goal=goal, duration=40, progress=False, extra=extra))
+def _walk(robot, backend, goal, **options):
+    r = run(RunOptions(robot=robot, backend=backend, goal=goal, duration=40, progress=False, **options))
     assert r["success"], r["reason"]
     return r
 
@@ -49,7 +50,7 @@ def test_socketcan_without_af_can_says_how_to_create_it():
         pytest.skip("this kernel has AF_CAN; the message is for kernels without it")
     except (OSError, AttributeError):
         pass
-    with pytest.raises(Exception) as e:
+    with pytest.raises(HalError) as e:
         run(RunOptions(robot="pegasus", backend="socketcan", goal=(0.3, 0.0), duration=5, progress=False))
     assert "ip link add dev vcan0 type vcan" in str(e.value)
 

@@ -30,6 +30,7 @@ def test_udp_multicast_round_trip_and_emulator_killed():
     rob = None
     try:
         rob = CanRobot(cfg, lim, start_timeout_s=20.0)
+        rob.enable()
         cmd = JointCommand(q_des=np.full(12, 0.3), kp=np.full(12, 60.0), kd=np.full(12, 2.0))
         for _ in range(300):
             rob.write(cmd.copy())
@@ -160,7 +161,7 @@ def test_lean_udp_bus_kernel_filter_drops_only_its_own_source():
 
 
 def test_bench_udp_parts_times_each_datagram_part():
-    from footfall.hal.can.bench import bench_udp_parts
+    from footfall.bench.can import bench_udp_parts
     r = bench_udp_parts(port=int(_channels()[2].split("@")[1]), reps=5)
     for k in ("sendto_s", "python_can_send_s", "lean_send_s", "recv_s", "lean_recv_decode_s"):
         assert 0 < r[k] < 0.01, k
@@ -188,7 +189,7 @@ def test_udp_buses_stay_on_loopback_and_drop_other_sources():
     import can
     from can.interfaces.udp_multicast.utils import pack_message
 
-    from footfall.hal.can.bus import open_bus
+    from footfall.hal.can.buses import open_bus
     group, port = "239.74.163.2", int(_channels()[3].split("@")[1])
     cfg = can_config("pegasus", interface="udp_multicast", channels=[f"{group}@{port}"] * 4)
     buses = [open_bus(cfg, 0)]
@@ -297,7 +298,7 @@ def test_emulator_counts_every_frame_it_does_not_act_on_by_reason():
 
     import can
 
-    from footfall.hal.can.bus import open_bus
+    from footfall.hal.can.buses import open_bus
     from footfall.sim_backends.can_emulator import Emulator
     ch = _channels()
     ch = [f"239.74.163.2@{int(c.split('@')[1]) + 8}" for c in ch]
@@ -375,7 +376,7 @@ def test_rx_dropped_counts_the_kernels_drops_on_python_cans_own_bus_too():
     import can
     from can.interfaces.udp_multicast.utils import pack_message
 
-    from footfall.hal.can.bus import rx_dropped
+    from footfall.hal.can.buses import rx_dropped
     from footfall.hal.can.udp import LoopbackUdpMulticastBus
     group, port = "239.74.163.2", int(_channels()[3].split("@")[1]) + 12
     stock = LoopbackUdpMulticastBus(channel=group, port=port, fd=False)  # python-can's recv, no counter of its own

@@ -19,13 +19,15 @@ import pytest
 pytest.importorskip("msgpack", reason="python-can's udp_multicast needs msgpack")
 
 from footfall.hal.can import mit  # noqa: E402
-from footfall.hal.can.bus import open_bus  # noqa: E402
+from footfall.hal.can.buses import open_bus  # noqa: E402
 from footfall.hal.can.config import can_config  # noqa: E402
 from footfall.hal.can.robot import CanRobot  # noqa: E402
 from footfall.hal.interface import JointLimits  # noqa: E402
 from footfall.hal.types import JointCommand  # noqa: E402
+from footfall.sim_backends.can_emulator import build_devices as can_devices  # noqa: E402
 from footfall.sim_backends.emulator_process import (DEFAULT_REPLY_LATENCY_S, IntegratorPhysics,  # noqa: E402
                                                     spawn)
+from footfall.sim_backends.ethercat_emulator import build_devices as ethercat_devices  # noqa: E402
 
 N_CMDS = 40
 
@@ -54,7 +56,7 @@ class _ClockedPhysics(IntegratorPhysics):
 
 def _spawn_can(chans, clock, t_ns=None, **kw):
     factory = (lambda: _ClockedPhysics(t_ns)) if t_ns is not None else (lambda: IntegratorPhysics(inertia=0.05))
-    return spawn("can", "pegasus", factory, start_method="fork", timeout=30.0, channels=chans,
+    return spawn(can_devices, "pegasus", factory, start_method="fork", timeout=30.0, channels=chans,
                  interface="udp_multicast", clock=clock, **kw)
 
 
@@ -143,6 +145,7 @@ def test_free_running_physics_advances_without_commands_and_the_watchdog_damps()
         # a host enables and commands the motors, then goes silent
         cfg = can_config("pegasus", interface="udp_multicast", channels=chans, reply_timeout_s=0.02)
         rob = CanRobot(cfg, _limits(), start_timeout_s=20.0)
+        rob.enable()
         hold = JointCommand(q_des=np.full(12, 0.2), kp=np.full(12, 20.0), kd=np.full(12, 1.0))
         for _ in range(100):
             rob.write(hold.copy())
@@ -173,6 +176,7 @@ def test_lock_stepped_emulator_moves_only_with_commands():
         assert t_ns.value == 0 and emu.stats()["steps"] == 0
         cfg = can_config("pegasus", interface="udp_multicast", channels=chans, reply_timeout_s=0.02)
         rob = CanRobot(cfg, _limits(), start_timeout_s=20.0)
+        rob.enable()
         time.sleep(0.2)  # enabled, no command yet: still nothing
         assert t_ns.value == 0
         hold = JointCommand(q_des=np.full(12, 0.2), kp=np.full(12, 20.0), kd=np.full(12, 1.0))
@@ -197,6 +201,7 @@ def test_a_slow_host_does_not_slow_the_free_running_world():
     try:
         cfg = can_config("pegasus", interface="udp_multicast", channels=chans, reply_timeout_s=0.02)
         rob = CanRobot(cfg, _limits(), start_timeout_s=20.0)
+        rob.enable()
         hold = JointCommand(q_des=np.full(12, 0.1), kp=np.full(12, 20.0), kd=np.full(12, 1.0))
         s0, a, w0 = emu.stats()["steps"], t_ns.value, time.monotonic()
         for _ in range(40):
@@ -222,7 +227,7 @@ def test_ethercat_segment_in_its_own_process_cycles_on_its_own_clock():
     big = np.full(12, 3.0)
     lim = JointLimits(-big, big, np.full(12, 150.0), np.full(12, 30.0))
     for clock in ("stepped", "wall"):
-        emu = spawn("ethercat", "hyq", integrator_physics, start_method="fork", host="127.0.0.1", port=0,
+        emu = spawn(ethercat_devices, "hyq", integrator_physics, start_method="fork", host="127.0.0.1", port=0,
                     clock=clock)
         r = None
         try:
@@ -233,6 +238,7 @@ def test_ethercat_segment_in_its_own_process_cycles_on_its_own_clock():
             else:
                 assert s0 > 100  # no master yet: the segment cycles anyway
             r = EthercatRobot(cfg, "127.0.0.1", emu.port, limits=lim, timeout_s=0.05)
+            r.enable()
             cmd = JointCommand(q_des=np.full(12, 0.2), kp=np.full(12, 30.0), kd=np.full(12, 3.0))
             st0, w0 = emu.stats(), time.monotonic()
             for _ in range(300):  # as fast as the frames go: faster than 1 kHz

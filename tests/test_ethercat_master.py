@@ -7,12 +7,11 @@ import pytest
 
 from footfall.hal.ethercat import cia402
 from footfall.hal.ethercat.frames import Cmd, Datagram, decode_frame, encode_frame
-from footfall.hal.ethercat.master import AlState, REG_AL_CONTROL, REG_AL_STATUS
+from footfall.hal.ethercat.esc import REG_AL_CONTROL, REG_AL_STATUS, AlState
 from footfall.hal.ethercat.robot import EthercatRobot
 from footfall.hal.interface import HalError, JointLimits, RobotInterface
 from footfall.hal.types import (CommandMode, ImuSample, JointCommand, JointStates, LoadCellSample,
                                 SensorFrame, hybrid_torque)
-from footfall.robots import load_robot
 from footfall.sim_backends.ethercat_emulator import (EmulatedSegment, EmulatorServer, integrator_physics,
                                                      spawn_emulator)
 
@@ -47,11 +46,6 @@ class DoubleIntegrator(RobotInterface):
                            LoadCellSample(np.array([10.0, 20.0, 30.0, 40.0]), stamp_ns=t))
 
 
-@pytest.fixture(scope="module")
-def cfg():
-    return load_robot("hyq")
-
-
 @pytest.fixture
 def rig(cfg):
     phys = DoubleIntegrator()
@@ -63,8 +57,10 @@ def rig(cfg):
         big = np.full(N, 3.0)
         kw.setdefault("limits", JointLimits(-big, big, np.full(N, 150.0), np.full(N, 30.0)))
         kw.setdefault("timeout_s", 0.02)
+        enable = kw.pop("enable", True)  # False: the segment to OP only (configure)
         r = EthercatRobot(cfg, "127.0.0.1", srv.port, **kw)
         robots.append(r)
+        r.enable() if enable else r.configure()
         return r
     yield phys, seg, srv, connect
     for r in robots:
@@ -265,9 +261,9 @@ def test_transport_that_cannot_be_opened(cfg):
     port = s.getsockname()[1]
     s.close()  # nobody listens there now
     with pytest.raises(HalError, match=rf"udp://127.0.0.1:{port} does not answer"):
-        EthercatRobot(cfg, "127.0.0.1", port, limits=lim, timeout_s=0.01)
+        EthercatRobot(cfg, "127.0.0.1", port, limits=lim, timeout_s=0.01).enable()
     with pytest.raises(HalError, match="cannot be opened"):
-        EthercatRobot(cfg, "127.0.0.1", 70000, limits=lim)  # no name lookup: nothing leaves the host
+        EthercatRobot(cfg, "127.0.0.1", 70000, limits=lim).enable()  # no name lookup: nothing leaves the host
 
 
 def test_slave_that_never_reaches_op_is_named(rig):
@@ -301,6 +297,7 @@ def test_emulator_in_its_own_process(cfg):
         big = np.full(N, 1e3)
         r = EthercatRobot(cfg, "127.0.0.1", proc.port, limits=JointLimits(-big, big, np.full(N, 150.0), big),
                           timeout_s=0.2)
+        r.enable()
         f = _run(r, _cmd(q=0.2, kp=20.0, kd=2.0), 300)
         assert not r.has_error and abs(f.joints.q - 0.2).max() < 0.05
         proc.inject("corrupt_wkc", 3)

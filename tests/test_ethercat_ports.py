@@ -16,7 +16,6 @@ from footfall.hal.ethercat.frames import ETHERCAT_UDP_PORT
 from footfall.hal.ethercat.robot import EthercatRobot
 from footfall.hal.interface import HalError, JointLimits
 from footfall.hal.types import JointCommand
-from footfall.robots import load_robot
 from footfall.sim_backends.ethercat_emulator import EmulatedSegment, EmulatorServer, IntegratorPhysics, bind_segment
 
 
@@ -27,11 +26,6 @@ def _child_env():
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in [env.get("PYTHONPATH")] if p])
     return env
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_robot("hyq")
 
 
 @pytest.fixture
@@ -50,7 +44,7 @@ def test_default_is_ethercats_port_on_loopback():
     assert (args.host, args.port) == ("127.0.0.1", 34980)
     import inspect
 
-    from footfall.hal.ethercat.bench import run_bench
+    from footfall.bench.ethercat import run_bench
     from footfall.sim_backends.ethercat_emulator import build_devices, spawn_emulator
     for f in (run_bench, build_devices, spawn_emulator, EmulatorServer):
         p = inspect.signature(f).parameters
@@ -98,6 +92,7 @@ def test_two_segments_at_once_each_serve_their_own_master(cfg):
         assert ports[0] != ports[1] and all(s.host == "127.0.0.1" for s in servers)
         for s in servers:
             robots.append(EthercatRobot(cfg, "127.0.0.1", s.port, limits=limits, timeout_s=0.05))
+            robots[-1].enable()
         cmd = JointCommand(tau_ff=np.full(nj, 1.0))
         for _ in range(50):
             for r in robots:

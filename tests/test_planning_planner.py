@@ -7,13 +7,7 @@ from footfall.hal.types import HeightMap, Plan
 from footfall.planning.body_path import PlanningError
 from footfall.planning.body_pose import BodyPoseParams, edge_distances, shift_target, support_margin
 from footfall.planning.planner import PlannerOptions, plan, plan_with_info, replan_from
-from footfall.robots import load_robot
 from footfall.sim_backends.scenarios import make_terrain
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_robot("hyq")
 
 
 @pytest.fixture(scope="module")
@@ -147,7 +141,7 @@ def test_plot_plan(tmp_path, cfg, pallet_plans):
 
 
 def test_bench_small():
-    from footfall.planning.bench import run_bench
+    from footfall.bench.plan import run_bench
 
     r = run_bench(repeats=1, replans=20, verbose=False)
     assert r["plan_s"] > 0.0 and r["replan_s"] > 0.0  # figures only: speed is the benchmark's job
