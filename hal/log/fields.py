@@ -166,12 +166,14 @@ class Group:
 
 
 class Record:
-    """A record kind: its topic, schema name, fields; see the module docstring."""
+    """A record kind: its ring kind (0: never in the ring), schema name, topic (``{name}``: the
+    name a named record is logged under), fields and the hal type ``cls`` it is made from.
+    ``ring``: generate ``pack``/``unpack`` (a fixed layout of numbers)."""
 
     def __init__(self, kind: int, schema: str, topic: str, fields, cls: type | None = None,
-                 named: bool = False, title: bool = False, ring: bool = True):
+                 named: bool = False, ring: bool = True):
         self.kind, self.schema_name, self.topic = kind, schema, topic
-        self.fields, self.cls, self.named, self.title = tuple(fields), cls, named, title
+        self.fields, self.cls, self.named = tuple(fields), cls, named
         self.pack = self.unpack = None
         self.pack_source = self.unpack_source = ""
         if ring:  # a fixed layout of numbers: the recorder copies it through its ring
@@ -185,8 +187,7 @@ class Record:
     def json_schema(self) -> dict:
         props = {x.name: x.schema() for x in self.fields}
         req = [x.name for x in self.fields if not getattr(x, "optional", False)]
-        return obj_schema(props, self.schema_name if self.title else None,
-                          required=req if len(req) < len(props) else None)
+        return obj_schema(props, required=req if len(req) < len(props) else None)
 
     def decode(self, msg: dict) -> dict:
         """A JSON message -> ``{name: value}`` (groups as nested dicts), numbers as numpy arrays."""
