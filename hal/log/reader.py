@@ -15,6 +15,7 @@ import math
 from dataclasses import dataclass, field
 
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
@@ -70,6 +71,17 @@ class _Exact:
         return b
 
 
+class _Records(StreamReader):
+    """mcap's sequential reader, handing chunks over whole and skipping message indexes unparsed
+    (a sequential read has no use for them; parsing one costs two reads per message)."""
+
+    def _read_record(self, opcode: int, length: int):
+        if opcode == Opcode.MESSAGE_INDEX:
+            self._stream.read(length)
+            return None
+        return super()._read_record(opcode, length)
+
+
 def iter_messages(path, topics=None, status: ReadStatus | None = None):
     """Yield ``(channel: ChannelInfo, log_time_ns, data: bytes)`` for every message, in file order.
 
@@ -110,7 +122,8 @@ def iter_messages(path, topics=None, status: ReadStatus | None = None):
                 raise LogError(f"{path}: corrupt chunk: message on unknown channel {m.channel_id}")
             return c
 
-        records = StreamReader(src, skip_magic=True, emit_chunks=True, validate_crcs=True).records
+        # chunk CRCs are checked as each chunk is opened (breakup_chunk); the file has no data CRC to check here
+        records = _Records(src, skip_magic=True, emit_chunks=True).records
         while True:
             at = src.pos
             try:
