@@ -110,14 +110,18 @@ class Recorder:
 
     # ------------------------------------------------------------------ hot path
     def _emit(self, headers: list, arrays, n: int) -> None:
-        if n > self._w:  # too wide for the ring: copy and send the records the slow way
-            flat = np.concatenate(arrays).astype(np.float64)
-            o = 0
-            for h in headers:
-                self._put_slow(("record", h, flat[o:o + h[2]].copy()))
-                o += h[2]
-            return
-        self._put(headers, arrays, n)
+        if n <= self._w:
+            self._put(headers, arrays, n)
+        else:
+            self._wide(headers, arrays)
+
+    def _wide(self, headers: list, arrays) -> None:
+        """Records too wide for the ring: copied and sent the slow way."""
+        flat = np.concatenate(arrays).astype(np.float64)
+        o = 0
+        for h in headers:
+            self._put_slow(("record", h, flat[o:o + h[2]].copy()))
+            o += h[2]
 
     def _put_slow(self, item) -> None:
         self._n_slow += 1
@@ -203,8 +207,11 @@ class Recorder:
             hs.append(h)
             arrays.extend(a)
             n += k
-        if hs:
-            self._emit(hs, arrays, n)
+        if n <= self._w:  # (the common case without a call to _emit)
+            if hs:
+                self._put(hs, arrays, n)
+        else:
+            self._wide(hs, arrays)
         if frame is not None and (frame.scans or frame.faults):
             self._frame_extras(frame)
 

@@ -275,10 +275,19 @@ def _pack_source(rec, flat, dims, optional, hdr, env) -> str:
     args = ["o", "name_id"] + (["name"] if rec.named else [])
     args += [f"{p}=None" for p, x, a in flat if a is None]
 
-    def access(p, x, a):
-        return p if a is None else f"o.{a}"
-
     lines = [f"def pack({', '.join(args)}):"]
+    groups: dict[str, str] = {}  # a group's object is looked up once: g0 = o.joints
+    for x in rec.fields:
+        if isinstance(x, Group):
+            groups[x.attr or x.name] = f"g{len(groups)}"
+            lines.append(f"    {groups[x.attr or x.name]} = o.{x.attr or x.name}")
+
+    def access(p, x, a):
+        if a is None:
+            return p
+        head, _, tail = a.partition(".")
+        return f"{groups[head]}.{tail}" if tail and head in groups else f"o.{a}"
+
     stamp = access(*flat[0])
     ints = []
     for p, x, a in hdr:

@@ -24,6 +24,7 @@ K_FRAME, K_COMMAND, K_STATE, K_REFERENCE, K_TIMING, K_ARRAY, K_SCAN = 1, 2, 3, 4
 
 
 def _diagonal(cov):
+    """A covariance's diagonal (a vector is taken as the diagonal already)."""
     return cov.diagonal() if cov.ndim == 2 else cov.reshape(-1)
 
 
