@@ -15,9 +15,10 @@ from). From that list come
 
 Ring layout of a record: the header holds ``(kind, stamp, n_floats, a0 .. a4)``: the first
 field (a time stamp) is ``stamp``; the scalar integer, boolean and name fields follow in
-declaration order, then the dimensions (16 bits each) and, when the record has optional
-fields, a presence bit per optional field. Every other field (floats, and vectors of integers or
-booleans) is copied, in declaration order, into the float64 payload.
+declaration order, then the dimensions (a slot each where they fit, else 16 bits each in one)
+and, when the record has optional fields, a presence bit per optional field. Every other field
+(floats, and vectors of integers or booleans) is copied, in declaration order, into the float64
+payload.
 
 JSON has no non-finite numbers: they are written as the strings "NaN", "Infinity",
 "-Infinity" (``fl``/``f``) and read back by ``num_array``/``num``.
@@ -219,8 +220,11 @@ class Record:
         optional = [p for p, x, _a in flat if x.optional]
         assert all(x.optional for _p, x, _a in flat[len(flat) - len(optional):]), "optional fields come last"
         hdr = [(p, x, a) for p, x, a in flat[1:] if x.in_header]
-        n_ints = len(hdr) + (1 if dims else 0) + (1 if optional else 0)
-        assert n_ints <= N_HEADER_INTS and len(dims) * DIM_BITS <= 48, self.schema_name
+        base = int(self.named) + len(hdr) + (1 if optional else 0)
+        # one slot per dimension where they fit (cheapest), else all in one (16 bits each)
+        self.packed_dims = base + len(dims) > N_HEADER_INTS
+        assert base + (1 if self.packed_dims else len(dims)) <= N_HEADER_INTS, self.schema_name
+        assert len(dims) * DIM_BITS <= 48, self.schema_name
         env = {"np": np, "fl": fl, "f": f}
         self.pack_source = _pack_source(self, flat, dims, optional, hdr, env)
         self.unpack_source = _unpack_source(self, flat, dims, optional, hdr)
@@ -343,8 +347,10 @@ def _pack_source(rec, flat, dims, optional, hdr, env) -> str:
         lines.extend(opt_lines)
     else:
         lines.append(f"    a = ({', '.join(arrays)},)")
-    if dims:
+    if dims and rec.packed_dims:
         ints.append(" | ".join(f"{dimvar[d]} << {DIM_BITS * j}" if j else dimvar[d] for j, d in enumerate(dims)))
+    else:
+        ints += [dimvar[d] for d in dims]
     if optional:
         ints.append("flags")
     ints += ["0"] * (N_HEADER_INTS - len(ints))
@@ -361,11 +367,15 @@ def _unpack_source(rec, flat, dims, optional, hdr) -> str:
         value[p] = {"t": f"int(h[{slot}])", "i": f"int(h[{slot}])", "b": f"bool(h[{slot}])",
                     "s": f"name_of(int(h[{slot}]))"}[x.type]
         slot += 1
-    if dims:
+    if dims and rec.packed_dims:
         lines.append(f"    dd = int(h[{slot}])")
         for j, d in enumerate(dims):
             lines.append(f"    {dimvar[d]} = (dd >> {DIM_BITS * j}) & {(1 << DIM_BITS) - 1}")
         slot += 1
+    else:
+        for d in dims:
+            lines.append(f"    {dimvar[d]} = int(h[{slot}])")
+            slot += 1
     if optional:
         lines.append(f"    flags = int(h[{slot}])")
     lines.append("    o = 0")
