@@ -230,6 +230,8 @@ def plot(report: dict, path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from footfall.outputs import save_figure
+
     fig, (ax, av) = plt.subplots(1, 2, figsize=(10, 4))
     kinds = list(dict.fromkeys(g["kind"] for g in report["groups"]))
     for kind in kinds:
@@ -249,10 +251,7 @@ def plot(report: dict, path) -> None:
     for a in (ax, av):
         a.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def summarize(robot: str, desc: dict, runs: list[dict], jobs: list[dict], wall: float) -> dict:

@@ -154,6 +154,15 @@ def write_json(path, doc) -> None:
         raise
 
 
+def save_figure(fig, path) -> None:
+    """A matplotlib figure laid out tightly and saved to ``path`` (its folder made), then closed."""
+    import matplotlib.pyplot as plt
+    make_parent(path)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def _umask() -> int:
     m = os.umask(0)
     os.umask(m)

@@ -356,7 +356,8 @@ def plot_cot_cycles(cmp: dict, path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
-    from pathlib import Path
+
+    from footfall.outputs import save_figure
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for st, colour in (("efficient", "tab:green"), ("baseline", "tab:red")):
@@ -378,7 +379,4 @@ def plot_cot_cycles(cmp: dict, path) -> None:
     ax.set_title(f"{cmp['robot']} on {cmp['scenario']}: COT per gait cycle ({cmp['trials']} trials)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
