@@ -38,7 +38,7 @@ def replay(path: str, check: bool = False, start: float | None = None, end: floa
 
     from footfall.hal.log.records import plan_from_dict, state_from_dict
 
-    from .session import EkfEstimator, Session
+    from .session import EkfEstimator, Session, paper_replanner
 
     meta, begin = _session_start(path)
     if begin.get("replayable") is False:
@@ -57,13 +57,7 @@ def replay(path: str, check: bool = False, start: float | None = None, end: floa
         est = EkfEstimator(model, state_from_dict(begin["start"]))
     else:
         est = _RecordedState(path)
-    replan = None
-    if meta.get("planner") == "paper":
-        from footfall.planning.planner import replan_from
-
-        def replan(p, index, leg, foot):
-            return replan_from(p, index, leg, foot, cfg)
-
+    replan = paper_replanner(cfg) if meta.get("planner") == "paper" else None
     session = Session(model, meta.get("vmc", "lstsq"), plan, est, replan=replan)
     out = OutputCollector()
     ctl = session.controller
@@ -73,9 +67,8 @@ def replay(path: str, check: bool = False, start: float | None = None, end: floa
         out.add_state("estimate", state, stamp_ns=frame.stamp_ns)
 
     clock = SteppedClock() if rate == 0 else WallClock()
-    sched = Scheduler(_Restamped(hal), est, ctl, clock, on_tick=on_tick,
+    sched = Scheduler(_Restamped(hal), est, ctl, clock, on_tick=on_tick, on_traj_tick=session.on_traj_tick,
                       gain_ramp_s=float(begin.get("gain_ramp_s", 0.0)))
-    sched.on_traj_tick = session.on_traj_tick
     n = len(hal.frames)
     t0 = time.perf_counter()
 

@@ -95,13 +95,11 @@ def _paper_plan(opt, cfg, terrain, truth, start_body, goal):
         info["foothold"] = {"selector": f["selector"], "picks": f["picks"], "fallbacks": f["fallbacks"],
                             "select_ms": round(1e3 * f["select_time_s"], 2)}
 
-    def replan(p, index, leg, foot):
-        return replan_from(p, index, leg, foot, cfg)
-
-    return plan, replan, info
+    return plan, paper_replanner(cfg), info
 
 
-from .session import EkfEstimator, GroundTruthEstimator, Session, plan_to_dict, state_to_dict  # noqa: E402
+from .session import (EkfEstimator, GroundTruthEstimator, Session, paper_replanner, plan_to_dict,  # noqa: E402
+                      state_to_dict)
 
 
 def _lidar_survey(opt, model, backend, est, terrain, truth, start_body):

@@ -9,7 +9,17 @@ from __future__ import annotations
 import numpy as np
 
 from footfall.hal.log.records import plan_from_dict, plan_to_dict, state_from_dict, state_to_dict
-from footfall.hal.types import Plan, RobotState
+from footfall.hal.types import GRAVITY, Plan, RobotState
+
+
+def paper_replanner(cfg):
+    """The paper planner's re-plan after a contact event (``replan(plan, index, leg, foot)``):
+    the live run's and the replay's, the same function."""
+    from footfall.planning.planner import replan_from
+
+    def replan(p, index, leg, foot):
+        return replan_from(p, index, leg, foot, cfg)
+    return replan
 
 
 class EkfEstimator:
@@ -64,7 +74,7 @@ class Session:
         self.controller = Controller(model, vmc=vmc)
         self.controller.traj.set_plan(plan, model.nominal_q())
         self.estimator = estimator
-        self.adaptation = FootholdAdaptation(self.controller.traj, model, model.mass * 9.81, replan=replan)
+        self.adaptation = FootholdAdaptation(self.controller.traj, model, model.mass * GRAVITY, replan=replan)
         self.recorder = None
         self.scheduler = None  # set by whoever runs the session: its tick stats go to /timing
         self._tau_total = np.zeros(12)
