@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from footfall.estimation.energy import motor_current
 from footfall.hal.spatial import quat_to_matrix, quat_to_rpy
 from footfall.hal.types import RH
 
@@ -48,7 +49,6 @@ class WalkMonitor:
         if rec is not None:
             rec.log_state("truth", state)
             if meter is not None:
-                from footfall.estimation.energy import motor_current
                 i = motor_current(frame.joints.tau, meter.motor)
                 watts = meter.motor.resistance * i * i + np.maximum(frame.joints.tau * frame.joints.dq, 0.0)
                 rec.log_array("/motor/power", t, watts)

@@ -308,3 +308,22 @@ def test_emulator_in_its_own_process(cfg):
     finally:
         proc.stop()
     assert not proc.proc.is_alive()
+
+
+def test_a_segment_not_brought_up_is_not_read_or_written(cfg):
+    """Construction sends nothing; reading or writing before configure()/enable() says so, and
+    closing sends nothing either."""
+    big = np.full(N, 3.0)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    r = EthercatRobot(cfg, "127.0.0.1", port, limits=JointLimits(-big, big, np.full(N, 150.0), big))
+    try:
+        with pytest.raises(HalError, match="configure"):
+            r.read()
+        with pytest.raises(HalError, match="configure"):
+            r.write(JointCommand())
+        assert not r.configured and r.n_cycles == 0
+    finally:
+        r.close()

@@ -120,7 +120,9 @@ class EthercatRobot(RobotInterface):
         self.q, self.dq, self.tau = self._qdt[0], self._qdt[1], self._qdt[2]
         self._buf = np.zeros(nj)
         self._swm = np.zeros(nj, dtype=np.uint16)
-        self._sw_ok = np.full(nj, 0x27, dtype=np.uint16).tobytes()  # Operation enabled, masked
+        self._sw_op_mask, op_value = cia402.STATUSWORD_PATTERN[DS.OPERATION_ENABLED]
+        self._sw_op = op_value
+        self._sw_ok = np.full(nj, op_value, dtype=np.uint16).tobytes()  # Operation enabled, masked
         self._temperature = np.full(nj, 25.0)
         self._neg_dq_max = -np.asarray(self.limits.dq_max, float)
         self._neg_tau_max = -np.asarray(self.limits.tau_max, float)
@@ -348,7 +350,12 @@ class EthercatRobot(RobotInterface):
         else:
             self._tt[:] = tau
 
+    def _not_configured(self) -> HalError:
+        return HalError("EthercatRobot: the segment is not brought up; call configure() or enable() first")
+
     def _write(self, cmd: JointCommand) -> None:
+        if not self.configured:
+            raise self._not_configured()
         m = self.master
         self.n_cycles += 1
         if not self.enabled:  # drives disabled: keep the cycle (and the inputs) going, safely
@@ -367,6 +374,8 @@ class EthercatRobot(RobotInterface):
             self._unpack()
 
     def _read(self) -> SensorFrame:
+        if not self.configured:
+            raise self._not_configured()
         m = self.master
         if m.in_flight:  # split cycle: the answer to the last write's frame
             m.receive_cycle()
@@ -377,9 +386,9 @@ class EthercatRobot(RobotInterface):
             faults.append(m.tripped)
         if self._enabled_once:
             swm = self._swm
-            np.bitwise_and(self._sw, 0x6F, out=swm)
+            np.bitwise_and(self._sw, self._sw_op_mask, out=swm)
             if swm.tobytes() != self._sw_ok:  # someone is not in Operation enabled
-                for j in np.flatnonzero(swm != 0x27):
+                for j in np.flatnonzero(swm != self._sw_op):
                     s = cia402.state_from_statusword(int(self._sw[j]))
                     name = cia402.STATE_NAMES.get(s, "an undefined state") if s is not None else "an undefined state"
                     faults.append(f"drive {j} '{self.cfg.joint_names[j]}' in {name}"
@@ -423,11 +432,12 @@ class EthercatRobot(RobotInterface):
                 "wire_faults_on": sorted(self.wire_faults_on)}
 
     def close(self) -> None:
-        try:
-            self._safe_outputs()
-            self.master.exchange(count_faults=False)
-        except Exception:
-            pass
+        if self.configured:  # safe outputs on the last frame (nothing to send to a segment never brought up)
+            try:
+                self._safe_outputs()
+                self.master.exchange(count_faults=False)
+            except Exception:
+                pass
         if self._faults is not None:
             self._faults.close_injectors()
         self.master.close()
