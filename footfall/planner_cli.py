@@ -13,7 +13,7 @@ def plan_main(args) -> int:
     from footfall.robots import load_robot
     from footfall.runner import UserError, make_terrain, start_pose
 
-    from .session import plan_to_dict
+    from footfall.hal.log.records import plan_to_dict
 
     cfg = load_robot(args.robot)
     if getattr(args, "stance", None):

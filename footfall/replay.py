@@ -1,7 +1,8 @@
 """``footfall replay RUN.mcap``: feed a log's sensor frames through estimation and control again.
 
-The session (plan, estimator start, VMC mode, planner) is rebuilt from the log's
-``session_start`` event and metadata, and run by the same scheduler over a
+The session (plan, estimator start, VMC mode, planner) is rebuilt from the log's first
+``/planning/plan``, its ``session_start`` event and metadata by the run's own session build
+(``session.open_session``), and run by the same scheduler over a
 :class:`footfall.hal.replay.ReplayRobot`. With ``--check`` the replayed estimator output and
 joint commands are compared with the recorded ones; the largest deviation per channel is
 printed and the exit code is 1 when one exceeds its tolerance (estimate: exact; commands 1e-9).
@@ -12,42 +13,49 @@ import sys
 import time
 
 from footfall.hal.log.reader import LogError, ReadStatus, decoded
-from footfall.hal.log.records import EVENT, STATE
+from footfall.hal.log.records import EVENT, PLAN, STATE, plan_from_dict, plan_from_message, state_from_dict
 from footfall.hal.replay import ReplayEnded, ReplayRobot
 
 
-def _session_start(path: str) -> tuple[dict, dict]:
+def _session_start(path: str) -> tuple[dict, dict, object]:
+    """The log's metadata, its ``session_start`` fields and the plan the walk began with: the
+    first ``/planning/plan`` record (logs before it was the only one: the event's own copy)."""
     status = ReadStatus()
-    start = None
-    for _topic, _t, m in decoded(path, {EVENT.topic}, status):
-        if m.get("kind") == "session_start":
+    start, plan = None, None
+    for topic, _t, m in decoded(path, {EVENT.topic, PLAN.topic}, status):
+        if topic == PLAN.topic:
+            if plan is None:
+                plan = plan_from_message(m)
+        elif m.get("kind") == "session_start":
             start = m.get("fields", {})
+        if start is not None and plan is not None:
             break
     meta = status.metadata.get("footfall", {})
     if start is None or not meta:
         raise LogError(f"{path}: no footfall session in this log (was it written by `footfall run --log`?)")
-    return meta, start
+    if "plan" in start:
+        plan = plan_from_dict(start["plan"])
+    if plan is None:
+        raise LogError(f"{path}: no plan in this log (its /planning/plan record is missing)")
+    return meta, start, plan
 
 
 def replay(path: str, check: bool = False, start: float | None = None, end: float | None = None,
            rate: float = 0.0, progress: bool = True) -> int:
+    from footfall.hal.interface import JointLimits
     from footfall.replay_check import DEFAULT_TOLERANCES, OutputCollector, compare, format_result, recorded_outputs
     from footfall.robots import load_robot
     from footfall.robots.model import RobotModel
-    from footfall.scheduler import Scheduler, SteppedClock, WallClock
+    from footfall.scheduler import SteppedClock, WallClock
 
-    from footfall.hal.log.records import plan_from_dict, state_from_dict
+    from .session import EkfEstimator, open_session
 
-    from .session import EkfEstimator, Session, paper_replanner
-
-    meta, begin = _session_start(path)
+    meta, begin, plan = _session_start(path)
     if begin.get("replayable") is False:
         raise LogError(f"{path}: this run mapped with the lidar before walking; its estimator state at the "
                        f"walk's start is not in the log, so it cannot be replayed exactly")
     cfg = load_robot(meta["robot"])
     model = RobotModel(cfg)
-    plan = plan_from_dict(begin["plan"])
-    from footfall.hal.interface import JointLimits
     # the recorded commands were clamped by the live HAL: clamp the replayed ones the same way
     limits = JointLimits(model.q_min, model.q_max, cfg.tau_max, model.dq_max)
     hal = ReplayRobot(path, start=start, end=end, rate=rate, limits=limits, check_joint_limits=False)
@@ -57,8 +65,7 @@ def replay(path: str, check: bool = False, start: float | None = None, end: floa
         est = EkfEstimator(model, state_from_dict(begin["start"]))
     else:
         est = _RecordedState(path)
-    replan = paper_replanner(cfg) if meta.get("planner") == "paper" else None
-    session = Session(model, meta.get("vmc", "lstsq"), plan, est, replan=replan)
+    session = open_session(model, meta.get("vmc", "lstsq"), plan, est, meta.get("planner", "crawl"))
     out = OutputCollector()
     ctl = session.controller
 
@@ -66,19 +73,19 @@ def replay(path: str, check: bool = False, start: float | None = None, end: floa
         out.add_command(cmd, ctl.tau_fb, ctl.tau_ff + ctl.tau_fb, stamp_ns=frame.stamp_ns)
         out.add_state("estimate", state, stamp_ns=frame.stamp_ns)
 
-    clock = SteppedClock() if rate == 0 else WallClock()
-    sched = Scheduler(_Restamped(hal), est, ctl, clock, on_tick=on_tick, on_traj_tick=session.on_traj_tick,
-                      gain_ramp_s=float(begin.get("gain_ramp_s", 0.0)))
     n = len(hal.frames)
-    t0 = time.perf_counter()
 
     def prog(_t):
         if progress:
             sys.stderr.write(f"\r[footfall replay] {hal.index}/{n} frames")
             sys.stderr.flush()
 
+    clock = SteppedClock() if rate == 0 else WallClock()
+    sched = session.scheduler(_Restamped(hal), clock, on_tick=on_tick, progress=prog,
+                              gain_ramp_s=float(begin.get("gain_ramp_s", 0.0)))
+    t0 = time.perf_counter()
     try:
-        sched.run(n * 1e-3, progress=prog)
+        sched.run(n * 1e-3)
     except ReplayEnded:
         pass
     if progress:

@@ -138,7 +138,7 @@ class Scheduler:
     """
 
     def __init__(self, robot, estimator, controller, clock, *, on_traj_tick=None, on_tick=None, watchdog_ms: float | None = None,
-                 gain_ramp_s: float = 0.0, on_monitor=None):
+                 gain_ramp_s: float = 0.0, on_monitor=None, stop=None, progress=None):
         self.robot = robot
         self.estimator = estimator
         self.controller = controller
@@ -151,9 +151,10 @@ class Scheduler:
         # update and the monitor
         self.on_monitor = on_monitor
         self.monitor_phase = 0 if getattr(clock, "stepped", True) else TRAJ_DIVIDER // 2
+        self.stop = stop  # called every 50 ticks with no argument: True ends the run
+        self.progress = progress  # called every second with the tick's stamp_ns (a progress line)
         self.counts = {"1000Hz": 0, "250Hz": 0}
         self.stats: TickStats | None = None
-        self.stop_requested = False
         stepped = getattr(clock, "stepped", True)
         self.watchdog_ms = float(watchdog_ms if watchdog_ms is not None
                                  else WATCHDOG_MS["stepped" if stepped else "wall"])
@@ -168,7 +169,7 @@ class Scheduler:
         from footfall.hal.types import JointCommand
         self._ramped = JointCommand()
 
-    def run(self, duration_s: float, stop=None, progress=None, collect: bool = True) -> None:
+    def run(self, duration_s: float, collect: bool = True) -> None:
         """``collect``: a full garbage collection first (False: the caller did it, before enabling
         the motors); everything alive is then frozen and automatic collection is off."""
         n_ticks = int(round(duration_s * 1e9 / self.clock.tick_ns))
@@ -179,6 +180,8 @@ class Scheduler:
         jit = self.jitter
         clock = self.clock
         robot, est, ctl = self.robot, self.estimator, self.controller
+        stop, progress = self.stop, self.progress
+        stop_requested = False
         perf = time.perf_counter_ns
         if collect:
             gc.collect()
@@ -211,7 +214,7 @@ class Scheduler:
                         self.on_traj_tick(t, frame, state)
                 if self.on_monitor is not None and tick % TRAJ_DIVIDER == self.monitor_phase:
                     if self.on_monitor(t, frame, state):  # the monitor ends the run (a fall)
-                        self.stop_requested = True
+                        stop_requested = True
                 cmd = ctl.tick(state, t)
                 t1 = perf()
                 late = t1 - t_due
@@ -244,7 +247,7 @@ class Scheduler:
                         progress(t)
                     if stop is not None and stop():
                         break
-                if self.stop_requested:
+                if stop_requested:
                     break
                 clock.wait_next()
         finally:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from footfall.hal.log.records import plan_from_dict, plan_to_dict, state_from_dict, state_to_dict
 from footfall.hal.types import GRAVITY, Plan, RobotState
 
 
@@ -66,7 +65,12 @@ class GroundTruthEstimator:
 
 
 class Session:
-    def __init__(self, model, vmc: str, plan: Plan, estimator, replan=None):
+    """The controller, the estimator and the foothold adaptation over ``plan``; ``replan`` is the
+    re-planner after a contact event (None: no re-planning), ``recorder`` the log (None: none).
+
+    Build one with :func:`open_session` and run it with the scheduler :meth:`scheduler` gives."""
+
+    def __init__(self, model, vmc: str, plan: Plan, estimator, replan=None, recorder=None):
         from footfall.control.adaptation import FootholdAdaptation
         from footfall.control.controller import Controller
 
@@ -74,11 +78,37 @@ class Session:
         self.controller = Controller(model, vmc=vmc)
         self.controller.traj.set_plan(plan, model.nominal_q())
         self.estimator = estimator
+        self.replan = replan
         self.adaptation = FootholdAdaptation(self.controller.traj, model, model.mass * GRAVITY, replan=replan)
-        self.recorder = None
-        self.scheduler = None  # set by whoever runs the session: its tick stats go to /timing
+        self.recorder = recorder
+        self._stats = None  # the scheduler's tick figures: each tick's time goes to /timing
         self._tau_total = np.zeros(12)
         self._events_seen = 0
+
+    def scheduler(self, hal, clock, *, on_tick=None, on_monitor=None, stop=None, progress=None,
+                  watchdog_ms=None, gain_ramp_s: float = 0.0):
+        """The scheduler that runs this session on ``hal`` and ``clock``: the 250 Hz foothold
+        adaptation, the recorder's 1 kHz hand-off, then ``on_tick`` (the caller's, at 1 kHz),
+        ``on_monitor``, ``stop`` and ``progress`` as :class:`footfall.scheduler.Scheduler` takes them."""
+        from .scheduler import Scheduler
+
+        if self.recorder is not None and on_tick is not None:
+            def tick(t, frame, state, cmd, extra=on_tick, own=self.on_tick):
+                extra(t, frame, state, cmd)
+                own(t, frame, state, cmd)
+        else:
+            tick = self.on_tick if self.recorder is not None else on_tick
+        sched = Scheduler(hal, self.estimator, self.controller, clock, on_tick=tick,
+                          on_traj_tick=self.on_traj_tick, on_monitor=on_monitor, stop=stop, progress=progress,
+                          watchdog_ms=watchdog_ms, gain_ramp_s=gain_ramp_s)
+        self._sched = sched
+        return sched
+
+    def close(self) -> None:
+        """End the planner's process, if the re-planner has one."""
+        close = getattr(self.replan, "close", None)
+        if close is not None:
+            close()
 
     def on_traj_tick(self, t_ns, frame, state) -> None:
         """250 Hz, after the reference update: foothold adaptation (edits the running plan)."""
@@ -97,12 +127,22 @@ class Session:
             return
         ctl = self.controller
         np.add(ctl.tau_ff, ctl.tau_fb, out=self._tau_total)
-        st = self.scheduler.stats if self.scheduler is not None else None
+        st = self._sched.stats
         tick_us = float(st.us[st.n - 1]) if st is not None and st.n else None
         rec.log_tick(frame, cmd, ctl.tau_fb, self._tau_total, {"estimate": state}, ctl.ref,
                      stamp_ns=frame.stamp_ns, tick_us=tick_us)
 
 
-# the session_start event's encodings of the plan and the start state (the log format's, in hal.log)
-__all__ = ["EkfEstimator", "GroundTruthEstimator", "Session", "plan_from_dict", "plan_to_dict",
-           "state_from_dict", "state_to_dict"]
+def open_session(model, vmc: str, plan: Plan, estimator, planner: str, realtime: bool = False,
+                 recorder=None) -> Session:
+    """The session ``footfall run`` and ``footfall replay`` both walk with: the paper planner's
+    re-planner after contact events (``planner == "paper"``; in a process of its own on the wall
+    clock, where a re-plan must never run inside a tick; inline in lock-step, so that runs are
+    deterministic and replays exact), none for the crawl."""
+    replan = None
+    if planner == "paper":
+        replan = paper_replanner(model.cfg)
+        if realtime:
+            from .planner_process import PlannerProcess
+            replan = PlannerProcess(replan)
+    return Session(model, vmc, plan, estimator, replan=replan, recorder=recorder)

@@ -28,7 +28,7 @@ def bench_control(robot: str = "hyq", seconds: float = 10.0, vmc=None, out=print
     from footfall.hal.types import BodyPose, hybrid_torque
     from footfall.robots import load_robot
     from footfall.robots.model import RobotModel
-    from footfall.runner import GroundTruthEstimator
+    from footfall.session import GroundTruthEstimator
     from footfall.session import EkfEstimator
     from footfall.scheduler import Scheduler, SteppedClock
     from footfall.sim_backends.pybullet_backend import PybulletRobot
