@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import math
 import os
 import sys
 import traceback
@@ -24,143 +23,19 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 from footfall.robots import ROBOTS  # noqa: E402
 
-EXIT_OK, EXIT_NOT_REACHED, EXIT_USER, EXIT_SAFETY, EXIT_INTERNAL = 0, 1, 2, 3, 4
-MAX_DURATION_S = 86400.0  # --duration: at most one day of simulated time
-MAX_WATCHDOG_MS = 60_000.0
+from footfall.errors import EXIT_INTERNAL, EXIT_OK, EXIT_USER  # noqa: E402
+from footfall.report import run_exit_code, summary as _summary  # noqa: E402
+from footfall.cli_args import (MAX_DURATION_S, MAX_WATCHDOG_MS, Parser as _Parser, StartAction as _StartAction,  # noqa: E402,F401
+                               duration as _duration, finite as _finite, milliseconds as _milliseconds,
+                               positive as _positive, positive_seconds as _positive_seconds,
+                               quiet_native_output as _quiet_native_output, seed as _seed)
 PYBULLET_COMMANDS = ("run", "bench", "emulate", "trials")  # import pybullet (silence its banner)
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse, but a mistake is one line on stderr (no usage block), exit code 2."""
-
-    def error(self, message):
-        self.exit(EXIT_USER, f"{self.prog}: error: {message} (see {self.prog} -h)\n")
-
-
-@contextlib.contextmanager
-def _quiet_native_output():
-    """Silence what C++ libraries print on fd 1 and 2 (pybullet's build banner, URDF importer
-    warnings) while Python's own stdout and stderr keep reaching the terminal."""
-    if os.environ.get("FOOTFALL_VERBOSE"):
-        yield
-        return
-    sys.stdout.flush()
-    sys.stderr.flush()
-    saved = [os.dup(1), os.dup(2)]
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    old = sys.stdout, sys.stderr
-    py_out = os.fdopen(os.dup(saved[0]), "w", buffering=1)
-    py_err = os.fdopen(os.dup(saved[1]), "w", buffering=1)
-    os.dup2(devnull, 1)
-    os.dup2(devnull, 2)
-    sys.stdout, sys.stderr = py_out, py_err
-    try:
-        yield
-    finally:
-        py_out.flush()
-        py_err.flush()
-        try:  # flush C stdio too, or its buffer reaches the terminal at exit
-            import ctypes
-            ctypes.CDLL(None).fflush(None)
-        except OSError:
-            pass
-        os.dup2(saved[0], 1)
-        os.dup2(saved[1], 2)
-        sys.stdout, sys.stderr = old
-        py_out.close()
-        py_err.close()
-        for fd in saved + [devnull]:
-            os.close(fd)
-
-
-def _positive(unit: str, most: float = math.inf, why: str = ""):
-    """An argparse type: a positive, finite number of ``unit``, at most ``most``."""
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"'{text}' is not a number of {unit}") from None
-        if not (0.0 < v <= most) or not math.isfinite(v):
-            bound = f", at most {most:.0f}{why}" if math.isfinite(most) else ""
-            raise argparse.ArgumentTypeError(f"{text}: must be a positive, finite number of {unit}{bound}")
-        return v
-    return parse
-
-
-_positive_seconds = _positive("seconds")
-_duration = _positive("seconds", MAX_DURATION_S, " (one day of simulated time)")  # --duration: simulated s
-_milliseconds = _positive("milliseconds", MAX_WATCHDOG_MS)
-
-
-def _seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a whole number") from None
-    if not 0 <= v < 2 ** 63:
-        raise argparse.ArgumentTypeError(f"{text}: must be a whole number >= 0")
-    return v
-
-
-def _finite(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"{text}: must be a finite number")
-    return v
 
 
 def _write_report(report: dict, path: str | None) -> None:
     if path:
         from footfall.outputs import write_json
         write_json(path, report)
-
-
-def _number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _safety_line(r: dict) -> str | None:
-    """'  safety fault latched: <first reason> at T s; damping D ms after the fault', or None."""
-    s = r.get("safety")
-    if not isinstance(s, dict) or not s.get("latched"):
-        return None
-    reasons = s.get("reasons")
-    reasons = list(reasons) if isinstance(reasons, (list, tuple)) else []
-    first = str(reasons[0]) if reasons else (str(r.get("reason") or "").removeprefix("safety: ") or "unknown fault")
-    line = f"  safety fault latched: {first}"
-    if _number(s.get("latched_at_s")):
-        line += f" at {s['latched_at_s']:.3f} s"
-    if _number(s.get("fault_to_damping_ms")):
-        line += f"; damping {s['fault_to_damping_ms']:.1f} ms after the fault"
-    if _number(s.get("watchdog_trips")) and s["watchdog_trips"]:
-        line += f"; watchdog trips {s['watchdog_trips']}"
-    if len(reasons) > 1:
-        line += f" (and {len(reasons) - 1} more in the report)"
-    return line
-
-
-def _summary(r: dict) -> str:
-    c = r["control"]
-    text = (f"{r['robot']} on {r['scenario']} ({r['vmc']}): {'SUCCESS' if r['success'] else 'FAILED'} - {r['reason']}\n"
-            f"  distance {r['distance_m']:.2f} m at {r['avg_speed_cm_s']:.2f} cm/s, {r['steps']} steps, "
-            f"falls {r['falls']}, min base height {r['base_height_min_m']:.3f} m, "
-            f"max roll/pitch {r['max_roll_pitch_rad']:.3f} rad\n"
-            f"  sim {r['sim_time_s']:.1f} s in {r['wall_time_s']:.1f} s wall (RTF {r['real_time_factor']:.2f}); "
-            f"tick p50 {c['tick_us_p50']:.0f} us, p99 {c['tick_us_p99']:.0f} us, max {c['tick_us_max']:.0f} us, "
-            f"overruns {c['overruns']}")
-    safety = _safety_line(r)
-    return text + ("\n" + safety if safety else "")
-
-
-def run_exit_code(report: dict) -> int:
-    """3 when a safety fault latched (whatever else happened), else 0 reached / 1 not reached."""
-    safety = report.get("safety")
-    if isinstance(safety, dict) and safety.get("latched"):
-        return EXIT_SAFETY
-    return EXIT_OK if report.get("success") else EXIT_NOT_REACHED
 
 
 def _run_outputs(args):
@@ -299,15 +174,6 @@ def cmd_foothold(args) -> int:
     fn = {"dataset": foothold_cli.main_dataset, "train": foothold_cli.main_train,
           "eval": foothold_cli.main_eval, "benchmark": foothold_cli.main_benchmark}[args.action]
     return fn(args.rest)
-
-
-class _StartAction(argparse.Action):
-    """--start X Y [YAW]: two or three numbers."""
-
-    def __call__(self, parser, namespace, values, option_string=None):
-        if len(values) not in (2, 3):
-            parser.error(f"argument {option_string}: expected X Y or X Y YAW, got {len(values)} numbers")
-        setattr(namespace, self.dest, tuple(values))
 
 
 def cmd_terrain(args) -> int:

@@ -1,4 +1,8 @@
-"""The runtime's error for bad input."""
+"""The runtime's error for bad input, and the command line's exit codes (README, "Exit codes")."""
+
+# 0 reached the goal (other commands: done), 1 not reached, 2 bad input, 3 a safety fault latched,
+# 4 an internal error
+EXIT_OK, EXIT_NOT_REACHED, EXIT_USER, EXIT_SAFETY, EXIT_INTERNAL = 0, 1, 2, 3, 4
 
 
 class UserError(Exception):

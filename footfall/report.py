@@ -4,7 +4,11 @@ The report is a contract later work and checks rely on; its fields are built her
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from .errors import EXIT_NOT_REACHED, EXIT_OK, EXIT_SAFETY
 
 GOAL_TOLERANCE = 0.10  # [m] the centre of mass this close to the goal: reached
 
@@ -117,3 +121,50 @@ def safety_report(hal, sched, injector, backend) -> dict:
         if "fault_to_damping_ms" in inj:
             out["fault_to_damping_ms"] = inj["fault_to_damping_ms"]
     return out
+
+
+# --------------------------------------------------------------------------- on the terminal
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def safety_line(r: dict) -> str | None:
+    """'  safety fault latched: <first reason> at T s; damping D ms after the fault', or None."""
+    s = r.get("safety")
+    if not isinstance(s, dict) or not s.get("latched"):
+        return None
+    reasons = s.get("reasons")
+    reasons = list(reasons) if isinstance(reasons, (list, tuple)) else []
+    first = str(reasons[0]) if reasons else (str(r.get("reason") or "").removeprefix("safety: ") or "unknown fault")
+    line = f"  safety fault latched: {first}"
+    if _number(s.get("latched_at_s")):
+        line += f" at {s['latched_at_s']:.3f} s"
+    if _number(s.get("fault_to_damping_ms")):
+        line += f"; damping {s['fault_to_damping_ms']:.1f} ms after the fault"
+    if _number(s.get("watchdog_trips")) and s["watchdog_trips"]:
+        line += f"; watchdog trips {s['watchdog_trips']}"
+    if len(reasons) > 1:
+        line += f" (and {len(reasons) - 1} more in the report)"
+    return line
+
+
+def summary(r: dict) -> str:
+    """The report in three lines for the terminal (four with a safety latch)."""
+    c = r["control"]
+    text = (f"{r['robot']} on {r['scenario']} ({r['vmc']}): {'SUCCESS' if r['success'] else 'FAILED'} - {r['reason']}\n"
+            f"  distance {r['distance_m']:.2f} m at {r['avg_speed_cm_s']:.2f} cm/s, {r['steps']} steps, "
+            f"falls {r['falls']}, min base height {r['base_height_min_m']:.3f} m, "
+            f"max roll/pitch {r['max_roll_pitch_rad']:.3f} rad\n"
+            f"  sim {r['sim_time_s']:.1f} s in {r['wall_time_s']:.1f} s wall (RTF {r['real_time_factor']:.2f}); "
+            f"tick p50 {c['tick_us_p50']:.0f} us, p99 {c['tick_us_p99']:.0f} us, max {c['tick_us_max']:.0f} us, "
+            f"overruns {c['overruns']}")
+    safety = safety_line(r)
+    return text + ("\n" + safety if safety else "")
+
+
+def run_exit_code(report: dict) -> int:
+    """3 when a safety fault latched (whatever else happened), else 0 reached / 1 not reached."""
+    safety = report.get("safety")
+    if isinstance(safety, dict) and safety.get("latched"):
+        return EXIT_SAFETY
+    return EXIT_OK if report.get("success") else EXIT_NOT_REACHED
