@@ -45,11 +45,11 @@ from collections import deque
 import numpy as np
 
 from footfall.hal.can import mit
-from footfall.hal.can.buses import _fileno, frame, open_bus, queued_send, rx_dropped, wait_any
+from footfall.hal.can.buses import _fileno, frame, open_buses, queued_send, rx_dropped, wait_any
 from footfall.sim_backends.can_nodes import SensorNodes
 from footfall.hal.can.config import CanConfig, can_config
 from footfall.hal.can.robot import ERR_WATCHDOG
-from footfall.hal.interface import HalError, RobotInterface
+from footfall.hal.interface import RobotInterface
 from footfall.hal.types import N_JOINTS, N_LEGS, CommandMode, JointCommand, SensorFrame
 from footfall.sim_backends.emulator_process import (DEFAULT_MAX_CATCHUP, DEFAULT_REPLY_LATENCY_S,
                                                     IntegratorPhysics, WallTicker, resolve_clock,
@@ -83,14 +83,7 @@ class Emulator:
         n = N_JOINTS
         self._owned = buses is None
         if buses is None:
-            buses = []
-            try:
-                for b in range(cfg.n_buses):
-                    buses.append(open_bus(cfg, b))
-            except HalError:
-                for bus in buses:
-                    bus.shutdown()
-                raise
+            buses = open_buses(cfg)
         self.buses = buses
         self._send = [queued_send(bus) for bus in buses]  # lean udp: queued, one sendmmsg at _flush
         self._flushes = [bus.flush for bus, send in zip(buses, self._send) if send != bus.send]

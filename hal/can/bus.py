@@ -34,13 +34,13 @@ import time
 
 import numpy as np
 
-from footfall.hal.interface import HalError
 from footfall.hal.types import GRAVITY, CommandMode, JointCommand, N_JOINTS, N_LEGS
 
 from . import mit, nodes
 from .bits import CMD_BITS_NOMINAL, CMD_BITS_WORST, NOMINAL_BITS, NOMINAL_BITS_EXT, WORST_BITS, WORST_BITS_EXT, frame_bits_exact
-from .buses import _SELECTABLE, _fileno, foreign_sources, frame, open_bus, queued_send, rx_dropped, wait_any
+from .buses import _SELECTABLE, _fileno, foreign_sources, frame, open_buses, queued_send, rx_dropped, wait_any
 from .config import CanConfig
+from .wire_faults import WireFaults
 
 # ------------------------------------------------------------------------- bus manager
 class BusState:
@@ -73,7 +73,7 @@ class BusState:
         self.foreign_sources0 = foreign_sources(self.bus)
 
 
-class BusManager:
+class BusManager(WireFaults):
     """All buses of one robot; the host side of the MIT-mode cycle."""
 
     def __init__(self, cfg: CanConfig, buses=None, peer=None, log_path=None, log_clock: str = "wall"):
@@ -85,14 +85,7 @@ class BusManager:
         n = N_JOINTS
         self._owned = buses is None
         if buses is None:
-            buses = []
-            try:
-                for b in range(cfg.n_buses):
-                    buses.append(open_bus(cfg, b))
-            except HalError:
-                for bus in buses:
-                    bus.shutdown()
-                raise
+            buses = open_buses(cfg)
         # multicast loops our own frames back to us, unless the bus drops them itself
         echo = [cfg.interface == "udp_multicast" and not getattr(bus, "drops_own_frames", False)
                 for bus in buses]
@@ -357,50 +350,6 @@ class BusManager:
         self.reset_stats()
 
     # ----------------------------------------------------------------- injected wire faults
-    def set_frame_loss(self, p: float, seed: int | None = None) -> None:
-        """Lose each frame with probability ``p`` in both directions, host-side (0: off)."""
-        self.loss_p = float(p)
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
-        self._faulty = self.loss_p > 0 or bool(self._silent)
-
-    def set_silent(self, joint: int, on: bool) -> None:
-        """Joint's motor stops answering (its replies never reach the host)."""
-        key = (int(self.bus_of_joint[joint]), int(self.cfg.motor_id[joint]))
-        if on:
-            self._silent.add(key)
-        else:
-            self._silent.discard(key)
-        self._faulty = self.loss_p > 0 or bool(self._silent)
-
-    def _mark_lost(self, j: int) -> None:
-        if not self._lost[j] and self._pending[j] and not self.got[j]:
-            self._lost[j] = 1
-            self.n_lost += 1  # the gather need not wait for a reply that cannot come
-
-    def _drop_tx(self, bs: BusState, j: int) -> bool:
-        if self.loss_p > 0 and self._rng.random() < self.loss_p:
-            bs.lost_tx += 1
-            self._mark_lost(j)
-            return True
-        return False
-
-    def _drop_rx(self, bs: BusState, msg) -> bool:
-        reply = msg.arbitration_id == self.cfg.master_id and not msg.is_extended_id and msg.data
-        if reply and self._silent and (bs.index, msg.data[0]) in self._silent:
-            j = bs.reply_map.get(msg.data[0])
-            if j is not None:
-                self._mark_lost(j)
-            return True
-        if self.loss_p > 0 and self._rng.random() < self.loss_p:
-            bs.lost_rx += 1
-            if reply:
-                j = bs.reply_map.get(msg.data[0])
-                if j is not None:
-                    self._mark_lost(j)
-            return True
-        return False
-
     def send_commands(self, cmd: JointCommand) -> None:
         """Pack and send one command per motor (mode DAMPING / OFF become kp=0 frames)."""
         self._begin()

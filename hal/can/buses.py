@@ -89,6 +89,20 @@ def open_bus(cfg: CanConfig, b: int):
 _SELECTABLE = ("socketcan", "udp_multicast")  # python-can interfaces that read straight from their fd
 
 
+def open_buses(cfg: CanConfig) -> list:
+    """Every bus of ``cfg`` (``open_bus``); when one cannot be opened, those already open are shut
+    down before the HalError goes on."""
+    buses = []
+    try:
+        for b in range(cfg.n_buses):
+            buses.append(open_bus(cfg, b))
+    except HalError:
+        for bus in buses:
+            bus.shutdown()
+        raise
+    return buses
+
+
 def _fileno(bus) -> int | None:
     try:
         fd = bus.fileno()
