@@ -19,7 +19,7 @@ from footfall.hal.spatial import quat_to_matrix
 from footfall.hal.types import GRAVITY, ImuSample, JointStates, LoadCellSample, RobotState, SensorFrame
 
 from .ekf import Ekf, EkfParams, error_state
-from .ekf_kernel import _exp_quat
+from .ekf_math import _exp_quat
 from .ekf_layout import IBA, IBG, IP, ITH, IV
 
 G = np.array([0.0, 0.0, -GRAVITY])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from footfall.estimation import ekf_kernel
+from footfall.estimation import ekf_kernel, ekf_math
 from footfall.estimation.ekf import Ekf, EkfParams
 from footfall.estimation.ekf_layout import I_RMFRESH, KIN
 from footfall.estimation.synthetic import CORE, frames, standing_truth, synthetic_walk
@@ -264,9 +264,9 @@ def test_leg_kinematics_are_pinocchios(robot):
         quat = rng.normal(scale=[0.1, 0.1, 0.3, 1.0])
         quat /= np.linalg.norm(quat)
         R = np.zeros((3, 3))
-        ekf_kernel._quat_to_matrix_into(R, *quat)
+        ekf_math._quat_to_matrix_into(R, *quat)
         kin = np.zeros(144)
-        ekf_kernel.kinematics(geo, q, R, kin, True, rfoot, np.zeros(FK_SCRATCH))
+        ekf_math.kinematics(geo, q, R, kin, True, rfoot, np.zeros(FK_SCRATCH))
         model.update(np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]), q)  # base frame
         np.testing.assert_allclose(kin[0:12].reshape(4, 3), model.feet, atol=1e-12)
         np.testing.assert_allclose(kin[36:72].reshape(4, 3, 3), model.foot_jacobians, atol=1e-12)

@@ -63,7 +63,9 @@ def test_python_form_calls_no_compiled_code():
     from footfall.robots.jit import python_form
     py = python_form(ekf_kernel)
     assert not isinstance(py.tick, Dispatcher) and py.tick.__code__ is ekf_kernel.tick.py_func.__code__
-    for name in ("_step", "_predict", "_update", "leg_fk", "divergence"):  # callees, other files' too
+    for name in ("_step", "_predict", "_update", "kinematics", "divergence"):  # callees, other files' too
         assert not isinstance(py.tick.__globals__[name], Dispatcher), name
-    assert not isinstance(py.leg_fk.__globals__["rot_axis"], Dispatcher)
+    leg_fk = py.kinematics.__globals__["leg_fk"]  # ekf_math's callee, in footfall.robots.chains
+    assert not isinstance(leg_fk, Dispatcher)
+    assert not isinstance(leg_fk.__globals__["rot_axis"], Dispatcher)
     assert not isinstance(py.divergence.__globals__["rejection_run"], Dispatcher)
