@@ -32,6 +32,9 @@ from .plausibility import PlausibilityLimits, PlausibilityMonitor
 from .types import JOINT_NAMES, CommandMode, JointCommand, SensorFrame
 
 COMMAND_FIELDS = ("q_des", "dq_des", "kp", "kd", "tau_ff")
+# the wire faults a bus backend injects for tests and ``footfall run --fault`` (``wire_fault``)
+WIRE_FAULTS = ("motor-silent", "frame-loss", "forged-reply", "second-commander")
+FORGED_OFFSET = 0.3  # [rad] a forged reply's position is off by this much
 
 
 class HalError(RuntimeError):

@@ -37,7 +37,7 @@ import time
 
 import numpy as np
 
-from footfall.hal.interface import HalError, JointLimits, RobotInterface
+from footfall.hal.interface import FORGED_OFFSET, WIRE_FAULTS, HalError, JointLimits, RobotInterface
 from footfall.hal.types import (LEGS, CommandMode, ImuSample, JointCommand, JointStates,
                                 LoadCellSample, SensorFrame)
 
@@ -53,8 +53,6 @@ JOINT_NAMES = [f"{leg}_{j}" for leg in LEGS for j in ("HAA", "HFE", "KFE")]
 # byte (not a CubeMars code: CubeMars firmware goes to damping silently); the host latches on it
 ERR_WATCHDOG = 8
 ERROR_TEXT = {**mit.ERROR_CODES, ERR_WATCHDOG: "command watchdog expired (the motor went to damping)"}
-WIRE_FAULTS = ("motor-silent", "frame-loss", "forged-reply", "second-commander")
-FORGED_OFFSET = 0.3  # [rad] a forged reply's position is off by this much
 
 
 def joint_limits(robot: str) -> JointLimits:
