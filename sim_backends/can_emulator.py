@@ -45,7 +45,8 @@ from collections import deque
 import numpy as np
 
 from footfall.hal.can import mit
-from footfall.hal.can.buses import _fileno, frame, open_buses, queued_send, rx_dropped, wait_any
+from footfall.hal.can.buses import frame, open_buses, queued_send, rx_dropped
+from footfall.sim_backends.can_clock import RunLoops
 from footfall.sim_backends.can_nodes import SensorNodes
 from footfall.hal.can.config import CanConfig, can_config
 from footfall.hal.can.robot import ERR_WATCHDOG
@@ -53,13 +54,13 @@ from footfall.hal.interface import RobotInterface
 from footfall.hal.types import N_JOINTS, N_LEGS, CommandMode, JointCommand, SensorFrame
 from footfall.sim_backends.emulator_process import (DEFAULT_MAX_CATCHUP, DEFAULT_REPLY_LATENCY_S,
                                                     IntegratorPhysics, WallTicker, resolve_clock,
-                                                    serve_control, spawn, wait_until)
+                                                    spawn)
 from footfall.sim_backends.emulator_process import emulate_main as _shell_main
 
 __all__ = ["Emulator", "IntegratorPhysics", "build_devices", "emulate_main", "spawn_emulator"]
 
 
-class Emulator:
+class Emulator(RunLoops):
     """All motor controllers and sensor nodes of one robot, on the device side of the buses."""
 
     def __init__(self, cfg: CanConfig, physics: RobotInterface, motor=None, *, buses=None,
@@ -420,69 +421,6 @@ class Emulator:
             self.step()
             return 1
         return 0
-
-    def run_forever(self, stop_event, idle_wait_s: float = 0.0005, control=None) -> None:
-        """Own-process (or own-thread) use: serve the buses until ``stop_event`` is set, on the
-        emulator's ``clock``. ``control``: a Connection for ``stats``, ``stop`` and
-        :meth:`inject` requests."""
-        if self.clock == "wall":
-            self._run_wall(stop_event, control)
-        else:
-            self._run_stepped(stop_event, idle_wait_s, control)
-
-    def run(self, stop_event, control=None) -> None:
-        """What the process shell calls (:func:`footfall.sim_backends.emulator_process.emulate_main`)."""
-        self.run_forever(stop_event, control=control)
-
-    def _run_stepped(self, stop_event, idle_wait_s: float, control) -> None:
-        """Lock-step: a full command set (or a partial one after ``gather_timeout_s``) steps."""
-        buses = self.buses
-        self._wall_clock = False
-        while not stop_event.is_set():
-            if control is not None and control.poll():
-                serve_control(control, self, stop_event)
-            self._drain()
-            now = time.monotonic()
-            if self.got.all():
-                self.step()
-                continue
-            if self.got.any():
-                if now - self._first_cmd_wall > self.gather_timeout_s:
-                    self.step()
-                    continue
-                wait_any(buses, 0.0002)
-                continue
-            wait_any(buses, idle_wait_s)
-
-    def _run_wall(self, stop_event, control) -> None:
-        """The devices' own clock: a cycle every period of wall time on absolute deadlines,
-        every frame to a motor answered ``reply_latency_s`` after it came."""
-        self._wall_clock = True
-        self._start_hold()
-        fds = [_fileno(b) for b in self.buses]
-        if any(fd is None for fd in fds):
-            fds = None  # python-can virtual: no descriptor to wait on
-        lat = self.reply_latency_s
-        q = self._due
-        tick = self.ticker = WallTicker(self.cfg.period_s, self.max_catchup)
-        mono = time.monotonic
-        while True:
-            now = mono()
-            self._drain_wall(now + lat)
-            if q and q[0][0] <= now:
-                self._send_due(now)
-            if now >= tick.next:
-                if stop_event.is_set():
-                    break
-                if control is not None and control.poll():
-                    serve_control(control, self, stop_event)
-                self.step(wall=True)
-                tick.done(now)
-                continue
-            t = tick.next
-            if q and q[0][0] < t:
-                t = q[0][0]
-            wait_until(t, fds)
 
     FAULTS = ("drop_reply_prob", "reply_latency_s", "cmd_timeout_s")
 
