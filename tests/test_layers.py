@@ -96,9 +96,9 @@ def test_no_two_modules_import_each_other():
     assert not pairs, "modules importing each other:\n" + "\n".join(f"{a} <-> {b}" for a, b in pairs)
 
 
-@pytest.mark.parametrize("limit", [600])
+@pytest.mark.parametrize("limit", [500])
 def test_no_module_is_over_the_limit(limit):
-    """Issue 16: no module over ~500 lines (the limit here leaves the margin the word 'about' gives)."""
+    """Issue 16: no module over ~500 lines."""
     long = sorted((len(p.read_text().splitlines()), n) for n, (p, _) in MODULES.items()
                   if len(p.read_text().splitlines()) > limit)
     assert not long, "modules over the limit: " + ", ".join(f"{n} ({k} lines)" for k, n in long)
