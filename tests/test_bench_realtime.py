@@ -13,7 +13,9 @@ def test_a_short_realtime_walk_reports_every_figure(robot, backend, tmp_path):
     for k in KEYS:
         assert k in row, k
     assert row["ticks"] > 100 and len(keep["tick_us"]) == row["ticks"]
-    assert 0.0 <= row["overrun_pct"] <= 100.0 and row["overruns"] <= row["ticks"]
+    assert row["overruns"] <= row["ticks"]
+    assert row["overrun_pct"] == pytest.approx(100.0 * row["overruns"] / row["ticks"], abs=1e-3)
+    assert row["tick_us_p50"] <= row["tick_us_p99"] <= row["tick_us_p999"] <= row["tick_us_max"]
     assert set(row["realtime"]) == {"sched_fifo", "mlockall", "cpu"}
     plot(str(tmp_path / "rt.png"), [("x", keep)])
     assert (tmp_path / "rt.png").stat().st_size > 1000
