@@ -30,6 +30,10 @@ import math
 import numpy as np
 from numba import njit
 
+from footfall.robots import linalg
+from footfall.robots.jit import fingerprint, recompile_if_stale
+from footfall.robots.linalg import cholesky
+
 N_PRM = 6  # mu, fz_min, fz_max, alpha, tol, max_iter
 P_MU, P_FZMIN, P_FZMAX, P_ALPHA, P_TOL, P_MAXIT = range(N_PRM)
 NV = 12  # at most 12 forces
@@ -87,25 +91,6 @@ def _grasp(r, stance, A, cols):
 
 
 @njit(cache=True)
-def _cholesky(M, n):
-    """In place: lower Cholesky factor of the leading n x n block of M. False if not PD."""
-    for j in range(n):
-        d = M[j, j]
-        for k in range(j):
-            d -= M[j, k] * M[j, k]
-        if not d > 0.0:
-            return False
-        d = math.sqrt(d)
-        M[j, j] = d
-        for i in range(j + 1, n):
-            s = M[i, j]
-            for k in range(j):
-                s -= M[i, k] * M[j, k]
-            M[i, j] = s / d
-    return True
-
-
-@njit(cache=True)
 def _chol_solve(L, n, b, out):
     """out = (L L^T)^-1 b for the leading n x n block (out may be b)."""
     for i in range(n):
@@ -139,7 +124,7 @@ def lstsq_forces(W, r, stance, f, wk):
             for k in range(n):
                 s += A[i, k] * A[j, k]
             M[i, j] = s
-    if not _cholesky(M, 6):
+    if not cholesky(M, 6):
         return 1
     _chol_solve(M, 6, W, y)
     for b in range(n // 3):
@@ -212,7 +197,7 @@ def qp_forces(W, r, stance, J, S, tau_max, prm, f, wk):
         for k in range(6):
             s += A[k, i] * S[k] * W[k]
         av[i] = 2.0 * s
-    if not _cholesky(G, n):
+    if not cholesky(G, n):
         return INFEASIBLE
     # H = G^-1 = L^-T L^-1, column by column
     for j in range(n):
@@ -298,7 +283,7 @@ def qp_forces(W, r, stance, J, S, tau_max, prm, f, wk):
                         for j in range(n):
                             s += C[ia, j] * HN[j, c_]
                         M[a_, c_] = s
-                if not _cholesky(M, q):
+                if not cholesky(M, q):
                     return MAX_ITER
                 _chol_solve(M, q, rv, rv)
                 for i in range(n):
@@ -333,7 +318,7 @@ def qp_forces(W, r, stance, J, S, tau_max, prm, f, wk):
                         for j in range(n):
                             s += C[ia, j] * HN[j, c_]
                         M[a_, c_] = s
-                if not _cholesky(M, q):
+                if not cholesky(M, q):
                     return MAX_ITER
                 _chol_solve(M, q, rv, rv)
                 for a_ in range(q):
@@ -474,3 +459,15 @@ def command(f, J, stance, g, clamp_mu, q_ref, dq_ref, dt, q, dq, kp, kd,
         tb = qd - q[i]
         tb *= kp[i]
         tau_fb[i] = tb + kd[i] * (dq_ref[i] - dq[i])
+
+
+# what the kernels above compile in from other files (numba's cache sees only this one)
+_DEPS = fingerprint(linalg)
+
+
+@njit(cache=True)
+def _compiled_with():
+    return _DEPS
+
+
+STALE = recompile_if_stale(globals(), _compiled_with, _DEPS)

@@ -8,9 +8,10 @@ import math
 import numpy as np
 from numba import njit
 
-from footfall.robots import chains
+from footfall.robots import chains, linalg
 from footfall.robots.chains import KNEE, leg_fk
 from footfall.robots.jit import fingerprint, recompile_if_stale
+from footfall.robots.linalg import cholesky
 
 from . import ekf_layout
 from .ekf_layout import K_SE, K_SK
@@ -110,19 +111,8 @@ def _leg_noise(prm, R, JJt, leg, out):
 def _chol_solve(S, B, m, nb):
     """In place: S (m x m, SPD, lower triangle used) -> its Cholesky factor, B (m x nb) -> S^-1 B.
     False if S is not positive definite."""
-    for j in range(m):
-        s = S[j, j]
-        for k in range(j):
-            s -= S[j, k] * S[j, k]
-        if not s > 0.0:
-            return False
-        d = math.sqrt(s)
-        S[j, j] = d
-        for i in range(j + 1, m):
-            s = S[i, j]
-            for k in range(j):
-                s -= S[i, k] * S[j, k]
-            S[i, j] = s / d
+    if not cholesky(S, m):
+        return False
     for c in range(nb):  # forward then backward substitution
         for i in range(m):
             s = B[i, c]
@@ -138,7 +128,7 @@ def _chol_solve(S, B, m, nb):
 
 
 # what the kernels above compile in from other files (numba's cache sees only this one)
-_DEPS = fingerprint(chains, ekf_layout)
+_DEPS = fingerprint(chains, linalg, ekf_layout)
 
 
 @njit(cache=True)
