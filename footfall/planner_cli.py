@@ -1,4 +1,5 @@
-"""``footfall plan``: the paper's initial plan for a terrain, as JSON and as a picture (Fig. 3-4)."""
+"""``footfall plan``: the paper's initial plan for a terrain, the one ``footfall run`` walks (same
+start, same map), as JSON and as a picture (Fig. 3-4)."""
 from __future__ import annotations
 
 import json
@@ -9,36 +10,25 @@ import numpy as np
 
 
 def plan_main(args) -> int:
-    from footfall.planning.planner import PlanningError, UnreachableError, plan_with_info
-    from footfall.robots import load_robot
-    from footfall.runner import UserError, make_terrain, start_pose
-
+    """Plan as ``footfall run`` does (the same options, the same start: where the simulator has put
+    the robot on the terrain), print a summary, write the plan (``--out``) and its picture."""
     from footfall.hal.log.records import plan_to_dict
+    from footfall.planning.planner import PlanningError, UnreachableError
+    from footfall.runner import RunOptions, UserError, plan_as_run
 
-    cfg = load_robot(args.robot)
-    if getattr(args, "stance", None):
-        from footfall.planning.stance import apply_stance
-        cfg = apply_stance(cfg, args.stance)
-    if args.terrain:
-        from footfall.sim_backends.scenarios import load_terrain_file
-        try:
-            terrain = load_terrain_file(args.terrain, resolution=args.resolution, scale=args.scale)
-        except ValueError as e:
-            raise UserError(str(e)) from None
-    else:
-        terrain = make_terrain(args.scenario, args.seed, cfg)
-    if getattr(args, "start", None):
-        terrain.start = start_pose(terrain, args.start)
-    goal = np.asarray(args.goal if args.goal else
-                      (terrain.goal if terrain.goal is not None else terrain.start[:2] + [1.5, 0.0]), dtype=float)
+    opt = RunOptions(robot=args.robot, scenario="flat" if args.terrain else args.scenario, terrain=args.terrain,
+                     terrain_resolution=args.resolution, terrain_scale=args.scale, seed=args.seed,
+                     goal=tuple(args.goal) if args.goal else None, start=getattr(args, "start", None),
+                     stance=getattr(args, "stance", None), foothold=args.foothold, planner="paper",
+                     planner_options={"algorithm": args.algorithm}, progress=False)
     try:
-        plan, info = plan_with_info(terrain.planner_map, cfg, terrain.start, goal, {"algorithm": args.algorithm,
-                                                                                  "foothold": args.foothold})
+        walk, plan, start_body = plan_as_run(opt)
     except UnreachableError as e:  # valid input, no plan: exit 1
         print(f"footfall plan: no plan: {e}", file=sys.stderr)
         return 1
     except (PlanningError, ValueError) as e:
         raise UserError(str(e)) from None
+    cfg, terrain, goal, info = walk.cfg, walk.terrain, walk.goal, walk.planner_details
     swings = sum(1 for s in plan.states if s.swing_leg is not None)
     timing = {k: round(float(v), 4) for k, v in info.get("times", {}).items() if np.isscalar(v)}
     print(f"{cfg.name} on {args.terrain or args.scenario}: {len(plan.states)} states, {swings} steps, "
@@ -52,7 +42,8 @@ def plan_main(args) -> int:
         out.parent.mkdir(parents=True, exist_ok=True)
         doc = {"robot": cfg.name, "scenario": args.scenario if not args.terrain else None,
                "terrain_file": args.terrain, "seed": args.seed, "algorithm": args.algorithm,
-               "start": np.asarray(terrain.start, dtype=float).tolist(), "goal": goal.tolist(),
+               "start": np.asarray(terrain.start, dtype=float).tolist(),
+               "start_body": np.asarray(start_body.position, dtype=float).tolist(), "goal": goal.tolist(),
                "timing_s": timing, **plan_to_dict(plan)}
         out.write_text(json.dumps(doc, indent=1) + "\n")
         print(f"  plan written to {out}")

@@ -28,6 +28,49 @@ def _check_choice(kind: str, value: str, valid) -> None:
 def run(opt: RunOptions, observe=None) -> dict:
     """Walk as ``opt`` says; returns the report. ``observe(scheduler)``, when given, is called after
     the loop (benchmarks read the per-tick figures there)."""
+    opt, cfg, model, terrain, goal, faults = _prepare(opt)
+    from footfall.sim_backends.pybullet_backend import SimOptions
+
+    from .walk import Walk
+
+    q0 = model.nominal_q()
+    from footfall.hal import rt
+    saved = rt.snapshot()
+    host_cpu, emulator = _placement(opt)
+    try:
+        backend = make_backend(opt.backend, cfg, terrain, SimOptions(noise=opt.noise, seed=opt.seed, gui=opt.gui),
+                               q0, channels=opt.channels, can_log=opt.can_log, stepped=not opt.realtime,
+                               can_log_clock=opt.can_log_clock or ("wall" if opt.realtime else "robot"),
+                               emulator=emulator, reply_timeout_s=opt.reply_timeout,
+                               frame_loss_pct=sum(f.pct for f in faults if f.kind == "frame-loss" and f.at_s == 0.0))
+        try:
+            return Walk(opt, cfg, model, backend, terrain, goal, faults, host_cpu=host_cpu).run(observe)
+        finally:
+            backend.close()
+    finally:
+        rt.restore(saved)  # the control loop's CPU and SCHED_FIFO end with the run
+
+
+def plan_as_run(opt: RunOptions):
+    """``footfall plan``: the plan ``run(opt)`` would begin its walk with, from where the robot
+    stands once the simulator has put it on the terrain (nothing enabled, nothing walked).
+    Returns ``(walk, plan, start_body)``; ``walk.planner_details`` holds the planner's own figures
+    (cost map, timing). Raises UnreachableError when no plan reaches the goal."""
+    opt, cfg, model, terrain, goal, faults = _prepare(replace(opt, backend="pybullet", log=None))
+    from footfall.sim_backends.pybullet_backend import SimOptions
+
+    from .walk import Walk
+    backend = make_backend("pybullet", cfg, terrain, SimOptions(noise=opt.noise, seed=opt.seed), model.nominal_q())
+    try:
+        walk = Walk(opt, cfg, model, backend, terrain, goal)
+        plan, start_body = walk.plan_only()
+        return walk, plan, start_body
+    finally:
+        backend.close()
+
+
+def _prepare(opt: RunOptions):
+    """The options checked and resolved (on a copy), the robot, the terrain and the goal."""
     _check_choice("backend", opt.backend, BACKENDS)
     _check_choice("VMC mode", opt.vmc, VMC_MODES)
     _check_choice("state source", opt.state, STATE_SOURCES)
@@ -73,27 +116,7 @@ def run(opt: RunOptions, observe=None) -> dict:
         x0, x1, y0, y1 = terrain.true_map.extent
         raise UserError(f"goal ({goal[0]:.2f}, {goal[1]:.2f}) is outside the terrain "
                         f"(x in [{x0:.2f}, {x1:.2f}], y in [{y0:.2f}, {y1:.2f}])")
-
-    from footfall.sim_backends.pybullet_backend import SimOptions
-
-    from .walk import Walk
-
-    q0 = model.nominal_q()
-    from footfall.hal import rt
-    saved = rt.snapshot()
-    host_cpu, emulator = _placement(opt)
-    try:
-        backend = make_backend(opt.backend, cfg, terrain, SimOptions(noise=opt.noise, seed=opt.seed, gui=opt.gui),
-                               q0, channels=opt.channels, can_log=opt.can_log, stepped=not opt.realtime,
-                               can_log_clock=opt.can_log_clock or ("wall" if opt.realtime else "robot"),
-                               emulator=emulator, reply_timeout_s=opt.reply_timeout,
-                               frame_loss_pct=sum(f.pct for f in faults if f.kind == "frame-loss" and f.at_s == 0.0))
-        try:
-            return Walk(opt, cfg, model, backend, terrain, goal, faults, host_cpu=host_cpu).run(observe)
-        finally:
-            backend.close()
-    finally:
-        rt.restore(saved)  # the control loop's CPU and SCHED_FIFO end with the run
+    return opt, cfg, model, terrain, goal, faults
 
 
 def _placement(opt) -> tuple:

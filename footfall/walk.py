@@ -84,7 +84,7 @@ class Walk:
         self.show = opt.progress
         self.planner = opt.planner
         self.scenario = terrain.name if opt.terrain else opt.scenario  # for the report and the log
-        self.planner_info, self.map_info = {}, None
+        self.planner_info, self.planner_details, self.map_info = {}, {}, None
         self.rec = self.meter = self.est_rec = self.injector = None
         self.start = None  # the EKF's start state (the first frame's, once enabled)
 
@@ -111,17 +111,13 @@ class Walk:
             self.terrain = replace(self.terrain, planner_map=hm)
             truth = self.backend.truth()
             start_body = self._start_body(truth)
-        if self.planner == "crawl":
-            plan = crawl(cfg, truth, start_body, self.goal, self.off)
-        else:
-            try:
-                plan, self.planner_info = paper_plan(cfg, self.terrain, truth, start_body, self.goal,
-                                                     opt.planner_options, opt.foothold)
-            except UnreachableError as e:  # valid input, goal not reached: a report, exit 1
-                if self.rec is not None:
-                    self.rec.close()
-                return no_plan_report(opt, cfg, self.scenario, self.goal, start_body, self.terrain,
-                                      self.planner, str(e))
+        try:
+            plan = self.first_plan(truth, start_body)
+        except UnreachableError as e:  # valid input, goal not reached: a report, exit 1
+            if self.rec is not None:
+                self.rec.close()
+            return no_plan_report(opt, cfg, self.scenario, self.goal, start_body, self.terrain,
+                                  self.planner, str(e))
         stand_first(plan)
         self.plan = plan
         self.session = open_session(self.model, opt.vmc, plan, self.est, self.planner, realtime=opt.realtime,
@@ -152,6 +148,26 @@ class Walk:
             observe(self.sched)
         self.sched.progress.end()
         return walk_report(self, time.perf_counter() - t_wall)
+
+    def first_plan(self, truth, start_body):
+        """The plan the walk begins with (before the stand is put first): the crawl, or the
+        paper's planner from where the robot stands (``truth``); ``planner_info`` and
+        ``planner_details`` (the planner's own, cost map included) are kept. Raises
+        UnreachableError when no plan reaches the goal."""
+        if self.planner == "crawl":
+            return crawl(self.cfg, truth, start_body, self.goal, self.off)
+        plan, self.planner_info, self.planner_details = paper_plan(
+            self.cfg, self.terrain, truth, start_body, self.goal, self.opt.planner_options, self.opt.foothold)
+        return plan
+
+    def plan_only(self):
+        """``footfall plan``: the plan a walk from here would begin with, nothing enabled.
+        Returns ``(plan, start_body)``."""
+        from footfall.control.controller import com_offset
+        truth = self.backend.truth()
+        self.off = com_offset(self.model)
+        start_body = self._start_body(truth)
+        return self.first_plan(truth, start_body), start_body
 
     def _estimator(self, truth):
         if self.opt.state == "ekf":

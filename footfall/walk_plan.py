@@ -13,8 +13,9 @@ STAND_S = 0.5  # after enabling, the robot stands this long where it is before t
 
 def paper_plan(cfg, terrain, truth, start_body, goal, planner_options: dict, foothold: str | None):
     """The paper's planner on ``terrain.planner_map``; the first state is where the robot really
-    stands. Returns ``(plan, info)`` (info: the report's ``plan``). Raises UnreachableError (a
-    result: no plan) or UserError (bad planner options)."""
+    stands. Returns ``(plan, info, planner_info)`` (info: the report's ``plan``; planner_info: the
+    planner's own, cost map included). Raises UnreachableError (a result: no plan) or UserError
+    (bad planner options)."""
     from footfall.planning.planner import UnreachableError, plan_with_info, replan_from
 
     t0 = time.perf_counter()
@@ -38,7 +39,7 @@ def paper_plan(cfg, terrain, truth, start_body, goal, planner_options: dict, foo
         f = pinfo["foothold"]
         info["foothold"] = {"selector": f["selector"], "picks": f["picks"], "fallbacks": f["fallbacks"],
                             "select_ms": round(1e3 * f["select_time_s"], 2)}
-    return plan, info
+    return plan, info, pinfo
 
 
 def crawl(cfg, truth, start_body, goal, com_offset):

@@ -38,8 +38,11 @@ def test_start_flag_overrides_and_is_checked(tmp_path, capsys):
     p = _file(tmp_path, start=[0.5, 0.1])
     out = tmp_path / "plan.json"
     assert main(["plan", "--robot", "hyq", "--terrain", str(p), "--start", "0.7", "0.0", "0.1", "--out", str(out)]) == 0
-    first = json.loads(out.read_text())["states"][0]
-    assert first["body_rpy"][2] == pytest.approx(0.1) and first["body_position"][0] == pytest.approx(0.7, abs=0.01)
+    doc = json.loads(out.read_text())
+    first = doc["states"][0]
+    assert doc["start"][:2] == [0.7, 0.0] and first["body_rpy"][2] == pytest.approx(0.1, abs=1e-6)
+    # the plan starts as footfall run's does: from the centre of mass over the robot as it stands there
+    assert first["body_position"] == doc["start_body"] and abs(first["body_position"][0] - 0.7) < 0.06
     assert main(["plan", "--robot", "hyq", "--terrain", str(p), "--start", "5", "0"]) == 2
     assert "start (5.00, 0.00) is outside the terrain" in capsys.readouterr().err
     assert main(["plan", "--robot", "hyq", "--terrain", str(p), "--start", "1"]) == 2
@@ -52,3 +55,24 @@ def test_scale_means_one_thing():
         sub = ap._subparsers._group_actions[0].choices[name]
         helps[name] = next(a.help for a in sub._actions if "--scale" in a.option_strings)
     assert helps["run"] == helps["plan"]
+
+
+@pytest.mark.slow
+def test_plan_is_the_plan_run_walks(tmp_path):
+    """footfall plan and footfall run plan from the same start and give the same plan (issue 17)."""
+    import numpy as np
+
+    from footfall.hal.log.reader import decoded
+    from footfall.hal.log.records import plan_from_dict, plan_from_message
+    out, log = tmp_path / "plan.json", tmp_path / "run.mcap"
+    assert main(["plan", "--robot", "hyq", "--scenario", "pallet", "--seed", "2", "--out", str(out)]) == 0
+    main(["run", "--robot", "hyq", "--scenario", "pallet", "--seed", "2", "--duration", "0.2", "--quiet",
+          "--log", str(log)])
+    planned = plan_from_dict(json.loads(out.read_text()))
+    walked = next(plan_from_message(m) for _t, _lt, m in decoded(str(log), {"/planning/plan"}))
+    walked.states.pop(1)  # the run's stand while the gains ramp up
+    assert len(planned.states) == len(walked.states)
+    for a, b in zip(planned.states, walked.states):
+        assert a.swing_leg == b.swing_leg and a.duration == b.duration
+        np.testing.assert_array_equal(a.stance, b.stance)
+        np.testing.assert_array_equal(a.body.position, b.body.position)
