@@ -195,6 +195,9 @@ def cmd_run(args) -> int:
     # and comes back when the run ends before recording (a bad goal, a missing bus)
     with replacing(args.log if args.overwrite else None), _quiet_native_output():
         report = run(opt)
+    if args.log:  # the log's two clocks: its start wall time and the robot-clock span
+        from footfall.loginfo import clock_summary
+        report["log"] = clock_summary(args.log)
     print(_summary(report))  # first: the result is on the terminal whatever happens to the file
     code = run_exit_code(report)
     if args.report:

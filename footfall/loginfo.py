@@ -1,16 +1,59 @@
 """``footfall info run.mcap``: channels, message counts, rates and duration of a log.
 
+Log times are Unix-epoch ns, the run's start wall time (the ``clock`` metadata record) plus the
+robot's clock; the summary gives both: ``start_wall_ns`` / ``start_utc`` and ``robot_clock_s``
+(the first and last log time on the robot's clock). Logs written before the ``clock`` record
+(log times on the robot's clock alone) read with ``start_wall_ns`` 0.
+
 Reads the file sequentially (``footfall.hal.log.reader.iter_messages``, through the ``mcap``
 library), so a file cut short by a killed run is read up to its last complete chunk; a file that
 is not MCAP, is corrupt or holds no complete chunk raises ``LogError`` with one message.
 """
 from __future__ import annotations
 
+import datetime
 import sys
 
 from footfall.hal.log.reader import LogError, ReadStatus, iter_messages
 
-__all__ = ["LogError", "info", "format_info", "main"]
+__all__ = ["LogError", "clock_summary", "info", "format_info", "main"]
+
+
+def _clock(start_wall_ns: int, first_ns, last_ns) -> dict:
+    """The two clocks of a log: its start wall time and the robot-clock span of its log times."""
+    span = None if first_ns is None else [round((first_ns - start_wall_ns) * 1e-9, 6),
+                                          round((last_ns - start_wall_ns) * 1e-9, 6)]
+    utc = None
+    if start_wall_ns:
+        utc = datetime.datetime.fromtimestamp(start_wall_ns // 1_000_000_000, datetime.timezone.utc)
+        utc = utc.strftime("%Y-%m-%dT%H:%M:%S") + f".{start_wall_ns % 1_000_000_000 // 1_000_000:03d}Z"
+    return {"start_wall_ns": start_wall_ns, "start_utc": utc, "robot_clock_s": span}
+
+
+def _start_wall_ns(metadata: dict) -> int:
+    try:
+        return int(metadata.get("clock", {}).get("start_wall_ns", 0))
+    except ValueError:
+        return 0
+
+
+def clock_summary(path) -> dict | None:
+    """The run report's ``log``: the file, its start wall time and robot-clock span, read from
+    the summary section of a complete log (fast); None when the file has no summary."""
+    from mcap.reader import make_reader
+    try:
+        with open(path, "rb") as f:
+            r = make_reader(f)
+            summ = r.get_summary()
+            if summ is None or summ.statistics is None:
+                return None
+            meta = {m.name: dict(m.metadata) for m in r.iter_metadata()}
+    except Exception:  # noqa: BLE001 - a file that is not a complete MCAP: nothing to report
+        return None
+    st = summ.statistics
+    first = st.message_start_time if st.message_count else None
+    return {"path": str(path), **_clock(_start_wall_ns(meta), first, st.message_end_time),
+            "messages": st.message_count, "chunks": st.chunk_count}
 
 
 def info(path, strict: bool = False) -> dict:
@@ -47,7 +90,7 @@ def info(path, strict: bool = False) -> dict:
             "complete": st.complete, "truncated": st.truncated, "note": st.note,
             "library": st.library, "profile": st.profile, "metadata": st.metadata,
             "chunks": st.chunks, "messages": n, "start_ns": t_min, "end_ns": t_max,
-            "duration_s": duration, "channels": channels}
+            "duration_s": duration, **_clock(_start_wall_ns(st.metadata), t_min, t_max), "channels": channels}
 
 
 def format_info(d: dict) -> str:
@@ -55,7 +98,14 @@ def format_info(d: dict) -> str:
              f"{d['duration_s']:.3f} s" + ("" if d["complete"] else "  [TRUNCATED]")]
     if d.get("library"):
         lines.append(f"written by {d['library']}")
+    span = d.get("robot_clock_s")
+    if span is not None:
+        start = (f"start {d['start_utc']} (Unix {d['start_wall_ns']} ns)" if d.get("start_utc")
+                 else "no start wall time (an older log: log times are the robot's clock)")
+        lines.append(f"{start}; robot clock {span[0]:.3f} .. {span[1]:.3f} s")
     for name, md in d.get("metadata", {}).items():
+        if name == "clock":  # said above
+            continue
         lines.append(f"metadata {name}: " + ", ".join(f"{k}={v}" for k, v in md.items()))
     w = max([len(c["topic"]) for c in d["channels"]] + [5])
     sw = max([len(c["schema"]) for c in d["channels"]] + [6])

@@ -104,8 +104,12 @@ def synthetic_plan() -> Plan:
     return Plan(states, goal=np.array([1.0, 0.0]), body_path=np.array([[0, 0], [0.5, 0.01], [1.0, 0.0]]))
 
 
-def write_log(path, n=1200, fused=True, extras=True):
-    rec = Recorder(path, metadata={"robot": "hyq", "mass_kg": 86.8}, handle_signals=False, block_when_full=True)
+START_WALL_NS = 1_797_000_000_123_456_789  # a run's start wall time (2026-12-11)
+
+
+def write_log(path, n=1200, fused=True, extras=True, start_wall_ns=START_WALL_NS):
+    rec = Recorder(path, metadata={"robot": "hyq", "mass_kg": 86.8}, handle_signals=False, block_when_full=True,
+                   start_wall_ns=start_wall_ns)
     for i in range(n):
         f = synthetic_frame(i)
         c, fb, tot = synthetic_command(i)
@@ -172,7 +176,7 @@ def test_values_round_trip(log_path):
         f = synthetic_frame(k)
         _, _, m = msgs["/hal/frame"][k]
         d = json.loads(m.data)
-        assert m.log_time == f.stamp_ns == d["stamp_ns"]
+        assert m.log_time == m.publish_time == START_WALL_NS + f.stamp_ns and d["stamp_ns"] == f.stamp_ns
         assert d["joints"]["q"] == f.joints.q.tolist()  # exact float64
         assert d["joints"]["fault"] == f.joints.fault.tolist()
         assert d["imu"]["stamp_ns"] == f.imu.stamp_ns
@@ -217,6 +221,54 @@ def test_chunks_hold_at_most_a_second(log_path):
     spans = [(c.message_end_time - c.message_start_time) * 1e-9 for c in summ.chunk_indexes]
     assert len(spans) >= 2 and max(spans) <= 1.0
     assert summ.statistics.message_count > 12000
+
+
+def test_one_clock_unix_time_for_every_channel(tmp_path):
+    """Log and publish times: the start wall time plus the robot's clock (the latest frame's
+    stamp) on every channel, even when commands, references and events carry another clock's
+    stamps (the scheduler's restarts at 0 after a lidar survey has run the robot's for 1.6 s) and
+    when the plan and map are logged before the first frame. Chunks: at most 1 s, in time order."""
+    path = tmp_path / "clock.mcap"
+    rec = Recorder(path, handle_signals=False, block_when_full=True)
+    rec.log_plan(synthetic_plan(), 0)
+    rec.log_map("planner", HeightMap(np.zeros((3, 4)), 0.05, (0.0, 0.0)), 0)
+    rec.log_event("session_start", 0, replayable=False)
+    survey_ns = 1_600_000_000
+    for i in range(2500):
+        f = synthetic_frame(i)
+        f.stamp_ns += survey_ns
+        c, fb, tot = synthetic_command(i)  # the scheduler's clock: from 0
+        est = synthetic_state(i)
+        est.stamp_ns += survey_ns
+        rec.log_tick(f, c, fb, tot, {"estimate": est}, synthetic_reference(i), tick_us=300.0)
+        if i % 500 == 3:
+            rec.log_event("touchdown", c.stamp_ns, leg=i % 4)
+    rec.close()
+    with open(path, "rb") as fh:
+        r = make_reader(fh)
+        start = int(next(m for m in r.iter_metadata() if m.name == "clock").metadata["start_wall_ns"])
+        first = last = None
+        spans: dict[str, list] = {}
+        for _s, ch, m in r.iter_messages(log_time_order=False):
+            assert m.log_time == m.publish_time
+            spans.setdefault(ch.topic, []).append(m.log_time)
+            if ch.topic == "/hal/frame":
+                first = m.log_time if first is None else first
+                last = m.log_time
+            if ch.topic == "/tf":
+                ts = json.loads(m.data)["timestamp"]
+                assert ts["sec"] * 1_000_000_000 + ts["nsec"] == m.log_time  # foxglove stamps: Unix time too
+        summ = r.get_summary()
+    assert start > 1_577_836_800_000_000_000  # after 2020
+    assert first == start + survey_ns + 17
+    for topic, ts in spans.items():
+        assert first <= min(ts) and max(ts) <= last, topic
+    assert min(spans["/control/command"]) == first and min(spans["/planning/plan"]) == first
+    assert max(spans["/control/command"]) == last and len(spans["/events"]) == 6
+    chunks = sorted(summ.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    assert all(c.message_end_time - c.message_start_time <= 1_000_000_000 for c in chunks)
+    assert all(a.message_end_time <= b.message_start_time for a, b in zip(chunks, chunks[1:]))
+    assert len(chunks) <= 5
 
 
 def test_log_calls_after_close_are_ignored(tmp_path):
@@ -300,7 +352,7 @@ def test_a_log_of_the_previous_recorder_reads_and_equals_a_new_one(tmp_path):
     from footfall.hal.replay import load_frames
     old = Path(__file__).parent / "data" / "log_fc4d1d5.mcap"
     new = tmp_path / "new.mcap"
-    write_log(new, n=30)
+    write_log(new, n=30, start_wall_ns=0)  # the old recorder's log times were the robot's clock
     a, b = read_all(old), read_all(new)
     assert a.keys() == b.keys()
     for topic in a:

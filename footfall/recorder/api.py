@@ -11,6 +11,7 @@ import struct
 import subprocess
 import sys
 import threading
+import time
 
 import numpy as np
 
@@ -41,13 +42,17 @@ class Recorder:
     KeyboardInterrupt, SIGTERM exits with status 143). Only installed from the main thread.
     ``overwrite``: replace an existing file; by default the file must not exist yet
     (:class:`RecorderError` when it does), so a log never truncates anything.
+    ``start_wall_ns``: the run's start as Unix-epoch ns (default: now); every log time is that
+    plus the robot's clock (the latest frame's stamp), see ``writer``.
     """
 
     def __init__(self, path, metadata: dict | None = None, *, handle_signals: bool = True,
                  n_slots: int = DEFAULT_SLOTS, width: int = DEFAULT_WIDTH,
                  flush_s: float = FLUSH_WALL_S, viz: bool = True, block_when_full: bool = False,
-                 overwrite: bool = False):
+                 overwrite: bool = False, start_wall_ns: int | None = None):
         self.path = os.fspath(path)
+        self.start_wall_ns = time.time_ns() if start_wall_ns is None else int(start_wall_ns)
+        self._now = None  # the robot's clock: the latest frame's stamp (slow items carry it)
         self._closed = True
         # a new file only (O_EXCL, which also refuses a symbolic link), unless told to replace one:
         # a log never truncates a file it was not asked to (a terrain, a report, an older log)
@@ -68,7 +73,8 @@ class Recorder:
         self._names = self._ring.name_id
         self._n_slow = 0
         cmd = [sys.executable, "-m", "footfall.recorder.writer", "--child", str(fd_mem), str(fd_file),
-               str(n_slots), str(int(width)), repr(float(flush_s)), "1" if viz else "0"]
+               str(n_slots), str(int(width)), repr(float(flush_s)), "1" if viz else "0",
+               str(self.start_wall_ns)]
         env = dict(os.environ)
         # the writer must import this very package, wherever it is imported from here
         pkg_root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -89,7 +95,7 @@ class Recorder:
         self.summary: dict | None = None
         self._old_handlers: dict = {}
         if metadata:
-            self._slow.put(("meta", "footfall", {str(k): str(v) for k, v in metadata.items()}))
+            self._slow.put((0, None, ("meta", "footfall", {str(k): str(v) for k, v in metadata.items()})))
         if handle_signals and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 try:
@@ -125,7 +131,7 @@ class Recorder:
 
     def _put_slow(self, item) -> None:
         self._n_slow += 1
-        self._slow.put(item)
+        self._slow.put((self._ring.seq, self._now, item))  # its place among the ring's records, its time
 
     def _frame_extras(self, frame):
         for i, s in enumerate(frame.scans):  # packed like a ring record, sent the slow way (any size)
@@ -139,6 +145,7 @@ class Recorder:
         if self._closed:
             return
         h, a, n = _pk_frame(frame, self._names)
+        self._now = frame.stamp_ns
         self._emit([h], a, n)
         if frame.scans or frame.faults:
             self._frame_extras(frame)
@@ -182,6 +189,7 @@ class Recorder:
         hs, arrays, n = [], [], 0
         if frame is not None:
             h, a, k = _pk_frame(frame, names)
+            self._now = frame.stamp_ns
             hs.append(h)
             arrays.extend(a)
             n += k
@@ -298,7 +306,7 @@ class Recorder:
                 pass
         self._old_handlers = {}
         self._ring.ctrl[C_CLOSING] = 1
-        self._slow.put(("stats", self.stats()))
+        self._slow.put((self._ring.seq, self._now, ("stats", self.stats())))
         self._slow.put(_STOP)
         self._feeder.join(timeout)
         try:

@@ -186,8 +186,15 @@ class RingReader:
     def dropped(self) -> int:
         return int(self.ctrl[C_DROPPED])
 
-    def drain(self, handle) -> None:
+    @property
+    def read_seq(self) -> int:
+        return int(self.ctrl[C_READ])
+
+    def drain(self, handle, upto: int | None = None) -> None:
+        """Hand over every published record (or those before sequence number ``upto``)."""
         r, wseq = int(self.ctrl[C_READ]), int(self.ctrl[C_WRITE])
+        if upto is not None:
+            wseq = min(wseq, upto)
         while r < wseq:
             hi = min(wseq, r + 512)
             for seq in range(r, hi):

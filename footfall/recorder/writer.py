@@ -4,7 +4,17 @@ Started by :class:`footfall.recorder.Recorder` as ``python -m footfall.recorder.
 message comes from a record declaration of ``footfall.hal.log.records`` (ring records through
 their generated ``unpack``), so the file holds exactly the schemas the readers decode. A chunk
 is closed at least once a second (wall clock) and whenever it spans one second of log time, so
-a killed run loses at most about a second. When the controller process dies the pipe closes;
+a killed run loses at most about a second.
+
+One clock: every log and publish time is Unix-epoch nanoseconds, the run's start wall time
+(``start_wall_ns``, written first as the ``clock`` metadata record) plus the robot's clock, the
+stamp of the latest sensor frame handed to the recorder. A record's own stamp stays in its
+message (commands, references and events carry the scheduler's clock; replay matches on them),
+and ``foxglove.*`` time stamps are Unix time too. A slow item carries the ring's sequence number
+and the robot's clock when it was logged: it is written after the ring's records before it, at
+its time; what is logged before the first frame (the plan, the planner's map, the session start)
+takes the first frame's time. Log times never go back across chunks (a frame stamped earlier
+than a closed chunk's end is written at that end). When the controller process dies the pipe closes;
 the writer drains what is in the ring and finishes the file. It ignores SIGINT (a terminal's
 Ctrl-C reaches the whole process group; the controller closes the recorder) and, on SIGTERM,
 finishes within half a second.
@@ -12,6 +22,7 @@ finishes within half a second.
 from __future__ import annotations
 
 import json
+from collections import deque
 import os
 import pickle
 import select
@@ -23,7 +34,7 @@ import time
 import numpy as np
 
 from footfall.hal.log import foxglove
-from footfall.hal.log.records import (ARRAY, DTYPE_CODE, EVENT, FAULTS, PLAN, RING_RECORDS, SCHEMAS, STATE,
+from footfall.hal.log.records import (ARRAY, DTYPE_CODE, EVENT, FAULTS, FRAME, PLAN, RING_RECORDS, SCHEMAS, STATE,
                                       array_message, event_message, faults_message, plan_message)
 
 from .ring import RingReader
@@ -35,7 +46,7 @@ POLL_S = 0.01
 class LogWriter:
     """Records -> JSON messages -> MCAP (zstd chunks)."""
 
-    def __init__(self, fd_file: int, flush_s: float, viz: bool):
+    def __init__(self, fd_file: int, flush_s: float, viz: bool, start_wall_ns: int = 0):
         from mcap.exceptions import UnsupportedCompressionError
         from mcap.writer import CompressionType, Writer
         self._stream = os.fdopen(fd_file, "wb", buffering=1 << 20)
@@ -44,6 +55,13 @@ class LogWriter:
         except UnsupportedCompressionError:  # pragma: no cover
             self.w = Writer(self._stream, chunk_size=32 << 20, compression=CompressionType.NONE)
         self.w.start(profile="", library="footfall.recorder")
+        self.start_wall_ns = int(start_wall_ns)
+        self.w.add_metadata("clock", clock_metadata(self.start_wall_ns))
+        self.now: int | None = None  # the robot's clock: the latest sensor frame's stamp
+        self.first: int | None = None  # the first frame's stamp
+        self.pending: list = []  # slow items logged before the first frame
+        self.floor = 0  # the latest log time of the chunks already closed
+        self.t_first = self.t_last = None
         self.flush_s = flush_s
         self.viz = viz
         self.schema_ids: dict[str, int] = {}
@@ -68,9 +86,14 @@ class LogWriter:
             self.seq[cid] = 0
         return cid
 
-    def put(self, topic: str, schema: str, stamp: int, msg: dict) -> None:
+    def epoch(self, robot_ns: int) -> int:
+        """Unix-epoch ns of a time on the robot's clock."""
+        return self.start_wall_ns + max(int(robot_ns), 0)
+
+    def put(self, topic: str, schema: str, robot_ns: int, msg: dict) -> None:
+        """Write ``msg`` at ``robot_ns`` on the robot's clock (log time: that as Unix time)."""
         cid = self.channel(topic, schema)
-        t = max(int(stamp), 0)
+        t = max(self.epoch(robot_ns), self.floor)
         if self.chunk_lo is None:
             self.chunk_lo = self.chunk_hi = t
         elif max(self.chunk_hi, t) - min(self.chunk_lo, t) > FLUSH_LOG_NS:
@@ -78,6 +101,9 @@ class LogWriter:
             self.chunk_lo = self.chunk_hi = t
         else:
             self.chunk_lo, self.chunk_hi = min(self.chunk_lo, t), max(self.chunk_hi, t)
+        if self.t_first is None:
+            self.t_first = t
+        self.t_last = max(self.t_last or t, t)
         self.seq[cid] += 1
         self.w.add_message(cid, log_time=t, data=json.dumps(msg, separators=(",", ":")).encode(),
                            publish_time=t, sequence=self.seq[cid])
@@ -88,6 +114,8 @@ class LogWriter:
             self.flush()
 
     def flush(self):
+        if self.chunk_hi is not None:
+            self.floor = max(self.floor, self.chunk_hi)
         self.w.flush()
         self._stream.flush()
         self.chunk_lo = self.chunk_hi = None
@@ -95,6 +123,7 @@ class LogWriter:
         self.n_chunks_flushed += 1
 
     def finish(self):
+        self._release_pending()
         if self.stats:
             self.w.add_metadata("recorder", {k: str(v) for k, v in self.stats.items()})
         self.w.finish()
@@ -102,59 +131,97 @@ class LogWriter:
         self._stream.close()
 
     # ---------------------------------------------------------------- records
-    def record(self, h, p, name_of) -> None:
-        """One ring-layout record (from the ring, or sent the slow way)."""
+    def record(self, h, p, name_of, now: int | None = None) -> None:
+        """One ring-layout record (from the ring, or sent the slow way when the robot's clock
+        read ``now``)."""
         rec = RING_RECORDS.get(int(h[0]))
         if rec is None:
             return
         stamp = int(h[1])
+        if rec is FRAME:  # the robot's clock moves on
+            if self.first is None:
+                self.first = self.now = stamp
+                self._release_pending()
+            self.now = max(self.now, stamp)
+        at = stamp if rec is FRAME else now if now is not None else self.now if self.now is not None else stamp
         msg = rec.unpack(h, p[:int(h[2])], name_of)
         if rec is STATE:
             name = rec.name_in(h, name_of)
-            self.put(f"/state/{name}", rec.schema_name, stamp, msg)
+            self.put(f"/state/{name}", rec.schema_name, at, msg)
             if self.viz:
-                for topic, schema, m in foxglove.state_messages(name, stamp, msg):
-                    self.put(topic, schema, stamp, m)
+                for topic, schema, m in foxglove.state_messages(name, self.epoch(stamp), msg):
+                    self.put(topic, schema, at, m)
         elif rec is ARRAY:
-            self.put(rec.name_in(h, name_of), rec.schema_name, stamp, msg)
+            self.put(rec.name_in(h, name_of), rec.schema_name, at, msg)
         else:
-            self.put(rec.topic, rec.schema_name, stamp, msg)
+            self.put(rec.topic, rec.schema_name, at, msg)
 
-    def slow(self, item, name_of) -> None:
-        """One item from the pipe: a record, a snapshot to encode, metadata or the final stats."""
+    def _release_pending(self):
+        items, self.pending = self.pending, []
+        for item, name_of in items:
+            self._encode(item, name_of, self.first if self.first is not None else item_stamp(item))
+
+    def slow(self, item, name_of, now: int | None = None) -> None:
+        """One item from the pipe, logged when the robot's clock read ``now`` (None: before the
+        first frame, when it waits for that frame): a record, a snapshot to encode, metadata or
+        the final stats."""
         kind = item[0]
-        if kind == "record":
-            self.record(np.asarray(item[1], dtype=np.int64), item[2], name_of)
-        elif kind == "faults":
-            _, stamp, faults = item
-            self.put(FAULTS.topic, FAULTS.schema_name, stamp, faults_message(stamp, faults))
-        elif kind == "array":
-            _, topic, stamp, a = item
-            self.put(topic, ARRAY.schema_name, stamp,
-                     array_message(stamp, a.reshape(-1), list(a.shape), DTYPE_CODE.get(a.dtype.kind, 0)))
-        elif kind == "event":
-            _, ek, stamp, fields = item
-            self.put(EVENT.topic, EVENT.schema_name, stamp, event_message(ek, stamp, fields))
-        elif kind == "plan":
-            _, stamp, snap = item
-            self.put(PLAN.topic, PLAN.schema_name, stamp, plan_message(stamp, snap))
-            if self.viz:
-                for topic, schema, m in foxglove.plan_messages(stamp, snap):
-                    self.put(topic, schema, stamp, m)
-        elif kind == "map":
-            _, name, stamp, heights, res, origin, var = item
-            self.put(f"/map/{name}", "foxglove.Grid", stamp, foxglove.grid_message(stamp, heights, res, origin, var))
-        elif kind == "meta":
+        if kind == "meta":
             self.w.add_metadata(item[1], item[2])
         elif kind == "stats":
             self.stats.update(item[1])
+        elif kind == "record":
+            self.record(np.asarray(item[1], dtype=np.int64), item[2], name_of, now)
+        elif now is not None:
+            self._encode(item, name_of, now)
+        elif self.first is None:
+            self.pending.append((item, name_of))
+        else:
+            self._encode(item, name_of, self.first)
+
+    def _encode(self, item, name_of, now) -> None:
+        kind = item[0]
+        if kind == "faults":
+            _, stamp, faults = item
+            self.put(FAULTS.topic, FAULTS.schema_name, now, faults_message(stamp, faults))
+        elif kind == "array":
+            _, topic, stamp, a = item
+            self.put(topic, ARRAY.schema_name, now,
+                     array_message(stamp, a.reshape(-1), list(a.shape), DTYPE_CODE.get(a.dtype.kind, 0)))
+        elif kind == "event":
+            _, ek, stamp, fields = item
+            self.put(EVENT.topic, EVENT.schema_name, now, event_message(ek, stamp, fields))
+        elif kind == "plan":
+            _, stamp, snap = item
+            self.put(PLAN.topic, PLAN.schema_name, now, plan_message(stamp, snap))
+            if self.viz:
+                for topic, schema, m in foxglove.plan_messages(self.epoch(now), snap):
+                    self.put(topic, schema, now, m)
+        elif kind == "map":
+            _, name, stamp, heights, res, origin, var = item
+            self.put(f"/map/{name}", "foxglove.Grid", now,
+                     foxglove.grid_message(self.epoch(now), heights, res, origin, var))
+
+
+def item_stamp(item) -> int:
+    """A slow item's own stamp (an event's, a plan's, ...)."""
+    return int(item[2] if item[0] in ("map", "event", "array") else item[1])
+
+
+def clock_metadata(start_wall_ns: int) -> dict:
+    """The ``clock`` metadata record: what a log time means."""
+    return {"start_wall_ns": str(int(start_wall_ns)),
+            "log_time": "Unix-epoch ns: start_wall_ns + the robot's clock (the latest sensor frame's stamp)",
+            "stamps": "each message's own stamp_ns: the clock of whoever made it (frames: the robot's)"}
 
 
 def main(argv) -> int:
-    """``--child FD_MEM FD_FILE N_SLOTS WIDTH FLUSH_S VIZ``; the records come through the ring in
-    FD_MEM and the slow items as length-prefixed pickles on stdin."""
+    """``--child FD_MEM FD_FILE N_SLOTS WIDTH FLUSH_S VIZ START_WALL_NS``; the records come
+    through the ring in FD_MEM and the slow items as length-prefixed pickles of ``(seq, item)``
+    on stdin (``seq``: the ring's write sequence number when the item was logged, ``now``: the
+    robot's clock then)."""
     fd_mem, fd_file, n_slots = (int(a) for a in argv[:3])
-    flush_s, viz = float(argv[4]), argv[5] == "1"
+    flush_s, viz, start_wall = float(argv[4]), argv[5] == "1", int(argv[6])
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     term = {"deadline": None}
 
@@ -164,9 +231,10 @@ def main(argv) -> int:
     signal.signal(signal.SIGTERM, on_term)
     ring = RingReader(fd_mem, n_slots)
     os.close(fd_mem)
-    w = LogWriter(fd_file, flush_s, viz)
+    w = LogWriter(fd_file, flush_s, viz, start_wall)
     inp = sys.stdin.buffer.fileno()
     buf = bytearray()
+    waiting: deque = deque()  # (ring sequence number when logged, robot clock then, item)
     eof = False
     while True:
         try:
@@ -182,18 +250,28 @@ def main(argv) -> int:
                 (ln,) = struct.unpack_from("<I", buf)
                 if len(buf) < 4 + ln:
                     break
-                item = pickle.loads(bytes(buf[4:4 + ln]))
+                waiting.append(pickle.loads(bytes(buf[4:4 + ln])))
                 del buf[:4 + ln]
-                w.slow(item, ring.name_of)
+        # the records in the order they were logged: a slow item after the ring's records before it
+        while waiting:
+            seq = waiting[0][0]
+            ring.drain(w.record, upto=seq)
+            if ring.read_seq < seq:  # pragma: no cover - the ring publishes before the pipe is fed
+                break
+            _seq, now, item = waiting.popleft()
+            w.slow(item, ring.name_of, now)
         ring.drain(w.record)
         w.maybe_flush()
         if eof or (term["deadline"] is not None and time.monotonic() > term["deadline"]):
             break
     ring.drain(w.record)
+    for _seq, now, item in waiting:
+        w.slow(item, ring.name_of, now)
     w.stats.setdefault("dropped", ring.dropped)
     w.finish()
     print(json.dumps({"messages": w.n_messages, "chunks": w.n_chunks_flushed + 1,
-                      "channels": len(w.channels), "dropped": ring.dropped}), flush=True)
+                      "channels": len(w.channels), "dropped": ring.dropped, "start_wall_ns": w.start_wall_ns,
+                      "first_log_ns": w.t_first, "last_log_ns": w.t_last}), flush=True)
     return 0
 
 
