@@ -434,6 +434,9 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--knee", default="LF", choices=["LF", "RF", "LH", "RH"])
     pl.set_defaults(func=cmd_plot)
 
+    from footfall.log_cli import add_parser as add_log_parser
+    add_log_parser(sub)  # footfall log recover
+
     e = sub.add_parser("emulate", help="run a robot's emulated devices (driven by pybullet) on a bus",
                        description="Run a robot's emulated devices (MIT-mode motors and sensor nodes on CAN, "
                                    "or a CiA 402 EtherCAT segment on UDP) until SIGINT or SIGTERM.")

@@ -89,6 +89,7 @@ def info(path, strict: bool = False) -> dict:
     return {"path": str(path), "size_bytes": st.size, "bytes_read": st.bytes_read,
             "complete": st.complete, "truncated": st.truncated, "note": st.note,
             "library": st.library, "profile": st.profile, "metadata": st.metadata,
+            "recovered": st.recovered() if st.truncated else None,
             "chunks": st.chunks, "messages": n, "start_ns": t_min, "end_ns": t_max,
             "duration_s": duration, **_clock(_start_wall_ns(st.metadata), t_min, t_max), "channels": channels}
 
@@ -114,12 +115,14 @@ def format_info(d: dict) -> str:
         lines.append(f"{c['topic']:<{w}}  {c['schema']:<{sw}}  {c['count']:>8}  {c['rate_hz']:>9.1f}")
     if d["truncated"]:
         lines.append(f"warning: {d['note']}")
+        lines.append(f"warning: {d['recovered']} (footfall log recover {d['path']} OUT.mcap: a complete copy)")
     return "\n".join(lines)
 
 
 def main(argv=None) -> int:
     """Print the summary. Exit 0 for a complete file, 3 for a truncated one read up to its last
-    complete chunk, 1 (one message on stderr) for a file that cannot be read."""
+    complete chunk, 1 (one message on stderr) for a file that cannot be read (the log commands'
+    codes, ``footfall.log_cli``)."""
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) != 1:
         print("usage: footfall info LOG.mcap", file=sys.stderr)

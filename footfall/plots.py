@@ -36,6 +36,7 @@ class PlotFiles(list):
     def __init__(self, paths=(), data=None):
         super().__init__(paths)
         self.data = data or {}
+        self.status = None  # the log's ReadStatus
 
 
 def read_log(path, status: ReadStatus | None = None) -> dict:
@@ -139,11 +140,13 @@ def make_plots(path, out_dir, knee: int | str = "LF", dpi: int = 110) -> PlotFil
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    log = read_log(path)
+    st = ReadStatus()
+    log = read_log(path, st)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = _t0(log)
     files = PlotFiles()
+    files.status = st  # a truncated file is plotted up to its last complete chunk
     leg = LEGS.index(knee) if isinstance(knee, str) else int(knee)
     j = 3 * leg + 2
 
@@ -271,6 +274,10 @@ def main(argv=None) -> int:
         return 1
     for p in files:
         print(p)
+    if files.status.truncated:  # the log commands' exit codes: footfall.log_cli
+        print(f"footfall plot: warning: {a.log}: {files.status.recovered()}; plotted what was recovered",
+              file=sys.stderr)
+        return 3
     return 0
 
 

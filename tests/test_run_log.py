@@ -95,3 +95,91 @@ def test_run_killed_with_sigkill_leaves_a_readable_log(tmp_path):
     p = footfall("info", str(log))
     assert p.returncode in (0, 3), p.stderr
     assert "/hal/frame" in p.stdout
+
+
+# ------------------------------------------------------------------ one clock, truncation, recovery
+def test_one_unix_clock_across_channels_and_in_the_report(run_log):
+    from mcap.reader import make_reader
+    report = json.loads((run_log.parent / "r.json").read_text())["log"]
+    assert report["start_wall_ns"] > 1_577_836_800_000_000_000 and report["start_utc"].startswith("20")
+    first: dict = {}
+    with open(run_log, "rb") as f:
+        for _s, channel, message in make_reader(f).iter_messages():
+            first.setdefault(channel.topic, message.log_time)
+    t0 = report["start_wall_ns"] + int(round(report["robot_clock_s"][0] * 1e9))
+    assert min(first.values()) == first["/hal/frame"] == first["/control/command"] == t0
+    assert max(first.values()) - t0 < 50_000_000, first  # every channel starts with the walk
+    p = footfall("info", str(run_log))
+    assert "start " + report["start_utc"] in p.stdout and "robot clock" in p.stdout
+
+
+def _cut(run_log, tmp_path, frac):
+    data = run_log.read_bytes()
+    cut = tmp_path / f"cut{int(frac * 100)}.mcap"
+    cut.write_bytes(data[:int(len(data) * frac)])
+    return cut
+
+
+def _npm_dir():
+    import shutil
+    d = os.environ.get("FOOTFALL_NPM_DIR")
+    if shutil.which("node") is None or not d or not os.path.isdir(os.path.join(d, "node_modules", "@mcap", "core")):
+        return None
+    return d
+
+
+@pytest.mark.parametrize("frac", [0.5, 0.9])
+def test_truncated_log_is_named_and_recovered_for_the_stock_readers(run_log, tmp_path, frac):
+    from mcap.reader import make_reader
+    from footfall.hal.log.reader import ReadStatus, iter_messages
+    cut = _cut(run_log, tmp_path, frac)
+    st = ReadStatus()
+    intact = [(c.topic, t, d) for c, t, d in iter_messages(cut, status=st)]
+    assert st.truncated and 0 < len(intact)
+    with open(run_log, "rb") as f:
+        total = make_reader(f).get_summary().statistics.message_count
+    assert len(intact) < total
+    p = footfall("info", str(cut))
+    assert p.returncode == 3 and f"{len(intact):,} messages" in p.stdout and "truncated" in p.stdout
+    p = footfall("plot", str(cut), "--out", str(tmp_path / "plots"))
+    assert p.returncode == 3 and "truncated" in p.stderr and "Traceback" not in p.stderr
+    out = tmp_path / "recovered.mcap"
+    p = footfall("log", "recover", str(cut), str(out))
+    assert p.returncode == 3 and f"{len(intact):,} messages" in p.stdout, p.stdout + p.stderr
+    with open(out, "rb") as f:  # python mcap's seeking (indexed) reader
+        r = make_reader(f)
+        summ = r.get_summary()
+        got = [(c.topic, m.log_time, m.data) for _s, c, m in r.iter_messages(log_time_order=False)]
+        meta = {m.name: m.metadata for m in r.iter_metadata()}
+    assert got == intact and summ.statistics.message_count == len(intact)
+    assert {"clock", "footfall", "recovered"} <= set(meta) and meta["recovered"]["complete"] == "false"
+    p = footfall("info", str(out))
+    assert p.returncode == 0, p.stdout
+    # OUT is never replaced without --overwrite
+    before = out.read_bytes()
+    p = footfall("log", "recover", str(cut), str(out))
+    assert p.returncode == 2 and "exists" in p.stderr and out.read_bytes() == before
+    assert footfall("log", "recover", str(cut), str(out), "--overwrite").returncode == 3
+    npm = _npm_dir()
+    if npm is not None:  # the TypeScript indexed reader Foxglove uses (@mcap/core)
+        js = os.path.join(os.path.dirname(__file__), "js", "mcap_read.cjs")
+        env = {**os.environ, "NODE_PATH": os.path.join(npm, "node_modules")}
+        q = subprocess.run(["node", js, str(out)], capture_output=True, text=True, env=env, timeout=120)
+        assert q.returncode == 0, q.stderr
+        res = json.loads(q.stdout)
+        assert res["messages"] == res["statistics"] == len(intact)
+        q = subprocess.run(["node", js, str(cut)], capture_output=True, text=True, env=env, timeout=120)
+        assert q.returncode != 0  # the cut file itself: "Expected MCAP magic"
+
+
+def test_ts_indexed_reader_opens_a_log(run_log):
+    npm = _npm_dir()
+    if npm is None:
+        pytest.skip("node with @mcap/core: set FOOTFALL_NPM_DIR to a folder where `npm install @mcap/core "
+                    "@mcap/support` ran")
+    js = os.path.join(os.path.dirname(__file__), "js", "mcap_read.cjs")
+    q = subprocess.run(["node", js, str(run_log)], capture_output=True, text=True, timeout=120,
+                       env={**os.environ, "NODE_PATH": os.path.join(npm, "node_modules")})
+    assert q.returncode == 0, q.stderr
+    res = json.loads(q.stdout)
+    assert res["topics"]["/hal/frame"] > 5000 and int(res["min_log_ns"]) > 1_577_836_800_000_000_000

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
+from mcap.records import Attachment, Channel, Chunk, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
 from .records import BY_SCHEMA, COMMAND, FAULTS, FRAME, SCAN
@@ -51,6 +51,30 @@ class ReadStatus:
     library: str = ""
     profile: str = ""
     metadata: dict = field(default_factory=dict)
+    messages: int = 0  # messages read (all topics)
+    bad_chunks: int = 0  # chunks skipped (``skip_bad_chunks``)
+    first_ns: int | None = None  # their first and last log time
+    last_ns: int | None = None
+
+    @property
+    def start_wall_ns(self) -> int:
+        """The run's start wall time (the ``clock`` metadata record; 0 in older logs)."""
+        try:
+            return int(self.metadata.get("clock", {}).get("start_wall_ns", 0))
+        except ValueError:
+            return 0
+
+    def recovered(self) -> str:
+        """What a read of a truncated file got: "recovered 12 chunks, 34,567 messages (81.2 % of
+        the file's 9,876,543 bytes), robot clock 0.000 .. 8.123 s; the rest is lost"."""
+        pct = 100.0 * self.bytes_read / self.size if self.size else 0.0
+        span = ""
+        if self.first_ns is not None:
+            t0 = self.start_wall_ns
+            span = f", robot clock {(self.first_ns - t0) * 1e-9:.3f} .. {(self.last_ns - t0) * 1e-9:.3f} s"
+        bad = f", {self.bad_chunks} corrupt chunk(s) skipped" if self.bad_chunks else ""
+        return (f"truncated file: recovered {self.chunks} complete chunk(s), {self.messages:,} messages "
+                f"({pct:.1f} % of the file's {self.size:,} bytes){span}{bad}; the rest is lost")
 
 
 class _Cut(Exception):
@@ -82,13 +106,16 @@ class _Records(StreamReader):
         return super()._read_record(opcode, length)
 
 
-def iter_messages(path, topics=None, status: ReadStatus | None = None):
-    """Yield ``(channel: ChannelInfo, log_time_ns, data: bytes)`` for every message, in file order.
+CHUNK_END = object()  # what ``iter_records`` yields after the records of each chunk
 
-    ``topics``: only these topics. ``status`` (a ReadStatus) is filled in as the read goes: on a
-    file cut short it ends with ``truncated=True`` after the last complete chunk."""
+
+def iter_records(path, status: ReadStatus | None = None, skip_bad_chunks: bool = False):
+    """Yield the records of an MCAP file in file order: ``Schema``, ``Channel``, ``Message``,
+    ``Metadata`` and ``Attachment`` records (mcap's classes), and :data:`CHUNK_END` after each
+    chunk's records. Stops after the last complete record of a file cut short (``status``:
+    ``truncated``, ``note``). ``skip_bad_chunks``: a chunk whose CRC is wrong or that does not
+    decompress is counted in ``status.bad_chunks`` and skipped (else: :class:`LogError`)."""
     st = status if status is not None else ReadStatus()
-    want = None if topics is None else set(topics)
     path = str(path)
     try:
         f = open(path, "rb")
@@ -105,23 +132,6 @@ def iter_messages(path, topics=None, status: ReadStatus | None = None):
             raise LogError(f"{path}: not an MCAP file (it does not start with the MCAP magic bytes)")
         src = _Exact(f)
         src.pos = 8
-        schemas: dict[int, Schema] = {}
-        channels: dict[int, ChannelInfo] = {}
-
-        def add(rec):
-            if isinstance(rec, Schema):
-                schemas[rec.id] = rec
-            elif isinstance(rec, Channel):
-                s = schemas.get(rec.schema_id)
-                channels[rec.id] = ChannelInfo(rec.id, rec.topic, rec.message_encoding, s.name if s else "",
-                                               s.encoding if s else "", s.data if s else b"")
-
-        def message(m: Message):
-            c = channels.get(m.channel_id)
-            if c is None:
-                raise LogError(f"{path}: corrupt chunk: message on unknown channel {m.channel_id}")
-            return c
-
         # chunk CRCs are checked as each chunk is opened (breakup_chunk); the file has no data CRC to check here
         records = _Records(src, skip_magic=True, emit_chunks=True).records
         while True:
@@ -142,26 +152,18 @@ def iter_messages(path, topics=None, status: ReadStatus | None = None):
             if isinstance(rec, Chunk):
                 try:
                     inner = breakup_chunk(rec, validate_crc=True)
-                except CRCValidationError:
-                    raise LogError(f"{path}: corrupt chunk at byte {at}: CRC mismatch") from None
-                except Exception as e:  # a chunk that does not decompress or parse
-                    raise LogError(f"{path}: corrupt chunk at byte {at}: {e}") from None
+                except Exception as e:  # a CRC mismatch, a chunk that does not decompress or parse
+                    why = "CRC mismatch" if isinstance(e, CRCValidationError) else str(e)
+                    if not skip_bad_chunks:
+                        raise LogError(f"{path}: corrupt chunk at byte {at}: {why}") from None
+                    st.bad_chunks += 1
+                    st.bytes_read = src.pos
+                    continue
                 st.chunks += 1
-                for r in inner:
-                    if isinstance(r, Message):
-                        c = message(r)
-                        if want is None or c.topic in want:
-                            yield c, r.log_time, r.data
-                    else:
-                        add(r)
-            elif isinstance(rec, Message):
-                c = message(rec)
-                if want is None or c.topic in want:
-                    yield c, rec.log_time, rec.data
+                yield from inner
+                yield CHUNK_END
             elif isinstance(rec, Header):
                 st.profile, st.library = rec.profile, rec.library
-            elif isinstance(rec, Metadata):
-                st.metadata[rec.name] = dict(rec.metadata)
             elif isinstance(rec, Footer):
                 if f.read(8) != MAGIC:
                     st.truncated, st.bytes_read = True, src.pos
@@ -169,11 +171,41 @@ def iter_messages(path, topics=None, status: ReadStatus | None = None):
                 else:
                     st.complete, st.bytes_read = True, src.pos + 8
                 break
-            else:
-                add(rec)
+            elif isinstance(rec, (Schema, Channel, Message, Metadata, Attachment)):
+                if isinstance(rec, Metadata):
+                    st.metadata[rec.name] = dict(rec.metadata)
+                yield rec
             st.bytes_read = src.pos
         if st.chunks == 0 and not st.complete:
             raise LogError(f"{path}: {st.note or 'no data'}; no complete chunk to read")
+
+
+def iter_messages(path, topics=None, status: ReadStatus | None = None):
+    """Yield ``(channel: ChannelInfo, log_time_ns, data: bytes)`` for every message, in file order.
+
+    ``topics``: only these topics. ``status`` (a ReadStatus) is filled in as the read goes: on a
+    file cut short it ends with ``truncated=True`` after the last complete chunk."""
+    st = status if status is not None else ReadStatus()
+    want = None if topics is None else set(topics)
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, ChannelInfo] = {}
+    for rec in iter_records(path, st):
+        if isinstance(rec, Message):
+            c = channels.get(rec.channel_id)
+            if c is None:
+                raise LogError(f"{path}: corrupt chunk: message on unknown channel {rec.channel_id}")
+            st.messages += 1
+            if st.first_ns is None:
+                st.first_ns = rec.log_time
+            st.first_ns, st.last_ns = min(st.first_ns, rec.log_time), max(st.last_ns or 0, rec.log_time)
+            if want is None or c.topic in want:
+                yield c, rec.log_time, rec.data
+        elif isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            s = schemas.get(rec.schema_id)
+            channels[rec.id] = ChannelInfo(rec.id, rec.topic, rec.message_encoding, s.name if s else "",
+                                           s.encoding if s else "", s.data if s else b"")
 
 
 def messages(path, topics, status: ReadStatus | None = None):
