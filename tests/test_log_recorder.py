@@ -205,6 +205,94 @@ def test_values_round_trip(log_path):
     assert cube["shape"] == [2, 2, 2]
 
 
+def strict(schema):
+    """An official schema with unknown fields forbidden (``additionalProperties: false`` on every
+    object that lists its properties)."""
+    if isinstance(schema, dict):
+        out = {k: strict(v) for k, v in schema.items()}
+        if "properties" in schema and schema.get("type") == "object":
+            out["additionalProperties"] = False
+        return out
+    if isinstance(schema, list):
+        return [strict(v) for v in schema]
+    return schema
+
+
+OFFICIAL = json.loads((Path(__file__).parents[1] / "hal" / "log" / "foxglove_jsonschema.json").read_text())
+
+
+def test_foxglove_messages_valid_against_the_official_schemas_with_no_unknown_fields(log_path):
+    seen = set()
+    for rows in read_all(log_path).values():
+        for schema, _channel, message in rows:
+            if schema.name.startswith("foxglove."):
+                validate(json.loads(message.data), strict(OFFICIAL[schema.name]))
+                seen.add(schema.name)
+    assert seen == {"foxglove.FrameTransform", "foxglove.FrameTransforms", "foxglove.PoseInFrame", "foxglove.Grid",
+                    "foxglove.SceneUpdate", "foxglove.JointStates"}
+    with pytest.raises(jsonschema.ValidationError):  # the strict check does catch an unknown field
+        validate({"timestamp": {"sec": 0, "nsec": 0}, "joints": [], "extra": 1}, strict(OFFICIAL["foxglove.JointStates"]))
+
+
+def test_the_robot_in_the_log(log_path):
+    """The URDF as an attachment and on /robot_description; every link's transform at 250 Hz from
+    the estimate (URDF link names) and the truth (prefixed ``truth/``); joint states by name."""
+    from footfall.robots import load_robot
+    cfg = load_robot("hyq")
+    urdf = cfg.urdf_path.read_text()
+    msgs = read_all(log_path)
+    with open(log_path, "rb") as f:
+        atts = list(make_reader(f).iter_attachments())
+    assert [(a.name, a.media_type, a.data.decode()) for a in atts] == [(cfg.urdf_path.name, "application/xml", urdf)]
+    (desc,) = msgs["/robot_description"]
+    assert desc[0].name == "std_msgs/String" and json.loads(desc[2].data) == {"data": urdf}
+    assert desc[2].log_time == msgs["/hal/frame"][0][2].log_time
+    import xml.etree.ElementTree as ET
+    links = {lk.get("name") for lk in ET.fromstring(urdf).findall("link")}
+    est, tru = msgs["/tf/links/estimate"], msgs["/tf/links/truth"]
+    assert len(est) == len(tru) == 300  # 1200 ticks at 1 kHz: 250 Hz
+    for rows, prefix in ((est, ""), (tru, "truth/")):
+        m = json.loads(rows[7][2].data)
+        assert {t["child_frame_id"] for t in m["transforms"]} == {prefix + n for n in links}
+        assert m["transforms"][0]["parent_frame_id"] == "world"
+    js = msgs["/joint_states"]
+    assert len(js) == 300
+    m = json.loads(js[3][2].data)
+    f = synthetic_frame(12)
+    assert [j["name"] for j in m["joints"]] == list(cfg.joint_names)
+    assert [j["position"] for j in m["joints"]] == f.joints.q.tolist()
+    assert [j["effort"] for j in m["joints"]] == f.joints.tau.tolist()
+
+
+def test_link_transforms_match_pinocchio():
+    """Chaining the /tf/links rows gives every link's pose as pinocchio's forward kinematics."""
+    import pinocchio as pin
+    from footfall.recorder.robot_frames import _qmul, _rotate, load
+    from footfall.robots import load_robot
+    for robot in ("hyq", "pegasus"):
+        frames, _urdf, _name = load(robot)
+        cfg = load_robot(robot)
+        m = pin.buildModelFromUrdf(str(cfg.urdf_path), pin.JointModelFreeFlyer())
+        d = m.createData()
+        qj = np.random.default_rng(1).uniform(-0.8, 0.8, 12)
+        pos, ori = np.array([0.3, -0.2, 0.6]), np.array([0.1, -0.2, 0.3, 0.9]) / np.linalg.norm([0.1, -0.2, 0.3, 0.9])
+        world = {"world": (np.zeros(3), np.array([0, 0, 0, 1.0]))}
+        for p, c, t, r in frames.transforms(pos, ori, [float(v) for v in qj]):
+            tp, rp = world[p]
+            world[c] = (tp + _rotate(rp, np.array(t)), _qmul(rp, r))
+        qpin = np.concatenate([pos, ori, np.zeros(m.nq - 7)])
+        for i, n in enumerate(cfg.joint_names):
+            qpin[m.joints[m.getJointId(n)].idx_q] = qj[i]
+        pin.framesForwardKinematics(m, d, qpin)
+        bodies = [f.name for f in m.frames if f.type == pin.FrameType.BODY]
+        assert set(bodies) == set(world) - {"world"}
+        for name in bodies:
+            M = d.oMf[m.getFrameId(name)]
+            x, y, z, w = world[name][1]
+            assert np.allclose(M.translation, world[name][0], atol=1e-12)
+            assert np.allclose(M.rotation, pin.Quaternion(w, x, y, z).toRotationMatrix(), atol=1e-12)
+
+
 def test_separate_calls_equal_fused(tmp_path):
     a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
     write_log(a, n=150, fused=True, extras=False)
@@ -354,10 +442,13 @@ def test_a_log_of_the_previous_recorder_reads_and_equals_a_new_one(tmp_path):
     new = tmp_path / "new.mcap"
     write_log(new, n=30, start_wall_ns=0)  # the old recorder's log times were the robot's clock
     a, b = read_all(old), read_all(new)
-    assert a.keys() == b.keys()
+    # the new recorder adds the robot (its URDF, links and joint states); the rest is as it was
+    assert set(b) - set(a) == {"/robot_description", "/tf/links/estimate", "/tf/links/truth", "/joint_states"}
     for topic in a:
         assert [m.data for _, _, m in a[topic]] == [m.data for _, _, m in b[topic]], topic
-        assert {(s.name, s.data) for s, _, _ in a[topic]} == {(s.name, s.data) for s, _, _ in b[topic]}
+        # footfall's schemas unchanged (foxglove.*: now Foxglove's own schema text)
+        assert {(s.name, s.data) for s, _, _ in a[topic] if s.name.startswith("footfall.")} == \
+            {(s.name, s.data) for s, _, _ in b[topic] if s.name.startswith("footfall.")}
     frames = load_frames(old)
     assert len(frames) == 30 and frames[7].scans and frames[11].faults
     assert frames[29].joints.q.tobytes() == synthetic_frame(29).joints.q.tobytes()

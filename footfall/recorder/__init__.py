@@ -21,7 +21,9 @@ Channels (JSON message encoding, "jsonschema" schemas; see ``SCHEMAS``):
 (``foxglove.FrameTransform``) and ``/pose/<name>`` (``foxglove.PoseInFrame``), ``/timing``
 ``footfall.Timing``, ``/events`` ``footfall.Event``, ``/planning/plan`` ``footfall.Plan`` plus
 ``/planning/footholds`` and ``/planning/body_path`` (``foxglove.SceneUpdate``), ``/map/<name>``
-``foxglove.Grid``, and any topic of ``log_array``: ``footfall.Array``.
+``foxglove.Grid``, and any topic of ``log_array``: ``footfall.Array``. When the metadata names
+the robot: its URDF (an attachment and ``/robot_description``), ``/tf/links/<state>``
+(``foxglove.FrameTransforms``, every link, 250 Hz) and ``/joint_states`` (``foxglove.JointStates``).
 """
 from footfall.hal.log.records import SCHEMAS
 

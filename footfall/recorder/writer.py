@@ -22,6 +22,7 @@ finishes within half a second.
 from __future__ import annotations
 
 import json
+import math
 from collections import deque
 import os
 import pickle
@@ -40,6 +41,8 @@ from footfall.hal.log.records import (ARRAY, DTYPE_CODE, EVENT, FAULTS, FRAME, P
 from .ring import RingReader
 
 FLUSH_LOG_NS = 1_000_000_000
+VIZ_PERIOD_NS = 4_000_000 - 500_000  # joint states and link transforms at 250 Hz (a 1 kHz tick's jitter allowed)
+JOINT_STATES, ROBOT_DESCRIPTION = "/joint_states", "/robot_description"
 POLL_S = 0.01
 
 
@@ -62,6 +65,9 @@ class LogWriter:
         self.pending: list = []  # slow items logged before the first frame
         self.floor = 0  # the latest log time of the chunks already closed
         self.t_first = self.t_last = None
+        self.robot = None  # RobotFrames, once the metadata names the robot
+        self.joint_names: tuple = ()
+        self.last_viz: dict[str, int] = {}  # when each 250 Hz view was last written (robot clock)
         self.flush_s = flush_s
         self.viz = viz
         self.schema_ids: dict[str, int] = {}
@@ -151,10 +157,53 @@ class LogWriter:
             if self.viz:
                 for topic, schema, m in foxglove.state_messages(name, self.epoch(stamp), msg):
                     self.put(topic, schema, at, m)
+                if self.robot is not None and self._due(name, stamp):
+                    self._links(name, stamp, at, msg)
+        elif rec is FRAME:
+            self.put(rec.topic, rec.schema_name, at, msg)
+            if self.viz and self.robot is not None and self._due("joints", stamp):
+                j = msg["joints"]
+                self.put(JOINT_STATES, "foxglove.JointStates", at, foxglove.joint_states_message(
+                    self.epoch(stamp), self.joint_names, j["q"], j["dq"], j["tau"]))
         elif rec is ARRAY:
             self.put(rec.name_in(h, name_of), rec.schema_name, at, msg)
         else:
             self.put(rec.topic, rec.schema_name, at, msg)
+
+    def _due(self, view: str, stamp: int) -> bool:
+        """A 250 Hz view (joint states, link transforms) is due at this stamp."""
+        last = self.last_viz.get(view)
+        if last is not None and 0 <= stamp - last < VIZ_PERIOD_NS:
+            return False
+        self.last_viz[view] = stamp
+        return True
+
+    def _links(self, name: str, stamp: int, at: int, msg: dict) -> None:
+        """Every link of the robot at this state (the estimate's links by their URDF names, other
+        states' prefixed ``<name>/``) on ``/tf/links/<name>``."""
+        p, o = msg["position"], msg["orientation"]
+        if not all(isinstance(v, float) and math.isfinite(v) for v in (*p, *o)):
+            return
+        rows = self.robot.transforms(p, o, msg["q"], prefix="" if name == "estimate" else f"{name}/")
+        self.put(f"/tf/links/{name}", "foxglove.FrameTransforms", at,
+                 foxglove.frame_transforms_message(self.epoch(stamp), rows))
+
+    def describe_robot(self, robot: str) -> None:
+        """The metadata named the robot: its URDF as an attachment and on ``/robot_description``
+        (at the first frame's time), its links from every state that follows."""
+        from .robot_frames import load
+        try:
+            self.robot, urdf, fname = load(robot)
+        except Exception as e:  # noqa: BLE001 - an unknown robot: log without its links
+            print(f"footfall.recorder.writer: no robot description for {robot!r}: {e}", file=sys.stderr)
+            return
+        from footfall.robots import load_robot
+        self.joint_names = tuple(load_robot(robot).joint_names)
+        item = ("robot", fname, urdf)
+        if self.first is None:
+            self.pending.append((item, None))
+        else:
+            self._encode(item, None, self.first)
 
     def _release_pending(self):
         items, self.pending = self.pending, []
@@ -168,6 +217,8 @@ class LogWriter:
         kind = item[0]
         if kind == "meta":
             self.w.add_metadata(item[1], item[2])
+            if item[1] == "footfall" and item[2].get("robot") and self.robot is None and self.viz:
+                self.describe_robot(item[2]["robot"])
         elif kind == "stats":
             self.stats.update(item[1])
         elif kind == "record":
@@ -181,7 +232,14 @@ class LogWriter:
 
     def _encode(self, item, name_of, now) -> None:
         kind = item[0]
-        if kind == "faults":
+        if kind == "robot":
+            _, fname, urdf = item
+            t = self.epoch(now)
+            self.w.add_attachment(create_time=t, log_time=t, name=fname, media_type="application/xml",
+                                  data=urdf.encode())
+            self.put(ROBOT_DESCRIPTION, foxglove.ROBOT_DESCRIPTION_SCHEMA, now,
+                     foxglove.robot_description_message(urdf))
+        elif kind == "faults":
             _, stamp, faults = item
             self.put(FAULTS.topic, FAULTS.schema_name, now, faults_message(stamp, faults))
         elif kind == "array":
@@ -204,7 +262,9 @@ class LogWriter:
 
 
 def item_stamp(item) -> int:
-    """A slow item's own stamp (an event's, a plan's, ...)."""
+    """A slow item's own stamp (an event's, a plan's, ...; the robot's description: 0)."""
+    if item[0] == "robot":
+        return 0
     return int(item[2] if item[0] in ("map", "event", "array") else item[1])
 
 

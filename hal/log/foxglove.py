@@ -1,111 +1,41 @@
-"""Foxglove's message schemas and the visualisation messages the log adds for Foxglove Studio.
+"""Foxglove's message schemas and the visualisation messages the log adds for Foxglove.
 
 ``/tf`` and ``/pose/<name>`` follow each state estimate, ``/planning/footholds`` and
-``/planning/body_path`` each plan, ``/map/<name>`` is a height or cost map as a ``foxglove.Grid``.
-The schemas are Foxglove's own (JSON-schema form); the builders turn footfall's numbers into
-those messages.
+``/planning/body_path`` each plan, ``/map/<name>`` is a height or cost map as a ``foxglove.Grid``;
+``/tf/links`` (``foxglove.FrameTransforms``: every link of the robot), ``/joint_states``
+(``foxglove.JointStates``) and ``/robot_description`` (the URDF) show the robot itself. The
+schemas are Foxglove's own (``foxglove_jsonschema.json``, from ``@foxglove/schemas``); the
+builders turn footfall's numbers into those messages. Every time stamp given to a builder is
+Unix-epoch ns.
 """
 from __future__ import annotations
 
 import base64
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 
-from .fields import BOOL, NUMBER, STR, obj_schema as _obj
+from .fields import STR, obj_schema
+
+ROBOT_DESCRIPTION_SCHEMA = "std_msgs/String"
 
 
-def _time():
-    return _obj({"sec": {"type": "integer", "minimum": 0},
-                 "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}, "time")
+def _load_schemas() -> dict:
+    """Foxglove's own JSON schemas (``foxglove_jsonschema.json``: verbatim from the npm package
+    ``@foxglove/schemas`` 2.1.0) for the ``foxglove.*`` messages footfall writes."""
+    with open(Path(__file__).with_name("foxglove_jsonschema.json")) as f:
+        d = json.load(f)
+    d.pop("$comment", None)
+    return d
 
 
-def _duration():
-    return _obj({"sec": {"type": "integer"},
-                 "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}, "duration")
-
-
-def _vec3(title="foxglove.Vector3"):
-    return _obj({"x": NUMBER, "y": NUMBER, "z": NUMBER}, title)
-
-
-def _quat():
-    return _obj({"x": NUMBER, "y": NUMBER, "z": NUMBER, "w": NUMBER}, "foxglove.Quaternion")
-
-
-def _pose():
-    return _obj({"position": _vec3(), "orientation": _quat()}, "foxglove.Pose")
-
-
-def _color():
-    return _obj({"r": NUMBER, "g": NUMBER, "b": NUMBER, "a": NUMBER}, "foxglove.Color")
-
-
-def _arr(items):
-    return {"type": "array", "items": items}
-
-
-def _enum(title, values):
-    return {"title": title, "oneOf": [{"title": n, "const": v} for n, v in values]}
-
-
-def _scene_update():
-    point3 = _vec3("foxglove.Point3")
-    idx = _arr({"type": "integer", "minimum": 0})
-    arrow = _obj({"pose": _pose(), "shaft_length": NUMBER, "shaft_diameter": NUMBER,
-                  "head_length": NUMBER, "head_diameter": NUMBER, "color": _color()},
-                 "foxglove.ArrowPrimitive")
-    cube = _obj({"pose": _pose(), "size": _vec3(), "color": _color()}, "foxglove.CubePrimitive")
-    sphere = _obj({"pose": _pose(), "size": _vec3(), "color": _color()}, "foxglove.SpherePrimitive")
-    cyl = _obj({"pose": _pose(), "size": _vec3(), "bottom_scale": NUMBER, "top_scale": NUMBER,
-                "color": _color()}, "foxglove.CylinderPrimitive")
-    line = _obj({"type": _enum("foxglove.LineType", [("LINE_STRIP", 0), ("LINE_LOOP", 1), ("LINE_LIST", 2)]),
-                 "pose": _pose(), "thickness": NUMBER, "scale_invariant": BOOL,
-                 "points": _arr(point3), "color": _color(), "colors": _arr(_color()), "indices": idx},
-                "foxglove.LinePrimitive")
-    tri = _obj({"pose": _pose(), "points": _arr(point3), "color": _color(), "colors": _arr(_color()),
-                "indices": idx}, "foxglove.TriangleListPrimitive")
-    text = _obj({"pose": _pose(), "billboard": BOOL, "font_size": NUMBER, "scale_invariant": BOOL,
-                 "color": _color(), "text": STR}, "foxglove.TextPrimitive")
-    model = _obj({"pose": _pose(), "scale": _vec3(), "color": _color(), "override_color": BOOL,
-                  "url": STR, "media_type": STR,
-                  "data": {"type": "string", "contentEncoding": "base64"}}, "foxglove.ModelPrimitive")
-    kv = _obj({"key": STR, "value": STR}, "foxglove.KeyValuePair")
-    entity = _obj({"timestamp": _time(), "frame_id": STR, "id": STR, "lifetime": _duration(),
-                   "frame_locked": BOOL, "metadata": _arr(kv), "arrows": _arr(arrow),
-                   "cubes": _arr(cube), "spheres": _arr(sphere), "cylinders": _arr(cyl),
-                   "lines": _arr(line), "triangles": _arr(tri), "texts": _arr(text),
-                   "models": _arr(model)}, "foxglove.SceneEntity")
-    deletion = _obj({"timestamp": _time(),
-                     "type": _enum("foxglove.SceneEntityDeletionType", [("MATCHING_ID", 0), ("ALL", 1)]),
-                     "id": STR}, "foxglove.SceneEntityDeletion")
-    return _obj({"deletions": _arr(deletion), "entities": _arr(entity)}, "foxglove.SceneUpdate")
-
-
-def _grid():
-    field = _obj({"name": STR, "offset": {"type": "integer", "minimum": 0},
-                  "type": _enum("foxglove.NumericType", [
-                      ("UNKNOWN", 0), ("UINT8", 1), ("INT8", 2), ("UINT16", 3), ("INT16", 4),
-                      ("UINT32", 5), ("INT32", 6), ("FLOAT32", 7), ("FLOAT64", 8)])},
-                 "foxglove.PackedElementField")
-    return _obj({"timestamp": _time(), "frame_id": STR, "pose": _pose(),
-                 "column_count": {"type": "integer", "minimum": 0},
-                 "cell_size": _obj({"x": NUMBER, "y": NUMBER}, "foxglove.Vector2"),
-                 "row_stride": {"type": "integer", "minimum": 0},
-                 "cell_stride": {"type": "integer", "minimum": 0},
-                 "fields": _arr(field),
-                 "data": {"type": "string", "contentEncoding": "base64"}}, "foxglove.Grid")
-
-
-
-
+#: The schemas of the messages built here, by name (MCAP ``jsonschema`` encoding).
 SCHEMAS: dict[str, dict] = {
-    "foxglove.FrameTransform": _obj({"timestamp": _time(), "parent_frame_id": STR, "child_frame_id": STR,
-                                     "translation": _vec3(), "rotation": _quat()}, "foxglove.FrameTransform"),
-    "foxglove.PoseInFrame": _obj({"timestamp": _time(), "frame_id": STR, "pose": _pose()},
-                                 "foxglove.PoseInFrame"),
-    "foxglove.Grid": _grid(),
-    "foxglove.SceneUpdate": _scene_update(),
+    **_load_schemas(),
+    # the robot's URDF as Foxglove's URDF layer reads it from a topic (ROS's std_msgs/String)
+    ROBOT_DESCRIPTION_SCHEMA: obj_schema({"data": STR}, ROBOT_DESCRIPTION_SCHEMA),
 }
 
 
@@ -193,3 +123,35 @@ def grid_message(stamp_ns: int, heights, res: float, origin, var) -> dict:
             "column_count": int(nx), "cell_size": {"x": res, "y": res},
             "row_stride": int(nx * stride), "cell_stride": int(stride), "fields": fields,
             "data": base64.b64encode(data).decode("ascii")}
+
+
+def _finite(v) -> bool:
+    return isinstance(v, (int, float)) and math.isfinite(v)
+
+
+def frame_transforms_message(ts_ns: int, transforms) -> dict:
+    """``foxglove.FrameTransforms`` from ``(parent, child, translation xyz, rotation xyzw)`` rows."""
+    t = stamp(ts_ns)
+    return {"transforms": [{"timestamp": t, "parent_frame_id": p, "child_frame_id": c,
+                            "translation": {"x": x[0], "y": x[1], "z": x[2]},
+                            "rotation": {"x": r[0], "y": r[1], "z": r[2], "w": r[3]}}
+                           for p, c, x, r in transforms]}
+
+
+def joint_states_message(ts_ns: int, names, q, dq, tau) -> dict:
+    """``foxglove.JointStates``: position, velocity and effort of each named joint (a value that
+    is not a finite number is left out; a Plot panel charts e.g.
+    ``/joint_states.joints[:]{name=="lf_kfe_joint"}.effort``)."""
+    joints = []
+    for i, n in enumerate(names):
+        j = {"name": n}
+        for key, vals in (("position", q), ("velocity", dq), ("effort", tau)):
+            v = vals[i] if i < len(vals) else None
+            if _finite(v):
+                j[key] = float(v)
+        joints.append(j)
+    return {"timestamp": stamp(ts_ns), "joints": joints}
+
+
+def robot_description_message(urdf: str) -> dict:
+    return {"data": urdf}
