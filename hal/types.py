@@ -63,10 +63,11 @@ class LidarScan:
 
     angles: np.ndarray
     ranges: np.ndarray
-    sensor_position: np.ndarray  # world, (3,)
-    sensor_orientation: np.ndarray  # world, quaternion (x, y, z, w)
+    sensor_position: np.ndarray  # in ``frame``, (3,)
+    sensor_orientation: np.ndarray  # in ``frame``, quaternion (x, y, z, w)
     range_max: float = 30.0
     stamp_ns: int = 0
+    frame: str = "world"  # what the sensor pose is relative to: "world", or "base" (the robot's base)
 
 
 @dataclass

@@ -139,7 +139,7 @@ class RotatingLidar:
         self.n_scans += 1
         self.cast_time_s += time.perf_counter() - t0
         return LidarScan(angles=self.angles, ranges=ranges, sensor_position=pos, sensor_orientation=quat,
-                         range_max=pm.range_max, stamp_ns=int(stamp_ns))
+                         range_max=pm.range_max, stamp_ns=int(stamp_ns), frame=self.frame)
 
     def step(self, stamp_ns: int) -> list:
         """Scans whose time has come by ``stamp_ns`` (call every tick; at most one is cast per

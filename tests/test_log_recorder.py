@@ -229,7 +229,7 @@ def test_foxglove_messages_valid_against_the_official_schemas_with_no_unknown_fi
                 validate(json.loads(message.data), strict(OFFICIAL[schema.name]))
                 seen.add(schema.name)
     assert seen == {"foxglove.FrameTransform", "foxglove.FrameTransforms", "foxglove.PoseInFrame", "foxglove.Grid",
-                    "foxglove.SceneUpdate", "foxglove.JointStates"}
+                    "foxglove.SceneUpdate", "foxglove.JointStates", "foxglove.LaserScan"}
     with pytest.raises(jsonschema.ValidationError):  # the strict check does catch an unknown field
         validate({"timestamp": {"sec": 0, "nsec": 0}, "joints": [], "extra": 1}, strict(OFFICIAL["foxglove.JointStates"]))
 
@@ -262,6 +262,48 @@ def test_the_robot_in_the_log(log_path):
     assert [j["name"] for j in m["joints"]] == list(cfg.joint_names)
     assert [j["position"] for j in m["joints"]] == f.joints.q.tolist()
     assert [j["effort"] for j in m["joints"]] == f.joints.tau.tolist()
+
+
+def test_standard_schemas_for_lidar_contacts_and_maps(log_path, tmp_path):
+    """Lidar scans as foxglove.LaserScan in the ``lidar`` frame (its pose on /tf/lidar), contact
+    arrows as a foxglove.SceneUpdate, the planner's map and its terrain cost as foxglove.Grid
+    with the ``unknown`` mark."""
+    from footfall.hal.log.foxglove import grid_message
+    from footfall.recorder.writer import cost_grid
+    msgs = read_all(log_path)
+    scans, tfs = msgs["/lidar/scan"], msgs["/tf/lidar"]
+    assert len(scans) == len(tfs) == 12
+    m, t = json.loads(scans[0][2].data), json.loads(tfs[0][2].data)
+    f = synthetic_frame(7)
+    assert m["frame_id"] == t["child_frame_id"] == "lidar" and t["parent_frame_id"] == "world"  # a world-frame scan
+    assert m["ranges"] == [1.0, 0.0, 2.5, 0.0, 30.0] and (m["start_angle"], m["end_angle"]) == (-1.0, 1.0)
+    assert t["translation"] == {"x": 0.1, "y": 0.0, "z": 0.6} and m["timestamp"] == t["timestamp"]
+    assert (m["timestamp"]["sec"] * 10 ** 9 + m["timestamp"]["nsec"]) == START_WALL_NS + f.scans[0].stamp_ns
+    contacts = msgs["/contacts"]
+    assert len(contacts) == 60  # 50 Hz
+    e = json.loads(contacts[20][2].data)["entities"][0]
+    st = synthetic_state(400)
+    assert len(e["arrows"]) == int(st.contacts.sum())
+    frame = synthetic_frame(400)
+    legs = [k for k in range(4) if st.contacts[k]]
+    assert [a["shaft_length"] for a in e["arrows"]] == pytest.approx(
+        [max(0.5 * frame.load_cells.values[k] / (9.81 * 86.8), 0.01) for k in legs])
+    # maps: NaN cells marked unknown; the cost grid decodes to the planner's terrain cost
+    h = np.zeros((20, 30))
+    h[:, 15:] = 0.1
+    h[3, 4] = np.nan
+    g = grid_message(0, h, 0.02, (0.0, 0.0), None)
+    assert [x["name"] for x in g["fields"]] == ["elevation", "unknown"] and g["cell_stride"] == 9
+    cells = np.frombuffer(base64.b64decode(g["data"]), dtype=[("elevation", "<f8"), ("unknown", "u1")]).reshape(30, 20)
+    assert cells["unknown"].T[3, 4] == 1 and cells["unknown"].sum() == 1
+    c = cost_grid(5, h, 0.02, (0.0, 0.0))
+    from footfall.hal.types import HeightMap
+    from footfall.planning.terrain_cost import terrain_cost
+    cm = terrain_cost(HeightMap(h, 0.02, (0.0, 0.0)))
+    cells = np.frombuffer(base64.b64decode(c["data"]), dtype=[("cost", "<f8"), ("unknown", "u1")]).reshape(30, 20)
+    assert np.array_equal(cells["cost"].T, cm.cost) and np.array_equal(cells["unknown"].T.astype(bool), cm.unknown)
+    for grid in (g, c):
+        validate(grid, strict(OFFICIAL["foxglove.Grid"]))
 
 
 def test_link_transforms_match_pinocchio():
@@ -443,7 +485,8 @@ def test_a_log_of_the_previous_recorder_reads_and_equals_a_new_one(tmp_path):
     write_log(new, n=30, start_wall_ns=0)  # the old recorder's log times were the robot's clock
     a, b = read_all(old), read_all(new)
     # the new recorder adds the robot (its URDF, links and joint states); the rest is as it was
-    assert set(b) - set(a) == {"/robot_description", "/tf/links/estimate", "/tf/links/truth", "/joint_states"}
+    assert set(b) - set(a) == {"/robot_description", "/tf/links/estimate", "/tf/links/truth", "/joint_states",
+                               "/lidar/scan", "/tf/lidar", "/contacts"}
     for topic in a:
         assert [m.data for _, _, m in a[topic]] == [m.data for _, _, m in b[topic]], topic
         # footfall's schemas unchanged (foxglove.*: now Foxglove's own schema text)

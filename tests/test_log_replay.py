@@ -268,5 +268,6 @@ def test_bench_smoke():
     from footfall.bench.log import format_bench, run_bench
     r = run_bench(seconds=0.4, work_us=100.0)
     assert r["with"]["n"] == r["without"]["n"] >= 300 and r["dropped"] == 0
-    assert r["messages"] == r["with"]["n"] * 10
+    n = r["with"]["n"]
+    assert n * 10 <= r["messages"] <= n * 10 + n // 20 + 1  # and the contact arrows at 50 Hz
     assert "p99" in format_bench(r)

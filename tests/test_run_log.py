@@ -183,3 +183,41 @@ def test_ts_indexed_reader_opens_a_log(run_log):
     assert q.returncode == 0, q.stderr
     res = json.loads(q.stdout)
     assert res["topics"]["/hal/frame"] > 5000 and int(res["min_log_ns"]) > 1_577_836_800_000_000_000
+
+
+def _strict_check(path):
+    """Every foxglove.* message valid against Foxglove's own schema with unknown fields forbidden;
+    returns the log's first and last log time per topic."""
+    from mcap.reader import make_reader
+    from test_log_recorder import OFFICIAL, strict, validate
+    span: dict = {}
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            if schema.name.startswith("foxglove."):
+                validate(json.loads(message.data), strict(OFFICIAL[schema.name]))
+            lo, hi = span.get(channel.topic, (message.log_time, message.log_time))
+            span[channel.topic] = (min(lo, message.log_time), max(hi, message.log_time))
+    return span
+
+
+def test_the_robot_and_standard_schemas_in_a_run(run_log):
+    span = _strict_check(run_log)
+    assert {"/robot_description", "/tf/links/estimate", "/tf/links/truth", "/joint_states", "/contacts",
+            "/map/planner", "/map/planner_cost"} <= set(span)
+    t0 = span["/hal/frame"][0]
+    assert all(lo >= t0 for lo, _hi in span.values()) and t0 > 1_577_836_800_000_000_000
+
+
+@pytest.mark.slow
+def test_lidar_run_one_clock_laser_scans_and_maps(tmp_path):
+    log = tmp_path / "lidar.mcap"
+    p = footfall("run", "--robot", "hyq", "--map", "lidar", "--duration", "3", "--quiet", "--log", str(log))
+    assert p.returncode in (0, 1), p.stderr
+    span = _strict_check(log)
+    t0 = span["/hal/frame"][0]
+    assert all(t0 <= lo < t0 + 50_000_000 for lo, _hi in span.values()), span  # one clock: all start together
+    assert {"/lidar/scan", "/tf/lidar", "/map/planner", "/map/planner_cost"} <= set(span)
+    from mcap.reader import make_reader
+    with open(log, "rb") as f:
+        tf = next(json.loads(m.data) for _s, c, m in make_reader(f).iter_messages(topics=["/tf/lidar"]))
+    assert tf["parent_frame_id"] == "base_link" and tf["child_frame_id"] == "lidar"  # the scan's pose is the base's

@@ -95,7 +95,7 @@ class Recorder:
         self.summary: dict | None = None
         self._old_handlers: dict = {}
         if metadata:
-            self._slow.put((0, None, ("meta", "footfall", {str(k): str(v) for k, v in metadata.items()})))
+            self._slow.put((self._ring.slow_put(), None, ("meta", "footfall", {str(k): str(v) for k, v in metadata.items()})))
         if handle_signals and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 try:
@@ -131,12 +131,12 @@ class Recorder:
 
     def _put_slow(self, item) -> None:
         self._n_slow += 1
-        self._slow.put((self._ring.seq, self._now, item))  # its place among the ring's records, its time
+        self._slow.put((self._ring.slow_put(), self._now, item))  # its place among the ring's records, its time
 
     def _frame_extras(self, frame):
         for i, s in enumerate(frame.scans):  # packed like a ring record, sent the slow way (any size)
             h, a, _n = SCAN.pack(s, self._names, frame.stamp_ns, i)
-            self._put_slow(("record", h, np.concatenate(a).astype(np.float64)))
+            self._put_slow(("record", h, np.concatenate(a).astype(np.float64), getattr(s, "frame", "world")))
         if frame.faults:
             self._put_slow(("faults", frame.stamp_ns, [str(f) for f in frame.faults]))
 
@@ -306,7 +306,7 @@ class Recorder:
                 pass
         self._old_handlers = {}
         self._ring.ctrl[C_CLOSING] = 1
-        self._slow.put((self._ring.seq, self._now, ("stats", self.stats())))
+        self._slow.put((self._ring.slow_put(), self._now, ("stats", self.stats())))
         self._slow.put(_STOP)
         self._feeder.join(timeout)
         try:

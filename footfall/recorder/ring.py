@@ -1,7 +1,9 @@
 """The recorder's ring: fixed-size records in shared memory, one writer and one reader process.
 
 Layout of the shared memory (all little-endian):
-- control (int64 x 8): write_seq, read_seq, closing, dropped, ...
+- control (int64 x 8): write_seq, read_seq, closing, dropped, slow items put, ...
+- slow items: 1024 int64, the ring's write_seq when slow item k was put at [k % 1024] (the
+  reader never drains past a slow item it has not received yet, so the file keeps the order)
 - name table: 1024 lengths (int64) and 1024 x 128 bytes: topic/state/kind names by id
 - headers: n_slots rows of 9 int64: ``kind, stamp_ns, n_floats, a0..a4`` (the record
   kind's own integers, see ``footfall.hal.log.fields``) and the record's virtual payload offset
@@ -25,7 +27,8 @@ import numpy as np
 
 HDR_W = 9  # int64 header columns: kind, stamp_ns, n_floats, a0..a4, payload offset (virtual)
 CTRL_W = 8
-C_WRITE, C_READ, C_CLOSING, C_DROPPED = 0, 1, 2, 3
+C_WRITE, C_READ, C_CLOSING, C_DROPPED, C_SLOW_PUT = 0, 1, 2, 3, 4
+SLOW_SLOTS = 1024  # ring sequence numbers of the latest slow items put (by item number mod this)
 NAME_SLOTS, NAME_BYTES = 1024, 128
 DEFAULT_SLOTS = 1 << 14  # ~2.7 s at six records per 1 kHz tick
 DEFAULT_WIDTH = 1024  # most floats one record (or one log_tick) puts in the ring
@@ -47,7 +50,7 @@ def _hdr_struct(k: int) -> struct.Struct:
 def layout(n_slots: int):
     """Byte offsets (control, name lengths, names, headers, payload) and the total size."""
     off_ctrl = 0
-    off_names_len = off_ctrl + CTRL_W * 8
+    off_names_len = off_ctrl + (CTRL_W + SLOW_SLOTS) * 8
     off_names = off_names_len + NAME_SLOTS * 8
     off_hdr = off_names + NAME_SLOTS * NAME_BYTES
     off_pay = off_hdr + n_slots * HDR_W * 8
@@ -57,7 +60,7 @@ def layout(n_slots: int):
 
 def _views(mm, n_slots: int):
     o_ctrl, o_nl, o_n, o_hdr, o_pay, _ = layout(n_slots)
-    ctrl = np.frombuffer(mm, dtype=np.int64, count=CTRL_W, offset=o_ctrl)
+    ctrl = np.frombuffer(mm, dtype=np.int64, count=CTRL_W + SLOW_SLOTS, offset=o_ctrl)
     names_len = np.frombuffer(mm, dtype=np.int64, count=NAME_SLOTS, offset=o_nl)
     names = np.frombuffer(mm, dtype=np.uint8, count=NAME_SLOTS * NAME_BYTES,
                           offset=o_n).reshape(NAME_SLOTS, NAME_BYTES)
@@ -158,6 +161,13 @@ class RingWriter:
         self.ctrl[C_WRITE] = seq
         return True
 
+    def slow_put(self) -> int:
+        """A slow item is put now: note its place (the write sequence number); returns it."""
+        k = int(self.ctrl[C_SLOW_PUT])
+        self.ctrl[CTRL_W + k % SLOW_SLOTS] = self.seq
+        self.ctrl[C_SLOW_PUT] = k + 1
+        return self.seq
+
     def close(self) -> None:
         self.ctrl = self._names_len = self._names = self._hdr = self._pay = None
         try:
@@ -190,11 +200,20 @@ class RingReader:
     def read_seq(self) -> int:
         return int(self.ctrl[C_READ])
 
-    def drain(self, handle, upto: int | None = None) -> None:
-        """Hand over every published record (or those before sequence number ``upto``)."""
+    def slow_gate(self, received: int) -> int | None:
+        """The place of the first slow item put but not received yet (None: all received)."""
+        if int(self.ctrl[C_SLOW_PUT]) <= received:
+            return None
+        return int(self.ctrl[CTRL_W + received % SLOW_SLOTS])
+
+    def drain(self, handle, upto: int | None = None, limit: int | None = None) -> None:
+        """Hand over every published record (or those before sequence number ``upto``, at most
+        ``limit`` of them)."""
         r, wseq = int(self.ctrl[C_READ]), int(self.ctrl[C_WRITE])
         if upto is not None:
             wseq = min(wseq, upto)
+        if limit is not None:
+            wseq = min(wseq, r + limit)
         while r < wseq:
             hi = min(wseq, r + 512)
             for seq in range(r, hi):

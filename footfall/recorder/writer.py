@@ -35,15 +35,18 @@ import time
 import numpy as np
 
 from footfall.hal.log import foxglove
-from footfall.hal.log.records import (ARRAY, DTYPE_CODE, EVENT, FAULTS, FRAME, PLAN, RING_RECORDS, SCHEMAS, STATE,
+from footfall.hal.log.records import (ARRAY, DTYPE_CODE, EVENT, FAULTS, FRAME, PLAN, RING_RECORDS, SCAN, SCHEMAS, STATE,
                                       array_message, event_message, faults_message, plan_message)
 
 from .ring import RingReader
 
 FLUSH_LOG_NS = 1_000_000_000
 VIZ_PERIOD_NS = 4_000_000 - 500_000  # joint states and link transforms at 250 Hz (a 1 kHz tick's jitter allowed)
+CONTACT_PERIOD_NS = 20_000_000 - 500_000  # contact arrows at 50 Hz
 JOINT_STATES, ROBOT_DESCRIPTION = "/joint_states", "/robot_description"
 POLL_S = 0.01
+GATE_S = 0.5  # the longest the ring waits for a slow item on its way
+DRAIN_MAX = 2048  # ring records per pass between reads of the pipe
 
 
 class LogWriter:
@@ -68,6 +71,8 @@ class LogWriter:
         self.robot = None  # RobotFrames, once the metadata names the robot
         self.joint_names: tuple = ()
         self.last_viz: dict[str, int] = {}  # when each 250 Hz view was last written (robot clock)
+        self.forces = None  # the latest frame's foot forces (load cells), for the contact arrows
+        self.weight = 0.0  # the robot's weight [N], from the metadata's mass_kg
         self.flush_s = flush_s
         self.viz = viz
         self.schema_ids: dict[str, int] = {}
@@ -137,9 +142,9 @@ class LogWriter:
         self._stream.close()
 
     # ---------------------------------------------------------------- records
-    def record(self, h, p, name_of, now: int | None = None) -> None:
+    def record(self, h, p, name_of, now: int | None = None, frame: str = "world") -> None:
         """One ring-layout record (from the ring, or sent the slow way when the robot's clock
-        read ``now``)."""
+        read ``now``; a lidar scan's pose is relative to ``frame``)."""
         rec = RING_RECORDS.get(int(h[0]))
         if rec is None:
             return
@@ -159,24 +164,43 @@ class LogWriter:
                     self.put(topic, schema, at, m)
                 if self.robot is not None and self._due(name, stamp):
                     self._links(name, stamp, at, msg)
+                if name == "estimate" and self._due("contacts", stamp, CONTACT_PERIOD_NS):
+                    self.put("/contacts", "foxglove.SceneUpdate", at, foxglove.contact_message(
+                        self.epoch(stamp), msg["feet"], msg["contacts"], self.forces, self.weight))
         elif rec is FRAME:
             self.put(rec.topic, rec.schema_name, at, msg)
+            lc = msg["load_cells"]
+            self.forces = lc["values"] if lc.get("kind") == "foot_force" else None
             if self.viz and self.robot is not None and self._due("joints", stamp):
                 j = msg["joints"]
                 self.put(JOINT_STATES, "foxglove.JointStates", at, foxglove.joint_states_message(
                     self.epoch(stamp), self.joint_names, j["q"], j["dq"], j["tau"]))
+        elif rec is SCAN:
+            self.put(rec.topic, rec.schema_name, at, msg)
+            if self.viz:
+                parent = "world" if frame == "world" else self.robot.base_link if self.robot else "base_estimate"
+                for topic, schema, m in foxglove.laser_scan_messages(self.epoch(msg["stamp_ns"]), parent, msg):
+                    self.put(topic, schema, at, m)
         elif rec is ARRAY:
             self.put(rec.name_in(h, name_of), rec.schema_name, at, msg)
         else:
             self.put(rec.topic, rec.schema_name, at, msg)
 
-    def _due(self, view: str, stamp: int) -> bool:
-        """A 250 Hz view (joint states, link transforms) is due at this stamp."""
+    def _due(self, view: str, stamp: int, period: int = 0) -> bool:
+        """A view at a lower rate (joint states, link transforms: 250 Hz) is due at this stamp."""
         last = self.last_viz.get(view)
-        if last is not None and 0 <= stamp - last < VIZ_PERIOD_NS:
+        if last is not None and 0 <= stamp - last < (period or VIZ_PERIOD_NS):
             return False
         self.last_viz[view] = stamp
         return True
+
+    def _cost_map(self, now: int, heights, res: float, origin) -> None:
+        try:
+            g = cost_grid(self.epoch(now), heights, res, origin)
+        except Exception as e:  # noqa: BLE001 - a map the cost cannot be computed on: log the rest
+            print(f"footfall.recorder.writer: no cost map: {e}", file=sys.stderr)
+            return
+        self.put("/map/planner_cost", "foxglove.Grid", now, g)
 
     def _links(self, name: str, stamp: int, at: int, msg: dict) -> None:
         """Every link of the robot at this state (the estimate's links by their URDF names, other
@@ -217,12 +241,18 @@ class LogWriter:
         kind = item[0]
         if kind == "meta":
             self.w.add_metadata(item[1], item[2])
-            if item[1] == "footfall" and item[2].get("robot") and self.robot is None and self.viz:
-                self.describe_robot(item[2]["robot"])
+            if item[1] == "footfall":
+                try:
+                    self.weight = 9.81 * float(item[2].get("mass_kg", 0.0))
+                except ValueError:
+                    pass
+                if item[2].get("robot") and self.robot is None and self.viz:
+                    self.describe_robot(item[2]["robot"])
         elif kind == "stats":
             self.stats.update(item[1])
         elif kind == "record":
-            self.record(np.asarray(item[1], dtype=np.int64), item[2], name_of, now)
+            self.record(np.asarray(item[1], dtype=np.int64), item[2], name_of, now,
+                        item[3] if len(item) > 3 else "world")
         elif now is not None:
             self._encode(item, name_of, now)
         elif self.first is None:
@@ -259,6 +289,18 @@ class LogWriter:
             _, name, stamp, heights, res, origin, var = item
             self.put(f"/map/{name}", "foxglove.Grid", now,
                      foxglove.grid_message(self.epoch(now), heights, res, origin, var))
+            if name == "planner" and self.viz:
+                self._cost_map(now, heights, res, origin)
+
+
+def cost_grid(ts_ns: int, heights, res: float, origin) -> dict | None:
+    """The planner's terrain cost of a height map (``footfall.planning.terrain_cost`` with the
+    planner's default parameters) as a ``foxglove.Grid``: ``cost`` and the ``unknown`` mark."""
+    from footfall.hal.types import HeightMap
+    from footfall.planning.terrain_cost import terrain_cost
+    cm = terrain_cost(HeightMap(heights, res, tuple(origin)))
+    unknown = cm.unknown if cm.unknown is not None else ~np.isfinite(heights)
+    return foxglove.grid_message(ts_ns, cm.cost, res, origin, None, value="cost", extra=[("unknown", unknown)])
 
 
 def item_stamp(item) -> int:
@@ -293,15 +335,25 @@ def main(argv) -> int:
     os.close(fd_mem)
     w = LogWriter(fd_file, flush_s, viz, start_wall)
     inp = sys.stdin.buffer.fileno()
+    try:  # room for a whole map in the pipe: one read takes it (Linux)
+        import fcntl
+        fcntl.fcntl(inp, getattr(fcntl, "F_SETPIPE_SZ", 1031), 1 << 20)
+    except (OSError, ImportError):  # pragma: no cover
+        pass
     buf = bytearray()
     waiting: deque = deque()  # (ring sequence number when logged, robot clock then, item)
+    received = 0  # slow items read from the pipe
+    gate_since = None  # since when the ring waits for a slow item still in the pipe
     eof = False
+    idle = False
     while True:
-        try:
-            ready, _, _ = select.select([inp], [], [], POLL_S) if not eof else ([], [], [])
-        except InterruptedError:  # pragma: no cover
-            ready = []
-        if ready:
+        for _ in range(16):  # read what the pipe holds
+            try:
+                ready, _, _ = select.select([inp], [], [], POLL_S if idle else 0) if not eof else ([], [], [])
+            except InterruptedError:  # pragma: no cover
+                ready = []
+            if not ready:
+                break
             chunk = os.read(inp, 1 << 20)
             if not chunk:
                 eof = True
@@ -312,6 +364,8 @@ def main(argv) -> int:
                     break
                 waiting.append(pickle.loads(bytes(buf[4:4 + ln])))
                 del buf[:4 + ln]
+                received += 1
+            idle = False
         # the records in the order they were logged: a slow item after the ring's records before it
         while waiting:
             seq = waiting[0][0]
@@ -320,7 +374,17 @@ def main(argv) -> int:
                 break
             _seq, now, item = waiting.popleft()
             w.slow(item, ring.name_of, now)
-        ring.drain(w.record)
+        # nor past one that is still on its way (for at most GATE_S: a feeder that died is not waited for)
+        gate = None if eof else ring.slow_gate(received)
+        if gate is not None:
+            gate_since = gate_since or time.monotonic()
+            if time.monotonic() - gate_since > GATE_S:
+                gate = None
+        else:
+            gate_since = None
+        before = ring.read_seq
+        ring.drain(w.record, upto=gate, limit=DRAIN_MAX)
+        idle = ring.read_seq == before
         w.maybe_flush()
         if eof or (term["deadline"] is not None and time.monotonic() > term["deadline"]):
             break

@@ -105,24 +105,31 @@ def plan_messages(stamp_ns: int, s: dict):
     return out
 
 
-def grid_message(stamp_ns: int, heights, res: float, origin, var) -> dict:
-    """A height map (``heights[ix, iy]``, cell (0, 0)'s centre at ``origin``) as a FLOAT64
-    ``foxglove.Grid`` with ``elevation`` and, when given, ``variance``."""
+def grid_message(stamp_ns: int, heights, res: float, origin, var, value: str = "elevation", extra=()) -> dict:
+    """A map (``heights[ix, iy]``, cell (0, 0)'s centre at ``origin``) as a ``foxglove.Grid``:
+    FLOAT64 ``value`` (``elevation``; a cost map: ``cost``) and, when given, ``variance``; a
+    UINT8 ``unknown`` mark (1: no measurement, a NaN height) when the map has unknown cells, and
+    each ``(name, array)`` of ``extra`` as a UINT8 mark too."""
     nx, ny = heights.shape
+    layers = [(value, np.asarray(heights, dtype="<f8"))]
     if var is not None and var.shape == heights.shape:
-        cells = np.stack([heights.T, var.T], axis=-1)  # (ny, nx, 2): rows are y
-        fields = [{"name": "elevation", "offset": 0, "type": 8}, {"name": "variance", "offset": 8, "type": 8}]
-    else:
-        cells = heights.T[..., None]
-        fields = [{"name": "elevation", "offset": 0, "type": 8}]
-    stride = 8 * cells.shape[-1]
-    data = np.ascontiguousarray(cells, dtype="<f8").tobytes()
+        layers.append(("variance", np.asarray(var, dtype="<f8")))
+    marks = [(n, np.asarray(m)) for n, m in extra]
+    nan = ~np.isfinite(heights)
+    if nan.any() and not any(n == "unknown" for n, _ in marks):
+        marks.insert(0, ("unknown", nan))
+    dt = np.dtype([(n, "<f8") for n, _ in layers] + [(n, "u1") for n, _ in marks])
+    cells = np.empty((ny, nx), dtype=dt)  # rows are y
+    for n, a in layers + marks:
+        cells[n] = a.T
+    fields = [{"name": n, "offset": int(dt.fields[n][1]), "type": 8 if dt.fields[n][0].kind == "f" else 1}
+              for n in dt.names]
     return {"timestamp": stamp(stamp_ns), "frame_id": "world",
             "pose": {"position": {"x": origin[0] - res / 2, "y": origin[1] - res / 2, "z": 0.0},
                      "orientation": ID_POSE["orientation"]},
             "column_count": int(nx), "cell_size": {"x": res, "y": res},
-            "row_stride": int(nx * stride), "cell_stride": int(stride), "fields": fields,
-            "data": base64.b64encode(data).decode("ascii")}
+            "row_stride": int(nx * dt.itemsize), "cell_stride": int(dt.itemsize), "fields": fields,
+            "data": base64.b64encode(cells.tobytes()).decode("ascii")}
 
 
 def _finite(v) -> bool:
@@ -155,3 +162,45 @@ def joint_states_message(ts_ns: int, names, q, dq, tau) -> dict:
 
 def robot_description_message(urdf: str) -> dict:
     return {"data": urdf}
+
+
+LIDAR_FRAME = "lidar"
+
+
+def laser_scan_messages(ts_ns: int, parent: str, msg: dict):
+    """``(topic, schema, message)`` for a ``footfall.LidarScan`` message: the sensor's frame
+    (``lidar``) in ``parent`` on ``/tf/lidar`` and the scan as a ``foxglove.LaserScan`` on
+    ``/lidar/scan`` (beam k along (cos a_k, sin a_k, 0) in the sensor frame, as Foxglove draws
+    it; a beam with no return, not a finite number, is written as range 0: JSON has no infinity)."""
+    p, q, a = msg["sensor_position"], msg["sensor_orientation"], msg["angles"]
+    if not a or not all(_finite(v) for v in (*p, *q)):
+        return []
+    ts = stamp(ts_ns)
+    return [("/tf/lidar", "foxglove.FrameTransform",
+             {"timestamp": ts, "parent_frame_id": parent, "child_frame_id": LIDAR_FRAME, "translation": _v3(p),
+              "rotation": {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])}}),
+            ("/lidar/scan", "foxglove.LaserScan",
+             {"timestamp": ts, "frame_id": LIDAR_FRAME, "pose": ID_POSE,
+              "start_angle": float(a[0]), "end_angle": float(a[-1]),
+              "ranges": [float(r) if _finite(r) else 0.0 for r in msg["ranges"]], "intensities": []})]
+
+
+_UP = {"x": 0.0, "y": -math.sqrt(0.5), "z": 0.0, "w": math.sqrt(0.5)}  # an arrow's +x turned to +z
+
+
+def contact_message(ts_ns: int, feet, contacts, forces=None, weight: float = 0.0) -> dict:
+    """``foxglove.SceneUpdate``: an arrow up from each foot in contact, as long as its measured
+    normal force (``forces``, N; 0.5 m for the robot's whole weight) or 0.15 m when unknown."""
+    arrows = []
+    for leg, (p, c) in enumerate(zip(feet, contacts)):
+        if not c or not all(_finite(v) for v in p):
+            continue
+        f = forces[leg] if forces is not None and leg < len(forces) and _finite(forces[leg]) else None
+        length = 0.15 if f is None or weight <= 0 else max(0.5 * float(f) / weight, 0.01)
+        r, g, b = LEG_COLORS[leg % 4]
+        arrows.append({"pose": {"position": _v3(p), "orientation": _UP}, "shaft_length": length,
+                       "shaft_diameter": 0.015, "head_length": 0.04, "head_diameter": 0.04,
+                       "color": {"r": r, "g": g, "b": b, "a": 1.0}})
+    e = _entity(ts_ns, "contacts")
+    e["arrows"] = arrows
+    return {"deletions": [], "entities": [e]}
