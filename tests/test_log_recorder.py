@@ -269,7 +269,7 @@ def test_standard_schemas_for_lidar_contacts_and_maps(log_path, tmp_path):
     arrows as a foxglove.SceneUpdate, the planner's map and its terrain cost as foxglove.Grid
     with the ``unknown`` mark."""
     from footfall.hal.log.foxglove import grid_message
-    from footfall.recorder.writer import cost_grid
+    from footfall.recorder.views import cost_grid
     msgs = read_all(log_path)
     scans, tfs = msgs["/lidar/scan"], msgs["/tf/lidar"]
     assert len(scans) == len(tfs) == 12

@@ -22,8 +22,6 @@ finishes within half a second.
 from __future__ import annotations
 
 import json
-import math
-from collections import deque
 import os
 import pickle
 import select
@@ -31,6 +29,7 @@ import signal
 import struct
 import sys
 import time
+from collections import deque
 
 import numpy as np
 
@@ -39,11 +38,9 @@ from footfall.hal.log.records import (ARRAY, DTYPE_CODE, EVENT, FAULTS, FRAME, P
                                       array_message, event_message, faults_message, plan_message)
 
 from .ring import RingReader
+from .views import Views
 
 FLUSH_LOG_NS = 1_000_000_000
-VIZ_PERIOD_NS = 4_000_000 - 500_000  # joint states and link transforms at 250 Hz (a 1 kHz tick's jitter allowed)
-CONTACT_PERIOD_NS = 20_000_000 - 500_000  # contact arrows at 50 Hz
-JOINT_STATES, ROBOT_DESCRIPTION = "/joint_states", "/robot_description"
 POLL_S = 0.01
 GATE_S = 0.5  # the longest the ring waits for a slow item on its way
 DRAIN_MAX = 2048  # ring records per pass between reads of the pipe
@@ -68,13 +65,8 @@ class LogWriter:
         self.pending: list = []  # slow items logged before the first frame
         self.floor = 0  # the latest log time of the chunks already closed
         self.t_first = self.t_last = None
-        self.robot = None  # RobotFrames, once the metadata names the robot
-        self.joint_names: tuple = ()
-        self.last_viz: dict[str, int] = {}  # when each 250 Hz view was last written (robot clock)
-        self.forces = None  # the latest frame's foot forces (load cells), for the contact arrows
-        self.weight = 0.0  # the robot's weight [N], from the metadata's mass_kg
         self.flush_s = flush_s
-        self.viz = viz
+        self.views = Views(self.put, self.epoch) if viz else None  # what the log adds for Foxglove
         self.schema_ids: dict[str, int] = {}
         self.channels: dict[str, int] = {}
         self.seq: dict[int, int] = {}
@@ -156,78 +148,20 @@ class LogWriter:
             self.now = max(self.now, stamp)
         at = stamp if rec is FRAME else now if now is not None else self.now if self.now is not None else stamp
         msg = rec.unpack(h, p[:int(h[2])], name_of)
+        v = self.views
         if rec is STATE:
             name = rec.name_in(h, name_of)
             self.put(f"/state/{name}", rec.schema_name, at, msg)
-            if self.viz:
-                for topic, schema, m in foxglove.state_messages(name, self.epoch(stamp), msg):
-                    self.put(topic, schema, at, m)
-                if self.robot is not None and self._due(name, stamp):
-                    self._links(name, stamp, at, msg)
-                if name == "estimate" and self._due("contacts", stamp, CONTACT_PERIOD_NS):
-                    self.put("/contacts", "foxglove.SceneUpdate", at, foxglove.contact_message(
-                        self.epoch(stamp), msg["feet"], msg["contacts"], self.forces, self.weight))
-        elif rec is FRAME:
-            self.put(rec.topic, rec.schema_name, at, msg)
-            lc = msg["load_cells"]
-            self.forces = lc["values"] if lc.get("kind") == "foot_force" else None
-            if self.viz and self.robot is not None and self._due("joints", stamp):
-                j = msg["joints"]
-                self.put(JOINT_STATES, "foxglove.JointStates", at, foxglove.joint_states_message(
-                    self.epoch(stamp), self.joint_names, j["q"], j["dq"], j["tau"]))
-        elif rec is SCAN:
-            self.put(rec.topic, rec.schema_name, at, msg)
-            if self.viz:
-                parent = "world" if frame == "world" else self.robot.base_link if self.robot else "base_estimate"
-                for topic, schema, m in foxglove.laser_scan_messages(self.epoch(msg["stamp_ns"]), parent, msg):
-                    self.put(topic, schema, at, m)
+            if v is not None:
+                v.state(name, stamp, at, msg)
         elif rec is ARRAY:
             self.put(rec.name_in(h, name_of), rec.schema_name, at, msg)
         else:
             self.put(rec.topic, rec.schema_name, at, msg)
-
-    def _due(self, view: str, stamp: int, period: int = 0) -> bool:
-        """A view at a lower rate (joint states, link transforms: 250 Hz) is due at this stamp."""
-        last = self.last_viz.get(view)
-        if last is not None and 0 <= stamp - last < (period or VIZ_PERIOD_NS):
-            return False
-        self.last_viz[view] = stamp
-        return True
-
-    def _cost_map(self, now: int, heights, res: float, origin) -> None:
-        try:
-            g = cost_grid(self.epoch(now), heights, res, origin)
-        except Exception as e:  # noqa: BLE001 - a map the cost cannot be computed on: log the rest
-            print(f"footfall.recorder.writer: no cost map: {e}", file=sys.stderr)
-            return
-        self.put("/map/planner_cost", "foxglove.Grid", now, g)
-
-    def _links(self, name: str, stamp: int, at: int, msg: dict) -> None:
-        """Every link of the robot at this state (the estimate's links by their URDF names, other
-        states' prefixed ``<name>/``) on ``/tf/links/<name>``."""
-        p, o = msg["position"], msg["orientation"]
-        if not all(isinstance(v, float) and math.isfinite(v) for v in (*p, *o)):
-            return
-        rows = self.robot.transforms(p, o, msg["q"], prefix="" if name == "estimate" else f"{name}/")
-        self.put(f"/tf/links/{name}", "foxglove.FrameTransforms", at,
-                 foxglove.frame_transforms_message(self.epoch(stamp), rows))
-
-    def describe_robot(self, robot: str) -> None:
-        """The metadata named the robot: its URDF as an attachment and on ``/robot_description``
-        (at the first frame's time), its links from every state that follows."""
-        from .robot_frames import load
-        try:
-            self.robot, urdf, fname = load(robot)
-        except Exception as e:  # noqa: BLE001 - an unknown robot: log without its links
-            print(f"footfall.recorder.writer: no robot description for {robot!r}: {e}", file=sys.stderr)
-            return
-        from footfall.robots import load_robot
-        self.joint_names = tuple(load_robot(robot).joint_names)
-        item = ("robot", fname, urdf)
-        if self.first is None:
-            self.pending.append((item, None))
-        else:
-            self._encode(item, None, self.first)
+            if v is not None and rec is FRAME:
+                v.frame(stamp, at, msg)
+            elif v is not None and rec is SCAN:
+                v.scan(at, msg, frame)
 
     def _release_pending(self):
         items, self.pending = self.pending, []
@@ -241,13 +175,9 @@ class LogWriter:
         kind = item[0]
         if kind == "meta":
             self.w.add_metadata(item[1], item[2])
-            if item[1] == "footfall":
-                try:
-                    self.weight = 9.81 * float(item[2].get("mass_kg", 0.0))
-                except ValueError:
-                    pass
-                if item[2].get("robot") and self.robot is None and self.viz:
-                    self.describe_robot(item[2]["robot"])
+            robot = self.views.metadata(item[2]) if item[1] == "footfall" and self.views is not None else None
+            if robot is not None:  # its URDF, at the first frame's time
+                self.slow(robot, name_of, None)
         elif kind == "stats":
             self.stats.update(item[1])
         elif kind == "record":
@@ -267,8 +197,7 @@ class LogWriter:
             t = self.epoch(now)
             self.w.add_attachment(create_time=t, log_time=t, name=fname, media_type="application/xml",
                                   data=urdf.encode())
-            self.put(ROBOT_DESCRIPTION, foxglove.ROBOT_DESCRIPTION_SCHEMA, now,
-                     foxglove.robot_description_message(urdf))
+            self.views.robot_description(now, urdf)
         elif kind == "faults":
             _, stamp, faults = item
             self.put(FAULTS.topic, FAULTS.schema_name, now, faults_message(stamp, faults))
@@ -282,25 +211,14 @@ class LogWriter:
         elif kind == "plan":
             _, stamp, snap = item
             self.put(PLAN.topic, PLAN.schema_name, now, plan_message(stamp, snap))
-            if self.viz:
-                for topic, schema, m in foxglove.plan_messages(self.epoch(now), snap):
-                    self.put(topic, schema, now, m)
+            if self.views is not None:
+                self.views.plan(now, snap)
         elif kind == "map":
             _, name, stamp, heights, res, origin, var = item
             self.put(f"/map/{name}", "foxglove.Grid", now,
                      foxglove.grid_message(self.epoch(now), heights, res, origin, var))
-            if name == "planner" and self.viz:
-                self._cost_map(now, heights, res, origin)
-
-
-def cost_grid(ts_ns: int, heights, res: float, origin) -> dict | None:
-    """The planner's terrain cost of a height map (``footfall.planning.terrain_cost`` with the
-    planner's default parameters) as a ``foxglove.Grid``: ``cost`` and the ``unknown`` mark."""
-    from footfall.hal.types import HeightMap
-    from footfall.planning.terrain_cost import terrain_cost
-    cm = terrain_cost(HeightMap(heights, res, tuple(origin)))
-    unknown = cm.unknown if cm.unknown is not None else ~np.isfinite(heights)
-    return foxglove.grid_message(ts_ns, cm.cost, res, origin, None, value="cost", extra=[("unknown", unknown)])
+            if self.views is not None:
+                self.views.map(name, now, heights, res, origin)
 
 
 def item_stamp(item) -> int:

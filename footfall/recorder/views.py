@@ -1,0 +1,117 @@
+"""What a log adds for Foxglove beside footfall's own records, derived in the writer process.
+
+:class:`Views` is handed each record the writer encodes and writes the ``foxglove.*`` messages
+that show it (``footfall.hal.log.foxglove`` builds them): ``/tf`` and ``/pose/<state>`` for each
+state, ``/tf/links/<state>`` (every link of the robot, 250 Hz) and ``/joint_states`` (250 Hz)
+once the metadata names the robot (its URDF then goes in as an attachment and on
+``/robot_description``), ``/contacts`` (arrows, 50 Hz), ``/lidar/scan`` with ``/tf/lidar``,
+``/planning/footholds`` and ``/planning/body_path`` for each plan, and ``/map/planner_cost``
+(the planner's terrain cost of its map). Nothing here runs on the control thread.
+"""
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+
+from footfall.hal.log import foxglove
+
+VIZ_PERIOD_NS = 4_000_000 - 500_000  # joint states and link transforms at 250 Hz (a 1 kHz tick's jitter allowed)
+CONTACT_PERIOD_NS = 20_000_000 - 500_000  # contact arrows at 50 Hz
+JOINT_STATES, ROBOT_DESCRIPTION = "/joint_states", "/robot_description"
+
+
+def cost_grid(ts_ns: int, heights, res: float, origin) -> dict:
+    """The planner's terrain cost of a height map (``footfall.planning.terrain_cost`` with the
+    planner's default parameters) as a ``foxglove.Grid``: ``cost`` and the ``unknown`` mark."""
+    from footfall.hal.types import HeightMap
+    from footfall.planning.terrain_cost import terrain_cost
+    cm = terrain_cost(HeightMap(heights, res, tuple(origin)))
+    unknown = cm.unknown if cm.unknown is not None else ~np.isfinite(heights)
+    return foxglove.grid_message(ts_ns, cm.cost, res, origin, None, value="cost", extra=[("unknown", unknown)])
+
+
+class Views:
+    """``put(topic, schema, robot_ns, msg)`` writes a message; ``epoch(robot_ns)`` is Unix time."""
+
+    def __init__(self, put, epoch):
+        self.put, self.epoch = put, epoch
+        self.robot = None  # RobotFrames, once the metadata names the robot
+        self.joint_names: tuple = ()
+        self.last: dict[str, int] = {}  # when each lower-rate view was last written (robot clock)
+        self.forces = None  # the latest frame's foot forces (load cells), for the contact arrows
+        self.weight = 0.0  # the robot's weight [N], from the metadata's mass_kg
+
+    def _due(self, view: str, stamp: int, period: int = VIZ_PERIOD_NS) -> bool:
+        last = self.last.get(view)
+        if last is not None and 0 <= stamp - last < period:
+            return False
+        self.last[view] = stamp
+        return True
+
+    def metadata(self, meta: dict):
+        """The ``footfall`` metadata: the robot's weight and description. Returns the item that
+        writes its URDF (``("robot", file name, text)``), or None."""
+        try:
+            self.weight = 9.81 * float(meta.get("mass_kg", 0.0))
+        except ValueError:
+            pass
+        robot = meta.get("robot")
+        if not robot or self.robot is not None:
+            return None
+        from footfall.robots import load_robot
+
+        from .robot_frames import load
+        try:
+            self.robot, urdf, fname = load(robot)
+            self.joint_names = tuple(load_robot(robot).joint_names)
+        except Exception as e:  # noqa: BLE001 - an unknown robot: log without its links
+            print(f"footfall.recorder: no robot description for {robot!r}: {e}", file=sys.stderr)
+            return None
+        return ("robot", fname, urdf)
+
+    def robot_description(self, now: int, urdf: str) -> None:
+        self.put(ROBOT_DESCRIPTION, foxglove.ROBOT_DESCRIPTION_SCHEMA, now, foxglove.robot_description_message(urdf))
+
+    def state(self, name: str, stamp: int, at: int, msg: dict) -> None:
+        for topic, schema, m in foxglove.state_messages(name, self.epoch(stamp), msg):
+            self.put(topic, schema, at, m)
+        if self.robot is not None and self._due(name, stamp):
+            p, o = msg["position"], msg["orientation"]
+            if all(isinstance(v, float) and math.isfinite(v) for v in (*p, *o)):
+                # the estimate's links by their URDF names, other states' prefixed <name>/
+                rows = self.robot.transforms(p, o, msg["q"], prefix="" if name == "estimate" else f"{name}/")
+                self.put(f"/tf/links/{name}", "foxglove.FrameTransforms", at,
+                         foxglove.frame_transforms_message(self.epoch(stamp), rows))
+        if name == "estimate" and self._due("contacts", stamp, CONTACT_PERIOD_NS):
+            self.put("/contacts", "foxglove.SceneUpdate", at, foxglove.contact_message(
+                self.epoch(stamp), msg["feet"], msg["contacts"], self.forces, self.weight))
+
+    def frame(self, stamp: int, at: int, msg: dict) -> None:
+        lc = msg["load_cells"]
+        self.forces = lc["values"] if lc.get("kind") == "foot_force" else None
+        if self.robot is not None and self._due("joints", stamp):
+            j = msg["joints"]
+            self.put(JOINT_STATES, "foxglove.JointStates", at, foxglove.joint_states_message(
+                self.epoch(stamp), self.joint_names, j["q"], j["dq"], j["tau"]))
+
+    def scan(self, at: int, msg: dict, frame: str) -> None:
+        """A lidar scan whose pose is relative to ``frame`` ("world" or the robot's "base")."""
+        parent = "world" if frame == "world" else self.robot.base_link if self.robot else "base_estimate"
+        for topic, schema, m in foxglove.laser_scan_messages(self.epoch(msg["stamp_ns"]), parent, msg):
+            self.put(topic, schema, at, m)
+
+    def plan(self, now: int, snap: dict) -> None:
+        for topic, schema, m in foxglove.plan_messages(self.epoch(now), snap):
+            self.put(topic, schema, now, m)
+
+    def map(self, name: str, now: int, heights, res: float, origin) -> None:
+        if name != "planner":
+            return
+        try:
+            g = cost_grid(self.epoch(now), heights, res, origin)
+        except Exception as e:  # noqa: BLE001 - a map the cost cannot be computed on: log the rest
+            print(f"footfall.recorder: no cost map: {e}", file=sys.stderr)
+            return
+        self.put("/map/planner_cost", "foxglove.Grid", now, g)
