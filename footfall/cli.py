@@ -70,6 +70,9 @@ def cmd_run(args) -> int:
     # and comes back when the run ends before recording (a bad goal, a missing bus)
     with replacing(args.log if args.overwrite else None), _quiet_native_output():
         report = run(opt)
+    if args.log:  # the log's two clocks: its start wall time and the robot-clock span
+        from footfall.loginfo import clock_summary
+        report["log"] = clock_summary(args.log)
     print(_summary(report))  # first: the result is on the terminal whatever happens to the file
     code = run_exit_code(report)
     if args.report:
@@ -296,6 +299,9 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", default="plots")
     pl.add_argument("--knee", default="LF", choices=["LF", "RF", "LH", "RH"])
     pl.set_defaults(func=cmd_plot)
+
+    from footfall.log_cli import add_parser as add_log_parser
+    add_log_parser(sub)  # footfall log recover
 
     e = sub.add_parser("emulate", help="run a robot's emulated devices (driven by pybullet) on a bus",
                        description="Run a robot's emulated devices (MIT-mode motors and sensor nodes on CAN, "

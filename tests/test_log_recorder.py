@@ -104,8 +104,12 @@ def synthetic_plan() -> Plan:
     return Plan(states, goal=np.array([1.0, 0.0]), body_path=np.array([[0, 0], [0.5, 0.01], [1.0, 0.0]]))
 
 
-def write_log(path, n=1200, fused=True, extras=True):
-    rec = Recorder(path, metadata={"robot": "hyq", "mass_kg": 86.8}, handle_signals=False, block_when_full=True)
+START_WALL_NS = 1_797_000_000_123_456_789  # a run's start wall time (2026-12-11)
+
+
+def write_log(path, n=1200, fused=True, extras=True, start_wall_ns=START_WALL_NS):
+    rec = Recorder(path, metadata={"robot": "hyq", "mass_kg": 86.8}, handle_signals=False, block_when_full=True,
+                   start_wall_ns=start_wall_ns)
     for i in range(n):
         f = synthetic_frame(i)
         c, fb, tot = synthetic_command(i)
@@ -172,7 +176,7 @@ def test_values_round_trip(log_path):
         f = synthetic_frame(k)
         _, _, m = msgs["/hal/frame"][k]
         d = json.loads(m.data)
-        assert m.log_time == f.stamp_ns == d["stamp_ns"]
+        assert m.log_time == m.publish_time == START_WALL_NS + f.stamp_ns and d["stamp_ns"] == f.stamp_ns
         assert d["joints"]["q"] == f.joints.q.tolist()  # exact float64
         assert d["joints"]["fault"] == f.joints.fault.tolist()
         assert d["imu"]["stamp_ns"] == f.imu.stamp_ns
@@ -201,6 +205,136 @@ def test_values_round_trip(log_path):
     assert cube["shape"] == [2, 2, 2]
 
 
+def strict(schema):
+    """An official schema with unknown fields forbidden (``additionalProperties: false`` on every
+    object that lists its properties)."""
+    if isinstance(schema, dict):
+        out = {k: strict(v) for k, v in schema.items()}
+        if "properties" in schema and schema.get("type") == "object":
+            out["additionalProperties"] = False
+        return out
+    if isinstance(schema, list):
+        return [strict(v) for v in schema]
+    return schema
+
+
+OFFICIAL = json.loads((Path(__file__).parents[1] / "hal" / "log" / "foxglove_jsonschema.json").read_text())
+
+
+def test_foxglove_messages_valid_against_the_official_schemas_with_no_unknown_fields(log_path):
+    seen = set()
+    for rows in read_all(log_path).values():
+        for schema, _channel, message in rows:
+            if schema.name.startswith("foxglove."):
+                validate(json.loads(message.data), strict(OFFICIAL[schema.name]))
+                seen.add(schema.name)
+    assert seen == {"foxglove.FrameTransform", "foxglove.FrameTransforms", "foxglove.PoseInFrame", "foxglove.Grid",
+                    "foxglove.SceneUpdate", "foxglove.JointStates", "foxglove.LaserScan"}
+    with pytest.raises(jsonschema.ValidationError):  # the strict check does catch an unknown field
+        validate({"timestamp": {"sec": 0, "nsec": 0}, "joints": [], "extra": 1}, strict(OFFICIAL["foxglove.JointStates"]))
+
+
+def test_the_robot_in_the_log(log_path):
+    """The URDF as an attachment and on /robot_description; every link's transform at 250 Hz from
+    the estimate (URDF link names) and the truth (prefixed ``truth/``); joint states by name."""
+    from footfall.robots import load_robot
+    cfg = load_robot("hyq")
+    urdf = cfg.urdf_path.read_text()
+    msgs = read_all(log_path)
+    with open(log_path, "rb") as f:
+        atts = list(make_reader(f).iter_attachments())
+    assert [(a.name, a.media_type, a.data.decode()) for a in atts] == [(cfg.urdf_path.name, "application/xml", urdf)]
+    (desc,) = msgs["/robot_description"]
+    assert desc[0].name == "std_msgs/String" and json.loads(desc[2].data) == {"data": urdf}
+    assert desc[2].log_time == msgs["/hal/frame"][0][2].log_time
+    import xml.etree.ElementTree as ET
+    links = {lk.get("name") for lk in ET.fromstring(urdf).findall("link")}
+    est, tru = msgs["/tf/links/estimate"], msgs["/tf/links/truth"]
+    assert len(est) == len(tru) == 300  # 1200 ticks at 1 kHz: 250 Hz
+    for rows, prefix in ((est, ""), (tru, "truth/")):
+        m = json.loads(rows[7][2].data)
+        assert {t["child_frame_id"] for t in m["transforms"]} == {prefix + n for n in links}
+        assert m["transforms"][0]["parent_frame_id"] == "world"
+    js = msgs["/joint_states"]
+    assert len(js) == 300
+    m = json.loads(js[3][2].data)
+    f = synthetic_frame(12)
+    assert [j["name"] for j in m["joints"]] == list(cfg.joint_names)
+    assert [j["position"] for j in m["joints"]] == f.joints.q.tolist()
+    assert [j["effort"] for j in m["joints"]] == f.joints.tau.tolist()
+
+
+def test_standard_schemas_for_lidar_contacts_and_maps(log_path, tmp_path):
+    """Lidar scans as foxglove.LaserScan in the ``lidar`` frame (its pose on /tf/lidar), contact
+    arrows as a foxglove.SceneUpdate, the planner's map and its terrain cost as foxglove.Grid
+    with the ``unknown`` mark."""
+    from footfall.hal.log.foxglove import grid_message
+    from footfall.recorder.views import cost_grid
+    msgs = read_all(log_path)
+    scans, tfs = msgs["/lidar/scan"], msgs["/tf/lidar"]
+    assert len(scans) == len(tfs) == 12
+    m, t = json.loads(scans[0][2].data), json.loads(tfs[0][2].data)
+    f = synthetic_frame(7)
+    assert m["frame_id"] == t["child_frame_id"] == "lidar" and t["parent_frame_id"] == "world"  # a world-frame scan
+    assert m["ranges"] == [1.0, 0.0, 2.5, 0.0, 30.0] and (m["start_angle"], m["end_angle"]) == (-1.0, 1.0)
+    assert t["translation"] == {"x": 0.1, "y": 0.0, "z": 0.6} and m["timestamp"] == t["timestamp"]
+    assert (m["timestamp"]["sec"] * 10 ** 9 + m["timestamp"]["nsec"]) == START_WALL_NS + f.scans[0].stamp_ns
+    contacts = msgs["/contacts"]
+    assert len(contacts) == 60  # 50 Hz
+    e = json.loads(contacts[20][2].data)["entities"][0]
+    st = synthetic_state(400)
+    assert len(e["arrows"]) == int(st.contacts.sum())
+    frame = synthetic_frame(400)
+    legs = [k for k in range(4) if st.contacts[k]]
+    assert [a["shaft_length"] for a in e["arrows"]] == pytest.approx(
+        [max(0.5 * frame.load_cells.values[k] / (9.81 * 86.8), 0.01) for k in legs])
+    # maps: NaN cells marked unknown; the cost grid decodes to the planner's terrain cost
+    h = np.zeros((20, 30))
+    h[:, 15:] = 0.1
+    h[3, 4] = np.nan
+    g = grid_message(0, h, 0.02, (0.0, 0.0), None)
+    assert [x["name"] for x in g["fields"]] == ["elevation", "unknown"] and g["cell_stride"] == 9
+    cells = np.frombuffer(base64.b64decode(g["data"]), dtype=[("elevation", "<f8"), ("unknown", "u1")]).reshape(30, 20)
+    assert cells["unknown"].T[3, 4] == 1 and cells["unknown"].sum() == 1
+    c = cost_grid(5, h, 0.02, (0.0, 0.0))
+    from footfall.hal.types import HeightMap
+    from footfall.planning.terrain_cost import terrain_cost
+    cm = terrain_cost(HeightMap(h, 0.02, (0.0, 0.0)))
+    cells = np.frombuffer(base64.b64decode(c["data"]), dtype=[("cost", "<f8"), ("unknown", "u1")]).reshape(30, 20)
+    assert np.array_equal(cells["cost"].T, cm.cost) and np.array_equal(cells["unknown"].T.astype(bool), cm.unknown)
+    for grid in (g, c):
+        validate(grid, strict(OFFICIAL["foxglove.Grid"]))
+
+
+def test_link_transforms_match_pinocchio():
+    """Chaining the /tf/links rows gives every link's pose as pinocchio's forward kinematics."""
+    import pinocchio as pin
+    from footfall.recorder.robot_frames import _qmul, _rotate, load
+    from footfall.robots import load_robot
+    for robot in ("hyq", "pegasus"):
+        frames, _urdf, _name = load(robot)
+        cfg = load_robot(robot)
+        m = pin.buildModelFromUrdf(str(cfg.urdf_path), pin.JointModelFreeFlyer())
+        d = m.createData()
+        qj = np.random.default_rng(1).uniform(-0.8, 0.8, 12)
+        pos, ori = np.array([0.3, -0.2, 0.6]), np.array([0.1, -0.2, 0.3, 0.9]) / np.linalg.norm([0.1, -0.2, 0.3, 0.9])
+        world = {"world": (np.zeros(3), np.array([0, 0, 0, 1.0]))}
+        for p, c, t, r in frames.transforms(pos, ori, [float(v) for v in qj]):
+            tp, rp = world[p]
+            world[c] = (tp + _rotate(rp, np.array(t)), _qmul(rp, r))
+        qpin = np.concatenate([pos, ori, np.zeros(m.nq - 7)])
+        for i, n in enumerate(cfg.joint_names):
+            qpin[m.joints[m.getJointId(n)].idx_q] = qj[i]
+        pin.framesForwardKinematics(m, d, qpin)
+        bodies = [f.name for f in m.frames if f.type == pin.FrameType.BODY]
+        assert set(bodies) == set(world) - {"world"}
+        for name in bodies:
+            M = d.oMf[m.getFrameId(name)]
+            x, y, z, w = world[name][1]
+            assert np.allclose(M.translation, world[name][0], atol=1e-12)
+            assert np.allclose(M.rotation, pin.Quaternion(w, x, y, z).toRotationMatrix(), atol=1e-12)
+
+
 def test_separate_calls_equal_fused(tmp_path):
     a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
     write_log(a, n=150, fused=True, extras=False)
@@ -217,6 +351,54 @@ def test_chunks_hold_at_most_a_second(log_path):
     spans = [(c.message_end_time - c.message_start_time) * 1e-9 for c in summ.chunk_indexes]
     assert len(spans) >= 2 and max(spans) <= 1.0
     assert summ.statistics.message_count > 12000
+
+
+def test_one_clock_unix_time_for_every_channel(tmp_path):
+    """Log and publish times: the start wall time plus the robot's clock (the latest frame's
+    stamp) on every channel, even when commands, references and events carry another clock's
+    stamps (the scheduler's restarts at 0 after a lidar survey has run the robot's for 1.6 s) and
+    when the plan and map are logged before the first frame. Chunks: at most 1 s, in time order."""
+    path = tmp_path / "clock.mcap"
+    rec = Recorder(path, handle_signals=False, block_when_full=True)
+    rec.log_plan(synthetic_plan(), 0)
+    rec.log_map("planner", HeightMap(np.zeros((3, 4)), 0.05, (0.0, 0.0)), 0)
+    rec.log_event("session_start", 0, replayable=False)
+    survey_ns = 1_600_000_000
+    for i in range(2500):
+        f = synthetic_frame(i)
+        f.stamp_ns += survey_ns
+        c, fb, tot = synthetic_command(i)  # the scheduler's clock: from 0
+        est = synthetic_state(i)
+        est.stamp_ns += survey_ns
+        rec.log_tick(f, c, fb, tot, {"estimate": est}, synthetic_reference(i), tick_us=300.0)
+        if i % 500 == 3:
+            rec.log_event("touchdown", c.stamp_ns, leg=i % 4)
+    rec.close()
+    with open(path, "rb") as fh:
+        r = make_reader(fh)
+        start = int(next(m for m in r.iter_metadata() if m.name == "clock").metadata["start_wall_ns"])
+        first = last = None
+        spans: dict[str, list] = {}
+        for _s, ch, m in r.iter_messages(log_time_order=False):
+            assert m.log_time == m.publish_time
+            spans.setdefault(ch.topic, []).append(m.log_time)
+            if ch.topic == "/hal/frame":
+                first = m.log_time if first is None else first
+                last = m.log_time
+            if ch.topic == "/tf":
+                ts = json.loads(m.data)["timestamp"]
+                assert ts["sec"] * 1_000_000_000 + ts["nsec"] == m.log_time  # foxglove stamps: Unix time too
+        summ = r.get_summary()
+    assert start > 1_577_836_800_000_000_000  # after 2020
+    assert first == start + survey_ns + 17
+    for topic, ts in spans.items():
+        assert first <= min(ts) and max(ts) <= last, topic
+    assert min(spans["/control/command"]) == first and min(spans["/planning/plan"]) == first
+    assert max(spans["/control/command"]) == last and len(spans["/events"]) == 6
+    chunks = sorted(summ.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    assert all(c.message_end_time - c.message_start_time <= 1_000_000_000 for c in chunks)
+    assert all(a.message_end_time <= b.message_start_time for a, b in zip(chunks, chunks[1:]))
+    assert len(chunks) <= 5
 
 
 def test_log_calls_after_close_are_ignored(tmp_path):
@@ -300,12 +482,16 @@ def test_a_log_of_the_previous_recorder_reads_and_equals_a_new_one(tmp_path):
     from footfall.hal.replay import load_frames
     old = Path(__file__).parent / "data" / "log_fc4d1d5.mcap"
     new = tmp_path / "new.mcap"
-    write_log(new, n=30)
+    write_log(new, n=30, start_wall_ns=0)  # the old recorder's log times were the robot's clock
     a, b = read_all(old), read_all(new)
-    assert a.keys() == b.keys()
+    # the new recorder adds the robot (its URDF, links and joint states); the rest is as it was
+    assert set(b) - set(a) == {"/robot_description", "/tf/links/estimate", "/tf/links/truth", "/joint_states",
+                               "/lidar/scan", "/tf/lidar", "/contacts"}
     for topic in a:
         assert [m.data for _, _, m in a[topic]] == [m.data for _, _, m in b[topic]], topic
-        assert {(s.name, s.data) for s, _, _ in a[topic]} == {(s.name, s.data) for s, _, _ in b[topic]}
+        # footfall's schemas unchanged (foxglove.*: now Foxglove's own schema text)
+        assert {(s.name, s.data) for s, _, _ in a[topic] if s.name.startswith("footfall.")} == \
+            {(s.name, s.data) for s, _, _ in b[topic] if s.name.startswith("footfall.")}
     frames = load_frames(old)
     assert len(frames) == 30 and frames[7].scans and frames[11].faults
     assert frames[29].joints.q.tobytes() == synthetic_frame(29).joints.q.tobytes()

@@ -1,111 +1,41 @@
-"""Foxglove's message schemas and the visualisation messages the log adds for Foxglove Studio.
+"""Foxglove's message schemas and the visualisation messages the log adds for Foxglove.
 
 ``/tf`` and ``/pose/<name>`` follow each state estimate, ``/planning/footholds`` and
-``/planning/body_path`` each plan, ``/map/<name>`` is a height or cost map as a ``foxglove.Grid``.
-The schemas are Foxglove's own (JSON-schema form); the builders turn footfall's numbers into
-those messages.
+``/planning/body_path`` each plan, ``/map/<name>`` is a height or cost map as a ``foxglove.Grid``;
+``/tf/links`` (``foxglove.FrameTransforms``: every link of the robot), ``/joint_states``
+(``foxglove.JointStates``) and ``/robot_description`` (the URDF) show the robot itself. The
+schemas are Foxglove's own (``foxglove_jsonschema.json``, from ``@foxglove/schemas``); the
+builders turn footfall's numbers into those messages. Every time stamp given to a builder is
+Unix-epoch ns.
 """
 from __future__ import annotations
 
 import base64
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 
-from .fields import BOOL, NUMBER, STR, obj_schema as _obj
+from .fields import STR, obj_schema
+
+ROBOT_DESCRIPTION_SCHEMA = "std_msgs/String"
 
 
-def _time():
-    return _obj({"sec": {"type": "integer", "minimum": 0},
-                 "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}, "time")
+def _load_schemas() -> dict:
+    """Foxglove's own JSON schemas (``foxglove_jsonschema.json``: verbatim from the npm package
+    ``@foxglove/schemas`` 2.1.0) for the ``foxglove.*`` messages footfall writes."""
+    with open(Path(__file__).with_name("foxglove_jsonschema.json")) as f:
+        d = json.load(f)
+    d.pop("$comment", None)
+    return d
 
 
-def _duration():
-    return _obj({"sec": {"type": "integer"},
-                 "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}, "duration")
-
-
-def _vec3(title="foxglove.Vector3"):
-    return _obj({"x": NUMBER, "y": NUMBER, "z": NUMBER}, title)
-
-
-def _quat():
-    return _obj({"x": NUMBER, "y": NUMBER, "z": NUMBER, "w": NUMBER}, "foxglove.Quaternion")
-
-
-def _pose():
-    return _obj({"position": _vec3(), "orientation": _quat()}, "foxglove.Pose")
-
-
-def _color():
-    return _obj({"r": NUMBER, "g": NUMBER, "b": NUMBER, "a": NUMBER}, "foxglove.Color")
-
-
-def _arr(items):
-    return {"type": "array", "items": items}
-
-
-def _enum(title, values):
-    return {"title": title, "oneOf": [{"title": n, "const": v} for n, v in values]}
-
-
-def _scene_update():
-    point3 = _vec3("foxglove.Point3")
-    idx = _arr({"type": "integer", "minimum": 0})
-    arrow = _obj({"pose": _pose(), "shaft_length": NUMBER, "shaft_diameter": NUMBER,
-                  "head_length": NUMBER, "head_diameter": NUMBER, "color": _color()},
-                 "foxglove.ArrowPrimitive")
-    cube = _obj({"pose": _pose(), "size": _vec3(), "color": _color()}, "foxglove.CubePrimitive")
-    sphere = _obj({"pose": _pose(), "size": _vec3(), "color": _color()}, "foxglove.SpherePrimitive")
-    cyl = _obj({"pose": _pose(), "size": _vec3(), "bottom_scale": NUMBER, "top_scale": NUMBER,
-                "color": _color()}, "foxglove.CylinderPrimitive")
-    line = _obj({"type": _enum("foxglove.LineType", [("LINE_STRIP", 0), ("LINE_LOOP", 1), ("LINE_LIST", 2)]),
-                 "pose": _pose(), "thickness": NUMBER, "scale_invariant": BOOL,
-                 "points": _arr(point3), "color": _color(), "colors": _arr(_color()), "indices": idx},
-                "foxglove.LinePrimitive")
-    tri = _obj({"pose": _pose(), "points": _arr(point3), "color": _color(), "colors": _arr(_color()),
-                "indices": idx}, "foxglove.TriangleListPrimitive")
-    text = _obj({"pose": _pose(), "billboard": BOOL, "font_size": NUMBER, "scale_invariant": BOOL,
-                 "color": _color(), "text": STR}, "foxglove.TextPrimitive")
-    model = _obj({"pose": _pose(), "scale": _vec3(), "color": _color(), "override_color": BOOL,
-                  "url": STR, "media_type": STR,
-                  "data": {"type": "string", "contentEncoding": "base64"}}, "foxglove.ModelPrimitive")
-    kv = _obj({"key": STR, "value": STR}, "foxglove.KeyValuePair")
-    entity = _obj({"timestamp": _time(), "frame_id": STR, "id": STR, "lifetime": _duration(),
-                   "frame_locked": BOOL, "metadata": _arr(kv), "arrows": _arr(arrow),
-                   "cubes": _arr(cube), "spheres": _arr(sphere), "cylinders": _arr(cyl),
-                   "lines": _arr(line), "triangles": _arr(tri), "texts": _arr(text),
-                   "models": _arr(model)}, "foxglove.SceneEntity")
-    deletion = _obj({"timestamp": _time(),
-                     "type": _enum("foxglove.SceneEntityDeletionType", [("MATCHING_ID", 0), ("ALL", 1)]),
-                     "id": STR}, "foxglove.SceneEntityDeletion")
-    return _obj({"deletions": _arr(deletion), "entities": _arr(entity)}, "foxglove.SceneUpdate")
-
-
-def _grid():
-    field = _obj({"name": STR, "offset": {"type": "integer", "minimum": 0},
-                  "type": _enum("foxglove.NumericType", [
-                      ("UNKNOWN", 0), ("UINT8", 1), ("INT8", 2), ("UINT16", 3), ("INT16", 4),
-                      ("UINT32", 5), ("INT32", 6), ("FLOAT32", 7), ("FLOAT64", 8)])},
-                 "foxglove.PackedElementField")
-    return _obj({"timestamp": _time(), "frame_id": STR, "pose": _pose(),
-                 "column_count": {"type": "integer", "minimum": 0},
-                 "cell_size": _obj({"x": NUMBER, "y": NUMBER}, "foxglove.Vector2"),
-                 "row_stride": {"type": "integer", "minimum": 0},
-                 "cell_stride": {"type": "integer", "minimum": 0},
-                 "fields": _arr(field),
-                 "data": {"type": "string", "contentEncoding": "base64"}}, "foxglove.Grid")
-
-
-
-
+#: The schemas of the messages built here, by name (MCAP ``jsonschema`` encoding).
 SCHEMAS: dict[str, dict] = {
-    "foxglove.FrameTransform": _obj({"timestamp": _time(), "parent_frame_id": STR, "child_frame_id": STR,
-                                     "translation": _vec3(), "rotation": _quat()}, "foxglove.FrameTransform"),
-    "foxglove.PoseInFrame": _obj({"timestamp": _time(), "frame_id": STR, "pose": _pose()},
-                                 "foxglove.PoseInFrame"),
-    "foxglove.Grid": _grid(),
-    "foxglove.SceneUpdate": _scene_update(),
+    **_load_schemas(),
+    # the robot's URDF as Foxglove's URDF layer reads it from a topic (ROS's std_msgs/String)
+    ROBOT_DESCRIPTION_SCHEMA: obj_schema({"data": STR}, ROBOT_DESCRIPTION_SCHEMA),
 }
 
 
@@ -175,21 +105,102 @@ def plan_messages(stamp_ns: int, s: dict):
     return out
 
 
-def grid_message(stamp_ns: int, heights, res: float, origin, var) -> dict:
-    """A height map (``heights[ix, iy]``, cell (0, 0)'s centre at ``origin``) as a FLOAT64
-    ``foxglove.Grid`` with ``elevation`` and, when given, ``variance``."""
+def grid_message(stamp_ns: int, heights, res: float, origin, var, value: str = "elevation", extra=()) -> dict:
+    """A map (``heights[ix, iy]``, cell (0, 0)'s centre at ``origin``) as a ``foxglove.Grid``:
+    FLOAT64 ``value`` (``elevation``; a cost map: ``cost``) and, when given, ``variance``; a
+    UINT8 ``unknown`` mark (1: no measurement, a NaN height) when the map has unknown cells, and
+    each ``(name, array)`` of ``extra`` as a UINT8 mark too."""
     nx, ny = heights.shape
+    layers = [(value, np.asarray(heights, dtype="<f8"))]
     if var is not None and var.shape == heights.shape:
-        cells = np.stack([heights.T, var.T], axis=-1)  # (ny, nx, 2): rows are y
-        fields = [{"name": "elevation", "offset": 0, "type": 8}, {"name": "variance", "offset": 8, "type": 8}]
-    else:
-        cells = heights.T[..., None]
-        fields = [{"name": "elevation", "offset": 0, "type": 8}]
-    stride = 8 * cells.shape[-1]
-    data = np.ascontiguousarray(cells, dtype="<f8").tobytes()
+        layers.append(("variance", np.asarray(var, dtype="<f8")))
+    marks = [(n, np.asarray(m)) for n, m in extra]
+    nan = ~np.isfinite(heights)
+    if nan.any() and not any(n == "unknown" for n, _ in marks):
+        marks.insert(0, ("unknown", nan))
+    dt = np.dtype([(n, "<f8") for n, _ in layers] + [(n, "u1") for n, _ in marks])
+    cells = np.empty((ny, nx), dtype=dt)  # rows are y
+    for n, a in layers + marks:
+        cells[n] = a.T
+    fields = [{"name": n, "offset": int(dt.fields[n][1]), "type": 8 if dt.fields[n][0].kind == "f" else 1}
+              for n in dt.names]
     return {"timestamp": stamp(stamp_ns), "frame_id": "world",
             "pose": {"position": {"x": origin[0] - res / 2, "y": origin[1] - res / 2, "z": 0.0},
                      "orientation": ID_POSE["orientation"]},
             "column_count": int(nx), "cell_size": {"x": res, "y": res},
-            "row_stride": int(nx * stride), "cell_stride": int(stride), "fields": fields,
-            "data": base64.b64encode(data).decode("ascii")}
+            "row_stride": int(nx * dt.itemsize), "cell_stride": int(dt.itemsize), "fields": fields,
+            "data": base64.b64encode(cells.tobytes()).decode("ascii")}
+
+
+def _finite(v) -> bool:
+    return isinstance(v, (int, float)) and math.isfinite(v)
+
+
+def frame_transforms_message(ts_ns: int, transforms) -> dict:
+    """``foxglove.FrameTransforms`` from ``(parent, child, translation xyz, rotation xyzw)`` rows."""
+    t = stamp(ts_ns)
+    return {"transforms": [{"timestamp": t, "parent_frame_id": p, "child_frame_id": c,
+                            "translation": {"x": x[0], "y": x[1], "z": x[2]},
+                            "rotation": {"x": r[0], "y": r[1], "z": r[2], "w": r[3]}}
+                           for p, c, x, r in transforms]}
+
+
+def joint_states_message(ts_ns: int, names, q, dq, tau) -> dict:
+    """``foxglove.JointStates``: position, velocity and effort of each named joint (a value that
+    is not a finite number is left out; a Plot panel charts e.g.
+    ``/joint_states.joints[:]{name=="lf_kfe_joint"}.effort``)."""
+    joints = []
+    for i, n in enumerate(names):
+        j = {"name": n}
+        for key, vals in (("position", q), ("velocity", dq), ("effort", tau)):
+            v = vals[i] if i < len(vals) else None
+            if _finite(v):
+                j[key] = float(v)
+        joints.append(j)
+    return {"timestamp": stamp(ts_ns), "joints": joints}
+
+
+def robot_description_message(urdf: str) -> dict:
+    return {"data": urdf}
+
+
+LIDAR_FRAME = "lidar"
+
+
+def laser_scan_messages(ts_ns: int, parent: str, msg: dict):
+    """``(topic, schema, message)`` for a ``footfall.LidarScan`` message: the sensor's frame
+    (``lidar``) in ``parent`` on ``/tf/lidar`` and the scan as a ``foxglove.LaserScan`` on
+    ``/lidar/scan`` (beam k along (cos a_k, sin a_k, 0) in the sensor frame, as Foxglove draws
+    it; a beam with no return, not a finite number, is written as range 0: JSON has no infinity)."""
+    p, q, a = msg["sensor_position"], msg["sensor_orientation"], msg["angles"]
+    if not a or not all(_finite(v) for v in (*p, *q)):
+        return []
+    ts = stamp(ts_ns)
+    return [("/tf/lidar", "foxglove.FrameTransform",
+             {"timestamp": ts, "parent_frame_id": parent, "child_frame_id": LIDAR_FRAME, "translation": _v3(p),
+              "rotation": {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])}}),
+            ("/lidar/scan", "foxglove.LaserScan",
+             {"timestamp": ts, "frame_id": LIDAR_FRAME, "pose": ID_POSE,
+              "start_angle": float(a[0]), "end_angle": float(a[-1]),
+              "ranges": [float(r) if _finite(r) else 0.0 for r in msg["ranges"]], "intensities": []})]
+
+
+_UP = {"x": 0.0, "y": -math.sqrt(0.5), "z": 0.0, "w": math.sqrt(0.5)}  # an arrow's +x turned to +z
+
+
+def contact_message(ts_ns: int, feet, contacts, forces=None, weight: float = 0.0) -> dict:
+    """``foxglove.SceneUpdate``: an arrow up from each foot in contact, as long as its measured
+    normal force (``forces``, N; 0.5 m for the robot's whole weight) or 0.15 m when unknown."""
+    arrows = []
+    for leg, (p, c) in enumerate(zip(feet, contacts)):
+        if not c or not all(_finite(v) for v in p):
+            continue
+        f = forces[leg] if forces is not None and leg < len(forces) and _finite(forces[leg]) else None
+        length = 0.15 if f is None or weight <= 0 else max(0.5 * float(f) / weight, 0.01)
+        r, g, b = LEG_COLORS[leg % 4]
+        arrows.append({"pose": {"position": _v3(p), "orientation": _UP}, "shaft_length": length,
+                       "shaft_diameter": 0.015, "head_length": 0.04, "head_diameter": 0.04,
+                       "color": {"r": r, "g": g, "b": b, "a": 1.0}})
+    e = _entity(ts_ns, "contacts")
+    e["arrows"] = arrows
+    return {"deletions": [], "entities": [e]}
