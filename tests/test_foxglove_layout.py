@@ -1,0 +1,61 @@
+"""docs/foxglove-layout.json names only channels and fields a footfall log has."""
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+LAYOUT = Path(__file__).resolve().parents[1] / "docs" / "foxglove-layout.json"
+LIDAR_ONLY = {"/lidar/scan"}  # written by --map lidar runs only
+
+
+def _paths(layout):
+    """(topic, field path) pairs the layout reads: 3D topics, plot series, the event log, script inputs."""
+    out = []
+    for pid, cfg in layout["configById"].items():
+        if pid.startswith("3D!"):
+            out += [(t, "") for t in cfg["topics"]]
+        elif pid.startswith("Plot!"):
+            for p in cfg["paths"]:
+                topic, _, field = p["value"].partition(".")
+                out.append((topic, field))
+        elif pid.startswith("RawMessages!"):
+            out.append((cfg["topicPath"], ""))
+    for node in layout["userNodes"].values():
+        m = re.search(r"export const inputs = \[([^\]]*)\]", node["sourceCode"])
+        out += [(t, "") for t in re.findall(r'"([^"]+)"', m.group(1))]
+    return out
+
+
+def _field(msg, path):
+    """The value at a Foxglove message path (a.b[2].c) of a decoded message."""
+    v = msg
+    for name, idx in re.findall(r"([A-Za-z_]\w*)(?:\[(\d+)\])?", path):
+        v = v[name]
+        if idx:
+            v = v[int(idx)]
+    return v
+
+
+@pytest.fixture(scope="module")
+def log_messages(tmp_path_factory):
+    from footfall.cli import main
+    from footfall.hal.log.reader import decoded
+    log = tmp_path_factory.mktemp("layout") / "run.mcap"
+    main(["run", "--robot", "hyq", "--scenario", "flat", "--duration", "0.5", "--quiet", "--log", str(log)])
+    first = {}
+    for topic, _t, m in decoded(str(log)):
+        first.setdefault(topic, m)
+    return first
+
+
+def test_the_layout_reads_what_a_log_has(log_messages):
+    layout = json.loads(LAYOUT.read_text())
+    scripts = {n["sourceCode"].split('export const output = "')[1].split('"')[0] for n in layout["userNodes"].values()}
+    for topic, field in _paths(layout):
+        if topic in scripts or topic in LIDAR_ONLY:
+            continue
+        assert topic in log_messages, f"the layout reads {topic}, which a footfall log does not have"
+        if field:
+            value = _field(log_messages[topic], field)
+            assert isinstance(value, (int, float)), (topic, field, value)
