@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import sys
 
-EXIT_OK, EXIT_UNREADABLE, EXIT_USER, EXIT_TRUNCATED = 0, 1, 2, 3
+from footfall.errors import EXIT_OK, EXIT_TRUNCATED, EXIT_UNREADABLE, EXIT_USER
 
 
 def cmd_recover(args) -> int:

@@ -15,6 +15,7 @@ import time
 from footfall.hal.log.reader import LogError, ReadStatus, decoded
 from footfall.hal.log.records import EVENT, PLAN, STATE, plan_from_dict, plan_from_message, state_from_dict
 from footfall.hal.replay import ReplayEnded, ReplayRobot
+from footfall.errors import EXIT_TRUNCATED
 
 
 def _session_start(path: str) -> tuple[dict, dict, object]:
@@ -59,6 +60,9 @@ def replay(path: str, check: bool = False, start: float | None = None, end: floa
     # the recorded commands were clamped by the live HAL: clamp the replayed ones the same way
     limits = JointLimits(model.q_min, model.q_max, cfg.tau_max, model.dq_max)
     hal = ReplayRobot(path, start=start, end=end, rate=rate, limits=limits, check_joint_limits=False)
+    if hal.truncated:  # hal.status: the reader's ReadStatus (footfall.hal.log.reader)
+        print(f"footfall replay: warning: {path}: {hal.status.recovered()}; replaying the frames recovered",
+              file=sys.stderr)
     if meta.get("state") == "ekf":
         if start:
             raise LogError("--start needs the estimator's state at that time; replay EKF logs from the beginning")
@@ -91,12 +95,16 @@ def replay(path: str, check: bool = False, start: float | None = None, end: floa
     if progress:
         sys.stderr.write(f"\r[footfall replay] {hal.index}/{n} frames in {time.perf_counter() - t0:.1f} s\n")
     if not check:
-        print(f"replayed {hal.index} frames of {path}")
-        return 0
+        print(f"replayed {hal.index} frames of {path}" + (" (a truncated file: the frames recovered)"
+                                                          if hal.truncated else ""))
+        return EXIT_TRUNCATED if hal.truncated else 0
     first, last = hal.frames[0].stamp_ns, hal.frames[min(hal.index, n) - 1].stamp_ns
     rec = recorded_outputs(path, start_ns=first, end_ns=last)
     res = compare(rec, out.outputs(), DEFAULT_TOLERANCES)
     print(format_result(res))
+    if hal.truncated:
+        print(f"checked the {hal.index} frames of a {hal.status.recovered()}")
+        return res.exit_code or EXIT_TRUNCATED
     return res.exit_code
 
 

@@ -221,3 +221,11 @@ def test_lidar_run_one_clock_laser_scans_and_maps(tmp_path):
     with open(log, "rb") as f:
         tf = next(json.loads(m.data) for _s, c, m in make_reader(f).iter_messages(topics=["/tf/lidar"]))
     assert tf["parent_frame_id"] == "base_link" and tf["child_frame_id"] == "lidar"  # the scan's pose is the base's
+
+
+def test_replay_check_of_a_truncated_log_checks_what_is_there_and_says_so(run_log, tmp_path):
+    cut = _cut(run_log, tmp_path, 0.9)
+    p = footfall("replay", str(cut), "--check", "--quiet")
+    assert p.returncode == 3, p.stdout + p.stderr  # a truncated file: its recovered frames match
+    assert "replay matches the recording" in p.stdout
+    assert "truncated" in p.stderr and "truncated file: recovered" in p.stdout
