@@ -73,7 +73,7 @@ def cmd_run(args) -> int:
     if args.log:  # the log's two clocks: its start wall time and the robot-clock span
         from footfall.loginfo import clock_summary
         report["log"] = clock_summary(args.log)
-    print(_summary(report))  # first: the result is on the terminal whatever happens to the file
+    _say(_summary(report))  # first: the result is on the terminal whatever happens to the file
     code = run_exit_code(report)
     if args.report:
         try:
@@ -82,8 +82,19 @@ def cmd_run(args) -> int:
             print(f"footfall run: error: cannot write the report to {args.report}: {e.strerror or e}",
                   file=sys.stderr)
             return EXIT_USER if code == EXIT_OK else code
-        print(f"  report written to {args.report}")
+        _say(f"  report written to {args.report}")
     return code
+
+
+def _say(text: str) -> None:
+    """Print to stdout; a reader that has gone (``footfall run ... | head``) loses the text, not the
+    report: the walk's outputs are still written."""
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # no second error when Python flushes stdout at exit
+        os.close(devnull)
 
 
 def cmd_bench(args) -> int:
