@@ -60,13 +60,18 @@ def main_train(argv=None) -> int:
     ap.add_argument("--aux-weight", type=float, default=1.0,
                     help="weight of the validity head's loss (the labeller's masks of every cell; 0: off)")
     ap.add_argument("--hidden", type=int, default=12, help="hidden units of the 1 x 1 scoring layers")
+    ap.add_argument("--fallback-weight", type=float, default=1.0,
+                    help="loss weight of the legs without a valid, stance-feasible cell (the labeller's "
+                    "fallback, ~1.8 %% of legs; 0: left out of the loss, still scored)")
+    ap.add_argument("--patience", type=int, help="stop after this many epochs without a better held-out epoch")
     ap.add_argument("--max-seconds", type=float, help="stop at the first batch past this time, "
                     "inside an epoch if need be (run it again to go on)")
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args(argv)
-    if a.epochs < 0 or a.batch_size < 1 or a.lr <= 0 or a.threads < 1 or a.hidden < 1 or a.aux_weight < 0:
-        return _fail("--batch-size, --threads, --hidden must be at least 1, --epochs and --aux-weight not "
-                     "negative, --lr positive")
+    if a.epochs < 0 or a.batch_size < 1 or a.lr <= 0 or a.threads < 1 or a.hidden < 1 or a.aux_weight < 0 \
+            or a.fallback_weight < 0 or (a.patience is not None and a.patience < 1):
+        return _fail("--batch-size, --threads, --hidden, --patience must be at least 1, --epochs, --aux-weight "
+                     "and --fallback-weight not negative, --lr positive")
     if a.epochs == 0 and a.init is None:
         return _fail("--epochs 0 writes the start as the checkpoint: give it one with --init")
     from .foothold_cnn import train
@@ -77,7 +82,8 @@ def main_train(argv=None) -> int:
             init_net = labeller_net(2, a.hidden)
         m = train(a.data, a.out, epochs=a.epochs, seed=a.seed, progress=not a.quiet, batch_size=a.batch_size,
                   lr=a.lr, threads=a.threads, weight_decay=a.weight_decay, max_seconds=a.max_seconds, init=a.init,
-                  hidden=a.hidden, aux_weight=a.aux_weight, init_net=init_net)
+                  hidden=a.hidden, aux_weight=a.aux_weight, init_net=init_net,
+                  fallback_weight=a.fallback_weight, patience=a.patience)
     except (OSError, ValueError, KeyError) as e:
         return _fail(str(e))
     _print(m | {"checkpoint": a.out})

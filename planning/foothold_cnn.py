@@ -110,6 +110,10 @@ class FootholdNet(nn.Module):
         head's logits (N, 4, 240, 2): is the cell traversable, is it stance-feasible."""
         with torch.no_grad():  # the input's fixed features: no weights in them
             legs, stats, patches, fixed = fixed_features(x)
+        return self.forward_features(legs, stats, patches, fixed, aux)
+
+    def forward_features(self, legs, stats, patches, fixed, aux: bool = False):
+        """The forward pass from :func:`fixed_features`' output (training precomputes it)."""
         n = legs.shape[0]
         plane = self.glob(stats).view(n, 4, 3)
         ref = plane[:, :, 0, None, None] + plane[:, :, 1, None, None] * _U + plane[:, :, 2, None, None] * _V
@@ -122,14 +126,20 @@ class FootholdNet(nn.Module):
         return (logits, self.aux(hid).view(n, 4, N_CLASSES, 2)) if aux else logits
 
 
+def leg_patches(legs: torch.Tensor) -> torch.Tensor:
+    """(4 N 240, 25): each cell's 5 x 5 patch of (N, 4, 8, 30) leg maps, edge cells repeated."""
+    n = legs.shape[0]
+    hp = nn.functional.pad(legs.reshape(n * 4, 1, SUB_ROWS, SUB_COLS), (2, 2, 2, 2), mode="replicate")
+    return hp[:, 0].unfold(1, 5, 1).unfold(2, 5, 1).reshape(-1, 25)
+
+
 def fixed_features(x: torch.Tensor) -> tuple:
     """The input's fixed features: legs (N, 4, 8, 30), leg statistics (N, 16), each cell's 5 x 5
     patch (4 N 240, 25) and its footprint features (4 N 240, 4): the step up and down to the
     patch's highest and lowest cell [10 cm], the plane fit's slope [m/m] and residual [cm]."""
     legs = leg_maps(x)
     n = legs.shape[0]
-    hp = nn.functional.pad(legs.reshape(n * 4, 1, SUB_ROWS, SUB_COLS), (2, 2, 2, 2), mode="replicate")
-    patches = nn.functional.unfold(hp, 5).transpose(1, 2).reshape(-1, 25)
+    patches = leg_patches(legs)
     h = legs.reshape(-1)
     gx = (patches @ _KX) * 0.1
     gy = (patches @ _KY) * 0.1
@@ -140,9 +150,13 @@ def fixed_features(x: torch.Tensor) -> tuple:
     return legs, leg_stats(legs), patches, feats
 
 
-def loss_fn(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
-    """Sum over the four legs of the mean cross-entropy."""
-    return nn.functional.cross_entropy(logits.reshape(-1, N_CLASSES), labels.reshape(-1).long()) * 4
+def loss_fn(logits: torch.Tensor, labels: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+    """Sum over the four legs of the mean cross-entropy; ``weights`` (N, 4) weighs each leg's
+    (the mean is still over the N samples: weight 1 everywhere is the plain loss)."""
+    if weights is None:
+        return nn.functional.cross_entropy(logits.reshape(-1, N_CLASSES), labels.reshape(-1).long()) * 4
+    ce = nn.functional.cross_entropy(logits.reshape(-1, N_CLASSES), labels.reshape(-1).long(), reduction="none")
+    return (ce * weights.reshape(-1)).sum() / max(1, labels.shape[0])
 
 
 def aux_loss(aux_logits: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
@@ -328,6 +342,7 @@ def _load_many(dirs) -> dict:
         off += int(g.max()) + 1 if len(g) else 0
     return {"submaps": np.concatenate([p["submaps"] for p in parts]),
             "labels": np.concatenate([np.asarray(p["labels"], np.int64) for p in parts]),
+            "valid": np.concatenate([np.asarray(p["valid"], bool) for p in parts]),
             "kind": np.concatenate([np.asarray(p.get("kind", np.zeros(len(p["labels"]), np.int8))) for p in parts]),
             "group": np.concatenate(groups), "kinds": kinds,
             "manifests": [p["manifest"] for p in parts]}
@@ -337,7 +352,8 @@ def _load_many(dirs) -> dict:
 def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool = True,
           batch_size: int = 512, lr: float = 2e-2, threads: int = 1, log=None, weight_decay: float = 1e-4,
           max_seconds: float | None = None, k: int = 2, hidden: int = 12, init=None,
-          aux_weight: float = 1.0, init_net=None) -> dict:
+          aux_weight: float = 1.0, init_net=None, fallback_weight: float = 1.0,
+          patience: int | None = None) -> dict:
     """Train a :class:`FootholdNet` on one or more dataset directories; resumable.
 
     ``out_ckpt`` gets the best held-out checkpoint (10 % of the terrain instances held out);
@@ -346,7 +362,10 @@ def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool
     :class:`FootholdNet` to start from instead (``init`` then only names it in the checkpoint:
     ``"labeller"`` with :func:`~footfall.planning.foothold_init.labeller_net`). The loss adds
     ``aux_weight`` times the validity head's (:func:`aux_loss` on the labeller's masks of every
-    cell, recomputed from the submaps: what the labeller rejects). ``epochs=0`` writes the start
+    cell, recomputed from the submaps: what the labeller rejects). ``fallback_weight`` weighs the
+    cross-entropy of the legs without a valid, stance-feasible cell (the labeller's fallback to its
+    best traversability score, ~1.8 % of legs; 0 leaves them out of the loss, not of the metrics).
+    ``patience`` stops after that many epochs without a better held-out epoch. ``epochs=0`` writes the start
     itself as the checkpoint, scored on the held-out split. If ``<out_ckpt>.last.pt`` exists,
     training resumes where it stopped; with ``max_seconds`` it stops at the first batch past that
     time, inside an epoch if need be (run it again to go on). Returns the best epoch's held-out
@@ -358,8 +377,10 @@ def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool
     x_all = stitch(data["submaps"])
     y_all = data["labels"]
     tr, va = _split(data["group"], int(seed))
-    xt, yt = torch.from_numpy(x_all[tr]), torch.from_numpy(y_all[tr])
+    yt = torch.from_numpy(y_all[tr])
     xv, yv = x_all[va], y_all[va]
+    w_all = np.where(data["valid"], 1.0, float(fallback_weight)).astype(np.float32)
+    wt, wv = torch.from_numpy(w_all[tr]), torch.from_numpy(w_all[va])
     out = Path(out_ckpt)
     last = out.with_name(out.stem + ".last.pt")
     net = FootholdNet(k, hidden)
@@ -380,8 +401,10 @@ def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool
         return res | {"epoch": 0, "epochs_done": 0, "done": True, "train_samples": int(tr.sum()),
                       "held_out_samples": int(va.sum())}
     mt = torch.from_numpy(validity_masks(data["submaps"][tr])) if aux_weight > 0 else None
+    legs_t, stats_t, fixed_t = _precompute(x_all[tr])  # the fixed features once, not every batch
+    n_train = len(yt)
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=weight_decay)
-    steps = int(epochs) * math.ceil(len(xt) / batch_size)
+    steps = int(epochs) * math.ceil(n_train / batch_size)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=0.1)
     history, best, start, b0, total0 = [], None, 0, 0, 0.0
     if last.is_file():
@@ -396,19 +419,21 @@ def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool
         start = int(ck["meta"]["epoch"])
         best = ck["meta"].get("best")
         b0, total0 = int(ck["meta"].get("batch", 0)), float(ck["meta"].get("partial_loss", 0.0))
+    stopped = bool(last.is_file() and _read(last)["meta"].get("stopped"))
     t0 = time.perf_counter()
-    n_batches = math.ceil(len(xt) / batch_size)
+    n_batches = math.ceil(n_train / batch_size)
     cut = False
-    for ep in range(start, int(epochs)):
+    for ep in range(start, start if stopped else int(epochs)):
         net.train()
         gen = torch.Generator().manual_seed(int(seed) * 1000 + ep)
-        perm = torch.randperm(len(xt), generator=gen)
+        perm = torch.randperm(n_train, generator=gen)
         first = b0 if ep == start else 0  # an epoch cut by max_seconds goes on at its next batch
         total = total0 if ep == start else 0.0
         for b in range(first, n_batches):
             if max_seconds is not None and b > first and time.perf_counter() - t0 > max_seconds:
                 meta = {"epoch": ep, "epochs": int(epochs), "batch": b, "partial_loss": total, "seed": int(seed),
-                        "history": history, "best": best, "aux_weight": float(aux_weight)}
+                        "history": history, "best": best, "aux_weight": float(aux_weight),
+                        "fallback_weight": float(fallback_weight)}
                 save_checkpoint(net, last, meta, {"optim": opt.state_dict(), "sched": sched.state_dict()})
                 if progress:
                     sys.stderr.write(f"epoch {ep + 1}/{epochs}: stopped after batch {b}/{n_batches} "
@@ -417,11 +442,11 @@ def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool
                 break
             idx = perm[b * batch_size:(b + 1) * batch_size]
             opt.zero_grad()
-            if mt is None:
-                loss = ce = loss_fn(net(xt[idx]), yt[idx])
-            else:
-                logits, aux = net(xt[idx], aux=True)
-                ce = loss_fn(logits, yt[idx])
+            legs = legs_t[idx]
+            logits, aux = net.forward_features(legs, stats_t[idx], leg_patches(legs), fixed_t[idx].reshape(-1, 4),
+                                               aux=True)
+            loss = ce = loss_fn(logits, yt[idx], wt[idx])
+            if mt is not None:
                 loss = ce + aux_weight * aux_loss(aux, mt[idx])
             loss.backward()
             opt.step()
@@ -432,8 +457,10 @@ def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool
         net.eval()
         m = metrics(CnnFootholdSelector(net, backend="torch").predict_torch(xv), yv)
         with torch.inference_mode():
-            m["loss"] = float(loss_fn(net(torch.from_numpy(xv)), torch.from_numpy(yv)))
-        m["train_loss"] = total / max(1, len(xt))
+            m["loss"] = float(sum(loss_fn(net(torch.from_numpy(xv[k:k + 1024])), torch.from_numpy(yv[k:k + 1024]),
+                                          wv[k:k + 1024]) * len(yv[k:k + 1024]) for k in range(0, len(yv), 1024))
+                              / max(1, len(yv)))
+        m["train_loss"] = total / max(1, n_train)
         m["epoch"] = ep + 1
         history.append({k_: m[k_] for k_ in ("epoch", "train_loss", "loss", "within_2cm", "exact")})
         improved = best is None or m["within_2cm"] > best["within_2cm"] or (
@@ -441,7 +468,8 @@ def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool
         if improved:
             best = {k_: m[k_] for k_ in ("epoch", "within_2cm", "loss", "exact")}
         meta = {"epoch": ep + 1, "epochs": int(epochs), "seed": int(seed), "datasets": data["manifests"],
-                "aux_weight": float(aux_weight), "init": None if init is None else str(init),
+                "aux_weight": float(aux_weight), "fallback_weight": float(fallback_weight),
+                "lr": float(lr), "init": None if init is None else str(init),
                 "kinds": data["kinds"], "held_out": m, "train_samples": int(tr.sum()),
                 "held_out_samples": int(va.sum()), "history": history, "best": best}
         if improved:
@@ -454,6 +482,10 @@ def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool
             log(line)
         if progress:
             sys.stderr.write(line + "\n")
+        if patience is not None and ep + 1 - int(best["epoch"]) >= int(patience):
+            stopped = True  # early stop: no better held-out epoch for `patience` epochs
+            save_checkpoint(net, last, meta | {"stopped": True}, {"optim": opt.state_dict(), "sched": sched.state_dict()})
+            break
         if max_seconds is not None and time.perf_counter() - t0 > max_seconds:
             break
     if not out.is_file():  # cut inside the first epoch: nothing to score yet
@@ -463,10 +495,24 @@ def train(dataset_dir, out_ckpt, epochs: int = 12, seed: int = 0, progress: bool
                   data["kinds"])
     res["epoch"] = meta["epoch"]
     res["epochs_done"] = len(history)
-    res["done"] = len(history) >= int(epochs)
+    res["done"] = len(history) >= int(epochs) or stopped
     res["seconds"] = round(time.perf_counter() - t0, 1)
     res["train_samples"], res["held_out_samples"] = int(tr.sum()), int(va.sum())
     return res
+
+
+def _precompute(x: np.ndarray, chunk: int = 2048) -> tuple:
+    """Legs (N, 4, 8, 30), leg statistics (N, 16) and footprint features (N, 960, 4) of stitched inputs."""
+    legs, stats, fixed = [], [], []
+    with torch.no_grad():
+        for k in range(0, len(x), chunk):
+            lg, st, _, fx = fixed_features(torch.from_numpy(np.ascontiguousarray(x[k:k + chunk])))
+            legs.append(lg.contiguous())
+            stats.append(st)
+            fixed.append(fx.reshape(len(lg), -1, 4))
+    if not legs:
+        return torch.zeros(0, 4, SUB_ROWS, SUB_COLS), torch.zeros(0, 16), torch.zeros(0, 4 * N_CLASSES, 4)
+    return torch.cat(legs), torch.cat(stats), torch.cat(fixed)
 
 
 def evaluate(ckpt=None, dataset_dir=None, selector=None, data: dict | None = None) -> dict:

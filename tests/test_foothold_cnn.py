@@ -96,6 +96,42 @@ def test_a_training_step_lowers_the_loss():
     assert after < before
 
 
+def test_leg_weights_in_the_loss_and_the_precomputed_forward():
+    d = fd.generate(16, 6, per_terrain=16)
+    x, y = torch.from_numpy(fd.stitch(d["submaps"])), torch.from_numpy(d["labels"].astype(np.int64))
+    net = FootholdNet().eval()
+    with torch.no_grad():
+        logits = net(x)
+        plain = loss_fn(logits, y)
+        assert torch.allclose(loss_fn(logits, y, torch.ones(16, 4)), plain)
+        w = torch.ones(16, 4)
+        w[:, 1] = 0.0  # leg RF out of the loss: the loss of the other three legs alone
+        three = loss_fn(logits[:, [0, 2, 3]], y[:, [0, 2, 3]]) * 3 / 4
+        assert torch.allclose(loss_fn(logits, y, w), three)
+        # training's precomputed features give the reference forward's logits
+        from footfall.planning.foothold_cnn import _precompute, leg_patches
+        legs, stats, fixed = _precompute(fd.stitch(d["submaps"]), chunk=5)
+        pre = net.forward_features(legs, stats, leg_patches(legs), fixed.reshape(-1, 4))
+        assert torch.allclose(pre, logits, atol=1e-5)
+
+
+def test_fallback_weight_and_patience(tmp_path):
+    from footfall.planning.foothold_cli import main_train
+    from footfall.planning.foothold_cnn import train
+    fd.build_dataset(48, 9, tmp_path / "d", progress=False, per_terrain=8)
+    m = train(tmp_path / "d", tmp_path / "f.pt", epochs=3, seed=0, progress=False, batch_size=16,
+              fallback_weight=0.0, patience=1)
+    assert m["done"] and 1 <= m["epochs_done"] <= 3
+    _, meta = load_checkpoint(tmp_path / "f.pt")
+    assert meta["fallback_weight"] == 0.0
+    again = train(tmp_path / "d", tmp_path / "f.pt", epochs=3, seed=0, progress=False, batch_size=16,
+                  fallback_weight=0.0, patience=1)  # a finished run stays finished
+    assert again["done"] and again["epochs_done"] == m["epochs_done"]
+    for bad in (["--patience", "0"], ["--fallback-weight", "-1"]):
+        assert main_train(["--data", str(tmp_path / "d"), "--out", str(tmp_path / "x.pt"), "--quiet", *bad]) == 2
+    assert not (tmp_path / "x.pt").exists()
+
+
 def test_metrics_by_hand():
     nom = fd.NOMINAL_CLASS
     labels = np.array([[nom, nom, nom + 2, nom + 3]])
