@@ -138,7 +138,6 @@ def fixed_features(x: torch.Tensor) -> tuple:
     patch (4 N 240, 25) and its footprint features (4 N 240, 4): the step up and down to the
     patch's highest and lowest cell [10 cm], the plane fit's slope [m/m] and residual [cm]."""
     legs = leg_maps(x)
-    n = legs.shape[0]
     patches = leg_patches(legs)
     h = legs.reshape(-1)
     gx = (patches @ _KX) * 0.1
