@@ -74,7 +74,7 @@ def main_train(argv=None) -> int:
                      "and --fallback-weight not negative, --lr positive")
     if a.epochs == 0 and a.init is None:
         return _fail("--epochs 0 writes the start as the checkpoint: give it one with --init")
-    from .foothold_cnn import train
+    from .foothold_train import train
     try:
         init_net = None
         if a.init == "labeller":
@@ -101,7 +101,8 @@ def main_eval(argv=None) -> int:
     a = ap.parse_args(argv)
     import torch
     torch.set_num_threads(1)
-    from .foothold_cnn import CnnFootholdSelector, evaluate
+    from .foothold_cnn import CnnFootholdSelector
+    from .foothold_train import evaluate
     from .foothold_dataset import generate, load_dataset
     if a.samples < 1:
         return _fail("--samples must be at least 1")

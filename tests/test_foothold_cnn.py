@@ -4,8 +4,9 @@ import pytest
 import torch
 
 from footfall.planning import foothold_dataset as fd
-from footfall.planning.foothold_cnn import (SHIPPED, CnnFootholdSelector, FootholdNet, aux_loss, evaluate,
-                                            load_checkpoint, loss_fn, metrics, save_checkpoint, validity_masks)
+from footfall.planning.foothold_cnn import (SHIPPED, CnnFootholdSelector, FootholdNet, aux_loss, load_checkpoint,
+                                            loss_fn, metrics, save_checkpoint, validity_masks)
+from footfall.planning.foothold_train import evaluate
 from footfall.planning.foothold_init import labeller_net
 
 torch.set_num_threads(1)
@@ -58,7 +59,7 @@ def test_labeller_start_picks_the_labels(held_out):
 
 
 def test_epochs_zero_writes_the_start(tmp_path):
-    from footfall.planning.foothold_cnn import train
+    from footfall.planning.foothold_train import train
     fd.build_dataset(24, 8, tmp_path / "d", progress=False, per_terrain=12)
     m = train(tmp_path / "d", tmp_path / "z.pt", epochs=0, init="labeller", init_net=labeller_net(), progress=False)
     assert m["done"] and m["epoch"] == 0 and not (tmp_path / "z.last.pt").exists()
@@ -109,7 +110,8 @@ def test_leg_weights_in_the_loss_and_the_precomputed_forward():
         three = loss_fn(logits[:, [0, 2, 3]], y[:, [0, 2, 3]]) * 3 / 4
         assert torch.allclose(loss_fn(logits, y, w), three)
         # training's precomputed features give the reference forward's logits
-        from footfall.planning.foothold_cnn import _precompute, leg_patches
+        from footfall.planning.foothold_cnn import leg_patches
+        from footfall.planning.foothold_train import _precompute
         legs, stats, fixed = _precompute(fd.stitch(d["submaps"]), chunk=5)
         pre = net.forward_features(legs, stats, leg_patches(legs), fixed.reshape(-1, 4))
         assert torch.allclose(pre, logits, atol=1e-5)
@@ -117,7 +119,7 @@ def test_leg_weights_in_the_loss_and_the_precomputed_forward():
 
 def test_fallback_weight_and_patience(tmp_path):
     from footfall.planning.foothold_cli import main_train
-    from footfall.planning.foothold_cnn import train
+    from footfall.planning.foothold_train import train
     fd.build_dataset(48, 9, tmp_path / "d", progress=False, per_terrain=8)
     m = train(tmp_path / "d", tmp_path / "f.pt", epochs=3, seed=0, progress=False, batch_size=16,
               fallback_weight=0.0, patience=1)
@@ -173,7 +175,7 @@ def test_train_writes_checkpoints(tmp_path):
     sel = CnnFootholdSelector.load(tmp_path / "c.pt")
     assert sel.meta["epoch"] >= 1
     # resumable: a run cut after one batch goes on from there, inside the epoch, to the same weights
-    from footfall.planning.foothold_cnn import train
+    from footfall.planning.foothold_train import train
     def kw():  # a fresh start each call, as the command line builds it
         return dict(epochs=2, seed=0, progress=False, batch_size=16, init="labeller", init_net=labeller_net())
     part = train(tmp_path / "d", tmp_path / "r.pt", max_seconds=0, **kw())
@@ -189,7 +191,7 @@ def test_train_writes_checkpoints(tmp_path):
 
 
 def train_small(tmp_path):
-    from footfall.planning.foothold_cnn import train
+    from footfall.planning.foothold_train import train
     return train(tmp_path / "d", tmp_path / "c.pt", epochs=2, seed=0, progress=False, batch_size=16, aux_weight=0.0)
 
 
