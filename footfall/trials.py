@@ -244,13 +244,14 @@ def run_trials(robot: str, scenario: str, trials: int, seed: int = 0, workers: i
                extra: dict | None = None, use_ray: bool | None = None, goal=None,
                vmc: str | None = None, state: str | None = None, noise: bool | None = None,
                stance: str | None = None, foothold: str | None = None, label: str | None = None,
-               start=None) -> dict:
+               start=None, watchdog_ms: float | None = None) -> dict:
     """Run ``trials`` seeded runs (seeds ``seed`` ...) and return the report (see module doc).
 
     ``ray_address`` given (or ``use_ray``) runs them on Ray; an empty address starts a local
     Ray instance (see ``_run_ray``). ``duration`` is the run time limit (simulated
     seconds), ``goal`` an (x, y) and ``start`` an (x, y[, yaw]) replacing the course's own;
-    ``vmc``, ``state``, ``noise`` the run options of that name (None: ``footfall run``'s defaults).
+    ``vmc``, ``state``, ``noise``, ``watchdog_ms`` the run options of that name (None: ``footfall
+    run``'s defaults).
     """
     if trials < 1:
         raise TrialsError(f"--trials must be at least 1, got {trials}")
@@ -267,7 +268,7 @@ def run_trials(robot: str, scenario: str, trials: int, seed: int = 0, workers: i
     from footfall.runner import RunOptions
     known = {f.name for f in fields(RunOptions)}
     options = {k: v for k, v in (("vmc", vmc), ("state", state), ("noise", noise), ("stance", stance),
-                                 ("foothold", foothold)) if v is not None and k in known}
+                                 ("foothold", foothold), ("watchdog_ms", watchdog_ms)) if v is not None and k in known}
     jobs = [{"robot": robot, "scenario": scenario, "seed": seed + i, "duration": duration, "extra": extra,
              "goal": goal, "start": start, "options": options} for i in range(trials)]
     t0 = time.perf_counter()

@@ -29,13 +29,14 @@ def main_args(args) -> int:
         return 2
     try:
         kw = dict(duration=g("duration") if g("duration") is not None else DURATION,
-                  vmc=g("vmc"), state=g("state"), noise=g("noise"), foothold=g("foothold"))
+                  vmc=g("vmc"), state=g("state"), noise=g("noise"), foothold=g("foothold"),
+                  watchdog_ms=g("watchdog_ms"))
         if campaign.requested(args):
             if g("compare_stances"):
                 raise TrialsError("--compare-stances runs a --scenario; it does not take a terrain campaign")
             options = {k: v for k, v in (("vmc", kw["vmc"]), ("state", kw["state"]), ("noise", kw["noise"]),
                                          ("stance", g("stance")), ("foothold", kw["foothold"]),
-                                         ("watchdog_ms", g("watchdog_ms"))) if v is not None}
+                                         ("watchdog_ms", kw["watchdog_ms"])) if v is not None}
             options["duration_s"] = kw["duration"]
             return campaign.main_args(args, options)
         if g("resume") or g("max_runs") is not None:

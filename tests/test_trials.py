@@ -82,3 +82,14 @@ def test_a_worker_that_dies_is_an_error_outcome_not_a_hang():
     got = sorted(_run_local(jobs, 2, _Bar(4, "t", False), fn=dies_on_odd_seeds), key=lambda r: r["seed"])
     assert [r["outcome"] for r in got] == ["success", "error", "success", "error"]
     assert got[1]["reason"] == "worker process died (exit code 7)"
+
+
+def test_watchdog_ms_reaches_every_scenario_trial(tmp_path):
+    """--watchdog-ms is a run option of trials and of --compare-stances alike (it was only
+    passed to terrain campaigns: scenario trials kept the 1 s lock-step watchdog)."""
+    from footfall.cli import main
+    rep = tmp_path / "t.json"
+    assert main(["trials", "--robot", "hyq", "--scenario", "flat", "--trials", "1", "--duration", "0.05",
+                 "--watchdog-ms", "60000", "--quiet", "--report", str(rep)]) == 0
+    run = json.loads(rep.read_text())["runs"][0]
+    assert run["report"]["safety"]["host_watchdog_ms"] == 60000.0
