@@ -71,7 +71,7 @@ class RunLoops:
                 self.step(wall=True)
                 tick.done(now)
                 continue
-            t = tick.next
-            if q and q[0][0] < t:
-                t = q[0][0]
-            wait_until(t, fds)
+            if q and q[0][0] < tick.next:  # a reply: a drive's answer need not be exact to the
+                wait_until(q[0][0], fds, spin_s=0.0)  # microsecond, select's wake-up will do
+            else:
+                wait_until(tick.next, fds)

@@ -39,13 +39,14 @@ calls) or :func:`spawn_emulator`, both through the shared shell in
 """
 from __future__ import annotations
 
+import select
 import time
 from collections import deque
 
 import numpy as np
 
 from footfall.hal.can import mit
-from footfall.hal.can.buses import frame, open_buses, queued_send, rx_dropped
+from footfall.hal.can.buses import _fileno, frame, open_buses, queued_send, rx_dropped
 from footfall.sim_backends.can_clock import RunLoops
 from footfall.sim_backends.can_nodes import SensorNodes
 from footfall.hal.can.config import CanConfig, can_config
@@ -86,6 +87,8 @@ class Emulator(RunLoops):
         if buses is None:
             buses = open_buses(cfg)
         self.buses = buses
+        fds = [_fileno(bus) for bus in buses]
+        self._fds = None if any(fd is None for fd in fds) else fds  # python-can virtual: none
         self._send = [queued_send(bus) for bus in buses]  # lean udp: queued, one sendmmsg at _flush
         self._flushes = [bus.flush for bus, send in zip(buses, self._send) if send != bus.send]
         self.cmd_map = [dict() for _ in buses]
@@ -140,7 +143,8 @@ class Emulator(RunLoops):
         self.current = np.zeros(n)
         self.tau_motor = np.zeros(n)
         self.timed_out = np.zeros(n, dtype=bool)
-        self.got = np.zeros(n, dtype=bool)
+        self.got = np.zeros(n, dtype=bool)  # a command came since the last cycle
+        self._got_step = np.zeros(n, dtype=bool)  # ... the ones the running cycle acts on
         self._rows = np.zeros((n, 8), dtype=np.uint8)
         self._rowbuf = memoryview(self._rows).cast("B")
         self._reply_now: list = []
@@ -236,8 +240,19 @@ class Emulator(RunLoops):
             self.ignored += 1
 
     def _frames(self):
-        """Take every frame waiting on the buses; yields (joint, special) for each frame to a motor."""
-        for b, bus in enumerate(self.buses):
+        """Take every frame waiting on the buses; yields (joint, special) for each frame to a motor.
+        Buses with a descriptor are asked first, in one ``select``, which of them have frames."""
+        buses = self.buses
+        fds = self._fds
+        if fds is not None:
+            ready = select.select(fds, (), (), 0.0)[0]
+            if not ready:
+                return
+            if len(ready) < len(fds):
+                buses = [bus if fd in ready else None for bus, fd in zip(buses, fds)]
+        for b, bus in enumerate(buses):
+            if bus is None:
+                continue
             while True:
                 msg = bus.recv(0.0)
                 if msg is None:
@@ -260,12 +275,25 @@ class Emulator(RunLoops):
         for j, special in self._frames():
             q.append((due, j, special))
 
+    def _service(self) -> None:
+        """Wall clock, between the parts of a device cycle: take the frames that came and send
+        the replies that are due, as drives answer while the world moves -- a frame waits for
+        one part of the cycle (the physics step, ~0.1-0.2 ms), not for all of it."""
+        now = time.monotonic()
+        self._drain_wall(now + self.reply_latency_s)
+        q = self._due
+        if q and q[0][0] <= now:
+            self._send_due(now)
+
     # ----------------------------------------------------------------- device law + physics
     def step(self, wall: bool = False) -> None:
         """One device cycle: the PD law on every motor, one physics step, the sensor frames, then
         (lock-step) the replies of the commanded motors. ``wall``: a tick of the wall clock
         (replies go on their own; held joints stay held)."""
-        got = self.got
+        got = self._got_step
+        got[:] = self.got  # the commands of this cycle: frames taken during it count for the next
+        self.got[:] = False
+        self._first_cmd_wall = None
         if wall and not got.any():
             self.free_steps += 1  # no command came since the last tick
         if got.any():
@@ -312,19 +340,23 @@ class Emulator(RunLoops):
         cmd.kd[:] = 0.0
         np.multiply(self.direction, tau, out=cmd.tau_ff)
         cmd.stamp_ns = int(round(self.time * 1e9))
+        if wall:
+            self._service()
         self._apply(cmd)
+        if wall:
+            self._service()
         self.frame = self._sense()
         self._raw = None
         self.time += dt
         self.steps += 1
+        if wall:
+            self._service()
         # the sensor frames first, the replies last: a host that has all its replies has this
         # cycle's IMU and load-cell frames too (they came before the replies on each bus), so a
         # lock-step over udp_multicast or socketcan does not depend on how frames race
         self._send_sensors()
         if got.any() and not wall:
             self._send_replies(got)
-        got[:] = False
-        self._first_cmd_wall = None
 
     def _hold(self, tau: np.ndarray, p: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Wall clock: joints whose motor has not been driven yet stay where they started."""

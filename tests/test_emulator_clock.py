@@ -218,6 +218,51 @@ def test_a_slow_host_does_not_slow_the_free_running_world():
         emu.stop()
 
 
+def test_on_the_wall_clock_a_reply_after_the_reads_deadline_is_the_next_reads_not_a_missing_motor():
+    """Drives that answer each command after the host's next read has passed its deadline and
+    before its next write (a slow drive, a loaded device): on the wall clock each reply is the
+    following read's -- every read has all 12 motors and nothing latches. Counted from the send,
+    as in lock-step, each would be late for its cycle and dropped: a missing motor every cycle,
+    damping after 8. The devices are the emulator driven by hand in this process, so the order
+    of events is exact, not a matter of timing."""
+    import threading
+
+    from footfall.sim_backends.can_emulator import Emulator
+    chans = _channels()
+    cfg = can_config("pegasus", interface="udp_multicast", channels=chans, reply_timeout_s=0.02,
+                     read_wait_s=0.0)
+    dev = Emulator(can_config("pegasus", interface="udp_multicast", channels=chans), IntegratorPhysics(),
+                   clock="stepped")
+    rob = None
+    try:
+        rob = CanRobot(cfg, _limits(), start_timeout_s=20.0, stepped_clock=False)
+        stop = threading.Event()
+        serve = threading.Thread(target=dev.run_forever, args=(stop,), daemon=True)
+        serve.start()  # answers the enter-motor-mode frames
+        try:
+            rob.enable()
+        finally:
+            stop.set()
+            serve.join(5.0)
+        hold = JointCommand(q_des=np.full(12, 0.1), kp=np.full(12, 20.0), kd=np.full(12, 1.0))
+        answered = []
+        for k in range(40):
+            rob.read()
+            answered.append(int(np.count_nonzero(rob.last_reply_cycle == rob.n_cycles)))
+            dev._drain()  # the devices take the last cycle's commands ...
+            if dev.got.any():
+                dev.step()  # ... and answer them now: after this read, before the next write
+            rob.write(hold.copy())
+        assert not rob.has_error, rob.fault_reasons
+        assert answered[2:] == [12] * 38, answered
+        st = rob.bus.stats()
+        assert st["duplicate"] == 0 and st["missing"] <= 24, st
+    finally:
+        if rob is not None:
+            rob.close()
+        dev.close()
+
+
 # --------------------------------------------------------------------------- EtherCAT
 def test_ethercat_segment_in_its_own_process_cycles_on_its_own_clock():
     from footfall.hal.ethercat.robot import EthercatRobot

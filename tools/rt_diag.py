@@ -3,7 +3,7 @@
 Walks ROBOT over BACKEND with --realtime and prints p50/p99/p99.9/max of the HAL read (bus I/O
 and decoding), the controller tick, the HAL write and their sum, the cycle-start jitter, and the
 emulator's own counters. Environment: DUR (s, default 60), WD (host watchdog ms, default 5),
-EMU (JSON emulator options, e.g. '{"rt_priority": null}'), EPROF=1 (time the CAN emulator's
+RTO (the host's reply deadline, s), EMU (JSON emulator options, e.g. '{"rt_priority": null}'), EPROF=1 (time the CAN emulator's
 parts in its process: tools/rt_emuprof.py), NOLOCK=1 / NOFIFO=1 (without mlockall / SCHED_FIFO).
 Run it with nothing else on the machine.
 """
@@ -45,6 +45,7 @@ cpu = int(sys.argv[4]) if len(sys.argv) > 4 else None
 start = terrain_for(RunOptions(), load_robot(robot)).start
 import os, json
 o = RunOptions(robot=robot, backend=backend, realtime=True, cpu=cpu, goal=(start[0] + g, start[1]), duration=float(os.environ.get("DUR", 60)), progress=False, watchdog_ms=float(os.environ.get("WD", 5)))
+if os.environ.get("RTO"): o.reply_timeout = float(os.environ["RTO"])
 if os.environ.get("EMU"): o.emulator = json.loads(os.environ["EMU"])
 r = frun(o)
 s = keep[-1]
@@ -58,6 +59,6 @@ c = r["control"]; print("overruns", c["overruns"], "of", c["ticks_1khz"], "realt
 print("read  ", q(rd)); print("tick  ", q(us)); print("write ", q(wr)); print("r+t+w ", q(tot)); print("jitter", q(jit))
 print("bus", {k: r.get("bus", {}).get(k) for k in ("missing", "late", "tx", "rx")})
 e = r.get("bus", {}).get("emulator", {})
-print("emulator", {k: e.get(k) for k in ("placement", "ticks", "overruns", "skipped_ticks", "tick_late_p50_us", "tick_late_p99_us", "tick_late_max_us", "reply_late_p50_us", "reply_late_p99_us", "steps")})
+print("emulator", {k: e.get(k) for k in ("placement", "ticks", "overruns", "skipped_ticks", "tick_late_p50_us", "tick_late_p99_us", "tick_late_max_us", "reply_late_p50_us", "reply_late_p99_us", "steps", "busy_pct")})
 if os.environ.get("EPROF"):
     emuprof.report()

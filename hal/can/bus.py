@@ -166,6 +166,8 @@ class BusManager(WireFaults):
         self.load_status = np.zeros(N_LEGS, dtype=np.int32)
         self.cycles = 0
         self.t_sent = 0.0
+        # wall clock (set by CanRobot.enable): replies count from read to read, not from the send
+        self.replies_async = False
         self.exact_bits = False
         self._log = None
         if log_path is not None:  # .log (candump), .asc, .blf, ... by suffix; Tx/Rx, one time order
@@ -316,18 +318,25 @@ class BusManager(WireFaults):
             flush()
 
     def _begin(self) -> None:
-        if self.peer is None:  # in process, the last gather took everything the devices sent
-            self.drain(gathering=False)  # whatever is still queued belongs to an earlier cycle
+        if self.peer is None and not self.replies_async:  # in process, the last gather took
+            self.drain(gathering=False)  # everything; whatever is still queued belongs to an earlier cycle
         if self._log is not None:
             self._log.cycle(self.cycles)
         for bs in self.buses:
             if bs.echo_pending:
                 bs.echo_pending.clear()
-        self.got[:] = False
-        self.n_got = 0
         # an unanswered request of an earlier cycle may still be answered, one at most: a lost
         # reply never adds up to a standing licence for a second device to answer
         np.minimum(self._pending_np, 1, out=self._pending_np)
+        if not self.replies_async:
+            self.consume()
+
+    def consume(self) -> None:
+        """Start a new set of replies: in lock-step at each send; with ``replies_async`` (the
+        wall clock) after each read, so that a reply that comes after one read's deadline is the
+        next read's (a drive answers when it answers; the host never waits a cycle for it)."""
+        self.got[:] = False
+        self.n_got = 0
         if self.n_conflict:
             self._conflict[:] = self._no_pending
             self.n_conflict = 0
@@ -381,15 +390,18 @@ class BusManager(WireFaults):
             self.peer.poll()
 
     # ----------------------------------------------------------------- replies
-    def gather(self, timeout_s: float | None = None, expected=None) -> bool:
+    def gather(self, timeout_s: float | None = None, expected=None, until: float | None = None) -> bool:
         """Collect replies until every motor answered or the deadline passes; decode them.
 
-        Returns True when all expected motors answered. The deadline counts from the send.
+        Returns True when all expected motors answered. The deadline counts from the send;
+        ``until`` (``time.perf_counter()`` time) ends the wait earlier.
         """
         if timeout_s is None:
             timeout_s = 0.0 if self.peer is not None else self.cfg.reply_timeout_s
         n_exp = N_JOINTS if expected is None else int(np.count_nonzero(expected))
         deadline = self.t_sent + timeout_s
+        if until is not None and until < deadline:
+            deadline = until
         fds = self._fds
         self.drain(gathering=True)
         while self.n_got + self.n_lost < n_exp:

@@ -48,6 +48,9 @@ class CanConfig:
     loadcell_bus: np.ndarray = field(default_factory=lambda: np.arange(N_LEGS))  # per leg
     period_s: float = 0.001  # control period the bus load is reported at
     reply_timeout_s: float = 0.002  # deadline for the replies after the commands went out
+    # on the wall clock (CanRobot(stepped_clock=False)) a read takes the replies that came and waits
+    # at most this long for the rest: a slow reply is taken by the next cycle, it never holds the tick
+    read_wait_s: float = 0.0002
     # consecutive cycles without a motor's reply -> latch damping: 8 ms at 1 kHz, inside the 10 ms
     # a fault may take to reach damping; at 5 % frame loss both ways a false latch in a 22 s walk is
     # ~0.2 % likely (6: ~20 %)

@@ -151,6 +151,8 @@ class CanRobot(RobotInterface):
         self._dup_seen = [bs.duplicate for bs in bus.buses]
         self._fsrc_seen = [bs.foreign_sources() for bs in bus.buses]
         self._wd_seen[:] = False
+        bus.consume()
+        bus.replies_async = not self.stepped_clock  # a slow reply is the next read's, not late
         self.enabled = True
 
     start = enable  # the older name
@@ -222,10 +224,15 @@ class CanRobot(RobotInterface):
         faults = []
         if self._pending:
             self._pending = False
-            bus.gather()
+            if self.stepped_clock:
+                bus.gather()
+            else:  # the wall clock: what came, and the rest for at most read_wait_s
+                bus.gather(until=time.perf_counter() + self.cfg.read_wait_s)
             if bus.n_got:
                 self.last_reply_cycle[bus.got] = self.n_cycles
             self._check(faults)
+            if bus.replies_async:
+                bus.consume()
         stamp = self.n_cycles * self._period_ns if self.stepped_clock else time.monotonic_ns() - self._t0
         js = JointStates(q=bus.q.copy(), dq=bus.dq.copy(), tau=bus.tau.copy(),
                          temperature=bus.temperature.copy(), fault=bus.error.copy(), stamp_ns=stamp)
