@@ -10,8 +10,10 @@ from footfall.sim_backends.emulator_process import WallTicker, serve_control, wa
 
 
 class RunLoops:
-    """Mixed into :class:`footfall.sim_backends.can_emulator.Emulator`: its buses, ``clock``,
-    ``step``, the drains ``_drain``/``_drain_wall``, the reply queue ``_due`` and ``_send_due``."""
+    """Mixed into :class:`footfall.sim_backends.can_emulator.Emulator` (its buses, ``clock``,
+    ``step``, ``_frames``, ``_drain``, ``_emit``): the two loops, and the wall clock's reply
+    queue ``_due`` (``_drain_wall`` fills it, ``_send_due`` empties it, ``_service`` does both
+    between the parts of a device cycle)."""
 
     def run_forever(self, stop_event, idle_wait_s: float = 0.0005, control=None) -> None:
         """Own-process (or own-thread) use: serve the buses until ``stop_event`` is set, on the
@@ -75,3 +77,34 @@ class RunLoops:
                 wait_until(q[0][0], fds, spin_s=0.0)  # microsecond, select's wake-up will do
             else:
                 wait_until(tick.next, fds)
+
+    def _drain_wall(self, due: float) -> None:
+        """Wall clock: take every waiting frame; each frame to a motor gets its reply at ``due``."""
+        q = self._due
+        for j, special in self._frames():
+            q.append((due, j, special))
+
+    def _service(self) -> None:
+        """Wall clock, between the parts of a device cycle: take the frames that came and send
+        the replies that are due, as drives answer while the world moves -- a frame waits for
+        one part of the cycle (the physics step, ~0.1-0.2 ms), not for all of it."""
+        now = time.monotonic()
+        self._drain_wall(now + self.reply_latency_s)
+        q = self._due
+        if q and q[0][0] <= now:
+            self._send_due(now)
+
+    def _send_due(self, now: float) -> None:
+        """Wall clock: every reply whose time has come, each command its own."""
+        q = self._due
+        cmds, specials = [], []
+        self._reply_late[self._n_batches & 4095] = now - q[0][0]
+        self._n_batches += 1
+        while q and q[0][0] <= now:
+            _, j, special = q.popleft()
+            (specials if special else cmds).append(j)
+        if specials:
+            self._emit(specials)
+        if cmds:
+            drop = self.drop_reply_prob
+            self._emit(cmds, self.rng.random(len(cmds)) if drop > 0 else None)

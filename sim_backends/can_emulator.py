@@ -269,22 +269,6 @@ class Emulator(RunLoops):
         if self._reply_now:
             self._send_replies_now()
 
-    def _drain_wall(self, due: float) -> None:
-        """Wall clock: take every waiting frame; each frame to a motor gets its reply at ``due``."""
-        q = self._due
-        for j, special in self._frames():
-            q.append((due, j, special))
-
-    def _service(self) -> None:
-        """Wall clock, between the parts of a device cycle: take the frames that came and send
-        the replies that are due, as drives answer while the world moves -- a frame waits for
-        one part of the cycle (the physics step, ~0.1-0.2 ms), not for all of it."""
-        now = time.monotonic()
-        self._drain_wall(now + self.reply_latency_s)
-        q = self._due
-        if q and q[0][0] <= now:
-            self._send_due(now)
-
     # ----------------------------------------------------------------- device law + physics
     def step(self, wall: bool = False) -> None:
         """One device cycle: the PD law on every motor, one physics step, the sensor frames, then
@@ -414,21 +398,6 @@ class Emulator(RunLoops):
     def _flush(self) -> None:
         for flush in self._flushes:
             flush()
-
-    def _send_due(self, now: float) -> None:
-        """Wall clock: every reply whose time has come, each command its own."""
-        q = self._due
-        cmds, specials = [], []
-        self._reply_late[self._n_batches & 4095] = now - q[0][0]
-        self._n_batches += 1
-        while q and q[0][0] <= now:
-            _, j, special = q.popleft()
-            (specials if special else cmds).append(j)
-        if specials:
-            self._emit(specials)
-        if cmds:
-            drop = self.drop_reply_prob
-            self._emit(cmds, self.rng.random(len(cmds)) if drop > 0 else None)
 
     def _send_replies_now(self) -> None:
         mask = np.zeros(N_JOINTS, dtype=bool)

@@ -86,7 +86,6 @@ def test_free_running_motor_answers_every_command_frame_after_its_latency(latenc
         while True:
             rem = t_end - time.perf_counter()
             msg = bus.recv(max(rem, 0.0))
-            now = time.perf_counter()
             if msg is not None and msg.arbitration_id == cfg.master_id and msg.data and msg.data[0] == mid:
                 out.append(msg.timestamp)  # the kernel's receive time (wall clock)
             if rem <= 0:
