@@ -18,6 +18,9 @@ import numpy as np
 from footfall.hal.log.records import (COMMAND, FRAME, REFERENCE, SCAN, STATE, TIMING, pack_array,
                                       plan_snapshot)
 
+from footfall.hal.log.proto import ENCODINGS, PROTOBUF
+
+from .live import parse_address
 from .ring import C_CLOSING, DEFAULT_SLOTS, DEFAULT_WIDTH, RingWriter, create_memory
 
 FLUSH_WALL_S = 1.0
@@ -44,13 +47,27 @@ class Recorder:
     (:class:`RecorderError` when it does), so a log never truncates anything.
     ``start_wall_ns``: the run's start as Unix-epoch ns (default: now); every log time is that
     plus the robot's clock (the latest frame's stamp), see ``writer``.
+    ``encoding``: ``"protobuf"`` (compact, the default) or ``"json"`` (readable by hand); every
+    reader reads both (``footfall.hal.log.proto``).
+    ``live``: ``"[HOST:]PORT"`` (host 127.0.0.1 unless given; port 0: any free one) serves the
+    same channels over the Foxglove WebSocket protocol from the writer process (``live``);
+    ``live_address`` is the address it listens on.
     """
 
     def __init__(self, path, metadata: dict | None = None, *, handle_signals: bool = True,
                  n_slots: int = DEFAULT_SLOTS, width: int = DEFAULT_WIDTH,
                  flush_s: float = FLUSH_WALL_S, viz: bool = True, block_when_full: bool = False,
-                 overwrite: bool = False, start_wall_ns: int | None = None):
+                 overwrite: bool = False, start_wall_ns: int | None = None, encoding: str = PROTOBUF,
+                 live: str | None = None):
         self.path = os.fspath(path)
+        if encoding not in ENCODINGS:
+            raise RecorderError(f"unknown log encoding {encoding!r} (one of {', '.join(ENCODINGS)})")
+        if live is not None:
+            try:
+                parse_address(live)
+            except ValueError as e:
+                raise RecorderError(str(e)) from None
+        self.live_address, self._live = None, live
         self.start_wall_ns = time.time_ns() if start_wall_ns is None else int(start_wall_ns)
         self._now = None  # the robot's clock: the latest frame's stamp (slow items carry it)
         self._closed = True
@@ -74,7 +91,7 @@ class Recorder:
         self._n_slow = 0
         cmd = [sys.executable, "-m", "footfall.recorder.writer", "--child", str(fd_mem), str(fd_file),
                str(n_slots), str(int(width)), repr(float(flush_s)), "1" if viz else "0",
-               str(self.start_wall_ns)]
+               str(self.start_wall_ns), encoding, live or ""]
         env = dict(os.environ)
         # the writer must import this very package, wherever it is imported from here
         pkg_root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -86,6 +103,8 @@ class Recorder:
             os.close(fd_file)
             os.close(fd_mem)
         self.writer_pid = self._proc.pid
+        if live is not None:
+            self._await_live()
         self._pipe_fd = self._proc.stdin.fileno()
         self._slow: queue.SimpleQueue = queue.SimpleQueue()
         self._feeder_dead = False
@@ -103,6 +122,24 @@ class Recorder:
                 except (ValueError, OSError):  # pragma: no cover
                     pass
         atexit.register(self.close)
+
+    def _await_live(self) -> None:
+        """The writer's first line: the address its WebSocket server listens on."""
+        line = self._proc.stdout.readline()
+        try:
+            reply = json.loads(line)
+            self.live_address = reply["live"]
+        except (ValueError, KeyError, TypeError):
+            why = reply.get("live_error", "") if isinstance(locals().get("reply"), dict) else ""
+            self._proc.stdin.close()
+            self._proc.wait()
+            self._proc.stdout.close()
+            self._ring.close()
+            try:  # the file this recorder created, empty of data
+                os.remove(self.path)
+            except OSError:  # pragma: no cover
+                pass
+            raise RecorderError(f"the live view could not start on {self._live!r}: {why or 'no reply'}") from None
 
     def __enter__(self):
         return self

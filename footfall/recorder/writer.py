@@ -1,8 +1,10 @@
-"""The recorder's writer process: drains the ring and the pipe, encodes JSON, writes the MCAP file.
+"""The recorder's writer process: drains the ring and the pipe, encodes the messages, writes the MCAP file.
 
 Started by :class:`footfall.recorder.Recorder` as ``python -m footfall.recorder.writer``. Every
 message comes from a record declaration of ``footfall.hal.log.records`` (ring records through
-their generated ``unpack``), so the file holds exactly the schemas the readers decode. A chunk
+their generated ``unpack``), so the file holds exactly the schemas the readers decode; each is
+encoded as protobuf (the default) or JSON (``footfall.hal.log.proto.Codec``) and, with a live
+view, handed as the same bytes to the Foxglove WebSocket server (``live``). A chunk
 is closed at least once a second (wall clock) and whenever it spans one second of log time, so
 a killed run loses at most about a second.
 
@@ -34,8 +36,9 @@ from collections import deque
 import numpy as np
 
 from footfall.hal.log import foxglove
-from footfall.hal.log.records import (ARRAY, DTYPE_CODE, EVENT, FAULTS, FRAME, PLAN, RING_RECORDS, SCAN, SCHEMAS, STATE,
-                                      array_message, event_message, faults_message, plan_message)
+from footfall.hal.log.proto import PROTOBUF, Codec
+from footfall.hal.log.records import (ARRAY, BY_SCHEMA, DTYPE_CODE, EVENT, FAULTS, FRAME, PLAN, RING_RECORDS, SCAN,
+                                      SCHEMAS, STATE, array_message, event_message, faults_message, plan_message)
 
 from .ring import RingReader
 from .views import Views
@@ -47,9 +50,10 @@ DRAIN_MAX = 2048  # ring records per pass between reads of the pipe
 
 
 class LogWriter:
-    """Records -> JSON messages -> MCAP (zstd chunks)."""
+    """Records -> messages (protobuf or JSON) -> MCAP (zstd chunks) and the live view, if any."""
 
-    def __init__(self, fd_file: int, flush_s: float, viz: bool, start_wall_ns: int = 0):
+    def __init__(self, fd_file: int, flush_s: float, viz: bool, start_wall_ns: int = 0,
+                 encoding: str = PROTOBUF, live=None):
         from mcap.exceptions import UnsupportedCompressionError
         from mcap.writer import CompressionType, Writer
         self._stream = os.fdopen(fd_file, "wb", buffering=1 << 20)
@@ -58,6 +62,9 @@ class LogWriter:
         except UnsupportedCompressionError:  # pragma: no cover
             self.w = Writer(self._stream, chunk_size=32 << 20, compression=CompressionType.NONE)
         self.w.start(profile="", library="footfall.recorder")
+        self.codec = Codec(encoding, BY_SCHEMA, SCHEMAS)
+        self.live = live  # a live.LiveView, or None
+        self.encoders: dict[int, object] = {}
         self.start_wall_ns = int(start_wall_ns)
         self.w.add_metadata("clock", clock_metadata(self.start_wall_ns))
         self.now: int | None = None  # the robot's clock: the latest sensor frame's stamp
@@ -80,13 +87,17 @@ class LogWriter:
     def channel(self, topic: str, schema: str) -> int:
         cid = self.channels.get(topic)
         if cid is None:
+            enc, data = self.codec.schema(schema)
             sid = self.schema_ids.get(schema)
             if sid is None:
-                sid = self.w.register_schema(schema, "jsonschema", json.dumps(SCHEMAS[schema]).encode())
+                sid = self.w.register_schema(schema, enc, data)
                 self.schema_ids[schema] = sid
-            cid = self.w.register_channel(topic, "json", sid)
+            cid = self.w.register_channel(topic, self.codec.message_encoding(schema), sid)
             self.channels[topic] = cid
+            self.encoders[cid] = self.codec.encoder(schema)
             self.seq[cid] = 0
+            if self.live is not None:
+                self.live.channel(cid, topic, schema, self.codec.message_encoding(schema), enc, data)
         return cid
 
     def epoch(self, robot_ns: int) -> int:
@@ -108,9 +119,11 @@ class LogWriter:
             self.t_first = t
         self.t_last = max(self.t_last or t, t)
         self.seq[cid] += 1
-        self.w.add_message(cid, log_time=t, data=json.dumps(msg, separators=(",", ":")).encode(),
-                           publish_time=t, sequence=self.seq[cid])
+        data = self.encoders[cid](msg)
+        self.w.add_message(cid, log_time=t, data=data, publish_time=t, sequence=self.seq[cid])
         self.n_messages += 1
+        if self.live is not None:
+            self.live.log(cid, data, t)
 
     def maybe_flush(self):
         if time.monotonic() - self.last_flush >= self.flush_s:
@@ -132,6 +145,8 @@ class LogWriter:
         self.w.finish()
         self._stream.flush()
         self._stream.close()
+        if self.live is not None:
+            self.live.close()
 
     # ---------------------------------------------------------------- records
     def record(self, h, p, name_of, now: int | None = None, frame: str = "world") -> None:
@@ -147,7 +162,10 @@ class LogWriter:
                 self._release_pending()
             self.now = max(self.now, stamp)
         at = stamp if rec is FRAME else now if now is not None else self.now if self.now is not None else stamp
-        msg = rec.unpack(h, p[:int(h[2])], name_of)
+        p = p[:int(h[2])]
+        if rec.f32 and self.codec.encoding == PROTOBUF:  # what the file holds: the views show the same
+            p = p.astype(np.float32).astype(np.float64)
+        msg = rec.unpack(h, p, name_of)
         v = self.views
         if rec is STATE:
             name = rec.name_in(h, name_of)
@@ -236,12 +254,23 @@ def clock_metadata(start_wall_ns: int) -> dict:
 
 
 def main(argv) -> int:
-    """``--child FD_MEM FD_FILE N_SLOTS WIDTH FLUSH_S VIZ START_WALL_NS``; the records come
-    through the ring in FD_MEM and the slow items as length-prefixed pickles of ``(seq, item)``
-    on stdin (``seq``: the ring's write sequence number when the item was logged, ``now``: the
-    robot's clock then)."""
+    """``--child FD_MEM FD_FILE N_SLOTS WIDTH FLUSH_S VIZ START_WALL_NS ENCODING [LIVE]``; the
+    records come through the ring in FD_MEM and the slow items as length-prefixed pickles of
+    ``(seq, item)`` on stdin (``seq``: the ring's write sequence number when the item was logged,
+    ``now``: the robot's clock then). LIVE (``HOST:PORT``): serve the messages over the Foxglove
+    WebSocket protocol too (its address is the first line on stdout)."""
     fd_mem, fd_file, n_slots = (int(a) for a in argv[:3])
     flush_s, viz, start_wall = float(argv[4]), argv[5] == "1", int(argv[6])
+    encoding = argv[7] if len(argv) > 7 else PROTOBUF
+    live = None
+    if len(argv) > 8 and argv[8]:
+        from .live import LiveView
+        try:
+            live = LiveView(argv[8])
+        except Exception as e:  # noqa: BLE001 - the address in use, or not one to bind: say why, stop
+            print(json.dumps({"live_error": str(e)}), flush=True)
+            return 3
+        print(json.dumps({"live": live.address}), flush=True)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     term = {"deadline": None}
 
@@ -251,7 +280,7 @@ def main(argv) -> int:
     signal.signal(signal.SIGTERM, on_term)
     ring = RingReader(fd_mem, n_slots)
     os.close(fd_mem)
-    w = LogWriter(fd_file, flush_s, viz, start_wall)
+    w = LogWriter(fd_file, flush_s, viz, start_wall, encoding, live)
     inp = sys.stdin.buffer.fileno()
     try:  # room for a whole map in the pipe: one read takes it (Linux)
         import fcntl

@@ -9,7 +9,8 @@ from). From that list come
   per-field loop; ``Record.pack_source`` shows the code.
 - ``unpack(header, payload, name_of)``: the writer process's ring record -> JSON message
   (generated the same way, ``Record.unpack_source``).
-- ``json_schema()``: the message's JSON schema (MCAP ``jsonschema`` encoding).
+- ``json_schema()``: the message's JSON schema (MCAP ``jsonschema`` encoding); its protobuf
+  schema is generated from the same list (``proto.record_file``).
 - ``decode(msg)``: a JSON message -> numpy arrays and Python values, and ``to_object(msg)``
   -> the hal type the record was made from.
 
@@ -169,11 +170,13 @@ class Group:
 class Record:
     """A record kind: its ring kind (0: never in the ring), schema name, topic (``{name}``: the
     name a named record is logged under), fields and the hal type ``cls`` it is made from.
-    ``ring``: generate ``pack``/``unpack`` (a fixed layout of numbers)."""
+    ``ring``: generate ``pack``/``unpack`` (a fixed layout of numbers). ``f32``: its numbers
+    are 32-bit floats in a protobuf log (``proto``; JSON logs keep every float64 digit)."""
 
     def __init__(self, kind: int, schema: str, topic: str, fields, cls: type | None = None,
-                 named: bool = False, ring: bool = True):
+                 named: bool = False, ring: bool = True, f32: bool = False):
         self.kind, self.schema_name, self.topic = kind, schema, topic
+        self.f32 = f32
         self.fields, self.cls, self.named = tuple(fields), cls, named
         self.pack = self.unpack = None
         self.pack_source = self.unpack_source = ""

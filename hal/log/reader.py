@@ -3,14 +3,15 @@
 ``iter_messages`` reads a file sequentially with ``mcap``'s ``StreamReader`` (chunks handed
 over whole, their CRCs checked when ``breakup_chunk`` opens them). On a file cut short (a run
 killed with SIGKILL) it stops after the last complete chunk and says so in a
-:class:`ReadStatus`. ``messages`` parses a topic's JSON messages, ``decoded`` decodes them by
+:class:`ReadStatus`. ``messages`` parses a topic's messages, JSON or protobuf (each channel by
+its own encoding and the file's own schema record, ``proto.decoder``), into the same
+JSON-shaped dicts, ``decoded`` decodes them by
 their record declaration (``records``), ``load_frames`` and
 ``load_commands`` rebuild what the replay backend needs. A file that is not MCAP, is corrupt or
 holds no complete chunk raises :class:`LogError` with one message.
 """
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 
@@ -19,6 +20,7 @@ from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Chunk, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
+from .proto import decoder
 from .records import BY_SCHEMA, COMMAND, FAULTS, FRAME, SCAN
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -36,6 +38,20 @@ class ChannelInfo:
     schema_name: str
     schema_encoding: str
     schema: bytes = b""
+    _decode: object = None
+
+    def decode(self, data: bytes) -> dict:
+        """A message of this channel as its JSON-shaped dict (either encoding)."""
+        if self._decode is None:
+            try:
+                self._decode = decoder(self.message_encoding, self.schema_name, self.schema_encoding,
+                                       self.schema, BY_SCHEMA)
+            except Exception as e:  # noqa: BLE001 - a schema record protobuf cannot read
+                raise LogError(f"channel {self.topic}: cannot decode its messages: {e}") from None
+        try:
+            return self._decode(data)
+        except Exception as e:  # noqa: BLE001 - a message that does not parse
+            raise LogError(f"channel {self.topic}: corrupt message: {e}") from None
 
 
 @dataclass
@@ -209,9 +225,9 @@ def iter_messages(path, topics=None, status: ReadStatus | None = None):
 
 
 def messages(path, topics, status: ReadStatus | None = None):
-    """``(topic, log_time_ns, message dict)`` for the JSON messages on ``topics``."""
+    """``(topic, log_time_ns, message dict)`` for the messages on ``topics`` (either encoding)."""
     for c, t, data in iter_messages(path, topics, status):
-        yield c.topic, t, json.loads(data)
+        yield c.topic, t, c.decode(data)
 
 
 def decoded(path, topics=None, status: ReadStatus | None = None):
@@ -219,7 +235,7 @@ def decoded(path, topics=None, status: ReadStatus | None = None):
     (numbers as numpy arrays; Foxglove's messages as plain dicts)."""
     for c, t, data in iter_messages(path, topics, status):
         rec = BY_SCHEMA.get(c.schema_name)
-        m = json.loads(data)
+        m = c.decode(data)
         yield c.topic, t, (m if rec is None else rec.decode(m))
 
 

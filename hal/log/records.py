@@ -8,7 +8,10 @@ Slow records (snapshotted on the calling thread, encoded in the writer): ``FAULT
 (``/hal/faults``), ``EVENT`` (``/events``), ``PLAN`` (``/planning/plan``) and ``MAP``
 (``/map/<name>``, a ``foxglove.Grid``).
 
-Float64 values are written with Python's shortest round-trip repr, so a replay is bit-exact.
+In a JSON log float64 values are written with Python's shortest round-trip repr; in a protobuf
+log (``proto``) the records declared ``f32=True`` (the controller's and estimator's outputs:
+commands, states, references, timings) hold 32-bit floats and the rest (sensor frames, scans,
+arrays: what a replay feeds the controller) float64, so a replay of either is bit-exact.
 """
 from __future__ import annotations
 
@@ -45,7 +48,7 @@ FRAME = Record(K_FRAME, "footfall.SensorFrame", "/hal/frame", cls=SensorFrame, f
         F("values", "f", ("nl",)), F("kind", "s"), F("stamp_ns", "t"))),
 ))
 
-COMMAND = Record(K_COMMAND, "footfall.JointCommand", "/control/command", cls=JointCommand, fields=(
+COMMAND = Record(K_COMMAND, "footfall.JointCommand", "/control/command", cls=JointCommand, f32=True, fields=(
     F("stamp_ns", "t"), F("mode", "i", cast=CommandMode),
     F("q_des", "f", ("nj",)), F("dq_des", "f", ("nj",)), F("kp", "f", ("nj",)), F("kd", "f", ("nj",)),
     F("tau_ff", "f", ("nj",)),
@@ -53,14 +56,15 @@ COMMAND = Record(K_COMMAND, "footfall.JointCommand", "/control/command", cls=Joi
     F("tau_total", "f", ("nj",), attr=None, optional=True),  # the total torque applied
 ))
 
-STATE = Record(K_STATE, "footfall.RobotState", "/state/{name}", cls=RobotState, named=True, fields=(
+STATE = Record(K_STATE, "footfall.RobotState", "/state/{name}", cls=RobotState, named=True, f32=True, fields=(
     F("stamp_ns", "t"), F("position", "f", (3,)), F("orientation", "f", (4,)),
     F("linear_velocity", "f", (3,)), F("angular_velocity", "f", (3,)),
     F("q", "f", ("nj",)), F("dq", "f", ("nj",)), F("feet", "f", ("nf", 3)), F("contacts", "b", ("nf",)),
     F("covariance_diag", "f", ("ncov",), attr="covariance", optional=True, prep=_diagonal),
 ))
 
-REFERENCE = Record(K_REFERENCE, "footfall.Reference", "/control/reference", cls=Reference, fields=(
+REFERENCE = Record(K_REFERENCE, "footfall.Reference", "/control/reference", cls=Reference, f32=True,
+                   fields=(
     F("stamp_ns", "t"), F("base_position", "f", (3,)), F("base_rpy", "f", (3,)),
     F("base_velocity", "f", (3,)), F("base_angular_velocity", "f", (3,)),
     F("feet", "f", ("nl", 3)), F("feet_velocity", "f", ("nl", 3)), F("stance", "b", ("nl",)),
@@ -68,7 +72,7 @@ REFERENCE = Record(K_REFERENCE, "footfall.Reference", "/control/reference", cls=
     F("swing_leg", "i"), F("swing_phase", "f"), F("state_index", "i"), F("done", "b"),
 ))
 
-TIMING = Record(K_TIMING, "footfall.Timing", "/timing", fields=(
+TIMING = Record(K_TIMING, "footfall.Timing", "/timing", f32=True, fields=(
     F("stamp_ns", "t", attr=None),
     F("tick_us", "f", attr=None),  # how long the tick's work took
     F("late_us", "f", attr=None),  # how late it started against its deadline
