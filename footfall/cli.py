@@ -25,6 +25,7 @@ from footfall.robots import ROBOTS  # noqa: E402
 
 from footfall.errors import EXIT_INTERNAL, EXIT_OK, EXIT_USER  # noqa: E402
 from footfall.report import run_exit_code, summary as _summary  # noqa: E402
+from footfall.cli_args import live_address as _live_address  # noqa: E402
 from footfall.cli_args import (MAX_DURATION_S, MAX_WATCHDOG_MS, Parser as _Parser, StartAction as _StartAction,  # noqa: E402,F401
                                duration as _duration, finite as _finite, milliseconds as _milliseconds,
                                positive as _positive, positive_seconds as _positive_seconds,
@@ -62,7 +63,7 @@ def cmd_run(args) -> int:
                      can_log_clock=args.can_log_clock,
                      reply_timeout=args.reply_timeout, log=args.log, map=args.map, stance=args.stance,
                      foothold=args.foothold, faults=list(args.fault), watchdog_ms=args.watchdog_ms,
-                     overwrite=args.overwrite)
+                     overwrite=args.overwrite, log_encoding=args.log_encoding, live=args.live)
     for path in (args.log, args.can_log):
         if path:
             make_parent(path)
@@ -215,7 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
     from footfall.campaign import difficulty_arg
     from footfall.courses import scenario_names
     from footfall.options import (BACKENDS, BENCH_TARGETS, CAN_LOG_CLOCKS, DEVICE_CLOCKS, EMULATOR_PHYSICS,
-                                  FOOTHOLDS, MAPS, STANCES, STATE_SOURCES, TRANSPORTS, VMC_MODES)
+                                  FOOTHOLDS, LOG_ENCODINGS, MAPS, STANCES, STATE_SOURCES, TRANSPORTS, VMC_MODES)
 
     ap = _Parser(prog="footfall", description="Torque-controlled quadruped locomotion.",
                  epilog="exit codes: 0 goal reached (or done), 1 goal not reached, 2 bad input, "
@@ -275,6 +276,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "lock-step simulation)")
     r.add_argument("--log", metavar="RUN.mcap", help="record the run to MCAP (opens in Foxglove; footfall replay); "
                                                      "a new file unless --overwrite")
+    r.add_argument("--log-encoding", choices=LOG_ENCODINGS, default="protobuf",
+                   help="--log's message encoding: protobuf (compact, the default) or json (readable by hand)")
+    r.add_argument("--live", metavar="[HOST:]PORT", type=_live_address,
+                   help="serve the log's channels live over the Foxglove WebSocket protocol (host 127.0.0.1 "
+                        "unless given); open ws://HOST:PORT in Foxglove")
     r.add_argument("--report", metavar="FILE.json", help="the run report (JSON; an existing report is replaced)")
     r.add_argument("--overwrite", action="store_true",
                    help="--log and --can-log may replace an existing file (never an input or each other)")

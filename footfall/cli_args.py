@@ -77,6 +77,16 @@ duration = positive("seconds", MAX_DURATION_S, " (one day of simulated time)")  
 milliseconds = positive("milliseconds", MAX_WATCHDOG_MS)
 
 
+def live_address(text: str) -> str:
+    """``--live [HOST:]PORT`` (footfall.recorder.live)."""
+    from footfall.recorder.live import parse_address
+    try:
+        parse_address(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e).split(": ", 1)[-1]) from None
+    return text
+
+
 def seed(text: str) -> int:
     try:
         v = int(text)

@@ -12,6 +12,7 @@ STANCES = ("efficient", "baseline")  # the Pegasus paper's nominal stances (plan
 FOOTHOLDS = ("planner", "cnn", "heuristic")  # planner: its own footholds; cnn/heuristic refine them
 MAPS = ("offline", "lidar")  # the terrain's map with perception noise, or mapped by the robot
 CAN_LOG_CLOCKS = ("robot", "wall")
+LOG_ENCODINGS = ("protobuf", "json")  # --log-encoding (footfall.hal.log.proto)
 DEVICE_CLOCKS = ("wall", "stepped")  # an emulator's clock
 TRANSPORTS = ("can", "can-udp", "socketcan", "ethercat-udp")  # footfall emulate --transport
 EMULATOR_PHYSICS = ("pybullet", "integrator")
@@ -40,6 +41,8 @@ class RunOptions:
     stance: str | None = None  # "efficient" | "baseline" (Pegasus paper); default: the robot config's
     map: str = "offline"  # "offline": the terrain's map with perception noise; "lidar": mapped by the robot
     log: str | None = None  # MCAP file recording every frame, command, estimate, plan and event
+    log_encoding: str = "protobuf"  # its messages: "protobuf" or "json"
+    live: str | None = None  # "[HOST:]PORT": the same channels live over the Foxglove WebSocket protocol
     channels: list | None = None  # CAN channels (default: one bus per leg, from the CAN config)
     can_log: str | None = None  # raw CAN traffic, writer chosen by suffix (.log, .asc, .blf)
     can_log_clock: str | None = None  # "robot" or "wall"; None: robot in lock-step, wall with realtime

@@ -100,6 +100,8 @@ class Walk:
         self.off = com_offset(self.model)
         start_body = self._start_body(truth)
         self.rec = self._recorder()
+        if self.rec is not None and self.rec.live_address:
+            sys.stderr.write(f"[footfall] live: ws://{self.rec.live_address} (Foxglove: Open connection)\n")
         if cfg.motor is not None:  # electric robot: energy and cost of transport per gait cycle
             from footfall.estimation.energy import EnergyMeter
             self.meter = EnergyMeter.for_robot(cfg, mass=self.model.mass)
@@ -189,7 +191,7 @@ class Walk:
 
     def _recorder(self):
         opt = self.opt
-        if not opt.log:
+        if not opt.log and not opt.live:
             return None
         from footfall.recorder import Recorder, RecorderError
 
@@ -197,7 +199,8 @@ class Walk:
         meta = {"robot": self.cfg.name, "mass_kg": f"{self.model.mass:.4f}", "vmc": opt.vmc, "state": opt.state,
                 "planner": self.planner, "scenario": self.scenario, "seed": str(opt.seed), "backend": opt.backend}
         try:
-            return Recorder(opt.log, metadata=meta, block_when_full=not opt.realtime, overwrite=opt.overwrite)
+            return Recorder(opt.log, metadata=meta, block_when_full=not opt.realtime, overwrite=opt.overwrite,
+                            encoding=opt.log_encoding, live=opt.live)
         except RecorderError as e:
             raise UserError(str(e)) from None
 

@@ -54,12 +54,12 @@ class Recorder:
     ``live_address`` is the address it listens on.
     """
 
-    def __init__(self, path, metadata: dict | None = None, *, handle_signals: bool = True,
+    def __init__(self, path=None, metadata: dict | None = None, *, handle_signals: bool = True,
                  n_slots: int = DEFAULT_SLOTS, width: int = DEFAULT_WIDTH,
                  flush_s: float = FLUSH_WALL_S, viz: bool = True, block_when_full: bool = False,
                  overwrite: bool = False, start_wall_ns: int | None = None, encoding: str = PROTOBUF,
                  live: str | None = None):
-        self.path = os.fspath(path)
+        self.path = None if path is None else os.fspath(path)  # None: no file (a live view alone)
         if encoding not in ENCODINGS:
             raise RecorderError(f"unknown log encoding {encoding!r} (one of {', '.join(ENCODINGS)})")
         if live is not None:
@@ -75,7 +75,8 @@ class Recorder:
         # a log never truncates a file it was not asked to (a terrain, a report, an older log)
         mode = os.O_TRUNC if overwrite else os.O_EXCL
         try:
-            fd_file = os.open(self.path, os.O_WRONLY | os.O_CREAT | mode, 0o644)
+            fd_file = (os.open(os.devnull, os.O_WRONLY) if self.path is None else
+                       os.open(self.path, os.O_WRONLY | os.O_CREAT | mode, 0o644))
         except FileExistsError:
             raise RecorderError(f"cannot open log file {self.path!r}: it exists (the recorder replaces a "
                                 "file only with overwrite=True; footfall run --overwrite)") from None
@@ -136,7 +137,8 @@ class Recorder:
             self._proc.stdout.close()
             self._ring.close()
             try:  # the file this recorder created, empty of data
-                os.remove(self.path)
+                if self.path is not None:
+                    os.remove(self.path)
             except OSError:  # pragma: no cover
                 pass
             raise RecorderError(f"the live view could not start on {self._live!r}: {why or 'no reply'}") from None
