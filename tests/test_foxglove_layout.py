@@ -39,13 +39,21 @@ def _field(msg, path):
 
 @pytest.fixture(scope="module")
 def log_messages(tmp_path_factory):
+    """The first message of each topic of a (protobuf: the default) log, decoded as Foxglove
+    sees it: from the file's own schema records, arrays as they are encoded."""
+    from mcap.reader import make_reader
+
     from footfall.cli import main
-    from footfall.hal.log.reader import decoded
+    from log_decode import decode
     log = tmp_path_factory.mktemp("layout") / "run.mcap"
     main(["run", "--robot", "hyq", "--scenario", "flat", "--duration", "0.5", "--quiet", "--log", str(log)])
-    first = {}
-    for topic, _t, m in decoded(str(log)):
-        first.setdefault(topic, m)
+    first, encodings = {}, set()
+    with open(log, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            encodings.add(channel.message_encoding)
+            if channel.topic not in first:
+                first[channel.topic] = decode(schema, channel, message)
+    assert "protobuf" in encodings
     return first
 
 

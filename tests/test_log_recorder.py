@@ -14,6 +14,7 @@ from mcap.reader import make_reader
 from footfall.hal.types import (BodyPose, HeightMap, ImuSample, JointCommand, JointStates, LidarScan,
                                 LoadCellSample, Plan, Reference, RobotState, SensorFrame, State)
 from footfall.recorder import SCHEMAS, Recorder
+from log_decode import decode
 
 _VALIDATORS: dict = {}
 
@@ -107,9 +108,9 @@ def synthetic_plan() -> Plan:
 START_WALL_NS = 1_797_000_000_123_456_789  # a run's start wall time (2026-12-11)
 
 
-def write_log(path, n=1200, fused=True, extras=True, start_wall_ns=START_WALL_NS):
+def write_log(path, n=1200, fused=True, extras=True, start_wall_ns=START_WALL_NS, encoding="json"):
     rec = Recorder(path, metadata={"robot": "hyq", "mass_kg": 86.8}, handle_signals=False, block_when_full=True,
-                   start_wall_ns=start_wall_ns)
+                   start_wall_ns=start_wall_ns, encoding=encoding)
     for i in range(n):
         f = synthetic_frame(i)
         c, fb, tot = synthetic_command(i)
@@ -140,6 +141,8 @@ def write_log(path, n=1200, fused=True, extras=True, start_wall_ns=START_WALL_NS
 
 @pytest.fixture(scope="module")
 def log_path(tmp_path_factory):
+    """A JSON log (the tests here read its messages as JSON; test_log_protobuf compares the
+    protobuf log of the same data with it)."""
     p = tmp_path_factory.mktemp("log") / "run.mcap"
     rec = write_log(p)
     assert rec.summary["dropped"] == 0
@@ -379,14 +382,14 @@ def test_one_clock_unix_time_for_every_channel(tmp_path):
         start = int(next(m for m in r.iter_metadata() if m.name == "clock").metadata["start_wall_ns"])
         first = last = None
         spans: dict[str, list] = {}
-        for _s, ch, m in r.iter_messages(log_time_order=False):
+        for sc, ch, m in r.iter_messages(log_time_order=False):
             assert m.log_time == m.publish_time
             spans.setdefault(ch.topic, []).append(m.log_time)
             if ch.topic == "/hal/frame":
                 first = m.log_time if first is None else first
                 last = m.log_time
             if ch.topic == "/tf":
-                ts = json.loads(m.data)["timestamp"]
+                ts = decode(sc, ch, m)["timestamp"]  # (a protobuf log: the default)
                 assert ts["sec"] * 1_000_000_000 + ts["nsec"] == m.log_time  # foxglove stamps: Unix time too
         summ = r.get_summary()
     assert start > 1_577_836_800_000_000_000  # after 2020

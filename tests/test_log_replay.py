@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+from log_decode import decode
 from mcap.reader import make_reader
 
 sys.path.insert(0, os.path.dirname(__file__))
@@ -116,11 +117,18 @@ def test_sigterm_closes_file_cleanly(tmp_path):
 
 
 # ------------------------------------------------------------------ a shared log
-@pytest.fixture(scope="module")
-def log_path(tmp_path_factory):
-    p = tmp_path_factory.mktemp("rl") / "run.mcap"
-    write_log(p, n=1000)
+@pytest.fixture(scope="module", params=["protobuf", "json"])
+def log_path(tmp_path_factory, request):
+    """The same data logged in each encoding: every reader reads both."""
+    p = tmp_path_factory.mktemp("rl") / f"run-{request.param}.mcap"
+    write_log(p, n=1000, encoding=request.param)
     return p
+
+
+def _as_logged(log_path, a):
+    """What a log holds of a command's or state's numbers: float32 in a protobuf log."""
+    a = np.asarray(a, dtype=float)
+    return a.astype(np.float32).astype(float) if "protobuf" in log_path.name else a
 
 
 def test_bad_files_give_log_error(tmp_path, log_path, capsys):
@@ -184,7 +192,7 @@ def test_replay_returns_frames_bit_exact(log_path):
     assert got[11].faults and rob.has_error  # a recorded device fault latches, as it did live
     assert len(rob.commands) == 1000 and rob.commands[5].stamp_ns == got[5].stamp_ns
     rec = rob.recorded_commands()
-    assert rec[3]["tau_total"].tobytes() == synthetic_command(3)[2].tobytes()
+    assert rec[3]["tau_total"].tobytes() == _as_logged(log_path, synthetic_command(3)[2]).tobytes()
 
 
 def test_replay_start_end_rate(log_path):
@@ -209,18 +217,20 @@ def test_replay_check(log_path):
     res = compare(rec, out.outputs())
     assert res.ok and res.exit_code == 0, format_result(res)
     assert res.by_key()["command.tau_total"].max_dev == 0.0
-    # a 1e-6 change in one torque fails the command channel, a dropped tick fails too
+    # a 1e-6 change in one torque (of ~20 N m: 1e-4 in a float32 log) fails the command channel,
+    # a dropped tick fails too
+    step = 1e-4 if "protobuf" in log_path.name else 1e-6
     out2 = OutputCollector()
     for i in range(999):
         c, fb, tot = synthetic_command(i)
         if i == 400:
-            tot = tot + 1e-6
+            tot = tot + step
         out2.add_command(c, fb, tot)
         out2.add_state("estimate", synthetic_state(i, 0.002))
     res = compare(rec, out2.outputs())
     bk = res.by_key()
     assert res.exit_code == 1
-    assert bk["command.tau_total"].max_dev == pytest.approx(1e-6, rel=1e-3)
+    assert bk["command.tau_total"].max_dev == pytest.approx(step, rel=0.05 if step > 1e-6 else 1e-3)
     assert bk["command.tau_total"].where_ns == synthetic_command(400)[0].stamp_ns
     assert bk["estimate.position"].n_missing == 1 and not bk["estimate.position"].ok
     assert "FAIL" in format_result(res)
@@ -235,9 +245,9 @@ def test_plots_data_equal_the_log(log_path, tmp_path):
     # the log, read with mcap's own reader
     cmd, est, tru, tim = [], [], [], []
     with open(log_path, "rb") as f:
-        for _, ch, m in make_reader(f).iter_messages(topics=["/control/command", "/state/estimate",
-                                                             "/state/truth", "/timing"]):
-            d = json.loads(m.data)
+        for sc, ch, m in make_reader(f).iter_messages(topics=["/control/command", "/state/estimate",
+                                                              "/state/truth", "/timing"]):
+            d = decode(sc, ch, m)
             {"/control/command": cmd, "/state/estimate": est, "/state/truth": tru, "/timing": tim}[ch.topic].append(d)
     t0 = cmd[0]["stamp_ns"]
     k = files.data["knee_torque"]
