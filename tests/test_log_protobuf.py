@@ -1,0 +1,154 @@
+"""Protobuf logs: the same data as a JSON log, decoded by the file's own schemas and by Foxglove's
+official protobuf classes, valid against Foxglove's official JSON schemas, and smaller."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from google.protobuf import descriptor_pb2
+from mcap.reader import make_reader
+
+from footfall.hal.log import records
+from footfall.hal.log.proto import proto_able, record_file
+from log_decode import decode
+from test_log_recorder import OFFICIAL, read_all, strict, validate, write_log
+
+JSON_ONLY = {"footfall.Event", "footfall.Plan", "std_msgs/String"}
+
+
+@pytest.fixture(scope="module")
+def both(tmp_path_factory):
+    d = tmp_path_factory.mktemp("pb")
+    out = {}
+    for enc in ("json", "protobuf"):
+        write_log(d / f"{enc}.mcap", n=600, encoding=enc)
+        out[enc] = d / f"{enc}.mcap"
+    return out
+
+
+def _close(a, b, rel, path=""):
+    """Equal, floats to ``rel`` (a protobuf log's float32 numbers; non-finite JSON strings as numbers)."""
+    special = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
+    if isinstance(a, str) and a in special and isinstance(b, float):
+        a = special[a]
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and a.keys() == b.keys(), (path, a.keys(), b)
+        for k in a:
+            _close(a[k], b[k], rel, f"{path}.{k}")
+    elif isinstance(a, list):
+        assert isinstance(b, list) and len(a) == len(b), (path, a, b)
+        for i, (x, y) in enumerate(zip(a, b)):
+            _close(x, y, rel, f"{path}[{i}]")
+    elif isinstance(a, float) or isinstance(b, float):
+        if math.isnan(a):
+            assert math.isnan(b), path
+        else:
+            assert b == pytest.approx(a, rel=rel, abs=1e-30 if rel == 0 else 1e-7), (path, a, b)
+    else:
+        assert a == b, (path, a, b)
+
+
+def _rows(d, rec):
+    """A decoded protobuf record's 2-D fields back in rows (as its JSON message has them)."""
+    for p, x, _a in rec.flat_fields():
+        if len(x.shape) > 1 and p in d:
+            w = x.shape[-1]
+            d[p] = [d[p][k:k + w] for k in range(0, len(d[p]), w)]
+    for x in rec.fields:
+        if getattr(x, "optional", False) and x.name in d and not d[x.name]:
+            del d[x.name]
+    return d
+
+
+def test_channels_schemas_and_encodings(both):
+    with open(both["protobuf"], "rb") as f:
+        summ = make_reader(f).get_summary()
+    for ch in summ.channels.values():
+        sc = summ.schemas[ch.schema_id]
+        if sc.name in JSON_ONLY:
+            assert ch.message_encoding == "json" and sc.encoding == "jsonschema", ch.topic
+            continue
+        assert ch.message_encoding == "protobuf" and sc.encoding == "protobuf", ch.topic
+        fds = descriptor_pb2.FileDescriptorSet.FromString(sc.data)  # self-describing: every import in it
+        names = {f.name for f in fds.file}
+        assert all(dep in names for f in fds.file for dep in f.dependency), ch.topic
+    with open(both["json"], "rb") as f:
+        js = make_reader(f).get_summary()
+    assert {c.topic for c in js.channels.values()} == {c.topic for c in summ.channels.values()}
+
+
+def test_descriptors_are_generated_from_the_declarations():
+    for rec in records.RECORDS:
+        if not proto_able(rec):
+            assert rec.schema_name in JSON_ONLY
+            continue
+        msg = record_file(rec).message_type[0]
+        assert [f.name for f in msg.field] == [x.name for x in rec.fields]
+        for f, x in zip(msg.field, rec.fields):
+            if getattr(x, "type", None) == "f":
+                want = descriptor_pb2.FieldDescriptorProto.TYPE_FLOAT if rec.f32 else \
+                    descriptor_pb2.FieldDescriptorProto.TYPE_DOUBLE
+                assert f.type == want, (rec.schema_name, x.name)
+    # what a replay feeds the controller keeps every bit; the outputs are float32
+    assert not records.FRAME.f32 and not records.SCAN.f32
+    assert records.COMMAND.f32 and records.STATE.f32
+
+
+def test_foxglove_messages_decode_with_the_official_classes_and_equal_the_json_log(both):
+    """The equivalent of the JSON logs' strict check: each ``foxglove.*`` protobuf message, decoded
+    with ``foxglove-schemas-protobuf``'s own class, is valid against Foxglove's official JSON
+    schema (unknown fields forbidden) and equals the JSON log's message of the same data (to
+    float32 precision: the views follow the float32 states)."""
+    pb, js = read_all(both["protobuf"]), read_all(both["json"])
+    n = 0
+    for topic, rows in pb.items():
+        if not rows[0][0].name.startswith("foxglove."):
+            continue
+        assert len(rows) == len(js[topic]), topic
+        for (sc, ch, m), (_s2, _c2, m2) in zip(rows, js[topic]):
+            d = decode(sc, ch, m, official=True)
+            assert d == decode(sc, ch, m)  # the file's own descriptors say the same
+            validate(d, strict(OFFICIAL[sc.name]))
+            _close(decode(_s2, _c2, m2), d, rel=1e-6, path=topic)
+            n += 1
+    assert n > 1000
+
+
+def test_footfall_records_equal_the_json_log(both):
+    """Frames, scans and arrays exactly (float64); commands, states, references and timings to
+    float32 precision."""
+    pb, js = read_all(both["protobuf"]), read_all(both["json"])
+    for topic, rows in pb.items():
+        rec = records.BY_SCHEMA.get(rows[0][0].name)
+        if rec is None:
+            continue
+        assert len(rows) == len(js[topic]), topic
+        for (sc, ch, m), (s2, c2, m2) in zip(rows, js[topic]):
+            d = decode(sc, ch, m)
+            if ch.message_encoding == "protobuf":
+                d = _rows(d, rec)
+            _close(decode(s2, c2, m2), d, rel=6e-8 if rec.f32 else 0.0, path=topic)
+
+
+def test_the_readers_see_the_same_values_in_both(both):
+    from footfall.hal.log.reader import load_commands, load_frames
+    fa, fb = load_frames(both["json"]), load_frames(both["protobuf"])
+    assert len(fa) == len(fb) == 600
+    for a, b in zip(fa, fb):
+        assert a.joints.q.tobytes() == b.joints.q.tobytes() and a.imu.orientation.tobytes() == b.imu.orientation.tobytes()
+        assert len(a.scans) == len(b.scans) and a.faults == b.faults
+    ca, cb = load_commands(both["json"]), load_commands(both["protobuf"])
+    assert np.array_equal(ca[9]["tau_total"].astype(np.float32), cb[9]["tau_total"])
+
+
+def test_protobuf_is_smaller(both):
+    a, b = both["json"].stat().st_size, both["protobuf"].stat().st_size
+    assert b < 0.75 * a, (a, b)
+
+
+def test_bad_encoding_is_one_clear_error(tmp_path):
+    from footfall.recorder import Recorder, RecorderError
+    with pytest.raises(RecorderError, match="encoding"):
+        Recorder(tmp_path / "x.mcap", encoding="xml", handle_signals=False)
+    assert not (tmp_path / "x.mcap").exists()
