@@ -114,7 +114,7 @@ def cmd_bench(args) -> int:
             res = run_bench(cycles=args.cycles, robot="hyq")
         elif t == "log":
             from footfall.bench.log import format_bench, run_bench
-            res = run_bench(seconds=args.seconds)
+            res = run_bench(seconds=args.seconds, encoding=args.log_encoding, live=args.live)
             print(format_bench(res))
         elif t == "estimator":
             from footfall.bench.estimator import run_bench
@@ -296,6 +296,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--report", metavar="FILE.json")
     b.add_argument("--plot", metavar="FILE.png", help="realtime: tick-latency histogram and overruns over time")
     b.add_argument("--cpu", type=int, default=None, metavar="N", help="realtime: pin the control loop to CPU N")
+    b.add_argument("--log-encoding", choices=LOG_ENCODINGS, default="protobuf", help="log: the log's encoding")
+    b.add_argument("--live", action="store_true",
+                   help="log: also time the tick with a live client subscribed to every channel")
     b.set_defaults(func=cmd_bench)
 
     rp = sub.add_parser("replay", help="feed a log through estimation and control again")

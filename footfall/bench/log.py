@@ -6,11 +6,20 @@ here: pybullet step, EKF, VMC QP) and, in the logging blocks, logs what the real
 sensor frame, the joint command with its feedback and total torques, the estimate, the truth,
 the reference and the tick timing. Blocks with and without logging alternate (0.5 s each) so
 that background load hits both alike. Reported: tick cost (work + log calls) median and p99
-for each, their ratio, and the cost of the log calls alone.
+for each, their ratio, the cost of the log calls alone, and the file's size per minute of
+logging (``encoding``: protobuf or JSON; the synthetic numbers change every tick in every digit,
+as a real walk's do).
+
+``live``: the recorder also serves its live view (``footfall.recorder.live``) and a Foxglove
+WebSocket client in its own process (``ws_client``) subscribes to every channel in a third kind
+of block (without logging / logging / logging with the client reading everything, in turn):
+the tick's cost with a client against without.
 """
 from __future__ import annotations
 
+import json
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -51,12 +60,18 @@ def _stats(v) -> dict:
     return summary(v, "ns")
 
 
+def _client(address: str):
+    return subprocess.Popen([sys.executable, "-m", "footfall.bench.ws_client", f"ws://{address}"],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+
+
 def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1e-3, block_s: float = 0.5,
-              log_path=None, keep_log: bool = False, fused: bool = True) -> dict:
+              log_path=None, keep_log: bool = False, fused: bool = True, encoding: str = "protobuf",
+              live: bool = False) -> dict:
     """Run ``seconds`` of each variant (alternating blocks); return the figures.
 
     ``fused``: log with one ``log_tick`` call per tick (the recommended way) instead of six
-    separate ``log_*`` calls."""
+    separate ``log_*`` calls. ``live``: a third variant, logging with a live client."""
     step = _workload()
     n_work = _calibrate(step, work_us)
     tmpdir = None
@@ -68,17 +83,27 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
     est, truth, ref = RobotState(covariance=np.eye(27) * 1e-3), RobotState(), Reference()
     tau_fb, tau_total = np.zeros(12), np.zeros(12)
     states = {"estimate": est, "truth": truth}
-    ticks = {False: [], True: []}
+    ticks = {0: [], 1: [], 2: []}  # without logging, logging, logging with a live client
     log_calls = []
-    rec = Recorder(log_path, metadata={"bench": "log"}, handle_signals=False)
+    rec = Recorder(log_path, metadata={"bench": "log"}, handle_signals=False, encoding=encoding,
+                   live="0" if live else None)
+    client, client_msgs = None, None
     try:
-        n_blocks = max(2, int(round(2 * seconds / block_s)))
+        if live:
+            client = _client(rec.live_address)
+            time.sleep(0.5)
+        kinds = 3 if live else 2
+        n_blocks = max(kinds, int(round(kinds * seconds / block_s)))
         per_block = int(round(block_s / period_s))
         k = 0
         nxt = time.perf_counter()
         last_tick_us = 0.0
         for b in range(n_blocks):
-            logging = bool(b % 2)
+            variant = b % kinds
+            logging = variant > 0
+            if client is not None and variant in (0, 2):
+                client.stdin.write("sub\n" if variant == 2 else "unsub\n")
+                client.stdin.flush()
             for _ in range(per_block):
                 nxt += period_s
                 t_a = time.perf_counter_ns()
@@ -108,7 +133,7 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
                         rec.log_timing(ns, last_tick_us)
                     log_calls.append(time.perf_counter_ns() - t_l)
                 t_b = time.perf_counter_ns()
-                ticks[logging].append(t_b - t_a)
+                ticks[variant].append(t_b - t_a)
                 last_tick_us = (t_b - t_a) / 1e3
                 k += 1
                 d = nxt - time.perf_counter()
@@ -119,32 +144,55 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
         rec_stats = rec.stats()
     finally:
         summary = rec.close()
+        if client is not None:
+            out, _ = client.communicate(timeout=30)
+            try:
+                client_msgs = json.loads(out.strip().splitlines()[-1])["messages"]
+            except (ValueError, IndexError, KeyError):
+                client_msgs = None
     size = os.path.getsize(log_path)
     if tmpdir is not None and not keep_log:
         os.remove(log_path)
         os.rmdir(tmpdir)
-    wo, wi = _stats(ticks[False]), _stats(ticks[True])
-    res = {"seconds_each": seconds, "fused": fused, "work_us": work_us, "without": wo, "with": wi,
-           "log_calls": _stats(log_calls),
+    wo, wi = _stats(ticks[0]), _stats(ticks[1])
+    logged_s = (len(ticks[1]) + len(ticks[2])) * period_s
+    res = {"seconds_each": seconds, "fused": fused, "work_us": work_us, "encoding": encoding,
+           "without": wo, "with": wi, "log_calls": _stats(log_calls),
            "median_ratio": wi["median_us"] / wo["median_us"], "p99_ratio": wi["p99_us"] / wo["p99_us"],
            "dropped": rec_stats["dropped"], "records": rec_stats["records"],
            "messages": (summary or {}).get("messages"), "log_bytes": size,
+           "mb_per_min": size / 1e6 / logged_s * 60.0 if logged_s else 0.0,
            "log_path": str(log_path) if keep_log or tmpdir is None else None}
-    res["ok"] = bool(res["p99_ratio"] <= 1.10 and res["dropped"] == 0)
+    ok = res["p99_ratio"] <= 1.05 and res["dropped"] == 0
+    if live:
+        wc = _stats(ticks[2])
+        res.update(with_client=wc, client_messages=client_msgs,
+                   client_p99_ratio=wc["p99_us"] / wi["p99_us"], client_median_ratio=wc["median_us"] / wi["median_us"])
+        ok = ok and res["client_p99_ratio"] <= 1.05 and bool(client_msgs)
+    res["ok"] = bool(ok)
     return res
 
 
 def format_bench(r: dict) -> str:
-    return "\n".join([
-        f"1 kHz loop, {r['work_us']:.0f} us of work per tick, {r['seconds_each']:.1f} s with and without logging",
+    live = "with_client" in r
+    lines = [
+        f"1 kHz loop, {r['work_us']:.0f} us of work per tick, {r['seconds_each']:.1f} s with and without logging"
+        + (" and with a live client" if live else "") + f" ({r.get('encoding', 'protobuf')} log)",
         f"  without logging: median {r['without']['median_us']:7.1f} us   p99 {r['without']['p99_us']:7.1f} us",
-        f"  with logging:    median {r['with']['median_us']:7.1f} us   p99 {r['with']['p99_us']:7.1f} us",
+        f"  with logging:    median {r['with']['median_us']:7.1f} us   p99 {r['with']['p99_us']:7.1f} us"]
+    if live:
+        lines.append(f"  + live client:   median {r['with_client']['median_us']:7.1f} us   "
+                     f"p99 {r['with_client']['p99_us']:7.1f} us   ({r['client_messages']} messages received; "
+                     f"p99 ratio to logging alone {r['client_p99_ratio']:.3f}, median {r['client_median_ratio']:.3f})")
+    lines += [
         f"  log calls alone: median {r['log_calls']['median_us']:7.1f} us   p99 {r['log_calls']['p99_us']:7.1f} us"
         f"  (6 records per tick, {'one log_tick call' if r.get('fused') else 'six log_* calls'})",
         f"  p99 ratio {r['p99_ratio']:.3f}  median ratio {r['median_ratio']:.3f}  dropped {r['dropped']}  "
-        f"messages {r['messages']}  file {r['log_bytes'] / 1e6:.1f} MB",
-        "  PASS: logging adds <= 10 % at p99" if r["ok"] else "  FAIL: logging adds more than 10 % at p99 (or dropped)",
-    ])
+        f"messages {r['messages']}  file {r['log_bytes'] / 1e6:.1f} MB = {r['mb_per_min']:.1f} MB per minute logged",
+        ("  PASS: logging adds <= 5 % at p99" + (", a live client <= 5 % more" if live else "")) if r["ok"] else
+        "  FAIL: logging (or a live client) adds more than 5 % at p99, or records were dropped",
+    ]
+    return "\n".join(lines)
 
 
 def main(argv=None) -> int:
@@ -153,8 +201,10 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--work-us", type=float, default=400.0)
     ap.add_argument("--separate-calls", action="store_true", help="six log_* calls instead of log_tick")
+    ap.add_argument("--log-encoding", choices=("protobuf", "json"), default="protobuf")
+    ap.add_argument("--live", action="store_true", help="also time logging with a live client reading everything")
     a = ap.parse_args(argv)
-    r = run_bench(a.seconds, a.work_us, fused=not a.separate_calls)
+    r = run_bench(a.seconds, a.work_us, fused=not a.separate_calls, encoding=a.log_encoding, live=a.live)
     print(format_bench(r))
     return 0 if r["ok"] else 1
 

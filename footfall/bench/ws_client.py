@@ -5,8 +5,8 @@ the server's code: an RFC 6455 handshake asking for the ``foxglove.websocket.v1`
 subprotocol (and ``foxglove.sdk.v1``, foxglove-sdk's name for it since 0.2x), the server's JSON ``serverInfo`` and ``advertise`` text frames, a ``subscribe``
 request, and binary "Message Data" frames (opcode 0x01, uint32 subscription id, uint64 log
 time ns, the message). Used by the live-view test and by ``footfall bench log --live``
-(``python -m footfall.bench.ws_client ws://HOST:PORT``: subscribe to everything, count
-messages, until stdin closes).
+(``python -m footfall.bench.ws_client ws://HOST:PORT``: subscribe to everything while stdin
+says "sub", count the messages, until stdin closes).
 """
 from __future__ import annotations
 
@@ -132,25 +132,33 @@ class WsClient:
 
 
 def main(argv) -> int:
-    """Subscribe to every channel and read until stdin closes; print the message count."""
+    """Read every advertised channel while stdin says so: a line "sub" subscribes to all, "unsub"
+    unsubscribes; at the end of stdin print the message count and stop."""
     import threading
     c = WsClient(argv[0])
     c.sock.settimeout(None)
+    want = threading.Event()
 
-    def stop():
-        sys.stdin.read()
+    def control():
+        for line in sys.stdin:
+            if line.strip() == "sub":
+                want.set()
+                c.subscribe()
+            elif line.strip() == "unsub":
+                want.clear()
+                c.unsubscribe()
         try:
             c.sock.shutdown(socket.SHUT_RDWR)
         except OSError:
             pass
-    threading.Thread(target=stop, daemon=True).start()
+    threading.Thread(target=control, daemon=True).start()
     n = 0
     while True:
         try:
             ev = c.next()
         except (ConnectionError, OSError):
             break
-        if ev[0] == "json":
+        if ev[0] == "json" and want.is_set():
             c.subscribe()
         elif ev[0] == "message":
             n += 1
