@@ -137,7 +137,7 @@ def cmd_bench(args) -> int:
 def cmd_replay(args) -> int:
     from footfall.replay import replay
     return replay(args.log, check=args.check, start=args.start, end=args.end, rate=args.rate,
-                  progress=not args.quiet)
+                  progress=not args.quiet, live=args.live)
 
 
 def cmd_info(args) -> int:
@@ -307,6 +307,9 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--start", type=float, help="seconds after the first frame")
     rp.add_argument("--end", type=float, help="seconds after the first frame")
     rp.add_argument("--rate", type=float, default=0.0, help="1 = recorded speed, 0 = as fast as possible")
+    rp.add_argument("--live", metavar="[HOST:]PORT", type=_live_address,
+                    help="serve the replayed walk over the Foxglove WebSocket protocol (host 127.0.0.1 unless "
+                         "given; with --rate 1 at recorded speed)")
     rp.add_argument("--quiet", action="store_true")
     rp.set_defaults(func=cmd_replay)
 

@@ -5,7 +5,10 @@ The session (plan, estimator start, VMC mode, planner) is rebuilt from the log's
 (``session.open_session``), and run by the same scheduler over a
 :class:`footfall.hal.replay.ReplayRobot`. With ``--check`` the replayed estimator output and
 joint commands are compared with the recorded ones; the largest deviation per channel is
-printed and the exit code is 1 when one exceeds its tolerance (estimate: exact; commands 1e-9).
+printed and the exit code is 1 when one exceeds its tolerance (estimate: exact; commands 1e-9;
+a protobuf log's float32 outputs at that precision). ``live`` (``[HOST:]PORT``) serves the
+replayed walk over the Foxglove WebSocket protocol as ``footfall run --live`` does (frames,
+estimate, commands and what Foxglove shows of them; with ``rate=1`` at recorded speed).
 """
 from __future__ import annotations
 
@@ -42,7 +45,7 @@ def _session_start(path: str) -> tuple[dict, dict, object]:
 
 
 def replay(path: str, check: bool = False, start: float | None = None, end: float | None = None,
-           rate: float = 0.0, progress: bool = True) -> int:
+           rate: float = 0.0, progress: bool = True, live: str | None = None) -> int:
     from footfall.hal.interface import JointLimits
     from footfall.replay_check import DEFAULT_TOLERANCES, OutputCollector, compare, format_result, recorded_outputs
     from footfall.robots import load_robot
@@ -69,7 +72,8 @@ def replay(path: str, check: bool = False, start: float | None = None, end: floa
         est = EkfEstimator(model, state_from_dict(begin["start"]))
     else:
         est = _RecordedState(path)
-    session = open_session(model, meta.get("vmc", "lstsq"), plan, est, meta.get("planner", "crawl"))
+    rec = _live_recorder(live, meta, plan)
+    session = open_session(model, meta.get("vmc", "lstsq"), plan, est, meta.get("planner", "crawl"), recorder=rec)
     out = OutputCollector()
     ctl = session.controller
 
@@ -92,6 +96,9 @@ def replay(path: str, check: bool = False, start: float | None = None, end: floa
         sched.run(n * 1e-3)
     except ReplayEnded:
         pass
+    finally:
+        if rec is not None:
+            rec.close()
     if progress:
         sys.stderr.write(f"\r[footfall replay] {hal.index}/{n} frames in {time.perf_counter() - t0:.1f} s\n")
     if not check:
@@ -106,6 +113,22 @@ def replay(path: str, check: bool = False, start: float | None = None, end: floa
         print(f"checked the {hal.index} frames of a {hal.status.recovered()}")
         return res.exit_code or EXIT_TRUNCATED
     return res.exit_code
+
+
+def _live_recorder(live, meta: dict, plan):
+    """A recorder with no file that serves the replay live (None without ``live``)."""
+    if not live:
+        return None
+    from footfall.recorder import Recorder, RecorderError
+
+    from .errors import UserError
+    try:
+        rec = Recorder(None, metadata=meta, live=live, block_when_full=True, handle_signals=False)
+    except RecorderError as e:
+        raise UserError(str(e)) from None
+    sys.stderr.write(f"[footfall replay] live: ws://{rec.live_address} (Foxglove: Open connection)\n")
+    rec.log_plan(plan, 0)
+    return rec
 
 
 class _Restamped:
