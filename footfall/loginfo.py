@@ -5,6 +5,9 @@ robot's clock; the summary gives both: ``start_wall_ns`` / ``start_utc`` and ``r
 (the first and last log time on the robot's clock). Logs written before the ``clock`` record
 (log times on the robot's clock alone) read with ``start_wall_ns`` 0.
 
+Each channel's message encoding (protobuf or JSON) and its messages' bytes before compression
+are listed, the file's size per minute of log time in the first line.
+
 Reads the file sequentially (``footfall.hal.log.reader.iter_messages``, through the ``mcap``
 library), so a file cut short by a killed run is read up to its last complete chunk; a file that
 is not MCAP, is corrupt or holds no complete chunk raises ``LogError`` with one message.
@@ -95,8 +98,10 @@ def info(path, strict: bool = False) -> dict:
 
 
 def format_info(d: dict) -> str:
+    per_min = (f" ({d['size_bytes'] / 1e6 / d['duration_s'] * 60:.1f} MB per minute)"
+               if d["duration_s"] > 0 else "")
     lines = [f"{d['path']}: {d['size_bytes']} bytes, {d['chunks']} chunks, {d['messages']} messages, "
-             f"{d['duration_s']:.3f} s" + ("" if d["complete"] else "  [TRUNCATED]")]
+             f"{d['duration_s']:.3f} s{per_min}" + ("" if d["complete"] else "  [TRUNCATED]")]
     if d.get("library"):
         lines.append(f"written by {d['library']}")
     span = d.get("robot_clock_s")
@@ -110,9 +115,10 @@ def format_info(d: dict) -> str:
         lines.append(f"metadata {name}: " + ", ".join(f"{k}={v}" for k, v in md.items()))
     w = max([len(c["topic"]) for c in d["channels"]] + [5])
     sw = max([len(c["schema"]) for c in d["channels"]] + [6])
-    lines.append(f"{'topic':<{w}}  {'schema':<{sw}}  {'count':>8}  {'rate Hz':>9}")
+    lines.append(f"{'topic':<{w}}  {'schema':<{sw}}  {'count':>8}  {'rate Hz':>9}  {'encoding':<8}  {'MB raw':>7}")
     for c in d["channels"]:
-        lines.append(f"{c['topic']:<{w}}  {c['schema']:<{sw}}  {c['count']:>8}  {c['rate_hz']:>9.1f}")
+        lines.append(f"{c['topic']:<{w}}  {c['schema']:<{sw}}  {c['count']:>8}  {c['rate_hz']:>9.1f}  "
+                     f"{c['message_encoding']:<8}  {c['bytes'] / 1e6:>7.2f}")
     if d["truncated"]:
         lines.append(f"warning: {d['note']}")
         lines.append(f"warning: {d['recovered']} (footfall log recover {d['path']} OUT.mcap: a complete copy)")

@@ -49,11 +49,11 @@ def as_dict(m):
                 conv = lambda t: {"sec": t.seconds, "nsec": t.nanos}  # noqa: E731
             else:
                 conv = as_dict
-            out[fd.name] = [conv(x) for x in v] if fd.is_repeated else conv(v)
+            out[fd.name] = [conv(x) for x in v] if (fd.is_repeated if hasattr(fd, 'is_repeated') else fd.label == fd.LABEL_REPEATED) else conv(v)
         elif fd.type == fd.TYPE_BYTES:
             out[fd.name] = base64.b64encode(v).decode()
         else:
-            out[fd.name] = list(v) if fd.is_repeated else v
+            out[fd.name] = list(v) if (fd.is_repeated if hasattr(fd, 'is_repeated') else fd.label == fd.LABEL_REPEATED) else v
     return out
 
 

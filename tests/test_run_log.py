@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import pytest
+from log_decode import decode
 
 
 def footfall(*args, timeout=600):
@@ -17,10 +18,21 @@ def footfall(*args, timeout=600):
 
 @pytest.fixture(scope="module")
 def run_log(tmp_path_factory):
+    """A run's log in the default encoding (protobuf)."""
     d = tmp_path_factory.mktemp("log")
     log = d / "run.mcap"
     p = footfall("run", "--robot", "pegasus", "--goal", "0.3", "0", "--quiet", "--log", str(log),
                  "--report", str(d / "r.json"))
+    assert p.returncode == 0, p.stderr
+    return log
+
+
+@pytest.fixture(scope="module")
+def json_log(tmp_path_factory):
+    """The same run logged with --log-encoding json."""
+    log = tmp_path_factory.mktemp("jlog") / "run.mcap"
+    p = footfall("run", "--robot", "pegasus", "--goal", "0.3", "0", "--quiet", "--log", str(log),
+                 "--log-encoding", "json")
     assert p.returncode == 0, p.stderr
     return log
 
@@ -32,8 +44,8 @@ def test_log_opens_with_mcaps_reader_and_has_full_rate_channels(run_log):
         for schema, channel, message in make_reader(f).iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             if channel.topic in ("/tf", "/planning/footholds"):
-                json.loads(message.data)
-                assert schema.encoding == "jsonschema" and schema.name.startswith("foxglove.")
+                decode(schema, channel, message, official=True)
+                assert schema.encoding == "protobuf" and schema.name.startswith("foxglove.")
     n = counts["/hal/frame"]
     assert n > 5000
     for topic in ("/control/command", "/state/estimate", "/control/reference"):
@@ -42,10 +54,28 @@ def test_log_opens_with_mcaps_reader_and_has_full_rate_channels(run_log):
     assert counts["/planning/plan"] == 1 and counts["/map/planner"] == 1
 
 
-def test_replay_check_reproduces_estimate_and_commands(run_log):
-    p = footfall("replay", str(run_log), "--check", "--quiet")
+@pytest.mark.parametrize("encoding", ["protobuf", "json"])
+def test_replay_check_reproduces_estimate_and_commands(run_log, json_log, encoding):
+    p = footfall("replay", str(run_log if encoding == "protobuf" else json_log), "--check", "--quiet")
     assert p.returncode == 0, p.stdout + p.stderr
     assert "replay matches the recording" in p.stdout
+
+
+def test_the_same_run_in_both_encodings(run_log, json_log):
+    """Lock-step runs are deterministic: the protobuf log holds the JSON log's messages (frames
+    exactly, the float32 outputs and what Foxglove shows of them to float32 precision), smaller."""
+    from footfall.hal.log.reader import decoded
+    from footfall.hal.log.records import FRAME
+    a = [(t, m) for t, _lt, m in decoded(json_log, {FRAME.topic, "/control/command"})]
+    b = [(t, m) for t, _lt, m in decoded(run_log, {FRAME.topic, "/control/command"})]
+    assert len(a) == len(b) > 5000
+    for (ta, ma), (tb, mb) in zip(a, b):
+        assert ta == tb
+        if ta == FRAME.topic:
+            assert ma["joints"]["q"].tobytes() == mb["joints"]["q"].tobytes()
+        else:
+            assert np.array_equal(ma["tau_total"].astype(np.float32), mb["tau_total"])
+    assert run_log.stat().st_size < 0.75 * json_log.stat().st_size
 
 
 def test_info_lists_channels(run_log):
@@ -186,22 +216,24 @@ def test_ts_indexed_reader_opens_a_log(run_log):
 
 
 def _strict_check(path):
-    """Every foxglove.* message valid against Foxglove's own schema with unknown fields forbidden;
-    returns the log's first and last log time per topic."""
+    """Every foxglove.* message valid against Foxglove's own schema with unknown fields forbidden
+    (a protobuf message decoded by the official foxglove-schemas-protobuf class first); returns
+    the log's first and last log time per topic."""
     from mcap.reader import make_reader
     from test_log_recorder import OFFICIAL, strict, validate
     span: dict = {}
     with open(path, "rb") as f:
         for schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
             if schema.name.startswith("foxglove."):
-                validate(json.loads(message.data), strict(OFFICIAL[schema.name]))
+                validate(decode(schema, channel, message, official=True), strict(OFFICIAL[schema.name]))
             lo, hi = span.get(channel.topic, (message.log_time, message.log_time))
             span[channel.topic] = (min(lo, message.log_time), max(hi, message.log_time))
     return span
 
 
-def test_the_robot_and_standard_schemas_in_a_run(run_log):
-    span = _strict_check(run_log)
+@pytest.mark.parametrize("encoding", ["protobuf", "json"])
+def test_the_robot_and_standard_schemas_in_a_run(run_log, json_log, encoding):
+    span = _strict_check(run_log if encoding == "protobuf" else json_log)
     assert {"/robot_description", "/tf/links/estimate", "/tf/links/truth", "/joint_states", "/contacts",
             "/map/planner", "/map/planner_cost"} <= set(span)
     t0 = span["/hal/frame"][0]
@@ -219,7 +251,7 @@ def test_lidar_run_one_clock_laser_scans_and_maps(tmp_path):
     assert {"/lidar/scan", "/tf/lidar", "/map/planner", "/map/planner_cost"} <= set(span)
     from mcap.reader import make_reader
     with open(log, "rb") as f:
-        tf = next(json.loads(m.data) for _s, c, m in make_reader(f).iter_messages(topics=["/tf/lidar"]))
+        tf = next(decode(s, c, m) for s, c, m in make_reader(f).iter_messages(topics=["/tf/lidar"]))
     assert tf["parent_frame_id"] == "base_link" and tf["child_frame_id"] == "lidar"  # the scan's pose is the base's
 
 

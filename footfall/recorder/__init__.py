@@ -9,11 +9,13 @@ maps, events, lidar scans, device fault strings, oversized records) are put, aft
 their numbers, on an in-process queue that a feeder thread pickles into a pipe.
 
 A separate *writer process* (``writer``: ``python -m footfall.recorder.writer``) drains the ring
-and the pipe, turns records into JSON messages and writes the MCAP file. A process, not a
+and the pipe, turns records into messages (protobuf by default, or JSON:
+``footfall.hal.log.proto``) and writes the MCAP file; with ``live`` it also serves them over the
+Foxglove WebSocket protocol (``live``). A process, not a
 thread, so the encoding never competes with the control loop for the GIL. A killed run loses at
 most about a second; if only the controller dies the writer finishes the file cleanly.
 
-Channels (JSON message encoding, "jsonschema" schemas; see ``SCHEMAS``):
+Channels (protobuf with FileDescriptorSet schemas, or JSON with ``SCHEMAS``' JSON schemas):
 ``/hal/frame`` ``footfall.SensorFrame``, ``/hal/scan`` ``footfall.LidarScan``, ``/hal/faults``
 ``footfall.DeviceFaults`` (keyed by the frame's ``frame_stamp_ns``), ``/control/command``
 ``footfall.JointCommand`` (with ``tau_fb``, ``tau_total``), ``/control/reference``

@@ -34,7 +34,8 @@ class RecorderError(RuntimeError):
 
 
 class Recorder:
-    """Log a run to ``path`` (MCAP). All ``log_*`` methods are cheap and never block.
+    """Log a run to ``path`` (MCAP; None: no file, for a live view alone). All ``log_*`` methods
+    are cheap and never block.
 
     ``metadata`` (str -> str) is written as an MCAP metadata record named ``footfall``
     (e.g. ``{"robot": "hyq", "mass_kg": "86.8"}``; the COT plot reads ``mass_kg``).

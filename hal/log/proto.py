@@ -145,12 +145,18 @@ def to_dict(m) -> dict:
         v = getattr(m, fd.name)
         if fd.message_type is not None:
             conv = _time if fd.message_type.full_name in _TIME else to_dict
-            out[fd.name] = [conv(x) for x in v] if fd.is_repeated else conv(v)
+            out[fd.name] = [conv(x) for x in v] if _repeated(fd) else conv(v)
         elif fd.type == FD.TYPE_BYTES:
             out[fd.name] = base64.b64encode(v).decode("ascii")
         else:
-            out[fd.name] = list(v) if fd.is_repeated else v
+            out[fd.name] = list(v) if _repeated(fd) else v
     return out
+
+
+def _repeated(fd) -> bool:
+    """(``label`` is gone from protobuf 7's descriptors, ``is_repeated`` new in 6)"""
+    r = getattr(fd, "is_repeated", None)
+    return r if r is not None else fd.label == fd.LABEL_REPEATED
 
 
 def _numbers(v):
