@@ -279,5 +279,7 @@ def test_bench_smoke():
     r = run_bench(seconds=0.4, work_us=100.0)
     assert r["with"]["n"] == r["without"]["n"] >= 300 and r["dropped"] == 0
     n = r["with"]["n"]
-    assert n * 10 <= r["messages"] <= n * 10 + n // 20 + 1  # and the contact arrows at 50 Hz
-    assert "p99" in format_bench(r)
+    # per tick: frame, command, estimate, reference, timing, /tf, /pose/estimate; at 250 Hz the
+    # truth (state, /tf, pose), both robots' links and the joint states; contacts at 50 Hz
+    assert 8.4 * n <= r["messages"] <= 8.7 * n + 8, (n, r["messages"])
+    assert r["mb_per_min"] > 0 and "p99" in format_bench(r) and "MB per minute" in format_bench(r)

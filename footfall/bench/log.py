@@ -56,6 +56,44 @@ def _calibrate(step, work_us: float) -> int:
     return max(1, int(work_us / per))
 
 
+_NOISE = np.random.default_rng(1)
+
+
+def _fill(y, k, frame, cmd, est, truth, ref, tau_fb, tau_total) -> None:
+    """Numbers that change in every digit each tick, as a walk's do (so the file's size is a
+    walk's): sensing, the command, the estimate, the truth and the reference."""
+    s = 1e-3 * k
+    y = y + 1e-3 * _NOISE.standard_normal(y.shape[0])  # (the workload's vector is the same every tick)
+    j = frame.joints
+    np.add(y[:12], s, out=j.q)
+    np.multiply(y[6:], 0.7, out=j.dq)
+    np.multiply(y[:12], 31.0, out=j.tau)
+    frame.imu.orientation[:] = y[:4] / np.linalg.norm(y[:4])
+    frame.imu.angular_velocity[:] = y[4:7]
+    frame.imu.linear_acceleration[:] = y[7:10] + 9.81
+    frame.load_cells.values[:] = 300.0 * y[10:14] ** 2
+    np.add(j.q, y[:12] * 1e-3, out=cmd.q_des)
+    np.multiply(y[6:], 1e-2, out=cmd.dq_des)
+    np.multiply(y[6:], 17.0, out=cmd.tau_ff)
+    np.subtract(cmd.q_des, j.q, out=tau_fb)
+    tau_fb *= cmd.kp
+    np.add(tau_fb, cmd.tau_ff, out=tau_total)
+    for st, d in ((est, 1e-4), (truth, 0.0)):
+        st.position[:] = y[:3] * 0.1 + [s * 0.05, 0.0, 0.6 + d]
+        st.orientation[:] = frame.imu.orientation
+        st.linear_velocity[:] = y[3:6] * 0.1
+        st.angular_velocity[:] = y[6:9]
+        st.q[:] = j.q
+        np.add(j.dq, d * y[6:], out=st.dq)
+        st.feet[:] = y[:12].reshape(4, 3) * 0.1
+    if est.covariance is not None:
+        np.fill_diagonal(est.covariance, 1e-3 + 1e-4 * np.abs(np.resize(y, est.covariance.shape[0])))
+    ref.base_position[:] = est.position
+    ref.base_velocity[:] = y[9:12] * 0.1
+    ref.feet[:] = st.feet
+    ref.q_des[:] = cmd.q_des
+
+
 def _stats(v) -> dict:
     return summary(v, "ns")
 
@@ -82,10 +120,12 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
     cmd = JointCommand(kp=np.full(12, 300.0), kd=np.full(12, 10.0))
     est, truth, ref = RobotState(covariance=np.eye(27) * 1e-3), RobotState(), Reference()
     tau_fb, tau_total = np.zeros(12), np.zeros(12)
-    states = {"estimate": est, "truth": truth}
+    states, est_only = {"estimate": est, "truth": truth}, {"estimate": est}
     ticks = {0: [], 1: [], 2: []}  # without logging, logging, logging with a live client
     log_calls = []
-    rec = Recorder(log_path, metadata={"bench": "log"}, handle_signals=False, encoding=encoding,
+    # the robot named: the writer adds its link transforms and joint states, as in footfall run
+    rec = Recorder(log_path, metadata={"bench": "log", "robot": "hyq", "mass_kg": "86.8"}, handle_signals=False,
+                   encoding=encoding,
                    live="0" if live else None)
     client, client_msgs = None, None
     try:
@@ -111,19 +151,13 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
                 # fake sensing and control: fill the same arrays a real loop fills
                 y = step(n_work)
                 frame.stamp_ns = frame.joints.stamp_ns = frame.imu.stamp_ns = frame.load_cells.stamp_ns = ns
-                frame.joints.q[:] = y[:12]
-                frame.joints.dq[:] = y[6:]
-                np.multiply(y[:12], 3.0, out=frame.joints.tau)
+                _fill(y, k, frame, cmd, est, truth, ref, tau_fb, tau_total)
                 cmd.stamp_ns = est.stamp_ns = truth.stamp_ns = ref.stamp_ns = ns
-                np.subtract(cmd.q_des, frame.joints.q, out=tau_fb)
-                tau_fb *= cmd.kp
-                np.add(tau_fb, cmd.tau_ff, out=tau_total)
-                est.position[:] = y[:3]
-                truth.position[:] = y[3:6]
                 if logging:
                     t_l = time.perf_counter_ns()
-                    if fused:
-                        rec.log_tick(frame, cmd, tau_fb, tau_total, states, ref, tick_us=last_tick_us)
+                    if fused:  # the truth at 250 Hz, as footfall run logs it
+                        rec.log_tick(frame, cmd, tau_fb, tau_total, states if k % 4 == 0 else est_only, ref,
+                                     tick_us=last_tick_us)
                     else:
                         rec.log_frame(frame)
                         rec.log_state("estimate", est)
