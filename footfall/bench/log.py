@@ -196,6 +196,7 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
            "dropped": rec_stats["dropped"], "records": rec_stats["records"],
            "messages": (summary or {}).get("messages"), "log_bytes": size,
            "mb_per_min": size / 1e6 / logged_s * 60.0 if logged_s else 0.0,
+           "writer_cpu_per_s": (summary or {}).get("cpu_s", 0.0) / logged_s if logged_s else 0.0,
            "log_path": str(log_path) if keep_log or tmpdir is None else None}
     ok = res["p99_ratio"] <= 1.05 and res["dropped"] == 0
     if live:
@@ -222,7 +223,8 @@ def format_bench(r: dict) -> str:
         f"  log calls alone: median {r['log_calls']['median_us']:7.1f} us   p99 {r['log_calls']['p99_us']:7.1f} us"
         f"  (6 records per tick, {'one log_tick call' if r.get('fused') else 'six log_* calls'})",
         f"  p99 ratio {r['p99_ratio']:.3f}  median ratio {r['median_ratio']:.3f}  dropped {r['dropped']}  "
-        f"messages {r['messages']}  file {r['log_bytes'] / 1e6:.1f} MB = {r['mb_per_min']:.1f} MB per minute logged",
+        f"messages {r['messages']}  file {r['log_bytes'] / 1e6:.1f} MB = {r['mb_per_min']:.1f} MB per minute logged"
+        f"  (writer process: {r.get('writer_cpu_per_s', 0.0):.2f} CPU s per s logged)",
         ("  PASS: logging adds <= 5 % at p99" + (", a live client <= 5 % more" if live else "")) if r["ok"] else
         "  FAIL: logging (or a live client) adds more than 5 % at p99, or records were dropped",
     ]
