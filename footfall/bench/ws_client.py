@@ -16,6 +16,7 @@ import os
 import socket
 import struct
 import sys
+import time
 
 # what we offer, as the Foxglove app does: the published v1 protocol, and foxglove-sdk's name for it
 SUBPROTOCOL = "foxglove.websocket.v1, foxglove.sdk.v1"
@@ -36,7 +37,8 @@ class WsClient:
             if not b:
                 raise ConnectionError("closed during the handshake")
             head += b
-        head, _, self.buf = head.partition(b"\r\n\r\n")
+        head, _, rest = head.partition(b"\r\n\r\n")
+        self.buf, self.pos = bytearray(rest), 0
         status = head.split(b"\r\n", 1)[0]
         if b" 101 " not in status + b" ":
             raise ConnectionError(f"handshake refused: {status.decode(errors='replace')}")
@@ -44,12 +46,16 @@ class WsClient:
         self.subs: dict[int, int] = {}  # subscription id -> channel id
 
     def _read(self, n: int) -> bytes:
-        while len(self.buf) < n:
-            b = self.sock.recv(1 << 16)
+        while len(self.buf) - self.pos < n:
+            if self.pos:  # drop what was read (once per receive, not per frame)
+                del self.buf[:self.pos]
+                self.pos = 0
+            b = self.sock.recv(1 << 18)
             if not b:
                 raise ConnectionError("connection closed")
             self.buf += b
-        out, self.buf = self.buf[:n], self.buf[n:]
+        out = bytes(self.buf[self.pos:self.pos + n])
+        self.pos += n
         return out
 
     def frame(self) -> tuple[int, bytes]:
@@ -100,6 +106,19 @@ class WsClient:
         if subs:
             self.send_json({"op": "subscribe", "subscriptions": subs})
 
+    def _resubscribe(self, status: str) -> None:
+        """foxglove-sdk 0.30 may answer a subscription sent right after a channel's advertisement
+        with "Unknown channel ID: N" (its own race); ask again, the channel is known by then."""
+        import re
+        m = re.search(r"[Uu]nknown channel ID: (\d+)", status)
+        if m is None:
+            return
+        cid = int(m.group(1))
+        for sid, c in list(self.subs.items()):
+            if c == cid and cid in self.channels:
+                time.sleep(0.01)
+                self.send_json({"op": "subscribe", "subscriptions": [{"id": sid, "channelId": cid}]})
+
     def unsubscribe(self) -> None:
         if self.subs:
             self.send_json({"op": "unsubscribe", "subscriptionIds": list(self.subs)})
@@ -117,6 +136,8 @@ class WsClient:
             elif m.get("op") == "unadvertise":
                 for cid in m["channelIds"]:
                     self.channels.pop(cid, None)
+            elif m.get("op") == "status":
+                self._resubscribe(m.get("message", ""))
             return ("json", m)
         if data[:1] == b"\x01":
             sid, t = struct.unpack_from("<IQ", data, 1)
