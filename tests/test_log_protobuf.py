@@ -152,3 +152,32 @@ def test_bad_encoding_is_one_clear_error(tmp_path):
     with pytest.raises(RecorderError, match="encoding"):
         Recorder(tmp_path / "x.mcap", encoding="xml", handle_signals=False)
     assert not (tmp_path / "x.mcap").exists()
+
+
+def test_foxglove_s_typescript_readers_decode_every_protobuf_message(both):
+    """@mcap/core's indexed reader and protobufjs (what Foxglove decodes protobuf with), from the
+    file's own schema records: every protobuf message decodes, with the values footfall reads."""
+    import json
+    import os
+    import shutil
+    import subprocess
+    d = os.environ.get("FOOTFALL_NPM_DIR")
+    if shutil.which("node") is None or not d or not os.path.isdir(os.path.join(d, "node_modules", "protobufjs")):
+        pytest.skip("node with @mcap/core, @mcap/support and protobufjs: set FOOTFALL_NPM_DIR")
+    from footfall.hal.log.reader import iter_messages, messages
+    js = os.path.join(os.path.dirname(__file__), "js", "mcap_protobuf.cjs")
+    q = subprocess.run(["node", js, str(both["protobuf"])], capture_output=True, text=True, timeout=120,
+                       env={**os.environ, "NODE_PATH": os.path.join(d, "node_modules")})
+    assert q.returncode == 0, q.stderr
+    res = json.loads(q.stdout)
+    counts: dict = {}
+    for c, _t, _d in iter_messages(both["protobuf"]):
+        if c.message_encoding == "protobuf":
+            counts[c.topic] = counts.get(c.topic, 0) + 1
+    assert {k: v["count"] for k, v in res.items()} == counts
+    first = {t: m for t, _lt, m in reversed(list(messages(both["protobuf"], {"/tf", "/control/command"})))}
+    tf, cmd = res["/tf"]["first"], res["/control/command"]["first"]
+    assert tf["child_frame_id"] == first["/tf"]["child_frame_id"]
+    assert tf["translation"] == pytest.approx(first["/tf"]["translation"])
+    assert int(tf["timestamp"]["seconds"]) == first["/tf"]["timestamp"]["sec"]
+    assert cmd["tau_total"] == pytest.approx(first["/control/command"]["tau_total"], rel=1e-7)
