@@ -32,11 +32,19 @@ def cost_grid(ts_ns: int, heights, res: float, origin) -> dict:
     return foxglove.grid_message(ts_ns, cm.cost, res, origin, None, value="cost", extra=[("unknown", unknown)])
 
 
-class Views:
-    """``put(topic, schema, robot_ns, msg)`` writes a message; ``epoch(robot_ns)`` is Unix time."""
+def _f32(v) -> list:
+    """Numbers at float32 precision (as Python floats: Foxglove's schemas hold doubles)."""
+    return np.asarray(v, dtype=np.float64).astype(np.float32).astype(np.float64).tolist()
 
-    def __init__(self, put, epoch):
+
+class Views:
+    """``put(topic, schema, robot_ns, msg)`` writes a message; ``epoch(robot_ns)`` is Unix time.
+    ``f32``: the link transforms and joint states at float32 precision (a protobuf log, whose
+    states are float32: the zero low bits of those doubles compress away)."""
+
+    def __init__(self, put, epoch, f32: bool = False):
         self.put, self.epoch = put, epoch
+        self.f32 = f32
         self.robot = None  # RobotFrames, once the metadata names the robot
         self.joint_names: tuple = ()
         self.last: dict[str, int] = {}  # when each lower-rate view was last written (robot clock)
@@ -82,6 +90,8 @@ class Views:
             if all(isinstance(v, float) and math.isfinite(v) for v in (*p, *o)):
                 # the estimate's links by their URDF names, other states' prefixed <name>/
                 rows = self.robot.transforms(p, o, msg["q"], prefix="" if name == "estimate" else f"{name}/")
+                if self.f32:
+                    rows = [(a, b, _f32(t), _f32(r)) for a, b, t, r in rows]
                 self.put(f"/tf/links/{name}", "foxglove.FrameTransforms", at,
                          foxglove.frame_transforms_message(self.epoch(stamp), rows))
         if name == "estimate" and self._due("contacts", stamp, CONTACT_PERIOD_NS):
@@ -93,8 +103,9 @@ class Views:
         self.forces = lc["values"] if lc.get("kind") == "foot_force" else None
         if self.robot is not None and self._due("joints", stamp):
             j = msg["joints"]
+            q, dq, tau = (_f32(j[k]) for k in ("q", "dq", "tau")) if self.f32 else (j["q"], j["dq"], j["tau"])
             self.put(JOINT_STATES, "foxglove.JointStates", at, foxglove.joint_states_message(
-                self.epoch(stamp), self.joint_names, j["q"], j["dq"], j["tau"]))
+                self.epoch(stamp), self.joint_names, q, dq, tau))
 
     def scan(self, at: int, msg: dict, frame: str) -> None:
         """A lidar scan whose pose is relative to ``frame`` ("world" or the robot's "base")."""

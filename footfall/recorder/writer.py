@@ -73,7 +73,8 @@ class LogWriter:
         self.floor = 0  # the latest log time of the chunks already closed
         self.t_first = self.t_last = None
         self.flush_s = flush_s
-        self.views = Views(self.put, self.epoch) if viz else None  # what the log adds for Foxglove
+        # what the log adds for Foxglove (at float32 precision beside a protobuf log's float32 states)
+        self.views = Views(self.put, self.epoch, f32=encoding == PROTOBUF) if viz else None
         self.schema_ids: dict[str, int] = {}
         self.channels: dict[str, int] = {}
         self.seq: dict[int, int] = {}
