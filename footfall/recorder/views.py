@@ -91,7 +91,8 @@ class Views:
                 # the estimate's links by their URDF names, other states' prefixed <name>/
                 rows = self.robot.transforms(p, o, msg["q"], prefix="" if name == "estimate" else f"{name}/")
                 if self.f32:
-                    rows = [(a, b, _f32(t), _f32(r)) for a, b, t, r in rows]
+                    ts, rs = _f32([r[2] for r in rows]), _f32([r[3] for r in rows])
+                    rows = [(a, b, t, r) for (a, b, _t, _r), t, r in zip(rows, ts, rs)]
                 self.put(f"/tf/links/{name}", "foxglove.FrameTransforms", at,
                          foxglove.frame_transforms_message(self.epoch(stamp), rows))
         if name == "estimate" and self._due("contacts", stamp, CONTACT_PERIOD_NS):

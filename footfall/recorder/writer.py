@@ -164,9 +164,12 @@ class LogWriter:
             self.now = max(self.now, stamp)
         at = stamp if rec is FRAME else now if now is not None else self.now if self.now is not None else stamp
         p = p[:int(h[2])]
-        if rec.f32 and self.codec.encoding == PROTOBUF:  # what the file holds: the views show the same
-            p = p.astype(np.float32).astype(np.float64)
-        msg = rec.unpack(h, p, name_of)
+        if self.codec.encoding == PROTOBUF:
+            if rec.f32:  # what the file holds: the views show the same
+                p = p.astype(np.float32).astype(np.float64)
+            msg = rec.unpack_raw(h, p, name_of)
+        else:
+            msg = rec.unpack(h, p, name_of)
         v = self.views
         if rec is STATE:
             name = rec.name_in(h, name_of)

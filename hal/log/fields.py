@@ -8,7 +8,8 @@ from). From that list come
   Python function when the record is declared (as ``dataclasses`` does), so logging runs no
   per-field loop; ``Record.pack_source`` shows the code.
 - ``unpack(header, payload, name_of)``: the writer process's ring record -> JSON message
-  (generated the same way, ``Record.unpack_source``).
+  (generated the same way, ``Record.unpack_source``); ``unpack_raw`` the same with non-finite
+  numbers left as numbers (for the protobuf encoding).
 - ``json_schema()``: the message's JSON schema (MCAP ``jsonschema`` encoding); its protobuf
   schema is generated from the same list (``proto.record_file``).
 - ``decode(msg)``: a JSON message -> numpy arrays and Python values, and ``to_object(msg)``
@@ -45,6 +46,10 @@ def fl(a) -> list:
         return a.tolist()
     return [x if math.isfinite(x) else ("NaN" if x != x else ("Infinity" if x > 0 else "-Infinity"))
             for x in a.tolist()]
+
+
+def _tolist(a) -> list:
+    return a.tolist()
 
 
 def f(x: float):
@@ -178,7 +183,7 @@ class Record:
         self.kind, self.schema_name, self.topic = kind, schema, topic
         self.f32 = f32
         self.fields, self.cls, self.named = tuple(fields), cls, named
-        self.pack = self.unpack = None
+        self.pack = self.unpack = self.unpack_raw = None
         self.pack_source = self.unpack_source = ""
         if ring:  # a fixed layout of numbers: the recorder copies it through its ring
             self._generate()
@@ -234,6 +239,10 @@ class Record:
         exec(compile(self.pack_source, f"<pack {self.schema_name}>", "exec"), env)
         exec(compile(self.unpack_source, f"<unpack {self.schema_name}>", "exec"), env)
         self.pack, self.unpack = env["pack"], env["unpack"]
+        # the same message with non-finite numbers as numbers (for a binary encoding, not JSON)
+        raw = {"np": np, "fl": _tolist, "f": float}
+        exec(compile(self.unpack_source, f"<unpack_raw {self.schema_name}>", "exec"), raw)
+        self.unpack_raw = raw["unpack"]
 
 
 def _decode(fields, msg):

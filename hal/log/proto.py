@@ -121,15 +121,29 @@ def class_from_schema(name: str, data: bytes):
 
 
 # --------------------------------------------------------------------------- dict <-> message
-def _to_proto(v):
-    """A JSON-shaped foxglove dict -> constructor arguments (``sec``/``nsec`` -> ``seconds``/``nanos``)."""
-    if isinstance(v, dict):
-        if len(v) == 2 and "sec" in v and "nsec" in v:
-            return {"seconds": v["sec"], "nanos": v["nsec"]}
-        return {k: _to_proto(x) for k, x in v.items()}
-    if isinstance(v, list) and v and isinstance(v[0], dict):
-        return [_to_proto(x) for x in v]
-    return v
+_TIME_KEYS = ("timestamp", "lifetime")
+_NESTED_TIMES = {"foxglove.FrameTransforms": "transforms", "foxglove.SceneUpdate": "entities"}
+
+
+def _times(d: dict) -> dict:
+    """A copy of ``d`` with its time stamps as Timestamp arguments (``sec``/``nsec`` ->
+    ``seconds``/``nanos``), the rest shared."""
+    d = dict(d)
+    for k in _TIME_KEYS:
+        t = d.get(k)
+        if t is not None:
+            d[k] = {"seconds": t["sec"], "nanos": t["nsec"]}
+    return d
+
+
+def _to_proto(schema: str, m: dict) -> dict:
+    """A JSON-shaped foxglove dict -> constructor arguments: the time stamps where Foxglove's
+    schemas have them (top level, and in each transform or scene entity)."""
+    d = _times(m)
+    nested = _NESTED_TIMES.get(schema)
+    if nested is not None and d.get(nested):
+        d[nested] = [_times(x) for x in d[nested]]
+    return d
 
 
 _TIME = ("google.protobuf.Timestamp", "google.protobuf.Duration")
@@ -242,8 +256,8 @@ class Codec:
                 cls = foxglove_class(schema)
                 grid = schema == "foxglove.Grid"
 
-                def e(m, cls=cls, grid=grid):
-                    d = _to_proto(m)
+                def e(m, cls=cls, grid=grid, schema=schema):
+                    d = _to_proto(schema, m)
                     if grid:
                         d["data"] = base64.b64decode(d["data"])
                     return cls(**d).SerializeToString()

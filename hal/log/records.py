@@ -139,6 +139,7 @@ def array_message(stamp: int, flat, shape, code: int) -> dict:
 
 
 ARRAY.pack, ARRAY.unpack = pack_array, unpack_array
+ARRAY.unpack_raw = unpack_array  # (its non-finite numbers as JSON strings: the protobuf encoder takes those too)
 
 
 # --------------------------------------------------------------------------- slow records
