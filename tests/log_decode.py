@@ -38,6 +38,10 @@ def official_class(name):
     return getattr(importlib.import_module(f"foxglove_schemas_protobuf.{short}_pb2"), short)
 
 
+def _repeated(fd):
+    return fd.is_repeated if hasattr(fd, "is_repeated") else fd.label == fd.LABEL_REPEATED
+
+
 def as_dict(m):
     out = {}
     for fd in m.DESCRIPTOR.fields:
@@ -49,11 +53,11 @@ def as_dict(m):
                 conv = lambda t: {"sec": t.seconds, "nsec": t.nanos}  # noqa: E731
             else:
                 conv = as_dict
-            out[fd.name] = [conv(x) for x in v] if (fd.is_repeated if hasattr(fd, 'is_repeated') else fd.label == fd.LABEL_REPEATED) else conv(v)
+            out[fd.name] = [conv(x) for x in v] if _repeated(fd) else conv(v)
         elif fd.type == fd.TYPE_BYTES:
             out[fd.name] = base64.b64encode(v).decode()
         else:
-            out[fd.name] = list(v) if (fd.is_repeated if hasattr(fd, 'is_repeated') else fd.label == fd.LABEL_REPEATED) else v
+            out[fd.name] = list(v) if _repeated(fd) else v
     return out
 
 

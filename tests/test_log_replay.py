@@ -1,7 +1,6 @@
 """Killed runs, bad files, bit-exact replay, replay check, plots against the log, bench smoke."""
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess

@@ -2,9 +2,9 @@
 
 Written from the published protocol (github.com/foxglove/ws-protocol, docs/spec.md), not from
 the server's code: an RFC 6455 handshake asking for the ``foxglove.websocket.v1``
-subprotocol (and ``foxglove.sdk.v1``, foxglove-sdk's name for it since 0.2x), the server's JSON ``serverInfo`` and ``advertise`` text frames, a ``subscribe``
-request, and binary "Message Data" frames (opcode 0x01, uint32 subscription id, uint64 log
-time ns, the message). Used by the live-view test and by ``footfall bench log --live``
+subprotocol (and ``foxglove.sdk.v1``, foxglove-sdk's name for it), the server's JSON
+``serverInfo`` and ``advertise`` text frames, a ``subscribe`` request, and binary "Message
+Data" frames (opcode 0x01, uint32 subscription id, uint64 log time ns, the message). Used by the live-view test and by ``footfall bench log --live``
 (``python -m footfall.bench.ws_client ws://HOST:PORT``: subscribe to everything while stdin
 says "sub", count the messages, until stdin closes).
 """

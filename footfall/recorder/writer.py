@@ -344,7 +344,8 @@ def main(argv) -> int:
         w.slow(item, ring.name_of, now)
     w.stats.setdefault("dropped", ring.dropped)
     w.finish()
-    print(json.dumps({"messages": w.n_messages, "chunks": w.n_chunks_flushed + 1, "cpu_s": round(time.process_time(), 3),
+    print(json.dumps({"messages": w.n_messages, "chunks": w.n_chunks_flushed + 1,
+                      "cpu_s": round(time.process_time(), 3),
                       "channels": len(w.channels), "dropped": ring.dropped, "start_wall_ns": w.start_wall_ns,
                       "first_log_ns": w.t_first, "last_log_ns": w.t_last}), flush=True)
     return 0

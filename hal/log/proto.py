@@ -30,7 +30,6 @@ from .fields import _SPECIAL, Group, Record
 
 PROTOBUF, JSON = "protobuf", "json"
 ENCODINGS = (PROTOBUF, JSON)
-PACKAGE = "footfall"
 
 _SCALAR = {"t": FD.TYPE_SINT64, "i": FD.TYPE_SINT64, "b": FD.TYPE_BOOL, "s": FD.TYPE_STRING}
 
@@ -226,7 +225,6 @@ class Codec:
         self.encoding = encoding
         self.records, self.json_schemas = records, json_schemas
         self._enc: dict = {}
-        self._schema: dict = {}
 
     def is_proto(self, schema: str) -> bool:
         if self.encoding != PROTOBUF:
