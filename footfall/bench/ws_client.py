@@ -4,9 +4,10 @@ Written from the published protocol (github.com/foxglove/ws-protocol, docs/spec.
 the server's code: an RFC 6455 handshake asking for the ``foxglove.websocket.v1``
 subprotocol (and ``foxglove.sdk.v1``, foxglove-sdk's name for it), the server's JSON
 ``serverInfo`` and ``advertise`` text frames, a ``subscribe`` request, and binary "Message
-Data" frames (opcode 0x01, uint32 subscription id, uint64 log time ns, the message). Used by the live-view test and by ``footfall bench log --live``
-(``python -m footfall.bench.ws_client ws://HOST:PORT``: subscribe to everything while stdin
-says "sub", count the messages, until stdin closes).
+Data" frames (opcode 0x01, uint32 subscription id, uint64 log time ns, the message). Used by
+the live-view test and by ``footfall bench log --live`` (``python -m footfall.bench.ws_client
+ws://HOST:PORT``: subscribe to everything while stdin says "sub", count the messages, until
+stdin closes).
 """
 from __future__ import annotations
 
