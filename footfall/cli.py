@@ -114,7 +114,7 @@ def cmd_bench(args) -> int:
             res = run_bench(cycles=args.cycles, robot="hyq")
         elif t == "log":
             from footfall.bench.log import format_bench, run_bench
-            res = run_bench(seconds=args.seconds, encoding=args.log_encoding, live=args.live)
+            res = run_bench(seconds=args.seconds, encoding=args.log_encoding, live=args.live, cpu=args.cpu)
             print(format_bench(res))
         elif t == "estimator":
             from footfall.bench.estimator import run_bench
@@ -295,7 +295,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--cycles", type=int, default=2000, help="bus cycles to time (can, ethercat)")
     b.add_argument("--report", metavar="FILE.json")
     b.add_argument("--plot", metavar="FILE.png", help="realtime: tick-latency histogram and overruns over time")
-    b.add_argument("--cpu", type=int, default=None, metavar="N", help="realtime: pin the control loop to CPU N")
+    b.add_argument("--cpu", type=int, default=None, metavar="N",
+                   help="realtime, log: pin the control loop to CPU N (log: at SCHED_FIFO, the writer on the other CPUs)")
     b.add_argument("--log-encoding", choices=LOG_ENCODINGS, default="protobuf", help="log: the log's encoding")
     b.add_argument("--live", action="store_true",
                    help="log: also time the tick with a live client subscribed to every channel")

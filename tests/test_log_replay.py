@@ -282,3 +282,19 @@ def test_bench_smoke():
     # truth (state, /tf, pose), both robots' links and the joint states; contacts at 50 Hz
     assert 8.4 * n <= r["messages"] <= 8.7 * n + 8, (n, r["messages"])
     assert r["mb_per_min"] > 0 and "p99" in format_bench(r) and "MB per minute" in format_bench(r)
+
+
+def test_bench_placed_as_a_realtime_walk_restores_the_callers_affinity():
+    """``--cpu``: the writer on the other CPUs, the loop on its own; afterwards this process runs
+    where it ran before (its affinity and policy restored)."""
+    import os
+
+    from footfall.bench.log import run_bench
+    before = os.sched_getaffinity(0)
+    if len(before) < 2:
+        pytest.skip("one CPU: nothing to place")
+    cpu = max(before)
+    r = run_bench(seconds=0.2, work_us=50.0, cpu=cpu)
+    assert r["placement"]["cpu"] == cpu and r["placement"]["others"] == sorted(before - {cpu})
+    assert r["dropped"] == 0 and r["with"]["n"] == r["without"]["n"] > 0
+    assert os.sched_getaffinity(0) == before

@@ -105,11 +105,21 @@ def _client(address: str):
 
 def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1e-3, block_s: float = 0.5,
               log_path=None, keep_log: bool = False, fused: bool = True, encoding: str = "protobuf",
-              live: bool = False) -> dict:
+              live: bool = False, cpu: int | None = None) -> dict:
     """Run ``seconds`` of each variant (alternating blocks); return the figures.
 
     ``fused``: log with one ``log_tick`` call per tick (the recommended way) instead of six
-    separate ``log_*`` calls. ``live``: a third variant, logging with a live client."""
+    separate ``log_*`` calls. ``live``: a third variant, logging with a live client. ``cpu``:
+    placed as ``footfall run --realtime --cpu`` places a walk -- the writer and the client on the
+    other CPUs, the loop on ``cpu`` at SCHED_FIFO (what was granted is in ``placement``)."""
+    from footfall.hal import rt
+    saved = rt.snapshot()
+    placement = None
+    if cpu is not None:
+        host_cpu, others = rt.split_cpus(cpu)
+        if others:
+            rt.pin(others)  # what this process forks from here on runs there
+        placement = {"cpu": host_cpu, "others": sorted(others)}
     step = _workload()
     n_work = _calibrate(step, work_us)
     tmpdir = None
@@ -132,6 +142,8 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
         if live:
             client = _client(rec.live_address)
             time.sleep(0.5)
+        if placement is not None:  # the loop: its CPU, SCHED_FIFO
+            placement.update(rt.place({placement["cpu"]}, rt.HOST_PRIORITY))
         kinds = 3 if live else 2
         n_blocks = max(kinds, int(round(kinds * seconds / block_s)))
         per_block = int(round(block_s / period_s))
@@ -177,6 +189,7 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
                     nxt = time.perf_counter()
         rec_stats = rec.stats()
     finally:
+        rt.restore(saved)
         summary = rec.close()
         if client is not None:
             out, _ = client.communicate(timeout=30)
@@ -197,7 +210,7 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
            "messages": (summary or {}).get("messages"), "log_bytes": size,
            "mb_per_min": size / 1e6 / logged_s * 60.0 if logged_s else 0.0,
            "writer_cpu_per_s": (summary or {}).get("cpu_s", 0.0) / logged_s if logged_s else 0.0,
-           "log_path": str(log_path) if keep_log or tmpdir is None else None}
+           "log_path": str(log_path) if keep_log or tmpdir is None else None, "placement": placement}
     ok = res["p99_ratio"] <= 1.05 and res["dropped"] == 0
     if live:
         wc = _stats(ticks[2])
@@ -212,7 +225,9 @@ def format_bench(r: dict) -> str:
     live = "with_client" in r
     lines = [
         f"1 kHz loop, {r['work_us']:.0f} us of work per tick, {r['seconds_each']:.1f} s with and without logging"
-        + (" and with a live client" if live else "") + f" ({r.get('encoding', 'protobuf')} log)",
+        + (" and with a live client" if live else "") + f" ({r.get('encoding', 'protobuf')} log)"
+        + (f"; loop on CPU {r['placement']['cpu']} (SCHED_FIFO {'granted' if r['placement'].get('sched_fifo') else 'refused'}), "
+           f"writer on CPUs {r['placement']['others']}" if r.get("placement") else ""),
         f"  without logging: median {r['without']['median_us']:7.1f} us   p99 {r['without']['p99_us']:7.1f} us",
         f"  with logging:    median {r['with']['median_us']:7.1f} us   p99 {r['with']['p99_us']:7.1f} us"]
     if live:
