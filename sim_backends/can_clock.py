@@ -68,15 +68,15 @@ class RunLoops:
             if now >= tick.next:
                 if stop_event.is_set():
                     break
-                if control is not None and control.poll():
+                # the control pipe (stats, fault injection) every 16 ms: a system call a tick less
+                if control is not None and tick.ticks % 16 == 0 and control.poll():
                     serve_control(control, self, stop_event)
                 self.step(wall=True)
                 tick.done(now)
                 continue
-            if q and q[0][0] < tick.next:  # a reply: a drive's answer need not be exact to the
-                wait_until(q[0][0], fds, spin_s=0.0)  # microsecond, select's wake-up will do
-            else:
-                wait_until(tick.next, fds)
+            # no spinning before a reply or a tick: select's wake-up (tens of us late here) will
+            # do for a drive, and a spin polling the buses would take most of the slack's CPU
+            wait_until(q[0][0] if q and q[0][0] < tick.next else tick.next, fds, spin_s=0.0)
 
     def _drain_wall(self, due: float) -> None:
         """Wall clock: take every waiting frame; each frame to a motor gets its reply at ``due``."""

@@ -47,6 +47,7 @@ import numpy as np
 
 from footfall.hal.can import mit
 from footfall.hal.can.buses import _fileno, frame, open_buses, queued_send, rx_dropped
+from footfall.sim_backends import can_device_law as law
 from footfall.sim_backends.can_clock import RunLoops
 from footfall.sim_backends.can_nodes import SensorNodes
 from footfall.hal.can.config import CanConfig, can_config
@@ -130,8 +131,8 @@ class Emulator(RunLoops):
         # device state
         self.enabled = np.zeros(n, dtype=bool)
         self.zero = np.zeros(n)
-        self.cmd_p, self.cmd_v = np.zeros(n), np.zeros(n)
-        self.cmd_kp, self.cmd_kd, self.cmd_t = np.zeros(n), np.zeros(n), np.zeros(n)
+        self._cmd5 = np.zeros((5, n))  # the command registers; rows p, v, kp, kd, t as views:
+        self.cmd_p, self.cmd_v, self.cmd_kp, self.cmd_kd, self.cmd_t = self._cmd5
         self.last_cmd_t = np.full(n, -np.inf)  # device time of each motor's last command
         self.last_cmd_wall = np.full(n, -np.inf)  # wall time of it (free run's watchdog clock)
         self.armed = np.zeros(n, dtype=bool)  # watchdog armed: a command came since enter
@@ -142,6 +143,7 @@ class Emulator(RunLoops):
         self.error = np.zeros(n, dtype=np.int64)
         self.current = np.zeros(n)
         self.tau_motor = np.zeros(n)
+        self._tau = np.zeros(n)  # the law's torque before the limits
         self.timed_out = np.zeros(n, dtype=bool)
         self.got = np.zeros(n, dtype=bool)  # a command came since the last cycle
         self._got_step = np.zeros(n, dtype=bool)  # ... the ones the running cycle acts on
@@ -159,6 +161,7 @@ class Emulator(RunLoops):
         self._reply_msgs = [frame(arbitration_id=cfg.master_id, data=bytearray(self.reply_len[j]),
                                   is_extended_id=False) for j in range(n)]
         self.nodes = SensorNodes(cfg)
+        law.warm_up(self.ranges)  # compiled (or loaded) now: nothing is compiled once commands come
         self.steps = 0
         self.commands = 0
         self.specials = 0
@@ -281,48 +284,32 @@ class Emulator(RunLoops):
         if wall and not got.any():
             self.free_steps += 1  # no command came since the last tick
         if got.any():
-            r = self._rows.astype(np.int32)
             rg = self.ranges
-            tmp = np.empty(N_JOINTS)
-            for name, col, ints in (("p", self.cmd_p, (r[:, 0] << 8) | r[:, 1]),
-                                    ("v", self.cmd_v, (r[:, 2] << 4) | (r[:, 3] >> 4)),
-                                    ("kp", self.cmd_kp, ((r[:, 3] & 0xF) << 8) | r[:, 4]),
-                                    ("kd", self.cmd_kd, (r[:, 5] << 4) | (r[:, 6] >> 4)),
-                                    ("t", self.cmd_t, ((r[:, 6] & 0xF) << 8) | r[:, 7])):
-                rg.to_float(name, ints, tmp)
-                np.copyto(col, tmp, where=got)
+            law.decode_commands(self._rows, got, rg._lo5, rg._full5, rg._span5, self._cmd5)
             self.last_cmd_t[got] = self.time
             self.armed[got] |= self.enabled[got]
             if not got.all() and not wall:
                 self.partial_steps += 1
         p, v = self._motor_pos()
-        tau = self.cmd_kp * (self.cmd_p - p) + self.cmd_kd * (self.cmd_v - v) + self.cmd_t
-        if self._wall_clock:
-            since = time.monotonic() - self.last_cmd_wall
+        tau = self._tau
+        if self._wall_clock:  # the watchdog's clock
+            t_ref, last = time.monotonic(), self.last_cmd_wall
         else:
-            since = self.time - self.last_cmd_t
-        trip = self.armed & ~self.tripped & (since > self.cmd_timeout_s)
-        if trip.any():
-            self.tripped |= trip
-            self.watchdog_trips += int(np.count_nonzero(trip))
-        self.timed_out = self.tripped.copy()
-        tau = np.where(self.timed_out, -self.timeout_kd * v, tau)
-        tau[~self.enabled | (self.error != 0)] = 0.0
+            t_ref, last = self.time, self.last_cmd_t
+        self.watchdog_trips += law.law(self._cmd5, p, v, t_ref, last, self.cmd_timeout_s, self.armed,
+                                       self.tripped, self.timed_out, self.timeout_kd, self.enabled,
+                                       self.error, tau)
         if wall and self._holding is not None:
-            tau = self._hold(tau, p, v)
-        np.clip(tau, -self.t_max, self.t_max, out=tau)
-        cur = np.clip(tau / self.kt_out, -self.i_max, self.i_max)
-        tau = cur * self.kt_out
-        self.current, self.tau_motor = cur, tau
+            tau[:] = self._hold(tau, p, v)
         dt = self.cfg.period_s
-        heat = cur * cur * self.resistance - (self.temperature - self.ambient) / self.r_th
-        self.temperature += dt * heat / self.c_th
-        self.error[(self.temperature > self.temp_limit) & (self.error == 0)] = 1  # over-temperature
+        law.limits_and_heat(tau, self.t_max, self.kt_out, self.i_max, self.resistance, self.temperature,
+                            self.ambient, self.r_th, self.c_th, dt, self.temp_limit, self.error,
+                            self.current, self.tau_motor)
         cmd = self._cmd
         cmd.mode = CommandMode.NORMAL
         cmd.kp[:] = 0.0
         cmd.kd[:] = 0.0
-        np.multiply(self.direction, tau, out=cmd.tau_ff)
+        np.multiply(self.direction, self.tau_motor, out=cmd.tau_ff)
         cmd.stamp_ns = int(round(self.time * 1e9))
         if wall:
             self._service()

@@ -242,8 +242,9 @@ def emulate_main(build, robot, physics_factory=None, *, stop_event=None, ready=N
     channels or host and port, fault injection, ...). ``ready``: a Connection that gets
     ``("ok", address)`` once the devices serve, or ``("error", message)``. Raises HalError when
     a bus or an address cannot be opened. ``cpus`` and ``rt_priority`` (options too): the CPUs
-    this process runs on and its SCHED_FIFO priority, as a device with a processor of its own
-    (what was granted is in the stats' ``placement``).
+    this process runs on and its SCHED_FIFO priority, as a device with a processor of its own;
+    with a priority on the wall clock its memory is locked too (``mlockall``; what was granted is
+    in the stats' ``placement``).
     """
     from footfall.hal.rt import place
     from footfall.robots import load_robot
@@ -274,6 +275,12 @@ def emulate_main(build, robot, physics_factory=None, *, stop_event=None, ready=N
         raise
     if dev.clock == "wall":
         fine_timer_slack()
+        if placement is not None and priority is not None:
+            # the memory too, as a device's own: no page of the world (pybullet's, numpy's code
+            # included) reclaimed and faulted back in during a cycle (a proactive reclaimer,
+            # DAMON's kdamond, runs on this VM)
+            from footfall.hal.rt import mlockall
+            placement["mlockall"] = mlockall()
         # no collection pause in a device cycle: everything built so far is frozen, automatic
         # collection off, the young generation collected after a tick (WallTicker.done)
         gc.collect()

@@ -325,3 +325,57 @@ def test_bench_can_reports_the_virtual_cycle_and_the_hosts_own_share():
     assert 0 < nt["host"]["median_us"] < res["virtual"]["host"]["p99_us"] * 10
     text = format_bench(res)
     assert "no transport" in text and "bus load" in text
+
+
+def test_the_compiled_drive_law_is_the_numpy_law_bit_for_bit():
+    """sim_backends/can_device_law.py against the numpy form it replaced, on random registers,
+    states, timeouts, faults and limits (infinite current limits included)."""
+    from footfall.hal.can import mit
+    from footfall.hal.can.config import can_config
+    from footfall.sim_backends import can_device_law as law
+    cfg = can_config("pegasus", interface="virtual", channels=["a", "b", "c", "d"])
+    rg = mit.Ranges(cfg.models())
+    rng = np.random.default_rng(7)
+    n = 12
+    for trial in range(200):
+        rows = rng.integers(0, 256, (n, 8), dtype=np.uint8)
+        got = rng.random(n) < 0.7
+        cmd = rng.standard_normal((5, n))
+        ref = cmd.copy()
+        r = rows.astype(np.int32)
+        tmp = np.empty(n)
+        for f, (name, ints) in enumerate((("p", (r[:, 0] << 8) | r[:, 1]), ("v", (r[:, 2] << 4) | (r[:, 3] >> 4)),
+                                          ("kp", ((r[:, 3] & 0xF) << 8) | r[:, 4]), ("kd", (r[:, 5] << 4) | (r[:, 6] >> 4)),
+                                          ("t", ((r[:, 6] & 0xF) << 8) | r[:, 7]))):
+            rg.to_float(name, ints, tmp)
+            np.copyto(ref[f], tmp, where=got)
+        law.decode_commands(rows, got, rg._lo5, rg._full5, rg._span5, cmd)
+        assert np.array_equal(cmd, ref)
+        # the law
+        p, v = rng.standard_normal(n), rng.standard_normal(n) * 5
+        last, t_ref, timeout, kd_to = rng.random(n) * 0.1, 0.1, 0.05, 2.0
+        armed, tripped = rng.random(n) < 0.8, rng.random(n) < 0.2
+        enabled, error = rng.random(n) < 0.9, np.where(rng.random(n) < 0.1, 1, 0).astype(np.int64)
+        tripped_ref, trip = tripped.copy(), armed & ~tripped & ((t_ref - last) > timeout)
+        tripped_ref |= trip
+        tau_ref = cmd[2] * (cmd[0] - p) + cmd[3] * (cmd[1] - v) + cmd[4]
+        tau_ref = np.where(tripped_ref, -kd_to * v, tau_ref)
+        tau_ref[~enabled | (error != 0)] = 0.0
+        tau, timed_out = np.empty(n), np.zeros(n, dtype=bool)
+        trips = law.law(cmd, p, v, t_ref, last, timeout, armed, tripped, timed_out, kd_to, enabled, error, tau)
+        assert trips == int(trip.sum()) and np.array_equal(tripped, tripped_ref) and np.array_equal(timed_out, tripped_ref)
+        assert np.array_equal(tau, tau_ref)
+        # limits and heat
+        t_max, kt = rng.random(n) * 5 + 0.5, rng.random(n) + 0.5
+        i_max = np.where(rng.random(n) < 0.3, np.inf, rng.random(n) * 3 + 0.1)
+        res, temp = rng.random(n), 25 + rng.random(n) * 90
+        err_ref, temp_ref = error.copy(), temp.copy()
+        x = np.clip(tau * 3, -t_max, t_max)
+        cur_ref = np.clip(x / kt, -i_max, i_max)
+        heat = cur_ref * cur_ref * res - (temp_ref - 25.0) / 1.5
+        temp_ref += 1e-3 * heat / 150.0
+        err_ref[(temp_ref > 100.0) & (err_ref == 0)] = 1
+        cur, tm = np.empty(n), np.empty(n)
+        law.limits_and_heat(tau * 3, t_max, kt, i_max, res, temp, 25.0, 1.5, 150.0, 1e-3, 100.0, error, cur, tm)
+        assert np.array_equal(cur, cur_ref) and np.array_equal(tm, cur_ref * kt)
+        assert np.array_equal(temp, temp_ref) and np.array_equal(error, err_ref)

@@ -1,0 +1,90 @@
+"""The emulated MIT-mode drives' arithmetic for all motors at once, compiled: the newest command
+frames decoded into the command registers, the on-device law with its watchdog, the torque and
+current limits and the winding's heating. One call each per device cycle instead of some sixty
+numpy calls on 12-element arrays (most of a device cycle's own Python time).
+
+Bit for bit what the numpy form gave (tests/test_can_frames.py holds the decode to
+``mit.Ranges.to_float`` and the law to its numpy reference): float32 in the firmware's order for
+the decode, float64 and numpy's order of operations for the law; ``np.clip``'s semantics."""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def decode_commands(rows, got, lo, full, span, cmd) -> None:
+    """rows: (n, 8) uint8 command payloads; cmd: (5, n) float64 registers (p, v, kp, kd, t),
+    written where ``got``. lo, span: (5, n) float32; full: (5, 1) float32."""
+    n = rows.shape[0]
+    for j in range(n):
+        if not got[j]:
+            continue
+        r0, r1, r2, r3 = np.int32(rows[j, 0]), np.int32(rows[j, 1]), np.int32(rows[j, 2]), np.int32(rows[j, 3])
+        r4, r5, r6, r7 = np.int32(rows[j, 4]), np.int32(rows[j, 5]), np.int32(rows[j, 6]), np.int32(rows[j, 7])
+        ints = ((r0 << 8) | r1, (r2 << 4) | (r3 >> 4), ((r3 & 0xF) << 8) | r4,
+                (r5 << 4) | (r6 >> 4), ((r6 & 0xF) << 8) | r7)
+        for f in range(5):
+            x = np.float32(ints[f])
+            x = x * span[f, j]
+            x = x / full[f, 0]
+            x = x + lo[f, j]
+            cmd[f, j] = np.float64(x)
+
+
+@njit(cache=True)
+def law(cmd, p, v, t_ref, last_cmd, timeout_s, armed, tripped, timed_out, timeout_kd, enabled, error,
+        tau) -> int:
+    """The PD law on each motor's newest command into ``tau``; a motor armed and silent for more
+    than ``timeout_s`` (``t_ref - last_cmd``) trips its watchdog (brakes: -timeout_kd v); a
+    disabled or faulted motor gives 0. Returns the motors that tripped now."""
+    n = p.shape[0]
+    trips = 0
+    for j in range(n):
+        x = cmd[2, j] * (cmd[0, j] - p[j]) + cmd[3, j] * (cmd[1, j] - v[j]) + cmd[4, j]
+        if armed[j] and not tripped[j] and (t_ref - last_cmd[j]) > timeout_s:
+            tripped[j] = True
+            trips += 1
+        timed_out[j] = tripped[j]
+        if timed_out[j]:
+            x = -timeout_kd * v[j]
+        if not enabled[j] or error[j] != 0:
+            x = 0.0
+        tau[j] = x
+    return trips
+
+
+@njit(cache=True)
+def limits_and_heat(tau, t_max, kt_out, i_max, resistance, temperature, ambient, r_th, c_th, dt,
+                    temp_limit, error, current, tau_motor) -> None:
+    """Clip the torque to ``t_max`` and its current to ``i_max`` (the torque follows the current),
+    heat the winding by one cycle; over ``temp_limit`` a motor without an error gets error 1."""
+    n = tau.shape[0]
+    for j in range(n):
+        x = tau[j]
+        if x < -t_max[j]:
+            x = -t_max[j]
+        if x > t_max[j]:
+            x = t_max[j]
+        c = x / kt_out[j]
+        if c < -i_max[j]:
+            c = -i_max[j]
+        if c > i_max[j]:
+            c = i_max[j]
+        current[j] = c
+        tau_motor[j] = c * kt_out[j]
+        heat = c * c * resistance[j] - (temperature[j] - ambient) / r_th
+        temperature[j] += dt * heat / c_th
+        if temperature[j] > temp_limit and error[j] == 0:
+            error[j] = 1
+
+
+def warm_up(ranges) -> None:
+    """Compile (or load from the cache) the three kernels on scratch arrays of the real types."""
+    n = ranges.n
+    z, b, e = np.zeros(n), np.zeros(n, dtype=np.bool_), np.zeros(n, dtype=np.int64)
+    decode_commands(np.zeros((n, 8), dtype=np.uint8), b, ranges._lo5, ranges._full5, ranges._span5,
+                    np.zeros((5, n)))
+    law(np.zeros((5, n)), z, z, 0.0, z.copy(), 0.05, b.copy(), b.copy(), b.copy(), 1.0, b.copy(), e, z.copy())
+    limits_and_heat(z.copy(), z + 1.0, z + 1.0, z + 1.0, z, z + 25.0, 25.0, 1.5, 150.0, 1e-3, 100.0, e.copy(),
+                    z.copy(), z.copy())
