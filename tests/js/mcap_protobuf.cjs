@@ -4,24 +4,12 @@
 // int64 as strings, bytes as base64).
 // Run: NODE_PATH=<dir>/node_modules node tests/js/mcap_protobuf.cjs FILE.mcap
 // (<dir>: npm install @mcap/core @mcap/support protobufjs there; FOOTFALL_NPM_DIR in the tests).
-const fs = require("fs");
 const protobuf = require("protobufjs");
 const descriptor = require("protobufjs/ext/descriptor");
-const { McapIndexedReader } = require("@mcap/core");
-const { loadDecompressHandlers } = require("@mcap/support");
+const { openIndexed } = require("./open_mcap.cjs");
 
 async function main(path) {
-  const fd = await fs.promises.open(path, "r");
-  const size = (await fd.stat()).size;
-  const readable = {
-    size: async () => BigInt(size),
-    read: async (offset, length) => {
-      const buf = Buffer.alloc(Number(length));
-      await fd.read(buf, 0, Number(length), Number(offset));
-      return new Uint8Array(buf.buffer, buf.byteOffset, buf.byteLength);
-    },
-  };
-  const reader = await McapIndexedReader.Initialize({ readable, decompressHandlers: await loadDecompressHandlers() });
+  const { reader, close } = await openIndexed(path);
   const types = new Map();
   const out = {};
   for await (const m of reader.readMessages()) {
@@ -39,7 +27,7 @@ async function main(path) {
     t.count += 1;
   }
   console.log(JSON.stringify(out));
-  await fd.close();
+  await close();
 }
 
 main(process.argv[2]).catch((e) => { console.error(String(e && e.stack ? e.stack : e)); process.exit(1); });

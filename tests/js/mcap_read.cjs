@@ -2,22 +2,10 @@
 // and print what it finds as JSON: message count per topic, schemas, attachments, metadata.
 // Run: NODE_PATH=<dir>/node_modules node tests/js/mcap_read.cjs FILE.mcap
 // (<dir>: npm install @mcap/core @mcap/support there; tests/test_run_log.py reads FOOTFALL_NPM_DIR).
-const fs = require("fs");
-const { McapIndexedReader } = require("@mcap/core");
-const { loadDecompressHandlers } = require("@mcap/support");
+const { openIndexed } = require("./open_mcap.cjs");
 
 async function main(path) {
-  const fd = await fs.promises.open(path, "r");
-  const size = (await fd.stat()).size;
-  const readable = {
-    size: async () => BigInt(size),
-    read: async (offset, length) => {
-      const buf = Buffer.alloc(Number(length));
-      await fd.read(buf, 0, Number(length), Number(offset));
-      return new Uint8Array(buf.buffer, buf.byteOffset, buf.byteLength);
-    },
-  };
-  const reader = await McapIndexedReader.Initialize({ readable, decompressHandlers: await loadDecompressHandlers() });
+  const { reader, close } = await openIndexed(path);
   const topics = {};
   let messages = 0;
   let minLog = null;
@@ -37,7 +25,7 @@ async function main(path) {
   console.log(JSON.stringify({ messages, topics, schemas, attachments, metadata,
     statistics: reader.statistics ? Number(reader.statistics.messageCount) : null,
     min_log_ns: minLog === null ? null : minLog.toString(), max_log_ns: maxLog === null ? null : maxLog.toString() }));
-  await fd.close();
+  await close();
 }
 
 main(process.argv[2]).catch((e) => { console.error(String(e && e.message ? e.message : e)); process.exit(1); });
