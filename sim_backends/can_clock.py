@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import time
 
-from footfall.hal.can.buses import _fileno, wait_any
+from footfall.hal.can.buses import wait_any
 from footfall.sim_backends.emulator_process import WallTicker, serve_control, wait_until
 
 
@@ -53,9 +53,7 @@ class RunLoops:
         every frame to a motor answered ``reply_latency_s`` after it came."""
         self._wall_clock = True
         self._start_hold()
-        fds = [_fileno(b) for b in self.buses]
-        if any(fd is None for fd in fds):
-            fds = None  # python-can virtual: no descriptor to wait on
+        fds = self._fds  # None for python-can virtual: no descriptor to wait on
         lat = self.reply_latency_s
         q = self._due
         tick = self.ticker = WallTicker(self.cfg.period_s, self.max_catchup)

@@ -3,7 +3,7 @@ frames decoded into the command registers, the on-device law with its watchdog, 
 current limits and the winding's heating. One call each per device cycle instead of some sixty
 numpy calls on 12-element arrays (most of a device cycle's own Python time).
 
-Bit for bit what the numpy form gave (tests/test_can_frames.py holds the decode to
+Bit for bit what the numpy form gave (tests/test_can_bus.py holds the decode to
 ``mit.Ranges.to_float`` and the law to its numpy reference): float32 in the firmware's order for
 the decode, float64 and numpy's order of operations for the law; ``np.clip``'s semantics."""
 from __future__ import annotations

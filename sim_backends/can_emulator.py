@@ -311,8 +311,6 @@ class Emulator(RunLoops):
         cmd.kd[:] = 0.0
         np.multiply(self.direction, self.tau_motor, out=cmd.tau_ff)
         cmd.stamp_ns = int(round(self.time * 1e9))
-        if wall:
-            self._service()
         self._apply(cmd)
         if wall:
             self._service()

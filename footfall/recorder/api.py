@@ -128,11 +128,12 @@ class Recorder:
     def _await_live(self) -> None:
         """The writer's first line: the address its WebSocket server listens on."""
         line = self._proc.stdout.readline()
+        reply = None
         try:
             reply = json.loads(line)
             self.live_address = reply["live"]
         except (ValueError, KeyError, TypeError):
-            why = reply.get("live_error", "") if isinstance(locals().get("reply"), dict) else ""
+            why = reply.get("live_error", "") if isinstance(reply, dict) else ""
             self._proc.stdin.close()
             self._proc.wait()
             self._proc.stdout.close()
