@@ -119,12 +119,19 @@ def _prepare(opt: RunOptions):
     return opt, cfg, model, terrain, goal, faults
 
 
+DEVICE_PROCESS_BACKENDS = ("can-udp", "socketcan", "ethercat-udp")  # --realtime: devices in a process of their own
+
+
 def _placement(opt) -> tuple:
     """``--realtime``: (the control loop's CPU, the emulator's options). The loop gets a CPU of
     its own (``--cpu``, by default the last one); this process is moved to the other CPUs first,
-    so that everything it forks (the emulated devices, the planner, the log writer) runs there,
-    and the emulated devices get SCHED_FIFO below the loop's priority, as hardware with a
-    processor of its own. Lock-step: no placement."""
+    so that everything it forks (the planner, the log writer) runs there. Emulated devices in
+    a process of their own get SCHED_FIFO below the loop's priority and the lowest other CPU to
+    themselves, as hardware with a processor of its own: the host's helpers go to the remaining
+    CPUs, or with only two CPUs to the loop's (below its priority, in its slack). Nothing else
+    may be runnable on the devices' CPU: Linux (6.12 on) runs waiting normal tasks for up to
+    50 ms in each second on a CPU that real-time tasks keep busy (its fair server), and the
+    devices' clock would stall that long. Lock-step: no placement."""
     emulator = dict(opt.emulator)
     from footfall.hal import rt
     allowed = rt.allowed_cpus()
@@ -134,7 +141,11 @@ def _placement(opt) -> tuple:
         return opt.cpu, emulator
     host_cpu, others = rt.split_cpus(opt.cpu)
     if others:
-        rt.pin(others)
-        emulator.setdefault("cpus", sorted(others))
+        devices, helpers = others, others
+        if opt.backend in DEVICE_PROCESS_BACKENDS and "cpus" not in emulator:
+            devices = {min(others)}
+            helpers = (others - devices) or {host_cpu}
+        rt.pin(helpers)
+        emulator.setdefault("cpus", sorted(devices))
     emulator.setdefault("rt_priority", rt.DEVICE_PRIORITY)
     return host_cpu, emulator

@@ -1,8 +1,23 @@
 """The CAN emulator's two clocks: lock-step (a full set of commands, or a partial one after the
 gather window, steps the physics) and the devices' own wall clock (a cycle every period on
-absolute deadlines, every motor frame answered after its reply latency)."""
+absolute deadlines, every motor frame answered after its reply latency).
+
+On the wall clock with buses that have a descriptor (udp_multicast, socketcan) the drives'
+frames are taken and answered by a *bus thread* of their own (``Emulator(bus_thread=True)``,
+the default), as each real drive has a processor beside the physics: a reply never waits for a
+physics step (0.1-0.6 ms of Python and pybullet) and a world that falls behind slows the world,
+not the wire. The bus thread does all bus I/O (replies, the sensor nodes' frames after each
+step); a lock guards the commands, the state the replies carry and the buses. The interpreter's
+switch interval drops to 0.1 ms in this process so that the bus thread gets the interpreter
+within a tenth of a millisecond of a frame (5 ms by default), and under SCHED_FIFO the bus
+thread runs one priority above the physics.
+"""
 from __future__ import annotations
 
+import os
+import select
+import sys
+import threading
 import time
 
 from footfall.hal.can.buses import wait_any
@@ -53,6 +68,9 @@ class RunLoops:
         every frame to a motor answered ``reply_latency_s`` after it came."""
         self._wall_clock = True
         self._start_hold()
+        if self.bus_thread and self._fds is not None:
+            self._run_wall_threaded(stop_event, control)
+            return
         fds = self._fds  # None for python-can virtual: no descriptor to wait on
         lat = self.reply_latency_s
         q = self._due
@@ -75,6 +93,86 @@ class RunLoops:
             # no spinning before a reply or a tick: select's wake-up (tens of us late here) will
             # do for a drive, and a spin polling the buses would take most of the slack's CPU
             wait_until(q[0][0] if q and q[0][0] < tick.next else tick.next, fds, spin_s=0.0)
+
+    SWITCH_INTERVAL_S = 1e-4  # the bus thread waits at most this for the interpreter
+
+    def _run_wall_threaded(self, stop_event, control) -> None:
+        """The physics on this thread's clock, the buses on a thread of their own."""
+        wake_r, wake_w = os.pipe()
+        os.set_blocking(wake_r, False)
+        os.set_blocking(wake_w, False)
+
+        def wake():
+            try:
+                os.write(wake_w, b"x")
+            except BlockingIOError:  # already woken: the pipe is full
+                pass
+        done = threading.Event()
+        self._lock, self._wake = threading.Lock(), wake
+        interval = sys.getswitchinterval()
+        sys.setswitchinterval(self.SWITCH_INTERVAL_S)
+        bus = threading.Thread(target=self._serve_buses, args=(done, wake_r), name="footfall-drives", daemon=True)
+        tick = self.ticker = WallTicker(self.cfg.period_s, self.max_catchup)
+        bus.start()
+        mono, sleep = time.monotonic, time.sleep
+        try:
+            while True:
+                now = mono()
+                if now >= tick.next:
+                    if stop_event.is_set():
+                        break
+                    if control is not None and tick.ticks % 16 == 0 and control.poll():
+                        serve_control(control, self, stop_event)
+                    self.step(wall=True)
+                    tick.done(now)
+                    continue
+                sleep(tick.next - now)
+        finally:
+            done.set()
+            wake()
+            bus.join(5.0)
+            sys.setswitchinterval(interval)
+            self._lock = self._wake = None
+            os.close(wake_r)
+            os.close(wake_w)
+
+    def _publish(self, frame) -> None:
+        """The end of a physics step on the bus thread's clock: its state for the replies from
+        now on, its sensor frames for the bus thread to send."""
+        with self._lock:
+            self.frame, self._raw = frame, None
+            self._sensors_due = True
+        self.time += self.cfg.period_s
+        self.steps += 1
+        self._wake()
+
+    def _serve_buses(self, done, wake_r) -> None:
+        """The bus thread: take the frames as they come, answer each when it is due, send the
+        sensor frames of each physics step."""
+        try:  # one priority above the physics where it runs at a real-time priority
+            if os.sched_getscheduler(0) == os.SCHED_FIFO:
+                prio = os.sched_getparam(0).sched_priority
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(min(prio + 1, 99)))
+        except (AttributeError, OSError):  # pragma: no cover - not Linux, or not permitted
+            pass
+        fds = list(self._fds) + [wake_r]
+        lock, q = self._lock, self._due
+        mono, sel = time.monotonic, select.select
+        while not done.is_set():
+            with lock:
+                now = mono()
+                self._drain_wall(now + self.reply_latency_s)
+                if q and q[0][0] <= now:
+                    self._send_due(now)
+                if self._sensors_due:
+                    self._sensors_due = False
+                    self._send_sensors()
+                wait = q[0][0] - mono() if q else 0.002
+            if wait > 0 and wake_r in sel(fds, (), (), wait)[0]:
+                try:
+                    os.read(wake_r, 4096)
+                except BlockingIOError:  # pragma: no cover
+                    pass
 
     def _drain_wall(self, due: float) -> None:
         """Wall clock: take every waiting frame; each frame to a motor gets its reply at ``due``."""

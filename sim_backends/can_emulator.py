@@ -71,13 +71,14 @@ class Emulator(RunLoops):
                  ambient_c: float = 25.0, thermal_resistance: float = 1.5, thermal_capacity: float = 150.0,
                  temp_limit_c: float = 100.0, free_run: bool | None = None, clock: str | None = None,
                  reply_latency_s: float = DEFAULT_REPLY_LATENCY_S, max_catchup: int = DEFAULT_MAX_CATCHUP,
-                 hold_until_enabled: bool = True, hold_kp=None, hold_kd=None):
+                 hold_until_enabled: bool = True, hold_kp=None, hold_kd=None, bus_thread: bool = True):
         """``clock``: ``"wall"`` (default) or ``"stepped"`` for :meth:`run_forever` (``free_run``
         is its older name: True wall, False stepped); :meth:`poll` is lock-step whatever it is.
         ``reply_latency_s``: on the wall clock, how long after a command frame its reply goes.
         ``hold_until_enabled`` (wall clock): each joint is held where it started (PD
         ``hold_kp``, ``hold_kd``, default the robot's stance gains) until its motor's first
-        command after enter-motor-mode."""
+        command after enter-motor-mode. ``bus_thread`` (wall clock, buses with a descriptor): frames
+        are taken and answered by a thread of their own, never behind a physics step (``can_clock``)."""
         cfg.validate()
         self.cfg = cfg
         self.physics = physics
@@ -151,6 +152,8 @@ class Emulator(RunLoops):
         self._rowbuf = memoryview(self._rows).cast("B")
         self._reply_now: list = []
         self._raw = None  # the 12 replies' payloads for the current state (None: pack anew)
+        # wall clock with a bus thread: its lock (commands, state, buses) and its wake-up
+        self.bus_thread, self._lock, self._wake, self._sensors_due = bus_thread, None, None, False
         self._cmd = JointCommand()
         self.time = 0.0  # device (= physics) time [s]
         # the world behind the devices: without the HAL edge's checks (it must never latch; the
@@ -278,6 +281,9 @@ class Emulator(RunLoops):
         (lock-step) the replies of the commanded motors. ``wall``: a tick of the wall clock
         (replies go on their own; held joints stay held)."""
         got = self._got_step
+        lock = self._lock  # the wall clock's bus thread (None: this thread does the bus I/O)
+        if lock is not None:
+            lock.acquire()
         got[:] = self.got  # the commands of this cycle: frames taken during it count for the next
         self.got[:] = False
         self._first_cmd_wall = None
@@ -290,6 +296,8 @@ class Emulator(RunLoops):
             self.armed[got] |= self.enabled[got]
             if not got.all() and not wall:
                 self.partial_steps += 1
+        if lock is not None:
+            lock.release()
         p, v = self._motor_pos()
         tau = self._tau
         if self._wall_clock:  # the watchdog's clock
@@ -312,6 +320,9 @@ class Emulator(RunLoops):
         np.multiply(self.direction, self.tau_motor, out=cmd.tau_ff)
         cmd.stamp_ns = int(round(self.time * 1e9))
         self._apply(cmd)
+        if lock is not None:  # the bus thread answers from the new state on, sends its sensor frames
+            self._publish(self._sense())
+            return
         if wall:
             self._service()
         self.frame = self._sense()

@@ -70,6 +70,7 @@ class WallTicker:
         self.max_catchup = int(max_catchup)
         self.t0 = time.monotonic() if now is None else now
         self._cpu0 = time.thread_time()  # the devices' thread's CPU time: how busy its clock keeps it
+        self._proc0 = time.process_time()  # ... and the whole process's (a bus thread's included)
         self.next = self.t0 + self.period
         self.ticks = 0
         self.overruns = 0
@@ -115,7 +116,8 @@ class WallTicker:
         return {"ticks": self.ticks, "overruns": self.overruns, "skipped_ticks": self.skipped,
                 "tick_late_p50_us": float(np.median(v)), "tick_late_p99_us": float(np.percentile(v, 99)),
                 "tick_late_max_us": self.late_max * 1e6,
-                "busy_pct": 100.0 * (time.thread_time() - self._cpu0) / max(1e-9, time.monotonic() - self.t0)}
+                "busy_pct": 100.0 * (time.thread_time() - self._cpu0) / max(1e-9, time.monotonic() - self.t0),
+                "process_busy_pct": 100.0 * (time.process_time() - self._proc0) / max(1e-9, time.monotonic() - self.t0)}
 
 
 def wait_until(t: float, fds=None, spin_s: float = SPIN_S) -> None:

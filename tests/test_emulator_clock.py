@@ -126,6 +126,64 @@ def test_free_running_motor_answers_every_command_frame_after_its_latency(latenc
         assert (np.array(answers[:-1]) > np.array(sent[1:])).mean() > 0.5
 
 
+class _SlowPhysics(IntegratorPhysics):
+    """A physics step of 8 ms of Python (holding the interpreter, as pybullet's step does)."""
+
+    def _write(self, cmd):
+        super()._write(cmd)
+        t = time.perf_counter()
+        while time.perf_counter() - t < 0.008:
+            pass
+
+
+def test_a_reply_never_waits_for_a_slow_physics_step():
+    """On the wall clock the drives' frames have a thread of their own (as each real drive has a
+    processor beside the physics): with a physics step of 8 ms a command sent every 1 ms is still
+    answered after its latency plus a fraction of a millisecond, not when the step is over (the
+    devices' loop alone: ~4 ms median, up to 8)."""
+    chans = _channels()
+    emu = spawn(can_devices, "pegasus", _SlowPhysics, start_method="fork", timeout=30.0, channels=chans,
+                interface="udp_multicast", clock="wall", cmd_timeout_s=0.5)
+    cfg = can_config("pegasus", interface="udp_multicast", channels=chans, udp_lean=False)
+    bus = open_bus(cfg, 0)
+    mid = int(cfg.motor_id[0])
+    import can
+    z = np.zeros(12)
+    raw = mit.Ranges(cfg.models()).pack_commands(z, z, z, np.full(12, 0.5), z)
+    enter = can.Message(arbitration_id=mid, data=mit.ENTER_MOTOR_MODE, is_extended_id=False)
+    cmd = can.Message(arbitration_id=mid, data=raw[:8], is_extended_id=False)
+
+    def replies(t_end, out):
+        while (rem := t_end - time.perf_counter()) > 0:
+            msg = bus.recv(rem)
+            if msg is not None and msg.arbitration_id == cfg.master_id and msg.data and msg.data[0] == mid:
+                out.append(msg.timestamp)
+    try:
+        got = []
+        for _ in range(50):
+            bus.send(enter)
+            replies(time.perf_counter() + 0.1, got)
+            if got:
+                break
+        assert got, "the motor never answered enter-motor-mode"
+        replies(time.perf_counter() + 0.05, got)
+        sent, answers = [], []
+        t0 = time.perf_counter() + 0.002
+        for k in range(N_CMDS):
+            replies(t0 + k * 1e-3, answers)
+            bus.send(cmd)
+            sent.append(time.time())
+        replies(time.perf_counter() + 0.2, answers)
+        st = emu.stats()
+    finally:
+        bus.shutdown()
+        emu.stop()
+    assert len(answers) == N_CMDS, (len(answers), st)
+    lat = np.array(answers) - np.array(sent)
+    print(f"8 ms physics steps: reply latency median {np.median(lat) * 1e6:.0f} us, max {lat.max() * 1e6:.0f} us")
+    assert np.median(lat) < DEFAULT_REPLY_LATENCY_S + 0.002, lat
+
+
 # --------------------------------------------------------------------------- physics does not wait
 def test_free_running_physics_advances_without_commands_and_the_watchdog_damps():
     t_ns = mp.get_context("fork").RawValue("q", 0)

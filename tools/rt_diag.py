@@ -59,6 +59,6 @@ c = r["control"]; print("overruns", c["overruns"], "of", c["ticks_1khz"], "realt
 print("read  ", q(rd)); print("tick  ", q(us)); print("write ", q(wr)); print("r+t+w ", q(tot)); print("jitter", q(jit))
 print("bus", {k: r.get("bus", {}).get(k) for k in ("missing", "late", "tx", "rx")})
 e = r.get("bus", {}).get("emulator", {})
-print("emulator", {k: e.get(k) for k in ("placement", "ticks", "overruns", "skipped_ticks", "tick_late_p50_us", "tick_late_p99_us", "tick_late_max_us", "reply_late_p50_us", "reply_late_p99_us", "steps", "busy_pct")})
+print("emulator", {k: e.get(k) for k in ("placement", "ticks", "overruns", "skipped_ticks", "tick_late_p50_us", "tick_late_p99_us", "tick_late_max_us", "reply_late_p50_us", "reply_late_p99_us", "steps", "busy_pct", "process_busy_pct")})
 if os.environ.get("EPROF"):
     emuprof.report()
