@@ -262,7 +262,7 @@ class CanRobot(RobotInterface):
                 j = bs.reply_map.get(mid)
                 name = f" ({JOINT_NAMES[j]})" if j is not None else ""
                 self.latch(f"two devices answer as motor id {mid} on bus {bs.channel}{name}: a reply "
-                           f"without a pending request")
+                           f"without a pending request (or a drive answering more than a cycle late)")
             fs = bs.foreign_sources()
             if fs != self._fsrc_seen[b]:
                 self._fsrc_seen[b] = fs
