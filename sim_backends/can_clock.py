@@ -82,17 +82,23 @@ class RunLoops:
             if q and q[0][0] <= now:
                 self._send_due(now)
             if now >= tick.next:
-                if stop_event.is_set():
+                if not self._tick(tick, now, stop_event, control):
                     break
-                # the control pipe (stats, fault injection) every 16 ms: a system call a tick less
-                if control is not None and tick.ticks % 16 == 0 and control.poll():
-                    serve_control(control, self, stop_event)
-                self.step(wall=True)
-                tick.done(now)
                 continue
             # no spinning before a reply or a tick: select's wake-up (tens of us late here) will
             # do for a drive, and a spin polling the buses would take most of the slack's CPU
             wait_until(q[0][0] if q and q[0][0] < tick.next else tick.next, fds, spin_s=0.0)
+
+    def _tick(self, tick, now: float, stop_event, control) -> bool:
+        """One device cycle of the wall clock that began at ``now``; False: stop instead."""
+        if stop_event.is_set():
+            return False
+        # the control pipe (stats, fault injection) every 16 ms: a system call a tick less
+        if control is not None and tick.ticks % 16 == 0 and control.poll():
+            serve_control(control, self, stop_event)
+        self.step(wall=True)
+        tick.done(now)
+        return True
 
     SWITCH_INTERVAL_S = 1e-4  # the bus thread waits at most this for the interpreter
 
@@ -119,12 +125,8 @@ class RunLoops:
             while True:
                 now = mono()
                 if now >= tick.next:
-                    if stop_event.is_set():
+                    if not self._tick(tick, now, stop_event, control):
                         break
-                    if control is not None and tick.ticks % 16 == 0 and control.poll():
-                        serve_control(control, self, stop_event)
-                    self.step(wall=True)
-                    tick.done(now)
                     continue
                 sleep(tick.next - now)
         finally:
