@@ -15,6 +15,27 @@ it (something is there that was not seen before), one far *below* it is ignored 
 or the side of an obstacle), anything else is fused by the scalar Kalman update
 
     h <- (s2 z + var h) / (s2 + var),   s2 <- s2 var / (s2 + var).
+
+Marks. One height per cell cannot hold both levels of an edge that crosses the cell (a yawed
+step's edge cuts its cells at every angle), so every cell also counts its returns and sums
+their heights, squared heights and variances (every point that fell in it, the lower level
+included, also those a measurement far above has since replaced). A cell is
+*marked* (``marked_cells()``, ``HeightMap.marked``) when
+
+- its returns spread more than the range noise explains: ``sqrt(max(S - V, 0)) >
+  level_std``, with ``S`` the variance of the returns' heights and ``V`` their mean variance
+  (two levels ``d`` apart, a share ``p`` of the returns on one of them, spread by
+  ``d sqrt(p (1 - p))``: the default 1.5 cm marks a 10 cm step's cell from a 2.3 % share of the
+  other level on, a 5 cm one's from 10 %), or
+- an observed neighbour (8-neighbourhood) differs from it by more than ``level_gap`` and by
+  more than ``gate`` sigmas of the two cells' variances: at 1 cm cells a step's vertical face
+  is seen by one scan line at one height per cell, so the cells an edge crosses rarely see both
+  levels themselves; they read a height between the two, and their neighbours tell, or
+- it got fewer than ``min_returns`` returns.
+
+A hole filled by ``height_map(fill_holes=k)`` is marked when the cells it is filled from spread
+by more than ``level_std`` (it lies between two levels). The footstep planner never puts a
+foot on a marked cell (``planning/footsteps.py``).
 """
 from __future__ import annotations
 
@@ -39,6 +60,12 @@ class ElevationMapParams:
     z_min: float = -5.0  # world heights accepted
     z_max: float = 5.0
     exclude_radius: float = 0.0  # m: ignore points this close (horizontally) to the base
+    # marks (see the module docstring): a cell whose returns' heights spread (std) more than
+    # their noise explains by over level_std, or whose neighbour differs from it by over
+    # level_gap, holds two levels; one with fewer than min_returns returns is too thinly seen
+    level_std: float = 0.015  # m
+    level_gap: float = 0.04  # m: a neighbour this much higher or lower (and beyond ``gate`` sigmas)
+    min_returns: int = 1
 
 
 def scan_points(scan: LidarScan, base_pose=None, range_min: float = 0.0, range_max: float | None = None):
@@ -73,6 +100,12 @@ class ElevationMapper:
         self.shape = (int(shape[0]), int(shape[1]))
         self.h = np.full(self.shape, np.nan)
         self.var = np.full(self.shape, np.inf)
+        # per cell, over all its returns: count, sum of heights, of squared heights, of the
+        # points' variances (the marks)
+        self.returns = np.zeros(self.shape, dtype=np.int64)
+        self.zsum = np.zeros(self.shape)
+        self.z2sum = np.zeros(self.shape)
+        self.vsum = np.zeros(self.shape)
         self.n_points = 0
         self.n_scans = 0
         self.rejected = 0  # non-finite points or poses
@@ -138,6 +171,11 @@ class ElevationMapper:
         i, j, z, var = i[inside], j[inside], pts[inside, 2], var[inside]
         cell = i * ny + j
         ncell = nx * ny
+        # 0. every return of the scan, for the marks (the lower level of an edge cell included)
+        cnt = np.bincount(cell, minlength=ncell)
+        s1 = np.bincount(cell, weights=z, minlength=ncell)
+        s2 = np.bincount(cell, weights=z * z, minlength=ncell)
+        sv = np.bincount(cell, weights=var, minlength=ncell)
         # 1. per cell, drop points well below the scan's highest point in that cell
         zmax = np.full(ncell, -np.inf)
         np.maximum.at(zmax, cell, z)
@@ -167,6 +205,10 @@ class ElevationMapper:
         vn[f] = np.maximum(v0[f] * vm[f] / (v0[f] + vm[f]), pm.min_variance)
         hf[touched] = hn
         vf[touched] = vn
+        # the marks' sums (kept when a measurement far above replaces the estimate: a cell that
+        # was seen low and is now seen high holds two levels)
+        for acc, scan_sum in ((self.returns, cnt), (self.zsum, s1), (self.z2sum, s2), (self.vsum, sv)):
+            acc.reshape(-1)[touched] += scan_sum[touched].astype(acc.dtype)
         self.n_points += int(len(z))
         return int(len(z))
 
@@ -180,19 +222,55 @@ class ElevationMapper:
     def observed(self) -> np.ndarray:
         return np.isfinite(self.h)
 
+    def level_spread(self) -> np.ndarray:
+        """(nx, ny) std [m] of each cell's returns beyond their noise (0 where none)."""
+        n = np.maximum(self.returns, 1)
+        mean = self.zsum / n
+        excess = self.z2sum / n - mean * mean - self.vsum / n
+        return np.sqrt(np.maximum(excess, 0.0))
+
+    def marked_cells(self) -> np.ndarray:
+        """(nx, ny) bool: observed cells that hold two levels or got too few returns."""
+        pm = self.params
+        seen = self.observed
+        two = (self.level_spread() > pm.level_std) | _step_to_neighbour(self.h, self.var, pm.level_gap, pm.gate)
+        return seen & (two | (self.returns < pm.min_returns))
+
     def height_map(self, fill: float | None = None, fill_holes: int = 0) -> HeightMap:
-        """The map as a HeightMap. Unobserved cells are NaN (variance inf) unless ``fill``.
+        """The map as a HeightMap, with its marks. Unobserved cells are NaN (variance inf) unless
+        ``fill``.
 
         ``fill_holes=k`` first fills an unobserved cell from the observed cells within k cells
-        (their mean height, variance widened by their spread plus one resolution squared).
+        (their mean height, variance widened by their spread plus one resolution squared); such a
+        cell is marked when that spread exceeds ``level_std``.
         """
         h, v = self.h.copy(), self.var.copy()
+        marked = self.marked_cells()
         if fill_holes > 0:
-            h, v = _fill_holes(h, v, fill_holes, self.params.resolution)
+            h, v, hole, spread = _fill_holes(h, v, fill_holes, self.params.resolution)
+            marked |= hole & (spread > self.params.level_std ** 2)
         if fill is not None:
             miss = ~np.isfinite(h)
             h[miss] = fill
-        return HeightMap(heights=h, resolution=self.params.resolution, origin=self.origin, variance=v)
+        return HeightMap(heights=h, resolution=self.params.resolution, origin=self.origin, variance=v,
+                         marked=marked)
+
+
+def _step_to_neighbour(h, v, gap, gate):
+    """(nx, ny) bool: cells with an observed 8-neighbour more than ``gap`` and ``gate`` sigmas away."""
+    nx, ny = h.shape
+    hp = np.pad(h, 1, constant_values=np.nan)
+    vp = np.pad(v, 1, constant_values=np.inf)
+    out = np.zeros(h.shape, dtype=bool)
+    with np.errstate(invalid="ignore"):
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                if di == 0 and dj == 0:
+                    continue
+                sl = (slice(1 + di, 1 + di + nx), slice(1 + dj, 1 + dj + ny))
+                d = np.abs(hp[sl] - h)
+                out |= (d > gap) & (d > gate * np.sqrt(vp[sl] + v))
+    return out
 
 
 def _fill_holes(h, v, k, res):
@@ -217,4 +295,4 @@ def _fill_holes(h, v, k, res):
     v = v.copy()
     h[hole] = mean[hole]
     v[hole] = spread[hole] + res ** 2
-    return h, v
+    return h, v, hole, spread

@@ -42,9 +42,32 @@ def lidar_survey(opt, model, backend, est, terrain, truth, start_body):
     return hm, info
 
 
+def standing_survey(cfg, terrain, seed: int = 0, params=None):
+    """The lidar map of one rotation from the robot standing still at the terrain's start, its
+    pose the simulator's truth (the mapping alone, without the estimator or the walk's settling):
+    ``(mapper, start x)``. ``footfall map-check`` and the map tests use it."""
+    from footfall.estimation.elevation_map import ElevationMapParams, ElevationMapper
+    from footfall.robots.model import RobotModel
+    from footfall.sim_backends.pybullet_backend import PybulletRobot, SimOptions
+
+    sim = PybulletRobot(cfg, terrain, SimOptions(noise=False, seed=seed), q0=RobotModel(cfg).nominal_q())
+    try:
+        lidar = sim.enable_lidar(seed=seed)
+        truth = sim.ground_truth(feet=False)
+        p = params or ElevationMapParams()
+        p.resolution = terrain.true_map.resolution
+        mapper = ElevationMapper.like(terrain.true_map, p)
+        for scan in lidar.rotation():
+            mapper.add_scan(scan, base_pose=(truth.position, truth.orientation))
+        return mapper, float(truth.position[0])
+    finally:
+        sim.close()
+
+
 def map_accuracy(raw, true_heights, x_start: float) -> dict:
     """The report's map figures: coverage, and the RMS height error everywhere, in the 3 m ahead
-    of ``x_start``, off the terrain's edges and on them."""
+    of ``x_start``, off the terrain's edges and on them; with the map's marks, the share of the
+    observed cells marked and the RMS error on the unmarked and the marked ones."""
     from scipy import ndimage
 
     def rms(mask):
@@ -56,6 +79,14 @@ def map_accuracy(raw, true_heights, x_start: float) -> dict:
     near = seen & ((xs > x_start) & (xs < x_start + 3.0))[:, None]  # the region the robot will walk
     th = true_heights
     edge = ndimage.binary_dilation(np.abs(ndimage.sobel(th, 0)) + np.abs(ndimage.sobel(th, 1)) > 0.01, iterations=2)
-    return {"observed_cells": int(seen.sum()), "coverage": round(float(seen.mean()), 4),
-            "rms_height_error_m": rms(seen), "rms_height_error_ahead_m": rms(near),
-            "rms_height_error_off_edges_m": rms(seen & ~edge), "rms_height_error_at_edges_m": rms(seen & edge)}
+    out = {"observed_cells": int(seen.sum()), "coverage": round(float(seen.mean()), 4),
+           "rms_height_error_m": rms(seen), "rms_height_error_ahead_m": rms(near),
+           "rms_height_error_off_edges_m": rms(seen & ~edge), "rms_height_error_at_edges_m": rms(seen & edge)}
+    if raw.marked is not None:
+        marked = seen & raw.marked
+        out.update({"marked_cells": int(marked.sum()),
+                    "marked_fraction": round(float(marked.sum() / max(seen.sum(), 1)), 4),
+                    "rms_height_error_unmarked_m": rms(seen & ~marked),
+                    "rms_height_error_marked_m": rms(marked),
+                    "edge_cells_unmarked": int((seen & edge & ~marked).sum())})
+    return out

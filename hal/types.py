@@ -205,10 +205,17 @@ class HeightMap:
     resolution: float
     origin: tuple  # (x, y) of cell (0, 0)'s centre
     variance: np.ndarray | None = None
+    # (nx, ny) bool: cells whose one height is not to be trusted for a foot (the lidar map marks a
+    # cell that holds two levels, an edge crossing it, or got too few returns); None: no marks
+    marked: np.ndarray | None = None
 
     @property
     def shape(self) -> tuple:
         return self.heights.shape
+
+    @property
+    def any_marked(self) -> bool:
+        return self.marked is not None and bool(np.any(self.marked))
 
     @property
     def extent(self) -> tuple:

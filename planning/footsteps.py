@@ -16,6 +16,11 @@ waits until the hind leg of that side has come forward) or when another leg stil
 cycle stands on a clearly bigger support triangle than the sequence's leg. A step shorter than
 ``min_step`` (5 cm) is skipped and the next leg in the cycle is evaluated.
 
+Marked cells (``HeightMap.marked``: the lidar map's cells that hold two levels or got too few
+returns, :mod:`footfall.estimation.elevation_map`): no foothold is ever on one, nor so near that
+the foot's footprint (its radius) covers one -- in the search, in a selector's pick and in the
+re-planner's shortened steps alike. A map without marks plans exactly as before.
+
 Gaps (:mod:`footfall.planning.gaps`): no foothold is ever on a gap or within its clearance; a
 step that crosses a gap may be at most the gap limit plus both clearances plus ``gap_slack``
 long. Where the search area around the nominal foothold holds no usable cell (it lies on the
@@ -140,6 +145,18 @@ def contact_heights(height_map: HeightMap, foot_radius: float) -> np.ndarray:
     return ndimage.maximum_filter(h, footprint=disk, mode="nearest")
 
 
+def marked_footprints(height_map: HeightMap, foot_radius: float) -> np.ndarray | None:
+    """(nx, ny) bool: cells where a foot's footprint would cover a marked cell; None: no marks."""
+    if not height_map.any_marked:
+        return None
+    m = np.asarray(height_map.marked, dtype=bool)
+    r = int(round(foot_radius / height_map.resolution))
+    if r < 1:
+        return m.copy()
+    g = np.arange(-r, r + 1)
+    return ndimage.binary_dilation(m, structure=(g[:, None] ** 2 + g[None, :] ** 2) <= r * r)
+
+
 def near_edges(height_map: HeightMap, clearance: float, height: float) -> np.ndarray:
     """(nx, ny) bool: cells within ``clearance`` of a height change larger than ``height``."""
     h, _ = _fill_nan(np.asarray(height_map.heights, float))
@@ -167,6 +184,7 @@ class FootholdSearch:
         self.origin = height_map.origin
         self.hc = contact_heights(height_map, foot_radius)
         self.edge = near_edges(height_map, params.edge_clearance, params.edge_height)
+        self.marked = marked_footprints(height_map, foot_radius)  # None: the map has no marks
         self.foot_z = float(foot_radius)  # foot frame = sphere centre, one radius above ground
         self.stance = np.asarray(stance_xy, float)
         self.p = params
@@ -190,7 +208,7 @@ class FootholdSearch:
     def at(self, leg: int, xy, feet: np.ndarray, cost_max: float, origin=None) -> np.ndarray | None:
         """The foothold (3,) on the cell at ``xy`` when it is usable: on the map, within reach of
         the other feet (``max_step``), of terrain cost at most ``cost_max`` and clear of high
-        step edges, gaps and their clearance, and no longer than a gap step may be when the step
+        step edges, marked cells, gaps and their clearance, and no longer than a gap step may be when the step
         from ``origin`` (default: the leg's foot in ``feet``) crosses a gap; else None."""
         nx, ny = self.cost.shape
         i = int(round((xy[0] - self.origin[0]) / self.res))
@@ -200,6 +218,8 @@ class FootholdSearch:
         z = float(self.hc[i, j] + self.foot_z)
         zref = float(np.mean([feet[m, 2] for m in range(4) if m != leg]))
         if abs(z - zref) > self.max_step or not float(self.cost[i, j]) <= cost_max or self.edge[i, j]:
+            return None
+        if self.marked is not None and self.marked[i, j]:
             return None
         if self.no_foot is not None:
             o = feet if origin is None else np.asarray([origin] * 4, float)
@@ -237,7 +257,7 @@ class FootholdSearch:
              stride: bool = False, half: float | None = None, crossing: bool | None = None,
              nearest: bool = False):
         """(foothold (3,), cost) of the cheapest cell around ``centre`` (in a square of half side
-        ``half``, default ``search_half``); None if none is usable. With ``stride``, cells beyond
+        ``half``, default ``search_half``); None if none is usable (marked cells never are). With ``stride``, cells beyond
         the stride limit from the leg's current foot are excluded; with ``crossing`` True (False)
         only cells a step reaches across (not across) a gap count; with ``nearest`` the usable cell
         nearest to ``centre`` wins instead of the cheapest."""
@@ -273,6 +293,8 @@ class FootholdSearch:
               + self.p.w_rollpitch * rp + self.p.w_rise * rise + self.p.w_edge * self.edge[i0:i1, j0:j1])
         zref = np.mean([feet[m, 2] for m in range(4) if m != leg])
         cf = np.where(np.abs(Z - zref) <= self.max_step, cf, np.inf)
+        if self.marked is not None:
+            cf = np.where(self.marked[i0:i1, j0:j1], np.inf, cf)
         if self.no_foot is not None:
             bad = self.no_foot[i0:i1, j0:j1]
             cross = self._crossing(leg, feet, X, Y)
