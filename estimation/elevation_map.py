@@ -66,10 +66,14 @@ class ElevationMapParams:
     level_std: float = 0.015  # m
     level_gap: float = 0.04  # m: a neighbour this much higher or lower (and beyond ``gate`` sigmas)
     min_returns: int = 1
+    face_beams: int = 6  # baseline (beams) of the face test of scan_edges
+    face_slope: float = 0.7  # steeper than this (height / horizontal distance, 35 deg) is a face
+    neighbour_marks: bool = True
 
 
 def scan_points(scan: LidarScan, base_pose=None, range_min: float = 0.0, range_max: float | None = None):
-    """World points (N, 3) of a scan's valid returns, with their ranges, beam directions, origin.
+    """World points (N, 3) of a scan's valid returns, with their ranges, beam directions, origin
+    and beam indices.
 
     ``base_pose=(position, quaternion)``: the scan's sensor pose is relative to the base and the
     base is at that (estimated) pose; None: the scan's pose is in the world.
@@ -88,7 +92,37 @@ def scan_points(scan: LidarScan, base_pose=None, range_min: float = 0.0, range_m
     a = np.asarray(scan.angles, dtype=float)[ok]
     dirs = np.stack([np.cos(a), np.sin(a), np.zeros(len(a))], axis=1) @ R.T
     pts = o + r[ok, None] * dirs
-    return pts, r[ok], dirs, o
+    return pts, r[ok], dirs, o, np.flatnonzero(ok)
+
+
+def scan_edges(pts: np.ndarray, beams: np.ndarray, var: np.ndarray, p: "ElevationMapParams") -> np.ndarray:
+    """(N,) bool: the returns of one scan (in beam order) that lie on a step's face or its lip.
+
+    Face: the return ``p.face_beams`` beams on (or back) rises or drops more steeply than
+    ``p.face_slope`` (height over horizontal distance) by more than ``p.gate`` sigmas, both
+    returns flagged. Lip: the next return is more than ``p.level_gap`` (and ``gate`` sigmas)
+    lower, the higher one flagged (the last return on a step before the shadow behind it).
+    Returns further apart in beam index than twice the baseline (a dropout) are not compared.
+    """
+    n = len(pts)
+    edge = np.zeros(n, dtype=bool)
+    sd = np.sqrt(var)
+    for m, face in ((int(p.face_beams), True), (1, False)):
+        if n <= m:
+            continue
+        a, b = np.arange(n - m), np.arange(m, n)
+        near = beams[b] - beams[a] <= 2 * m
+        dz = pts[b, 2] - pts[a, 2]
+        sig = np.abs(dz) > p.gate * np.hypot(sd[a], sd[b])
+        if face:
+            dxy = np.hypot(pts[b, 0] - pts[a, 0], pts[b, 1] - pts[a, 1])
+            hit = near & sig & (np.abs(dz) > p.face_slope * dxy)
+            edge[a[hit]] = True
+            edge[b[hit]] = True
+        else:
+            hit = near & sig & (np.abs(dz) > p.level_gap)
+            edge[np.where(dz[hit] < 0, a[hit], b[hit])] = True
+    return edge
 
 
 class ElevationMapper:
@@ -106,6 +140,7 @@ class ElevationMapper:
         self.zsum = np.zeros(self.shape)
         self.z2sum = np.zeros(self.shape)
         self.vsum = np.zeros(self.shape)
+        self.edge_hits = np.zeros(self.shape, dtype=np.int64)  # returns a scan found on a face or lip
         self.n_points = 0
         self.n_scans = 0
         self.rejected = 0  # non-finite points or poses
@@ -138,7 +173,7 @@ class ElevationMapper:
             if not (np.all(np.isfinite(bp)) and np.all(np.isfinite(bq))):
                 self.rejected += 1
                 return 0
-        pts, r, dirs, o = scan_points(scan, base_pose, pm.min_range, pm.max_range)
+        pts, r, dirs, o, beams = scan_points(scan, base_pose, pm.min_range, pm.max_range)
         var = (pm.sigma_range * dirs[:, 2]) ** 2 + pm.sigma_z0 ** 2
         tilt2 = pm.sigma_tilt ** 2
         if base_cov is not None:
@@ -147,28 +182,31 @@ class ElevationMapper:
             tilt2 = tilt2 + float(max(C[6, 6], C[7, 7]))
         if tilt2 > 0:
             var = var + tilt2 * (r * np.hypot(dirs[:, 0], dirs[:, 1])) ** 2
+        edge = scan_edges(pts, beams, var, pm)
         if pm.exclude_radius > 0:
             c = o if base_pose is None else np.asarray(base_pose[0], dtype=float)
             keep = np.hypot(pts[:, 0] - c[0], pts[:, 1] - c[1]) > pm.exclude_radius
-            pts, var = pts[keep], var[keep]
+            pts, var, edge = pts[keep], var[keep], edge[keep]
         self.n_scans += 1
-        return self.add_points(pts, var)
+        return self.add_points(pts, var, edge)
 
-    def add_points(self, pts: np.ndarray, var: np.ndarray) -> int:
-        """Fuse world points (N, 3) with height variances (N,)."""
+    def add_points(self, pts: np.ndarray, var: np.ndarray, edge: np.ndarray | None = None) -> int:
+        """Fuse world points (N, 3) with height variances (N,); ``edge`` (N,) bool: the points a
+        scan found on a step's face or lip (:func:`scan_edges`), which mark their cells."""
         pm = self.params
         pts = np.asarray(pts, dtype=float)
         var = np.broadcast_to(np.asarray(var, dtype=float), (len(pts),))
+        edge = np.zeros(len(pts), dtype=bool) if edge is None else np.asarray(edge, dtype=bool)
         good = np.isfinite(pts).all(axis=1) & np.isfinite(var) & (pts[:, 2] >= pm.z_min) & (pts[:, 2] <= pm.z_max)
         self.rejected += int((~good).sum())
-        pts, var = pts[good], var[good]
+        pts, var, edge = pts[good], var[good], edge[good]
         nx, ny = self.shape
         i = np.rint((pts[:, 0] - self.origin[0]) / pm.resolution).astype(np.int64)
         j = np.rint((pts[:, 1] - self.origin[1]) / pm.resolution).astype(np.int64)
         inside = (i >= 0) & (i < nx) & (j >= 0) & (j < ny)
         if not inside.any():
             return 0
-        i, j, z, var = i[inside], j[inside], pts[inside, 2], var[inside]
+        i, j, z, var, edge = i[inside], j[inside], pts[inside, 2], var[inside], edge[inside]
         cell = i * ny + j
         ncell = nx * ny
         # 0. every return of the scan, for the marks (the lower level of an edge cell included)
@@ -176,6 +214,7 @@ class ElevationMapper:
         s1 = np.bincount(cell, weights=z, minlength=ncell)
         s2 = np.bincount(cell, weights=z * z, minlength=ncell)
         sv = np.bincount(cell, weights=var, minlength=ncell)
+        se = np.bincount(cell, weights=edge.astype(float), minlength=ncell)
         # 1. per cell, drop points well below the scan's highest point in that cell
         zmax = np.full(ncell, -np.inf)
         np.maximum.at(zmax, cell, z)
@@ -207,7 +246,8 @@ class ElevationMapper:
         vf[touched] = vn
         # the marks' sums (kept when a measurement far above replaces the estimate: a cell that
         # was seen low and is now seen high holds two levels)
-        for acc, scan_sum in ((self.returns, cnt), (self.zsum, s1), (self.z2sum, s2), (self.vsum, sv)):
+        for acc, scan_sum in ((self.returns, cnt), (self.zsum, s1), (self.z2sum, s2), (self.vsum, sv),
+                              (self.edge_hits, se)):
             acc.reshape(-1)[touched] += scan_sum[touched].astype(acc.dtype)
         self.n_points += int(len(z))
         return int(len(z))
@@ -233,7 +273,9 @@ class ElevationMapper:
         """(nx, ny) bool: observed cells that hold two levels or got too few returns."""
         pm = self.params
         seen = self.observed
-        two = (self.level_spread() > pm.level_std) | _step_to_neighbour(self.h, self.var, pm.level_gap, pm.gate)
+        two = (self.level_spread() > pm.level_std) | (self.edge_hits > 0)
+        if pm.neighbour_marks:
+            two |= _step_to_neighbour(self.h, self.var, pm.level_gap, pm.gate)
         return seen & (two | (self.returns < pm.min_returns))
 
     def height_map(self, fill: float | None = None, fill_holes: int = 0) -> HeightMap:
