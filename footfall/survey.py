@@ -34,7 +34,7 @@ def lidar_survey(opt, model, backend, est, terrain, truth, start_body):
     raw = mapper.height_map()
     hm = mapper.height_map(fill_holes=3)
     info = {"source": "lidar", "scans": lidar.n_scans, "points": int(points[0]),
-            **map_accuracy(raw, terrain.true_map.heights, start_body.position[0]),
+            **map_accuracy(raw, terrain.true_map.heights, start_body.position[0], planner=hm),
             "cast_time_ms_per_scan": round(1e3 * lidar.cast_time_s / max(lidar.n_scans, 1), 2)}
     if opt.progress:
         sys.stderr.write(f"[footfall] lidar map: {info['scans']} scans, coverage {info['coverage']:.0%}, "
@@ -64,10 +64,11 @@ def standing_survey(cfg, terrain, seed: int = 0, params=None):
         sim.close()
 
 
-def map_accuracy(raw, true_heights, x_start: float) -> dict:
+def map_accuracy(raw, true_heights, x_start: float, planner=None) -> dict:
     """The report's map figures: coverage, and the RMS height error everywhere, in the 3 m ahead
     of ``x_start``, off the terrain's edges and on them; with the map's marks, the share of the
-    observed cells marked and the RMS error on the unmarked and the marked ones."""
+    observed cells marked, the RMS error on the unmarked and the marked ones and, given the
+    ``planner``'s map (holes filled), the share of its known cells marked."""
     from scipy import ndimage
 
     def rms(mask):
@@ -89,4 +90,7 @@ def map_accuracy(raw, true_heights, x_start: float) -> dict:
                     "rms_height_error_unmarked_m": rms(seen & ~marked),
                     "rms_height_error_marked_m": rms(marked),
                     "edge_cells_unmarked": int((seen & edge & ~marked).sum())})
+    if planner is not None and planner.marked is not None:
+        known = np.isfinite(planner.heights)
+        out["marked_fraction_planner_map"] = round(float((planner.marked & known).sum() / max(known.sum(), 1)), 4)
     return out

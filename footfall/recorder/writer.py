@@ -235,10 +235,11 @@ class LogWriter:
             self.put(PLAN.topic, PLAN.schema_name, now, plan_message(stamp, snap))
             if self.views is not None:
                 self.views.plan(now, snap)
-        elif kind == "map":
-            _, name, stamp, heights, res, origin, var = item
+        elif kind == "map":  # (..., var[, marked]): a map with marks adds the UINT8 ``marked`` field
+            _, name, stamp, heights, res, origin, var, *marked = item
+            extra = [("marked", marked[0])] if marked and marked[0] is not None else ()
             self.put(f"/map/{name}", "foxglove.Grid", now,
-                     foxglove.grid_message(self.epoch(now), heights, res, origin, var))
+                     foxglove.grid_message(self.epoch(now), heights, res, origin, var, extra=extra))
             if self.views is not None:
                 self.views.map(name, now, heights, res, origin)
 

@@ -1,0 +1,210 @@
+"""The lidar map knows its edges: cells that hold two levels are marked (HeightMap.marked), the
+marks reach the map's Foxglove grid, and the footstep planner never puts a foot on one."""
+import base64
+import math
+import os
+
+import numpy as np
+import pytest
+
+from footfall.estimation.elevation_map import ElevationMapParams, ElevationMapper
+from footfall.hal.types import HeightMap
+from footfall.sim_backends.lidar import RotatingLidar
+
+YAW = 0.35  # rad: the step's edges cut the cells at every angle
+BOX_HALF = (0.4, 0.6, 0.06)  # a 12 cm step
+BOX_CENTER = (1.3, 0.0, 0.06)
+
+
+@pytest.fixture(scope="module")
+def yawed_step():
+    """One lidar rotation over a yawed 12 cm box, mapped at 1 cm cells."""
+    import pybullet as p
+    cid = p.connect(p.DIRECT)
+    try:
+        p.createMultiBody(0, p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid), physicsClientId=cid)
+        box = p.createCollisionShape(p.GEOM_BOX, halfExtents=BOX_HALF, physicsClientId=cid)
+        p.createMultiBody(0, box, basePosition=BOX_CENTER, baseOrientation=p.getQuaternionFromEuler([0, 0, YAW]),
+                          physicsClientId=cid)
+        mount = (np.array([0.0, 0.0, 0.75]), np.array([0.0, 0.0, 0.0, 1.0]))
+        lid = RotatingLidar(cid, lambda: mount, seed=3)  # 1 cm range noise
+        mp = ElevationMapper.around((1.5, 0.0), (3.0, 3.0), ElevationMapParams(resolution=0.01))
+        for scan in lid.rotation():
+            mp.add_scan(scan)
+    finally:
+        p.disconnect(cid)
+    xs = mp.origin[0] + np.arange(mp.shape[0]) * mp.params.resolution
+    ys = mp.origin[1] + np.arange(mp.shape[1]) * mp.params.resolution
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    c, s = math.cos(YAW), math.sin(YAW)
+    u, v = c * (X - BOX_CENTER[0]) + s * (Y - BOX_CENTER[1]), -s * (X - BOX_CENTER[0]) + c * (Y - BOX_CENTER[1])
+    inside = (np.abs(u) <= BOX_HALF[0]) & (np.abs(v) <= BOX_HALF[1])
+    # distance of each cell centre to the box's outline
+    d_edge = np.where(inside, np.minimum(BOX_HALF[0] - np.abs(u), BOX_HALF[1] - np.abs(v)),
+                      np.hypot(np.maximum(np.abs(u) - BOX_HALF[0], 0), np.maximum(np.abs(v) - BOX_HALF[1], 0)))
+    true_h = np.where(inside, 2 * BOX_HALF[2], 0.0)
+    return mp, true_h, d_edge
+
+
+def test_a_yawed_steps_edge_cells_are_marked_and_the_rest_is_within_1cm(yawed_step):
+    mp, true_h, d_edge = yawed_step
+    hm = mp.height_map()
+    seen = mp.observed
+    assert hm.marked is not None and hm.marked.shape == hm.heights.shape
+    assert not (hm.marked & ~seen).any()  # only observed cells carry a mark
+    crossed = seen & (d_edge < 0.5 * mp.params.resolution)  # the outline runs through the cell
+    assert crossed.sum() > 30
+    assert hm.marked[crossed].mean() > 0.8
+    err = hm.heights - true_h
+    unmarked = seen & ~hm.marked
+    assert unmarked.sum() > 0.9 * seen.sum()
+    assert math.sqrt(np.mean(err[unmarked] ** 2)) < 0.01
+    # without the marks the edge band is far off (one height cannot hold both levels)
+    band = seen & (d_edge < 0.02)
+    assert math.sqrt(np.mean(err[band] ** 2)) > 0.03
+    assert math.sqrt(np.mean(err[band & ~hm.marked] ** 2)) < 0.5 * math.sqrt(np.mean(err[band] ** 2))
+
+
+def test_marks_from_the_spread_of_a_cells_returns_and_from_few_returns():
+    mp = ElevationMapper((0.0, 0.0), (4, 4), ElevationMapParams(resolution=0.1, min_returns=3, neighbour_marks=False))
+    rng = np.random.default_rng(0)
+    flat = np.column_stack([np.full(20, 0.1), np.full(20, 0.1), 0.2 + 0.003 * rng.standard_normal(20)])
+    two = np.column_stack([np.full(20, 0.2), np.full(20, 0.2), np.r_[np.zeros(10), np.full(10, 0.1)]])
+    few = np.array([[0.3, 0.3, 0.0], [0.3, 0.3, 0.001]])
+    mp.add_points(np.vstack([flat, two, few]), 0.003 ** 2)
+    m = mp.height_map().marked
+    assert not m[1, 1] and m[2, 2] and m[3, 3]  # one level; two levels 10 cm apart; two returns of three
+    assert mp.level_spread()[2, 2] == pytest.approx(0.05, abs=0.002)
+    assert mp.height_map().heights[2, 2] == pytest.approx(0.1)  # the estimate stays the top level
+    assert m.sum() == 2
+
+
+def test_a_map_without_marks_says_so():
+    hm = HeightMap(np.zeros((3, 3)), 0.01, (0.0, 0.0))
+    assert hm.marked is None and not hm.any_marked
+    assert not HeightMap(np.zeros((3, 3)), 0.01, (0.0, 0.0), marked=np.zeros((3, 3), bool)).any_marked
+
+
+def _search(hm):
+    from footfall.planning.footsteps import FootholdSearch, FootstepParams
+    from footfall.planning.terrain_cost import terrain_cost
+    stance = np.array([[0.35, 0.3], [0.35, -0.3], [-0.35, 0.3], [-0.35, -0.3]])
+    return FootholdSearch(hm, terrain_cost(hm), stance, 0.7, 0.02, FootstepParams())
+
+
+def test_the_footstep_search_never_puts_a_foot_on_a_marked_cell():
+    h = np.zeros((200, 120))
+    res, origin = 0.01, (-1.0, -0.6)
+    feet = np.array([[0.35, 0.3, 0.02], [0.35, -0.3, 0.02], [-0.35, 0.3, 0.02], [-0.35, -0.3, 0.02]])
+    centre = np.array([0.55, 0.3])
+    plain = _search(HeightMap(h, res, origin))
+    f0, _ = plain.best(0, centre, feet, 3)
+    assert f0 is not None
+    # mark the cell it chose and everything within 3 cm of it: the foot moves off the marks
+    i0, j0 = plain.hm.index(f0[0], f0[1])
+    ii, jj = np.meshgrid(np.arange(200), np.arange(120), indexing="ij")
+    marked = (ii - i0) ** 2 + (jj - j0) ** 2 <= 9
+    s = _search(HeightMap(h, res, origin, marked=marked))
+    f1, _ = s.best(0, centre, feet, 3)
+    assert f1 is not None
+    i1, j1 = s.hm.index(f1[0], f1[1])
+    footprint = (ii - i1) ** 2 + (jj - j1) ** 2 <= 4  # the foot's 2 cm radius
+    assert not (marked & footprint).any()
+    assert s.at(0, f0[:2], feet, np.inf) is None and plain.at(0, f0[:2], feet, np.inf) is not None
+    # a search area that is all marked has no foothold
+    s_all = _search(HeightMap(h, res, origin, marked=np.ones_like(marked)))
+    assert s_all.best(0, centre, feet, 3) == (None, math.inf)
+    # no marks at all: the very same choice as a map without the field
+    f2, c2 = _search(HeightMap(h, res, origin, marked=np.zeros_like(marked))).best(0, centre, feet, 3)
+    assert np.array_equal(f2, f0) and c2 == plain.best(0, centre, feet, 3)[1]
+
+
+def test_a_plan_on_a_marked_map_keeps_its_feet_off_the_marks():
+    from footfall.planning.planner import plan_with_info
+    from footfall.robots import load_robot
+    cfg = load_robot("hyq")
+    h = np.zeros((400, 160))
+    res, origin = 0.01, (-1.0, -0.8)
+    ii = np.arange(400)[:, None] * np.ones((1, 160), int)
+    marked = (ii % 20) < 4  # a mark band every 20 cm across the whole path
+    hm = HeightMap(h, res, origin, marked=marked)
+    plan, info = plan_with_info(hm, cfg, (0.0, 0.0, 0.0), (1.5, 0.0))
+    start = plan.states[0].stance
+    feet = np.vstack([st.stance for st in plan.states[1:]])
+    moved = ~np.all(np.isclose(feet, np.tile(start, (len(plan.states) - 1, 1))), axis=1)  # planned footholds
+    i, j = hm.index(feet[moved, 0], feet[moved, 1])
+    assert moved.sum() > 10 and not marked[i, j].any()
+    assert np.linalg.norm(plan.states[-1].body.position[:2] - np.array([1.5, 0.0])) < 0.1
+
+
+def test_the_marks_travel_in_the_maps_foxglove_grid(tmp_path):
+    from mcap.reader import make_reader
+
+    from footfall.hal.log.foxglove import grid_message
+    from footfall.recorder.writer import LogWriter
+    h = np.zeros((5, 4))
+    h[3, 1] = np.nan
+    marked = np.zeros((5, 4), bool)
+    marked[1, 2] = True
+    path = tmp_path / "map.mcap"
+    w = LogWriter(os.open(path, os.O_WRONLY | os.O_CREAT), 1.0, viz=False, encoding="json")
+    w.slow(("map", "planner", 0, h, 0.02, (0.0, 0.0), None, marked), None, 0)
+    w.slow(("map", "plain", 0, h, 0.02, (0.0, 0.0), None), None, 0)  # a producer without marks
+    w.finish()
+    import json
+    with open(path, "rb") as f:
+        msgs = {c.topic: json.loads(m.data) for _s, c, m in make_reader(f).iter_messages()}
+    g = msgs["/map/planner"]
+    assert [x["name"] for x in g["fields"]] == ["elevation", "unknown", "marked"]
+    cells = np.frombuffer(base64.b64decode(g["data"]), dtype=[("elevation", "<f8"), ("unknown", "u1"),
+                                                              ("marked", "u1")]).reshape(4, 5)
+    assert np.array_equal(cells["marked"].T.astype(bool), marked) and cells["unknown"].T[3, 1] == 1
+    assert [x["name"] for x in msgs["/map/plain"]["fields"]] == ["elevation", "unknown"]
+    from test_log_recorder import OFFICIAL, strict, validate
+    validate(g, strict(OFFICIAL["foxglove.Grid"]))
+    assert grid_message(0, h, 0.02, (0.0, 0.0), None, extra=[("marked", marked)])["fields"] == g["fields"]
+
+
+def _course(name, tmp_path_factory):
+    from footfall.courses import make_terrain
+    from footfall.robots import load_robot
+    cfg = load_robot("hyq")
+    if name == "stairs":  # footfall terrain generate --kind stairs --difficulty 0.5 --seed 0: 10 cm rises
+        from footfall.sim_backends import terrain_gen
+        from footfall.sim_backends.scenarios import load_terrain_file
+        npy, _ = terrain_gen.save(terrain_gen.generate("stairs", 0.5, 0), tmp_path_factory.mktemp("st") / "st.npy")
+        return cfg, load_terrain_file(npy)
+    return cfg, make_terrain(name, 0, cfg)
+
+
+# what the marks reach today (tools/lidar_map_check.py prints these figures): unmarked RMS [m],
+# marked share of the observed cells; issue 17 asks for < 1 cm and <= 5 % on all three
+REACHED = {"pallet": (0.010, 0.08), "two-pallets": (0.016, 0.14), "stairs": (0.013, 0.18)}
+
+
+@pytest.fixture(scope="module")
+def course_maps(tmp_path_factory):
+    from footfall.survey import map_accuracy, standing_survey
+    out = {}
+    for name in REACHED:
+        cfg, t = _course(name, tmp_path_factory)
+        mapper, x0 = standing_survey(cfg, t, 0)
+        out[name] = map_accuracy(mapper.height_map(), t.true_map.heights, x0)
+    return out
+
+
+@pytest.mark.parametrize("name", list(REACHED))
+def test_the_courses_maps_unmarked_cells_are_near_the_truth(course_maps, name):
+    r = course_maps[name]
+    rms_max, share_max = REACHED[name]
+    assert r["rms_height_error_unmarked_m"] < rms_max and r["marked_fraction"] < share_max, r
+    assert r["rms_height_error_unmarked_m"] < 0.25 * r["rms_height_error_at_edges_m"]  # the marks take the edges out
+    assert r["rms_height_error_marked_m"] > 4 * r["rms_height_error_unmarked_m"]
+
+
+@pytest.mark.xfail(strict=True, reason="issue 17 item 6 not reached: 1 cm cells see a face or a lip as one "
+                                       "scan line, and a sliver of a top as a top (README: the lidar map)")
+@pytest.mark.parametrize("name", list(REACHED))
+def test_issue_17_criterion(course_maps, name):
+    r = course_maps[name]
+    assert r["rms_height_error_unmarked_m"] < 0.01 and r["marked_fraction"] <= 0.05, r
