@@ -137,7 +137,9 @@ def test_a_plan_on_a_marked_map_keeps_its_feet_off_the_marks():
     assert np.linalg.norm(plan.states[-1].body.position[:2] - np.array([1.5, 0.0])) < 0.1
 
 
-def test_the_marks_travel_in_the_maps_foxglove_grid(tmp_path):
+@pytest.mark.parametrize("encoding", ["json", "protobuf"])
+def test_the_marks_travel_in_the_maps_foxglove_grid(tmp_path, encoding):
+    from log_decode import decode
     from mcap.reader import make_reader
 
     from footfall.hal.log.foxglove import grid_message
@@ -147,13 +149,12 @@ def test_the_marks_travel_in_the_maps_foxglove_grid(tmp_path):
     marked = np.zeros((5, 4), bool)
     marked[1, 2] = True
     path = tmp_path / "map.mcap"
-    w = LogWriter(os.open(path, os.O_WRONLY | os.O_CREAT), 1.0, viz=False, encoding="json")
+    w = LogWriter(os.open(path, os.O_WRONLY | os.O_CREAT), 1.0, viz=False, encoding=encoding)
     w.slow(("map", "planner", 0, h, 0.02, (0.0, 0.0), None, marked), None, 0)
     w.slow(("map", "plain", 0, h, 0.02, (0.0, 0.0), None), None, 0)  # a producer without marks
     w.finish()
-    import json
     with open(path, "rb") as f:
-        msgs = {c.topic: json.loads(m.data) for _s, c, m in make_reader(f).iter_messages()}
+        msgs = {c.topic: decode(s, c, m, official=True) for s, c, m in make_reader(f).iter_messages()}
     g = msgs["/map/planner"]
     assert [x["name"] for x in g["fields"]] == ["elevation", "unknown", "marked"]
     cells = np.frombuffer(base64.b64decode(g["data"]), dtype=[("elevation", "<f8"), ("unknown", "u1"),
