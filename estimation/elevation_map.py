@@ -95,7 +95,7 @@ def scan_points(scan: LidarScan, base_pose=None, range_min: float = 0.0, range_m
     return pts, r[ok], dirs, o, np.flatnonzero(ok)
 
 
-def scan_edges(pts: np.ndarray, beams: np.ndarray, var: np.ndarray, p: "ElevationMapParams") -> np.ndarray:
+def scan_edges(pts: np.ndarray, beams: np.ndarray, var: np.ndarray, p: ElevationMapParams) -> np.ndarray:
     """(N,) bool: the returns of one scan (in beam order) that lie on a step's face or its lip.
 
     Face: the return ``p.face_beams`` beams on (or back) rises or drops more steeply than

@@ -25,7 +25,7 @@ def main(argv=None) -> int:
     from footfall.sim_backends.scenarios import load_terrain_file
     from footfall.survey import map_accuracy, standing_survey
     cfg = load_robot(a.robot)
-    cm = lambda v: "-" if v is None else f"{100 * v:.2f}"  # noqa: E731
+    cm = lambda v: "-" if v is None else f"{100 * v:.2f}"
     print("| course | observed cells | RMS off edges cm | RMS at edges cm | marked % (observed) | "
           "marked % (planner map) | RMS unmarked cm | RMS marked cm | criterion |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
