@@ -39,6 +39,7 @@ foot on a marked cell (``planning/footsteps.py``).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,6 +67,7 @@ class ElevationMapParams:
     level_std: float = 0.015  # m
     level_gap: float = 0.04  # m: a neighbour this much higher or lower (and beyond ``gate`` sigmas)
     min_returns: int = 1
+    lip_gap: float = math.inf  # m: the lip test of scan_edges (inf: off; 0.04 marks more, see README)
     face_beams: int = 6  # baseline (beams) of the face test of scan_edges
     face_slope: float = 0.7  # steeper than this (height / horizontal distance, 35 deg) is a face
     neighbour_marks: bool = True
@@ -100,7 +102,7 @@ def scan_edges(pts: np.ndarray, beams: np.ndarray, var: np.ndarray, p: Elevation
 
     Face: the return ``p.face_beams`` beams on (or back) rises or drops more steeply than
     ``p.face_slope`` (height over horizontal distance) by more than ``p.gate`` sigmas, both
-    returns flagged. Lip: the next return is more than ``p.level_gap`` (and ``gate`` sigmas)
+    returns flagged. Lip: the next return is more than ``p.lip_gap`` (and ``gate`` sigmas)
     lower, the higher one flagged (the last return on a step before the shadow behind it).
     Returns further apart in beam index than twice the baseline (a dropout) are not compared.
     """
@@ -120,7 +122,7 @@ def scan_edges(pts: np.ndarray, beams: np.ndarray, var: np.ndarray, p: Elevation
             edge[a[hit]] = True
             edge[b[hit]] = True
         else:
-            hit = near & sig & (np.abs(dz) > p.level_gap)
+            hit = near & sig & (np.abs(dz) > p.lip_gap)
             edge[np.where(dz[hit] < 0, a[hit], b[hit])] = True
     return edge
 

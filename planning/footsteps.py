@@ -17,9 +17,9 @@ cycle stands on a clearly bigger support triangle than the sequence's leg. A ste
 ``min_step`` (5 cm) is skipped and the next leg in the cycle is evaluated.
 
 Marked cells (``HeightMap.marked``: the lidar map's cells that hold two levels or got too few
-returns, :mod:`footfall.estimation.elevation_map`): no foothold is ever on one, nor so near that
-the foot's footprint (its radius) covers one -- in the search, in a selector's pick and in the
-re-planner's shortened steps alike. A map without marks plans exactly as before.
+returns, :mod:`footfall.estimation.elevation_map`): no foothold is ever on one, nor within
+``mark_clearance`` of one -- in the search, in a selector's pick and in the re-planner's
+shortened steps alike. A map without marks plans exactly as before.
 
 Gaps (:mod:`footfall.planning.gaps`): no foothold is ever on a gap or within its clearance; a
 step that crosses a gap may be at most the gap limit plus both clearances plus ``gap_slack``
@@ -81,6 +81,11 @@ class FootstepParams:
     edge_clearance: float = 0.06  # [m] from the foot centre
     edge_height: float = 0.10  # [m]
     w_edge: float = 20.0
+    # a foothold is never on a marked cell of the map (HeightMap.marked) nor within this of one [m];
+    # 0: the cell itself. Wider keeps feet off the observed cells beside an edge, and on the
+    # lidar map's sparse stripes that leaves unobserved cells (cost_unknown) as the only choice
+    # near a pallet's far edge (HyQ fell stepping there with the foot's radius, 2.2 cm)
+    mark_clearance: float = 0.0
     selector_cost_max: float = 10.0  # a selector pick on a costlier cell (a step edge: 6-17 with the
     # default weights; flat cells 1-4) falls back to the search
 
@@ -145,12 +150,12 @@ def contact_heights(height_map: HeightMap, foot_radius: float) -> np.ndarray:
     return ndimage.maximum_filter(h, footprint=disk, mode="nearest")
 
 
-def marked_footprints(height_map: HeightMap, foot_radius: float) -> np.ndarray | None:
-    """(nx, ny) bool: cells where a foot's footprint would cover a marked cell; None: no marks."""
+def marked_footprints(height_map: HeightMap, clearance: float) -> np.ndarray | None:
+    """(nx, ny) bool: marked cells and the cells within ``clearance`` of one; None: no marks."""
     if not height_map.any_marked:
         return None
     m = np.asarray(height_map.marked, dtype=bool)
-    r = int(round(foot_radius / height_map.resolution))
+    r = int(round(clearance / height_map.resolution))
     if r < 1:
         return m.copy()
     g = np.arange(-r, r + 1)
@@ -184,7 +189,7 @@ class FootholdSearch:
         self.origin = height_map.origin
         self.hc = contact_heights(height_map, foot_radius)
         self.edge = near_edges(height_map, params.edge_clearance, params.edge_height)
-        self.marked = marked_footprints(height_map, foot_radius)  # None: the map has no marks
+        self.marked = marked_footprints(height_map, params.mark_clearance)  # None: the map has no marks
         self.foot_z = float(foot_radius)  # foot frame = sphere centre, one radius above ground
         self.stance = np.asarray(stance_xy, float)
         self.p = params
