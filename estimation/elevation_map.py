@@ -31,6 +31,8 @@ included, also those a measurement far above has since replaced). A cell is
   more than ``gate`` sigmas of the two cells' variances: at 1 cm cells a step's vertical face
   is seen by one scan line at one height per cell, so the cells an edge crosses rarely see both
   levels themselves; they read a height between the two, and their neighbours tell, or
+- a scan found one of its returns on a step's face, or (``lip_gap``, off by default) on a
+  step's lip (:func:`scan_edges`), or
 - it got fewer than ``min_returns`` returns.
 
 A hole filled by ``height_map(fill_holes=k)`` is marked when the cells it is filled from spread
