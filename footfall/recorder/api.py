@@ -287,8 +287,10 @@ class Recorder:
         if self._closed:
             return
         var = None if heightmap.variance is None else np.array(heightmap.variance, dtype=float)
+        marked = getattr(heightmap, "marked", None)  # the lidar map's cells not to stand on
         self._put_slow(("map", str(name), int(stamp_ns), np.array(heightmap.heights, dtype=float),
-                        float(heightmap.resolution), tuple(float(v) for v in heightmap.origin), var))
+                        float(heightmap.resolution), tuple(float(v) for v in heightmap.origin), var,
+                        None if marked is None else np.array(marked, dtype=bool)))
 
     def log_event(self, kind: str, stamp_ns: int, **fields) -> None:
         """A discrete event (contact, early/late touchdown, re-plan, fault, ...) on ``/events``."""
