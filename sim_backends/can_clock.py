@@ -104,6 +104,7 @@ class RunLoops:
 
     def _run_wall_threaded(self, stop_event, control) -> None:
         """The physics on this thread's clock, the buses on a thread of their own."""
+        self._bus_error = None
         wake_r, wake_w = os.pipe()
         os.set_blocking(wake_r, False)
         os.set_blocking(wake_w, False)
@@ -125,7 +126,7 @@ class RunLoops:
             while True:
                 now = mono()
                 if now >= tick.next:
-                    if not self._tick(tick, now, stop_event, control):
+                    if not bus.is_alive() or not self._tick(tick, now, stop_event, control):
                         break
                     continue
                 sleep(tick.next - now)
@@ -137,6 +138,8 @@ class RunLoops:
             self._lock = self._wake = None
             os.close(wake_r)
             os.close(wake_w)
+        if self._bus_error is not None:  # the bus thread died: the devices stop, and say why
+            raise self._bus_error
 
     def _publish(self, frame) -> None:
         """The end of a physics step on the bus thread's clock: its state for the replies from
@@ -160,21 +163,24 @@ class RunLoops:
         fds = list(self._fds) + [wake_r]
         lock, q = self._lock, self._due
         mono, sel = time.monotonic, select.select
-        while not done.is_set():
-            with lock:
-                now = mono()
-                self._drain_wall(now + self.reply_latency_s)
-                if q and q[0][0] <= now:
-                    self._send_due(now)
-                if self._sensors_due:
-                    self._sensors_due = False
-                    self._send_sensors()
-                wait = q[0][0] - mono() if q else 0.002
-            if wait > 0 and wake_r in sel(fds, (), (), wait)[0]:
-                try:
-                    os.read(wake_r, 4096)
-                except BlockingIOError:  # pragma: no cover
-                    pass
+        try:
+            while not done.is_set():
+                with lock:
+                    now = mono()
+                    self._drain_wall(now + self.reply_latency_s)
+                    if q and q[0][0] <= now:
+                        self._send_due(now)
+                    if self._sensors_due:
+                        self._sensors_due = False
+                        self._send_sensors()
+                    wait = q[0][0] - mono() if q else 0.002
+                if wait > 0 and wake_r in sel(fds, (), (), wait)[0]:
+                    try:
+                        os.read(wake_r, 4096)
+                    except BlockingIOError:  # pragma: no cover
+                        pass
+        except BaseException as e:  # noqa: BLE001 - handed to the physics thread, which stops
+            self._bus_error = e
 
     def _drain_wall(self, due: float) -> None:
         """Wall clock: take every waiting frame; each frame to a motor gets its reply at ``due``."""

@@ -184,6 +184,31 @@ def test_a_reply_never_waits_for_a_slow_physics_step():
     assert np.median(lat) < DEFAULT_REPLY_LATENCY_S + 0.002, lat
 
 
+def test_a_failing_bus_thread_stops_the_devices_with_its_error():
+    """The drives' bus thread dies (here: its sensor frames raise): the devices stop and say why,
+    instead of stepping a world whose motors no longer answer."""
+    import threading
+    from footfall.robots import load_robot
+    chans = _channels()
+    emu = can_devices(load_robot("pegasus"), IntegratorPhysics(inertia=0.05), channels=chans,
+                      interface="udp_multicast", clock="wall")
+    stop = threading.Event()
+    timer = threading.Timer(5.0, stop.set)  # a bound, should the error not come
+    timer.start()
+
+    def broken():
+        raise RuntimeError("bus gone")
+    emu._send_sensors = broken
+    t0 = time.monotonic()
+    try:
+        with pytest.raises(RuntimeError, match="bus gone"):
+            emu.run_forever(stop)
+    finally:
+        timer.cancel()
+        emu.close()
+    assert time.monotonic() - t0 < 2.0
+
+
 # --------------------------------------------------------------------------- physics does not wait
 def test_free_running_physics_advances_without_commands_and_the_watchdog_damps():
     t_ns = mp.get_context("fork").RawValue("q", 0)
