@@ -284,20 +284,22 @@ class Emulator(RunLoops):
         lock = self._lock  # the wall clock's bus thread (None: this thread does the bus I/O)
         if lock is not None:
             lock.acquire()
-        got[:] = self.got  # the commands of this cycle: frames taken during it count for the next
-        self.got[:] = False
-        self._first_cmd_wall = None
-        if wall and not got.any():
-            self.free_steps += 1  # no command came since the last tick
-        if got.any():
-            rg = self.ranges
-            law.decode_commands(self._rows, got, rg._lo5, rg._full5, rg._span5, self._cmd5)
-            self.last_cmd_t[got] = self.time
-            self.armed[got] |= self.enabled[got]
-            if not got.all() and not wall:
-                self.partial_steps += 1
-        if lock is not None:
-            lock.release()
+        try:
+            got[:] = self.got  # the commands of this cycle: frames taken during it count for the next
+            self.got[:] = False
+            self._first_cmd_wall = None
+            if wall and not got.any():
+                self.free_steps += 1  # no command came since the last tick
+            if got.any():
+                rg = self.ranges
+                law.decode_commands(self._rows, got, rg._lo5, rg._full5, rg._span5, self._cmd5)
+                self.last_cmd_t[got] = self.time
+                self.armed[got] |= self.enabled[got]
+                if not got.all() and not wall:
+                    self.partial_steps += 1
+        finally:
+            if lock is not None:
+                lock.release()
         p, v = self._motor_pos()
         tau = self._tau
         if self._wall_clock:  # the watchdog's clock
