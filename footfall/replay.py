@@ -6,7 +6,7 @@ The session (plan, estimator start, VMC mode, planner) is rebuilt from the log's
 :class:`footfall.hal.replay.ReplayRobot`. With ``--check`` the replayed estimator output and
 joint commands are compared with the recorded ones; the largest deviation per channel is
 printed and the exit code is 1 when one exceeds its tolerance (estimate: exact; commands 1e-9;
-a protobuf log's float32 outputs at that precision). ``live`` (``[HOST:]PORT``) serves the
+a protobuf log's outputs at the precision it keeps: float32, on their grids). ``live`` (``[HOST:]PORT``) serves the
 replayed walk over the Foxglove WebSocket protocol as ``footfall run --live`` does (frames,
 estimate, commands and what Foxglove shows of them; with ``rate=1`` at recorded speed).
 """

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from footfall.hal.log.reader import iter_messages
-from footfall.hal.log.records import BY_SCHEMA, COMMAND, STATE
+from footfall.hal.log.records import BY_SCHEMA, COMMAND, PRECISION_GRID, PRECISION_KEY, STATE
 
 COMMAND_FIELDS = tuple(x.name for x in COMMAND.fields if x.type == "f")  # q_des .. tau_ff, tau_fb, tau_total
 STATE_FIELDS = tuple(x.name for x in STATE.fields if x.shape and not x.optional)  # position .. contacts
@@ -30,11 +30,12 @@ DEFAULT_TOLERANCES = {"estimate.*": 0.0, "command.*": 1e-9, "*": 1e-9}
 
 
 class Outputs(dict):
-    """``key -> (stamps int64 (n,), values float64 (n, ...))``; ``float32``: the keys recorded as
-    32-bit floats (a protobuf log): the replayed values are rounded alike before comparing, so a
-    bit-exact replay still compares exactly."""
+    """``key -> (stamps int64 (n,), values float64 (n, ...))``; ``precision``: for the keys a
+    protobuf log holds at less than float64, ``(record, field, on its grid)`` -- 32-bit floats,
+    on the field's grid (``footfall.hal.grid``) where the channel says so: the replayed values are
+    rounded alike before comparing, so a bit-exact replay still compares exactly."""
 
-    float32: frozenset = frozenset()
+    precision: dict = {}
 
 
 def _channel_of(key: str) -> str:
@@ -49,12 +50,13 @@ def recorded_outputs(path, channels=("command", "estimate"), start_ns=None, end_
         topics[COMMAND.topic if ch == "command" else STATE.topic.format(name=ch)] = ch
     rows: dict[str, list] = {}
     stamps: dict[str, list] = {}
-    f32: set[str] = set()
+    precision: dict[str, tuple] = {}
     for c, _t, data in iter_messages(path, topics):
         rec = BY_SCHEMA.get(c.schema_name)
         m = c.decode(data) if rec is None else rec.decode(c.decode(data))
         ch = topics[c.topic]
-        single = rec is not None and rec.f32 and c.message_encoding == "protobuf"
+        reduced = rec is not None and (rec.f32 or rec.gridded) and c.message_encoding == "protobuf"
+        on_grid = c.metadata.get(PRECISION_KEY) == PRECISION_GRID
         s = m["stamp_ns"]
         if (start_ns is not None and s < start_ns) or (end_ns is not None and s > end_ns):
             continue
@@ -62,10 +64,10 @@ def recorded_outputs(path, channels=("command", "estimate"), start_ns=None, end_
             if f in m:
                 rows.setdefault(f"{ch}.{f}", []).append(m[f])
                 stamps.setdefault(f"{ch}.{f}", []).append(s)
-                if single:
-                    f32.add(f"{ch}.{f}")
+                if reduced:
+                    precision[f"{ch}.{f}"] = (rec, f, on_grid)
     out = Outputs()
-    out.float32 = frozenset(f32)
+    out.precision = precision
     for k, v in rows.items():
         out[k] = (np.array(stamps[k], dtype=np.int64), np.array(v, dtype=float))
     return out
@@ -193,8 +195,10 @@ def compare(recorded: dict, replayed: dict, tolerances=DEFAULT_TOLERANCES, keys=
             res.channels.append(ChannelResult(key, np.inf, tol, len(rv), missing, extra,
                                               note=f"shape {rv.shape[1:]} vs {pv.shape[1:]}"))
             continue
-        if key in getattr(recorded, "float32", ()):  # recorded as float32: compare at that precision
-            pv = np.asarray(pv, dtype=float).astype(np.float32)
+        at = getattr(recorded, "precision", {}).get(key)
+        if at is not None:  # recorded at less than float64: compare at that precision
+            rec, name, on_grid = at
+            pv = rec.at_file_precision(name, pv, grid=on_grid)
         dev = _maxdev(rv.astype(float), pv.astype(float))
         if len(dev):
             i = int(np.argmax(dev))

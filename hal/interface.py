@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import grid
 from .plausibility import PlausibilityLimits, PlausibilityMonitor
 from .types import JOINT_NAMES, CommandMode, JointCommand, SensorFrame
 
@@ -58,8 +59,11 @@ class RobotInterface(ABC):
     ``joint_names``: names for fault messages (default :data:`JOINT_NAMES`, the canonical
     ``LF_HAA, LF_HFE, ...``; ``joint j`` beyond them). ``plausibility``: the limits of the frame
     checks (default :class:`PlausibilityLimits()`; a limit of ``math.inf`` turns that check off;
-    the non-finite checks are always on).
+    the non-finite checks are always on). ``read`` puts each frame on the frame grid
+    (``footfall.hal.grid``) unless ``snaps_frames`` is False (a replay: its frames are a log's).
     """
+
+    snaps_frames = True
 
     def __init__(self, limits: JointLimits, check_joint_limits: bool = True, joint_names=None,
                  plausibility: PlausibilityLimits | None = None):
@@ -70,6 +74,7 @@ class RobotInterface(ABC):
             joint_names = JOINT_NAMES if n == len(JOINT_NAMES) else [f"joint {j}" for j in range(n)]
         self.joint_names = list(joint_names)
         self.plausibility = PlausibilityMonitor(plausibility, limits.dq_max, self.joint_names)
+        grid.warm_up()
         self.injector = None  # fault injection: on_frame(frame), on_command(cmd) (footfall.faults)
         self._latched: list[str] = []
         self.latched_at_ns: int | None = None  # stamp of the first latch
@@ -105,6 +110,8 @@ class RobotInterface(ABC):
     # -- what every backend gets
     def read(self) -> SensorFrame:
         frame = self._read()
+        if self.snaps_frames:
+            grid.snap_frame(frame)
         if self.injector is not None:
             self.injector.on_frame(frame)
         stamp = frame.stamp_ns

@@ -39,8 +39,11 @@ class ReplayRobot(RobotInterface):
     ``limits``: the robot's joint limits (for the base class's clamping and limit check);
     by default unbounded and the limit check is off, so that the replayed controller sees
     exactly what the recorded one saw (recorded device faults still latch).
-    ``loop``: start over at the end instead of raising ReplayEnded.
+    ``loop``: start over at the end instead of raising ReplayEnded. The frames are handed
+    out as logged (not put on the frame grid again: a log from before the grid replays as it ran).
     """
+
+    snaps_frames = False
 
     def __init__(self, path, start: float | None = None, end: float | None = None, rate: float = 0.0,
                  limits: JointLimits | None = None, check_joint_limits: bool | None = None,

@@ -228,7 +228,7 @@ class PybulletRobot(RobotInterface):
         frame = SensorFrame(
             stamp_ns=t,
             joints=JointStates(q=q.copy(), dq=dq.copy(), tau=tau, stamp_ns=t),
-            imu=ImuSample(np.asarray(quat), gyro, acc, t),
+            imu=ImuSample(np.array(quat, dtype=float), gyro, acc, t),  # (a copy: the grid snaps it in place)
             load_cells=LoadCellSample(forces.copy(), "foot_force", t),
         )
         if self.sensors is not None:

@@ -5,6 +5,7 @@ import struct
 import numpy as np
 import pytest
 
+from footfall.hal import grid
 from footfall.hal.ethercat import cia402
 from footfall.hal.ethercat.frames import Cmd, Datagram, decode_frame, encode_frame
 from footfall.hal.ethercat.esc import REG_AL_CONTROL, REG_AL_STATUS, AlState
@@ -92,8 +93,9 @@ def test_reaches_commanded_position_through_the_master(rig, mode):
     assert np.allclose(phys.q, 0.4, atol=5e-3)
     assert abs(f.joints.dq).max() < 0.05
     assert f.stamp_ns - t0 == 1500 * 1_000_000  # one physics step per write
-    assert np.allclose(f.imu.orientation, QUAT, atol=1e-6)
-    assert np.allclose(f.imu.angular_velocity, [0.1, -0.2, 0.3], atol=1e-6)
+    # (what the HAL hands on: the frame grid's half step beside the process image's float32)
+    assert np.allclose(f.imu.orientation, QUAT, atol=1e-6 + grid.QUATERNION / 2)
+    assert np.allclose(f.imu.angular_velocity, [0.1, -0.2, 0.3], atol=1e-6 + grid.GYRO / 2)
     assert np.allclose(f.load_cells.values, [10, 20, 30, 40])
     assert not r.has_error and r.master.lost_frames == 0 and r.master.wkc_errors == 0
     drive_modes = {int(d.mode) for d in seg.drives}
@@ -168,7 +170,8 @@ def _assert_damping(r, phys, cycles=5):
     assert np.allclose(phys.tau[ok], -5.0 * dq[ok], atol=0.011), (phys.tau, dq)
     # and the feedback keeps flowing while damping (inputs of a tripped cycle still count)
     f = r.read()
-    assert np.allclose(f.joints.q, phys.q, atol=2e-6) and np.allclose(f.joints.dq, phys.dq, atol=2e-6)
+    assert np.allclose(f.joints.q, phys.q, atol=2e-6 + grid.ANGLE / 2)
+    assert np.allclose(f.joints.dq, phys.dq, atol=2e-6 + grid.JOINT_RATE / 2)
     return dq
 
 

@@ -9,6 +9,7 @@ import pytest
 from google.protobuf import descriptor_pb2
 from mcap.reader import make_reader
 
+from footfall.hal import grid
 from footfall.hal.log import records
 from footfall.hal.log.proto import proto_able, record_file
 from log_decode import decode
@@ -27,26 +28,38 @@ def both(tmp_path_factory):
     return out
 
 
-def _close(a, b, rel, path=""):
-    """Equal, floats to ``rel`` (a protobuf log's float32 numbers; non-finite JSON strings as numbers)."""
+def _close(a, b, rel, path="", abs_=None):
+    """Equal, floats to ``rel`` (a protobuf log's float32 numbers; non-finite JSON strings as
+    numbers) or ``abs_`` (numbers on an output grid)."""
     special = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
     if isinstance(a, str) and a in special and isinstance(b, float):
         a = special[a]
     if isinstance(a, dict):
         assert isinstance(b, dict) and a.keys() == b.keys(), (path, a.keys(), b)
         for k in a:
-            _close(a[k], b[k], rel, f"{path}.{k}")
+            _close(a[k], b[k], rel, f"{path}.{k}", abs_)
     elif isinstance(a, list):
         assert isinstance(b, list) and len(a) == len(b), (path, a, b)
         for i, (x, y) in enumerate(zip(a, b)):
-            _close(x, y, rel, f"{path}[{i}]")
+            _close(x, y, rel, f"{path}[{i}]", abs_)
     elif isinstance(a, float) or isinstance(b, float):
         if math.isnan(a):
             assert math.isnan(b), path
         else:
-            assert b == pytest.approx(a, rel=rel, abs=1e-30 if rel == 0 else 1e-7), (path, a, b)
+            tol = abs_ if abs_ is not None else 1e-30 if rel == 0 else 1e-7
+            assert b == pytest.approx(a, rel=rel, abs=tol), (path, a, b)
     else:
         assert a == b, (path, a, b)
+
+
+def _numbers(v):
+    """JSON's non-finite strings as numbers."""
+    special = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
+    if isinstance(v, dict):
+        return {k: _numbers(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_numbers(x) for x in v]
+    return special.get(v, v) if isinstance(v, str) else v
 
 
 def _rows(d, rec):
@@ -99,7 +112,7 @@ def test_foxglove_messages_decode_with_the_official_classes_and_equal_the_json_l
     """The equivalent of the JSON logs' strict check: each ``foxglove.*`` protobuf message, decoded
     with ``foxglove-schemas-protobuf``'s own class, is valid against Foxglove's official JSON
     schema (unknown fields forbidden) and equals the JSON log's message of the same data (to
-    float32 precision: the views follow the float32 states)."""
+    half a step of the output grids: the views follow the states as the log keeps them)."""
     pb, js = read_all(both["protobuf"]), read_all(both["json"])
     n = 0
     for topic, rows in pb.items():
@@ -110,14 +123,23 @@ def test_foxglove_messages_decode_with_the_official_classes_and_equal_the_json_l
             d = decode(sc, ch, m, official=True)
             assert d == decode(sc, ch, m)  # the file's own descriptors say the same
             validate(d, strict(OFFICIAL[sc.name]))
-            _close(decode(_s2, _c2, m2), d, rel=1e-6, path=topic)
+            _close(decode(_s2, _c2, m2), d, rel=1e-6, path=topic, abs_=max(grid.LENGTH, grid.ORIENTATION) / 2)
             n += 1
     assert n > 1000
 
 
+def _at_file_precision(rec, d: dict) -> dict:
+    """A JSON message's numbers as a protobuf log keeps them (its fields' grids, float32)."""
+    out = dict(d)
+    for p, x, _a in rec.flat_fields():
+        if x.type == "f" and "." not in p and p in out:
+            out[p] = rec.at_file_precision(p, np.array(out[p], dtype=float)).tolist()
+    return out
+
+
 def test_footfall_records_equal_the_json_log(both):
-    """Frames, scans and arrays exactly (float64); commands, states, references and timings to
-    float32 precision."""
+    """Frames, scans and arrays exactly (float64); commands, states, references and timings
+    exactly as the JSON log's numbers put on their grids and rounded to float32."""
     pb, js = read_all(both["protobuf"]), read_all(both["json"])
     for topic, rows in pb.items():
         rec = records.BY_SCHEMA.get(rows[0][0].name)
@@ -128,7 +150,10 @@ def test_footfall_records_equal_the_json_log(both):
             d = decode(sc, ch, m)
             if ch.message_encoding == "protobuf":
                 d = _rows(d, rec)
-            _close(decode(s2, c2, m2), d, rel=6e-8 if rec.f32 else 0.0, path=topic)
+            want = decode(s2, c2, m2)
+            if rec.f32 or rec.gridded:
+                want = _at_file_precision(rec, _numbers(want))
+            _close(want, d, rel=0.0, path=topic)
 
 
 def test_the_readers_see_the_same_values_in_both(both):
@@ -139,7 +164,7 @@ def test_the_readers_see_the_same_values_in_both(both):
         assert a.joints.q.tobytes() == b.joints.q.tobytes() and a.imu.orientation.tobytes() == b.imu.orientation.tobytes()
         assert len(a.scans) == len(b.scans) and a.faults == b.faults
     ca, cb = load_commands(both["json"]), load_commands(both["protobuf"])
-    assert np.array_equal(ca[9]["tau_total"].astype(np.float32), cb[9]["tau_total"])
+    assert np.array_equal(records.COMMAND.at_file_precision("tau_total", ca[9]["tau_total"]), cb[9]["tau_total"])
 
 
 def test_protobuf_is_smaller(both):

@@ -124,10 +124,11 @@ def log_path(tmp_path_factory, request):
     return p
 
 
-def _as_logged(log_path, a):
-    """What a log holds of a command's or state's numbers: float32 in a protobuf log."""
+def _as_logged(log_path, a, field="tau_total"):
+    """What a log holds of a command's numbers: on the field's grid, in float32, in a protobuf log."""
+    from footfall.hal.log.records import COMMAND
     a = np.asarray(a, dtype=float)
-    return a.astype(np.float32).astype(float) if "protobuf" in log_path.name else a
+    return COMMAND.at_file_precision(field, a) if "protobuf" in log_path.name else a
 
 
 def test_bad_files_give_log_error(tmp_path, log_path, capsys):
@@ -216,9 +217,10 @@ def test_replay_check(log_path):
     res = compare(rec, out.outputs())
     assert res.ok and res.exit_code == 0, format_result(res)
     assert res.by_key()["command.tau_total"].max_dev == 0.0
-    # a 1e-6 change in one torque (of ~20 N m: 1e-4 in a float32 log) fails the command channel,
-    # a dropped tick fails too
-    step = 1e-4 if "protobuf" in log_path.name else 1e-6
+    # a 1e-6 change in one torque (one step of its grid in a protobuf log, which keeps torques on
+    # that grid) fails the command channel, a dropped tick fails too
+    from footfall.hal import grid
+    step = grid.TORQUE if "protobuf" in log_path.name else 1e-6
     out2 = OutputCollector()
     for i in range(999):
         c, fb, tot = synthetic_command(i)

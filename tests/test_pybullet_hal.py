@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 
+from footfall.hal import grid
 from footfall.hal.types import CommandMode, JointCommand
 
 
@@ -18,8 +19,9 @@ def test_reads_back_the_pose_it_was_set_to(sim, hyq):
     q = hyq.nominal_q() + 0.05
     sim.reset_pose(q, position=[0.3, -0.2, 1.0], orientation=(0, 0, np.sin(0.2), np.cos(0.2)))
     frame = sim.read()
-    assert np.allclose(frame.joints.q, q, atol=1e-9)
-    assert np.allclose(frame.imu.orientation, [0, 0, np.sin(0.2), np.cos(0.2)], atol=1e-9)
+    # (on the frame grid: within half a step)
+    assert np.allclose(frame.joints.q, q, atol=grid.ANGLE / 2)
+    assert np.allclose(frame.imu.orientation, [0, 0, np.sin(0.2), np.cos(0.2)], atol=grid.QUATERNION / 2)
     truth = sim.ground_truth()
     assert np.allclose(truth.position, [0.3, -0.2, 1.0])
 

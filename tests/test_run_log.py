@@ -63,9 +63,9 @@ def test_replay_check_reproduces_estimate_and_commands(run_log, json_log, encodi
 
 def test_the_same_run_in_both_encodings(run_log, json_log):
     """Lock-step runs are deterministic: the protobuf log holds the JSON log's messages (frames
-    exactly, the float32 outputs and what Foxglove shows of them to float32 precision), smaller."""
+    exactly, the outputs as the JSON log's on their grids in float32), smaller."""
     from footfall.hal.log.reader import decoded
-    from footfall.hal.log.records import FRAME
+    from footfall.hal.log.records import COMMAND, FRAME
     a = [(t, m) for t, _lt, m in decoded(json_log, {FRAME.topic, "/control/command"})]
     b = [(t, m) for t, _lt, m in decoded(run_log, {FRAME.topic, "/control/command"})]
     assert len(a) == len(b) > 5000
@@ -74,7 +74,7 @@ def test_the_same_run_in_both_encodings(run_log, json_log):
         if ta == FRAME.topic:
             assert ma["joints"]["q"].tobytes() == mb["joints"]["q"].tobytes()
         else:
-            assert np.array_equal(ma["tau_total"].astype(np.float32), mb["tau_total"])
+            assert np.array_equal(COMMAND.at_file_precision("tau_total", ma["tau_total"]), mb["tau_total"])
     assert run_log.stat().st_size < 0.75 * json_log.stat().st_size
 
 
@@ -96,7 +96,9 @@ def test_plots_from_the_run_match_the_log(run_log, tmp_path):
         ff.append(m["tau_ff"][2])
     kt = {k: v[1] for k, v in files.data["knee_torque"].items() if isinstance(v, tuple)}
     assert np.allclose(kt["feedback (PD)"], fb) and np.allclose(kt["feed-forward (VMC)"], ff)
-    assert np.allclose(kt["total"], np.array(fb) + np.array(ff))
+    # (each torque on its grid in the log: the sum within a step or two of it)
+    from footfall.hal import grid
+    assert np.allclose(kt["total"], np.array(fb) + np.array(ff), rtol=0, atol=2 * grid.TORQUE)
 
 
 def test_corrupt_or_foreign_files_give_one_message(tmp_path, run_log):

@@ -8,7 +8,7 @@ the reference and the tick timing. Blocks with and without logging alternate (0.
 that background load hits both alike. Reported: tick cost (work + log calls) median and p99
 for each, their ratio, the cost of the log calls alone, and the file's size per minute of
 logging (``encoding``: protobuf or JSON; the synthetic numbers change every tick in every digit,
-as a real walk's do).
+as a real walk's do, the frame's on the frame grid as the HAL hands it over).
 
 ``live``: the recorder also serves its live view (``footfall.recorder.live``) and a Foxglove
 WebSocket client in its own process (``ws_client``) subscribes to every channel in a third kind
@@ -27,6 +27,7 @@ import time
 import numpy as np
 
 from footfall.bench import summary
+from footfall.hal import grid
 from footfall.hal.types import (ImuSample, JointCommand, JointStates, LoadCellSample, Reference, RobotState,
                                 SensorFrame)
 from footfall.recorder import Recorder
@@ -72,6 +73,7 @@ def _fill(y, k, frame, cmd, est, truth, ref, tau_fb, tau_total) -> None:
     frame.imu.angular_velocity[:] = y[4:7]
     frame.imu.linear_acceleration[:] = y[7:10] + 9.81
     frame.load_cells.values[:] = 300.0 * y[10:14] ** 2
+    grid.snap_frame(frame)  # as the HAL hands a frame to the loop
     np.add(j.q, y[:12] * 1e-3, out=cmd.q_des)
     np.multiply(y[6:], 1e-2, out=cmd.dq_des)
     np.multiply(y[6:], 17.0, out=cmd.tau_ff)

@@ -15,6 +15,7 @@ import sys
 
 import numpy as np
 
+from footfall.hal import grid
 from footfall.hal.log import foxglove
 
 VIZ_PERIOD_NS = 4_000_000 - 500_000  # joint states and link transforms at 250 Hz (a 1 kHz tick's jitter allowed)
@@ -32,19 +33,20 @@ def cost_grid(ts_ns: int, heights, res: float, origin) -> dict:
     return foxglove.grid_message(ts_ns, cm.cost, res, origin, None, value="cost", extra=[("unknown", unknown)])
 
 
-def _f32(v) -> list:
-    """Numbers at float32 precision (as Python floats: Foxglove's schemas hold doubles)."""
-    return np.asarray(v, dtype=np.float64).astype(np.float32).astype(np.float64).tolist()
+def _on_grid(v, step: float) -> list:
+    """Numbers on a grid (``footfall.hal.grid``), as Python floats: Foxglove's schemas hold doubles."""
+    return grid.snap(v, step).tolist()
 
 
 class Views:
     """``put(topic, schema, robot_ns, msg)`` writes a message; ``epoch(robot_ns)`` is Unix time.
-    ``f32``: the link transforms and joint states at float32 precision (a protobuf log, whose
-    states are float32: the zero low bits of those doubles compress away)."""
+    ``compact``: the link transforms on the output grids, as a protobuf log keeps its states (the
+    zero low bits of those doubles compress away). Joint states come from the frames, which the
+    HAL has put on the frame grid already."""
 
-    def __init__(self, put, epoch, f32: bool = False):
+    def __init__(self, put, epoch, compact: bool = False):
         self.put, self.epoch = put, epoch
-        self.f32 = f32
+        self.compact = compact
         self.robot = None  # RobotFrames, once the metadata names the robot
         self.joint_names: tuple = ()
         self.last: dict[str, int] = {}  # when each lower-rate view was last written (robot clock)
@@ -90,8 +92,9 @@ class Views:
             if all(isinstance(v, float) and math.isfinite(v) for v in (*p, *o)):
                 # the estimate's links by their URDF names, other states' prefixed <name>/
                 rows = self.robot.transforms(p, o, msg["q"], prefix="" if name == "estimate" else f"{name}/")
-                if self.f32:
-                    ts, rs = _f32([r[2] for r in rows]), _f32([r[3] for r in rows])
+                if self.compact:
+                    ts = _on_grid([r[2] for r in rows], grid.LENGTH)
+                    rs = _on_grid([r[3] for r in rows], grid.ORIENTATION)
                     rows = [(a, b, t, r) for (a, b, _t, _r), t, r in zip(rows, ts, rs)]
                 self.put(f"/tf/links/{name}", "foxglove.FrameTransforms", at,
                          foxglove.frame_transforms_message(self.epoch(stamp), rows))
@@ -104,9 +107,8 @@ class Views:
         self.forces = lc["values"] if lc.get("kind") == "foot_force" else None
         if self.robot is not None and self._due("joints", stamp):
             j = msg["joints"]
-            q, dq, tau = (_f32(j[k]) for k in ("q", "dq", "tau")) if self.f32 else (j["q"], j["dq"], j["tau"])
             self.put(JOINT_STATES, "foxglove.JointStates", at, foxglove.joint_states_message(
-                self.epoch(stamp), self.joint_names, q, dq, tau))
+                self.epoch(stamp), self.joint_names, j["q"], j["dq"], j["tau"]))
 
     def scan(self, at: int, msg: dict, frame: str) -> None:
         """A lidar scan whose pose is relative to ``frame`` ("world" or the robot's "base")."""

@@ -37,8 +37,9 @@ import numpy as np
 
 from footfall.hal.log import foxglove
 from footfall.hal.log.proto import PROTOBUF, Codec
-from footfall.hal.log.records import (ARRAY, BY_SCHEMA, DTYPE_CODE, EVENT, FAULTS, FRAME, PLAN, RING_RECORDS, SCAN,
-                                      SCHEMAS, STATE, array_message, event_message, faults_message, plan_message)
+from footfall.hal.log.records import (ARRAY, BY_SCHEMA, DTYPE_CODE, EVENT, FAULTS, FRAME, PLAN, PRECISION_GRID,
+                                      PRECISION_KEY, RING_RECORDS, SCAN, SCHEMAS, STATE, array_message,
+                                      event_message, faults_message, plan_message)
 
 from .ring import RingReader
 from .views import Views
@@ -73,8 +74,8 @@ class LogWriter:
         self.floor = 0  # the latest log time of the chunks already closed
         self.t_first = self.t_last = None
         self.flush_s = flush_s
-        # what the log adds for Foxglove (at float32 precision beside a protobuf log's float32 states)
-        self.views = Views(self.put, self.epoch, f32=encoding == PROTOBUF) if viz else None
+        # what the log adds for Foxglove (on the output grids beside a protobuf log's states)
+        self.views = Views(self.put, self.epoch, compact=encoding == PROTOBUF) if viz else None
         self.schema_ids: dict[str, int] = {}
         self.channels: dict[str, int] = {}
         self.seq: dict[int, int] = {}
@@ -93,13 +94,22 @@ class LogWriter:
             if sid is None:
                 sid = self.w.register_schema(schema, enc, data)
                 self.schema_ids[schema] = sid
-            cid = self.w.register_channel(topic, self.codec.message_encoding(schema), sid)
+            cid = self.w.register_channel(topic, self.codec.message_encoding(schema), sid,
+                                          metadata=self._channel_metadata(schema))
             self.channels[topic] = cid
             self.encoders[cid] = self.codec.encoder(schema)
             self.seq[cid] = 0
             if self.live is not None:
                 self.live.channel(cid, topic, schema, self.codec.message_encoding(schema), enc, data)
         return cid
+
+    def _channel_metadata(self, schema: str) -> dict:
+        """A protobuf channel of a record kept on its fields' grids says so (``replay --check``
+        compares at that precision; a log from before the grids has no such entry)."""
+        rec = BY_SCHEMA.get(schema)
+        if rec is not None and rec.gridded and self.codec.is_proto(schema):
+            return {PRECISION_KEY: PRECISION_GRID}
+        return {}
 
     def epoch(self, robot_ns: int) -> int:
         """Unix-epoch ns of a time on the robot's clock."""
@@ -165,8 +175,8 @@ class LogWriter:
         at = stamp if rec is FRAME else now if now is not None else self.now if self.now is not None else stamp
         p = p[:int(h[2])]
         if self.codec.encoding == PROTOBUF:
-            if rec.f32:  # what the file holds: the views show the same
-                p = p.astype(np.float32).astype(np.float64)
+            if rec.f32 or rec.gridded:  # what the file holds (grids, float32): the views show the same
+                p = rec.file_payload(h, p)
             msg = rec.unpack_raw(h, p, name_of)
         else:
             msg = rec.unpack(h, p, name_of)

@@ -14,6 +14,10 @@ from). From that list come
   schema is generated from the same list (``proto.record_file``).
 - ``decode(msg)``: a JSON message -> numpy arrays and Python values, and ``to_object(msg)``
   -> the hal type the record was made from.
+- ``file_payload(header, payload)``: a ring record's numbers as a protobuf log keeps them --
+  each float field with a ``grid`` (a step) or ``bits`` (significant bits) on that grid
+  (``footfall.hal.grid``), and 32-bit in an ``f32`` record -- and ``at_file_precision(name,
+  values)`` the same for one field's values (what ``replay --check`` compares at).
 
 Ring layout of a record: the header holds ``(kind, stamp, n_floats, a0 .. a4)``: the first
 field (a time stamp) is ``stamp``; the scalar integer, boolean and name fields follow in
@@ -120,7 +124,8 @@ class Field:
     object ("" means the field's name); None: the value is an argument of ``pack``.
     ``optional``: may be absent (``pack`` argument or attribute None; optional fields come last).
     ``prep``: applied to the value before packing. ``dtype``/``cast``: the decoded numpy dtype
-    / Python type. ``nullable``: JSON null allowed (slow-path records only)."""
+    / Python type. ``nullable``: JSON null allowed (slow-path records only). ``grid`` (a
+    power-of-two step) or ``bits`` (significant bits): the precision a protobuf log keeps."""
 
     name: str
     type: str
@@ -132,6 +137,8 @@ class Field:
     dtype: object = None
     cast: Callable | None = None
     nullable: bool = False
+    grid: float | None = None
+    bits: int | None = None
 
     @property
     def in_header(self) -> bool:
@@ -182,6 +189,7 @@ class Record:
                  named: bool = False, ring: bool = True, f32: bool = False):
         self.kind, self.schema_name, self.topic = kind, schema, topic
         self.f32 = f32
+        self._layouts: dict = {}  # header dimensions -> where the gridded fields sit in the payload
         self.fields, self.cls, self.named = tuple(fields), cls, named
         self.pack = self.unpack = self.unpack_raw = None
         self.pack_source = self.unpack_source = ""
@@ -214,6 +222,53 @@ class Record:
                     yield f"{x.name}.{y.name}", y, f"{x.attr or x.name}.{y.attr or y.name}"
             else:
                 yield x.name, x, x.attr if x.attr is None else (x.attr or x.name)
+
+    # ------------------------------------------------------------------ a protobuf log's precision
+    @property
+    def gridded(self) -> bool:
+        """Whether a protobuf log keeps some of its numbers on a grid."""
+        return any(x.grid or x.bits for _p, x, _a in self.flat_fields())
+
+    def at_file_precision(self, name: str, values, grid: bool = True) -> np.ndarray:
+        """Values of the float field ``name`` as a protobuf log holds them (``grid=False``: a log
+        written before the grids, float32 only)."""
+        from ..grid import snap_each
+        x = next(y for p, y, _a in self.flat_fields() if p == name)
+        v = np.asarray(values, dtype=np.float64)
+        step = (x.grid or -(x.bits or 0)) if grid else 0.0
+        out = np.empty(v.size)
+        snap_each(np.ascontiguousarray(v).reshape(-1), np.full(v.size, float(step)), out, self.f32)
+        return out.reshape(v.shape)
+
+    def file_payload(self, h, p) -> np.ndarray:
+        """A ring record's payload (float64, ``h`` its header) as a protobuf log holds it: a new
+        array, each gridded field on its grid, 32-bit floats in an ``f32`` record."""
+        from ..grid import snap_each
+        n = int(h[2])
+        key = (n, *(int(v) for v in h[3:3 + N_HEADER_INTS]))
+        steps = self._layouts.get(key)
+        if steps is None:
+            steps = self._layouts[key] = self._steps(h, n)
+        out = np.empty(n)
+        snap_each(p[:n], steps, out, self.f32)
+        return out
+
+    def _steps(self, h, n: int) -> np.ndarray:
+        """Each payload number's grid (``snap_each``'s ``steps``) for a record of this header:
+        unpacking the payload positions themselves (``0, 1, ... n-1``) gives every field its own."""
+        msg = self.unpack_raw(h, np.arange(n, dtype=np.float64), lambda _i: "")
+        steps = np.zeros(n)
+        for path, x, _a in self.flat_fields():
+            if not (x.grid or x.bits) or x.type != "f":
+                continue
+            v = msg
+            for part in path.split("."):
+                v = v.get(part) if isinstance(v, dict) else None
+            if v is None:
+                continue  # an optional field this record does not carry
+            at = np.asarray(v, dtype=np.float64).reshape(-1).astype(np.int64)
+            steps[at] = x.grid or -x.bits
+        return steps
 
     # ------------------------------------------------------------------ code generation
     def _generate(self):

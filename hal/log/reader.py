@@ -39,6 +39,7 @@ class ChannelInfo:
     schema_encoding: str
     schema: bytes = b""
     _decode: object = None
+    metadata: dict = field(default_factory=dict)
 
     def decode(self, data: bytes) -> dict:
         """A message of this channel as its JSON-shaped dict (either encoding)."""
@@ -221,7 +222,8 @@ def iter_messages(path, topics=None, status: ReadStatus | None = None):
         elif isinstance(rec, Channel):
             s = schemas.get(rec.schema_id)
             channels[rec.id] = ChannelInfo(rec.id, rec.topic, rec.message_encoding, s.name if s else "",
-                                           s.encoding if s else "", s.data if s else b"")
+                                           s.encoding if s else "", s.data if s else b"",
+                                           metadata=dict(rec.metadata or {}))
 
 
 def messages(path, topics, status: ReadStatus | None = None):

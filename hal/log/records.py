@@ -10,8 +10,10 @@ Slow records (snapshotted on the calling thread, encoded in the writer): ``FAULT
 
 In a JSON log float64 values are written with Python's shortest round-trip repr; in a protobuf
 log (``proto``) the records declared ``f32=True`` (the controller's and estimator's outputs:
-commands, states, references, timings) hold 32-bit floats and the rest (sensor frames, scans,
-arrays: what a replay feeds the controller) float64, so a replay of either is bit-exact.
+commands, states, references, timings) hold 32-bit floats on their fields' grids (``grid=``,
+``footfall.hal.grid``: a display precision) and the rest (sensor frames, scans, arrays: what a
+replay feeds the controller) float64, so a replay of either is bit-exact. A sensor frame needs
+no grid of its own here: the HAL puts it on the frame grid before anything sees it.
 """
 from __future__ import annotations
 
@@ -19,8 +21,12 @@ import numpy as np
 
 from ..types import (BodyPose, CommandMode, ImuSample, JointCommand, JointStates, LidarScan, LoadCellSample,
                      Plan, Reference, RobotState, SensorFrame, State)
+from .. import grid as g
 from . import foxglove
 from .fields import Field as F, Group, Record, f, fl
+
+# a protobuf channel whose record is kept on its fields' grids has this channel metadata entry
+PRECISION_KEY, PRECISION_GRID = "footfall.precision", "grid"
 
 # ring kinds (the header's first integer)
 K_FRAME, K_COMMAND, K_STATE, K_REFERENCE, K_TIMING, K_ARRAY, K_SCAN = 1, 2, 3, 4, 5, 6, 7
@@ -50,32 +56,35 @@ FRAME = Record(K_FRAME, "footfall.SensorFrame", "/hal/frame", cls=SensorFrame, f
 
 COMMAND = Record(K_COMMAND, "footfall.JointCommand", "/control/command", cls=JointCommand, f32=True, fields=(
     F("stamp_ns", "t"), F("mode", "i", cast=CommandMode),
-    F("q_des", "f", ("nj",)), F("dq_des", "f", ("nj",)), F("kp", "f", ("nj",)), F("kd", "f", ("nj",)),
-    F("tau_ff", "f", ("nj",)),
-    F("tau_fb", "f", ("nj",), attr=None, optional=True),  # the feedback (PD) part, when known
-    F("tau_total", "f", ("nj",), attr=None, optional=True),  # the total torque applied
+    F("q_des", "f", ("nj",), grid=g.ANGLE), F("dq_des", "f", ("nj",), grid=g.JOINT_RATE),
+    F("kp", "f", ("nj",), grid=g.GAIN), F("kd", "f", ("nj",), grid=g.GAIN),
+    F("tau_ff", "f", ("nj",), grid=g.TORQUE),
+    F("tau_fb", "f", ("nj",), attr=None, optional=True, grid=g.TORQUE),  # the feedback (PD) part, when known
+    F("tau_total", "f", ("nj",), attr=None, optional=True, grid=g.TORQUE),  # the total torque applied
 ))
 
 STATE = Record(K_STATE, "footfall.RobotState", "/state/{name}", cls=RobotState, named=True, f32=True, fields=(
-    F("stamp_ns", "t"), F("position", "f", (3,)), F("orientation", "f", (4,)),
-    F("linear_velocity", "f", (3,)), F("angular_velocity", "f", (3,)),
-    F("q", "f", ("nj",)), F("dq", "f", ("nj",)), F("feet", "f", ("nf", 3)), F("contacts", "b", ("nf",)),
-    F("covariance_diag", "f", ("ncov",), attr="covariance", optional=True, prep=_diagonal),
+    F("stamp_ns", "t"), F("position", "f", (3,), grid=g.LENGTH), F("orientation", "f", (4,), grid=g.ORIENTATION),
+    F("linear_velocity", "f", (3,), grid=g.SPEED), F("angular_velocity", "f", (3,), grid=g.SPEED),
+    F("q", "f", ("nj",), grid=g.ANGLE), F("dq", "f", ("nj",), grid=g.JOINT_RATE),
+    F("feet", "f", ("nf", 3), grid=g.LENGTH), F("contacts", "b", ("nf",)),
+    F("covariance_diag", "f", ("ncov",), attr="covariance", optional=True, prep=_diagonal, bits=g.COVARIANCE_BITS),
 ))
 
 REFERENCE = Record(K_REFERENCE, "footfall.Reference", "/control/reference", cls=Reference, f32=True,
                    fields=(
-    F("stamp_ns", "t"), F("base_position", "f", (3,)), F("base_rpy", "f", (3,)),
-    F("base_velocity", "f", (3,)), F("base_angular_velocity", "f", (3,)),
-    F("feet", "f", ("nl", 3)), F("feet_velocity", "f", ("nl", 3)), F("stance", "b", ("nl",)),
-    F("q_des", "f", ("nj",)), F("dq_des", "f", ("nj",)),
-    F("swing_leg", "i"), F("swing_phase", "f"), F("state_index", "i"), F("done", "b"),
+    F("stamp_ns", "t"), F("base_position", "f", (3,), grid=g.LENGTH), F("base_rpy", "f", (3,), grid=g.ANGLE),
+    F("base_velocity", "f", (3,), grid=g.SPEED), F("base_angular_velocity", "f", (3,), grid=g.SPEED),
+    F("feet", "f", ("nl", 3), grid=g.LENGTH), F("feet_velocity", "f", ("nl", 3), grid=g.SPEED),
+    F("stance", "b", ("nl",)),
+    F("q_des", "f", ("nj",), grid=g.ANGLE), F("dq_des", "f", ("nj",), grid=g.JOINT_RATE),
+    F("swing_leg", "i"), F("swing_phase", "f", grid=g.FRACTION), F("state_index", "i"), F("done", "b"),
 ))
 
 TIMING = Record(K_TIMING, "footfall.Timing", "/timing", f32=True, fields=(
     F("stamp_ns", "t", attr=None),
-    F("tick_us", "f", attr=None),  # how long the tick's work took
-    F("late_us", "f", attr=None),  # how late it started against its deadline
+    F("tick_us", "f", attr=None, grid=g.MICROSECONDS),  # how long the tick's work took
+    F("late_us", "f", attr=None, grid=g.MICROSECONDS),  # how late it started against its deadline
 ))
 
 SCAN = Record(K_SCAN, "footfall.LidarScan", "/hal/scan", cls=LidarScan, fields=(
