@@ -1,10 +1,11 @@
 """``footfall bench log``: what logging every frame costs a 1 kHz loop.
 
-A synthetic loop runs at 1 kHz (absolute deadlines). Each tick does a fixed amount of
-controller-like numpy work (``work_us``, calibrated at start; ~400 us is what a HyQ tick costs
-here: pybullet step, EKF, VMC QP) and, in the logging blocks, logs what the real loop logs: the
-sensor frame, the joint command with its feedback and total torques, the estimate, the truth,
-the reference and the tick timing. Blocks with and without logging alternate (0.5 s each) so
+A synthetic loop runs at 1 kHz (absolute deadlines), the garbage collector as the scheduler
+runs it (off in the loop; young objects collected once a second, outside a tick's timing). Each
+tick does a fixed amount of controller-like numpy work (``work_us``, calibrated at start; ~400
+us is what a HyQ tick costs here: pybullet step, EKF, VMC QP) and, in the logging blocks, logs
+what the real loop logs: the sensor frame, the joint command with its feedback and total
+torques, the estimate, the truth, the reference and the tick timing. Blocks with and without logging alternate (0.5 s each) so
 that background load hits both alike. Reported: tick cost (work + log calls) median and p99
 for each, their ratio, the cost of the log calls alone, and the file's size per minute of
 logging (``encoding``: protobuf or JSON; the synthetic numbers change every tick in every digit,
@@ -17,6 +18,7 @@ the tick's cost with a client against without.
 """
 from __future__ import annotations
 
+import gc
 import json
 import os
 import subprocess
@@ -147,6 +149,11 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
         if placement is not None:  # the loop: its CPU, SCHED_FIFO
             placement.update(rt.place({placement["cpu"]}, rt.HOST_PRIORITY))
         kinds = 3 if live else 2
+        # the garbage collector as the scheduler runs it: off in the loop, young objects collected
+        # once a second in a tick's slack (outside its timing)
+        gc.collect()
+        gc.freeze()
+        gc.disable()
         n_blocks = max(kinds, int(round(kinds * seconds / block_s)))
         per_block = int(round(block_s / period_s))
         k = 0
@@ -184,6 +191,8 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
                 ticks[variant].append(t_b - t_a)
                 last_tick_us = (t_b - t_a) / 1e3
                 k += 1
+                if k % 1000 == 0:
+                    gc.collect(0)
                 d = nxt - time.perf_counter()
                 if d > 0:
                     time.sleep(d)
@@ -191,6 +200,8 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
                     nxt = time.perf_counter()
         rec_stats = rec.stats()
     finally:
+        gc.enable()
+        gc.unfreeze()
         rt.restore(saved)
         summary = rec.close()
         if client is not None:
