@@ -7,7 +7,8 @@ out (a HyQ walk's sensor frame: 366 bytes compressed as it comes from the simula
 the frame grid).
 
 - **The frame grid.** :meth:`footfall.hal.interface.RobotInterface.read` puts every frame a
-  backend hands it on this grid (:func:`snap_frame`), before anything looks at it. Each step is
+  backend hands it on this grid (``grid_kernel.snap_frame``, compiled), before anything looks
+  at it. Each step is
   finer than what the sensors it stands for resolve and far below their noise -- HyQ's
   80,000-count encoders are 79 µrad, Pegasus's 16-bit MIT positions 380 µrad and 12-bit torques
   8.8 mN m, a velocity differentiated from an encoder at 1 kHz 0.08 rad/s, the simulated gyros'
@@ -24,7 +25,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 # --------------------------------------------------------------------------- the frame grid
 ANGLE = 2.0 ** -16  # rad (15 µrad): joint positions
@@ -51,50 +51,27 @@ def snap(x, step: float):
     return np.rint(np.asarray(x, dtype=np.float64) / step) * step
 
 
-@njit(cache=True)
-def snap_each(p, steps, out, f32):
-    """``out[i]`` = ``p[i]`` on its own grid: ``steps[i] > 0`` a step, ``< 0`` minus a number of
-    significant bits (a relative grid, for numbers of any magnitude), ``0`` as it is; then
-    rounded to float32 when ``f32``. (A protobuf log's numbers: ``Record.file_payload``.)"""
-    for i in range(p.shape[0]):
-        x, s = p[i], steps[i]
-        if s > 0.0:
-            x = np.rint(x / s) * s
-        elif s < 0.0 and x != 0.0 and np.isfinite(x):
-            m, e = math.frexp(x)
-            k = 2.0 ** -s
-            x = math.ldexp(np.rint(m * k) / k, e)
-        out[i] = np.float64(np.float32(x)) if f32 else x
+def snap_bits(x, bits):
+    """``x`` with ``bits`` significant bits (a relative grid, for numbers of any magnitude)."""
+    m, e = np.frexp(np.asarray(x, dtype=np.float64))
+    k = np.exp2(bits)
+    return np.ldexp(np.rint(m * k) / k, e)
 
 
-@njit(cache=True)
-def _snap_into(a, scale):
-    inv = 1.0 / scale
-    for i in range(a.shape[0]):
-        a[i] = np.rint(a[i] * inv) * scale
+class PayloadGrid:
+    """Each number of a flat array on its own grid: ``steps[i] > 0`` a step, ``< 0`` minus a
+    number of significant bits, ``0`` as it is; then float32 when asked (a protobuf log's
+    numbers: ``footfall.hal.log.fields.Record.file_payload``)."""
 
+    def __init__(self, steps):
+        steps = np.asarray(steps, dtype=np.float64)
+        self.at_step, self.step = np.flatnonzero(steps > 0), steps[steps > 0]
+        self.at_bits, self.bits = np.flatnonzero(steps < 0), -steps[steps < 0]
 
-@njit(cache=True)
-def _snap_frame(q, dq, tau, temperature, quat, gyro, accel, loads):
-    _snap_into(q, ANGLE)
-    _snap_into(dq, JOINT_RATE)
-    _snap_into(tau, TORQUE)
-    _snap_into(temperature, TEMPERATURE)
-    _snap_into(quat, QUATERNION)
-    _snap_into(gyro, GYRO)
-    _snap_into(accel, ACCEL)
-    _snap_into(loads, FORCE)
-
-
-def snap_frame(frame) -> None:
-    """Put a SensorFrame's numbers on the frame grid, in place (its arrays: float64, 1-D)."""
-    j, imu = frame.joints, frame.imu
-    _snap_frame(j.q, j.dq, j.tau, j.temperature, imu.orientation, imu.angular_velocity,
-                imu.linear_acceleration, frame.load_cells.values)
-
-
-def warm_up() -> None:
-    """Compile (or load) the kernel before a loop needs it."""
-    z = np.zeros(1)
-    _snap_frame(z, z, z, z, z, z, z, z)
-    snap_each(z, z, z, True)
+    def __call__(self, p, f32: bool) -> np.ndarray:
+        out = np.array(p, dtype=np.float64)
+        if len(self.at_step):
+            out[self.at_step] = np.rint(out[self.at_step] / self.step) * self.step
+        if len(self.at_bits):
+            out[self.at_bits] = snap_bits(out[self.at_bits], self.bits)
+        return out.astype(np.float32).astype(np.float64) if f32 else out

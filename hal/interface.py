@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import grid
+from . import grid_kernel
 from .plausibility import PlausibilityLimits, PlausibilityMonitor
 from .types import JOINT_NAMES, CommandMode, JointCommand, SensorFrame
 
@@ -74,7 +74,7 @@ class RobotInterface(ABC):
             joint_names = JOINT_NAMES if n == len(JOINT_NAMES) else [f"joint {j}" for j in range(n)]
         self.joint_names = list(joint_names)
         self.plausibility = PlausibilityMonitor(plausibility, limits.dq_max, self.joint_names)
-        grid.warm_up()
+        grid_kernel.warm_up()
         self.injector = None  # fault injection: on_frame(frame), on_command(cmd) (footfall.faults)
         self._latched: list[str] = []
         self.latched_at_ns: int | None = None  # stamp of the first latch
@@ -111,7 +111,7 @@ class RobotInterface(ABC):
     def read(self) -> SensorFrame:
         frame = self._read()
         if self.snaps_frames:
-            grid.snap_frame(frame)
+            grid_kernel.snap_frame(frame)
         if self.injector is not None:
             self.injector.on_frame(frame)
         stamp = frame.stamp_ns

@@ -29,7 +29,7 @@ import time
 import numpy as np
 
 from footfall.bench import summary
-from footfall.hal import grid
+from footfall.hal import grid_kernel
 from footfall.hal.types import (ImuSample, JointCommand, JointStates, LoadCellSample, Reference, RobotState,
                                 SensorFrame)
 from footfall.recorder import Recorder
@@ -75,7 +75,7 @@ def _fill(y, k, frame, cmd, est, truth, ref, tau_fb, tau_total) -> None:
     frame.imu.angular_velocity[:] = y[4:7]
     frame.imu.linear_acceleration[:] = y[7:10] + 9.81
     frame.load_cells.values[:] = 300.0 * y[10:14] ** 2
-    grid.snap_frame(frame)  # as the HAL hands a frame to the loop
+    grid_kernel.snap_frame(frame)  # as the HAL hands a frame to the loop
     np.add(j.q, y[:12] * 1e-3, out=cmd.q_des)
     np.multiply(y[6:], 1e-2, out=cmd.dq_des)
     np.multiply(y[6:], 17.0, out=cmd.tau_ff)

@@ -38,6 +38,8 @@ from typing import Callable
 
 import numpy as np
 
+from ..grid import PayloadGrid
+
 N_HEADER_INTS = 5  # a0 .. a4 of the recorder's ring header
 DIM_BITS = 16
 
@@ -232,29 +234,23 @@ class Record:
     def at_file_precision(self, name: str, values, grid: bool = True) -> np.ndarray:
         """Values of the float field ``name`` as a protobuf log holds them (``grid=False``: a log
         written before the grids, float32 only)."""
-        from ..grid import snap_each
         x = next(y for p, y, _a in self.flat_fields() if p == name)
         v = np.asarray(values, dtype=np.float64)
         step = (x.grid or -(x.bits or 0)) if grid else 0.0
-        out = np.empty(v.size)
-        snap_each(np.ascontiguousarray(v).reshape(-1), np.full(v.size, float(step)), out, self.f32)
-        return out.reshape(v.shape)
+        return PayloadGrid(np.full(v.size, float(step)))(v.reshape(-1), self.f32).reshape(v.shape)
 
     def file_payload(self, h, p) -> np.ndarray:
         """A ring record's payload (float64, ``h`` its header) as a protobuf log holds it: a new
         array, each gridded field on its grid, 32-bit floats in an ``f32`` record."""
-        from ..grid import snap_each
         n = int(h[2])
         key = (n, *(int(v) for v in h[3:3 + N_HEADER_INTS]))
-        steps = self._layouts.get(key)
-        if steps is None:
-            steps = self._layouts[key] = self._steps(h, n)
-        out = np.empty(n)
-        snap_each(p[:n], steps, out, self.f32)
-        return out
+        g = self._layouts.get(key)
+        if g is None:
+            g = self._layouts[key] = PayloadGrid(self._steps(h, n))
+        return g(p[:n], self.f32)
 
     def _steps(self, h, n: int) -> np.ndarray:
-        """Each payload number's grid (``snap_each``'s ``steps``) for a record of this header:
+        """Each payload number's grid (``PayloadGrid``'s ``steps``) for a record of this header:
         unpacking the payload positions themselves (``0, 1, ... n-1``) gives every field its own."""
         msg = self.unpack_raw(h, np.arange(n, dtype=np.float64), lambda _i: "")
         steps = np.zeros(n)
