@@ -39,6 +39,11 @@ class PlannerOptions:
     body_pose: BodyPoseParams = field(default_factory=BodyPoseParams)
     gaps: GapParams = field(default_factory=GapParams)  # trenches and holes stepped over
     shift_speed: float = 0.2  # a shift longer than shift_speed * shift_time takes longer [m/s]
+    # on sloped ground (a stance before or after the shift on a slope, sloped_ground) a shift's
+    # minimum-jerk peak acceleration is at most this [m/s^2]: its half that pushes the CoG
+    # downhill-against-the-slope leans on friction about a tilted normal (Pegasus' hind feet
+    # slid down a 12 degree ramp under 3.3 m/s^2 shifts, and it fell at the ramp's foot); None: off
+    slope_shift_accel: float | None = 1.0
     outward: float = 0.08  # apex lateral offset for steps up onto high ground [m]
     outward_rise: float = 0.10  # ... when the target is this fraction of leg length above the start
     algorithm: str | None = None  # shortcut for body_path.algorithm ("dijkstra" | "astar")
@@ -94,9 +99,18 @@ def swing_duration(gait, a: np.ndarray, b: np.ndarray) -> float:
     return float(gait.swing_time_min + np.linalg.norm(b - a) / gait.swing_speed)
 
 
-def shift_duration(gait, a: np.ndarray, b: np.ndarray, shift_speed: float) -> float:
+MINJERK_ACCEL = 10.0 / math.sqrt(3.0)  # peak acceleration of a minimum-jerk move of d in T: this * d / T^2
+
+
+def shift_duration(gait, a: np.ndarray, b: np.ndarray, shift_speed: float, accel_max: float | None = None) -> float:
+    """Time of a body shift from ``a`` to ``b``: at least the gait's shift time, at most
+    ``shift_speed`` on average and, with ``accel_max``, a minimum-jerk peak acceleration of at
+    most that [m/s^2]."""
     d = float(np.hypot(*(b[:2] - a[:2])))
-    return float(max(gait.shift_time, d / max(shift_speed, 1e-6)))
+    t = max(gait.shift_time, d / max(shift_speed, 1e-6))
+    if accel_max is not None and accel_max > 0.0:
+        t = max(t, math.sqrt(MINJERK_ACCEL * d / accel_max))
+    return float(t)
 
 
 def _shift_body(cur: np.ndarray, nxt: np.ndarray, q: np.ndarray, robot_cfg, bp: BodyPoseParams):
@@ -234,17 +248,23 @@ def ground_slope(search, xy: np.ndarray, d: float = 0.02) -> np.ndarray:
 
 
 def on_slope(search, stance: np.ndarray, bp: BodyPoseParams, spacing: float = 0.02) -> bool:
+    """Whether the body's tilt is clamped at ``bp.slope_tilt`` over ``stance``: the robot has one
+    and the ground there is sloped (:func:`sloped_ground`)."""
+    return bp.slope_tilt is not None and sloped_ground(search, stance, bp.slope_min, spacing)
+
+
+def sloped_ground(search, stance: np.ndarray, slope_min: float, spacing: float = 0.02) -> bool:
     """Whether the ground under ``stance`` is a slope (a ramp), not level treads: on the lines
     hind -> front and left -> right between the feet, a quarter or more of the ground slopes more
-    than ``bp.slope_min`` (a stance may span a whole ramp with its feet on the flat at either end)."""
-    if bp.slope_tilt is None or search is None:
+    than ``slope_min`` (a stance may span a whole ramp with its feet on the flat at either end)."""
+    if search is None:
         return False
     f = np.asarray(stance, float)[:, :2]
     pts = []
     for a, b in ((f[[2, 3]].mean(axis=0), f[[0, 1]].mean(axis=0)), (f[[0, 2]].mean(axis=0), f[[1, 3]].mean(axis=0))):
         n = max(2, int(np.hypot(*(b - a)) / spacing) + 1)
         pts.append(a + np.linspace(0.0, 1.0, n)[:, None] * (b - a))
-    return bool(np.mean(ground_slope(search, np.vstack(pts)) > bp.slope_min) >= 0.25)
+    return bool(np.mean(ground_slope(search, np.vstack(pts)) > slope_min) >= 0.25)
 
 
 def _robot_slope_tilt(o: PlannerOptions, robot_cfg) -> PlannerOptions:
@@ -267,10 +287,13 @@ def _slope_options(o: PlannerOptions) -> PlannerOptions:
 def _pose_states(robot_cfg, o: PlannerOptions, stances: list, legs: list, margin: float, info: dict,
                  prev_body, search=None):
     """States for stances[0] -> stances[1] -> ... where legs[i] reaches stances[i + 1]; on a
-    slope (:func:`on_slope`, the stance before or after the swing) the body tilts at most
-    ``slope_tilt``."""
+    slope (:func:`sloped_ground`, the stance before or after the swing) the body tilts at most
+    ``slope_tilt`` and shifts with at most ``slope_shift_accel``."""
     states = []
-    sloped = [on_slope(search, st, o.body_pose) for st in stances]
+    bp = o.body_pose
+    check = bp.slope_tilt is not None or o.slope_shift_accel is not None
+    steep = [check and sloped_ground(search, st, bp.slope_min) for st in stances]
+    sloped = [s and bp.slope_tilt is not None for s in steep]
     o_slope = _slope_options(o) if any(sloped) else o
     for i, leg in enumerate(legs):
         oi = o_slope if sloped[i] or sloped[i + 1] else o
@@ -281,7 +304,8 @@ def _pose_states(robot_cfg, o: PlannerOptions, stances: list, legs: list, margin
         if not fits:
             info["margin_violations"] += 1
             info["worst_margin"] = min(info["worst_margin"], m)
-        dur = shift_duration(robot_cfg.gait, prev_body.position, body.position, o.shift_speed)
+        dur = shift_duration(robot_cfg.gait, prev_body.position, body.position, o.shift_speed,
+                             o.slope_shift_accel if steep[i] or steep[i + 1] else None)
         states.append(State(stance=cur.copy(), body=body, swing_leg=None, duration=dur,
                             clearance=float(robot_cfg.gait.swing_height)))
         states.append(_swing_state(robot_cfg, o, cur, nxt, leg, body))
