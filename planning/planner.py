@@ -39,10 +39,10 @@ class PlannerOptions:
     body_pose: BodyPoseParams = field(default_factory=BodyPoseParams)
     gaps: GapParams = field(default_factory=GapParams)  # trenches and holes stepped over
     shift_speed: float = 0.2  # a shift longer than shift_speed * shift_time takes longer [m/s]
-    # on sloped ground (a stance before or after the shift on a slope, sloped_ground) a shift's
-    # minimum-jerk peak acceleration is at most this [m/s^2]: its half that pushes the CoG
-    # downhill-against-the-slope leans on friction about a tilted normal (Pegasus' hind feet
-    # slid down a 12 degree ramp under 3.3 m/s^2 shifts, and it fell at the ramp's foot); None: off
+    # with a foot on sloped ground (feet_on_slope, the stance before or after the shift) a shift's
+    # minimum-jerk peak acceleration is at most this [m/s^2]: the half of it that the feet on the
+    # slope must push downhill leans on friction about a tilted normal (Pegasus' hind feet slid
+    # down a 12 degree ramp under the 3.3 m/s^2 of short shifts, and it fell at the ramp's foot); None: off
     slope_shift_accel: float | None = 1.0
     outward: float = 0.08  # apex lateral offset for steps up onto high ground [m]
     outward_rise: float = 0.10  # ... when the target is this fraction of leg length above the start
@@ -248,23 +248,24 @@ def ground_slope(search, xy: np.ndarray, d: float = 0.02) -> np.ndarray:
 
 
 def on_slope(search, stance: np.ndarray, bp: BodyPoseParams, spacing: float = 0.02) -> bool:
-    """Whether the body's tilt is clamped at ``bp.slope_tilt`` over ``stance``: the robot has one
-    and the ground there is sloped (:func:`sloped_ground`)."""
-    return bp.slope_tilt is not None and sloped_ground(search, stance, bp.slope_min, spacing)
-
-
-def sloped_ground(search, stance: np.ndarray, slope_min: float, spacing: float = 0.02) -> bool:
     """Whether the ground under ``stance`` is a slope (a ramp), not level treads: on the lines
     hind -> front and left -> right between the feet, a quarter or more of the ground slopes more
-    than ``slope_min`` (a stance may span a whole ramp with its feet on the flat at either end)."""
-    if search is None:
+    than ``bp.slope_min`` (a stance may span a whole ramp with its feet on the flat at either end)."""
+    if bp.slope_tilt is None or search is None:
         return False
     f = np.asarray(stance, float)[:, :2]
     pts = []
     for a, b in ((f[[2, 3]].mean(axis=0), f[[0, 1]].mean(axis=0)), (f[[0, 2]].mean(axis=0), f[[1, 3]].mean(axis=0))):
         n = max(2, int(np.hypot(*(b - a)) / spacing) + 1)
         pts.append(a + np.linspace(0.0, 1.0, n)[:, None] * (b - a))
-    return bool(np.mean(ground_slope(search, np.vstack(pts)) > slope_min) >= 0.25)
+    return bool(np.mean(ground_slope(search, np.vstack(pts)) > bp.slope_min) >= 0.25)
+
+
+def feet_on_slope(search, stance: np.ndarray, slope_min: float) -> bool:
+    """Whether a foot of ``stance`` stands on ground sloping more than ``slope_min`` (:func:`ground_slope`)."""
+    if search is None:
+        return False
+    return bool(np.any(ground_slope(search, np.asarray(stance, float)[:, :2]) > slope_min))
 
 
 def _robot_slope_tilt(o: PlannerOptions, robot_cfg) -> PlannerOptions:
@@ -287,13 +288,12 @@ def _slope_options(o: PlannerOptions) -> PlannerOptions:
 def _pose_states(robot_cfg, o: PlannerOptions, stances: list, legs: list, margin: float, info: dict,
                  prev_body, search=None):
     """States for stances[0] -> stances[1] -> ... where legs[i] reaches stances[i + 1]; on a
-    slope (:func:`sloped_ground`, the stance before or after the swing) the body tilts at most
-    ``slope_tilt`` and shifts with at most ``slope_shift_accel``."""
+    slope (:func:`on_slope`, the stance before or after the swing) the body tilts at most
+    ``slope_tilt``; with a foot on one (:func:`feet_on_slope`) it shifts with at most
+    ``slope_shift_accel``."""
     states = []
-    bp = o.body_pose
-    check = bp.slope_tilt is not None or o.slope_shift_accel is not None
-    steep = [check and sloped_ground(search, st, bp.slope_min) for st in stances]
-    sloped = [s and bp.slope_tilt is not None for s in steep]
+    sloped = [on_slope(search, st, o.body_pose) for st in stances]
+    steep = [o.slope_shift_accel is not None and feet_on_slope(search, st, o.body_pose.slope_min) for st in stances]
     o_slope = _slope_options(o) if any(sloped) else o
     for i, leg in enumerate(legs):
         oi = o_slope if sloped[i] or sloped[i + 1] else o

@@ -122,3 +122,45 @@ def test_the_body_tilts_less_on_a_ramp_than_on_stairs():
     peg = load_robot("pegasus")
     _, ip = plan_with_info(HeightMap(t.heights, t.resolution, t.origin), peg, t.start, t.goal)
     assert ip.get("slope_states", 0) == 0
+
+
+def _shift_accels(plan, slopes=None):
+    """Peak minimum-jerk acceleration of each body shift; with ``slopes`` ((x0, x1), ...) only of
+    those with a foot on one (in the stance the shift starts from or the one its swing leads to)."""
+    from footfall.planning.planner import MINJERK_ACCEL
+    out = []
+    s = plan.states
+    for i in range(2, len(s) - 1):
+        a, b = s[i - 1], s[i]
+        if b.swing_leg is not None or b.duration <= 0:
+            continue
+        x = np.concatenate([b.stance[:, 0], s[i + 1].stance[:, 0]])
+        if slopes is None or any(np.any((x > x0 + 0.03) & (x < x1 - 0.03)) for x0, x1 in slopes):
+            out.append(MINJERK_ACCEL * np.hypot(*(b.body.position[:2] - a.body.position[:2])) / b.duration ** 2)
+    return np.array(out)
+
+
+def test_shifts_on_a_ramp_are_gentle():
+    """On sloped ground a body shift accelerates the CoG at most slope_shift_accel (Pegasus' hind
+    feet slid down a 12 degree ramp under the 3.3 m/s^2 of a 7 cm shift in 0.35 s and it fell at
+    the ramp's foot); on level treads (stairs) the plan is the same with the limit or without."""
+    from footfall.planning.planner import PlannerOptions, shift_duration
+    peg = load_robot("pegasus")
+    g = peg.gait
+    assert shift_duration(g, np.zeros(3), np.array([0.07, 0.0, 0.0]), 0.2) == pytest.approx(g.shift_time)
+    t7 = shift_duration(g, np.zeros(3), np.array([0.07, 0.0, 0.0]), 0.2, 1.0)
+    assert 10 / np.sqrt(3) * 0.07 / t7 ** 2 == pytest.approx(1.0)
+    t = G.generate("ramps", 0.5, 1)
+    hm = HeightMap(t.heights, t.resolution, t.origin)
+    slopes = ((1.2, 2.4), (3.8, 5.0))  # up 1.2 m, a 1.4 m plateau, down 1.2 m (12 degrees)
+    on, _ = plan_with_info(hm, peg, t.start, t.goal)
+    off, _ = plan_with_info(hm, peg, t.start, t.goal, PlannerOptions(slope_shift_accel=None))
+    limit = PlannerOptions().slope_shift_accel
+    assert _shift_accels(off, slopes).max() > 3.0
+    assert len(_shift_accels(on, slopes)) > 30 and _shift_accels(on, slopes).max() <= limit + 1e-9
+    assert _shift_accels(on).max() > 3.0  # on the level ground before, between and after: as fast as before
+    s = G.generate("stairs", 0.5, 0)
+    hs = HeightMap(s.heights, s.resolution, s.origin)
+    a, _ = plan_with_info(hs, peg, s.start, s.goal)
+    b, _ = plan_with_info(hs, peg, s.start, s.goal, PlannerOptions(slope_shift_accel=None))
+    assert [x.duration for x in a.states] == [y.duration for y in b.states]
