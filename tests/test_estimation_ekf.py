@@ -325,3 +325,22 @@ def test_unknown_sensor_key_is_named(tmp_path, monkeypatch):
     monkeypatch.setattr(robots, "HERE", tmp_path)
     with pytest.raises(ValueError, match=r"hyq.toml \[sensors\]: unknown key\(s\) gyro_rang"):
         load_robot("hyq")
+
+
+def test_pegasus_tuning_finds_the_vertical_gyro_bias(play_filter):
+    """The stance feet are the filter's only yaw reference: Pegasus' [estimation] foot_stance_rw
+    (0.5 mm/sqrt(s), not the default 2) pins the gyro's vertical bias 2.7x tighter after a 20 s
+    walk (on 125 s ramps walks the default left ~6e-4 rad/s unestimated: 0.15 m beside the goal),
+    and the estimate stays consistent with it."""
+    from dataclasses import replace
+    cfg = load_robot("pegasus")
+    model = RobotModel(cfg)
+    truth = synthetic_walk(model, duration=20.0, speed=0.05, yaw_amp=0.0)
+    noise = SensorNoise.for_robot("pegasus")
+    tuned = replace(EkfParams.from_robot(cfg), rolling_foot=False)  # synthetic feet: fixed centres
+    default = replace(tuned, foot_stance_rw=EkfParams().foot_stance_rw)
+    assert tuned.foot_stance_rw < default.foot_stance_rw
+    r = play_filter(model, truth, noise, tuned, seed=1, nees_every=0)
+    d = play_filter(model, truth, noise, default, seed=1, nees_every=0)
+    assert r.sigma_bg[-1][2] < 0.5 * d.sigma_bg[-1][2], (r.sigma_bg[-1], d.sigma_bg[-1])
+    assert abs(r.bg[-1][2] - r.true_bg[-1][2]) < 3.5 * r.sigma_bg[-1][2]
