@@ -312,9 +312,9 @@ def test_robot_config_estimation_overrides_reach_the_filter_and_bad_keys_are_nam
 @pytest.mark.parametrize("robot", ["hyq", "pegasus"])
 def test_filter_is_tuned_from_the_robot_description_as_the_simulator_models_the_sensors(robot):
     """The robot's [sensors] (what the filter is tuned from, on hardware too) describe the sensors
-    the simulator models for it: the same filter either way."""
+    the simulator models for it: the same filter either way (with the robot's [estimation] overrides)."""
     cfg = load_robot(robot)
-    assert EkfParams.from_robot(cfg) == EkfParams.from_sensors(SensorNoise.for_robot(robot))
+    assert EkfParams.from_robot(cfg) == EkfParams.from_sensors(SensorNoise.for_robot(robot), **cfg.estimation)
     assert EkfParams.from_robot(cfg) != EkfParams()
 
 
