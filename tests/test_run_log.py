@@ -96,7 +96,9 @@ def test_plots_from_the_run_match_the_log(run_log, tmp_path):
         ff.append(m["tau_ff"][2])
     kt = {k: v[1] for k, v in files.data["knee_torque"].items() if isinstance(v, tuple)}
     assert np.allclose(kt["feedback (PD)"], fb) and np.allclose(kt["feed-forward (VMC)"], ff)
-    assert np.allclose(kt["total"], np.array(fb) + np.array(ff))
+    # each of the three is stored as a 32-bit float: their sum agrees to float32 rounding (a few
+    # uN m), which allclose's relative tolerance does not cover where the total is near zero
+    assert np.allclose(kt["total"], np.array(fb) + np.array(ff), atol=1e-4)
 
 
 def test_corrupt_or_foreign_files_give_one_message(tmp_path, run_log):
