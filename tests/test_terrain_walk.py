@@ -59,6 +59,18 @@ def test_pegasus_20_degree_ramps_up_and_down(tmp_path):
 
 
 @pytest.mark.slow
+def test_pegasus_12_degree_ramps_up_and_down_with_the_ekf(tmp_path):
+    # course and run seed 5 of `footfall trials --generate ramps --difficulty 0.5`: its hind feet
+    # slid down the ramp under short, fast shifts and it fell at the ramp's foot (0.51 rad, 94 s);
+    # gentle shifts on slopes (planner slope_shift_accel) and Pegasus' foot_stance_rw since
+    path = tmp_path / "ramps.npy"
+    G.save(G.generate("ramps", 0.5, 5), path)
+    r = run(RunOptions(robot="pegasus", terrain=str(path), seed=5, progress=False, watchdog_ms=60_000.0))
+    assert r["success"], r["reason"]
+    assert r["falls"] == 0 and r["max_roll_pitch_rad"] < 0.3
+
+
+@pytest.mark.slow
 def test_hyq_climbs_and_descends_15_cm_stairs_on_the_truth(tmp_path):
     # the simulator's truth as the state: with the EKF the estimator diverges at the first step
     # down (every stance leg's kinematic update rejected for 100 ms), an open estimator issue
