@@ -39,6 +39,11 @@ class PlannerOptions:
     body_pose: BodyPoseParams = field(default_factory=BodyPoseParams)
     gaps: GapParams = field(default_factory=GapParams)  # trenches and holes stepped over
     shift_speed: float = 0.2  # a shift longer than shift_speed * shift_time takes longer [m/s]
+    # with a foot on sloped ground (feet_on_slope, the stance before or after the shift) a shift's
+    # minimum-jerk peak acceleration is at most this [m/s^2]: the half of it that the feet on the
+    # slope must push downhill leans on friction about a tilted normal (Pegasus' hind feet slid
+    # down a 12 degree ramp under the 3.3 m/s^2 of short shifts, and it fell at the ramp's foot); None: off
+    slope_shift_accel: float | None = 1.0
     outward: float = 0.08  # apex lateral offset for steps up onto high ground [m]
     outward_rise: float = 0.10  # ... when the target is this fraction of leg length above the start
     algorithm: str | None = None  # shortcut for body_path.algorithm ("dijkstra" | "astar")
@@ -94,9 +99,18 @@ def swing_duration(gait, a: np.ndarray, b: np.ndarray) -> float:
     return float(gait.swing_time_min + np.linalg.norm(b - a) / gait.swing_speed)
 
 
-def shift_duration(gait, a: np.ndarray, b: np.ndarray, shift_speed: float) -> float:
+MINJERK_ACCEL = 10.0 / math.sqrt(3.0)  # peak acceleration of a minimum-jerk move of d in T: this * d / T^2
+
+
+def shift_duration(gait, a: np.ndarray, b: np.ndarray, shift_speed: float, accel_max: float | None = None) -> float:
+    """Time of a body shift from ``a`` to ``b``: at least the gait's shift time, at most
+    ``shift_speed`` on average and, with ``accel_max``, a minimum-jerk peak acceleration of at
+    most that [m/s^2]."""
     d = float(np.hypot(*(b[:2] - a[:2])))
-    return float(max(gait.shift_time, d / max(shift_speed, 1e-6)))
+    t = max(gait.shift_time, d / max(shift_speed, 1e-6))
+    if accel_max is not None and accel_max > 0.0:
+        t = max(t, math.sqrt(MINJERK_ACCEL * d / accel_max))
+    return float(t)
 
 
 def _shift_body(cur: np.ndarray, nxt: np.ndarray, q: np.ndarray, robot_cfg, bp: BodyPoseParams):
@@ -247,6 +261,13 @@ def on_slope(search, stance: np.ndarray, bp: BodyPoseParams, spacing: float = 0.
     return bool(np.mean(ground_slope(search, np.vstack(pts)) > bp.slope_min) >= 0.25)
 
 
+def feet_on_slope(search, stance: np.ndarray, slope_min: float) -> bool:
+    """Whether a foot of ``stance`` stands on ground sloping more than ``slope_min`` (:func:`ground_slope`)."""
+    if search is None:
+        return False
+    return bool(np.any(ground_slope(search, np.asarray(stance, float)[:, :2]) > slope_min))
+
+
 def _robot_slope_tilt(o: PlannerOptions, robot_cfg) -> PlannerOptions:
     """``o`` with ``body_pose.slope_tilt`` from the robot's ``[planning]`` where the options leave it None."""
     if o.body_pose.slope_tilt is not None:
@@ -268,9 +289,11 @@ def _pose_states(robot_cfg, o: PlannerOptions, stances: list, legs: list, margin
                  prev_body, search=None):
     """States for stances[0] -> stances[1] -> ... where legs[i] reaches stances[i + 1]; on a
     slope (:func:`on_slope`, the stance before or after the swing) the body tilts at most
-    ``slope_tilt``."""
+    ``slope_tilt``; with a foot on one (:func:`feet_on_slope`) it shifts with at most
+    ``slope_shift_accel``."""
     states = []
     sloped = [on_slope(search, st, o.body_pose) for st in stances]
+    steep = [o.slope_shift_accel is not None and feet_on_slope(search, st, o.body_pose.slope_min) for st in stances]
     o_slope = _slope_options(o) if any(sloped) else o
     for i, leg in enumerate(legs):
         oi = o_slope if sloped[i] or sloped[i + 1] else o
@@ -281,7 +304,8 @@ def _pose_states(robot_cfg, o: PlannerOptions, stances: list, legs: list, margin
         if not fits:
             info["margin_violations"] += 1
             info["worst_margin"] = min(info["worst_margin"], m)
-        dur = shift_duration(robot_cfg.gait, prev_body.position, body.position, o.shift_speed)
+        dur = shift_duration(robot_cfg.gait, prev_body.position, body.position, o.shift_speed,
+                             o.slope_shift_accel if steep[i] or steep[i + 1] else None)
         states.append(State(stance=cur.copy(), body=body, swing_leg=None, duration=dur,
                             clearance=float(robot_cfg.gait.swing_height)))
         states.append(_swing_state(robot_cfg, o, cur, nxt, leg, body))
