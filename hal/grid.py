@@ -3,7 +3,7 @@
 A number on the grid of step ``2**-k`` is an exact multiple of it. ``snap(x, step)`` (``rint(x /
 step) * step``) is exact in float64 -- a power of two only moves the exponent -- and idempotent,
 and the low bits of a snapped float64 or float32 are zeros, which a log's zstd chunks squeeze
-out (a HyQ walk's sensor frame: 366 bytes compressed as it comes from the simulator, ~130 on
+out (a HyQ walk's sensor frame: 366 bytes compressed as it comes from the simulator, ~145 on
 the frame grid).
 
 - **The frame grid.** :meth:`footfall.hal.interface.RobotInterface.read` puts every frame a
