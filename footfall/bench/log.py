@@ -142,6 +142,7 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
                    encoding=encoding,
                    live="0" if live else None)
     client, client_msgs = None, None
+    gc_was = gc.isenabled()  # (restored as it was: the caller's choice)
     try:
         if live:
             client = _client(rec.live_address)
@@ -200,7 +201,8 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
                     nxt = time.perf_counter()
         rec_stats = rec.stats()
     finally:
-        gc.enable()
+        if gc_was:
+            gc.enable()
         gc.unfreeze()
         rt.restore(saved)
         summary = rec.close()

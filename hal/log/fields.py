@@ -38,7 +38,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..grid import PayloadGrid
+from ..grid import PayloadGrid, snap, snap_bits
 
 N_HEADER_INTS = 5  # a0 .. a4 of the recorder's ring header
 DIM_BITS = 16
@@ -193,6 +193,8 @@ class Record:
         self.f32 = f32
         self._layouts: dict = {}  # header dimensions -> where the gridded fields sit in the payload
         self.fields, self.cls, self.named = tuple(fields), cls, named
+        # whether a protobuf log keeps some of its numbers on a grid (asked for every record written)
+        self.gridded = any(x.grid or x.bits for _p, x, _a in self.flat_fields())
         self.pack = self.unpack = self.unpack_raw = None
         self.pack_source = self.unpack_source = ""
         if ring:  # a fixed layout of numbers: the recorder copies it through its ring
@@ -226,18 +228,16 @@ class Record:
                 yield x.name, x, x.attr if x.attr is None else (x.attr or x.name)
 
     # ------------------------------------------------------------------ a protobuf log's precision
-    @property
-    def gridded(self) -> bool:
-        """Whether a protobuf log keeps some of its numbers on a grid."""
-        return any(x.grid or x.bits for _p, x, _a in self.flat_fields())
-
     def at_file_precision(self, name: str, values, grid: bool = True) -> np.ndarray:
         """Values of the float field ``name`` as a protobuf log holds them (``grid=False``: a log
         written before the grids, float32 only)."""
         x = next(y for p, y, _a in self.flat_fields() if p == name)
         v = np.asarray(values, dtype=np.float64)
-        step = (x.grid or -(x.bits or 0)) if grid else 0.0
-        return PayloadGrid(np.full(v.size, float(step)))(v.reshape(-1), self.f32).reshape(v.shape)
+        if grid and x.grid:
+            v = snap(v, x.grid)
+        elif grid and x.bits:
+            v = snap_bits(v, x.bits)
+        return v.astype(np.float32).astype(np.float64) if self.f32 else v
 
     def file_payload(self, h, p) -> np.ndarray:
         """A ring record's payload (float64, ``h`` its header) as a protobuf log holds it: a new
