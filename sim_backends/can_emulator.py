@@ -45,8 +45,9 @@ from collections import deque
 
 import numpy as np
 
-from footfall.hal.can import mit
+from footfall.hal.can import mit, udp_wire
 from footfall.hal.can.buses import _fileno, frame, open_buses, queued_send, rx_dropped
+from footfall.sim_backends import can_batch
 from footfall.sim_backends import can_device_law as law
 from footfall.sim_backends.can_clock import RunLoops
 from footfall.sim_backends.can_nodes import SensorNodes
@@ -100,6 +101,7 @@ class Emulator(RunLoops):
         self.offset = np.asarray(cfg.offset, dtype=float)
         self.ids = np.asarray(cfg.motor_id, dtype=np.int64)
         self.reply_len = [m.reply_len for m in self.models]
+        self._reply_len = np.asarray(self.reply_len, dtype=np.int64)
         self.t_max = np.array([m.t_max for m in self.models])
         # motor electrical model: current limit and heating (kt at the output, after the gear)
         if motor is not None:
@@ -175,6 +177,16 @@ class Emulator(RunLoops):
         self.ignored = 0  # frames to a motor of the wrong length (also in rejected)
         self.rejected = dict.fromkeys(self.REJECT_REASONS, 0)  # frames received and not acted on
         self._device_ids = {cfg.master_id, *cfg.imu_ids().values(), *(cfg.loadcell_id(leg) for leg in range(N_LEGS))}
+        # lean udp buses with recvmmsg/sendmmsg: frames in compiled batches, no can.Message a frame
+        self._batch = None
+        if all(getattr(bus, "batch_receiver", None) is not None and getattr(bus, "batch_sender", None) is not None
+               for bus in buses):
+            group = udp_wire.SendGroup([bus.batch_sender for bus in buses], [None] * len(buses))
+            self._batch = bb = can_batch.BatchBuses(cfg, buses, group)
+            for aid in self._device_ids:
+                if 0 <= aid < 0x800:
+                    bb.device_id[aid] = True
+            can_batch.warm_up()
         self.last_reply_wall = 0.0
         self._first_cmd_wall = None
         self._last_cmd_wall = time.monotonic()
@@ -198,19 +210,7 @@ class Emulator(RunLoops):
         now = time.monotonic()
         kind = mit.special_kind(data) if data[0] == 0xFF else None
         if kind is not None:
-            self.specials += 1
-            self._raw = None
-            if kind == "enter":
-                self.enabled[j] = True
-                self.error[j] = 0
-                self.last_cmd_t[j] = self.time
-                self.last_cmd_wall[j] = now
-                self.armed[j] = False  # armed again by the first command
-                self.tripped[j] = False
-            elif kind == "exit":
-                self.enabled[j] = False
-            else:
-                self.zero[j] += self._motor_pos(j)[0]
+            self._special(j, kind, now)
             return j, True
         self.commands += 1
         o = 8 * j
@@ -222,6 +222,60 @@ class Emulator(RunLoops):
                 self._first_cmd_wall = now
         self._last_cmd_wall = now
         return j, False
+
+    def _special(self, j: int, kind: str, now: float) -> None:
+        """An enter / exit / zero frame to joint j's motor."""
+        self.specials += 1
+        self._raw = None
+        if kind == "enter":
+            self.enabled[j] = True
+            self.error[j] = 0
+            self.last_cmd_t[j] = self.time
+            self.last_cmd_wall[j] = now
+            self.armed[j] = False  # armed again by the first command
+            self.tripped[j] = False
+        elif kind == "exit":
+            self.enabled[j] = False
+        else:
+            self.zero[j] += self._motor_pos(j)[0]
+
+    def _take_batch(self, b: int, bus):
+        """A lean udp bus's waiting datagrams, taken in one compiled pass (``can_batch.take``);
+        yields as :meth:`_frames` does."""
+        k0, n = bus.take_rows()
+        if n <= k0:
+            return
+        bb = self._batch
+        rx = bus.batch_receiver
+        c = bb.counts
+        c[:] = 0
+        now = time.monotonic()
+        m = can_batch.take(rx.out, rx.mem, rx.slots0, k0, n, bb.cmd_map[b], bb.device_id, self._rows, self.got,
+                           self.last_cmd_wall, now, bb.res_j, bb.res_kind, c)
+        if c[can_batch.N_FOREIGN] or c[can_batch.N_OWN]:
+            bus.count_dropped(int(c[can_batch.N_FOREIGN]), int(c[can_batch.N_OWN]))
+        for i, why in can_batch.REJECTS:
+            if c[i]:
+                self.rejected[why] += int(c[i])
+        self.ignored += int(c[can_batch.REJ_WRONG_LENGTH])
+        if c[can_batch.N_COMMANDS]:
+            self.commands += int(c[can_batch.N_COMMANDS])
+            if self._first_cmd_wall is None:
+                self._first_cmd_wall = now
+            self._last_cmd_wall = now
+        res_j, res_kind = bb.res_j, bb.res_kind
+        for i in range(m):
+            kind, j = int(res_kind[i]), int(res_j[i])
+            if kind == can_batch.COMMAND:
+                yield j, False
+            elif kind == can_batch.GENERAL_ROW:
+                msg = bus.decode_row(j)
+                h = None if msg is None else self._handle(b, msg)
+                if h is not None:
+                    yield h
+            else:
+                self._special(j, can_batch.SPECIAL_NAMES[kind], now)
+                yield j, True
 
     # what a frame the devices do not act on is, in the order a controller's filter sees it
     REJECT_REASONS = ("extended", "remote", "error_frame", "fd", "wrong_length", "unknown_id", "device_traffic")
@@ -256,8 +310,12 @@ class Emulator(RunLoops):
                 return
             if len(ready) < len(fds):
                 buses = [bus if fd in ready else None for bus, fd in zip(buses, fds)]
+        batch = self._batch is not None
         for b, bus in enumerate(buses):
             if bus is None:
+                continue
+            if batch:
+                yield from self._take_batch(b, bus)
                 continue
             while True:
                 msg = bus.recv(0.0)
@@ -380,6 +438,9 @@ class Emulator(RunLoops):
                 err = np.where(self.tripped & (err == 0), ERR_WATCHDOG, err)
             raw = self._raw = self.ranges.pack_replies(self.ids, p, v, self.tau_motor, self.temperature, err)
         drop = self.drop_reply_prob
+        if self._batch is not None:
+            self._emit_batch(joints, raw, rnd, drop)
+            return
         bj = self.cfg.bus_of_joint
         for k, j in enumerate(joints):
             if rnd is not None and rnd[k] < drop:
@@ -391,6 +452,29 @@ class Emulator(RunLoops):
             self._send[bj[j]](m)
             self.replies += 1
         self._flush()
+        self.last_reply_wall = time.monotonic()
+
+    def _emit_batch(self, joints, raw: bytes, rnd, drop: float) -> None:
+        """:meth:`_emit` on lean udp buses: every reply queued in one compiled call, one
+        ``sendmmsg`` a bus."""
+        bb = self._batch
+        sel = bb.sel
+        m = 0
+        for k, j in enumerate(joints):
+            if rnd is not None and rnd[k] < drop:
+                self.dropped_replies += 1
+                continue
+            if m == len(sel):  # more replies than ever before at once
+                grown = np.zeros(2 * m, dtype=np.int64)
+                grown[:m] = sel
+                sel = bb.sel = grown
+            sel[m] = j
+            m += 1
+        if m:
+            rows = np.frombuffer(raw, dtype=np.uint8).reshape(N_JOINTS, 8)
+            bb.group.queue(sel, m, bb.bus_of_joint, bb.reply_aid, rows, self._reply_len)
+            bb.group.flush()
+            self.replies += m
         self.last_reply_wall = time.monotonic()
 
     def _flush(self) -> None:
@@ -408,8 +492,19 @@ class Emulator(RunLoops):
             self.drop_reply_prob = drop
 
     def _send_sensors(self) -> None:
-        self.nodes.send(self.frame, self._send)
-        self._flush()
+        bb = self._batch
+        if bb is None:
+            self.nodes.send(self.frame, self._send)
+            self._flush()
+            return
+        i = 0
+        for b, msg in self.nodes.frames(self.frame):
+            n = len(msg.data)
+            bb.sens_bus[i], bb.sens_aid[i], bb.sens_len[i] = b, msg.arbitration_id, n
+            bb.sens_data[i, :n] = msg.data
+            i += 1
+        bb.group.queue(bb.sens_sel, i, bb.sens_bus, bb.sens_aid, bb.sens_data, bb.sens_len)
+        bb.group.flush()
 
     # ----------------------------------------------------------------- drivers
     def poll(self) -> int:

@@ -31,6 +31,11 @@ class SensorNodes:
 
     def send(self, f: SensorFrame, send) -> None:
         """One cycle's frames from the sensor frame ``f``; ``send[b](msg)`` puts a frame on bus b."""
+        for b, m in self.frames(f):
+            send[b](m)
+
+    def frames(self, f: SensorFrame):
+        """One cycle's frames from the sensor frame ``f``: (bus, frame) pairs, the frames reused."""
         cfg = self.cfg
         c = self._counter = (self._counter + 1) & 0xFF
         sched = cfg.imu_schedule
@@ -51,9 +56,9 @@ class SensorNodes:
             m.data[:] = nodes.pack_accel(self._accel_sum / self._accel_n, c)
             self._accel_sum[:] = 0.0
             self._accel_n = 0
-        send[cfg.imu_bus](m)
+        yield cfg.imu_bus, m
         vals = f.load_cells.values
         for leg in range(N_LEGS):
             m = self._lc_msgs[leg]
             m.data[:] = nodes.pack_force(float(vals[leg]), c)
-            send[int(cfg.loadcell_bus[leg])](m)
+            yield int(cfg.loadcell_bus[leg]), m

@@ -56,7 +56,7 @@ from can.interfaces.udp_multicast.bus import GeneralPurposeUdpMulticastBus
 from can.interfaces.udp_multicast.utils import is_msgpack_installed, pack_message
 
 from . import udp_wire
-from .udp_wire import FAST, FOREIGN, OWN
+from .udp_wire import FAST, FOREIGN, OWN, STAMP_NS
 
 LOOPBACK = "127.0.0.1"
 _TIMESPEC = struct.Struct("@ll")  # struct timespec
@@ -270,6 +270,46 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
                 self._txq.flush()
             except OSError as exc:
                 raise can.CanOperationError(f"Failed to send to IP/UDP socket: {exc}") from exc
+
+    # -- batches, for a caller that decodes frames itself (compiled) instead of can.Message objects
+    @property
+    def batch_receiver(self):
+        """The :class:`udp_wire.MmsgReceiver` behind :meth:`take_rows` (None: no batches here)."""
+        return self._rx if self._filters is None else None
+
+    @property
+    def batch_sender(self):
+        """The :class:`udp_wire.MmsgSender` that :meth:`queue` fills (None: no sendmmsg here)."""
+        return self._txq
+
+    def take_rows(self) -> tuple[int, int]:
+        """Every waiting datagram as rows ``k0 .. n - 1`` of ``batch_receiver.out`` (parsed by
+        :func:`udp_wire.parse_batch`; the rest of a batch a :meth:`recv` began comes first),
+        without waiting. The caller takes FAST rows itself, counts FOREIGN and OWN ones with
+        :meth:`count_dropped` and hands GENERAL ones to :meth:`decode_row`."""
+        k0, n = self._k, self._n
+        if k0 < n:
+            self._k = n
+            return k0, n
+        try:
+            n = self._rx.receive()
+        except OSError as exc:
+            raise can.CanOperationError(f"Failed to receive from IP/UDP socket: {exc}") from exc
+        if n and self._rx.out[self._rx.depth, 0] >= 0:
+            self.rx_overflow = self._rx.overflow
+        self._k = self._n = n
+        return 0, n
+
+    def count_dropped(self, foreign: int, own: int) -> None:
+        """Count rows a :meth:`take_rows` caller dropped: from outside the interface, our own."""
+        self.foreign_sources += foreign
+        self.own_dropped += own
+
+    def decode_row(self, k: int) -> can.Message | None:
+        """Row ``k`` of the last :meth:`take_rows` that the compiled parser left to python-can's
+        rules (GENERAL): the frame, or None (counted in ``bad_datagrams``)."""
+        ns = self._rx.rows[k][STAMP_NS] if k < len(self._rx.rows) else 0
+        return self._decode(self._rx.raw(k), ns * 1e-9 if ns else time.time())
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         if self._filters is not None:
