@@ -36,8 +36,11 @@ import numpy as np
 
 from footfall.hal.types import GRAVITY, CommandMode, JointCommand, N_JOINTS, N_LEGS
 
-from . import mit, nodes
-from .bits import CMD_BITS_NOMINAL, CMD_BITS_WORST, NOMINAL_BITS, NOMINAL_BITS_EXT, WORST_BITS, WORST_BITS_EXT, frame_bits_exact
+from . import mit, rx_kernel, udp_wire
+from .bits import CMD_BITS_NOMINAL, CMD_BITS_WORST, frame_bits_exact
+from .rx_kernel import (C_BITS_NOM, C_BITS_WORST, C_DUPLICATE, C_ECHOES, C_FOREIGN, C_FOREIGN_SRC, C_LAST_DUPLICATE,
+                        C_LAST_FOREIGN, C_LATE, C_MALFORMED, C_OWN, C_RX, C_UNKNOWN, S_IMU_SEEN, S_IMU_STATUS,
+                        S_N_CONFLICT, S_N_GOT)
 from .buses import _SELECTABLE, _fileno, foreign_sources, frame, open_buses, queued_send, rx_dropped, wait_any
 from .config import CanConfig
 from .wire_faults import WireFaults
@@ -47,7 +50,7 @@ class BusState:
     """One bus: its python-can object, lookups and counters."""
 
     __slots__ = ("index", "channel", "bus", "send", "joints", "reply_map", "cmd_ids", "sensor", "echo",
-                 "echo_pending", "tx", "rx", "bits_nom", "bits_worst", "bits_exact", "missing", "late",
+                 "batch", "t_reply", "t_cmd", "t_sensor", "tx", "rx", "bits_nom", "bits_worst", "bits_exact", "missing", "late",
                  "malformed", "unknown", "foreign", "duplicate", "echoes", "lost_tx", "lost_rx",
                  "last_foreign_id", "last_duplicate_id", "foreign_sources0")
 
@@ -57,7 +60,13 @@ class BusState:
     def __init__(self, index, channel, bus, joints, echo):
         self.index, self.channel, self.bus, self.joints, self.echo = index, channel, bus, joints, echo
         self.send = queued_send(bus)
-        self.reply_map, self.cmd_ids, self.sensor, self.echo_pending = {}, {}, {}, {}
+        self.reply_map, self.cmd_ids, self.sensor = {}, {}, {}
+        # the same maps as tables for the compiled frame rules (rx_kernel.handle)
+        self.t_reply = np.full(256, -1, dtype=np.int64)
+        self.t_cmd = np.full(0x800, -1, dtype=np.int64)
+        self.t_sensor = np.full(0x800, rx_kernel.NO_SENSOR, dtype=np.int64)
+        # a lean udp bus: its datagrams taken as parsed rows, no can.Message a frame
+        self.batch = getattr(bus, "batch_receiver", None) is not None
         self.last_foreign_id = -1
         self.last_duplicate_id = -1
         self.foreign_sources0 = 0
@@ -112,6 +121,13 @@ class BusManager(WireFaults):
             imu_bus.sensor[aid] = (kind, 0)
         for leg in range(N_LEGS):
             self.buses[int(cfg.loadcell_bus[leg])].sensor[cfg.loadcell_id(leg)] = ("load", leg)
+        for bs in self.buses:
+            for mid, j in bs.reply_map.items():
+                bs.t_reply[mid & 0xFF] = j
+            for aid, j in bs.cmd_ids.items():
+                bs.t_cmd[aid] = j
+            for aid, (kind, leg) in bs.sensor.items():
+                bs.t_sensor[aid] = leg if kind == "load" else rx_kernel.IMU_CODES[kind]
         # preallocated command frames, sent interleaved across the buses
         self._msgs = [frame(arbitration_id=int(cfg.motor_id[j]), data=bytearray(8),
                             is_extended_id=False, channel=cfg.channels[self.bus_of_joint[j]])
@@ -133,14 +149,22 @@ class BusManager(WireFaults):
         self._rows = np.zeros((n, 8), dtype=np.uint8)
         self._rowbuf = memoryview(self._rows).cast("B")
         self.got = np.zeros(n, dtype=bool)
-        self.n_got = 0
         # one reply allowed per command frame sent: joint j's requests still unanswered -- this
         # cycle's and at most one of an earlier cycle (a reply may come one cycle late, no later)
         self._pending = bytearray(n)
         self._pending_np = np.frombuffer(self._pending, dtype=np.uint8)
         self._no_pending = bytes(n)
-        self._conflict = bytearray(n)  # joints answered twice this cycle: their value is not used
-        self.n_conflict = 0
+        self._conflict = np.zeros(n, dtype=np.uint8)  # joints answered twice this cycle: their value is not used
+        self._st = np.zeros(4, dtype=np.int64)  # n_got, n_conflict, imu_seen, imu_status (rx_kernel)
+        self._c = np.zeros(rx_kernel.N_COUNTS, dtype=np.int64)
+        self._echo_rows = np.zeros((n, 8), dtype=np.uint8)  # our own commands a multicast bus loops back
+        self._echo_set = np.zeros(n, dtype=np.uint8)
+        self._in = rx_kernel.Rows()  # frames of a python-can bus, as the kernel's rows
+        depth = max([self._in.depth] + [bs.bus.batch_receiver.depth for bs in self.buses if bs.batch])
+        self._back = np.zeros(depth, dtype=np.int64)
+        self._acc = np.zeros(depth, dtype=np.uint8)
+        self._reply_len = np.asarray(self.reply_len, dtype=np.int64)
+        rx_kernel.warm_up()
         # wire-fault injection (off: one attribute test per frame)
         self._faulty = False
         self.loss_p = 0.0
@@ -160,12 +184,18 @@ class BusManager(WireFaults):
         self.imu_quat = np.array([0.0, 0.0, 0.0, 1.0])
         self.imu_gyro = np.zeros(3)
         self.imu_accel = np.array([0.0, 0.0, GRAVITY])
-        self.imu_status = 0
-        self.imu_seen = 0  # frames received
         self.load = np.zeros(N_LEGS)
         self.load_status = np.zeros(N_LEGS, dtype=np.int32)
         self.cycles = 0
         self.t_sent = 0.0
+        # lean udp buses with sendmmsg: a cycle's commands queued by one compiled call
+        self._group = None
+        self._sel_all = np.asarray([j for j, _, _, _ in self._order], dtype=np.int64)
+        self._bus64 = np.asarray(cfg.bus_of_joint, dtype=np.int64)
+        self._ids64 = np.asarray(cfg.motor_id, dtype=np.int64)
+        self._len8 = np.full(n, 8, dtype=np.int64)
+        if all(bs.batch and getattr(bs.bus, "batch_sender", None) is not None and not bs.echo for bs in self.buses):
+            self._group = udp_wire.SendGroup([bs.bus.batch_sender for bs in self.buses], list(cfg.channels))
         # wall clock (set by CanRobot.enable): replies count from read to read, not from the send
         self.replies_async = False
         self.exact_bits = False
@@ -174,105 +204,68 @@ class BusManager(WireFaults):
             from .canlog import CanTrafficLog
             self._log = CanTrafficLog(log_path, cfg.period_s, log_clock)
 
-    # ----------------------------------------------------------------- frames in
-    def _account(self, bs: BusState, msg) -> None:
-        d = msg.dlc if msg.dlc <= 8 else 8
-        if msg.is_extended_id:
-            bs.bits_nom += NOMINAL_BITS_EXT[d]
-            bs.bits_worst += WORST_BITS_EXT[d]
-        else:
-            bs.bits_nom += NOMINAL_BITS[d]
-            bs.bits_worst += WORST_BITS[d]
-        if self.exact_bits:
-            bs.bits_exact += frame_bits_exact(msg.arbitration_id, msg.data, msg.is_extended_id)
+    # the compiled rules' state, by name
+    n_got = property(lambda self: int(self._st[S_N_GOT]), lambda self, v: self._st.__setitem__(S_N_GOT, v))
+    n_conflict = property(lambda self: int(self._st[S_N_CONFLICT]),
+                          lambda self, v: self._st.__setitem__(S_N_CONFLICT, v))
+    imu_seen = property(lambda self: int(self._st[S_IMU_SEEN]), doc="IMU frames received")
+    imu_status = property(lambda self: int(self._st[S_IMU_STATUS]), doc="the IMU node's last status byte")
 
+    # ----------------------------------------------------------------- frames in
     def _handle(self, bs: BusState, msg, gathering: bool) -> None:
+        """One python-can frame through the compiled rules (a wait's first frame, a general row)."""
+        rows = self._in
+        rows.clear()
+        self._admit(bs, msg, rows)
+        if rows.n:
+            self._run(bs, rows.out, rows.mem, 0, 0, rows.n, gathering, rows)
+            rows.clear()
+
+    def _admit(self, bs: BusState, msg, rows) -> bool:
+        """Injected losses and the traffic log, then ``msg`` into ``rows``; False: rows are full."""
         if self._faulty and self._drop_rx(bs, msg):
-            return
-        bs.rx += 1
+            return True
         if self._log is not None:
             self._log.received(msg, bs.index, bs.channel)
-        aid = msg.arbitration_id
-        data = msg.data
-        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
-            self._account(bs, msg)
-            if msg.is_extended_id and not (msg.is_error_frame or msg.is_remote_frame):
-                bs.unknown += 1
-            else:
-                bs.malformed += 1
-            return
-        if aid == self.cfg.master_id:
-            self._account(bs, msg)
-            if not data:
-                bs.malformed += 1
-                return
-            j = bs.reply_map.get(data[0])
-            if j is None:
-                bs.unknown += 1
-                return
-            if len(data) != self.reply_len[j]:
-                bs.malformed += 1
-                return
-            pend = self._pending
-            if not pend[j]:  # no request outstanding: a second device answers as this motor
-                bs.duplicate += 1
-                bs.last_duplicate_id = data[0]
-                if gathering and self.got[j] and not self._conflict[j]:
-                    self._conflict[j] = 1
-                    self.n_conflict += 1
-                return
-            pend[j] -= 1
-            if not gathering:
-                bs.late += 1
-                return
-            if self.got[j]:  # the answers to this cycle's command and to a late one: keep the newer
-                bs.late += 1
-                o = 8 * j
-                self._rowbuf[o:o + len(data)] = data
-                return
-            self.got[j] = True
-            self.n_got += 1
-            o = 8 * j
-            self._rowbuf[o:o + len(data)] = data
-            return
-        j = bs.cmd_ids.get(aid)
-        if j is not None:
-            if bs.echo:
-                pend = bs.echo_pending.get(aid)
-                if pend is not None and pend == data:
-                    del bs.echo_pending[aid]
-                    bs.echoes += 1
-                    bs.rx -= 1
-                    return  # our own frame, looped back by multicast: already accounted on send
-            self._account(bs, msg)
-            bs.foreign += 1
-            bs.last_foreign_id = aid
-            return
-        self._account(bs, msg)
-        s = bs.sensor.get(aid)
-        if s is None:
-            bs.unknown += 1
-            return
-        kind, leg = s
-        n = len(data)
-        if kind == "load":
-            if n != nodes.LOADCELL_DLC:
-                bs.malformed += 1
-                return
-            f, _, st = nodes.unpack_force(data)
-            self.load[leg] = f
-            self.load_status[leg] = st
-            return
-        if n != nodes.IMU_DLC:
-            bs.malformed += 1
-            return
-        self.imu_seen += 1
-        if kind == "gyro":
-            _, self.imu_status = nodes.unpack_vec3(data, nodes.GYRO_SCALE, self.imu_gyro)
-        elif kind == "accel":
-            _, self.imu_status = nodes.unpack_vec3(data, nodes.ACCEL_SCALE, self.imu_accel)
-        else:
-            nodes.unpack_quat(data, self.imu_quat)
+        return rows.add(msg)
+
+    def _run(self, bs: BusState, out, mem, slots0: int, k0: int, n: int, gathering: bool, rows=None) -> None:
+        """Rows ``k0 .. n - 1`` through :func:`rx_kernel.handle`; its counters onto the bus's.
+        ``rows``: the :class:`rx_kernel.Rows` they came from (python-can frames), else the bus's
+        own batch (its general rows are decoded by python-can's rules, one by one)."""
+        c = self._c
+        c[:] = 0
+        back = self._back
+        m = rx_kernel.handle(out, mem, slots0, k0, n, gathering, self.cfg.master_id, bs.t_reply, bs.t_cmd,
+                             bs.t_sensor, self._reply_len, bs.echo, self._echo_rows, self._echo_set,
+                             self._pending_np, self.got, self._conflict, self._rows, self.load, self.load_status,
+                             self.imu_quat, self.imu_gyro, self.imu_accel, self._st, c, back, self._acc)
+        bs.rx += int(c[C_RX])
+        bs.bits_nom += int(c[C_BITS_NOM])
+        bs.bits_worst += int(c[C_BITS_WORST])
+        if c[C_MALFORMED:].any():  # the rare ones
+            bs.malformed += int(c[C_MALFORMED])
+            bs.unknown += int(c[C_UNKNOWN])
+            bs.late += int(c[C_LATE])
+            bs.echoes += int(c[C_ECHOES])
+            if c[C_FOREIGN]:
+                bs.foreign += int(c[C_FOREIGN])
+                bs.last_foreign_id = int(c[C_LAST_FOREIGN])
+            if c[C_DUPLICATE]:
+                bs.duplicate += int(c[C_DUPLICATE])
+                bs.last_duplicate_id = int(c[C_LAST_DUPLICATE])
+            if c[C_FOREIGN_SRC] or c[C_OWN]:
+                bs.bus.count_dropped(int(c[C_FOREIGN_SRC]), int(c[C_OWN]))
+        if self.exact_bits and rows is not None:
+            for k in np.flatnonzero(self._acc[k0:n]) + k0:
+                msg = rows.msgs[k]
+                bs.bits_exact += frame_bits_exact(msg.arbitration_id, msg.data, msg.is_extended_id)
+        if m:
+            general = back[:m].copy()  # _handle below reuses the scratch
+            for k in general:
+                msg = bs.bus.decode_row(int(k))
+                if msg is not None:
+                    self._handle(bs, msg, gathering)
 
     def drain(self, gathering: bool = False) -> int:
         """Handle every frame already waiting, without blocking (on buses with a file descriptor,
@@ -283,20 +276,43 @@ class BusManager(WireFaults):
         return sum(self._drain_bus(self._bus_of_fd[fd], gathering) for fd in ready)
 
     def _drain_bus(self, bs: BusState, gathering: bool) -> int:
+        """Every frame waiting on one bus: a lean udp bus's parsed datagrams as they are, python-can
+        frames collected into rows; then the compiled rules. Returns the number of datagrams or frames."""
         k = 0
+        if bs.batch and not (self._faulty or self._log is not None or self.exact_bits):
+            bus = bs.bus
+            rx = bus.batch_receiver
+            while True:
+                k0, n = bus.take_rows()
+                if n <= k0:
+                    return k
+                self._run(bs, rx.out, rx.mem, rx.slots0, k0, n, gathering)
+                k += n - k0
+                if n < rx.depth:
+                    return k
+        rows = self._in
+        rows.clear()
         recv = bs.bus.recv
-        handle = self._handle
         while True:
             msg = recv(0.0)
             if msg is None:
-                return k
-            handle(bs, msg, gathering)
+                break
             k += 1
+            if not self._admit(bs, msg, rows):
+                self._run(bs, rows.out, rows.mem, 0, 0, rows.n, gathering, rows)
+                rows.clear()
+        if rows.n:
+            self._run(bs, rows.out, rows.mem, 0, 0, rows.n, gathering, rows)
+            rows.clear()
+        return k
 
     # ----------------------------------------------------------------- frames out
     def _send_raw(self, raw: bytes, joints=None) -> None:
         log = self._log
         pend = self._pending
+        if self._group is not None and joints is None and not (self._faulty or log is not None or self.exact_bits):
+            self._send_batch(raw)
+            return
         for j, bs, m, o in self._order:
             if joints is not None and not joints[j]:
                 continue
@@ -311,20 +327,31 @@ class BusManager(WireFaults):
             if self.exact_bits:
                 bs.bits_exact += frame_bits_exact(m.arbitration_id, m.data)
             if bs.echo:
-                bs.echo_pending[m.arbitration_id] = raw[o:o + 8]
+                self._echo_rows[j] = np.frombuffer(raw, dtype=np.uint8, count=8, offset=o)
+                self._echo_set[j] = 1
             if log is not None:
                 log.sent(m, bs.index, bs.channel)
         for flush in self._flush:  # buses that queue their frames send them now, one call each
             flush()
+
+    def _send_batch(self, raw: bytes) -> None:
+        """A full command set on lean udp buses: queued by one compiled call, one sendmmsg a bus."""
+        np.add(self._pending_np, 1, out=self._pending_np)
+        rows = np.frombuffer(raw, dtype=np.uint8).reshape(N_JOINTS, 8)
+        self._group.queue(self._sel_all, N_JOINTS, self._bus64, self._ids64, rows, self._len8)
+        self._group.flush()
+        for bs in self.buses:
+            k = len(bs.joints)
+            bs.tx += k
+            bs.bits_nom += k * CMD_BITS_NOMINAL
+            bs.bits_worst += k * CMD_BITS_WORST
 
     def _begin(self) -> None:
         if self.peer is None and not self.replies_async:  # in process, the last gather took
             self.drain(gathering=False)  # everything; whatever is still queued belongs to an earlier cycle
         if self._log is not None:
             self._log.cycle(self.cycles)
-        for bs in self.buses:
-            if bs.echo_pending:
-                bs.echo_pending.clear()
+        self._echo_set[:] = 0
         # an unanswered request of an earlier cycle may still be answered, one at most: a lost
         # reply never adds up to a standing licence for a second device to answer
         np.minimum(self._pending_np, 1, out=self._pending_np)
@@ -336,10 +363,10 @@ class BusManager(WireFaults):
         wall clock) after each read, so that a reply that comes after one read's deadline is the
         next read's (a drive answers when it answers; the host never waits a cycle for it)."""
         self.got[:] = False
-        self.n_got = 0
-        if self.n_conflict:
-            self._conflict[:] = self._no_pending
-            self.n_conflict = 0
+        self._st[S_N_GOT] = 0
+        if self._st[S_N_CONFLICT]:
+            self._conflict[:] = 0
+            self._st[S_N_CONFLICT] = 0
         if self.n_lost:
             self._lost[:] = self._no_pending
             self.n_lost = 0
@@ -435,7 +462,7 @@ class BusManager(WireFaults):
             return
         self.ranges.unpack_replies(self._rows, self._pm, self._vm, self._tm, self._temp, self._err)
         if self.n_conflict:  # answered twice: neither value is trusted (CanRobot latches)
-            got = got & ~np.frombuffer(self._conflict, dtype=bool)
+            got = got & ~self._conflict.view(bool)
         d = self.direction
         np.copyto(self.q, d * self._pm + self.offset, where=got)
         np.copyto(self.dq, d * self._vm, where=got)
