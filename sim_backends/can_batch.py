@@ -10,9 +10,12 @@ emulator changes) go back to the caller as entries, in arrival order.
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from numba import njit
 
+from footfall.hal.types import N_JOINTS
 from footfall.hal.can.udp_wire import AID, DATA_AT, DLC, EXT, FAST, FOREIGN, OWN, SLOT, VERDICT
 
 # take()'s entries: a command (taken), the three special frames, a row for the general path
@@ -81,13 +84,16 @@ def take(out, mem, slots0, k0, n, cmd_map, device_id, rows, got, last_wall, now,
 class BatchBuses:
     """An emulator's lookups and scratch for :func:`take` and its send group."""
 
-    def __init__(self, cfg, buses, group):
+    def __init__(self, cfg, buses, group, device_ids):
         nb = len(buses)
         self.buses, self.group = buses, group
         self.cmd_map = np.full((nb, 0x800), -1, dtype=np.int64)
         for j in range(len(cfg.motor_id)):
             self.cmd_map[int(cfg.bus_of_joint[j]), int(cfg.motor_id[j])] = j
         self.device_id = np.zeros(0x800, dtype=np.bool_)
+        for aid in device_ids:
+            if 0 <= aid < 0x800:
+                self.device_id[aid] = True
         self.depth = max(bus.batch_receiver.depth for bus in buses)
         self.res_j = np.zeros(self.depth, dtype=np.int64)
         self.res_kind = np.zeros(self.depth, dtype=np.int64)
@@ -102,6 +108,107 @@ class BatchBuses:
         self.sens_len = np.zeros(16, dtype=np.int64)
         self.sens_data = np.zeros((16, 8), dtype=np.uint8)
         self.sens_sel = np.arange(16, dtype=np.int64)
+        warm_up()
+
+
+class BatchFrames:
+    """Mixed into the emulator (its ``_batch``, a :class:`BatchBuses`): the batch paths of its
+    frame intake, its replies and its sensor frames."""
+
+    def _take_batch(self, b: int, bus):
+        """A lean udp bus's waiting datagrams, taken in one compiled pass (``take``);
+        yields as :meth:`_frames` does."""
+        k0, n = bus.take_rows()
+        if n <= k0:
+            return
+        bb = self._batch
+        rx = bus.batch_receiver
+        c = bb.counts
+        c[:] = 0
+        now = time.monotonic()
+        m = take(rx.out, rx.mem, rx.slots0, k0, n, bb.cmd_map[b], bb.device_id, self._rows, self.got,
+                           self.last_cmd_wall, now, bb.res_j, bb.res_kind, c)
+        if c[N_FOREIGN] or c[N_OWN]:
+            bus.count_dropped(int(c[N_FOREIGN]), int(c[N_OWN]))
+        for i, why in REJECTS:
+            if c[i]:
+                self.rejected[why] += int(c[i])
+        self.ignored += int(c[REJ_WRONG_LENGTH])
+        if c[N_COMMANDS]:
+            self.commands += int(c[N_COMMANDS])
+            if self._first_cmd_wall is None:
+                self._first_cmd_wall = now
+            self._last_cmd_wall = now
+        res_j, res_kind = bb.res_j, bb.res_kind
+        for i in range(m):
+            kind, j = int(res_kind[i]), int(res_j[i])
+            if kind == COMMAND:
+                yield j, False
+            elif kind == GENERAL_ROW:
+                msg = bus.decode_row(j)
+                h = None if msg is None else self._handle(b, msg)
+                if h is not None:
+                    yield h
+            else:
+                self._special(j, SPECIAL_NAMES[kind], now)
+                yield j, True
+
+    # what a frame the devices do not act on is, in the order a controller's filter sees it
+    REJECT_REASONS = ("extended", "remote", "error_frame", "fd", "wrong_length", "unknown_id", "device_traffic")
+
+    def _reject(self, b: int, msg, j) -> None:
+        if msg.is_extended_id:
+            why = "extended"
+        elif msg.is_remote_frame:
+            why = "remote"
+        elif msg.is_error_frame:
+            why = "error_frame"
+        elif msg.is_fd:
+            why = "fd"
+        elif j is not None:
+            why = "wrong_length"
+        elif msg.arbitration_id in self._device_ids:
+            why = "device_traffic"  # replies and sensor frames: the devices' own (echoed) or a twin's
+        else:
+            why = "unknown_id"
+        self.rejected[why] += 1
+        if why == "wrong_length":
+            self.ignored += 1
+
+    def _emit_batch(self, joints, raw: bytes, rnd, drop: float) -> None:
+        """:meth:`_emit` on lean udp buses: every reply queued in one compiled call, one
+        ``sendmmsg`` a bus."""
+        bb = self._batch
+        sel = bb.sel
+        m = 0
+        for k, j in enumerate(joints):
+            if rnd is not None and rnd[k] < drop:
+                self.dropped_replies += 1
+                continue
+            if m == len(sel):  # more replies than ever before at once
+                grown = np.zeros(2 * m, dtype=np.int64)
+                grown[:m] = sel
+                sel = bb.sel = grown
+            sel[m] = j
+            m += 1
+        if m:
+            rows = np.frombuffer(raw, dtype=np.uint8).reshape(N_JOINTS, 8)
+            bb.group.queue(sel, m, bb.bus_of_joint, bb.reply_aid, rows, self._reply_len)
+            bb.group.flush()
+            self.replies += m
+        self.last_reply_wall = time.monotonic()
+
+    def _send_sensors_batch(self) -> None:
+        """The sensor nodes' frames of a cycle in one compiled call, one ``sendmmsg`` a bus."""
+        bb = self._batch
+        i = 0
+        for b, msg in self.nodes.frames(self.frame):
+            n = len(msg.data)
+            bb.sens_bus[i], bb.sens_aid[i], bb.sens_len[i] = b, msg.arbitration_id, n
+            bb.sens_data[i, :n] = msg.data
+            i += 1
+        bb.group.queue(bb.sens_sel, i, bb.sens_bus, bb.sens_aid, bb.sens_data, bb.sens_len)
+        bb.group.flush()
 
 
 def warm_up() -> None:

@@ -45,7 +45,7 @@ from collections import deque
 
 import numpy as np
 
-from footfall.hal.can import mit, udp_wire
+from footfall.hal.can import mit, udp_pack
 from footfall.hal.can.buses import _fileno, frame, open_buses, queued_send, rx_dropped
 from footfall.sim_backends import can_batch
 from footfall.sim_backends import can_device_law as law
@@ -63,7 +63,7 @@ from footfall.sim_backends.emulator_process import emulate_main as _shell_main
 __all__ = ["Emulator", "IntegratorPhysics", "build_devices", "emulate_main", "spawn_emulator"]
 
 
-class Emulator(RunLoops):
+class Emulator(RunLoops, can_batch.BatchFrames):
     """All motor controllers and sensor nodes of one robot, on the device side of the buses."""
 
     def __init__(self, cfg: CanConfig, physics: RobotInterface, motor=None, *, buses=None,
@@ -177,16 +177,11 @@ class Emulator(RunLoops):
         self.ignored = 0  # frames to a motor of the wrong length (also in rejected)
         self.rejected = dict.fromkeys(self.REJECT_REASONS, 0)  # frames received and not acted on
         self._device_ids = {cfg.master_id, *cfg.imu_ids().values(), *(cfg.loadcell_id(leg) for leg in range(N_LEGS))}
-        # lean udp buses with recvmmsg/sendmmsg: frames in compiled batches, no can.Message a frame
-        self._batch = None
+        self._batch = None  # lean udp buses (recvmmsg/sendmmsg): frames in compiled batches
         if all(getattr(bus, "batch_receiver", None) is not None and getattr(bus, "batch_sender", None) is not None
                for bus in buses):
-            group = udp_wire.SendGroup([bus.batch_sender for bus in buses], [None] * len(buses))
-            self._batch = bb = can_batch.BatchBuses(cfg, buses, group)
-            for aid in self._device_ids:
-                if 0 <= aid < 0x800:
-                    bb.device_id[aid] = True
-            can_batch.warm_up()
+            group = udp_pack.SendGroup([bus.batch_sender for bus in buses], [None] * len(buses))
+            self._batch = can_batch.BatchBuses(cfg, buses, group, self._device_ids)
         self.last_reply_wall = 0.0
         self._first_cmd_wall = None
         self._last_cmd_wall = time.monotonic()
@@ -238,66 +233,6 @@ class Emulator(RunLoops):
             self.enabled[j] = False
         else:
             self.zero[j] += self._motor_pos(j)[0]
-
-    def _take_batch(self, b: int, bus):
-        """A lean udp bus's waiting datagrams, taken in one compiled pass (``can_batch.take``);
-        yields as :meth:`_frames` does."""
-        k0, n = bus.take_rows()
-        if n <= k0:
-            return
-        bb = self._batch
-        rx = bus.batch_receiver
-        c = bb.counts
-        c[:] = 0
-        now = time.monotonic()
-        m = can_batch.take(rx.out, rx.mem, rx.slots0, k0, n, bb.cmd_map[b], bb.device_id, self._rows, self.got,
-                           self.last_cmd_wall, now, bb.res_j, bb.res_kind, c)
-        if c[can_batch.N_FOREIGN] or c[can_batch.N_OWN]:
-            bus.count_dropped(int(c[can_batch.N_FOREIGN]), int(c[can_batch.N_OWN]))
-        for i, why in can_batch.REJECTS:
-            if c[i]:
-                self.rejected[why] += int(c[i])
-        self.ignored += int(c[can_batch.REJ_WRONG_LENGTH])
-        if c[can_batch.N_COMMANDS]:
-            self.commands += int(c[can_batch.N_COMMANDS])
-            if self._first_cmd_wall is None:
-                self._first_cmd_wall = now
-            self._last_cmd_wall = now
-        res_j, res_kind = bb.res_j, bb.res_kind
-        for i in range(m):
-            kind, j = int(res_kind[i]), int(res_j[i])
-            if kind == can_batch.COMMAND:
-                yield j, False
-            elif kind == can_batch.GENERAL_ROW:
-                msg = bus.decode_row(j)
-                h = None if msg is None else self._handle(b, msg)
-                if h is not None:
-                    yield h
-            else:
-                self._special(j, can_batch.SPECIAL_NAMES[kind], now)
-                yield j, True
-
-    # what a frame the devices do not act on is, in the order a controller's filter sees it
-    REJECT_REASONS = ("extended", "remote", "error_frame", "fd", "wrong_length", "unknown_id", "device_traffic")
-
-    def _reject(self, b: int, msg, j) -> None:
-        if msg.is_extended_id:
-            why = "extended"
-        elif msg.is_remote_frame:
-            why = "remote"
-        elif msg.is_error_frame:
-            why = "error_frame"
-        elif msg.is_fd:
-            why = "fd"
-        elif j is not None:
-            why = "wrong_length"
-        elif msg.arbitration_id in self._device_ids:
-            why = "device_traffic"  # replies and sensor frames: the devices' own (echoed) or a twin's
-        else:
-            why = "unknown_id"
-        self.rejected[why] += 1
-        if why == "wrong_length":
-            self.ignored += 1
 
     def _frames(self):
         """Take every frame waiting on the buses; yields (joint, special) for each frame to a motor.
@@ -454,29 +389,6 @@ class Emulator(RunLoops):
         self._flush()
         self.last_reply_wall = time.monotonic()
 
-    def _emit_batch(self, joints, raw: bytes, rnd, drop: float) -> None:
-        """:meth:`_emit` on lean udp buses: every reply queued in one compiled call, one
-        ``sendmmsg`` a bus."""
-        bb = self._batch
-        sel = bb.sel
-        m = 0
-        for k, j in enumerate(joints):
-            if rnd is not None and rnd[k] < drop:
-                self.dropped_replies += 1
-                continue
-            if m == len(sel):  # more replies than ever before at once
-                grown = np.zeros(2 * m, dtype=np.int64)
-                grown[:m] = sel
-                sel = bb.sel = grown
-            sel[m] = j
-            m += 1
-        if m:
-            rows = np.frombuffer(raw, dtype=np.uint8).reshape(N_JOINTS, 8)
-            bb.group.queue(sel, m, bb.bus_of_joint, bb.reply_aid, rows, self._reply_len)
-            bb.group.flush()
-            self.replies += m
-        self.last_reply_wall = time.monotonic()
-
     def _flush(self) -> None:
         for flush in self._flushes:
             flush()
@@ -492,19 +404,11 @@ class Emulator(RunLoops):
             self.drop_reply_prob = drop
 
     def _send_sensors(self) -> None:
-        bb = self._batch
-        if bb is None:
-            self.nodes.send(self.frame, self._send)
-            self._flush()
+        if self._batch is not None:
+            self._send_sensors_batch()
             return
-        i = 0
-        for b, msg in self.nodes.frames(self.frame):
-            n = len(msg.data)
-            bb.sens_bus[i], bb.sens_aid[i], bb.sens_len[i] = b, msg.arbitration_id, n
-            bb.sens_data[i, :n] = msg.data
-            i += 1
-        bb.group.queue(bb.sens_sel, i, bb.sens_bus, bb.sens_aid, bb.sens_data, bb.sens_len)
-        bb.group.flush()
+        self.nodes.send(self.frame, self._send)
+        self._flush()
 
     # ----------------------------------------------------------------- drivers
     def poll(self) -> int:

@@ -12,7 +12,7 @@ import msgpack
 import pytest
 from can.interfaces.udp_multicast.utils import pack_message
 
-from footfall.hal.can import udp_wire
+from footfall.hal.can import udp_pack, udp_wire
 from footfall.hal.can.udp import LeanUdpMulticastBus
 
 pytestmark = pytest.mark.skipif(not udp_wire.available(), reason="no recvmmsg/sendmmsg on this platform")
@@ -31,11 +31,11 @@ def test_pack_frame_gives_python_cans_bytes():
             continue
         m = can.Message(arbitration_id=aid, is_extended_id=ext, channel=ch, data=data,
                         is_fd=fd or len(data) > 8, bitrate_switch=brs, timestamp=time.time())
-        assert udp_wire.pack_frame(m) == pack_message(m), m
+        assert udp_pack.pack_frame(m) == pack_message(m), m
         n += 1
     assert n > 400
     odd = can.Message(arbitration_id=1, channel=3, data=b"\x00")  # an int channel: python-can's packer
-    assert udp_wire.pack_frame(odd) is None
+    assert udp_pack.pack_frame(odd) is None
 
 
 def _datagrams():

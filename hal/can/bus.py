@@ -36,51 +36,14 @@ import numpy as np
 
 from footfall.hal.types import GRAVITY, CommandMode, JointCommand, N_JOINTS, N_LEGS
 
-from . import mit, rx_kernel, udp_wire
+from . import mit, rx_kernel, udp_pack
 from .bits import CMD_BITS_NOMINAL, CMD_BITS_WORST, frame_bits_exact
 from .rx_kernel import (C_BITS_NOM, C_BITS_WORST, C_DUPLICATE, C_ECHOES, C_FOREIGN, C_FOREIGN_SRC, C_LAST_DUPLICATE,
                         C_LAST_FOREIGN, C_LATE, C_MALFORMED, C_OWN, C_RX, C_UNKNOWN, S_IMU_SEEN, S_IMU_STATUS,
                         S_N_CONFLICT, S_N_GOT)
-from .buses import _SELECTABLE, _fileno, foreign_sources, frame, open_buses, queued_send, rx_dropped, wait_any
+from .buses import _SELECTABLE, BusState, _fileno, frame, open_buses, rx_dropped, wait_any
 from .config import CanConfig
 from .wire_faults import WireFaults
-
-# ------------------------------------------------------------------------- bus manager
-class BusState:
-    """One bus: its python-can object, lookups and counters."""
-
-    __slots__ = ("index", "channel", "bus", "send", "joints", "reply_map", "cmd_ids", "sensor", "echo",
-                 "batch", "t_reply", "t_cmd", "t_sensor", "tx", "rx", "bits_nom", "bits_worst", "bits_exact", "missing", "late",
-                 "malformed", "unknown", "foreign", "duplicate", "echoes", "lost_tx", "lost_rx",
-                 "last_foreign_id", "last_duplicate_id", "foreign_sources0")
-
-    COUNTERS = ("tx", "rx", "bits_nom", "bits_worst", "bits_exact", "missing", "late", "malformed",
-                "unknown", "foreign", "duplicate", "echoes", "lost_tx", "lost_rx")
-
-    def __init__(self, index, channel, bus, joints, echo):
-        self.index, self.channel, self.bus, self.joints, self.echo = index, channel, bus, joints, echo
-        self.send = queued_send(bus)
-        self.reply_map, self.cmd_ids, self.sensor = {}, {}, {}
-        # the same maps as tables for the compiled frame rules (rx_kernel.handle)
-        self.t_reply = np.full(256, -1, dtype=np.int64)
-        self.t_cmd = np.full(0x800, -1, dtype=np.int64)
-        self.t_sensor = np.full(0x800, rx_kernel.NO_SENSOR, dtype=np.int64)
-        # a lean udp bus: its datagrams taken as parsed rows, no can.Message a frame
-        self.batch = getattr(bus, "batch_receiver", None) is not None
-        self.last_foreign_id = -1
-        self.last_duplicate_id = -1
-        self.foreign_sources0 = 0
-        self.reset()
-
-    def foreign_sources(self) -> int:
-        """Datagrams the bus itself dropped for their source (udp_multicast), since :meth:`reset`."""
-        return foreign_sources(self.bus) - self.foreign_sources0
-
-    def reset(self):
-        for c in self.COUNTERS:
-            setattr(self, c, 0)
-        self.foreign_sources0 = foreign_sources(self.bus)
-
 
 class BusManager(WireFaults):
     """All buses of one robot; the host side of the MIT-mode cycle."""
@@ -195,7 +158,7 @@ class BusManager(WireFaults):
         self._ids64 = np.asarray(cfg.motor_id, dtype=np.int64)
         self._len8 = np.full(n, 8, dtype=np.int64)
         if all(bs.batch and getattr(bs.bus, "batch_sender", None) is not None and not bs.echo for bs in self.buses):
-            self._group = udp_wire.SendGroup([bs.bus.batch_sender for bs in self.buses], list(cfg.channels))
+            self._group = udp_pack.SendGroup([bs.bus.batch_sender for bs in self.buses], list(cfg.channels))
         # wall clock (set by CanRobot.enable): replies count from read to read, not from the send
         self.replies_async = False
         self.exact_bits = False

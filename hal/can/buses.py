@@ -1,6 +1,6 @@
 """python-can buses as footfall uses them: opening one with an error that says how to fix it,
-waiting on several, sending queued where a bus can, the kernel's counters, and a frame type
-whose copy is cheap."""
+waiting on several, sending queued where a bus can, the kernel's counters, a frame type whose
+copy is cheap, and the bus manager's state of one bus (:class:`BusState`)."""
 from __future__ import annotations
 
 import errno
@@ -9,9 +9,12 @@ import socket
 import struct
 import time
 
+import numpy as np
+
 from footfall.hal.interface import HalError
 
 from .config import CanConfig
+from .rx_kernel import NO_SENSOR
 
 _FRAME_CLASS = None
 
@@ -168,3 +171,39 @@ def foreign_sources(bus) -> int:
     if n is None:
         n = getattr(getattr(bus, "_multicast", None), "foreign_sources", 0)
     return int(n) if isinstance(n, int) else 0
+
+
+class BusState:
+    """One bus: its python-can object, lookups and counters."""
+
+    __slots__ = ("index", "channel", "bus", "send", "joints", "reply_map", "cmd_ids", "sensor", "echo",
+                 "batch", "t_reply", "t_cmd", "t_sensor", "tx", "rx", "bits_nom", "bits_worst", "bits_exact", "missing", "late",
+                 "malformed", "unknown", "foreign", "duplicate", "echoes", "lost_tx", "lost_rx",
+                 "last_foreign_id", "last_duplicate_id", "foreign_sources0")
+
+    COUNTERS = ("tx", "rx", "bits_nom", "bits_worst", "bits_exact", "missing", "late", "malformed",
+                "unknown", "foreign", "duplicate", "echoes", "lost_tx", "lost_rx")
+
+    def __init__(self, index, channel, bus, joints, echo):
+        self.index, self.channel, self.bus, self.joints, self.echo = index, channel, bus, joints, echo
+        self.send = queued_send(bus)
+        self.reply_map, self.cmd_ids, self.sensor = {}, {}, {}
+        # the same maps as tables for the compiled frame rules (rx_kernel.handle)
+        self.t_reply = np.full(256, -1, dtype=np.int64)
+        self.t_cmd = np.full(0x800, -1, dtype=np.int64)
+        self.t_sensor = np.full(0x800, NO_SENSOR, dtype=np.int64)
+        # a lean udp bus: its datagrams taken as parsed rows, no can.Message a frame
+        self.batch = getattr(bus, "batch_receiver", None) is not None
+        self.last_foreign_id = -1
+        self.last_duplicate_id = -1
+        self.foreign_sources0 = 0
+        self.reset()
+
+    def foreign_sources(self) -> int:
+        """Datagrams the bus itself dropped for their source (udp_multicast), since :meth:`reset`."""
+        return foreign_sources(self.bus) - self.foreign_sources0
+
+    def reset(self):
+        for c in self.COUNTERS:
+            setattr(self, c, 0)
+        self.foreign_sources0 = foreign_sources(self.bus)

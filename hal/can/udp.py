@@ -55,7 +55,7 @@ from can.interfaces.udp_multicast import UdpMulticastBus
 from can.interfaces.udp_multicast.bus import GeneralPurposeUdpMulticastBus
 from can.interfaces.udp_multicast.utils import is_msgpack_installed, pack_message
 
-from . import udp_wire
+from . import udp_pack, udp_wire
 from .udp_wire import FAST, FOREIGN, OWN, STAMP_NS
 
 LOOPBACK = "127.0.0.1"
@@ -220,7 +220,7 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
             own = int.from_bytes(socket.inet_aton(self._own_addr), "big")
             self._rx = udp_wire.MmsgReceiver(self._sock, net, int.from_bytes(self._net.netmask.packed, "big"),
                                              own, self._own_port)
-            self._txq = udp_wire.MmsgSender(self._tx, self._dest)
+            self._txq = udp_pack.MmsgSender(self._tx, self._dest)
         self._k = self._n = 0  # the next unread datagram of the last batch, and the batch's size
         self._channels: dict = {}  # a channel's bytes -> its str (a few names, decoded once)
 
@@ -248,7 +248,7 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if msg.is_fd and self._can_protocol is not CanProtocol.CAN_FD:
             raise can.CanOperationError("cannot send FD message over bus with CAN FD disabled")
-        data = udp_wire.pack_frame(msg) or pack_message(msg)
+        data = udp_pack.pack_frame(msg) or pack_message(msg)
         try:
             self._tx.sendto(data, self._dest)
         except OSError as exc:
@@ -261,7 +261,7 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
             return self.send(msg)
         if msg.is_fd and self._can_protocol is not CanProtocol.CAN_FD:
             raise can.CanOperationError("cannot send FD message over bus with CAN FD disabled")
-        self._txq.put(udp_wire.pack_frame(msg) or pack_message(msg))
+        self._txq.put(udp_pack.pack_frame(msg) or pack_message(msg))
 
     def flush(self) -> None:
         """Send what :meth:`queue` holds."""
