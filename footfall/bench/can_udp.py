@@ -19,7 +19,7 @@ def _wire_child(group_ports, stop, ready):
     import can
 
     from footfall.hal.can.udp import LeanUdpMulticastBus
-    from footfall.hal.can.udp_wire import pack_frame
+    from footfall.hal.can.udp_pack import pack_frame
 
     buses = [LeanUdpMulticastBus(channel=g, port=p) for g, p in group_ports]
     reply = pack_frame(can.Message(arbitration_id=0, data=bytes(6), is_extended_id=False, timestamp=0.0))
@@ -50,7 +50,8 @@ def bench_udp_wire(cycles: int) -> dict:
     import can
 
     from footfall.hal.can.udp import LeanUdpMulticastBus
-    from footfall.hal.can.udp_wire import available, pack_frame
+    from footfall.hal.can.udp_pack import pack_frame
+    from footfall.hal.can.udp_wire import available
 
     if not available():
         raise RuntimeError("no recvmmsg/sendmmsg on this platform")
