@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import grid_kernel
+from . import command_kernel, grid_kernel
 from .plausibility import PlausibilityLimits, PlausibilityMonitor
 from .types import JOINT_NAMES, CommandMode, JointCommand, SensorFrame
 
@@ -81,8 +81,8 @@ class RobotInterface(ABC):
         self.damping_at_ns: int | None = None  # cmd.stamp_ns of the first command replaced by damping
         self._last_frame_ns: int | None = None
         self._damping = JointCommand(mode=CommandMode.DAMPING)
-        self._neg_dq_max = -np.asarray(limits.dq_max, dtype=float)
-        self._neg_tau_max = -np.asarray(limits.tau_max, dtype=float)
+        self._set_bounds()
+        command_kernel.warm_up()
         self.n_writes = 0
 
     # -- what a backend implements
@@ -137,16 +137,10 @@ class RobotInterface(ABC):
         if self.injector is not None:
             self.injector.on_command(cmd)
         if not self._latched:
-            # NaN or Inf anywhere makes a dot product non-finite: five cheap BLAS calls, no allocation
-            if math.isfinite(cmd.q_des.dot(cmd.q_des) + cmd.dq_des.dot(cmd.dq_des) + cmd.kp.dot(cmd.kp)
-                             + cmd.kd.dot(cmd.kd) + cmd.tau_ff.dot(cmd.tau_ff)):
-                self._write(self.clamp(cmd))
+            if self._check_and_clamp(cmd) < 0:  # all finite, now clamped
+                self._write(cmd)
                 return
-            msg = self._nonfinite_command(cmd)
-            if msg is None:  # finite values beyond 1e154 overflow the dot: clamped like any other
-                self._write(self.clamp(cmd))
-                return
-            self.latch(msg, cmd.stamp_ns)
+            self.latch(self._nonfinite_command(cmd), cmd.stamp_ns)
         if self.damping_at_ns is None:
             self.damping_at_ns = cmd.stamp_ns
         self._damping.stamp_ns = cmd.stamp_ns
@@ -164,19 +158,40 @@ class RobotInterface(ABC):
     def _joint_name(self, j: int) -> str:
         return self.joint_names[j] if j < len(self.joint_names) else f"joint {j}"
 
+    def _set_bounds(self) -> None:
+        """The five command fields' bounds as (5, n) arrays for the compiled check (from ``limits``)."""
+        lim = self.limits
+        n = len(np.asarray(lim.dq_max))
+        self._lo = np.array([np.broadcast_to(np.asarray(v, dtype=float), (n,)) for v in
+                             (lim.q_min, -np.asarray(lim.dq_max, dtype=float), 0.0, 0.0,
+                              -np.asarray(lim.tau_max, dtype=float))])
+        self._hi = np.array([np.broadcast_to(np.asarray(v, dtype=float), (n,)) for v in
+                             (lim.q_max, lim.dq_max, lim.kp_max, lim.kd_max, lim.tau_max)])
+
+    def _check_and_clamp(self, cmd: JointCommand) -> int:
+        """-1: every field finite and clamped in place; else nothing is changed (see
+        :func:`command_kernel.check_and_clamp`)."""
+        q = cmd.q_des
+        if q.shape[0] == self._lo.shape[1]:
+            try:
+                return command_kernel.check_and_clamp(q, cmd.dq_des, cmd.kp, cmd.kd, cmd.tau_ff, self._lo, self._hi)
+            except TypeError:  # not five writable float64 arrays: numpy's way below, same rules
+                pass
+        if self._nonfinite_command(cmd) is not None:
+            return 0
+        self.clamp(cmd)
+        return -1
+
     def clamp(self, cmd: JointCommand) -> JointCommand:
         """Clamp in place to the configured limits (no allocation on the hot path).
 
         NaN-safe: np.maximum / np.minimum propagate a NaN (unlike np.fmax / np.fmin, or C's
         fmaxf), so a NaN is never turned into a limit value; ``write()`` refuses non-finite
         commands before they get here."""
-        lim = self.limits
-        # np.minimum/np.maximum with out= cost a fraction of np.clip's Python wrapper
-        for x, lo, hi in ((cmd.q_des, lim.q_min, lim.q_max), (cmd.dq_des, self._neg_dq_max, lim.dq_max),
-                          (cmd.kp, 0.0, lim.kp_max), (cmd.kd, 0.0, lim.kd_max),
-                          (cmd.tau_ff, self._neg_tau_max, lim.tau_max)):
-            np.maximum(x, lo, out=x)
-            np.minimum(x, hi, out=x)
+        for k, name in enumerate(COMMAND_FIELDS):
+            x = getattr(cmd, name)
+            np.maximum(x, self._lo[k], out=x)
+            np.minimum(x, self._hi[k], out=x)
         return cmd
 
     # -- safety

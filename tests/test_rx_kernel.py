@@ -9,18 +9,19 @@ from footfall.hal.can.buses import frame
 def _run(msgs, sensor):
     rows = rx_kernel.Rows()
     for m in msgs:
-        rows.add(m)
+        rows.add(m, 0)
     st = np.zeros(4, dtype=np.int64)
-    c = np.zeros(rx_kernel.N_COUNTS, dtype=np.int64)
+    cnt = np.zeros((1, rx_kernel.N_COUNTS), dtype=np.int64)
+    tables = np.full((1, 3, 0x800), -1, dtype=np.int64)
+    tables[0, rx_kernel.T_SENSOR] = sensor
     load, load_status = np.zeros(4), np.zeros(4, dtype=np.int32)
     quat, gyro, accel = np.zeros(4), np.zeros(3), np.zeros(3)
     z8 = np.zeros(12, dtype=np.uint8)
-    rx_kernel.handle(rows.out, rows.mem, 0, 0, rows.n, True, 0, np.full(256, -1, dtype=np.int64),
-                     np.full(0x800, -1, dtype=np.int64), sensor, np.zeros(12, dtype=np.int64), False,
-                     np.zeros((12, 8), dtype=np.uint8), z8.copy(), z8.copy(), np.zeros(12, dtype=bool), z8.copy(),
-                     np.zeros((12, 8), dtype=np.uint8), load, load_status, quat, gyro, accel, st, c,
-                     np.zeros(64, dtype=np.int64), np.zeros(64, dtype=np.uint8))
-    return load, load_status, quat, gyro, accel, st, c
+    rx_kernel.handle(rows.out, rows.mem, 0, 0, rows.n, True, 0, rx_kernel.BUS, 0, tables, np.zeros(12, dtype=np.int64),
+                     np.zeros(1, dtype=np.uint8), np.zeros((12, 8), dtype=np.uint8), z8.copy(), z8.copy(),
+                     np.zeros(12, dtype=bool), z8.copy(), np.zeros((12, 8), dtype=np.uint8), load, load_status,
+                     quat, gyro, accel, st, cnt, np.zeros(64, dtype=np.int64), np.zeros(64, dtype=np.uint8))
+    return load, load_status, quat, gyro, accel, st, cnt[0]
 
 
 def test_sensor_frames_decode_as_the_scalar_decoders():

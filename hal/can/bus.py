@@ -38,9 +38,7 @@ from footfall.hal.types import GRAVITY, CommandMode, JointCommand, N_JOINTS, N_L
 
 from . import mit, rx_kernel, udp_pack
 from .bits import CMD_BITS_NOMINAL, CMD_BITS_WORST, frame_bits_exact
-from .rx_kernel import (C_BITS_NOM, C_BITS_WORST, C_DUPLICATE, C_ECHOES, C_FOREIGN, C_FOREIGN_SRC, C_LAST_DUPLICATE,
-                        C_LAST_FOREIGN, C_LATE, C_MALFORMED, C_OWN, C_RX, C_UNKNOWN, S_IMU_SEEN, S_IMU_STATUS,
-                        S_N_CONFLICT, S_N_GOT)
+from .rx_kernel import C_BITS_NOM, C_BITS_WORST, C_FOREIGN_SRC, C_OWN, S_IMU_SEEN, S_IMU_STATUS, S_N_CONFLICT, S_N_GOT
 from .buses import _SELECTABLE, BusState, _fileno, frame, open_buses, rx_dropped, wait_any
 from .config import CanConfig
 from .wire_faults import WireFaults
@@ -61,8 +59,12 @@ class BusManager(WireFaults):
         # multicast loops our own frames back to us, unless the bus drops them itself
         echo = [cfg.interface == "udp_multicast" and not getattr(bus, "drops_own_frames", False)
                 for bus in buses]
-        self.buses = [BusState(b, cfg.channels[b], buses[b], cfg.joints_on_bus(b), echo[b])
-                      for b in range(cfg.n_buses)]
+        # the compiled frame rules' tables and counters, a row a bus (BusState holds views of its row)
+        self._tables = np.full((cfg.n_buses, 3, 0x800), -1, dtype=np.int64)
+        self._cnt = np.zeros((cfg.n_buses, rx_kernel.N_COUNTS), dtype=np.int64)
+        self._echo = np.asarray(echo, dtype=np.uint8)
+        self.buses = [BusState(b, cfg.channels[b], buses[b], cfg.joints_on_bus(b), echo[b], self._cnt[b],
+                               self._tables[b]) for b in range(cfg.n_buses)]
         self._flush = [bs.bus.flush for bs in self.buses if bs.send != bs.bus.send]
         # file descriptors to select on: only for interfaces whose recv reads the socket itself
         # (others may hold frames in a user-space queue that select would not see)
@@ -118,8 +120,7 @@ class BusManager(WireFaults):
         self._pending_np = np.frombuffer(self._pending, dtype=np.uint8)
         self._no_pending = bytes(n)
         self._conflict = np.zeros(n, dtype=np.uint8)  # joints answered twice this cycle: their value is not used
-        self._st = np.zeros(4, dtype=np.int64)  # n_got, n_conflict, imu_seen, imu_status (rx_kernel)
-        self._c = np.zeros(rx_kernel.N_COUNTS, dtype=np.int64)
+        self._st = np.zeros(rx_kernel.N_STATE, dtype=np.int64)  # n_got, n_conflict, ... (rx_kernel.S_*)
         self._echo_rows = np.zeros((n, 8), dtype=np.uint8)  # our own commands a multicast bus loops back
         self._echo_set = np.zeros(n, dtype=np.uint8)
         self._in = rx_kernel.Rows()  # frames of a python-can bus, as the kernel's rows
@@ -136,6 +137,8 @@ class BusManager(WireFaults):
         self._lost = bytearray(n)  # joints whose command or reply this cycle was dropped
         self.n_lost = 0
         self.miss_run = np.zeros(n, dtype=np.int64)  # consecutive cycles without a reply
+        self._miss = np.zeros(n, dtype=bool)
+        self._all = np.ones(n, dtype=bool)
         self._pm, self._vm, self._tm = np.zeros(n), np.zeros(n), np.zeros(n)
         self._temp, self._err = np.zeros(n), np.zeros(n, dtype=np.int32)
         # decoded state (joint space)
@@ -151,6 +154,7 @@ class BusManager(WireFaults):
         self.load_status = np.zeros(N_LEGS, dtype=np.int32)
         self.cycles = 0
         self.t_sent = 0.0
+        self._tx_counted = [0] * len(self.buses)  # command frames whose bits are counted, per bus
         # lean udp buses with sendmmsg: a cycle's commands queued by one compiled call
         self._group = None
         self._sel_all = np.asarray([j for j, _, _, _ in self._order], dtype=np.int64)
@@ -180,9 +184,7 @@ class BusManager(WireFaults):
         rows = self._in
         rows.clear()
         self._admit(bs, msg, rows)
-        if rows.n:
-            self._run(bs, rows.out, rows.mem, 0, 0, rows.n, gathering, rows)
-            rows.clear()
+        self._run_rows(gathering)
 
     def _admit(self, bs: BusState, msg, rows) -> bool:
         """Injected losses and the traffic log, then ``msg`` into ``rows``; False: rows are full."""
@@ -190,43 +192,41 @@ class BusManager(WireFaults):
             return True
         if self._log is not None:
             self._log.received(msg, bs.index, bs.channel)
-        return rows.add(msg)
+        return rows.add(msg, bs.index)
 
-    def _run(self, bs: BusState, out, mem, slots0: int, k0: int, n: int, gathering: bool, rows=None) -> None:
-        """Rows ``k0 .. n - 1`` through :func:`rx_kernel.handle`; its counters onto the bus's.
-        ``rows``: the :class:`rx_kernel.Rows` they came from (python-can frames), else the bus's
-        own batch (its general rows are decoded by python-can's rules, one by one)."""
-        c = self._c
-        c[:] = 0
-        back = self._back
-        m = rx_kernel.handle(out, mem, slots0, k0, n, gathering, self.cfg.master_id, bs.t_reply, bs.t_cmd,
-                             bs.t_sensor, self._reply_len, bs.echo, self._echo_rows, self._echo_set,
-                             self._pending_np, self.got, self._conflict, self._rows, self.load, self.load_status,
-                             self.imu_quat, self.imu_gyro, self.imu_accel, self._st, c, back, self._acc)
-        bs.rx += int(c[C_RX])
-        bs.bits_nom += int(c[C_BITS_NOM])
-        bs.bits_worst += int(c[C_BITS_WORST])
-        if c[C_MALFORMED:].any():  # the rare ones
-            bs.malformed += int(c[C_MALFORMED])
-            bs.unknown += int(c[C_UNKNOWN])
-            bs.late += int(c[C_LATE])
-            bs.echoes += int(c[C_ECHOES])
-            if c[C_FOREIGN]:
-                bs.foreign += int(c[C_FOREIGN])
-                bs.last_foreign_id = int(c[C_LAST_FOREIGN])
-            if c[C_DUPLICATE]:
-                bs.duplicate += int(c[C_DUPLICATE])
-                bs.last_duplicate_id = int(c[C_LAST_DUPLICATE])
-            if c[C_FOREIGN_SRC] or c[C_OWN]:
-                bs.bus.count_dropped(int(c[C_FOREIGN_SRC]), int(c[C_OWN]))
-        if self.exact_bits and rows is not None:
-            for k in np.flatnonzero(self._acc[k0:n]) + k0:
+    def _kernel(self, out, mem, slots0: int, k0: int, n: int, gathering: bool, b0: int, bus_col: int) -> int:
+        return rx_kernel.handle(out, mem, slots0, k0, n, gathering, b0, bus_col, self.cfg.master_id, self._tables,
+                                self._reply_len, self._echo, self._echo_rows, self._echo_set, self._pending_np,
+                                self.got, self._conflict, self._rows, self.load, self.load_status, self.imu_quat,
+                                self.imu_gyro, self.imu_accel, self._st, self._cnt, self._back, self._acc)
+
+    def _run_rows(self, gathering: bool) -> None:
+        """The python-can frames collected in ``_in`` (any buses) through the compiled rules."""
+        rows = self._in
+        n = rows.n
+        if not n:
+            return
+        rows.clear()
+        self._kernel(rows.out, rows.mem, 0, 0, n, gathering, 0, rx_kernel.BUS)
+        if self.exact_bits:
+            for k in np.flatnonzero(self._acc[:n]):
                 msg = rows.msgs[k]
-                bs.bits_exact += frame_bits_exact(msg.arbitration_id, msg.data, msg.is_extended_id)
+                self.buses[rows.out[k, rx_kernel.BUS]].bits_exact += frame_bits_exact(
+                    msg.arbitration_id, msg.data, msg.is_extended_id)
+
+    def _run_batch(self, bs: BusState, k0: int, n: int, gathering: bool) -> None:
+        """Rows ``k0 .. n - 1`` of a lean udp bus's own batch through the compiled rules; its
+        general rows are decoded by python-can's rules, one by one."""
+        bus = bs.bus
+        rx = bus.batch_receiver
+        m = self._kernel(rx.out, rx.mem, rx.slots0, k0, n, gathering, bs.index, -1)
+        c = bs.cnt
+        if c[C_FOREIGN_SRC] or c[C_OWN]:  # the bus's own counters of what it drops
+            bus.count_dropped(int(c[C_FOREIGN_SRC]), int(c[C_OWN]))
+            c[C_FOREIGN_SRC] = c[C_OWN] = 0
         if m:
-            general = back[:m].copy()  # _handle below reuses the scratch
-            for k in general:
-                msg = bs.bus.decode_row(int(k))
+            for k in self._back[:m].copy():  # _handle below reuses the scratch
+                msg = bus.decode_row(int(k))
                 if msg is not None:
                     self._handle(bs, msg, gathering)
 
@@ -234,39 +234,42 @@ class BusManager(WireFaults):
         """Handle every frame already waiting, without blocking (on buses with a file descriptor,
         one ``select`` picks the buses that have frames)."""
         if self._fds is None:
-            return sum(self._drain_bus(bs, gathering) for bs in self.buses)
+            return self._drain_msgs(self.buses, gathering)
         ready = select.select(self._fds, (), (), 0.0)[0]
         return sum(self._drain_bus(self._bus_of_fd[fd], gathering) for fd in ready)
 
     def _drain_bus(self, bs: BusState, gathering: bool) -> int:
         """Every frame waiting on one bus: a lean udp bus's parsed datagrams as they are, python-can
         frames collected into rows; then the compiled rules. Returns the number of datagrams or frames."""
-        k = 0
         if bs.batch and not (self._faulty or self._log is not None or self.exact_bits):
+            k = 0
             bus = bs.bus
-            rx = bus.batch_receiver
+            depth = bus.batch_receiver.depth
             while True:
                 k0, n = bus.take_rows()
                 if n <= k0:
                     return k
-                self._run(bs, rx.out, rx.mem, rx.slots0, k0, n, gathering)
+                self._run_batch(bs, k0, n, gathering)
                 k += n - k0
-                if n < rx.depth:
+                if n < depth:
                     return k
+        return self._drain_msgs((bs,), gathering)
+
+    def _drain_msgs(self, buses, gathering: bool) -> int:
+        """Every python-can frame waiting on ``buses``, collected into rows, one compiled pass."""
+        k = 0
         rows = self._in
         rows.clear()
-        recv = bs.bus.recv
-        while True:
-            msg = recv(0.0)
-            if msg is None:
-                break
-            k += 1
-            if not self._admit(bs, msg, rows):
-                self._run(bs, rows.out, rows.mem, 0, 0, rows.n, gathering, rows)
-                rows.clear()
-        if rows.n:
-            self._run(bs, rows.out, rows.mem, 0, 0, rows.n, gathering, rows)
-            rows.clear()
+        for bs in buses:
+            recv = bs.bus.recv
+            while True:
+                msg = recv(0.0)
+                if msg is None:
+                    break
+                k += 1
+                if not self._admit(bs, msg, rows):
+                    self._run_rows(gathering)
+        self._run_rows(gathering)
         return k
 
     # ----------------------------------------------------------------- frames out
@@ -285,8 +288,6 @@ class BusManager(WireFaults):
             m.data[:] = raw[o:o + 8]
             bs.send(m)
             bs.tx += 1
-            bs.bits_nom += CMD_BITS_NOMINAL
-            bs.bits_worst += CMD_BITS_WORST
             if self.exact_bits:
                 bs.bits_exact += frame_bits_exact(m.arbitration_id, m.data)
             if bs.echo:
@@ -294,8 +295,20 @@ class BusManager(WireFaults):
                 self._echo_set[j] = 1
             if log is not None:
                 log.sent(m, bs.index, bs.channel)
+        self._count_commands()
         for flush in self._flush:  # buses that queue their frames send them now, one call each
             flush()
+
+    def _count_commands(self) -> None:
+        """The bits of the command frames sent since the last call (``tx`` counts them)."""
+        tx = self._tx_counted
+        for bs in self.buses:
+            k = bs.tx - tx[bs.index]
+            if k:
+                tx[bs.index] = bs.tx
+                c = bs.cnt
+                c[C_BITS_NOM] += k * CMD_BITS_NOMINAL
+                c[C_BITS_WORST] += k * CMD_BITS_WORST
 
     def _send_batch(self, raw: bytes) -> None:
         """A full command set on lean udp buses: queued by one compiled call, one sendmmsg a bus."""
@@ -304,10 +317,8 @@ class BusManager(WireFaults):
         self._group.queue(self._sel_all, N_JOINTS, self._bus64, self._ids64, rows, self._len8)
         self._group.flush()
         for bs in self.buses:
-            k = len(bs.joints)
-            bs.tx += k
-            bs.bits_nom += k * CMD_BITS_NOMINAL
-            bs.bits_worst += k * CMD_BITS_WORST
+            bs.tx += len(bs.joints)
+        self._count_commands()
 
     def _begin(self) -> None:
         if self.peer is None and not self.replies_async:  # in process, the last gather took
@@ -413,31 +424,36 @@ class BusManager(WireFaults):
         return self.n_got >= n_exp
 
     def _finish(self, expected) -> None:
-        got = self.got
-        if self.n_got < N_JOINTS:
-            miss = ~got if expected is None else (~got & expected)
-            if miss.any():
-                for bs in self.buses:
-                    bs.missing += int(np.count_nonzero(miss[bs.joints]))
-            self.miss_run[miss] += 1
-        self.miss_run[got] = 0
-        if self.n_got == 0:
-            return
-        self.ranges.unpack_replies(self._rows, self._pm, self._vm, self._tm, self._temp, self._err)
-        if self.n_conflict:  # answered twice: neither value is trusted (CanRobot latches)
-            got = got & ~self._conflict.view(bool)
-        d = self.direction
-        np.copyto(self.q, d * self._pm + self.offset, where=got)
-        np.copyto(self.dq, d * self._vm, where=got)
-        np.copyto(self.tau, d * self._tm, where=got)
-        m = got & self.has_temp
-        np.copyto(self.temperature, self._temp, where=m)
-        np.copyto(self.error, self._err, where=m)
+        rg = self.ranges
+        nmiss = rx_kernel.finish(self._rows, rg._rlo, rg._rfull, rg._rspan, float(mit.TEMP_OFFSET), self.got,
+                                 self._conflict, self._all if expected is None else expected, self.has_temp,
+                                 self.direction, self.offset, self._pm, self._vm, self._tm, self._temp, self._err,
+                                 self.q, self.dq, self.tau, self.temperature, self.error, self.miss_run, self._miss,
+                                 self._st)
+        if nmiss:
+            for bs in self.buses:
+                bs.missing += int(np.count_nonzero(self._miss[bs.joints]))
+
+    @property
+    def longest_miss(self) -> int:
+        """The longest run of cycles without a reply, over the motors (at the last gather)."""
+        return int(self._st[rx_kernel.S_MISS_MAX])
+
+    @property
+    def events(self) -> int:
+        """Foreign command frames and replies without a request so far (a change: look at the buses)."""
+        return int(self._st[rx_kernel.S_EVENTS])
+
+    @property
+    def motors_in_error(self) -> int:
+        """Motors whose last reply carries an error code."""
+        return int(self._st[rx_kernel.S_ERRORS])
 
     # ----------------------------------------------------------------- reports
     def reset_stats(self) -> None:
         for bs in self.buses:
             bs.reset()
+        self._tx_counted = [0] * len(self.buses)
         self.cycles = 0
 
     def bus_load(self) -> list:

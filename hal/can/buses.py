@@ -9,12 +9,11 @@ import socket
 import struct
 import time
 
-import numpy as np
-
 from footfall.hal.interface import HalError
 
 from .config import CanConfig
-from .rx_kernel import NO_SENSOR
+from .rx_kernel import (C_BITS_NOM, C_BITS_WORST, C_DUPLICATE, C_ECHOES, C_FOREIGN, C_LAST_DUPLICATE, C_LAST_FOREIGN,
+                        C_LATE, C_MALFORMED, C_RX, C_UNKNOWN, T_CMD, T_REPLY, T_SENSOR)
 
 _FRAME_CLASS = None
 
@@ -174,28 +173,28 @@ def foreign_sources(bus) -> int:
 
 
 class BusState:
-    """One bus: its python-can object, lookups and counters."""
+    """One bus: its python-can object, lookups and counters. The counters the compiled frame
+    rules keep (``rx``, ``bits_nom``, ``bits_worst``, ``late``, ``malformed``, ``unknown``,
+    ``foreign``, ``duplicate``, ``echoes``, the last foreign and duplicate ids) live in ``cnt``,
+    this bus's row of the bus manager's counter array; the tables in ``tables`` (its row of the
+    manager's, :data:`rx_kernel.T_REPLY` ...)."""
 
     __slots__ = ("index", "channel", "bus", "send", "joints", "reply_map", "cmd_ids", "sensor", "echo",
-                 "batch", "t_reply", "t_cmd", "t_sensor", "tx", "rx", "bits_nom", "bits_worst", "bits_exact", "missing", "late",
-                 "malformed", "unknown", "foreign", "duplicate", "echoes", "lost_tx", "lost_rx",
-                 "last_foreign_id", "last_duplicate_id", "foreign_sources0")
+                 "batch", "cnt", "t_reply", "t_cmd", "t_sensor", "tx", "bits_exact", "missing", "lost_tx",
+                 "lost_rx", "foreign_sources0")
 
     COUNTERS = ("tx", "rx", "bits_nom", "bits_worst", "bits_exact", "missing", "late", "malformed",
                 "unknown", "foreign", "duplicate", "echoes", "lost_tx", "lost_rx")
 
-    def __init__(self, index, channel, bus, joints, echo):
+    def __init__(self, index, channel, bus, joints, echo, cnt, tables):
         self.index, self.channel, self.bus, self.joints, self.echo = index, channel, bus, joints, echo
         self.send = queued_send(bus)
         self.reply_map, self.cmd_ids, self.sensor = {}, {}, {}
-        # the same maps as tables for the compiled frame rules (rx_kernel.handle)
-        self.t_reply = np.full(256, -1, dtype=np.int64)
-        self.t_cmd = np.full(0x800, -1, dtype=np.int64)
-        self.t_sensor = np.full(0x800, NO_SENSOR, dtype=np.int64)
+        self.cnt = cnt
+        self.t_reply, self.t_cmd, self.t_sensor = tables[T_REPLY, :256], tables[T_CMD], tables[T_SENSOR]
         # a lean udp bus: its datagrams taken as parsed rows, no can.Message a frame
         self.batch = getattr(bus, "batch_receiver", None) is not None
-        self.last_foreign_id = -1
-        self.last_duplicate_id = -1
+        cnt[C_LAST_FOREIGN] = cnt[C_LAST_DUPLICATE] = -1
         self.foreign_sources0 = 0
         self.reset()
 
@@ -207,3 +206,14 @@ class BusState:
         for c in self.COUNTERS:
             setattr(self, c, 0)
         self.foreign_sources0 = foreign_sources(self.bus)
+
+
+def _kernel_counter(col: int) -> property:
+    return property(lambda self: int(self.cnt[col]), lambda self, v: self.cnt.__setitem__(col, v))
+
+
+for _name, _col in (("rx", C_RX), ("bits_nom", C_BITS_NOM), ("bits_worst", C_BITS_WORST), ("late", C_LATE),
+                    ("malformed", C_MALFORMED), ("unknown", C_UNKNOWN), ("foreign", C_FOREIGN),
+                    ("duplicate", C_DUPLICATE), ("echoes", C_ECHOES), ("last_foreign_id", C_LAST_FOREIGN),
+                    ("last_duplicate_id", C_LAST_DUPLICATE)):
+    setattr(BusState, _name, _kernel_counter(_col))

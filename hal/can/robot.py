@@ -97,6 +97,9 @@ class CanRobot(RobotInterface):
         self._foreign_seen = [0] * cfg.n_buses
         self._dup_seen = [0] * cfg.n_buses
         self._fsrc_seen = [0] * cfg.n_buses
+        self._events_seen = 0
+        # udp buses count the datagrams they drop for a foreign source: looked at every cycle
+        self._polled = [bs for bs in self.bus.buses if cfg.interface == "udp_multicast"]
         self._t0 = time.monotonic_ns()
         self.fault_seed = fault_seed
         self._rogue: dict = {}  # wire fault kind -> _Rogue (a second sender on a bus)
@@ -150,6 +153,7 @@ class CanRobot(RobotInterface):
         self._foreign_seen = [bs.foreign for bs in bus.buses]
         self._dup_seen = [bs.duplicate for bs in bus.buses]
         self._fsrc_seen = [bs.foreign_sources() for bs in bus.buses]
+        self._events_seen = bus.events
         self._wd_seen[:] = False
         bus.consume()
         bus.replies_async = not self.stepped_clock  # a slow reply is the next read's, not late
@@ -245,31 +249,23 @@ class CanRobot(RobotInterface):
         bus = self.bus
         cfg = self.cfg
         was = bool(self._latched)
-        if int(bus.miss_run.max()) >= cfg.max_missed_cycles:
+        if bus.longest_miss >= cfg.max_missed_cycles:
             bad = np.flatnonzero(bus.miss_run >= cfg.max_missed_cycles)
             names = ", ".join(f"{JOINT_NAMES[j]} (bus {cfg.channels[cfg.bus_of_joint[j]]}, id "
                               f"{int(cfg.motor_id[j])})" for j in bad)
             self.latch(f"no reply for {cfg.max_missed_cycles} cycles from {names}")
-        for bs in bus.buses:
+        if bus.events != self._events_seen:  # a foreign command or a reply without a request came
+            self._events_seen = bus.events
+            self._check_wire()
+        for bs in self._polled:  # udp buses that count foreign sources themselves
             b = bs.index
-            if bs.foreign != self._foreign_seen[b]:
-                self._foreign_seen[b] = bs.foreign
-                self.latch(f"second commander on bus {bs.channel}: command frames for motor id "
-                           f"{bs.last_foreign_id} that this process did not send")
-            if bs.duplicate != self._dup_seen[b]:
-                self._dup_seen[b] = bs.duplicate
-                mid = bs.last_duplicate_id
-                j = bs.reply_map.get(mid)
-                name = f" ({JOINT_NAMES[j]})" if j is not None else ""
-                self.latch(f"two devices answer as motor id {mid} on bus {bs.channel}{name}: a reply "
-                           f"without a pending request (or a drive answering more than a cycle late)")
             fs = bs.foreign_sources()
             if fs != self._fsrc_seen[b]:
                 self._fsrc_seen[b] = fs
                 self.latch(f"frames from a foreign source on bus {bs.channel}: {fs} datagrams from "
                            f"outside the interface {cfg.udp_interface} (dropped): another host sends "
                            f"to the robot's bus")
-        if bus.error.any():
+        if bus.motors_in_error:
             for j in np.flatnonzero(bus.error):
                 e = int(bus.error[j])
                 if e == ERR_WATCHDOG and not self._wd_seen[j]:
@@ -284,6 +280,22 @@ class CanRobot(RobotInterface):
                 faults.append(f"load cell {LEGS[leg]}: sensor fault")
         if (self._latched or faults) and not was and self.latched_at_cycle is None:
             self.latched_at_cycle = self.n_cycles
+
+    def _check_wire(self) -> None:
+        """Latch on what changed: a second commander, two devices answering as one motor."""
+        for bs in self.bus.buses:
+            b = bs.index
+            if bs.foreign != self._foreign_seen[b]:
+                self._foreign_seen[b] = bs.foreign
+                self.latch(f"second commander on bus {bs.channel}: command frames for motor id "
+                           f"{bs.last_foreign_id} that this process did not send")
+            if bs.duplicate != self._dup_seen[b]:
+                self._dup_seen[b] = bs.duplicate
+                mid = bs.last_duplicate_id
+                j = bs.reply_map.get(mid)
+                name = f" ({JOINT_NAMES[j]})" if j is not None else ""
+                self.latch(f"two devices answer as motor id {mid} on bus {bs.channel}{name}: a reply "
+                           f"without a pending request (or a drive answering more than a cycle late)")
 
     # ----------------------------------------------------------------- reports
     def stats(self) -> dict:

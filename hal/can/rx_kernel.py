@@ -16,21 +16,27 @@ import numpy as np
 from numba import njit
 
 from . import nodes
+from .mit_kernel import unpack_replies
 from .bits import NOMINAL_BITS, NOMINAL_BITS_EXT, WORST_BITS, WORST_BITS_EXT
-from .udp_wire import AID, DATA_AT, DLC, EXT, FAST, FOREIGN, OWN, SLOT, VERDICT
+from .udp_wire import AID, CHAN_AT, DATA_AT, DLC, EXT, FAST, FOREIGN, OWN, SLOT, VERDICT
 
 REMOTE_OR_ERROR = 4  # a row verdict of Rows only: a remote or error frame (DLC: its dlc)
 
-# counters of one call (added to the bus's by the caller)
+# a bus's counters (row b of the manager's counter array; the kernel adds to them)
 (C_RX, C_BITS_NOM, C_BITS_WORST, C_MALFORMED, C_UNKNOWN, C_FOREIGN, C_DUPLICATE, C_LATE, C_ECHOES,
  C_LAST_FOREIGN, C_LAST_DUPLICATE, C_FOREIGN_SRC, C_OWN) = range(13)
 N_COUNTS = 13
 # the manager's state flags (one int64 array)
-S_N_GOT, S_N_CONFLICT, S_IMU_SEEN, S_IMU_STATUS = range(4)
+S_N_GOT, S_N_CONFLICT, S_IMU_SEEN, S_IMU_STATUS, S_EVENTS, S_MISS_MAX, S_ERRORS = range(7)
+N_STATE = 7  # S_EVENTS: foreign commands and duplicate replies so far; S_MISS_MAX: the longest
+#              run of cycles without a reply; S_ERRORS: joints whose last reply carries an error
 # sensor codes of a bus's sensor table: a leg 0..3 (load cell), or an IMU frame
 NO_SENSOR, IMU_QUAT, IMU_GYRO, IMU_ACCEL = -1, 10, 11, 12
 IMU_CODES = {"quat": IMU_QUAT, "gyro": IMU_GYRO, "accel": IMU_ACCEL}
-# general rows (left to the caller) and accounted rows (for exact bit counts) come back in `back`
+# a bus's tables (``tables[b, T_...]``): motor id -> joint of a reply, id -> joint of a command,
+# id -> sensor code
+T_REPLY, T_CMD, T_SENSOR = range(3)
+BUS = CHAN_AT  # the column of Rows that holds each frame's bus (python-can frames of several buses)
 
 _BITS = np.array([NOMINAL_BITS, WORST_BITS, NOMINAL_BITS_EXT, WORST_BITS_EXT], dtype=np.int64)
 
@@ -42,17 +48,21 @@ def _i16(mem, at):
 
 
 @njit(cache=True)
-def handle(out, mem, slots0, k0, n, gathering, master_id, reply_map, cmd_ids, sensor, reply_len, echo,
-           echo_rows, echo_set, pending, got, conflict, rows, load, load_status, quat, gyro, accel, st, c,
-           back, accounted) -> int:
-    """Rows ``k0 .. n - 1`` of one bus (tables of that bus: ``reply_map[motor id]``, ``cmd_ids[id]``
-    -> joint or -1, ``sensor[id]`` -> a leg or an IMU code); returns how many GENERAL rows it left
-    in ``back`` (indices, for python-can's general decoding). ``accounted[k]``: row k's bits were
-    counted. ``c``: this call's counters (added to); ``st``: n_got, n_conflict, imu_seen, imu_status."""
+def handle(out, mem, slots0, k0, n, gathering, b0, bus_col, master_id, tables, reply_len, echo, echo_rows,
+           echo_set, pending, got, conflict, rows, load, load_status, quat, gyro, accel, st, cnt, back,
+           accounted) -> int:
+    """Rows ``k0 .. n - 1``, each of bus ``b0`` (``bus_col`` -1) or of the bus in its column
+    ``bus_col``; bus b's tables ``tables[b, T_REPLY][motor id]``, ``tables[b, T_CMD][id]`` (-> joint
+    or -1), ``tables[b, T_SENSOR][id]`` (-> a leg or an IMU code), its counters ``cnt[b]``, its
+    multicast echo ``echo[b]``. Returns how many GENERAL rows it left in ``back`` (indices, for
+    python-can's general decoding). ``accounted[k]``: row k's bits were counted. ``st``: n_got,
+    n_conflict, imu_seen, imu_status."""
     m = 0
     for k in range(k0, n):
         r = out[k]
         v = r[VERDICT]
+        b = b0 if bus_col < 0 else r[bus_col]
+        c = cnt[b]
         accounted[k] = 0
         if v == FOREIGN:
             c[C_FOREIGN_SRC] += 1
@@ -87,7 +97,7 @@ def handle(out, mem, slots0, k0, n, gathering, master_id, reply_map, cmd_ids, se
             if ln == 0:
                 c[C_MALFORMED] += 1
                 continue
-            j = reply_map[mem[at]]
+            j = tables[b, T_REPLY, mem[at]]
             if j < 0:
                 c[C_UNKNOWN] += 1
                 continue
@@ -96,6 +106,7 @@ def handle(out, mem, slots0, k0, n, gathering, master_id, reply_map, cmd_ids, se
                 continue
             if pending[j] == 0:  # no request outstanding: a second device answers as this motor
                 c[C_DUPLICATE] += 1
+                st[S_EVENTS] += 1
                 c[C_LAST_DUPLICATE] = mem[at]
                 if gathering and got[j] and conflict[j] == 0:
                     conflict[j] = 1
@@ -113,9 +124,9 @@ def handle(out, mem, slots0, k0, n, gathering, master_id, reply_map, cmd_ids, se
             for q in range(ln):
                 rows[j, q] = mem[at + q]
             continue
-        j = cmd_ids[aid]
+        j = tables[b, T_CMD, aid]
         if j >= 0:
-            if echo and echo_set[j] and ln == 8:
+            if echo[b] and echo_set[j] and ln == 8:
                 same = True
                 for q in range(8):
                     if mem[at + q] != echo_rows[j, q]:
@@ -130,12 +141,13 @@ def handle(out, mem, slots0, k0, n, gathering, master_id, reply_map, cmd_ids, se
             c[C_BITS_WORST] += _BITS[1, d]
             accounted[k] = 1
             c[C_FOREIGN] += 1
+            st[S_EVENTS] += 1
             c[C_LAST_FOREIGN] = aid
             continue
         c[C_BITS_NOM] += _BITS[0, d]
         c[C_BITS_WORST] += _BITS[1, d]
         accounted[k] = 1
-        s = sensor[aid]
+        s = tables[b, T_SENSOR, aid]
         if s == NO_SENSOR:
             c[C_UNKNOWN] += 1
             continue
@@ -166,6 +178,44 @@ def handle(out, mem, slots0, k0, n, gathering, master_id, reply_map, cmd_ids, se
     return m
 
 
+@njit(cache=True)
+def finish(rows, lo, full, span, temp_offset, got, conflict, expected, has_temp, direction, offset, pm, vm, tm,
+           temp, err, q, dq, tau, temperature, error, miss_run, miss, st) -> int:
+    """The end of a gather: the runs of missed replies (``miss[j]``: expected, not got), then the
+    replies got (and not answered twice: ``conflict``) decoded into joint space. Returns the
+    number missed; ``st[S_MISS_MAX]``, ``st[S_ERRORS]`` updated."""
+    n = got.shape[0]
+    nmiss = 0
+    longest = 0
+    for j in range(n):
+        miss[j] = False
+        if got[j]:
+            miss_run[j] = 0
+        elif expected[j]:
+            miss[j] = True
+            miss_run[j] += 1
+            nmiss += 1
+        if miss_run[j] > longest:
+            longest = miss_run[j]
+    st[S_MISS_MAX] = longest
+    if st[S_N_GOT] > 0:
+        unpack_replies(rows, lo, full, span, pm, vm, tm, temp, err, temp_offset)
+        for j in range(n):
+            if got[j] and conflict[j] == 0:
+                q[j] = direction[j] * pm[j] + offset[j]
+                dq[j] = direction[j] * vm[j]
+                tau[j] = direction[j] * tm[j]
+                if has_temp[j]:
+                    temperature[j] = temp[j]
+                    error[j] = err[j]
+    e = 0
+    for j in range(n):
+        if error[j] != 0:
+            e += 1
+    st[S_ERRORS] = e
+    return nmiss
+
+
 class Rows:
     """python-can ``Message`` objects as :func:`handle`'s rows (payloads, 8 bytes at most, kept)."""
 
@@ -177,12 +227,13 @@ class Rows:
         self.msgs: list = [None] * depth
         self.n = 0
 
-    def add(self, msg) -> bool:
-        """Add one frame; False when the rows are full (handle them, then :meth:`clear`)."""
+    def add(self, msg, bus: int) -> bool:
+        """Add one frame of bus ``bus``; False when the rows are full (handle them, then :meth:`clear`)."""
         k = self.n
         r = self.out[k]
         data = msg.data
         ln = len(data)
+        r[BUS] = bus
         r[AID] = msg.arbitration_id
         r[EXT] = msg.is_extended_id
         if msg.is_remote_frame or msg.is_error_frame:
@@ -204,8 +255,8 @@ def warm_up() -> None:
     """Compile (or load) :func:`handle` now, not when the first frame comes."""
     r = Rows(2)
     z8, zb = np.zeros(12, dtype=np.uint8), np.zeros(12, dtype=np.bool_)
-    handle(r.out, r.mem, 0, 0, 0, True, 0, np.full(256, -1, dtype=np.int64), np.full(0x800, -1, dtype=np.int64),
-           np.full(0x800, -1, dtype=np.int64), np.zeros(12, dtype=np.int64), False, np.zeros((12, 8), dtype=np.uint8),
-           z8.copy(), z8.copy(), zb, z8.copy(), np.zeros((12, 8), dtype=np.uint8), np.zeros(4),
-           np.zeros(4, dtype=np.int32), np.zeros(4), np.zeros(3), np.zeros(3), np.zeros(4, dtype=np.int64),
-           np.zeros(N_COUNTS, dtype=np.int64), np.zeros(2, dtype=np.int64), np.zeros(2, dtype=np.uint8))
+    handle(r.out, r.mem, 0, 0, 0, True, 0, BUS, 0, np.full((1, 3, 0x800), -1, dtype=np.int64),
+           np.zeros(12, dtype=np.int64), np.zeros(1, dtype=np.uint8), np.zeros((12, 8), dtype=np.uint8), z8.copy(),
+           z8.copy(), zb, z8.copy(), np.zeros((12, 8), dtype=np.uint8), np.zeros(4), np.zeros(4, dtype=np.int32),
+           np.zeros(4), np.zeros(3), np.zeros(3), np.zeros(N_STATE, dtype=np.int64),
+           np.zeros((1, N_COUNTS), dtype=np.int64), np.zeros(2, dtype=np.int64), np.zeros(2, dtype=np.uint8))

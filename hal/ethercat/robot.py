@@ -122,8 +122,6 @@ class EthercatRobot(RobotInterface):
         self._sw_op = op_value
         self._sw_ok = np.full(nj, op_value, dtype=np.uint16).tobytes()  # Operation enabled, masked
         self._temperature = np.full(nj, 25.0)
-        self._neg_dq_max = -np.asarray(self.limits.dq_max, float)
-        self._neg_tau_max = -np.asarray(self.limits.tau_max, float)
         self._enabled_once = False
         self._reported: set = set()
         self.enable_cycles = enable_cycles
@@ -284,20 +282,6 @@ class EthercatRobot(RobotInterface):
 
 
     # ----------------------------------------------------------------- cycle
-    def clamp(self, cmd: JointCommand) -> JointCommand:
-        """The base class's clamp, in place, with maximum/minimum (np.clip is ~5x slower on 12 values).
-
-        NaN-safe like the base class's: np.maximum / np.minimum propagate a NaN, never turn it
-        into a limit (``write()`` refuses non-finite commands before they get here)."""
-        lim = self.limits
-        mx, mn = np.maximum, np.minimum
-        mn(mx(cmd.q_des, lim.q_min, out=cmd.q_des), lim.q_max, out=cmd.q_des)
-        mn(mx(cmd.dq_des, self._neg_dq_max, out=cmd.dq_des), lim.dq_max, out=cmd.dq_des)
-        mn(mx(cmd.kp, 0.0, out=cmd.kp), lim.kp_max, out=cmd.kp)
-        mn(mx(cmd.kd, 0.0, out=cmd.kd), lim.kd_max, out=cmd.kd)
-        mn(mx(cmd.tau_ff, self._neg_tau_max, out=cmd.tau_ff), lim.tau_max, out=cmd.tau_ff)
-        return cmd
-
     def _unpack(self) -> None:
         np.multiply(self._pos, cia402.POSITION_UNIT, out=self.q)
         np.multiply(self._vel, cia402.VELOCITY_UNIT, out=self.dq)
