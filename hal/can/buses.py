@@ -28,16 +28,13 @@ def frame(**kw):
     if _FRAME_CLASS is None:
         import can
 
+        from .virtual import copy_frame
+
         class Frame(can.Message):
             __slots__ = ()
 
             def __deepcopy__(self, memo):
-                return can.Message(timestamp=self.timestamp, arbitration_id=self.arbitration_id,
-                                   is_extended_id=self.is_extended_id, is_remote_frame=self.is_remote_frame,
-                                   is_error_frame=self.is_error_frame, channel=self.channel, dlc=self.dlc,
-                                   data=bytearray(self.data), is_fd=self.is_fd, is_rx=self.is_rx,
-                                   bitrate_switch=self.bitrate_switch,
-                                   error_state_indicator=self.error_state_indicator)
+                return copy_frame(self, can.Message)
 
         _FRAME_CLASS = Frame
     return _FRAME_CLASS(**kw)
@@ -61,6 +58,9 @@ def open_bus(cfg: CanConfig, b: int):
             if cfg.udp_lean:
                 return LeanUdpMulticastBus(batch=cfg.udp_batch, **kw)
             return LoopbackUdpMulticastBus(**kw)
+        if cfg.interface == "virtual" and cfg.virtual_lean:
+            from .virtual import LeanVirtualBus
+            return LeanVirtualBus(**{k: v for k, v in kw.items() if k != "interface"})
         return can.Bus(**kw)
     except OSError as e:
         if cfg.interface == "socketcan":

@@ -67,6 +67,9 @@ class CanConfig:
     # the lean bus moves every waiting datagram with one recvmmsg and a cycle's sends with one
     # sendmmsg (hal/can/udp_wire.py) where the kernel has them; False: one system call a datagram
     udp_batch: bool = True
+    # virtual through hal/can/virtual.py's LeanVirtualBus (python-can's channels, cheaper copies and
+    # receives); False: python-can's own VirtualBus
+    virtual_lean: bool = True
 
     # ------------------------------------------------------------------ derived
     @property
