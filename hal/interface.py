@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import command_kernel, grid_kernel
+from . import edge_kernel, grid_kernel
 from .plausibility import PlausibilityLimits, PlausibilityMonitor
 from .types import JOINT_NAMES, CommandMode, JointCommand, SensorFrame
 
@@ -82,7 +82,7 @@ class RobotInterface(ABC):
         self._last_frame_ns: int | None = None
         self._damping = JointCommand(mode=CommandMode.DAMPING)
         self._set_bounds()
-        command_kernel.warm_up()
+        edge_kernel.warm_up()
         self.n_writes = 0
 
     # -- what a backend implements
@@ -118,19 +118,32 @@ class RobotInterface(ABC):
         self._last_frame_ns = stamp
         for f in frame.faults:
             self.latch(f, stamp)
+        code = self._frame_code(frame)
         if not self._latched:
             mon = self.plausibility
-            msg = mon.nonfinite(frame) or mon.check(frame)
+            msg = mon.nonfinite(frame) if code == edge_kernel.FRAME_NONFINITE else mon.check(frame)
             if msg is not None:
                 self.latch(msg, stamp)
-        if self.check_joint_limits and not self._latched:
+        if self.check_joint_limits and not self._latched and code >= edge_kernel.FRAME_JOINT_OUT:
+            j = code - edge_kernel.FRAME_JOINT_OUT
             q = frame.joints.q
-            bad = (q < self.limits.q_min - self.limits.q_margin) | (q > self.limits.q_max + self.limits.q_margin)
-            if bad.any():
-                j = int(np.flatnonzero(bad)[0])
-                self.latch(f"joint {j} ({self._joint_name(j)}) at {q[j]:.3f} rad is outside its limits "
-                           f"[{self.limits.q_min[j]:.3f}, {self.limits.q_max[j]:.3f}]", stamp)
+            self.latch(f"joint {j} ({self._joint_name(j)}) at {q[j]:.3f} rad is outside its limits "
+                       f"[{self.limits.q_min[j]:.3f}, {self.limits.q_max[j]:.3f}]", stamp)
         return frame
+
+    def _frame_code(self, frame: SensorFrame) -> int:
+        """:func:`edge_kernel.frame_code` of a frame (numpy's way where its arrays are not float64)."""
+        js, imu = frame.joints, frame.imu
+        q = js.q
+        try:
+            return edge_kernel.frame_code(q, js.dq, js.tau, imu.orientation, imu.angular_velocity,
+                                          imu.linear_acceleration, self._q_lo, self._q_hi)
+        except TypeError:
+            pass
+        if self.plausibility.nonfinite(frame) is not None:
+            return edge_kernel.FRAME_NONFINITE
+        bad = np.flatnonzero((np.asarray(q) < self._q_lo) | (np.asarray(q) > self._q_hi))
+        return edge_kernel.FRAME_JOINT_OUT + int(bad[0]) if bad.size else edge_kernel.FRAME_OK
 
     def write(self, cmd: JointCommand) -> None:
         self.n_writes += 1
@@ -167,14 +180,16 @@ class RobotInterface(ABC):
                               -np.asarray(lim.tau_max, dtype=float))])
         self._hi = np.array([np.broadcast_to(np.asarray(v, dtype=float), (n,)) for v in
                              (lim.q_max, lim.dq_max, lim.kp_max, lim.kd_max, lim.tau_max)])
+        self._q_lo = np.ascontiguousarray(self._lo[0] - lim.q_margin)  # beyond these a reading latches
+        self._q_hi = np.ascontiguousarray(self._hi[0] + lim.q_margin)
 
     def _check_and_clamp(self, cmd: JointCommand) -> int:
         """-1: every field finite and clamped in place; else nothing is changed (see
-        :func:`command_kernel.check_and_clamp`)."""
+        :func:`edge_kernel.check_and_clamp`)."""
         q = cmd.q_des
         if q.shape[0] == self._lo.shape[1]:
             try:
-                return command_kernel.check_and_clamp(q, cmd.dq_des, cmd.kp, cmd.kd, cmd.tau_ff, self._lo, self._hi)
+                return edge_kernel.check_and_clamp(q, cmd.dq_des, cmd.kp, cmd.kd, cmd.tau_ff, self._lo, self._hi)
             except TypeError:  # not five writable float64 arrays: numpy's way below, same rules
                 pass
         if self._nonfinite_command(cmd) is not None:

@@ -103,9 +103,6 @@ class BusManager(WireFaults):
             order += [p[k] for p in per_bus if k < len(p)]
         self._order = [(j, self.buses[self.bus_of_joint[j]], self._msgs[j], 8 * j) for j in order]
         # command scratch
-        self._p = np.zeros(n)
-        self._v = np.zeros(n)
-        self._t = np.zeros(n)
         self._zeros = np.zeros(n)
         kd_damp = np.full(n, cfg.damping_kd)
         self._damp_raw = self.ranges.pack_commands(self._zeros, self._zeros, self._zeros, kd_damp, self._zeros)
@@ -364,12 +361,8 @@ class BusManager(WireFaults):
         """Pack and send one command per motor (mode DAMPING / OFF become kp=0 frames)."""
         self._begin()
         if cmd.mode == CommandMode.NORMAL:
-            d = self.direction
-            np.subtract(cmd.q_des, self.offset, out=self._p)
-            np.multiply(self._p, d, out=self._p)
-            np.multiply(cmd.dq_des, d, out=self._v)
-            np.multiply(cmd.tau_ff, d, out=self._t)
-            raw = self.ranges.pack_commands(self._p, self._v, cmd.kp, cmd.kd, self._t)
+            raw = self.ranges.pack_joint_commands(cmd.q_des, cmd.dq_des, cmd.kp, cmd.kd, cmd.tau_ff, self.direction,
+                                                  self.offset)
         elif cmd.mode == CommandMode.DAMPING:
             raw = self._damp_raw
         else:

@@ -227,6 +227,7 @@ class Ranges:
         self._full5 = np.array([[self.full[f]] for f in cf], dtype=F32)
         self._X = np.zeros((5, self.n), dtype=F32)
         self._out = np.zeros(8 * self.n, dtype=np.uint8)
+        self._out_mv = memoryview(self._out)
         rf = ("p", "v", "t")
         self._rlo = np.stack([self.lo[f] for f in rf])
         self._rspan = np.stack([self.span[f] for f in rf])
@@ -234,6 +235,7 @@ class Ranges:
         self._temp_scratch = np.zeros(self.n)
         self._err_scratch = np.zeros(self.n, dtype=np.int32)
         self.pack_commands(*(np.zeros(self.n),) * 5)  # compile (or load) the kernels now
+        self.pack_joint_commands(*(np.zeros(self.n),) * 5, np.ones(self.n), np.zeros(self.n))
         self.unpack_replies(np.zeros((self.n, 8), dtype=np.uint8), *(np.zeros(self.n),) * 3)
 
     def to_uint(self, field: str, x: np.ndarray) -> np.ndarray:
@@ -298,6 +300,15 @@ class Ranges:
         b[:, 6] = np.clip(np.rint(temp) + TEMP_OFFSET, 0, 255)
         b[:, 7] = err
         return b.tobytes()
+
+    def pack_joint_commands(self, q, dq, kp, kd, tau, direction, offset) -> np.ndarray:
+        """:meth:`pack_commands` of joint-space values (motor = direction * (q - offset), direction
+        * dq, direction * tau), one compiled call; the payloads as a memoryview (of a buffer reused
+        by the next call)."""
+        if mit_kernel.pack_joint_commands(q, dq, kp, kd, tau, direction, offset, self._X, self._lo5, self._hi5,
+                                          self._full5, self._span5, self._out) >= 0:
+            _refuse_nonfinite(self._X, _FIELD_NAMES, "command")
+        return self._out_mv
 
     def unpack_replies(self, raw: np.ndarray, p_out, v_out, t_out, temp_out=None, err_out=None):
         """Decode an (n, 8) uint8 array of reply payloads (row j = joint j) into the outputs."""

@@ -37,6 +37,21 @@ def pack_commands(X, lo, hi, full, span, out) -> int:
 
 
 @njit(cache=True)
+def pack_joint_commands(q, dq, kp, kd, tau, direction, offset, X, lo, hi, full, span, out) -> int:
+    """:func:`pack_commands` of joint-space commands: motor = direction * (joint - offset) for the
+    position, direction * joint for the velocity and the torque (float64, then float32 into the
+    (5, n) block ``X``, as numpy would); the gains as they are."""
+    for j in range(q.shape[0]):
+        d = direction[j]
+        X[0, j] = (q[j] - offset[j]) * d
+        X[1, j] = dq[j] * d
+        X[2, j] = kp[j]
+        X[3, j] = kd[j]
+        X[4, j] = tau[j] * d
+    return pack_commands(X, lo, hi, full, span, out)
+
+
+@njit(cache=True)
 def unpack_replies(raw, lo, full, span, p_out, v_out, t_out, temp_out, err_out, temp_offset) -> None:
     """raw: (n, 8) uint8 reply payloads (row j = joint j, cubemars layout; a "mit" reply's last
     two bytes unused); lo/full/span: (3, n) / (3, 1) / (3, n) float32 for p, v, t."""

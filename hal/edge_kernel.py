@@ -1,5 +1,7 @@
-"""The HAL edge's command check, compiled: a JointCommand's five arrays tested for non-finite
-values and clamped to the joint limits in one call, in place (``RobotInterface.write``)."""
+"""The HAL edge's checks, compiled (``RobotInterface``): a JointCommand's five arrays tested for
+non-finite values and clamped to the joint limits in one call, in place (``write``); a
+SensorFrame's readings tested for non-finite values and its joint angles against the limits
+(``read``). The messages that name what failed are made in Python, from these codes."""
 from __future__ import annotations
 
 import numpy as np
@@ -40,7 +42,25 @@ def check_and_clamp(q, dq, kp, kd, tau, lo, hi) -> int:
     return -1
 
 
+FRAME_OK, FRAME_NONFINITE, FRAME_JOINT_OUT = 0, 1, 2  # frame_code: FRAME_JOINT_OUT + the joint
+
+
+@njit(f"int64({_A}, {_A}, {_A}, {_A}, {_A}, {_A}, {_A}, {_A})", cache=True)
+def frame_code(q, dq, tau, quat, gyro, accel, q_lo, q_hi) -> int:
+    """FRAME_NONFINITE for a NaN or Inf in joint q, dq, tau or the IMU's three vectors; else
+    FRAME_JOINT_OUT + j for the first joint j outside ``[q_lo[j], q_hi[j]]``; else FRAME_OK."""
+    for x in (q, dq, tau, quat, gyro, accel):
+        for i in range(x.shape[0]):
+            if not np.isfinite(x[i]):
+                return FRAME_NONFINITE
+    for j in range(q.shape[0]):
+        if q[j] < q_lo[j] or q[j] > q_hi[j]:
+            return FRAME_JOINT_OUT + j
+    return FRAME_OK
+
+
 def warm_up() -> None:
-    """Compile (or load) the kernel before a loop needs it."""
+    """Compile (or load) the kernels before a loop needs them."""
     z = np.zeros(1)
     check_and_clamp(z, z.copy(), z.copy(), z.copy(), z.copy(), np.zeros((5, 1)), np.zeros((5, 1)))
+    frame_code(z, z, z, z, z, z, z, z)
