@@ -25,9 +25,8 @@ joint velocity 1.34 dq_max (Pegasus' knees at touchdown; 2.1 dq_max for a single
 accelerometer 25 m/s^2 (34 single sample), temperature 28 degC. A limit of ``math.inf`` turns its
 check off.
 
-Per tick in the normal case nothing is allocated but the few Python floats of the arithmetic:
-the joint arrays go through ``ndarray.dot`` (a NaN or Inf anywhere makes the dot non-finite),
-the three-vectors through ``tolist``.
+Per tick the sustained checks are one compiled call (``_check``) that counts and returns the
+code of a violation; its message is made in Python.
 """
 from __future__ import annotations
 
@@ -35,6 +34,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from .types import SensorFrame
 
@@ -75,18 +75,20 @@ class PlausibilityMonitor:
         self.dq_threshold = thr
         # |dq_j| * inv_j > 1 is a violation; an infinite (or non-positive) limit checks nothing
         self._inv_dq = np.where(np.isfinite(thr) & (thr > 0), 1.0 / np.where(thr > 0, thr, 1.0), 0.0)
-        self._buf = np.zeros(thr.shape)
-        self._hot = np.zeros(thr.shape, dtype=bool)
         self._gyro2 = limits.gyro_max ** 2
         self._accel2 = limits.accel_max ** 2
+        self._ci = np.zeros(8, dtype=np.int64)
+        self._cf = np.zeros(3)
+        self._info = np.zeros(2)
+        z = np.zeros(thr.shape)  # compile (or load) the check now, not at the first frame
+        _check(z, self._inv_dq, np.zeros(3), np.zeros(3), z, 0, self._ci, self._cf, 1.0, 1.0, 1.0, 1.0, 1.0, 1, 1,
+               self._info)
         self.reset()
 
     def reset(self) -> None:
         """Forget the history (counters and the gyro reference), as after ``clear_faults()``."""
-        self.n_dq = self.n_gyro = self.n_gyro_rate = self.n_accel = self.n_temp = 0
-        self._ref = None  # (gx, gy, gz) of the last sample that passed the rate check
-        self._ref_ns = 0
-        self._since_ref = 0
+        self._ci[:] = 0  # counters, whether there is a reference, its stamp, samples since it
+        self._cf[:] = 0.0  # (gx, gy, gz) of the last sample that passed the rate check
 
     def _name(self, j: int) -> str:
         return self.joint_names[j] if j < len(self.joint_names) else f"joint {j}"
@@ -117,87 +119,126 @@ class PlausibilityMonitor:
     def check(self, frame: SensorFrame) -> str | None:
         """Update the counters with one frame; the first violation held ``n_samples`` samples, else None.
 
-        Meant for finite frames (ask :meth:`nonfinite` first): a NaN compares as no violation."""
+        Meant for finite frames (ask :meth:`nonfinite` first): a NaN compares as no violation.
+        The counting is :func:`_check` (compiled); the message is made here."""
         L = self.limits
-        n = L.n_samples
         js, imu = frame.joints, frame.imu
-        msg = None
+        info = self._info
+        code = _check(js.dq, self._inv_dq, imu.angular_velocity, imu.linear_acceleration, js.temperature,
+                      frame.stamp_ns, self._ci, self._cf, self._gyro2, self._accel2, L.gyro_rate_max, L.dt_s,
+                      L.temperature_max, L.n_samples, L.dq_samples, info)
+        if code == _OK:
+            return None
+        ci = self._ci
+        if code == _DQ:
+            j = int(info[0])
+            return (f"implausible joint velocity: dq of {self._name(j)} is {float(js.dq[j]):.2f} rad/s, "
+                    f"beyond {self.dq_threshold[j]:.2f} rad/s for {ci[_N_DQ]} samples")
+        if code == _GYRO:
+            return (f"implausible gyro: |angular_velocity| is {info[0]:.2f} rad/s, beyond "
+                    f"{L.gyro_max:.2f} rad/s for {ci[_N_GYRO]} samples")
+        if code == _RATE:
+            d, elapsed = info[0], info[1]
+            return (f"implausible gyro rate: angular velocity changed {d:.2f} rad/s in "
+                    f"{elapsed * 1e3:.1f} ms ({d / elapsed:.0f} rad/s^2, beyond "
+                    f"{L.gyro_rate_max:.0f} rad/s^2) for {ci[_N_RATE]} samples")
+        if code == _ACCEL:
+            return (f"implausible accelerometer: |linear_acceleration| is {info[0]:.1f} m/s^2, "
+                    f"beyond {L.accel_max:.1f} m/s^2 for {ci[_N_ACCEL]} samples")
+        j = int(info[0])
+        return (f"over-temperature: {self._name(j)} at {float(js.temperature[j]):.1f} degC, above "
+                f"{L.temperature_max:.1f} degC for {ci[_N_TEMP]} samples")
 
-        # joint velocity: sum((dq / thr)^2) <= 1 proves every |dq_j| <= thr_j (the usual case)
-        b = self._buf
-        np.multiply(js.dq, self._inv_dq, out=b)
-        over = False
-        if b.dot(b) > 1.0:
-            np.abs(b, out=b)
-            j = int(b.argmax())
-            over = b[j] > 1.0
-        if over:
-            self.n_dq += 1
-            if self.n_dq >= L.dq_samples:
-                msg = (f"implausible joint velocity: dq of {self._name(j)} is {float(js.dq[j]):.2f} rad/s, "
-                       f"beyond {self.dq_threshold[j]:.2f} rad/s for {self.n_dq} samples")
-        else:
-            self.n_dq = 0
+    # the counters, by name (the compiled check keeps them in _ci)
+    n_dq = property(lambda self: int(self._ci[_N_DQ]))
+    n_gyro = property(lambda self: int(self._ci[_N_GYRO]))
+    n_gyro_rate = property(lambda self: int(self._ci[_N_RATE]))
+    n_accel = property(lambda self: int(self._ci[_N_ACCEL]))
+    n_temp = property(lambda self: int(self._ci[_N_TEMP]))
 
-        # gyro magnitude
-        gx, gy, gz = imu.angular_velocity.tolist()
-        g2 = gx * gx + gy * gy + gz * gz
-        if g2 > self._gyro2:
-            self.n_gyro += 1
-            if self.n_gyro >= n and msg is None:
-                msg = (f"implausible gyro: |angular_velocity| is {math.sqrt(g2):.2f} rad/s, beyond "
-                       f"{L.gyro_max:.2f} rad/s for {self.n_gyro} samples")
-        else:
-            self.n_gyro = 0
 
-        # gyro rate of change, against the last sample that passed
-        stamp = frame.stamp_ns
-        ref = self._ref
-        if ref is None:
-            if g2 == g2:  # not NaN
-                self._ref, self._ref_ns, self._since_ref = (gx, gy, gz), stamp, 0
-            self.n_gyro_rate = 0
-        else:
-            self._since_ref += 1
-            elapsed = max((stamp - self._ref_ns) * 1e-9, self._since_ref * L.dt_s)
-            dx, dy, dz = gx - ref[0], gy - ref[1], gz - ref[2]
-            d2 = dx * dx + dy * dy + dz * dz
-            allowed = L.gyro_rate_max * elapsed
-            if d2 <= allowed * allowed:
-                self._ref, self._ref_ns, self._since_ref = (gx, gy, gz), stamp, 0
-                self.n_gyro_rate = 0
-            elif d2 > allowed * allowed:
-                self.n_gyro_rate += 1
-                if self.n_gyro_rate >= n and msg is None:
-                    msg = (f"implausible gyro rate: angular velocity changed {math.sqrt(d2):.2f} rad/s in "
-                           f"{elapsed * 1e3:.1f} ms ({math.sqrt(d2) / elapsed:.0f} rad/s^2, beyond "
-                           f"{L.gyro_rate_max:.0f} rad/s^2) for {self.n_gyro_rate} samples")
-            # NaN: neither passes nor counts
+# _check's codes (the first violation held long enough, in this order) and its state
+_OK, _DQ, _GYRO, _RATE, _ACCEL, _TEMP = range(6)
+_N_DQ, _N_GYRO, _N_RATE, _N_ACCEL, _N_TEMP, _HAS_REF, _REF_NS, _SINCE_REF = range(8)
 
-        # accelerometer magnitude
-        ax, ay, az = imu.linear_acceleration.tolist()
-        a2 = ax * ax + ay * ay + az * az
-        if a2 > self._accel2:
-            self.n_accel += 1
-            if self.n_accel >= n and msg is None:
-                msg = (f"implausible accelerometer: |linear_acceleration| is {math.sqrt(a2):.1f} m/s^2, "
-                       f"beyond {L.accel_max:.1f} m/s^2 for {self.n_accel} samples")
-        else:
-            self.n_accel = 0
 
-        # joint temperature (max over a list: a third of ndarray.max's cost on 12 values)
-        temp = js.temperature
-        hot = False
-        if not max(temp.tolist()) <= L.temperature_max:  # hot, or a NaN first: look properly
-            h = self._hot
-            np.greater(temp, L.temperature_max, out=h)
-            hot = bool(h.any())
-        if hot:
-            self.n_temp += 1
-            if self.n_temp >= n and msg is None:
-                j = int(h.argmax())
-                msg = (f"over-temperature: {self._name(j)} at {float(temp[j]):.1f} degC, above "
-                       f"{L.temperature_max:.1f} degC for {self.n_temp} samples")
-        else:
-            self.n_temp = 0
-        return msg
+@njit(cache=True)
+def _check(dq, inv_dq, gyro, accel, temp, stamp, ci, cf, gyro2, accel2, rate_max, dt_s, temp_max, n, dq_n,
+           info) -> int:
+    """The sustained checks of one frame (see the module): counters in ``ci``, the gyro reference
+    in ``cf``; returns the code of the first violation held long enough (``info``: its figures)."""
+    code = _OK
+    # joint velocity: sum((dq / thr)^2) <= 1 proves every |dq_j| <= thr_j (the usual case)
+    s = 0.0
+    for j in range(dq.shape[0]):
+        b = dq[j] * inv_dq[j]
+        s += b * b
+    over = False
+    if s > 1.0:
+        jm, bm = 0, -1.0
+        for j in range(dq.shape[0]):
+            b = abs(dq[j] * inv_dq[j])
+            if b > bm:
+                jm, bm = j, b
+        over = bm > 1.0
+    if over:
+        ci[_N_DQ] += 1
+        if ci[_N_DQ] >= dq_n:
+            code = _DQ
+            info[0] = jm
+    else:
+        ci[_N_DQ] = 0
+    gx, gy, gz = gyro[0], gyro[1], gyro[2]
+    g2 = gx * gx + gy * gy + gz * gz
+    if g2 > gyro2:
+        ci[_N_GYRO] += 1
+        if ci[_N_GYRO] >= n and code == _OK:
+            code = _GYRO
+            info[0] = np.sqrt(g2)
+    else:
+        ci[_N_GYRO] = 0
+    # gyro rate of change, against the last sample that passed
+    if ci[_HAS_REF] == 0:
+        if g2 == g2:  # not NaN
+            cf[0], cf[1], cf[2] = gx, gy, gz
+            ci[_HAS_REF], ci[_REF_NS], ci[_SINCE_REF] = 1, stamp, 0
+        ci[_N_RATE] = 0
+    else:
+        ci[_SINCE_REF] += 1
+        elapsed = max((stamp - ci[_REF_NS]) * 1e-9, ci[_SINCE_REF] * dt_s)
+        dx, dy, dz = gx - cf[0], gy - cf[1], gz - cf[2]
+        d2 = dx * dx + dy * dy + dz * dz
+        allowed = rate_max * elapsed
+        if d2 <= allowed * allowed:
+            cf[0], cf[1], cf[2] = gx, gy, gz
+            ci[_REF_NS], ci[_SINCE_REF] = stamp, 0
+            ci[_N_RATE] = 0
+        elif d2 > allowed * allowed:
+            ci[_N_RATE] += 1
+            if ci[_N_RATE] >= n and code == _OK:
+                code = _RATE
+                info[0], info[1] = np.sqrt(d2), elapsed
+        # NaN: neither passes nor counts
+    ax, ay, az = accel[0], accel[1], accel[2]
+    a2 = ax * ax + ay * ay + az * az
+    if a2 > accel2:
+        ci[_N_ACCEL] += 1
+        if ci[_N_ACCEL] >= n and code == _OK:
+            code = _ACCEL
+            info[0] = np.sqrt(a2)
+    else:
+        ci[_N_ACCEL] = 0
+    # joint temperature (a NaN reads as unknown, not hot)
+    hot = -1
+    for j in range(temp.shape[0]):
+        if temp[j] > temp_max:
+            hot = j
+            break
+    if hot >= 0:
+        ci[_N_TEMP] += 1
+        if ci[_N_TEMP] >= n and code == _OK:
+            code = _TEMP
+            info[0] = hot
+    else:
+        ci[_N_TEMP] = 0
+    return code
