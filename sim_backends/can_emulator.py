@@ -180,6 +180,9 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         self._batch = None  # lean udp buses (recvmmsg/sendmmsg): frames in compiled batches
         if all(getattr(bus, "batch_receiver", None) is not None and getattr(bus, "batch_sender", None) is not None
                for bus in buses):
+            if self._owned:  # one socket sends for all its buses: one sendmmsg for a batch of replies
+                for bus in buses[1:]:
+                    bus.share_sender(buses[0])
             group = udp_pack.SendGroup([bus.batch_sender for bus in buses], [None] * len(buses))
             self._batch = can_batch.BatchBuses(cfg, buses, group, self._device_ids)
         self.last_reply_wall = 0.0

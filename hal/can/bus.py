@@ -159,6 +159,9 @@ class BusManager(WireFaults):
         self._ids64 = np.asarray(cfg.motor_id, dtype=np.int64)
         self._len8 = np.full(n, 8, dtype=np.int64)
         if all(bs.batch and getattr(bs.bus, "batch_sender", None) is not None and not bs.echo for bs in self.buses):
+            if self._owned:  # buses it opened send from one socket: one sendmmsg a cycle
+                for bs in self.buses[1:]:
+                    bs.bus.share_sender(self.buses[0].bus)
             self._group = udp_pack.SendGroup([bs.bus.batch_sender for bs in self.buses], list(cfg.channels))
         # wall clock (set by CanRobot.enable): replies count from read to read, not from the send
         self.replies_async = False

@@ -271,6 +271,24 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
             except OSError as exc:
                 raise can.CanOperationError(f"Failed to send to IP/UDP socket: {exc}") from exc
 
+    def share_sender(self, other: "LeanUdpMulticastBus") -> None:
+        """Send from ``other``'s socket from now on (this bus's own is closed), and drop that
+        socket's datagrams as its own: several buses of one process then send from one socket,
+        so that one ``sendmmsg`` (``udp_pack.SendGroup``) carries a cycle's frames to all their
+        groups. Both buses on the same interface; ``other`` keeps the socket (closes it)."""
+        if other is self:
+            return
+        if other._multicast.interface != self._multicast.interface:
+            raise ValueError("share_sender: the buses are on different interfaces")
+        self._tx.close()
+        self._tx, self._tx_shared = other._tx, True
+        self._own_addr, self._own_port = self._tx.getsockname()
+        self.kernel_echo_filter = _attach(self._sock, _own_port_filter(self._own_port, self._multicast.interface))
+        if self._rx is not None:
+            self._rx.own_ip = int.from_bytes(socket.inet_aton(self._own_addr), "big")
+            self._rx.own_port = self._own_port
+            self._txq = udp_pack.MmsgSender(self._tx, self._dest)
+
     # -- batches, for a caller that decodes frames itself (compiled) instead of can.Message objects
     @property
     def batch_receiver(self):
@@ -441,6 +459,9 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
 
     def shutdown(self) -> None:
         try:
-            self._tx.close()
+            if not self._tx_shared:
+                self._tx.close()
         finally:
             super().shutdown()
+
+    _tx_shared = False  # sending from another bus's socket (share_sender): that bus closes it

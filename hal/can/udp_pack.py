@@ -165,12 +165,13 @@ class MmsgSender:
         self.adopt(np.zeros((depth, SLOT), dtype=np.uint8), np.zeros((depth, 2), dtype=np.uint64),
                    np.zeros(1, dtype=np.int64))
 
-    def adopt(self, slots: np.ndarray, iov: np.ndarray, count: np.ndarray) -> None:
+    def adopt(self, slots: np.ndarray, iov: np.ndarray, count: np.ndarray, hdr: np.ndarray | None = None) -> None:
         """Queue into these buffers from now on (``slots`` (depth, SLOT) uint8, ``iov`` (depth, 2)
-        uint64, ``count`` a one-element int64 view: the number queued): a :class:`SendGroup`'s."""
+        uint64, ``count`` a one-element int64 view: the number queued, ``hdr`` (depth, HDR) uint8
+        for the message headers): a :class:`SendGroup`'s."""
         self.depth = slots.shape[0]
         self.slots, self._iov, self._count = slots, iov, count
-        self.hdr = np.zeros((self.depth, HDR), dtype=np.uint8)
+        self.hdr = np.zeros((self.depth, HDR), dtype=np.uint8) if hdr is None else hdr
         _headers(self.hdr, self.slots, None, None, iov)
         q = self.hdr.view(np.uint64)
         q[:, _OFF_NAME // 8] = self._name.ctypes.data
@@ -208,10 +209,23 @@ class MmsgSender:
             done += r
 
 
+@njit(cache=True)
+def _gather_headers(hdr, queued, out) -> int:
+    """The queued headers of every bus (``hdr[b, :queued[b]]``) one after the other into ``out``."""
+    k = 0
+    for b in range(hdr.shape[0]):
+        for i in range(queued[b]):
+            out[k, :] = hdr[b, i, :]
+            k += 1
+    return k
+
+
 class SendGroup:
     """The senders of several buses over one buffer, so that one compiled call
-    (:func:`queue_frames`) queues a cycle's frames on all of them; :meth:`flush` sends each bus's
-    with one ``sendmmsg``. ``channels``: each bus's channel name for the frames (None: none)."""
+    (:func:`queue_frames`) queues a cycle's frames on all of them; :meth:`flush` sends them: with
+    one ``sendmmsg`` in all where the senders share one socket (each header names its bus's
+    group: ``LeanUdpMulticastBus.share_sender``), else one a bus. ``channels``: each bus's
+    channel name for the frames (None: none)."""
 
     def __init__(self, senders: list, channels: list):
         self.senders = senders
@@ -219,8 +233,15 @@ class SendGroup:
         self.slots = np.zeros((nb, depth, SLOT), dtype=np.uint8)
         self.iov = np.zeros((nb, depth, 2), dtype=np.uint64)
         self.queued = np.zeros(nb, dtype=np.int64)
+        self.hdr = np.zeros((nb, depth, HDR), dtype=np.uint8)
         for b, s in enumerate(senders):
-            s.adopt(self.slots[b], self.iov[b], self.queued[b:b + 1])
+            s.adopt(self.slots[b], self.iov[b], self.queued[b:b + 1], self.hdr[b])
+        fds = {s.fd for s in senders}
+        self._fd = fds.pop() if len(fds) == 1 and len(senders) > 1 else None  # one socket for all
+        self._staging = np.zeros((nb * depth, HDR), dtype=np.uint8)
+        self._staging_p = self._staging.ctypes.data
+        self._sendmmsg = senders[0]._sendmmsg
+        _gather_headers(self.hdr, np.zeros(nb, dtype=np.int64), self._staging)
         self.chan = np.zeros((nb, 256), dtype=np.uint8)
         self.chan_n = np.full(nb, -1, dtype=np.int64)
         for b, ch in enumerate(channels):
@@ -245,5 +266,18 @@ class SendGroup:
                 self.flush()
 
     def flush(self) -> None:
-        for b in np.flatnonzero(self.queued):
-            self.senders[b].flush()
+        if self._fd is None:
+            for b in np.flatnonzero(self.queued):
+                self.senders[b].flush()
+            return
+        n = _gather_headers(self.hdr, self.queued, self._staging)
+        self.queued[:] = 0
+        done = 0
+        while done < n:
+            r = self._sendmmsg(self._fd, self._staging_p + HDR * done, n - done, 0)
+            if r < 0:
+                e = ctypes.get_errno()
+                if e == errno.EINTR:
+                    continue
+                raise OSError(e, f"sendmmsg: {errno.errorcode.get(e, e)}")
+            done += r
