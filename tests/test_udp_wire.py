@@ -112,3 +112,34 @@ def test_queued_frames_leave_in_order_at_flush():
     finally:
         a.shutdown()
         b.shutdown()
+
+
+def test_buses_sharing_one_sender_reach_every_group_in_one_flush_and_never_hear_themselves():
+    """share_sender + SendGroup: one sendmmsg carries frames to two groups; each sharing bus drops
+    the shared socket's datagrams as its own; a listener on each group gets its group's frames."""
+    import numpy as np
+
+    port = 49000 + (time.monotonic_ns() // 1000) % 400 * 2
+    groups = ("239.74.163.63", "239.74.163.64")
+    host = [LeanUdpMulticastBus(channel=g, port=port + k) for k, g in enumerate(groups)]
+    dev = [LeanUdpMulticastBus(channel=g, port=port + k) for k, g in enumerate(groups)]
+    try:
+        host[1].share_sender(host[0])
+        group = udp_pack.SendGroup([h.batch_sender for h in host], list(groups))
+        assert group._fd is not None  # one socket for both: one call
+        bus = np.array([0, 1, 0, 1], dtype=np.int64)
+        aid = np.array([1, 2, 3, 4], dtype=np.int64)
+        data = np.arange(32, dtype=np.uint8).reshape(4, 8)
+        group.queue(np.arange(4, dtype=np.int64), 4, bus, aid, data, np.full(4, 8, dtype=np.int64))
+        group.flush()
+        got = [_read_all(d, 2) for d in dev]
+        assert [m.arbitration_id for m in got[0]] == [1, 3] and [m.arbitration_id for m in got[1]] == [2, 4]
+        assert bytes(got[1][1].data) == bytes(range(24, 32)) and got[0][0].channel == groups[0]
+        assert bytes(got[0][0].data) == bytes(data[0])
+        dev[1].send(can.Message(arbitration_id=9, data=b"\x01", is_extended_id=False))
+        back = _read_all(host[1], 1)
+        assert [m.arbitration_id for m in back] == [9]  # another sender's frame, and none of its own
+        assert host[0].recv(0.05) is None
+    finally:
+        for b in dev + host[::-1]:
+            b.shutdown()
