@@ -34,6 +34,7 @@ import time
 
 import numpy as np
 
+from footfall.hal.interface import HalError
 from footfall.hal.types import GRAVITY, CommandMode, JointCommand, N_JOINTS, N_LEGS
 
 from . import mit, rx_kernel, udp_pack
@@ -149,6 +150,10 @@ class BusManager(WireFaults):
         self.imu_accel = np.array([0.0, 0.0, GRAVITY])
         self.load = np.zeros(N_LEGS)
         self.load_status = np.zeros(N_LEGS, dtype=np.int32)
+        # what every call of the compiled rules is given after its rows (rx_kernel.handle's order)
+        self._kstate = (self._tables, self._reply_len, self._echo, self._echo_rows, self._echo_set, self._pending_np,
+                        self.got, self._conflict, self._rows, self.load, self.load_status, self.imu_quat,
+                        self.imu_gyro, self.imu_accel, self._st, self._cnt, self._back, self._acc)
         self.cycles = 0
         self.t_sent = 0.0
         self._tx_counted = [0] * len(self.buses)  # command frames whose bits are counted, per bus
@@ -194,11 +199,6 @@ class BusManager(WireFaults):
             self._log.received(msg, bs.index, bs.channel)
         return rows.add(msg, bs.index)
 
-    def _kernel(self, out, mem, slots0: int, k0: int, n: int, gathering: bool, b0: int, bus_col: int) -> int:
-        return rx_kernel.handle(out, mem, slots0, k0, n, gathering, b0, bus_col, self.cfg.master_id, self._tables,
-                                self._reply_len, self._echo, self._echo_rows, self._echo_set, self._pending_np,
-                                self.got, self._conflict, self._rows, self.load, self.load_status, self.imu_quat,
-                                self.imu_gyro, self.imu_accel, self._st, self._cnt, self._back, self._acc)
 
     def _run_rows(self, gathering: bool) -> None:
         """The python-can frames collected in ``_in`` (any buses) through the compiled rules."""
@@ -207,19 +207,17 @@ class BusManager(WireFaults):
         if not n:
             return
         rows.clear()
-        self._kernel(rows.out, rows.mem, 0, 0, n, gathering, 0, rx_kernel.BUS)
+        rx_kernel.handle(rows.out, rows.mem, 0, 0, n, gathering, 0, rx_kernel.BUS, self.cfg.master_id, *self._kstate)
         if self.exact_bits:
             for k in np.flatnonzero(self._acc[:n]):
                 msg = rows.msgs[k]
                 self.buses[rows.out[k, rx_kernel.BUS]].bits_exact += frame_bits_exact(
                     msg.arbitration_id, msg.data, msg.is_extended_id)
 
-    def _run_batch(self, bs: BusState, k0: int, n: int, gathering: bool) -> None:
-        """Rows ``k0 .. n - 1`` of a lean udp bus's own batch through the compiled rules; its
-        general rows are decoded by python-can's rules, one by one."""
+    def _after_batch(self, bs: BusState, m: int, gathering: bool) -> None:
+        """After a lean udp bus's datagrams went through the compiled rules: the bus's counts of
+        what it dropped, and its ``m`` general rows decoded by python-can's rules, one by one."""
         bus = bs.bus
-        rx = bus.batch_receiver
-        m = self._kernel(rx.out, rx.mem, rx.slots0, k0, n, gathering, bs.index, -1)
         c = bs.cnt
         if c[C_FOREIGN_SRC] or c[C_OWN]:  # the bus's own counters of what it drops
             bus.count_dropped(int(c[C_FOREIGN_SRC]), int(c[C_OWN]))
@@ -243,15 +241,19 @@ class BusManager(WireFaults):
         frames collected into rows; then the compiled rules. Returns the number of datagrams or frames."""
         if bs.batch and not (self._faulty or self._log is not None or self.exact_bits):
             k = 0
-            bus = bs.bus
-            depth = bus.batch_receiver.depth
+            rx = bs.bus.batch_receiver
             while True:
-                k0, n = bus.take_rows()
-                if n <= k0:
+                try:
+                    n = rx.receive_raw()
+                except OSError as e:
+                    raise HalError(f"CAN bus '{bs.channel}': cannot receive: {e}") from e
+                if n == 0:
                     return k
-                self._run_batch(bs, k0, n, gathering)
-                k += n - k0
-                if n < depth:
+                m = rx_kernel.handle_datagrams(n, rx.depth, rx.net, rx.mask, rx.own_ip, rx.own_port, rx.out, rx.mem,
+                                               gathering, bs.index, self.cfg.master_id, *self._kstate)
+                self._after_batch(bs, m, gathering)
+                k += n
+                if n < rx.depth:
                     return k
         return self._drain_msgs((bs,), gathering)
 

@@ -18,7 +18,7 @@ from numba import njit
 from . import nodes
 from .mit_kernel import unpack_replies
 from .bits import NOMINAL_BITS, NOMINAL_BITS_EXT, WORST_BITS, WORST_BITS_EXT
-from .udp_wire import AID, CHAN_AT, DATA_AT, DLC, EXT, FAST, FOREIGN, OWN, SLOT, VERDICT
+from .udp_wire import AID, CHAN_AT, CTRL, DATA_AT, DLC, EXT, FAST, FOREIGN, HDR, OWN, SLOT, VERDICT, parse_batch
 
 REMOTE_OR_ERROR = 4  # a row verdict of Rows only: a remote or error frame (DLC: its dlc)
 
@@ -179,6 +179,18 @@ def handle(out, mem, slots0, k0, n, gathering, b0, bus_col, master_id, tables, r
 
 
 @njit(cache=True)
+def handle_datagrams(n, depth, net, mask, own_ip, own_port, out, mem, gathering, b0, master_id, tables, reply_len,
+                     echo, echo_rows, echo_set, pending, got, conflict, rows, load, load_status, quat, gyro, accel,
+                     st, cnt, back, accounted) -> int:
+    """:func:`udp_wire.parse_batch` of the ``n`` datagrams a receiver's ``recvmmsg`` left in
+    ``mem``, then :func:`handle` of them as bus ``b0``'s: one compiled call a drain."""
+    parse_batch(n, depth, mem, out, net, mask, own_ip, own_port)
+    return handle(out, mem, depth * (HDR + 16 + CTRL), 0, n, gathering, b0, -1, master_id, tables, reply_len, echo,
+                  echo_rows, echo_set, pending, got, conflict, rows, load, load_status, quat, gyro, accel, st, cnt,
+                  back, accounted)
+
+
+@njit(cache=True)
 def finish(rows, lo, full, span, temp_offset, got, conflict, expected, has_temp, direction, offset, pm, vm, tm,
            temp, err, q, dq, tau, temperature, error, miss_run, miss, st) -> int:
     """The end of a gather: the runs of missed replies (``miss[j]``: expected, not got), then the
@@ -260,3 +272,9 @@ def warm_up() -> None:
            z8.copy(), zb, z8.copy(), np.zeros((12, 8), dtype=np.uint8), np.zeros(4), np.zeros(4, dtype=np.int32),
            np.zeros(4), np.zeros(3), np.zeros(3), np.zeros(N_STATE, dtype=np.int64),
            np.zeros((1, N_COUNTS), dtype=np.int64), np.zeros(2, dtype=np.int64), np.zeros(2, dtype=np.uint8))
+    handle_datagrams(0, 1, 0, 0, 0, 0, np.zeros((2, 9), dtype=np.int64), np.zeros(HDR + 16 + CTRL + SLOT, dtype=np.uint8),
+                     True, 0, 0, np.full((1, 3, 0x800), -1, dtype=np.int64), np.zeros(12, dtype=np.int64),
+                     np.zeros(1, dtype=np.uint8), np.zeros((12, 8), dtype=np.uint8), z8.copy(), z8.copy(), zb, z8.copy(),
+                     np.zeros((12, 8), dtype=np.uint8), np.zeros(4), np.zeros(4, dtype=np.int32), np.zeros(4),
+                     np.zeros(3), np.zeros(3), np.zeros(N_STATE, dtype=np.int64), np.zeros((1, N_COUNTS), dtype=np.int64),
+                     np.zeros(2, dtype=np.int64), np.zeros(2, dtype=np.uint8))

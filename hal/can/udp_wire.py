@@ -279,16 +279,22 @@ class MmsgReceiver:
         self.receive()
 
     def receive(self) -> int:
-        """Take what is waiting (up to ``depth`` datagrams) without blocking; returns how many."""
+        """Take what is waiting (up to ``depth`` datagrams) without blocking, parsed; returns how many."""
+        n = self.receive_raw()
+        if n:
+            parse_batch(n, self.depth, self.mem, self.out, self.net, self.mask, self.own_ip, self.own_port)
+        return n
+
+    def receive_raw(self) -> int:
+        """As :meth:`receive`, the datagrams left unparsed: the caller's compiled code calls
+        :func:`parse_batch` (with this receiver's ``net``, ``mask``, ``own_ip``, ``own_port``)."""
         n = self._recvmmsg(self.fd, self._hdr_p, self.depth, self._dontwait, None)
         if n < 0:
             e = ctypes.get_errno()
             if e in (errno.EAGAIN, errno.EWOULDBLOCK, errno.EINTR):
-                n = 0
-            else:
-                raise OSError(e, f"recvmmsg: {errno.errorcode.get(e, e)}")
+                return 0
+            raise OSError(e, f"recvmmsg: {errno.errorcode.get(e, e)}")
         if n:
-            parse_batch(n, self.depth, self.mem, self.out, self.net, self.mask, self.own_ip, self.own_port)
             self.n, self._rows = n, None
         return n
 
