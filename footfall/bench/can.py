@@ -6,7 +6,8 @@ by a trivial physics, so the figure is the host's, not pybullet's:
 
 - ``virtual``: emulator in the same process; the time spent inside the emulator's poll is
   subtracted, so ``host_us`` is the host's share only.
-- ``udp_multicast``: emulator in its own process; ``host_us`` is the host thread's CPU time of a
+- ``udp_multicast``: emulator in its own process, on a CPU of its own where there are two or
+  more (the host on another, as ``--realtime`` places them); ``host_us`` is the host thread's CPU time of a
   cycle, ``round_trip_us`` the wall time from the first send to the last reply decoded
   (includes the emulator process and the loopback).
 - ``socketcan``: as ``virtual`` on vcan0..vcan3 (real SocketCAN, where the kernel has AF_CAN:
@@ -163,7 +164,14 @@ def bench_udp(cycles: int, robot_name: str = "pegasus", port: int | None = None,
     cfg = can_config(robot_name, interface="udp_multicast", udp_port=port, reply_timeout_s=0.02)
     cfg.udp_lean = lean
     cfg.udp_batch = batch
+    from footfall.hal import rt
+
+    saved = rt.snapshot()
+    host_cpu, others = rt.split_cpus()
+    if others:  # the devices on a CPU of their own, as `--realtime` places them (fork inherits)
+        rt.pin({min(others)})
     proc, stop = _spawn_udp(cfg)  # the child gets this very config (same ports)
+    placed = rt.pin({host_cpu}) if others else None
     robot = None
     try:
         robot = CanRobot(cfg, _limits(), start_timeout_s=10.0)
@@ -185,7 +193,8 @@ def bench_udp(cycles: int, robot_name: str = "pegasus", port: int | None = None,
             host[k] = time.thread_time() - c0
         s = robot.bus.stats()
         out = {"interface": "udp_multicast", "bus": ("lean" if batch else "lean, a call a datagram") if lean else "python-can", "cycles": cycles, "host": _summary(host),
-               "round_trip": _summary(rtt), "missing": s["missing"], "late": s["late"]}
+               "round_trip": _summary(rtt), "missing": s["missing"], "late": s["late"],
+               "host_cpus": placed, "device_cpus": sorted({min(others)}) if others else None}
         out["bus_load"] = _exact_load(robot, cmds)
         return out
     finally:
@@ -195,6 +204,7 @@ def bench_udp(cycles: int, robot_name: str = "pegasus", port: int | None = None,
         proc.join(2.0)
         if proc.is_alive():
             proc.kill()
+        rt.restore(saved)
 
 
 def _udp_child(cfg, stop):
