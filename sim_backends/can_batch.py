@@ -198,8 +198,9 @@ class BatchFrames:
             self.replies += m
         self.last_reply_wall = time.monotonic()
 
-    def _send_sensors_batch(self) -> None:
-        """The sensor nodes' frames of a cycle in one compiled call, one ``sendmmsg`` a bus."""
+    def _send_sensors_batch(self, flush: bool = True) -> None:
+        """The sensor nodes' frames of a cycle in one compiled call; sent now (``flush``, one
+        ``sendmmsg``) or with the replies that follow."""
         bb = self._batch
         i = 0
         for b, msg in self.nodes.frames(self.frame):
@@ -208,7 +209,8 @@ class BatchFrames:
             bb.sens_data[i, :n] = msg.data
             i += 1
         bb.group.queue(bb.sens_sel, i, bb.sens_bus, bb.sens_aid, bb.sens_data, bb.sens_len)
-        bb.group.flush()
+        if flush:
+            bb.group.flush()
 
 
 def warm_up() -> None:

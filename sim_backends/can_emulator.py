@@ -329,11 +329,11 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         self.steps += 1
         if wall:
             self._service()
-        # the sensor frames first, the replies last: a host that has all its replies has this
-        # cycle's IMU and load-cell frames too (they came before the replies on each bus), so a
-        # lock-step over udp_multicast or socketcan does not depend on how frames race
-        self._send_sensors()
-        if got.any() and not wall:
+        # the sensor frames first, the replies last (one sendmmsg where queued): a host that has all its
+        # replies has this cycle's sensor frames too, whatever the bus (udp_multicast, socketcan)
+        replies = got.any() and not wall
+        self._send_sensors(flush=not replies)
+        if replies:
             self._send_replies(got)
 
     def _hold(self, tau: np.ndarray, p: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -406,12 +406,12 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         finally:
             self.drop_reply_prob = drop
 
-    def _send_sensors(self) -> None:
+    def _send_sensors(self, flush: bool = True) -> None:  # now, or (flush False) with the next send
         if self._batch is not None:
-            self._send_sensors_batch()
-            return
+            return self._send_sensors_batch(flush)
         self.nodes.send(self.frame, self._send)
-        self._flush()
+        if flush:
+            self._flush()
 
     # ----------------------------------------------------------------- drivers
     def poll(self) -> int:
