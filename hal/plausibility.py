@@ -163,6 +163,19 @@ _N_DQ, _N_GYRO, _N_RATE, _N_ACCEL, _N_TEMP, _HAS_REF, _REF_NS, _SINCE_REF = rang
 
 
 @njit(cache=True)
+def _held(violates, ci, k, n, code, mine, info, figure) -> int:
+    """Counter ``ci[k]`` of consecutive violations; ``mine`` once it reaches ``n`` (the first code wins)."""
+    if not violates:
+        ci[k] = 0
+        return code
+    ci[k] += 1
+    if ci[k] >= n and code == _OK:
+        info[0] = figure
+        return mine
+    return code
+
+
+@njit(cache=True)
 def _check(dq, inv_dq, gyro, accel, temp, stamp, ci, cf, gyro2, accel2, rate_max, dt_s, temp_max, n, dq_n,
            info) -> int:
     """The sustained checks of one frame (see the module): counters in ``ci``, the gyro reference
@@ -190,13 +203,7 @@ def _check(dq, inv_dq, gyro, accel, temp, stamp, ci, cf, gyro2, accel2, rate_max
         ci[_N_DQ] = 0
     gx, gy, gz = gyro[0], gyro[1], gyro[2]
     g2 = gx * gx + gy * gy + gz * gz
-    if g2 > gyro2:
-        ci[_N_GYRO] += 1
-        if ci[_N_GYRO] >= n and code == _OK:
-            code = _GYRO
-            info[0] = np.sqrt(g2)
-    else:
-        ci[_N_GYRO] = 0
+    code = _held(g2 > gyro2, ci, _N_GYRO, n, code, _GYRO, info, np.sqrt(g2))
     # gyro rate of change, against the last sample that passed
     if ci[_HAS_REF] == 0:
         if g2 == g2:  # not NaN
@@ -221,13 +228,7 @@ def _check(dq, inv_dq, gyro, accel, temp, stamp, ci, cf, gyro2, accel2, rate_max
         # NaN: neither passes nor counts
     ax, ay, az = accel[0], accel[1], accel[2]
     a2 = ax * ax + ay * ay + az * az
-    if a2 > accel2:
-        ci[_N_ACCEL] += 1
-        if ci[_N_ACCEL] >= n and code == _OK:
-            code = _ACCEL
-            info[0] = np.sqrt(a2)
-    else:
-        ci[_N_ACCEL] = 0
+    code = _held(a2 > accel2, ci, _N_ACCEL, n, code, _ACCEL, info, np.sqrt(a2))
     # joint temperature (a NaN reads as unknown, not hot)
     hot = -1
     for j in range(temp.shape[0]):

@@ -197,16 +197,22 @@ class MmsgSender:
 
     def flush(self) -> None:
         """Send every queued datagram (loops until the kernel took them all)."""
-        done, n = 0, int(self._count[0])
+        n = int(self._count[0])
         self._count[0] = 0
-        while done < n:
-            r = self._sendmmsg(self.fd, self._hdr_base + HDR * done, n - done, 0)
-            if r < 0:
-                e = ctypes.get_errno()
-                if e == errno.EINTR:
-                    continue
-                raise OSError(e, f"sendmmsg: {errno.errorcode.get(e, e)}")
-            done += r
+        send_all(self._sendmmsg, self.fd, self._hdr_base, n)
+
+
+def send_all(sendmmsg, fd: int, headers: int, n: int) -> None:
+    """``sendmmsg`` of the ``n`` message headers at address ``headers`` until the kernel took them all."""
+    done = 0
+    while done < n:
+        r = sendmmsg(fd, headers + HDR * done, n - done, 0)
+        if r < 0:
+            e = ctypes.get_errno()
+            if e == errno.EINTR:
+                continue
+            raise OSError(e, f"sendmmsg: {errno.errorcode.get(e, e)}")
+        done += r
 
 
 @njit(cache=True)
@@ -272,12 +278,4 @@ class SendGroup:
             return
         n = _gather_headers(self.hdr, self.queued, self._staging)
         self.queued[:] = 0
-        done = 0
-        while done < n:
-            r = self._sendmmsg(self._fd, self._staging_p + HDR * done, n - done, 0)
-            if r < 0:
-                e = ctypes.get_errno()
-                if e == errno.EINTR:
-                    continue
-                raise OSError(e, f"sendmmsg: {errno.errorcode.get(e, e)}")
-            done += r
+        send_all(self._sendmmsg, self._fd, self._staging_p, n)
