@@ -393,3 +393,11 @@ def test_rx_dropped_counts_the_kernels_drops_on_python_cans_own_bus_too():
     finally:
         s.close()
         stock.shutdown()
+
+
+def test_a_udp_bus_is_named_with_its_port_where_buses_share_a_group():
+    from footfall.hal.can.config import can_config
+    cfg = can_config("pegasus", interface="udp_multicast")
+    names = [cfg.bus_name(b) for b in range(cfg.n_buses)]
+    assert len(set(names)) == cfg.n_buses and names[1] == f"{cfg.channels[1]}:{cfg.udp_port + 1}"
+    assert can_config("pegasus", interface="virtual").bus_name(2) == "ff-can2"

@@ -88,6 +88,14 @@ class CanConfig:
     def loadcell_id(self, leg: int) -> int:
         return self.loadcell_base_id + leg
 
+    def bus_name(self, b: int) -> str:
+        """Bus ``b`` as a message names it: its channel, with the port where several buses share
+        one udp_multicast group (``239.74.163.2:43114``)."""
+        if self.interface == "udp_multicast":
+            group, port = udp_endpoint(self.channels[b], self.udp_port + b)
+            return f"{group}:{port}"
+        return str(self.channels[b])
+
     def bus_args(self, b: int) -> dict:
         """python-can ``Bus(**kwargs)`` for bus ``b``."""
         ch = self.channels[b]

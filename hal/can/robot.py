@@ -146,7 +146,7 @@ class CanRobot(RobotInterface):
                            f"--transport {_TRANSPORT.get(self.cfg.interface, 'can')} "
                            f"--channels {','.join(self.cfg.channels)}`)?")
         if not answered.all():
-            missing = [f"{JOINT_NAMES[j]} (bus {self.cfg.channels[self.cfg.bus_of_joint[j]]}, id "
+            missing = [f"{JOINT_NAMES[j]} (bus {self.cfg.bus_name(self.cfg.bus_of_joint[j])}, id "
                        f"{int(self.cfg.motor_id[j])})" for j in np.flatnonzero(~answered)]
             raise HalError(f"motors did not answer the enter-motor-mode frame: {', '.join(missing)}")
         bus.reset_stats()
@@ -251,7 +251,7 @@ class CanRobot(RobotInterface):
         was = bool(self._latched)
         if bus.longest_miss >= cfg.max_missed_cycles:
             bad = np.flatnonzero(bus.miss_run >= cfg.max_missed_cycles)
-            names = ", ".join(f"{JOINT_NAMES[j]} (bus {cfg.channels[cfg.bus_of_joint[j]]}, id "
+            names = ", ".join(f"{JOINT_NAMES[j]} (bus {cfg.bus_name(cfg.bus_of_joint[j])}, id "
                               f"{int(cfg.motor_id[j])})" for j in bad)
             self.latch(f"no reply for {cfg.max_missed_cycles} cycles from {names}")
         if bus.events != self._events_seen:  # a foreign command or a reply without a request came
@@ -262,7 +262,7 @@ class CanRobot(RobotInterface):
             fs = bs.foreign_sources()
             if fs != self._fsrc_seen[b]:
                 self._fsrc_seen[b] = fs
-                self.latch(f"frames from a foreign source on bus {bs.channel}: {fs} datagrams from "
+                self.latch(f"frames from a foreign source on bus {cfg.bus_name(bs.index)}: {fs} datagrams from "
                            f"outside the interface {cfg.udp_interface} (dropped): another host sends "
                            f"to the robot's bus")
         if bus.motors_in_error:
@@ -271,7 +271,7 @@ class CanRobot(RobotInterface):
                 if e == ERR_WATCHDOG and not self._wd_seen[j]:
                     self._wd_seen[j] = True
                     self.watchdog_trips += 1
-                faults.append(f"motor {JOINT_NAMES[j]} (bus {cfg.channels[cfg.bus_of_joint[j]]}, id "
+                faults.append(f"motor {JOINT_NAMES[j]} (bus {cfg.bus_name(cfg.bus_of_joint[j])}, id "
                               f"{int(cfg.motor_id[j])}): error {e} {ERROR_TEXT.get(e, 'unknown')}")
         if bus.imu_status:
             faults.append(f"IMU node status {bus.imu_status}")
@@ -283,18 +283,19 @@ class CanRobot(RobotInterface):
 
     def _check_wire(self) -> None:
         """Latch on what changed: a second commander, two devices answering as one motor."""
+        cfg = self.cfg
         for bs in self.bus.buses:
             b = bs.index
             if bs.foreign != self._foreign_seen[b]:
                 self._foreign_seen[b] = bs.foreign
-                self.latch(f"second commander on bus {bs.channel}: command frames for motor id "
+                self.latch(f"second commander on bus {cfg.bus_name(bs.index)}: command frames for motor id "
                            f"{bs.last_foreign_id} that this process did not send")
             if bs.duplicate != self._dup_seen[b]:
                 self._dup_seen[b] = bs.duplicate
                 mid = bs.last_duplicate_id
                 j = bs.reply_map.get(mid)
                 name = f" ({JOINT_NAMES[j]})" if j is not None else ""
-                self.latch(f"two devices answer as motor id {mid} on bus {bs.channel}{name}: a reply "
+                self.latch(f"two devices answer as motor id {mid} on bus {cfg.bus_name(bs.index)}{name}: a reply "
                            f"without a pending request (or a drive answering more than a cycle late)")
 
     # ----------------------------------------------------------------- reports
