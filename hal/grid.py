@@ -22,8 +22,6 @@ the frame grid).
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 # --------------------------------------------------------------------------- the frame grid

@@ -22,7 +22,6 @@ The HAL knows nothing of controllers.
 """
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
