@@ -1,7 +1,7 @@
 """The emulated drives' frames in batches, compiled: what :class:`~footfall.sim_backends.
 can_emulator.Emulator` does with a lean udp bus's parsed datagrams (``LeanUdpMulticastBus.
 take_rows``) instead of one ``can.Message`` a frame, and the arrays its replies and sensor frames
-are queued from (:class:`footfall.hal.can.udp_wire.SendGroup`).
+are queued from (:class:`footfall.hal.can.udp_pack.SendGroup`).
 
 :func:`take` keeps the per-frame rules of ``Emulator._handle`` / ``_reject`` (the order of the
 reject reasons included) for the datagrams the compiled parser read; what it cannot decide (a
@@ -15,7 +15,6 @@ import time
 import numpy as np
 from numba import njit
 
-from footfall.hal.types import N_JOINTS
 from footfall.hal.can.udp_wire import AID, DATA_AT, DLC, EXT, FAST, FOREIGN, OWN, SLOT, VERDICT
 
 # take()'s entries: a command (taken), the three special frames, a row for the general path
@@ -102,6 +101,8 @@ class BatchBuses:
         n = len(cfg.motor_id)
         self.bus_of_joint = np.asarray(cfg.bus_of_joint, dtype=np.int64)
         self.reply_aid = np.full(n, cfg.master_id, dtype=np.int64)
+        self.reply_rows = np.zeros((n, 8), dtype=np.uint8)
+        self.reply_buf = memoryview(self.reply_rows).cast("B")
         self.sel = np.zeros(max(4 * n, 64), dtype=np.int64)
         self.sens_bus = np.zeros(16, dtype=np.int64)
         self.sens_aid = np.zeros(16, dtype=np.int64)
@@ -192,8 +193,8 @@ class BatchFrames:
             sel[m] = j
             m += 1
         if m:
-            rows = np.frombuffer(raw, dtype=np.uint8).reshape(N_JOINTS, 8)
-            bb.group.queue(sel, m, bb.bus_of_joint, bb.reply_aid, rows, self._reply_len)
+            bb.reply_buf[:] = raw  # the kernel's one array type, whatever the payloads came as
+            bb.group.queue(sel, m, bb.bus_of_joint, bb.reply_aid, bb.reply_rows, self._reply_len)
             bb.group.flush()
             self.replies += m
         self.last_reply_wall = time.monotonic()

@@ -401,3 +401,46 @@ def test_a_udp_bus_is_named_with_its_port_where_buses_share_a_group():
     names = [cfg.bus_name(b) for b in range(cfg.n_buses)]
     assert len(set(names)) == cfg.n_buses and names[1] == f"{cfg.channels[1]}:{cfg.udp_port + 1}"
     assert can_config("pegasus", interface="virtual").bus_name(2) == "ff-can2"
+
+
+def test_nothing_is_compiled_once_the_motors_are_enabled():
+    """Over lean udp buses against emulated devices in their own process: after enable, commands,
+    a latched fault's damping and the exit frames at close call no compiled kernel with argument
+    types it was not compiled for (a first compile there would stall the loop for seconds)."""
+    from numba.core.registry import CPUDispatcher
+
+    import footfall.bench.can as B
+    from footfall.hal import edge_kernel, grid_kernel, plausibility
+    from footfall.hal.can import mit_kernel, rx_kernel, udp_pack, udp_wire
+    from footfall.hal.can.config import can_config
+    from footfall.hal.can.robot import CanRobot
+
+    port = 46000 + (time.monotonic_ns() // 1000) % 900 * 4
+    cfg = can_config("pegasus", interface="udp_multicast", udp_port=port, reply_timeout_s=0.05)
+    proc, stop = B._spawn_udp(cfg)
+    robot = None
+    kernels = [o for mod in (edge_kernel, grid_kernel, plausibility, mit_kernel, rx_kernel, udp_pack, udp_wire)
+               for o in vars(mod).values() if isinstance(o, CPUDispatcher)]
+    try:
+        robot = CanRobot(cfg, B._limits(), start_timeout_s=10.0)
+        before = {k: len(k.signatures) for k in kernels}
+        robot.enable()
+        for k in range(100):
+            robot.write(B._command(k))
+            robot.read()
+        robot.latch("test: damping from here on")
+        for k in range(20):
+            robot.write(B._command(k))
+            robot.read()
+        assert robot.bus.stats()["missing"] < 60
+        robot.close()
+        robot = None
+        grown = [k.py_func.__qualname__ for k in kernels if len(k.signatures) != before[k]]
+        assert not grown, grown
+    finally:
+        if robot is not None:
+            robot.close()
+        stop.set()
+        proc.join(2.0)
+        if proc.is_alive():
+            proc.kill()

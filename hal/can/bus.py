@@ -110,7 +110,6 @@ class BusManager(WireFaults):
         self._off_raw = self.ranges.pack_commands(self._zeros, self._zeros, self._zeros, self._zeros, self._zeros)
         # reply scratch: row j = joint j's last payload
         self._rows = np.zeros((n, 8), dtype=np.uint8)
-        self._rowbuf = memoryview(self._rows).cast("B")
         self.got = np.zeros(n, dtype=bool)
         # one reply allowed per command frame sent: joint j's requests still unanswered -- this
         # cycle's and at most one of an earlier cycle (a reply may come one cycle late, no later)
@@ -156,13 +155,14 @@ class BusManager(WireFaults):
                         self.imu_gyro, self.imu_accel, self._st, self._cnt, self._back, self._acc)
         self.cycles = 0
         self.t_sent = 0.0
-        self._tx_counted = [0] * len(self.buses)  # command frames whose bits are counted, per bus
         # lean udp buses with sendmmsg: a cycle's commands queued by one compiled call
         self._group = None
         self._sel_all = np.asarray([j for j, _, _, _ in self._order], dtype=np.int64)
         self._bus64 = np.asarray(cfg.bus_of_joint, dtype=np.int64)
         self._ids64 = np.asarray(cfg.motor_id, dtype=np.int64)
         self._len8 = np.full(n, 8, dtype=np.int64)
+        self._tx_rows = np.zeros((n, 8), dtype=np.uint8)  # a cycle's payloads (one array type for the kernel)
+        self._tx_buf = memoryview(self._tx_rows).cast("B")
         if all(bs.batch and getattr(bs.bus, "batch_sender", None) is not None and not bs.echo for bs in self.buses):
             if self._owned:  # buses it opened send from one socket: one sendmmsg a cycle
                 for bs in self.buses[1:]:
@@ -198,7 +198,6 @@ class BusManager(WireFaults):
         if self._log is not None:
             self._log.received(msg, bs.index, bs.channel)
         return rows.add(msg, bs.index)
-
 
     def _run_rows(self, gathering: bool) -> None:
         """The python-can frames collected in ``_in`` (any buses) through the compiled rules."""
@@ -281,6 +280,7 @@ class BusManager(WireFaults):
         if self._group is not None and joints is None and not (self._faulty or log is not None or self.exact_bits):
             self._send_batch(raw)
             return
+        sent = [0] * len(self.buses)
         for j, bs, m, o in self._order:
             if joints is not None and not joints[j]:
                 continue
@@ -289,7 +289,7 @@ class BusManager(WireFaults):
                 continue
             m.data[:] = raw[o:o + 8]
             bs.send(m)
-            bs.tx += 1
+            sent[bs.index] += 1
             if self.exact_bits:
                 bs.bits_exact += frame_bits_exact(m.arbitration_id, m.data)
             if bs.echo:
@@ -297,30 +297,28 @@ class BusManager(WireFaults):
                 self._echo_set[j] = 1
             if log is not None:
                 log.sent(m, bs.index, bs.channel)
-        self._count_commands()
+        for bs in self.buses:
+            if sent[bs.index]:
+                self._count_sent(bs, sent[bs.index])
         for flush in self._flush:  # buses that queue their frames send them now, one call each
             flush()
 
-    def _count_commands(self) -> None:
-        """The bits of the command frames sent since the last call (``tx`` counts them)."""
-        tx = self._tx_counted
-        for bs in self.buses:
-            k = bs.tx - tx[bs.index]
-            if k:
-                tx[bs.index] = bs.tx
-                c = bs.cnt
-                c[C_BITS_NOM] += k * CMD_BITS_NOMINAL
-                c[C_BITS_WORST] += k * CMD_BITS_WORST
+    @staticmethod
+    def _count_sent(bs: BusState, k: int) -> None:
+        """``k`` command frames sent on a bus: ``tx`` and their bits."""
+        bs.tx += k
+        c = bs.cnt
+        c[C_BITS_NOM] += k * CMD_BITS_NOMINAL
+        c[C_BITS_WORST] += k * CMD_BITS_WORST
 
     def _send_batch(self, raw: bytes) -> None:
         """A full command set on lean udp buses: queued by one compiled call, one sendmmsg a bus."""
         np.add(self._pending_np, 1, out=self._pending_np)
-        rows = np.frombuffer(raw, dtype=np.uint8).reshape(N_JOINTS, 8)
-        self._group.queue(self._sel_all, N_JOINTS, self._bus64, self._ids64, rows, self._len8)
+        self._tx_buf[:] = raw  # commands, damping and exit frames alike: the kernel's one array type
+        self._group.queue(self._sel_all, N_JOINTS, self._bus64, self._ids64, self._tx_rows, self._len8)
         self._group.flush()
         for bs in self.buses:
-            bs.tx += len(bs.joints)
-        self._count_commands()
+            self._count_sent(bs, len(bs.joints))
 
     def _begin(self) -> None:
         if self.peer is None and not self.replies_async:  # in process, the last gather took
@@ -451,7 +449,6 @@ class BusManager(WireFaults):
     def reset_stats(self) -> None:
         for bs in self.buses:
             bs.reset()
-        self._tx_counted = [0] * len(self.buses)
         self.cycles = 0
 
     def bus_load(self) -> list:

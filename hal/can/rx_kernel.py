@@ -264,7 +264,8 @@ class Rows:
 
 
 def warm_up() -> None:
-    """Compile (or load) :func:`handle` now, not when the first frame comes."""
+    """Compile (or load) the kernels now, not when the first frame comes (the argument types as
+    :class:`footfall.hal.can.bus.BusManager` passes them)."""
     r = Rows(2)
     z8, zb = np.zeros(12, dtype=np.uint8), np.zeros(12, dtype=np.bool_)
     handle(r.out, r.mem, 0, 0, 0, True, 0, BUS, 0, np.full((1, 3, 0x800), -1, dtype=np.int64),
@@ -278,3 +279,7 @@ def warm_up() -> None:
                      np.zeros((12, 8), dtype=np.uint8), np.zeros(4), np.zeros(4, dtype=np.int32), np.zeros(4),
                      np.zeros(3), np.zeros(3), np.zeros(N_STATE, dtype=np.int64), np.zeros((1, N_COUNTS), dtype=np.int64),
                      np.zeros(2, dtype=np.int64), np.zeros(2, dtype=np.uint8))
+    f32, f64 = np.zeros((3, 12), dtype=np.float32), np.zeros(12)
+    finish(np.zeros((12, 8), dtype=np.uint8), f32, np.ones((3, 1), dtype=np.float32), f32, 0.0, zb, z8.copy(), zb,
+           zb, f64, f64, f64, f64, f64, f64, np.zeros(12, dtype=np.int32), f64, f64, f64, f64,
+           np.zeros(12, dtype=np.int32), np.zeros(12, dtype=np.int64), zb.copy(), np.zeros(N_STATE, dtype=np.int64))

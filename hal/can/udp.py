@@ -211,6 +211,7 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
             self._ovfl = False
         self._anc = socket.CMSG_SPACE(16) + socket.CMSG_SPACE(4)
         self._tx = self._sender(mc.interface, port, hop_limit)
+        udp_pack.warm_up()  # send() and queue() pack in compiled code
         self._own_addr, self._own_port = self._tx.getsockname()
         self.kernel_echo_filter = _attach(self._sock, _own_port_filter(self._own_port, mc.interface))
         # many datagrams a system call where the kernel has recvmmsg/sendmmsg (udp_wire.py)
@@ -297,7 +298,7 @@ class LeanUdpMulticastBus(LoopbackUdpMulticastBus):
 
     @property
     def batch_sender(self):
-        """The :class:`udp_wire.MmsgSender` that :meth:`queue` fills (None: no sendmmsg here)."""
+        """The :class:`udp_pack.MmsgSender` that :meth:`queue` fills (None: no sendmmsg here)."""
         return self._txq
 
     def take_rows(self) -> tuple[int, int]:

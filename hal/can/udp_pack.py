@@ -132,6 +132,12 @@ def pack_frame(msg) -> bytes | None:
     return _scratch[:n].tobytes()
 
 
+def warm_up() -> None:
+    """Compile (or load) :func:`pack_into` for :func:`pack_frame`'s argument types now, not at a
+    bus's first frame."""
+    pack_into(_scratch, 0.0, 0, 0, b"", -1, 0, b"", 0)
+
+
 @njit(cache=True)
 def queue_frames(slots, iov, queued, sel, m, bus, aid, payloads, lens, chan, chan_n) -> int:
     """Queue frames ``sel[:m]`` (standard ids, classic, time stamp 0.0): frame j goes on bus
