@@ -3,6 +3,10 @@
 Each model is a small class holding a seeded ``numpy.random.Generator`` and the parameters of
 one robot's sensors (:class:`SensorNoise`). They write into preallocated arrays, so applying
 them inside the 1 kHz loop allocates nothing but the returned sample objects' arrays when asked.
+Each model draws a sample's normals in one call and corrupts the sample in one compiled call
+(:func:`_imu_kernel`, :func:`_joint_kernel`, :func:`_load_kernel`; :meth:`SensorSuite.apply` runs
+the three in one): the draws and the arithmetic are those of the numpy code they replace, in the
+same order, so a seed gives the same measurements to the last bit.
 
 Units follow the datasheets' conventions:
 
@@ -21,6 +25,7 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numba import njit
 
 from footfall.hal.types import GRAVITY, ImuSample, SensorFrame
 
@@ -108,6 +113,67 @@ def _rng(seed) -> np.random.Generator:
     return seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
 
 
+# --------------------------------------------------------------------------- the compiled models
+_V = "float64[:]"
+
+
+@njit(f"void({_V}, {_V}, {_V}, {_V}, {_V}, float64, float64, float64, float64, float64, float64)", cache=True)
+def _imu_kernel(z, omega, acc, gyro_bias, accel_bias, g_rw, a_rw, g_white, a_white, g_range, a_range):
+    """In place: the biases walk (``g_rw``/``a_rw`` the step's standard deviation; 0: no walk and
+    no draws for it), then omega and acc get white noise and the bias, clipped to the ranges.
+    ``z``: the sample's normals in draw order (gyro walk, accel walk, gyro white, accel white)."""
+    k = 0
+    if g_rw != 0.0:
+        for i in range(3):
+            gyro_bias[i] += g_rw * z[k + i]
+        k += 3
+    if a_rw != 0.0:
+        for i in range(3):
+            accel_bias[i] += a_rw * z[k + i]
+        k += 3
+    for i in range(3):
+        w = z[k + i] * g_white + omega[i] + gyro_bias[i]
+        omega[i] = min(max(w, -g_range), g_range)
+    k += 3
+    for i in range(3):
+        a = z[k + i] * a_white + acc[i] + accel_bias[i]
+        acc[i] = min(max(a, -a_range), a_range)
+
+
+@njit(f"void({_V}, {_V}, {_V}, {_V}, float64, float64, float64, float64)", cache=True)
+def _joint_kernel(z, q, dq, tau, res, enc_noise, vel_noise, tau_noise):
+    """In place: q quantised to ``res`` (+ white ``enc_noise``: its normals come first in ``z``),
+    dq and tau with white noise (their normals next, in that order; either may be empty)."""
+    k = 0
+    if res > 0:
+        for i in range(q.shape[0]):
+            q[i] = np.rint(q[i] / res) * res
+    if enc_noise != 0.0:
+        for i in range(q.shape[0]):
+            q[i] += enc_noise * z[i]
+        k = q.shape[0]
+    for i in range(dq.shape[0]):
+        dq[i] = z[k + i] * vel_noise + dq[i]
+    k += dq.shape[0]
+    for i in range(tau.shape[0]):
+        tau[i] = z[k + i] * tau_noise + tau[i]
+
+
+@njit(f"void({_V}, {_V}, {_V}, float64)", cache=True)
+def _load_kernel(z, values, offset, noise):
+    """In place: white noise and each cell's constant offset."""
+    for i in range(values.shape[0]):
+        values[i] = z[i] * noise + values[i] + offset[i]
+
+
+@njit(f"void({_V}, {_V}, {_V}, {_V}, {_V}, {_V}, {_V}, {_V}, {_V}, {_V}, {_V}, {_V}, {_V}, {_V})", cache=True)
+def _suite_kernel(zi, zj, zl, omega, acc, gyro_bias, accel_bias, imu_c, q, dq, tau, lc, lc_offset, jc):
+    """The three models on one frame in one call; ``imu_c``/``jc``: the kernels' scalars."""
+    _imu_kernel(zi, omega, acc, gyro_bias, accel_bias, imu_c[0], imu_c[1], imu_c[2], imu_c[3], imu_c[4], imu_c[5])
+    _joint_kernel(zj, q, dq, tau, jc[0], jc[1], jc[2], jc[3])
+    _load_kernel(zl, lc, lc_offset, jc[4])
+
+
 # --------------------------------------------------------------------------- IMU
 class ImuNoise:
     """Gyro + accelerometer: white noise, bias random walk, turn-on bias, saturation."""
@@ -117,35 +183,38 @@ class ImuNoise:
         self.rng = _rng(seed)
         self.gyro_bias = noise.gyro_bias_init * self.rng.standard_normal(3)
         self.accel_bias = noise.accel_bias_init * self.rng.standard_normal(3)
-        self._n = np.zeros(3)
+        self._z = np.zeros(3 * (2 + bool(noise.gyro_bias_rw) + bool(noise.accel_bias_rw)))
+        self._c = np.zeros(6)  # the kernel's scalars at the period _c_dt
+        self._c_dt = None
+
+    def coefficients(self, dt: float) -> np.ndarray:
+        """The compiled model's scalars at sample period ``dt``: the bias walks' step deviations,
+        the white noises' per-sample deviations, the ranges."""
+        if dt != self._c_dt:
+            n, sdt = self.noise, math.sqrt(dt)
+            self._c[:] = (n.gyro_bias_rw * sdt if n.gyro_bias_rw else 0.0,
+                          n.accel_bias_rw * sdt if n.accel_bias_rw else 0.0,
+                          n.gyro_noise_density / sdt, n.accel_noise_density / sdt, n.gyro_range, n.accel_range)
+            self._c_dt = dt
+        return self._c
+
+    def draw(self) -> np.ndarray:
+        """One sample's normals, in the order the model uses them."""
+        self.rng.standard_normal(out=self._z)
+        return self._z
 
     def apply(self, omega: np.ndarray, specific_force: np.ndarray, dt: float,
               out_omega: np.ndarray | None = None, out_acc: np.ndarray | None = None):
-        """Measured (angular velocity, specific force) in the IMU frame from the true ones.
+        """Measured (angular velocity, specific force) in the IMU frame from the true ones; the
+        biases walk first, then the sample sees the new bias.
 
         ``specific_force`` is R^T (a_world - g_world), i.e. (0, 0, 9.81) at rest.
         """
-        n, nz, rng = self.noise, self._n, self.rng
-        sdt = math.sqrt(dt)
-        out_omega = np.empty(3) if out_omega is None else out_omega
-        out_acc = np.empty(3) if out_acc is None else out_acc
-        # biases walk first, then the sample sees the new bias
-        if n.gyro_bias_rw:
-            rng.standard_normal(out=nz)
-            self.gyro_bias += (n.gyro_bias_rw * sdt) * nz
-        if n.accel_bias_rw:
-            rng.standard_normal(out=nz)
-            self.accel_bias += (n.accel_bias_rw * sdt) * nz
-        rng.standard_normal(out=nz)
-        np.multiply(nz, n.gyro_noise_density / sdt, out=out_omega)
-        out_omega += omega
-        out_omega += self.gyro_bias
-        rng.standard_normal(out=nz)
-        np.multiply(nz, n.accel_noise_density / sdt, out=out_acc)
-        out_acc += specific_force
-        out_acc += self.accel_bias
-        np.clip(out_omega, -n.gyro_range, n.gyro_range, out=out_omega)
-        np.clip(out_acc, -n.accel_range, n.accel_range, out=out_acc)
+        out_omega = np.array(omega, dtype=float) if out_omega is None else _into(out_omega, omega)
+        out_acc = np.array(specific_force, dtype=float) if out_acc is None else _into(out_acc, specific_force)
+        c = self.coefficients(dt)
+        _imu_kernel(self.draw(), out_omega, out_acc, self.gyro_bias, self.accel_bias, c[0], c[1], c[2], c[3],
+                    c[4], c[5])
         return out_omega, out_acc
 
     def noisy_orientation(self, quat: np.ndarray) -> np.ndarray:
@@ -208,33 +277,33 @@ class JointSensorNoise:
     def __init__(self, noise: SensorNoise, seed=0, n_joints: int = 12):
         self.noise = noise
         self.rng = _rng(seed)
-        self._n = np.zeros(n_joints)
+        self._z = np.zeros(n_joints * (2 + bool(noise.encoder_noise)))
+        self._zq = np.zeros(n_joints)
+        self.coefficients = np.array([noise.encoder_resolution, noise.encoder_noise, noise.velocity_noise,
+                                      noise.torque_noise])
+
+    def draw(self) -> np.ndarray:
+        """One sample's normals, in the order the model uses them (encoder, velocity, torque)."""
+        self.rng.standard_normal(out=self._z)
+        return self._z
 
     def quantise(self, q: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        res = self.noise.encoder_resolution
-        out = np.empty_like(q) if out is None else out
-        if res > 0:
-            np.divide(q, res, out=out)
-            np.rint(out, out=out)
-            out *= res
-        else:
-            out[:] = q
+        """Joint angles as the encoders read them (quantised, plus their white noise)."""
+        out = np.array(q, dtype=float) if out is None else _into(out, q)
+        n = len(out)
+        z = self._zq[:n]
         if self.noise.encoder_noise:
-            self.rng.standard_normal(out=self._n)
-            out += self.noise.encoder_noise * self._n
+            self.rng.standard_normal(out=z)
+        c = self.coefficients
+        _joint_kernel(z, out, z[:0], z[:0], c[0], c[1], 0.0, 0.0)
         return out
 
     def apply(self, q, dq, tau, out_q=None, out_dq=None, out_tau=None):
-        n = self.noise
-        out_q = self.quantise(np.asarray(q, dtype=float), out_q)
-        out_dq = np.empty(len(dq)) if out_dq is None else out_dq
-        out_tau = np.empty(len(tau)) if out_tau is None else out_tau
-        self.rng.standard_normal(out=self._n)
-        np.multiply(self._n, n.velocity_noise, out=out_dq)
-        out_dq += dq
-        self.rng.standard_normal(out=self._n)
-        np.multiply(self._n, n.torque_noise, out=out_tau)
-        out_tau += tau
+        out_q = np.array(q, dtype=float) if out_q is None else _into(out_q, q)
+        out_dq = np.array(dq, dtype=float) if out_dq is None else _into(out_dq, dq)
+        out_tau = np.array(tau, dtype=float) if out_tau is None else _into(out_tau, tau)
+        c = self.coefficients
+        _joint_kernel(self.draw(), out_q, out_dq, out_tau, c[0], c[1], c[2], c[3])
         return out_q, out_dq, out_tau
 
 
@@ -245,15 +314,23 @@ class LoadCellNoise:
         self.noise = noise
         self.rng = _rng(seed)
         self.offset = noise.load_cell_bias * self.rng.standard_normal(n)
-        self._n = np.zeros(n)
+        self._z = np.zeros(n)
+
+    def draw(self) -> np.ndarray:
+        self.rng.standard_normal(out=self._z)
+        return self._z
 
     def apply(self, values, out=None) -> np.ndarray:
-        out = np.empty(len(values)) if out is None else out
-        self.rng.standard_normal(out=self._n)
-        np.multiply(self._n, self.noise.load_cell_noise, out=out)
-        out += values
-        out += self.offset
+        out = np.array(values, dtype=float) if out is None else _into(out, values)
+        _load_kernel(self.draw(), out, self.offset, self.noise.load_cell_noise)
         return out
+
+
+def _into(out: np.ndarray, values) -> np.ndarray:
+    """``out`` holding ``values`` (nothing copied when they are the same array)."""
+    if out is not values:
+        out[:] = values
+    return out
 
 
 # --------------------------------------------------------------------------- all of them
@@ -272,22 +349,12 @@ class SensorSuite:
         self.imu = ImuNoise(noise, imu_s)
         self.joints = JointSensorNoise(noise, joint_s)
         self.load_cells = LoadCellNoise(noise, lc_s)
-        self._w = np.zeros(3)
-        self._a = np.zeros(3)
-        self._q = np.zeros(12)
-        self._dq = np.zeros(12)
-        self._tau = np.zeros(12)
+        self._jc = np.append(self.joints.coefficients, noise.load_cell_noise)
 
     def apply(self, frame: SensorFrame, dt: float) -> SensorFrame:
-        imu = frame.imu
-        self._w[:] = imu.angular_velocity
-        self._a[:] = imu.linear_acceleration
-        self.imu.apply(self._w, self._a, dt, out_omega=imu.angular_velocity, out_acc=imu.linear_acceleration)
-        j = frame.joints
-        self._q[:] = j.q
-        self._dq[:] = j.dq
-        self._tau[:] = j.tau
-        self.joints.apply(self._q, self._dq, self._tau, out_q=j.q, out_dq=j.dq, out_tau=j.tau)
-        lc = frame.load_cells.values
-        self.load_cells.apply(lc.copy(), out=lc)
+        imu, j = frame.imu, frame.joints
+        im = self.imu
+        _suite_kernel(im.draw(), self.joints.draw(), self.load_cells.draw(), imu.angular_velocity,
+                      imu.linear_acceleration, im.gyro_bias, im.accel_bias, im.coefficients(dt), j.q, j.dq, j.tau,
+                      frame.load_cells.values, self.load_cells.offset, self._jc)
         return frame
