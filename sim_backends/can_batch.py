@@ -104,9 +104,6 @@ class BatchBuses:
         self.reply_rows = np.zeros((n, 8), dtype=np.uint8)
         self.reply_buf = memoryview(self.reply_rows).cast("B")
         self.sel = np.zeros(max(4 * n, 64), dtype=np.int64)
-        self.sens_bus = np.zeros(16, dtype=np.int64)
-        self.sens_aid = np.zeros(16, dtype=np.int64)
-        self.sens_len = np.zeros(16, dtype=np.int64)
         self.sens_data = np.zeros((16, 8), dtype=np.uint8)
         self.sens_sel = np.arange(16, dtype=np.int64)
         warm_up()
@@ -200,16 +197,11 @@ class BatchFrames:
         self.last_reply_wall = time.monotonic()
 
     def _send_sensors_batch(self, flush: bool = True) -> None:
-        """The sensor nodes' frames of a cycle in one compiled call; sent now (``flush``, one
-        ``sendmmsg``) or with the replies that follow."""
-        bb = self._batch
-        i = 0
-        for b, msg in self.nodes.frames(self.frame):
-            n = len(msg.data)
-            bb.sens_bus[i], bb.sens_aid[i], bb.sens_len[i] = b, msg.arbitration_id, n
-            bb.sens_data[i, :n] = msg.data
-            i += 1
-        bb.group.queue(bb.sens_sel, i, bb.sens_bus, bb.sens_aid, bb.sens_data, bb.sens_len)
+        """The sensor nodes' frames of a cycle packed and queued in compiled calls; sent now
+        (``flush``, one ``sendmmsg``) or with the replies that follow."""
+        bb, nodes = self._batch, self.nodes
+        n = nodes.pack(self.frame, bb.sens_data)
+        bb.group.queue(bb.sens_sel, n, nodes.bus, nodes.aid, bb.sens_data, nodes.lens)
         if flush:
             bb.group.flush()
 

@@ -6,8 +6,9 @@ On the wall clock with buses that have a descriptor (udp_multicast, socketcan) t
 frames are taken and answered by a *bus thread* of their own (``Emulator(bus_thread=True)``,
 the default), as each real drive has a processor beside the physics: a reply never waits for a
 physics step (0.1-0.6 ms of Python and pybullet) and a world that falls behind slows the world,
-not the wire. The bus thread does all bus I/O (replies, the sensor nodes' frames after each
-step); a lock guards the commands, the state the replies carry and the buses. The interpreter's
+not the wire. The bus thread takes the frames and sends the replies; the physics thread sends
+the sensor nodes' frames after each step; a lock guards the commands, the state the replies
+carry and the buses. The interpreter's
 switch interval drops to 0.1 ms in this process so that the bus thread gets the interpreter
 within a tenth of a millisecond of a frame (5 ms by default), and under SCHED_FIFO the bus
 thread runs one priority above the physics.
@@ -87,7 +88,9 @@ class RunLoops:
                 continue
             # no spinning before a reply or a tick: select's wake-up (tens of us late here) will
             # do for a drive, and a spin polling the buses would take most of the slack's CPU
-            wait_until(q[0][0] if q and q[0][0] < tick.next else tick.next, fds, spin_s=0.0)
+            until = q[0][0] if q and q[0][0] < tick.next else tick.next
+            if wait_until(until, fds, spin_s=0.0):
+                self._rest_of_burst(until)
 
     def _tick(self, tick, now: float, stop_event, control) -> bool:
         """One device cycle of the wall clock that began at ``now``; False: stop instead."""
@@ -101,6 +104,16 @@ class RunLoops:
         return True
 
     SWITCH_INTERVAL_S = 1e-4  # the bus thread waits at most this for the interpreter
+    BURST_S = 80e-6  # a host's cycle of command frames comes within this of its first frame
+
+    def _rest_of_burst(self, until: float) -> None:
+        """A frame came: wait for the rest of its host's burst (one sendmmsg of a cycle's
+        commands reaches the buses within ``BURST_S``), so that one drain takes them all; not past
+        ``until`` (the next reply or tick). Each reply is still due ``reply_latency_s`` after its
+        frame was taken, so none goes early; a drive's answer comes up to ``BURST_S`` later."""
+        rest = min(self.BURST_S, until - time.monotonic())
+        if rest > 0:
+            time.sleep(rest)
 
     def _run_wall_threaded(self, stop_event, control) -> None:
         """The physics on this thread's clock, the buses on a thread of their own."""
@@ -143,17 +156,16 @@ class RunLoops:
 
     def _publish(self, frame) -> None:
         """The end of a physics step on the bus thread's clock: its state for the replies from
-        now on, its sensor frames for the bus thread to send."""
+        now on; its sensor frames sent from this thread (the sensor nodes are devices of their
+        own: waking the bus thread for them would cost a hand-over of the interpreter a cycle)."""
         with self._lock:
             self.frame, self._raw = frame, None
-            self._sensors_due = True
+            self._send_sensors()
         self.time += self.cfg.period_s
         self.steps += 1
-        self._wake()
 
     def _serve_buses(self, done, wake_r) -> None:
-        """The bus thread: take the frames as they come, answer each when it is due, send the
-        sensor frames of each physics step."""
+        """The bus thread: take the frames as they come, answer each when it is due."""
         try:  # one priority above the physics where it runs at a real-time priority
             if os.sched_getscheduler(0) == os.SCHED_FIFO:
                 prio = os.sched_getparam(0).sched_priority
@@ -170,15 +182,17 @@ class RunLoops:
                     self._drain_wall(now + self.reply_latency_s)
                     if q and q[0][0] <= now:
                         self._send_due(now)
-                    if self._sensors_due:
-                        self._sensors_due = False
-                        self._send_sensors()
-                    wait = q[0][0] - mono() if q else 0.002
-                if wait > 0 and wake_r in sel(fds, (), (), wait)[0]:
-                    try:
-                        os.read(wake_r, 4096)
-                    except BlockingIOError:  # pragma: no cover
-                        pass
+                    due = q[0][0] if q else mono() + 0.002
+                wait = due - mono()
+                if wait > 0:
+                    ready = sel(fds, (), (), wait)[0]
+                    if wake_r in ready:
+                        try:
+                            os.read(wake_r, 4096)
+                        except BlockingIOError:  # pragma: no cover
+                            pass
+                    elif ready:
+                        self._rest_of_burst(due)
         except BaseException as e:  # noqa: BLE001 - handed to the physics thread, which stops
             self._bus_error = e
 
@@ -199,7 +213,12 @@ class RunLoops:
             self._send_due(now)
 
     def _send_due(self, now: float) -> None:
-        """Wall clock: every reply whose time has come, each command its own."""
+        """Wall clock: every reply whose time has come, each command its own -- except where a
+        motor has several replies due at once (the emulator's process stalled: a real drive never
+        falls behind so): then it answers its newest command only and the older replies are
+        dropped (``stale_replies``), as the next reply overwrites a drive's transmit mailbox; a
+        host allows one reply late a cycle, not a burst of answers to commands long gone.
+        Enter/exit/zero frames are always answered."""
         q = self._due
         cmds, specials = [], []
         self._reply_late[self._n_batches & 4095] = now - q[0][0]
@@ -209,6 +228,10 @@ class RunLoops:
             (specials if special else cmds).append(j)
         if specials:
             self._emit(specials)
+        if len(cmds) > 1 and len(set(cmds)) < len(cmds):
+            newest = list(dict.fromkeys(reversed(cmds)))[::-1]
+            self.stale_replies += len(cmds) - len(newest)
+            cmds = newest
         if cmds:
             drop = self.drop_reply_prob
             self._emit(cmds, self.rng.random(len(cmds)) if drop > 0 else None)

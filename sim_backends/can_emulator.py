@@ -25,7 +25,9 @@ Clocks (``clock``, see :mod:`footfall.sim_backends.emulator_process`):
 - ``"wall"`` (:meth:`Emulator.run_forever`, own process or thread): the cycle runs at 1 kHz of
   wall time on absolute deadlines whether or not commands came; every command frame (and every
   enter/exit/zero frame) is answered by its motor with a reply of its own ``reply_latency_s``
-  after it came, with the state of the last cycle: 31 commands, 31 replies.
+  after it came, with the state of the last cycle: 31 commands, 31 replies. Only where the
+  emulator's own process stalled, so that a motor has several replies due at once, does it
+  answer its newest command alone (the others counted, ``stale_replies``).
 - ``"stepped"`` (lock-step): gather one full set of 12 commands (or time out with a partial set
   after ``gather_timeout_s``), run one cycle, send the sensor frames, then answer every
   commanded motor (replies last: the host has the cycle's sensor frames once it has its
@@ -155,7 +157,7 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         self._reply_now: list = []
         self._raw = None  # the 12 replies' payloads for the current state (None: pack anew)
         # wall clock with a bus thread: its lock (commands, state, buses) and its wake-up
-        self.bus_thread, self._lock, self._wake, self._sensors_due = bus_thread, None, None, False
+        self.bus_thread, self._lock, self._wake = bus_thread, None, None
         self._cmd = JointCommand()
         self.time = 0.0  # device (= physics) time [s]
         # the world behind the devices: without the HAL edge's checks (it must never latch; the
@@ -172,6 +174,7 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         self.specials = 0
         self.replies = 0
         self.dropped_replies = 0
+        self.stale_replies = 0  # wall clock: older replies a motor dropped, several being due at once
         self.partial_steps = 0
         self.free_steps = 0
         self.ignored = 0  # frames to a motor of the wrong length (also in rejected)
@@ -435,7 +438,7 @@ class Emulator(RunLoops, can_batch.BatchFrames):
 
     def stats(self) -> dict:
         s = {"clock": self.clock, "steps": self.steps, "commands": self.commands, "specials": self.specials,
-             "replies": self.replies, "dropped_replies": self.dropped_replies,
+             "replies": self.replies, "dropped_replies": self.dropped_replies, "stale_replies": self.stale_replies,
              "partial_steps": self.partial_steps, "free_steps": self.free_steps, "ignored": self.ignored,
              "rejected": dict(self.rejected),
              "rx_overflow": sum(rx_dropped(bus) for bus in self.buses),

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from footfall.hal.can import nodes
 from footfall.hal.can.buses import frame
@@ -28,6 +29,33 @@ class SensorNodes:
         self._gyro_sum, self._accel_sum = np.zeros(3), np.zeros(3)
         self._gyro_n = self._accel_n = 0
         self._counter = 0
+
+        # the compiled path (``pack``): every cycle's frames into rows; the ids and buses are fixed
+        sched = [nodes.IMU_KINDS[k] for k in cfg.imu_schedule]
+        self._sched = np.array(sched, dtype=np.int64)
+        ids = cfg.imu_ids()
+        by_kind = {nodes.IMU_KINDS[k]: aid for k, aid in ids.items()}
+        self._imu_aid = np.array([by_kind.get(k, -1) for k in range(3)], dtype=np.int64)
+        self.bus = np.array([cfg.imu_bus] + [int(b) for b in cfg.loadcell_bus], dtype=np.int64)
+        self.aid = np.array([0] + [cfg.loadcell_id(leg) for leg in range(N_LEGS)], dtype=np.int64)
+        self.lens = np.array([nodes.IMU_DLC] + [nodes.LOADCELL_DLC] * N_LEGS, dtype=np.int64)
+        self._state = np.zeros(3, dtype=np.int64)  # the schedule's index, the counter, frames of the sums
+        self._sums = np.zeros((2, 3))  # gyro, accel sums since their last frames
+        self._ns = np.zeros(2, dtype=np.int64)
+        z3 = np.zeros(3)
+        _pack_cycle(self._state.copy(), self._sched, self._imu_aid, self._sums.copy(), self._ns.copy(),
+                    np.array([0.0, 0.0, 0.0, 1.0]), z3, z3, np.zeros(N_LEGS), np.zeros((1 + N_LEGS, 8), np.uint8))
+
+    def pack(self, f: SensorFrame, data: np.ndarray) -> int:
+        """One cycle's frames as :meth:`frames` makes them, in one compiled call: payloads into
+        ``data`` rows (IMU first, then the legs' load cells), their buses, ids and lengths in
+        ``bus``, ``aid`` (row 0 set here: this cycle's IMU frame) and ``lens``. Returns the number
+        of frames. Do not mix with :meth:`frames` on one instance (each keeps its own state)."""
+        imu = f.imu
+        self.aid[0] = _pack_cycle(self._state, self._sched, self._imu_aid, self._sums, self._ns,
+                                  imu.orientation, imu.angular_velocity, imu.linear_acceleration,
+                                  f.load_cells.values, data)
+        return len(self.lens)
 
     def send(self, f: SensorFrame, send) -> None:
         """One cycle's frames from the sensor frame ``f``; ``send[b](msg)`` puts a frame on bus b."""
@@ -62,3 +90,56 @@ class SensorNodes:
             m = self._lc_msgs[leg]
             m.data[:] = nodes.pack_force(float(vals[leg]), c)
             yield int(cfg.loadcell_bus[leg]), m
+
+
+@njit(cache=True)
+def _i16(x: float) -> int:
+    r = np.rint(x)
+    if r < -32767.0:
+        return -32767
+    if r > 32767.0:
+        return 32767
+    return int(r)
+
+
+@njit(cache=True)
+def _put16(row, at: int, v: int) -> None:
+    u = v & 0xFFFF
+    row[at] = np.uint8(u & 0xFF)
+    row[at + 1] = np.uint8(u >> 8)
+
+
+@njit(cache=True)
+def _pack_cycle(state, sched, imu_aid, sums, ns, quat, gyro, accel, loads, data) -> int:
+    """:meth:`SensorNodes.frames`'s arithmetic (hal/can/nodes.py's packers) for one cycle; returns
+    the IMU frame's id. ``state``: schedule index, counter."""
+    c = (state[1] + 1) & 0xFF
+    state[1] = c
+    kind = sched[state[0] % sched.shape[0]]
+    state[0] += 1
+    for i in range(3):
+        sums[0, i] += gyro[i]
+        sums[1, i] += accel[i]
+    ns[0] += 1
+    ns[1] += 1
+    row = data[0]
+    if kind == 0:  # IMU_QUAT
+        for i in range(4):
+            _put16(row, 2 * i, _i16(float(quat[i]) / (1.0 / 32767.0)))
+    else:
+        k = kind - 1  # IMU_GYRO 1 -> sums row 0, IMU_ACCEL 2 -> row 1
+        scale = 0.001 if kind == 1 else 0.004
+        for i in range(3):
+            _put16(row, 2 * i, _i16((sums[k, i] / ns[k]) / scale))
+            sums[k, i] = 0.0
+        ns[k] = 0
+        row[6] = np.uint8(c)
+        row[7] = np.uint8(0)
+    for leg in range(loads.shape[0]):
+        r = data[1 + leg]
+        raw = loads[leg] / 0.1
+        status = 1 if abs(raw) > 32767 else 0
+        _put16(r, 0, _i16(raw))
+        r[2] = np.uint8(c)
+        r[3] = np.uint8(status)
+    return imu_aid[kind]

@@ -114,22 +114,24 @@ class WallTicker:
         k = min(self.ticks, len(self._late))
         v = self._late[:k] * 1e6 if k else np.zeros(1)
         return {"ticks": self.ticks, "overruns": self.overruns, "skipped_ticks": self.skipped,
+                "process_cpu_s": time.process_time() - self._proc0,
                 "tick_late_p50_us": float(np.median(v)), "tick_late_p99_us": float(np.percentile(v, 99)),
                 "tick_late_max_us": self.late_max * 1e6,
                 "busy_pct": 100.0 * (time.thread_time() - self._cpu0) / max(1e-9, time.monotonic() - self.t0),
                 "process_busy_pct": 100.0 * (time.process_time() - self._proc0) / max(1e-9, time.monotonic() - self.t0)}
 
 
-def wait_until(t: float, fds=None, spin_s: float = SPIN_S) -> None:
-    """Sleep until ``spin_s`` before monotonic time ``t``, or until one of ``fds`` is readable;
-    the caller polls the rest. Without descriptors (python-can ``virtual``) it naps 50 us."""
+def wait_until(t: float, fds=None, spin_s: float = SPIN_S) -> bool:
+    """Sleep until ``spin_s`` before monotonic time ``t``, or until one of ``fds`` is readable
+    (then True); the caller polls the rest. Without descriptors (python-can ``virtual``) it naps
+    50 us."""
     wait = t - time.monotonic() - spin_s
     if wait <= 0:
-        return
+        return False
     if fds:
-        select.select(fds, (), (), wait)
-    else:
-        time.sleep(min(wait, 50e-6))
+        return bool(select.select(fds, (), (), wait)[0])
+    time.sleep(min(wait, 50e-6))
+    return False
 
 
 def fine_timer_slack(ns: int = 1000) -> None:

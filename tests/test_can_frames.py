@@ -179,6 +179,20 @@ def test_vectorized_replies_match_reference_bit_for_bit():
         assert (po[j], vo[j], to[j], te[j], er[j]) == ref[1:]
 
 
+def test_compiled_replies_clamp_as_the_reference_does():
+    models = [mit.get_model("ak10-9")] * 6 + [mit.get_model("ak80-9")] * 3 + [mit.get_model("mini-cheetah")] * 3
+    rg = mit.Ranges(models)
+    rng = np.random.default_rng(7)
+    ids = np.arange(300, 312)  # wraps to a byte, as the numpy code and the scalar one do
+    for _ in range(20):
+        p, v, t = rng.uniform(-200, 200, 12), rng.uniform(-500, 500, 12), rng.uniform(-300, 300, 12)
+        temp, err = rng.uniform(-100, 400, 12), rng.integers(0, 600, 12)
+        raw = rg.pack_replies(ids, p, v, t, temp, err)
+        for j in range(12):
+            ref = mit.pack_reply(models[j], int(ids[j]), p[j], v[j], t[j], temp[j], int(err[j]))
+            assert raw[8 * j:8 * j + len(ref)] == ref
+
+
 def test_frame_deep_copy_is_an_independent_message_with_the_same_fields():
     import copy
 
@@ -206,3 +220,24 @@ def test_vectorized_decoder_matches_reference_bit_for_bit():
             assert (p[j], v[j], t[j]) == (pr, vr, tr)
             if models[j].reply == "cubemars":
                 assert (temp[j], err[j]) == (tempr, errr)
+
+
+def test_compiled_sensor_node_frames_match_the_python_packers():
+    """The emulator's lean path packs a cycle's IMU and load-cell frames in one compiled call:
+    the same frames (bus, id, payload) as SensorNodes.frames, saturation and decimation included."""
+    from footfall.hal.types import ImuSample, JointStates, LoadCellSample, SensorFrame
+    from footfall.sim_backends.can_nodes import SensorNodes
+    cfg = can_config("pegasus")
+    a, b = SensorNodes(cfg), SensorNodes(cfg)
+    rng = np.random.default_rng(3)
+    data = np.zeros((16, 8), np.uint8)
+    for k in range(600):
+        big = 10 ** rng.uniform(-3, 5)
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        f = SensorFrame(k, JointStates(np.zeros(12), np.zeros(12), np.zeros(12), stamp_ns=k),
+                        ImuSample(q, rng.normal(size=3) * big / 100, rng.normal(size=3) * big / 10, k),
+                        LoadCellSample(rng.normal(size=4) * big, "foot_force", k))
+        ref = [(bus, m.arbitration_id, bytes(m.data)) for bus, m in a.frames(f)]
+        n = b.pack(f, data)
+        assert ref == [(int(b.bus[i]), int(b.aid[i]), bytes(data[i, :b.lens[i]])) for i in range(n)], k

@@ -178,8 +178,11 @@ def test_a_reply_never_waits_for_a_slow_physics_step():
     finally:
         bus.shutdown()
         emu.stop()
-    assert len(answers) == N_CMDS, (len(answers), st)
-    lat = np.array(answers) - np.array(sent)
+    # every command answered, or (the process held up more than a cycle: the motor's newer reply
+    # due at the same time) superseded -- rarely
+    assert len(answers) + st["stale_replies"] == N_CMDS and st["stale_replies"] <= 3, (len(answers), st)
+    sent = np.array(sent)  # each reply's latency after the newest command before it
+    lat = np.array([a - sent[np.searchsorted(sent, a) - 1] for a in answers])
     print(f"8 ms physics steps: reply latency median {np.median(lat) * 1e6:.0f} us, max {lat.max() * 1e6:.0f} us")
     assert np.median(lat) < DEFAULT_REPLY_LATENCY_S + 0.002, lat
 

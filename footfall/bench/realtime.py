@@ -64,6 +64,11 @@ def bench_one(robot: str, backend: str, max_overrun_pct: float, cpu: int | None 
            "missing_replies": int(bus.get("missing", bus.get("lost_frames", 0)) or 0),
            "late_replies": int(bus.get("late", bus.get("late_frames", 0)) or 0),
            "realtime": r.get("realtime"),
+           # the emulated devices' own clock: how busy their process was, how late its ticks went,
+           # the replies it could not send within a period (dropped: ``stale_replies``)
+           "devices": {k: v for k, v in (bus.get("emulator") or {}).items()
+                       if k in ("ticks", "overruns", "skipped_ticks", "tick_late_p99_us", "tick_late_max_us",
+                                "process_busy_pct", "replies", "stale_replies", "reply_late_p99_us")},
            # time the hypervisor took the CPUs away during the run (a virtual machine's noise,
            # which no setting inside it can prevent): per CPU, ms
            "steal_ms": {c: st1.get(c, 0) - st0.get(c, 0) for c in st1},
@@ -88,6 +93,14 @@ def steal_ms() -> dict:
     return out
 
 
+def _devices(r: dict) -> str:
+    d = r.get("devices") or {}
+    if "process_busy_pct" not in d:
+        return ""
+    return (f"devices: busy {d['process_busy_pct']:.0f} %, tick late p99 {d.get('tick_late_p99_us', 0):.0f} us, "
+            f"{d.get('skipped_ticks', 0)} ticks skipped, {d.get('stale_replies', 0)} stale replies dropped  ")
+
+
 def _line(r: dict) -> str:
     return (f"{r['robot']:8s} {r['backend']:13s} {'walked' if r['success'] else 'FAILED'} {r['distance_m']:.2f} m  "
             f"overruns {r['overruns']} / {r['ticks']} ({r['overrun_pct']:.2f} %, target <= "
@@ -95,7 +108,7 @@ def _line(r: dict) -> str:
             f"p99.9 {r['tick_us_p999'] or 0:.0f} max {r['tick_us_max']:.0f} us  start jitter p99 "
             f"{r['start_jitter_us_p99'] or 0:.0f} max {r['start_jitter_us_max'] or 0:.0f} us  missing "
             f"{r['missing_replies']} late {r['late_replies']}  watchdog trips {r['watchdog_trips']}  "
-            f"steal {'/'.join(str(v) for v in r['steal_ms'].values()) or '-'} ms  "
+            f"steal {'/'.join(str(v) for v in r['steal_ms'].values()) or '-'} ms  {_devices(r)}"
             f"{'targets met' if r['targets_met'] else 'targets NOT met'}")
 
 

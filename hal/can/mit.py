@@ -217,8 +217,6 @@ class Ranges:
         self.span = {f: (self.hi[f] - self.lo[f]).astype(F32) for f in self.lo}
         bits = {"p": P_BITS, "v": V_BITS, "kp": KP_BITS, "kd": KD_BITS, "t": T_BITS}
         self.full = {f: F32((1 << b) - 1) for f, b in bits.items()}
-        self._x = np.zeros(self.n, dtype=F32)
-        self._u = {f: np.zeros(self.n, dtype=np.int64) for f in self.lo}
         self._buf = np.zeros((self.n, 8), dtype=np.uint8)
         cf = ("p", "v", "kp", "kd", "t")
         self._lo5 = np.stack([self.lo[f] for f in cf])
@@ -231,29 +229,16 @@ class Ranges:
         rf = ("p", "v", "t")
         self._rlo = np.stack([self.lo[f] for f in rf])
         self._rspan = np.stack([self.span[f] for f in rf])
+        self._rhi = np.stack([self.hi[f] for f in rf])
+        self._ids64 = np.zeros(self.n, dtype=np.int64)
+        self._err64 = np.zeros(self.n, dtype=np.int64)
         self._rfull = np.array([[self.full[f]] for f in rf], dtype=F32)
         self._temp_scratch = np.zeros(self.n)
         self._err_scratch = np.zeros(self.n, dtype=np.int32)
         self.pack_commands(*(np.zeros(self.n),) * 5)  # compile (or load) the kernels now
         self.pack_joint_commands(*(np.zeros(self.n),) * 5, np.ones(self.n), np.zeros(self.n))
         self.unpack_replies(np.zeros((self.n, 8), dtype=np.uint8), *(np.zeros(self.n),) * 3)
-
-    def to_uint(self, field: str, x: np.ndarray) -> np.ndarray:
-        """clamp, then (x - min) * (2^bits - 1) / span, truncated; float32 throughout.
-
-        A non-finite value raises ValueError (it is never clamped into a bound)."""
-        t = self._x
-        t[:] = x  # float64 -> float32 (round to nearest, as the C caller's float argument)
-        if not math.isfinite(np.add.reduce(t, dtype=np.float64)):
-            _refuse_nonfinite(t[None, :], (field,), "encoder")
-        np.fmax(t, self.lo[field], out=t)
-        np.fmin(t, self.hi[field], out=t)
-        np.subtract(t, self.lo[field], out=t)
-        np.multiply(t, self.full[field], out=t)
-        np.divide(t, self.span[field], out=t)
-        u = self._u[field]
-        u[:] = t  # truncation toward zero; t >= 0 after the clamp
-        return u
+        self.pack_replies(self._ids64, *(np.zeros(self.n),) * 4, self._err64)
 
     def to_float(self, field: str, u: np.ndarray, out: np.ndarray) -> np.ndarray:
         t = u.astype(F32)
@@ -283,23 +268,20 @@ class Ranges:
 
     def pack_replies(self, ids, p, v, t, temp, err) -> bytes:
         """Motor side: all motors' reply payloads as 8-byte rows (cubemars layout; a "mit" motor
-        sends only the first 6 bytes of its row). Values are clamped to the field ranges; a
-        non-finite value (temperature included) raises ValueError."""
-        if not math.isfinite(np.add.reduce(np.asarray(temp, dtype=float), axis=None)):
-            _refuse_nonfinite(np.asarray(temp, dtype=float)[None, :], ("temperature",), "reply")
-        b = self._buf
-        b[:, 0] = ids
-        pi = self.to_uint("p", p)
-        b[:, 1] = pi >> 8
-        b[:, 2] = pi & 0xFF
-        vi = self.to_uint("v", v)
-        ti = self.to_uint("t", t)
-        b[:, 3] = vi >> 4
-        b[:, 4] = ((vi & 0xF) << 4) | (ti >> 8)
-        b[:, 5] = ti & 0xFF
-        b[:, 6] = np.clip(np.rint(temp) + TEMP_OFFSET, 0, 255)
-        b[:, 7] = err
-        return b.tobytes()
+        sends only the first 6 bytes of its row), one compiled call. Values are clamped to the
+        field ranges; a non-finite value (temperature included) raises ValueError."""
+        self._ids64[:] = ids
+        self._err64[:] = err
+        P = (np.asarray(p, dtype=float), np.asarray(v, dtype=float), np.asarray(t, dtype=float),
+             np.asarray(temp, dtype=float))
+        k = mit_kernel.pack_replies(self._ids64, *P, self._err64, self._rlo, self._rhi, self._rfull, self._rspan,
+                                    float(TEMP_OFFSET), self._buf)
+        if k >= 0:
+            f, j = divmod(k, self.n)
+            if f == 3:
+                _refuse_nonfinite(P[3][None, :], ("temperature",), "reply")
+            _refuse_nonfinite(P[f][None, :], ("pvt"[f],), "encoder")
+        return self._buf.tobytes()
 
     def pack_joint_commands(self, q, dq, kp, kd, tau, direction, offset) -> np.ndarray:
         """:meth:`pack_commands` of joint-space values (motor = direction * (q - offset), direction

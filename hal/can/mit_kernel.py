@@ -65,3 +65,40 @@ def unpack_replies(raw, lo, full, span, p_out, v_out, t_out, temp_out, err_out, 
         t_out[j] = np.float32(ti) * span[2, j] / full[2, 0] + lo[2, j]
         temp_out[j] = float(r[6]) - temp_offset
         err_out[j] = r[7]
+
+
+@njit(cache=True)
+def pack_replies(ids, p, v, t, temp, err, lo, hi, full, span, temp_offset, out) -> int:
+    """Motor side, every motor's reply row (cubemars layout) into ``out`` (n, 8) uint8: ids, err
+    int64; p, v, t, temp float64 (p, v, t to float32, then as :func:`pack_commands`, clamped);
+    lo/hi/span (3, n), full (3, 1) float32 for p, v, t. Returns -1, or the first non-finite
+    value's index field * n + motor, fields in the order temperature (3), p (0), v (1), t (2):
+    nothing is packed then."""
+    n = p.shape[0]
+    for j in range(n):
+        if not np.isfinite(temp[j]):
+            return 3 * n + j
+    for f, x in enumerate((p, v, t)):
+        for j in range(n):
+            if not np.isfinite(x[j]):
+                return f * n + j
+    for j in range(n):
+        u = np.zeros(3, dtype=np.int64)
+        for f, x in enumerate((p, v, t)):
+            y = np.float32(x[j])
+            if y < lo[f, j]:
+                y = lo[f, j]
+            if y > hi[f, j]:
+                y = hi[f, j]
+            u[f] = np.int64((y - lo[f, j]) * full[f, 0] / span[f, j])
+        pi, vi, ti = u[0], u[1], u[2]
+        out[j, 0] = np.uint8(ids[j] & 0xFF)
+        out[j, 1] = np.uint8(pi >> 8)
+        out[j, 2] = np.uint8(pi & 0xFF)
+        out[j, 3] = np.uint8(vi >> 4)
+        out[j, 4] = np.uint8(((vi & 0xF) << 4) | (ti >> 8))
+        out[j, 5] = np.uint8(ti & 0xFF)
+        c = np.rint(temp[j]) + temp_offset
+        out[j, 6] = np.uint8(min(max(c, 0.0), 255.0))
+        out[j, 7] = np.uint8(err[j] & 0xFF)
+    return -1
