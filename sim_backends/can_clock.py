@@ -213,19 +213,25 @@ class RunLoops:
             self._send_due(now)
 
     def _send_due(self, now: float) -> None:
-        """Wall clock: every reply whose time has come, each command its own -- except where a
-        motor has several replies due at once (the emulator's process stalled: a real drive never
-        falls behind so): then it answers its newest command only and the older replies are
-        dropped (``stale_replies``), as the next reply overwrites a drive's transmit mailbox; a
-        host allows one reply late a cycle, not a burst of answers to commands long gone.
-        Enter/exit/zero frames are always answered."""
+        """Wall clock: every reply whose time has come, each command its own -- except where the
+        emulator's own process fell behind (a real drive never does): a reply more than a period
+        past its due time, or an older one of a motor with several due at once, is dropped
+        (``stale_replies``), as the next reply overwrites a drive's transmit mailbox; a host allows
+        a reply one cycle late, not answers to commands long gone. Enter/exit/zero frames are
+        always answered."""
         q = self._due
         cmds, specials = [], []
         self._reply_late[self._n_batches & 4095] = now - q[0][0]
         self._n_batches += 1
+        oldest = now - self.cfg.period_s
         while q and q[0][0] <= now:
-            _, j, special = q.popleft()
-            (specials if special else cmds).append(j)
+            due, j, special = q.popleft()
+            if special:
+                specials.append(j)
+            elif due >= oldest:
+                cmds.append(j)
+            else:
+                self.stale_replies += 1
         if specials:
             self._emit(specials)
         if len(cmds) > 1 and len(set(cmds)) < len(cmds):

@@ -26,8 +26,8 @@ Clocks (``clock``, see :mod:`footfall.sim_backends.emulator_process`):
   wall time on absolute deadlines whether or not commands came; every command frame (and every
   enter/exit/zero frame) is answered by its motor with a reply of its own ``reply_latency_s``
   after it came, with the state of the last cycle: 31 commands, 31 replies. Only where the
-  emulator's own process stalled, so that a motor has several replies due at once, does it
-  answer its newest command alone (the others counted, ``stale_replies``).
+  emulator's own process stalled does a reply go missing: one more than a period past its due
+  time, or an older one of a motor with several due at once (counted, ``stale_replies``).
 - ``"stepped"`` (lock-step): gather one full set of 12 commands (or time out with a partial set
   after ``gather_timeout_s``), run one cycle, send the sensor frames, then answer every
   commanded motor (replies last: the host has the cycle's sensor frames once it has its
@@ -174,7 +174,7 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         self.specials = 0
         self.replies = 0
         self.dropped_replies = 0
-        self.stale_replies = 0  # wall clock: older replies a motor dropped, several being due at once
+        self.stale_replies = 0  # wall clock: replies dropped, more than a period overdue or superseded
         self.partial_steps = 0
         self.free_steps = 0
         self.ignored = 0  # frames to a motor of the wrong length (also in rejected)
