@@ -2,16 +2,23 @@
 gather window, steps the physics) and the devices' own wall clock (a cycle every period on
 absolute deadlines, every motor frame answered after its reply latency).
 
-On the wall clock with buses that have a descriptor (udp_multicast, socketcan) the drives'
-frames are taken and answered by a *bus thread* of their own (``Emulator(bus_thread=True)``,
-the default), as each real drive has a processor beside the physics: a reply never waits for a
-physics step (0.1-0.6 ms of Python and pybullet) and a world that falls behind slows the world,
-not the wire. The bus thread takes the frames and sends the replies; the physics thread sends
-the sensor nodes' frames after each step; a lock guards the commands, the state the replies
-carry and the buses. The interpreter's
-switch interval drops to 0.1 ms in this process so that the bus thread gets the interpreter
-within a tenth of a millisecond of a frame (5 ms by default), and under SCHED_FIFO the bus
-thread runs one priority above the physics.
+On the wall clock one thread runs the devices' cycle and answers the frames between its parts
+(the physics step, the sensing: a reply waits for one part, ~0.1-0.2 ms, not for the cycle);
+a frame wakes it, it waits out the rest of its host's burst and takes it in one drain.
+
+``Emulator(bus_thread=True)`` (buses with a descriptor: udp_multicast, socketcan) gives the
+drives' frames a *bus thread* of their own instead, as each real drive has a processor beside
+the physics: a reply never waits for a physics step, however slow (a heavy world). The bus
+thread takes the frames and sends the replies; the physics thread sends the sensor nodes'
+frames after each step; a lock guards the commands, the state the replies carry and the buses.
+The interpreter's switch interval drops to 0.1 ms in this process so that the bus thread gets
+the interpreter within a tenth of a millisecond of a frame (5 ms by default), and under
+SCHED_FIFO the bus thread runs one priority above the physics. It costs more: the two threads
+hand the one interpreter over several times a cycle, and once the devices' CPU is saturated
+(the physics catching up with wall time) every hand-over waits, so a world that fell behind
+stays behind (Pegasus over can-udp here: 580-870 us of CPU a 1 ms cycle with the thread,
+tick late p99 up to 20 ms; 580-730 us and no emulator overrun in one thread:
+``tools/emu_load.py``, ``tools/rt_diag.py``).
 """
 from __future__ import annotations
 

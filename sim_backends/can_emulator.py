@@ -11,14 +11,11 @@ motor brakes (-``timeout_kd`` dq) until it is sent enter-motor-mode again, and a
 command with error 8 in the reply's error byte (``watchdog_trips`` counts the trips), so the
 host latches "command watchdog expired".
 
-The physics is anything implementing :class:`footfall.hal.interface.RobotInterface` whose
-``write()`` applies joint torques and advances one control period and whose ``read()`` returns a
-``SensorFrame`` (the pybullet robot is one). Each device cycle computes every motor's torque with
-its on-device law from its newest command, writes them to the physics as a JointCommand with
-kp = kd = 0 and tau_ff = the torques (one physics step), reads the new SensorFrame, then sends
-the IMU and load-cell frames. The IMU node sends one frame per cycle, round robin
-(``CanConfig.imu_schedule``); its angular rate and acceleration are the means over the cycles
-since the last frame of that kind, as a real IMU's decimation filter gives them.
+The physics is any :class:`footfall.hal.interface.RobotInterface` whose ``write()`` applies joint
+torques and advances one period and whose ``read()`` returns a ``SensorFrame`` (the pybullet
+robot is one). Each device cycle: every motor's torque from its on-device law and newest command
+to the physics (a JointCommand, kp = kd = 0, tau_ff = the torques: one physics step), the new
+SensorFrame read, the IMU and load-cell frames sent (:mod:`footfall.sim_backends.can_nodes`).
 
 Clocks (``clock``, see :mod:`footfall.sim_backends.emulator_process`):
 
@@ -35,9 +32,8 @@ Clocks (``clock``, see :mod:`footfall.sim_backends.emulator_process`):
   Same process (python-can ``virtual``): pass the emulator as the CanRobot's ``peer``;
   :meth:`Emulator.poll` runs the lock-step cycle after every send, whatever ``clock``.
 
-Own process (``udp_multicast``, ``socketcan``): :func:`emulate_main` (what ``footfall emulate``
-calls) or :func:`spawn_emulator`, both through the shared shell in
-:mod:`footfall.sim_backends.emulator_process`.
+Own process (``udp_multicast``, ``socketcan``): :func:`emulate_main` (``footfall emulate``) or
+:func:`spawn_emulator`, through the shell in :mod:`footfall.sim_backends.emulator_process`.
 """
 from __future__ import annotations
 
@@ -74,14 +70,15 @@ class Emulator(RunLoops, can_batch.BatchFrames):
                  ambient_c: float = 25.0, thermal_resistance: float = 1.5, thermal_capacity: float = 150.0,
                  temp_limit_c: float = 100.0, free_run: bool | None = None, clock: str | None = None,
                  reply_latency_s: float = DEFAULT_REPLY_LATENCY_S, max_catchup: int = DEFAULT_MAX_CATCHUP,
-                 hold_until_enabled: bool = True, hold_kp=None, hold_kd=None, bus_thread: bool = True):
+                 hold_until_enabled: bool = True, hold_kp=None, hold_kd=None, bus_thread: bool = False):
         """``clock``: ``"wall"`` (default) or ``"stepped"`` for :meth:`run_forever` (``free_run``
         is its older name: True wall, False stepped); :meth:`poll` is lock-step whatever it is.
         ``reply_latency_s``: on the wall clock, how long after a command frame its reply goes.
         ``hold_until_enabled`` (wall clock): each joint is held where it started (PD
         ``hold_kp``, ``hold_kd``, default the robot's stance gains) until its motor's first
         command after enter-motor-mode. ``bus_thread`` (wall clock, buses with a descriptor): frames
-        are taken and answered by a thread of their own, never behind a physics step (``can_clock``)."""
+        are taken and answered by a thread of their own, never behind a physics step; by default
+        one thread answers them between the parts of each cycle (``can_clock`` says why)."""
         cfg.validate()
         self.cfg = cfg
         self.physics = physics

@@ -137,13 +137,13 @@ class _SlowPhysics(IntegratorPhysics):
 
 
 def test_a_reply_never_waits_for_a_slow_physics_step():
-    """On the wall clock the drives' frames have a thread of their own (as each real drive has a
+    """With ``bus_thread`` the drives' frames have a thread of their own (as each real drive has a
     processor beside the physics): with a physics step of 8 ms a command sent every 1 ms is still
     answered after its latency plus a fraction of a millisecond, not when the step is over (the
     devices' loop alone: ~4 ms median, up to 8)."""
     chans = _channels()
     emu = spawn(can_devices, "pegasus", _SlowPhysics, start_method="fork", timeout=30.0, channels=chans,
-                interface="udp_multicast", clock="wall", cmd_timeout_s=0.5)
+                interface="udp_multicast", clock="wall", cmd_timeout_s=0.5, bus_thread=True)
     cfg = can_config("pegasus", interface="udp_multicast", channels=chans, udp_lean=False)
     bus = open_bus(cfg, 0)
     mid = int(cfg.motor_id[0])
@@ -188,20 +188,20 @@ def test_a_reply_never_waits_for_a_slow_physics_step():
 
 
 def test_a_failing_bus_thread_stops_the_devices_with_its_error():
-    """The drives' bus thread dies (here: its sensor frames raise): the devices stop and say why,
+    """The drives' bus thread dies (here: taking the frames raises): the devices stop and say why,
     instead of stepping a world whose motors no longer answer."""
     import threading
     from footfall.robots import load_robot
     chans = _channels()
     emu = can_devices(load_robot("pegasus"), IntegratorPhysics(inertia=0.05), channels=chans,
-                      interface="udp_multicast", clock="wall")
+                      interface="udp_multicast", clock="wall", bus_thread=True)
     stop = threading.Event()
     timer = threading.Timer(5.0, stop.set)  # a bound, should the error not come
     timer.start()
 
-    def broken():
+    def broken(*_):
         raise RuntimeError("bus gone")
-    emu._send_sensors = broken
+    emu._drain_wall = broken
     t0 = time.monotonic()
     try:
         with pytest.raises(RuntimeError, match="bus gone"):
