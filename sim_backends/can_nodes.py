@@ -42,6 +42,9 @@ class SensorNodes:
         self._state = np.zeros(3, dtype=np.int64)  # the schedule's index, the counter, frames of the sums
         self._sums = np.zeros((2, 3))  # gyro, accel sums since their last frames
         self._ns = np.zeros(2, dtype=np.int64)
+
+    def warm_up(self) -> None:
+        """Compile (or load) :meth:`pack`'s kernel now, not at the first cycle (state untouched)."""
         z3 = np.zeros(3)
         _pack_cycle(self._state.copy(), self._sched, self._imu_aid, self._sums.copy(), self._ns.copy(),
                     np.array([0.0, 0.0, 0.0, 1.0]), z3, z3, np.zeros(N_LEGS), np.zeros((1 + N_LEGS, 8), np.uint8))

@@ -38,8 +38,8 @@ def test_socketcan_round_trip_with_emulator_process():
     from footfall.hal.can.robot import CanRobot
     from footfall.sim_backends.can_emulator import IntegratorPhysics, spawn_emulator
 
-    proc, stop = spawn_emulator("pegasus", CHANNELS, "socketcan",
-                                physics_factory=lambda: IntegratorPhysics(), free_run=False)
+    proc, stop = spawn_emulator("pegasus", CHANNELS, "socketcan",  # the first process in the VM compiles
+                                physics_factory=lambda: IntegratorPhysics(), free_run=False, start_timeout_s=240.0)
     # generous deadlines: under qemu TCG (tools/vcan_vm.sh) the emulator process can stall for
     # hundreds of ms; this test is about the frames on a real kernel bus, not the latency
     cfg = can_config("pegasus", interface="socketcan", channels=CHANNELS, reply_timeout_s=0.2,

@@ -60,7 +60,7 @@ def _recv(bus, timeout=2.0):
 def _spawn(robot):
     from footfall.sim_backends.can_emulator import IntegratorPhysics, spawn_emulator
     return spawn_emulator(robot, CHANNELS, "socketcan", physics_factory=lambda: IntegratorPhysics(inertia=0.05),
-                          free_run=False, gather_timeout_s=0.05)
+                          free_run=False, gather_timeout_s=0.05, start_timeout_s=240.0)  # TCG compiles slowly
 
 
 def _stop(proc, stop):
