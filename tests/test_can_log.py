@@ -51,3 +51,18 @@ def test_can_log_reads_back_with_direction_and_one_time_order(tmp_path, suffix, 
         assert {str(m.channel) for m in msgs} == set(cfg.channels)
     else:  # numbered channels in ASC and BLF: the bus index
         assert {int(m.channel) for m in msgs} == {0, 1, 2, 3}
+
+
+def test_udp_buses_sharing_a_group_are_told_apart_by_port():
+    """The four Pegasus buses share one udp_multicast group: logs, stats and errors name each by
+    group and port (``CanConfig.bus_name``), not the group alone."""
+    cfg = can_config("pegasus", interface="udp_multicast")
+    lim = JointLimits(q_min=np.full(12, -3.0), q_max=np.full(12, 3.0), tau_max=np.full(12, 60.0),
+                      dq_max=np.full(12, 20.0))
+    rob = CanRobot(cfg, lim)
+    try:
+        names = [bs.channel for bs in rob.bus.buses]
+        assert names == [cfg.bus_name(b) for b in range(4)] and len(set(names)) == 4, names
+        assert all(":" in n for n in names)
+    finally:
+        rob.close()

@@ -64,7 +64,7 @@ class BusManager(WireFaults):
         self._tables = np.full((cfg.n_buses, 3, 0x800), -1, dtype=np.int64)
         self._cnt = np.zeros((cfg.n_buses, rx_kernel.N_COUNTS), dtype=np.int64)
         self._echo = np.asarray(echo, dtype=np.uint8)
-        self.buses = [BusState(b, cfg.channels[b], buses[b], cfg.joints_on_bus(b), echo[b], self._cnt[b],
+        self.buses = [BusState(b, cfg.bus_name(b), buses[b], cfg.joints_on_bus(b), echo[b], self._cnt[b],
                                self._tables[b]) for b in range(cfg.n_buses)]
         self._flush = [bs.bus.flush for bs in self.buses if bs.send != bs.bus.send]
         # file descriptors to select on: only for interfaces whose recv reads the socket itself
