@@ -16,7 +16,6 @@ import numpy as np
 from numba import njit
 
 from footfall.hal.can.udp_wire import AID, DATA_AT, DLC, EXT, FAST, FOREIGN, OWN, SLOT, VERDICT
-from footfall.sim_backends.can_nodes import SensorNodes
 
 # take()'s entries: a command (taken), the three special frames, a row for the general path
 COMMAND, ENTER, EXIT, ZERO, GENERAL_ROW = 0, 1, 2, 3, 4
@@ -108,7 +107,6 @@ class BatchBuses:
         self.sens_data = np.zeros((16, 8), dtype=np.uint8)
         self.sens_sel = np.arange(16, dtype=np.int64)
         warm_up()
-        SensorNodes(cfg).warm_up()  # the batch path's sensor frames (SensorNodes.pack): compiled now
 
 
 class BatchFrames:

@@ -21,27 +21,22 @@ class SensorNodes:
 
     def __init__(self, cfg: CanConfig):
         self.cfg = cfg
-        self._imu_msgs = {k: frame(arbitration_id=aid, data=bytearray(nodes.IMU_DLC), is_extended_id=False)
-                          for k, aid in cfg.imu_ids().items()}
+        self._imu_msgs = {aid: frame(arbitration_id=aid, data=bytearray(nodes.IMU_DLC), is_extended_id=False)
+                          for aid in cfg.imu_ids().values()}
         self._lc_msgs = [frame(arbitration_id=cfg.loadcell_id(leg), data=bytearray(nodes.LOADCELL_DLC),
                                is_extended_id=False) for leg in range(N_LEGS)]
-        self._imu_k = 0
-        self._gyro_sum, self._accel_sum = np.zeros(3), np.zeros(3)
-        self._gyro_n = self._accel_n = 0
-        self._counter = 0
-
-        # the compiled path (``pack``): every cycle's frames into rows; the ids and buses are fixed
-        sched = [nodes.IMU_KINDS[k] for k in cfg.imu_schedule]
-        self._sched = np.array(sched, dtype=np.int64)
-        ids = cfg.imu_ids()
-        by_kind = {nodes.IMU_KINDS[k]: aid for k, aid in ids.items()}
+        # every cycle's frames as rows (``pack``); the ids and buses are fixed but the IMU's
+        self._sched = np.array([nodes.IMU_KINDS[k] for k in cfg.imu_schedule], dtype=np.int64)
+        by_kind = {nodes.IMU_KINDS[k]: aid for k, aid in cfg.imu_ids().items()}
         self._imu_aid = np.array([by_kind.get(k, -1) for k in range(3)], dtype=np.int64)
         self.bus = np.array([cfg.imu_bus] + [int(b) for b in cfg.loadcell_bus], dtype=np.int64)
         self.aid = np.array([0] + [cfg.loadcell_id(leg) for leg in range(N_LEGS)], dtype=np.int64)
         self.lens = np.array([nodes.IMU_DLC] + [nodes.LOADCELL_DLC] * N_LEGS, dtype=np.int64)
-        self._state = np.zeros(3, dtype=np.int64)  # the schedule's index, the counter, frames of the sums
+        self._state = np.zeros(2, dtype=np.int64)  # the schedule's index, the rolling counter
         self._sums = np.zeros((2, 3))  # gyro, accel sums since their last frames
         self._ns = np.zeros(2, dtype=np.int64)
+        self._data = np.zeros((1 + N_LEGS, 8), dtype=np.uint8)
+        self.warm_up()
 
     def warm_up(self) -> None:
         """Compile (or load) :meth:`pack`'s kernel now, not at the first cycle (state untouched)."""
@@ -50,10 +45,10 @@ class SensorNodes:
                     np.array([0.0, 0.0, 0.0, 1.0]), z3, z3, np.zeros(N_LEGS), np.zeros((1 + N_LEGS, 8), np.uint8))
 
     def pack(self, f: SensorFrame, data: np.ndarray) -> int:
-        """One cycle's frames as :meth:`frames` makes them, in one compiled call: payloads into
-        ``data`` rows (IMU first, then the legs' load cells), their buses, ids and lengths in
-        ``bus``, ``aid`` (row 0 set here: this cycle's IMU frame) and ``lens``. Returns the number
-        of frames. Do not mix with :meth:`frames` on one instance (each keeps its own state)."""
+        """One cycle's frames from the sensor frame ``f`` in one compiled call (hal/can/nodes.py's
+        layouts): payloads into ``data`` rows (IMU first, then the legs' load cells), their buses,
+        ids and lengths in ``bus``, ``aid`` (row 0 set here: this cycle's IMU frame) and ``lens``.
+        Returns the number of frames."""
         imu = f.imu
         self.aid[0] = _pack_cycle(self._state, self._sched, self._imu_aid, self._sums, self._ns,
                                   imu.orientation, imu.angular_velocity, imu.linear_acceleration,
@@ -66,33 +61,16 @@ class SensorNodes:
             send[b](m)
 
     def frames(self, f: SensorFrame):
-        """One cycle's frames from the sensor frame ``f``: (bus, frame) pairs, the frames reused."""
-        cfg = self.cfg
-        c = self._counter = (self._counter + 1) & 0xFF
-        sched = cfg.imu_schedule
-        kind = sched[self._imu_k % len(sched)]
-        self._imu_k += 1
-        m = self._imu_msgs[kind]
-        self._gyro_sum += f.imu.angular_velocity
-        self._accel_sum += f.imu.linear_acceleration
-        self._gyro_n += 1
-        self._accel_n += 1
-        if kind == "quat":
-            m.data[:] = nodes.pack_quat(f.imu.orientation)
-        elif kind == "gyro":
-            m.data[:] = nodes.pack_gyro(self._gyro_sum / self._gyro_n, c)
-            self._gyro_sum[:] = 0.0
-            self._gyro_n = 0
-        else:
-            m.data[:] = nodes.pack_accel(self._accel_sum / self._accel_n, c)
-            self._accel_sum[:] = 0.0
-            self._accel_n = 0
-        yield cfg.imu_bus, m
-        vals = f.load_cells.values
+        """One cycle's frames (:meth:`pack`) as (bus, frame) pairs, the frames reused."""
+        data = self._data
+        self.pack(f, data)
+        m = self._imu_msgs[int(self.aid[0])]
+        m.data[:] = data[0, :nodes.IMU_DLC].tobytes()
+        yield int(self.bus[0]), m
         for leg in range(N_LEGS):
             m = self._lc_msgs[leg]
-            m.data[:] = nodes.pack_force(float(vals[leg]), c)
-            yield int(cfg.loadcell_bus[leg]), m
+            m.data[:] = data[1 + leg, :nodes.LOADCELL_DLC].tobytes()
+            yield int(self.bus[1 + leg]), m
 
 
 @njit(cache=True)
@@ -114,7 +92,7 @@ def _put16(row, at: int, v: int) -> None:
 
 @njit(cache=True)
 def _pack_cycle(state, sched, imu_aid, sums, ns, quat, gyro, accel, loads, data) -> int:
-    """:meth:`SensorNodes.frames`'s arithmetic (hal/can/nodes.py's packers) for one cycle; returns
+    """One cycle of the sensor nodes (hal/can/nodes.py's packers, the IMU's decimation); returns
     the IMU frame's id. ``state``: schedule index, counter."""
     c = (state[1] + 1) & 0xFF
     state[1] = c

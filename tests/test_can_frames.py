@@ -222,13 +222,44 @@ def test_vectorized_decoder_matches_reference_bit_for_bit():
                 assert (temp[j], err[j]) == (tempr, errr)
 
 
+class _ReferenceNodes:
+    """The sensor nodes spelled out with hal/can/nodes.py's scalar packers: each cycle one IMU
+    frame by the schedule (a rate as the mean since its last frame), every load cell's force."""
+
+    def __init__(self, cfg):
+        self.cfg, self.k, self.c = cfg, 0, 0
+        self.sums, self.n = {"gyro": np.zeros(3), "accel": np.zeros(3)}, {"gyro": 0, "accel": 0}
+
+    def frames(self, f):
+        cfg = self.cfg
+        self.c = (self.c + 1) & 0xFF
+        kind = cfg.imu_schedule[self.k % len(cfg.imu_schedule)]
+        self.k += 1
+        for q, v in (("gyro", f.imu.angular_velocity), ("accel", f.imu.linear_acceleration)):
+            self.sums[q] += v
+            self.n[q] += 1
+        if kind == "quat":
+            data = nodes.pack_quat(f.imu.orientation)
+        else:
+            mean = self.sums[kind] / self.n[kind]
+            data = (nodes.pack_gyro if kind == "gyro" else nodes.pack_accel)(mean, self.c)
+            self.sums[kind][:] = 0.0
+            self.n[kind] = 0
+        out = [(cfg.imu_bus, cfg.imu_ids()[kind], data)]
+        for leg in range(4):
+            out.append((int(cfg.loadcell_bus[leg]), cfg.loadcell_id(leg),
+                        nodes.pack_force(float(f.load_cells.values[leg]), self.c)))
+        return out
+
+
 def test_compiled_sensor_node_frames_match_the_python_packers():
-    """The emulator's lean path packs a cycle's IMU and load-cell frames in one compiled call:
-    the same frames (bus, id, payload) as SensorNodes.frames, saturation and decimation included."""
+    """The emulator packs a cycle's IMU and load-cell frames in one compiled call: the frames
+    (bus, id, payload) the scalar packers give, saturation and decimation included, whether
+    taken as rows (the lean udp path) or as can.Message frames (every other bus)."""
     from footfall.hal.types import ImuSample, JointStates, LoadCellSample, SensorFrame
     from footfall.sim_backends.can_nodes import SensorNodes
     cfg = can_config("pegasus")
-    a, b = SensorNodes(cfg), SensorNodes(cfg)
+    ref, rows, msgs = _ReferenceNodes(cfg), SensorNodes(cfg), SensorNodes(cfg)
     rng = np.random.default_rng(3)
     data = np.zeros((16, 8), np.uint8)
     for k in range(600):
@@ -238,6 +269,7 @@ def test_compiled_sensor_node_frames_match_the_python_packers():
         f = SensorFrame(k, JointStates(np.zeros(12), np.zeros(12), np.zeros(12), stamp_ns=k),
                         ImuSample(q, rng.normal(size=3) * big / 100, rng.normal(size=3) * big / 10, k),
                         LoadCellSample(rng.normal(size=4) * big, "foot_force", k))
-        ref = [(bus, m.arbitration_id, bytes(m.data)) for bus, m in a.frames(f)]
-        n = b.pack(f, data)
-        assert ref == [(int(b.bus[i]), int(b.aid[i]), bytes(data[i, :b.lens[i]])) for i in range(n)], k
+        want = ref.frames(f)
+        n = rows.pack(f, data)
+        assert want == [(int(rows.bus[i]), int(rows.aid[i]), bytes(data[i, :rows.lens[i]])) for i in range(n)], k
+        assert want == [(bus, m.arbitration_id, bytes(m.data)) for bus, m in msgs.frames(f)], k

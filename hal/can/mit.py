@@ -277,10 +277,8 @@ class Ranges:
         k = mit_kernel.pack_replies(self._ids64, *P, self._err64, self._rlo, self._rhi, self._rfull, self._rspan,
                                     float(TEMP_OFFSET), self._buf)
         if k >= 0:
-            f, j = divmod(k, self.n)
-            if f == 3:
-                _refuse_nonfinite(P[3][None, :], ("temperature",), "reply")
-            _refuse_nonfinite(P[f][None, :], ("pvt"[f],), "encoder")
+            f = k // self.n
+            _refuse_nonfinite(P[f][None, :], (("p", "v", "t", "temperature")[f],), "reply" if f == 3 else "encoder")
         return self._buf.tobytes()
 
     def pack_joint_commands(self, q, dq, kp, kd, tau, direction, offset) -> np.ndarray:

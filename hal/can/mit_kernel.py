@@ -13,6 +13,16 @@ SHIFTS = (48, 36, 24, 12, 0)  # p 16 bits, v, kp, kd, t 12 bits each: one big-en
 
 
 @njit(cache=True)
+def _encode(x, lo, hi, full, span) -> int:
+    """One float32 field: clamped to [lo, hi], then (x - lo) * full / span, truncated."""
+    if x < lo:
+        x = lo
+    if x > hi:
+        x = hi
+    return np.int64((x - lo) * full / span)
+
+
+@njit(cache=True)
 def pack_commands(X, lo, hi, full, span, out) -> int:
     """X: (5, n) float32 field values (p, v, kp, kd, t rows); out: n * 8 bytes. Returns -1, or
     the flat index (field * n + motor) of the first non-finite value (nothing packed then)."""
@@ -24,13 +34,7 @@ def pack_commands(X, lo, hi, full, span, out) -> int:
     for j in range(n):
         w = np.uint64(0)
         for f in range(5):
-            x = X[f, j]
-            if x < lo[f, j]:
-                x = lo[f, j]
-            if x > hi[f, j]:
-                x = hi[f, j]
-            x = (x - lo[f, j]) * full[f, 0] / span[f, j]
-            w |= np.uint64(x) << np.uint64(SHIFTS[f])
+            w |= np.uint64(_encode(X[f, j], lo[f, j], hi[f, j], full[f, 0], span[f, j])) << np.uint64(SHIFTS[f])
         for b in range(8):
             out[8 * j + b] = np.uint8((w >> np.uint64(56 - 8 * b)) & np.uint64(0xFF))
     return -1
@@ -83,15 +87,9 @@ def pack_replies(ids, p, v, t, temp, err, lo, hi, full, span, temp_offset, out) 
             if not np.isfinite(x[j]):
                 return f * n + j
     for j in range(n):
-        u = np.zeros(3, dtype=np.int64)
-        for f, x in enumerate((p, v, t)):
-            y = np.float32(x[j])
-            if y < lo[f, j]:
-                y = lo[f, j]
-            if y > hi[f, j]:
-                y = hi[f, j]
-            u[f] = np.int64((y - lo[f, j]) * full[f, 0] / span[f, j])
-        pi, vi, ti = u[0], u[1], u[2]
+        pi = _encode(np.float32(p[j]), lo[0, j], hi[0, j], full[0, 0], span[0, j])
+        vi = _encode(np.float32(v[j]), lo[1, j], hi[1, j], full[1, 0], span[1, j])
+        ti = _encode(np.float32(t[j]), lo[2, j], hi[2, j], full[2, 0], span[2, j])
         out[j, 0] = np.uint8(ids[j] & 0xFF)
         out[j, 1] = np.uint8(pi >> 8)
         out[j, 2] = np.uint8(pi & 0xFF)
