@@ -6,7 +6,9 @@ robot's clock; the summary gives both: ``start_wall_ns`` / ``start_utc`` and ``r
 (log times on the robot's clock alone) read with ``start_wall_ns`` 0.
 
 Each channel's message encoding (protobuf or JSON) and its messages' bytes before compression
-are listed, the file's size per minute of log time in the first line.
+are listed, the file's size per minute of log time in the first line. A channel of record
+batches (a protobuf log's 1 kHz records, ``footfall.hal.log.batch``) is listed by its records:
+their schema, count and rate, and the batches that carry them.
 
 Reads the file sequentially (``footfall.hal.log.reader.iter_messages``, through the ``mcap``
 library), so a file cut short by a killed run is read up to its last complete chunk; a file that
@@ -68,19 +70,22 @@ def info(path, strict: bool = False) -> dict:
     n = 0
     for c, t, data in iter_messages(path, status=st):
         d = chans.get(c.id)
-        if d is None:
-            d = chans[c.id] = {"topic": c.topic, "schema": c.schema_name, "schema_encoding": c.schema_encoding,
-                               "message_encoding": c.message_encoding, "count": 0, "bytes": 0,
-                               "first_ns": t, "last_ns": t}
-        d["count"] += 1
+        if d is None:  # (a batched channel: its records' schema, counted by record)
+            d = chans[c.id] = {"topic": c.topic, "schema": c.record_name, "schema_encoding": c.schema_encoding,
+                               "message_encoding": c.message_encoding, "batched": c.batched, "count": 0,
+                               "messages": 0, "bytes": 0, "first_ns": t, "last_ns": t}
+        times = c.log_times(t, data) if c.batched else (t,)
+        d["count"] += len(times)
+        d["messages"] += 1
         d["bytes"] += len(data)
-        if t < d["first_ns"]:
-            d["first_ns"] = t
-        if t > d["last_ns"]:
-            d["last_ns"] = t
+        lo, hi = min(times), max(times)
+        if lo < d["first_ns"]:
+            d["first_ns"] = lo
+        if hi > d["last_ns"]:
+            d["last_ns"] = hi
         n += 1
-        t_min = t if t_min is None or t < t_min else t_min
-        t_max = t if t_max is None or t > t_max else t_max
+        t_min = lo if t_min is None or lo < t_min else t_min
+        t_max = hi if t_max is None or hi > t_max else t_max
     if strict and st.truncated:
         raise LogError(f"{path}: {st.note}")
     duration = 0.0 if t_min is None else (t_max - t_min) * 1e-9
@@ -93,14 +98,16 @@ def info(path, strict: bool = False) -> dict:
             "complete": st.complete, "truncated": st.truncated, "note": st.note,
             "library": st.library, "profile": st.profile, "metadata": st.metadata,
             "recovered": st.recovered() if st.truncated else None,
-            "chunks": st.chunks, "messages": n, "start_ns": t_min, "end_ns": t_max,
+            "chunks": st.chunks, "messages": n, "records": sum(d["count"] for d in channels), "start_ns": t_min, "end_ns": t_max,
             "duration_s": duration, **_clock(_start_wall_ns(st.metadata), t_min, t_max), "channels": channels}
 
 
 def format_info(d: dict) -> str:
     per_min = (f" ({d['size_bytes'] / 1e6 / d['duration_s'] * 60:.1f} MB per minute)"
                if d["duration_s"] > 0 else "")
-    lines = [f"{d['path']}: {d['size_bytes']} bytes, {d['chunks']} chunks, {d['messages']} messages, "
+    recs = d.get("records", d["messages"])
+    lines = [f"{d['path']}: {d['size_bytes']} bytes, {d['chunks']} chunks, {d['messages']} messages"
+             + (f" ({recs} records)" if recs != d["messages"] else "") + ", "
              f"{d['duration_s']:.3f} s{per_min}" + ("" if d["complete"] else "  [TRUNCATED]")]
     if d.get("library"):
         lines.append(f"written by {d['library']}")
@@ -118,7 +125,8 @@ def format_info(d: dict) -> str:
     lines.append(f"{'topic':<{w}}  {'schema':<{sw}}  {'count':>8}  {'rate Hz':>9}  {'encoding':<8}  {'MB raw':>7}")
     for c in d["channels"]:
         lines.append(f"{c['topic']:<{w}}  {c['schema']:<{sw}}  {c['count']:>8}  {c['rate_hz']:>9.1f}  "
-                     f"{c['message_encoding']:<8}  {c['bytes'] / 1e6:>7.2f}")
+                     f"{c['message_encoding']:<8}  {c['bytes'] / 1e6:>7.2f}"
+                     + (f"  in {c['messages']} batches" if c.get("batched") else ""))
     if d["truncated"]:
         lines.append(f"warning: {d['note']}")
         lines.append(f"warning: {d['recovered']} (footfall log recover {d['path']} OUT.mcap: a complete copy)")

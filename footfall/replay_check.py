@@ -51,21 +51,22 @@ def recorded_outputs(path, channels=("command", "estimate"), start_ns=None, end_
     rows: dict[str, list] = {}
     stamps: dict[str, list] = {}
     precision: dict[str, tuple] = {}
-    for c, _t, data in iter_messages(path, topics):
-        rec = BY_SCHEMA.get(c.schema_name)
-        m = c.decode(data) if rec is None else rec.decode(c.decode(data))
+    for c, t, data in iter_messages(path, topics):
+        rec = BY_SCHEMA.get(c.record_name)
         ch = topics[c.topic]
         reduced = rec is not None and (rec.f32 or rec.gridded) and c.message_encoding == "protobuf"
         on_grid = c.metadata.get(PRECISION_KEY) == PRECISION_GRID
-        s = m["stamp_ns"]
-        if (start_ns is not None and s < start_ns) or (end_ns is not None and s > end_ns):
-            continue
-        for f in (COMMAND_FIELDS if ch == "command" else STATE_FIELDS):
-            if f in m:
-                rows.setdefault(f"{ch}.{f}", []).append(m[f])
-                stamps.setdefault(f"{ch}.{f}", []).append(s)
-                if reduced:
-                    precision[f"{ch}.{f}"] = (rec, f, on_grid)
+        for _t, raw in c.samples(t, data):
+            m = raw if rec is None else rec.decode(raw)
+            s = m["stamp_ns"]
+            if (start_ns is not None and s < start_ns) or (end_ns is not None and s > end_ns):
+                continue
+            for f in (COMMAND_FIELDS if ch == "command" else STATE_FIELDS):
+                if f in m:
+                    rows.setdefault(f"{ch}.{f}", []).append(m[f])
+                    stamps.setdefault(f"{ch}.{f}", []).append(s)
+                    if reduced:
+                        precision[f"{ch}.{f}"] = (rec, f, on_grid)
     out = Outputs()
     out.precision = precision
     for k, v in rows.items():

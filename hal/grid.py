@@ -15,6 +15,8 @@ the frame grid).
   noise 1.1e-3 rad/s a sample -- so the controller sees the same robot, and a log holds the
   frames exactly in few bits: a replay of it stays bit-exact. A replay's frames, already from a
   log, are handed on as logged.
+- **Display grids.** The Foxglove views of a protobuf log (the base's and the links' transforms
+  and poses) are coarser still: they are for the eye (``VIEW_*``).
 - **Output grids.** The controller's and estimator's numbers go into a protobuf log on their
   fields' grids (``grid=`` in ``footfall.hal.log.records``), a display precision; ``footfall
   replay --check`` rounds a replay's outputs alike before it compares, so a bit-exact replay
@@ -42,6 +44,13 @@ GAIN = 2.0 ** -10  # PD gains
 FRACTION = 2.0 ** -16  # a phase in [0, 1]
 MICROSECONDS = 2.0 ** -2  # a tick's time
 COVARIANCE_BITS = 8  # a variance keeps 8 significant bits (relative 0.4 %)
+
+# --------------------------------------------------------------------------- display grids
+# the Foxglove views a protobuf log adds beside its records (``footfall.recorder.views``: the
+# base's transform and pose, every link's transform): what a 3D panel or a plot shows, not what
+# footfall's tools read (they read the records, on the grids above)
+VIEW_LENGTH = 2.0 ** -12  # m (0.24 mm)
+VIEW_ORIENTATION = 2.0 ** -12  # a quaternion's components (~0.03 degrees)
 
 
 def snap(x, step: float):

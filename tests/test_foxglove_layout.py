@@ -53,6 +53,7 @@ def log_messages(tmp_path_factory):
             encodings.add(channel.message_encoding)
             if channel.topic not in first:
                 first[channel.topic] = decode(schema, channel, message)
+                first[channel.topic]["__schema__"] = schema.name
     assert "protobuf" in encodings
     return first
 
@@ -64,6 +65,8 @@ def test_the_layout_reads_what_a_log_has(log_messages):
         if topic in scripts or topic in LIDAR_ONLY:
             continue
         assert topic in log_messages, f"the layout reads {topic}, which a footfall log does not have"
+        # a batch of 1 kHz records is footfall's own compact form: Foxglove reads the views instead
+        assert log_messages[topic]["__schema__"] != "footfall.RecordBatch", topic
         if field:
             value = _field(log_messages[topic], field)
             assert isinstance(value, (int, float)), (topic, field, value)

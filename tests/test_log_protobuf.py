@@ -12,7 +12,7 @@ from mcap.reader import make_reader
 from footfall.hal import grid
 from footfall.hal.log import records
 from footfall.hal.log.proto import proto_able, record_file
-from log_decode import decode
+from log_decode import batch_records, batch_rows, decode
 from test_log_recorder import OFFICIAL, read_all, strict, validate, write_log
 
 JSON_ONLY = {"footfall.Event", "footfall.Plan", "std_msgs/String"}
@@ -112,7 +112,8 @@ def test_foxglove_messages_decode_with_the_official_classes_and_equal_the_json_l
     """The equivalent of the JSON logs' strict check: each ``foxglove.*`` protobuf message, decoded
     with ``foxglove-schemas-protobuf``'s own class, is valid against Foxglove's official JSON
     schema (unknown fields forbidden) and equals the JSON log's message of the same data (to
-    half a step of the output grids: the views follow the states as the log keeps them)."""
+    half a step of the display grids and of the output grids: the views follow the states as the
+    log keeps them, on the display grids)."""
     pb, js = read_all(both["protobuf"]), read_all(both["json"])
     n = 0
     for topic, rows in pb.items():
@@ -123,7 +124,8 @@ def test_foxglove_messages_decode_with_the_official_classes_and_equal_the_json_l
             d = decode(sc, ch, m, official=True)
             assert d == decode(sc, ch, m)  # the file's own descriptors say the same
             validate(d, strict(OFFICIAL[sc.name]))
-            _close(decode(_s2, _c2, m2), d, rel=1e-6, path=topic, abs_=max(grid.LENGTH, grid.ORIENTATION) / 2)
+            _close(decode(_s2, _c2, m2), d, rel=1e-6, path=topic,
+                   abs_=(max(grid.VIEW_LENGTH, grid.VIEW_ORIENTATION) + max(grid.LENGTH, grid.ORIENTATION)) / 2)
             n += 1
     assert n > 1000
 
@@ -141,19 +143,25 @@ def test_footfall_records_equal_the_json_log(both):
     """Frames, scans and arrays exactly (float64); commands, states, references and timings
     exactly as the JSON log's numbers put on their grids and rounded to float32."""
     pb, js = read_all(both["protobuf"]), read_all(both["json"])
+    batched = 0
     for topic, rows in pb.items():
-        rec = records.BY_SCHEMA.get(rows[0][0].name)
+        sc0, ch0, _m0 = rows[0]
+        rec = records.BY_SCHEMA.get(ch0.metadata.get("footfall.batch_of", sc0.name))
         if rec is None:
             continue
-        assert len(rows) == len(js[topic]), topic
-        for (sc, ch, m), (s2, c2, m2) in zip(rows, js[topic]):
-            d = decode(sc, ch, m)
-            if ch.message_encoding == "protobuf":
-                d = _rows(d, rec)
+        if sc0.name == "footfall.RecordBatch":  # a batch's records, each as its message would be
+            got = [d for sc, ch, m in rows for _t, d in batch_records(sc, m)]
+            batched += 1
+        else:
+            got = [_rows(decode(sc, ch, m), rec) if ch.message_encoding == "protobuf" else decode(sc, ch, m)
+                   for sc, ch, m in rows]
+        assert len(got) == len(js[topic]), topic
+        for d, (s2, c2, m2) in zip(got, js[topic]):
             want = decode(s2, c2, m2)
             if rec.f32 or rec.gridded:
                 want = _at_file_precision(rec, _numbers(want))
             _close(want, d, rel=0.0, path=topic)
+    assert batched >= 4  # frames, commands, states, references
 
 
 def test_the_readers_see_the_same_values_in_both(both):
@@ -205,4 +213,9 @@ def test_foxglove_s_typescript_readers_decode_every_protobuf_message(both):
     assert tf["child_frame_id"] == first["/tf"]["child_frame_id"]
     assert tf["translation"] == pytest.approx(first["/tf"]["translation"])
     assert int(tf["timestamp"]["seconds"]) == first["/tf"]["timestamp"]["sec"]
-    assert cmd["tau_total"] == pytest.approx(first["/control/command"]["tau_total"], rel=1e-7)
+    # a batch of commands: its columns, decoded here from the bytes protobufjs gave, hold the commands
+    import base64
+    assert cmd["record"] == "footfall.JointCommand" and int(cmd["count"]) >= 1
+    rows = batch_rows(cmd["record"], cmd["count"], cmd["width"], cmd["names"], base64.b64decode(cmd["header"]),
+                      base64.b64decode(cmd["payload"]))
+    assert rows[0][1]["tau_total"] == pytest.approx(first["/control/command"]["tau_total"], rel=1e-7)

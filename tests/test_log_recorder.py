@@ -14,7 +14,7 @@ from mcap.reader import make_reader
 from footfall.hal.types import (BodyPose, HeightMap, ImuSample, JointCommand, JointStates, LidarScan,
                                 LoadCellSample, Plan, Reference, RobotState, SensorFrame, State)
 from footfall.recorder import SCHEMAS, Recorder
-from log_decode import decode
+from log_decode import decode, records
 
 _VALIDATORS: dict = {}
 
@@ -384,10 +384,12 @@ def test_one_clock_unix_time_for_every_channel(tmp_path):
         spans: dict[str, list] = {}
         for sc, ch, m in r.iter_messages(log_time_order=False):
             assert m.log_time == m.publish_time
-            spans.setdefault(ch.topic, []).append(m.log_time)
+            times = [t for t, _d in records(sc, ch, m)]  # (a batch: its first record's log time, then each's)
+            assert times[0] == m.log_time
+            spans.setdefault(ch.topic, []).extend(times)
             if ch.topic == "/hal/frame":
-                first = m.log_time if first is None else first
-                last = m.log_time
+                first = times[0] if first is None else first
+                last = times[-1]
             if ch.topic == "/tf":
                 ts = decode(sc, ch, m)["timestamp"]  # (a protobuf log: the default)
                 assert ts["sec"] * 1_000_000_000 + ts["nsec"] == m.log_time  # foxglove stamps: Unix time too

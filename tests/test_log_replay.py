@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from log_decode import decode
+from log_decode import decode, records
 from mcap.reader import make_reader
 
 sys.path.insert(0, os.path.dirname(__file__))
@@ -157,7 +157,8 @@ def test_bad_files_give_log_error(tmp_path, log_path, capsys):
 def test_info_counts_and_rates(log_path):
     d = info(log_path)
     ch = {c["topic"]: c for c in d["channels"]}
-    assert d["complete"] and d["messages"] == sum(c["count"] for c in d["channels"])
+    assert d["complete"] and d["messages"] == sum(c["messages"] for c in d["channels"])
+    assert d["records"] == sum(c["count"] for c in d["channels"]) >= d["messages"]  # (protobuf: 1 kHz records in batches)
     assert ch["/hal/frame"]["count"] == 1000 and ch["/hal/frame"]["rate_hz"] == pytest.approx(1000.0)
     assert ch["/tf"]["schema"] == "foxglove.FrameTransform"
     assert d["duration_s"] == pytest.approx(0.999)
@@ -248,8 +249,8 @@ def test_plots_data_equal_the_log(log_path, tmp_path):
     with open(log_path, "rb") as f:
         for sc, ch, m in make_reader(f).iter_messages(topics=["/control/command", "/state/estimate",
                                                               "/state/truth", "/timing"]):
-            d = decode(sc, ch, m)
-            {"/control/command": cmd, "/state/estimate": est, "/state/truth": tru, "/timing": tim}[ch.topic].append(d)
+            for _t, d in records(sc, ch, m):  # (1 kHz records come in batches)
+                {"/control/command": cmd, "/state/estimate": est, "/state/truth": tru, "/timing": tim}[ch.topic].append(d)
     t0 = cmd[0]["stamp_ns"]
     k = files.data["knee_torque"]
     assert k["joint"] == 2
@@ -280,9 +281,11 @@ def test_bench_smoke():
     r = run_bench(seconds=0.4, work_us=100.0)
     assert r["with"]["n"] == r["without"]["n"] >= 300 and r["dropped"] == 0
     n = r["with"]["n"]
-    # per tick: frame, command, estimate, reference, timing, /tf, /pose/estimate; at 250 Hz the
-    # truth (state, /tf, pose), both robots' links and the joint states; contacts at 50 Hz
-    assert 8.4 * n <= r["messages"] <= 8.7 * n + 8, (n, r["messages"])
+    # per tick: timing, /tf, /pose/estimate, and a 25th of a batch of each of frame, command,
+    # estimate, reference; at 250 Hz the truth (a 25th of its batch, /tf, pose), both robots'
+    # links and the joint states; contacts at 50 Hz (and the batches cut when a chunk closes)
+    assert 4.4 * n <= r["messages"] <= 4.6 * n + 40, (n, r["messages"])
+    assert r["records"] >= 5.25 * n
     assert r["mb_per_min"] > 0 and "p99" in format_bench(r) and "MB per minute" in format_bench(r)
 
 

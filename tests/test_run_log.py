@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 import pytest
-from log_decode import decode
+from log_decode import decode, records
 
 
 def footfall(*args, timeout=600):
@@ -42,7 +42,8 @@ def test_log_opens_with_mcaps_reader_and_has_full_rate_channels(run_log):
     counts = {}
     with open(run_log, "rb") as f:
         for schema, channel, message in make_reader(f).iter_messages():
-            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            n_rec = len(records(schema, channel, message))  # (a batch of 1 kHz records counts each)
+            counts[channel.topic] = counts.get(channel.topic, 0) + n_rec
             if channel.topic in ("/tf", "/planning/footholds"):
                 decode(schema, channel, message, official=True)
                 assert schema.encoding == "protobuf" and schema.name.startswith("foxglove.")
@@ -66,8 +67,9 @@ def test_the_same_run_in_both_encodings(run_log, json_log):
     exactly, the outputs as the JSON log's on their grids in float32), smaller."""
     from footfall.hal.log.reader import decoded
     from footfall.hal.log.records import COMMAND, FRAME
-    a = [(t, m) for t, _lt, m in decoded(json_log, {FRAME.topic, "/control/command"})]
-    b = [(t, m) for t, _lt, m in decoded(run_log, {FRAME.topic, "/control/command"})]
+    # (each topic's records in order: a protobuf log's come in batches, interleaved otherwise)
+    a = sorted(((t, m) for t, _lt, m in decoded(json_log, {FRAME.topic, "/control/command"})), key=lambda x: x[0])
+    b = sorted(((t, m) for t, _lt, m in decoded(run_log, {FRAME.topic, "/control/command"})), key=lambda x: x[0])
     assert len(a) == len(b) > 5000
     for (ta, ma), (tb, mb) in zip(a, b):
         assert ta == tb
@@ -214,7 +216,10 @@ def test_ts_indexed_reader_opens_a_log(run_log):
                        env={**os.environ, "NODE_PATH": os.path.join(npm, "node_modules")})
     assert q.returncode == 0, q.stderr
     res = json.loads(q.stdout)
-    assert res["topics"]["/hal/frame"] > 5000 and int(res["min_log_ns"]) > 1_577_836_800_000_000_000
+    from footfall.hal.log.reader import iter_messages
+    batches = sum(1 for c, _t, _d in iter_messages(run_log, {"/hal/frame"}))  # (frames come 25 to a message)
+    assert res["topics"]["/timing"] > 5000 and res["topics"]["/hal/frame"] == batches > 200
+    assert int(res["min_log_ns"]) > 1_577_836_800_000_000_000
 
 
 def _strict_check(path):

@@ -40,9 +40,9 @@ def _on_grid(v, step: float) -> list:
 
 class Views:
     """``put(topic, schema, robot_ns, msg)`` writes a message; ``epoch(robot_ns)`` is Unix time.
-    ``compact``: the link transforms on the output grids, as a protobuf log keeps its states (the
-    zero low bits of those doubles compress away). Joint states come from the frames, which the
-    HAL has put on the frame grid already."""
+    ``compact``: the base's and the links' transforms and poses on the display grids
+    (``grid.VIEW_*``: the zero low bits of those doubles compress away). Joint states come from
+    the frames, which the HAL has put on the frame grid already."""
 
     def __init__(self, put, epoch, compact: bool = False):
         self.put, self.epoch = put, epoch
@@ -85,7 +85,11 @@ class Views:
         self.put(ROBOT_DESCRIPTION, foxglove.ROBOT_DESCRIPTION_SCHEMA, now, foxglove.robot_description_message(urdf))
 
     def state(self, name: str, stamp: int, at: int, msg: dict) -> None:
-        for topic, schema, m in foxglove.state_messages(name, self.epoch(stamp), msg):
+        shown = msg
+        if self.compact:  # the base's transform and pose on the display grids
+            shown = {"position": _on_grid(msg["position"], grid.VIEW_LENGTH),
+                     "orientation": _on_grid(msg["orientation"], grid.VIEW_ORIENTATION)}
+        for topic, schema, m in foxglove.state_messages(name, self.epoch(stamp), shown):
             self.put(topic, schema, at, m)
         if self.robot is not None and self._due(name, stamp):
             p, o = msg["position"], msg["orientation"]
@@ -93,8 +97,8 @@ class Views:
                 # the estimate's links by their URDF names, other states' prefixed <name>/
                 rows = self.robot.transforms(p, o, msg["q"], prefix="" if name == "estimate" else f"{name}/")
                 if self.compact:
-                    ts = _on_grid([r[2] for r in rows], grid.LENGTH)
-                    rs = _on_grid([r[3] for r in rows], grid.ORIENTATION)
+                    ts = _on_grid([r[2] for r in rows], grid.VIEW_LENGTH)
+                    rs = _on_grid([r[3] for r in rows], grid.VIEW_ORIENTATION)
                     rows = [(a, b, t, r) for (a, b, _t, _r), t, r in zip(rows, ts, rs)]
                 self.put(f"/tf/links/{name}", "foxglove.FrameTransforms", at,
                          foxglove.frame_transforms_message(self.epoch(stamp), rows))

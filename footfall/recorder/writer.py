@@ -36,10 +36,11 @@ from collections import deque
 import numpy as np
 
 from footfall.hal.log import foxglove
+from footfall.hal.log.batch import BATCH_OF_KEY, BATCH_SCHEMA, Batch
 from footfall.hal.log.proto import PROTOBUF, Codec
-from footfall.hal.log.records import (ARRAY, BY_SCHEMA, DTYPE_CODE, EVENT, FAULTS, FRAME, PLAN, PRECISION_GRID,
-                                      PRECISION_KEY, RING_RECORDS, SCAN, SCHEMAS, STATE, array_message,
-                                      event_message, faults_message, plan_message)
+from footfall.hal.log.records import (ARRAY, BY_SCHEMA, COMMAND, DTYPE_CODE, EVENT, FAULTS, FRAME, PLAN,
+                                      PRECISION_GRID, PRECISION_KEY, REFERENCE, RING_RECORDS, SCAN, SCHEMAS,
+                                      STATE, array_message, event_message, faults_message, plan_message)
 
 from .ring import RingReader
 from .views import Views
@@ -48,6 +49,10 @@ FLUSH_LOG_NS = 1_000_000_000
 POLL_S = 0.01
 GATE_S = 0.5  # the longest the ring waits for a slow item on its way
 DRAIN_MAX = 2048  # ring records per pass between reads of the pipe
+# a protobuf log's 1 kHz records in record batches; ``/timing`` stays one message a tick (two
+# numbers: a Foxglove plot of every tick's time, what the layout shows)
+BATCHED = (FRAME, COMMAND, STATE, REFERENCE)
+LIVE_IDS = 1 << 20  # the live view's own channel ids (a batched topic's records, one message each)
 
 
 class LogWriter:
@@ -78,6 +83,11 @@ class LogWriter:
         self.views = Views(self.put, self.epoch, compact=encoding == PROTOBUF) if viz else None
         self.schema_ids: dict[str, int] = {}
         self.channels: dict[str, int] = {}
+        # a protobuf log gathers its 1 kHz records in batches (``footfall.hal.log.batch``): topic -> Batch
+        self.batched = self.codec.encoding == PROTOBUF
+        self.batches: dict[str, Batch] = {}
+        self.name_of = str  # the ring's name table (the reader's, set with the first record)
+        self.live_channels: dict[str, int] = {}
         self.seq: dict[int, int] = {}
         self.chunk_lo: int | None = None
         self.chunk_hi: int | None = None
@@ -86,20 +96,27 @@ class LogWriter:
         self.n_chunks_flushed = 0
         self.stats: dict = {}
 
-    def channel(self, topic: str, schema: str) -> int:
+    def _schema_id(self, schema: str) -> int:
+        sid = self.schema_ids.get(schema)
+        if sid is None:
+            enc, data = self.codec.schema(schema)
+            sid = self.schema_ids[schema] = self.w.register_schema(schema, enc, data)
+        return sid
+
+    def channel(self, topic: str, schema: str, batch_of: str | None = None) -> int:
+        """The file's channel of ``topic`` (``batch_of``: record batches of that schema)."""
         cid = self.channels.get(topic)
         if cid is None:
-            enc, data = self.codec.schema(schema)
-            sid = self.schema_ids.get(schema)
-            if sid is None:
-                sid = self.w.register_schema(schema, enc, data)
-                self.schema_ids[schema] = sid
-            cid = self.w.register_channel(topic, self.codec.message_encoding(schema), sid,
-                                          metadata=self._channel_metadata(schema))
+            sid = self._schema_id(schema)
+            meta = self._channel_metadata(batch_of or schema)
+            if batch_of:
+                meta[BATCH_OF_KEY] = batch_of
+            cid = self.w.register_channel(topic, self.codec.message_encoding(schema), sid, metadata=meta)
             self.channels[topic] = cid
             self.encoders[cid] = self.codec.encoder(schema)
             self.seq[cid] = 0
-            if self.live is not None:
+            if self.live is not None and not batch_of:
+                enc, data = self.codec.schema(schema)
                 self.live.channel(cid, topic, schema, self.codec.message_encoding(schema), enc, data)
         return cid
 
@@ -111,13 +128,8 @@ class LogWriter:
             return {PRECISION_KEY: PRECISION_GRID}
         return {}
 
-    def epoch(self, robot_ns: int) -> int:
-        """Unix-epoch ns of a time on the robot's clock."""
-        return self.start_wall_ns + max(int(robot_ns), 0)
-
-    def put(self, topic: str, schema: str, robot_ns: int, msg: dict) -> None:
-        """Write ``msg`` at ``robot_ns`` on the robot's clock (log time: that as Unix time)."""
-        cid = self.channel(topic, schema)
+    def _log_time(self, robot_ns: int) -> int:
+        """The log time of a message at ``robot_ns``; a chunk spanning a second is closed first."""
         t = max(self.epoch(robot_ns), self.floor)
         if self.chunk_lo is None:
             self.chunk_lo = self.chunk_hi = t
@@ -129,18 +141,63 @@ class LogWriter:
         if self.t_first is None:
             self.t_first = t
         self.t_last = max(self.t_last or t, t)
+        return t
+
+    def _write(self, cid: int, t: int, data: bytes) -> None:
         self.seq[cid] += 1
-        data = self.encoders[cid](msg)
         self.w.add_message(cid, log_time=t, data=data, publish_time=t, sequence=self.seq[cid])
         self.n_messages += 1
+
+    def epoch(self, robot_ns: int) -> int:
+        """Unix-epoch ns of a time on the robot's clock."""
+        return self.start_wall_ns + max(int(robot_ns), 0)
+
+    def put(self, topic: str, schema: str, robot_ns: int, msg: dict) -> None:
+        """Write ``msg`` at ``robot_ns`` on the robot's clock (log time: that as Unix time)."""
+        cid = self.channel(topic, schema)
+        t = self._log_time(robot_ns)
+        data = self.encoders[cid](msg)
+        self._write(cid, t, data)
         if self.live is not None:
             self.live.log(cid, data, t)
+
+    def _batch(self, rec, topic: str, h, p, robot_ns: int) -> int:
+        """A 1 kHz record into its topic's batch (written when full, or with the chunk); its log time."""
+        t = self._log_time(robot_ns)
+        n = int(h[2])
+        b = self.batches.get(topic)
+        if b is not None and not b.fits(n):
+            self._write_batch(topic)
+            b = None
+        if b is None:
+            b = self.batches[topic] = Batch(rec.schema_name, n)
+        b.add(t, h, p[:n], [h[i] for i in rec.name_slots])
+        if b.full:
+            self._write_batch(topic)
+        return t
+
+    def _write_batch(self, topic: str) -> None:
+        b = self.batches.pop(topic)
+        t, msg = b.message(self.name_of)
+        cid = self.channel(topic, BATCH_SCHEMA, batch_of=b.record)
+        self._write(cid, t, self.encoders[cid](msg))
+
+    def _live(self, topic: str, schema: str, t: int, msg: dict) -> None:
+        """A batched topic's record on the live view, one message each (its own schema)."""
+        lid = self.live_channels.get(topic)
+        if lid is None:
+            lid = self.live_channels[topic] = LIVE_IDS + len(self.live_channels)
+            enc, data = self.codec.schema(schema)
+            self.live.channel(lid, topic, schema, self.codec.message_encoding(schema), enc, data)
+        self.live.log(lid, self.codec.encoder(schema)(msg), t)
 
     def maybe_flush(self):
         if time.monotonic() - self.last_flush >= self.flush_s:
             self.flush()
 
     def flush(self):
+        for topic in list(self.batches):  # a closed chunk holds every record before its end
+            self._write_batch(topic)
         if self.chunk_hi is not None:
             self.floor = max(self.floor, self.chunk_hi)
         self.w.flush()
@@ -151,6 +208,8 @@ class LogWriter:
 
     def finish(self):
         self._release_pending()
+        for topic in list(self.batches):
+            self._write_batch(topic)
         if self.stats:
             self.w.add_metadata("recorder", {k: str(v) for k, v in self.stats.items()})
         self.w.finish()
@@ -174,26 +233,34 @@ class LogWriter:
             self.now = max(self.now, stamp)
         at = stamp if rec is FRAME else now if now is not None else self.now if self.now is not None else stamp
         p = p[:int(h[2])]
+        v = self.views
+        name = rec.name_in(h, name_of) if rec is STATE or rec is ARRAY else None
+        topic = f"/state/{name}" if rec is STATE else name if rec is ARRAY else rec.topic
         if self.codec.encoding == PROTOBUF:
             if rec.f32 or rec.gridded:  # what the file holds (grids, float32): the views show the same
                 p = rec.file_payload(h, p)
-            msg = rec.unpack_raw(h, p, name_of)
+            if self.batched and rec in BATCHED:
+                self.name_of = name_of
+                t = self._batch(rec, topic, h, p, at)
+                if self.live is not None:
+                    self._live(topic, rec.schema_name, t, rec.unpack_raw(h, p, name_of))
+                if v is None or not (rec is STATE or rec is FRAME):
+                    return
+                msg = rec.unpack_raw(h, p, name_of)
+            else:
+                msg = rec.unpack_raw(h, p, name_of)
+                self.put(topic, rec.schema_name, at, msg)
         else:
             msg = rec.unpack(h, p, name_of)
-        v = self.views
+            self.put(topic, rec.schema_name, at, msg)
+        if v is None:
+            return
         if rec is STATE:
-            name = rec.name_in(h, name_of)
-            self.put(f"/state/{name}", rec.schema_name, at, msg)
-            if v is not None:
-                v.state(name, stamp, at, msg)
-        elif rec is ARRAY:
-            self.put(rec.name_in(h, name_of), rec.schema_name, at, msg)
-        else:
-            self.put(rec.topic, rec.schema_name, at, msg)
-            if v is not None and rec is FRAME:
-                v.frame(stamp, at, msg)
-            elif v is not None and rec is SCAN:
-                v.scan(at, msg, frame)
+            v.state(name, stamp, at, msg)
+        elif rec is FRAME:
+            v.frame(stamp, at, msg)
+        elif rec is SCAN:
+            v.scan(at, msg, frame)
 
     def _release_pending(self):
         items, self.pending = self.pending, []

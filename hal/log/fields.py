@@ -284,6 +284,9 @@ class Record:
         self.packed_dims = base + len(dims) > N_HEADER_INTS
         assert base + (1 if self.packed_dims else len(dims)) <= N_HEADER_INTS, self.schema_name
         assert len(dims) * DIM_BITS <= 48, self.schema_name
+        # the ring header's columns that hold interned names (a named record's name, string fields)
+        kinds = (["s"] if self.named else []) + [x.type for _p, x, _a in hdr]
+        self.name_slots = tuple(3 + j for j, k in enumerate(kinds) if k == "s")
         env = {"np": np, "fl": fl, "f": f}
         self.pack_source = _pack_source(self, flat, dims, optional, hdr, env)
         self.unpack_source = _unpack_source(self, flat, dims, optional, hdr)

@@ -14,6 +14,7 @@ which encoding a file uses.
   one message per record, a nested message per group; a time stamp or integer is ``sint64``, a
   boolean ``bool``, a name ``string``, a number ``double`` or, in a record declared
   ``f32=True``, ``float``; an array of any shape is one packed repeated field, row-major.
+- ``footfall.RecordBatch``: a protobuf log's 1 kHz records, several to a message (``batch``).
 - Records with free-form fields (``footfall.Event``, ``footfall.Plan``) and the URDF's
   ``std_msgs/String`` stay JSON in every log (one message each or a handful).
 """
@@ -26,6 +27,7 @@ from functools import lru_cache
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from google.protobuf.descriptor import FieldDescriptor as FD
 
+from . import batch
 from .fields import _SPECIAL, Group, Record
 
 PROTOBUF, JSON = "protobuf", "json"
@@ -229,7 +231,7 @@ class Codec:
     def is_proto(self, schema: str) -> bool:
         if self.encoding != PROTOBUF:
             return False
-        if schema.startswith("foxglove."):
+        if schema.startswith("foxglove.") or schema == batch.BATCH_SCHEMA:
             return True
         rec = self.records.get(schema)
         return rec is not None and proto_able(rec)
@@ -242,6 +244,8 @@ class Codec:
             return "jsonschema", json.dumps(self.json_schemas[schema]).encode()
         if schema.startswith("foxglove."):
             return PROTOBUF, foxglove_file_set(schema)
+        if schema == batch.BATCH_SCHEMA:
+            return PROTOBUF, _file_set([batch.batch_file()])
         return PROTOBUF, _file_set([record_file(self.records[schema])])
 
     def encoder(self, schema: str):
@@ -250,6 +254,11 @@ class Codec:
         if e is None:
             if not self.is_proto(schema):
                 e = _json_bytes
+            elif schema == batch.BATCH_SCHEMA:
+                cls = class_from_schema(schema, self.schema(schema)[1])
+
+                def e(m, cls=cls):
+                    return cls(**m).SerializeToString()
             elif schema.startswith("foxglove."):
                 cls = foxglove_class(schema)
                 grid = schema == "foxglove.Grid"
@@ -277,6 +286,8 @@ def decoder(message_encoding: str, schema_name: str, schema_encoding: str, schem
     if message_encoding != PROTOBUF or schema_encoding != PROTOBUF:
         raise ValueError(f"unsupported message encoding {message_encoding!r} (schema {schema_encoding!r})")
     cls = class_from_schema(schema_name, schema_data)
+    if schema_name == batch.BATCH_SCHEMA:
+        return lambda data: batch.decode(cls, data)
     rec = records.get(schema_name)
     if rec is not None:
         return _RecordCodec(rec, cls).decode

@@ -20,6 +20,7 @@ from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Chunk, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
+from . import batch
 from .proto import decoder
 from .records import BY_SCHEMA, COMMAND, FAULTS, FRAME, SCAN
 
@@ -53,6 +54,39 @@ class ChannelInfo:
             return self._decode(data)
         except Exception as e:  # noqa: BLE001 - a message that does not parse
             raise LogError(f"channel {self.topic}: corrupt message: {e}") from None
+
+    @property
+    def batched(self) -> bool:
+        """The channel's messages are record batches (``batch``: a protobuf log's 1 kHz records)."""
+        return self.schema_name == batch.BATCH_SCHEMA
+
+    @property
+    def record_name(self) -> str:
+        """The schema of the channel's records (a batch's rows' own, else the channel's)."""
+        return self.metadata.get(batch.BATCH_OF_KEY, self.schema_name) if self.batched else self.schema_name
+
+    def samples(self, log_time: int, data: bytes) -> list:
+        """``[(log_time_ns, message dict)]``: the message, or each record of a batch."""
+        if not self.batched:
+            return [(log_time, self.decode(data))]
+        m = self.decode(data)
+        rec = BY_SCHEMA.get(m["record"])
+        if rec is None:
+            raise LogError(f"channel {self.topic}: a batch of unknown records {m['record']!r}")
+        names = m["names"]
+        try:
+            return [(t, rec.unpack_raw(h, p, names.__getitem__)) for t, h, p in batch.rows(m)]
+        except (ValueError, IndexError) as e:
+            raise LogError(f"channel {self.topic}: corrupt record batch: {e}") from None
+
+    def log_times(self, log_time: int, data: bytes) -> list:
+        """The log times of the message's records (one, or a batch's)."""
+        if not self.batched:
+            return [log_time]
+        try:
+            return batch.log_times(self.decode(data))
+        except ValueError as e:
+            raise LogError(f"channel {self.topic}: corrupt record batch: {e}") from None
 
 
 @dataclass
@@ -229,16 +263,17 @@ def iter_messages(path, topics=None, status: ReadStatus | None = None):
 def messages(path, topics, status: ReadStatus | None = None):
     """``(topic, log_time_ns, message dict)`` for the messages on ``topics`` (either encoding)."""
     for c, t, data in iter_messages(path, topics, status):
-        yield c.topic, t, c.decode(data)
+        for ts, m in c.samples(t, data):
+            yield c.topic, ts, m
 
 
 def decoded(path, topics=None, status: ReadStatus | None = None):
     """``(topic, log_time_ns, fields)``: each message decoded by the declaration of its schema
     (numbers as numpy arrays; Foxglove's messages as plain dicts)."""
     for c, t, data in iter_messages(path, topics, status):
-        rec = BY_SCHEMA.get(c.schema_name)
-        m = c.decode(data)
-        yield c.topic, t, (m if rec is None else rec.decode(m))
+        rec = BY_SCHEMA.get(c.record_name)
+        for ts, m in c.samples(t, data):
+            yield c.topic, ts, (m if rec is None else rec.decode(m))
 
 
 def load_frames(path, start: float | None = None, end: float | None = None, status: ReadStatus | None = None):
