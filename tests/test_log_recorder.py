@@ -500,3 +500,68 @@ def test_a_log_of_the_previous_recorder_reads_and_equals_a_new_one(tmp_path):
     frames = load_frames(old)
     assert len(frames) == 30 and frames[7].scans and frames[11].faults
     assert frames[29].joints.q.tobytes() == synthetic_frame(29).joints.q.tobytes()
+
+
+def _fill_in_place(dst, src):
+    """Copy ``src``'s values into ``dst``'s own arrays (as a control loop refills its buffers)."""
+    import dataclasses
+    for fld in dataclasses.fields(src):
+        v, d = getattr(src, fld.name), getattr(dst, fld.name)
+        if isinstance(v, np.ndarray) and isinstance(d, np.ndarray) and d.shape == v.shape and d.dtype == v.dtype:
+            d[...] = v
+        elif dataclasses.is_dataclass(v) and dataclasses.is_dataclass(d):
+            _fill_in_place(d, v)
+        else:
+            setattr(dst, fld.name, v)
+
+
+def test_the_fast_copy_logs_what_the_generic_copy_logs(tmp_path):
+    """``log_tick`` of a loop that refills the same arrays, and of one that hands over new ones
+    each tick (a backend's fresh frame), go the compiled way (``tick_copy``); the separate
+    ``log_*`` calls the generic way: the three logs hold the same records."""
+    from footfall.hal.log.reader import decoded
+    paths = {k: tmp_path / f"{k}.mcap" for k in ("in_place", "fresh", "separate")}
+    recs = {k: Recorder(p, handle_signals=False, start_wall_ns=1_800_000_000 * 10 ** 9) for k, p in paths.items()}
+    keep = (synthetic_frame(0), *synthetic_command(0), synthetic_state(0), synthetic_state(0, 0.01),
+            synthetic_reference(0))
+    keep[4].covariance = np.eye(27) * 1e-3
+    for i in range(1200):
+        new = (synthetic_frame(i), *synthetic_command(i), synthetic_state(i), synthetic_state(i, 0.01),
+               synthetic_reference(i))
+        new[4].covariance = np.eye(27) * (1e-3 + i * 1e-6)
+        for d, s in zip(keep, new):
+            if isinstance(s, np.ndarray):
+                d[...] = s
+            else:
+                _fill_in_place(d, s)
+        for k, (f, c, fb, tot, est, truth, ref) in (("in_place", keep), ("fresh", new), ("separate", new)):
+            states = {"estimate": est, "truth": truth} if i % 4 == 0 else {"estimate": est}
+            fb = fb if i % 500 < 400 else None
+            if k != "separate":
+                recs[k].log_tick(f, c, fb, tot, states, ref, tick_us=100.0 + i % 7)
+                continue
+            r = recs[k]
+            r.log_frame(f)
+            r.log_command(c, fb, tot)
+            for name, st in states.items():
+                r.log_state(name, st)
+            r.log_reference(ref)
+            r.log_timing(f.stamp_ns, 100.0 + i % 7)
+    assert recs["in_place"].stats()["fast_ticks"] > 1100 and recs["fresh"].stats()["fast_ticks"] > 1100
+    assert recs["separate"].stats()["fast_ticks"] == 0
+    for r in recs.values():
+        r.close()
+    topics = {"/hal/frame", "/control/command", "/state/estimate", "/state/truth", "/control/reference", "/timing"}
+    want = list(decoded(paths["separate"], topics))
+    assert len(want) > 6000
+    for k in ("in_place", "fresh"):
+        got = list(decoded(paths[k], topics))
+        assert len(got) == len(want), k
+        for (ta, la, ma), (tb, lb, mb) in zip(got, want):
+            assert ta == tb and la == lb and ma.keys() == mb.keys(), (k, ta)
+            for key in ma:
+                a, b = ma[key], mb[key]
+                if isinstance(a, dict):
+                    assert all(np.array_equal(a[x], b[x]) for x in a), (k, ta, key)
+                else:
+                    assert np.array_equal(a, b, equal_nan=True) if isinstance(a, np.ndarray) else a == b, (k, ta, key)

@@ -20,6 +20,9 @@ from footfall.hal.log.records import (COMMAND, FRAME, REFERENCE, SCAN, STATE, TI
 
 from footfall.hal.log.proto import ENCODINGS, PROTOBUF
 
+from footfall.hal.log.tick_parts import parts_function
+
+from . import tick_copy
 from .live import parse_address
 from .ring import C_CLOSING, DEFAULT_SLOTS, DEFAULT_WIDTH, RingWriter, create_memory
 
@@ -27,6 +30,9 @@ FLUSH_WALL_S = 1.0
 _STOP = object()
 _pk_frame, _pk_command, _pk_state, _pk_reference, _pk_timing = (
     FRAME.pack, COMMAND.pack, STATE.pack, REFERENCE.pack, TIMING.pack)
+_pt_frame, _pt_command, _pt_state, _pt_reference = (
+    parts_function(r)[1] for r in (FRAME, COMMAND, STATE, REFERENCE))
+MAX_LAYOUT_MISSES = 16  # a kind of tick whose arrays change 16 times running stays on the generic copy
 
 
 class RecorderError(RuntimeError):
@@ -91,6 +97,10 @@ class Recorder:
         self._put = self._ring.emit
         self._names = self._ring.name_id
         self._n_slow = 0
+        self._layouts: dict = {}  # kind of tick -> tick_copy.TickLayout (or None: generic copies)
+        self._misses: dict = {}
+        self._fast = 0  # ticks copied by the fast path
+        tick_copy.warm()  # compiled now (cached after the first run), not in the first tick
         cmd = [sys.executable, "-m", "footfall.recorder.writer", "--child", str(fd_mem), str(fd_file),
                str(n_slots), str(int(width)), repr(float(flush_s)), "1" if viz else "0",
                str(self.start_wall_ns), encoding, live or ""]
@@ -223,46 +233,72 @@ class Recorder:
         """Everything one control tick produced, in one ring copy (the cheapest way to log).
 
         ``states``: {name: RobotState}, e.g. {"estimate": est, "truth": truth}. ``tick_us``
-        (with ``stamp_ns``, default the frame's stamp) logs a timing record."""
+        (with ``stamp_ns``, default the frame's stamp) logs a timing record. While a tick hands
+        over the same arrays as the tick before (preallocated, filled in place), one compiled
+        call copies it all (``tick_copy``); otherwise each record is packed on its own."""
         if self._closed:
             return
-        names = self._names
-        hs, arrays, n = [], [], 0
         if frame is not None:
-            h, a, k = _pk_frame(frame, names)
             self._now = frame.stamp_ns
-            hs.append(h)
-            arrays.extend(a)
-            n += k
-        if command is not None:
-            h, a, k = _pk_command(command, names, tau_fb, tau_total)
-            hs.append(h)
-            arrays.extend(a)
-            n += k
-        if states:
-            for name, st in states.items():
-                h, a, k = _pk_state(st, names, name)
-                hs.append(h)
-                arrays.extend(a)
-                n += k
-        if reference is not None:
-            h, a, k = _pk_reference(reference, names)
-            hs.append(h)
-            arrays.extend(a)
-            n += k
-        if tick_us is not None:
-            s = stamp_ns if stamp_ns is not None else (frame.stamp_ns if frame is not None else 0)
-            h, a, k = _pk_timing(None, names, s, tick_us, late_us)
-            hs.append(h)
-            arrays.extend(a)
-            n += k
-        if n <= self._w:  # (the common case without a call to _emit)
-            if hs:
-                self._put(hs, arrays, n)
-        else:
-            self._wide(hs, arrays)
+        s = stamp_ns if stamp_ns is not None else (frame.stamp_ns if frame is not None else 0)
+        key = (frame is not None, command is not None, tuple(states) if states else (), reference is not None,
+               tick_us is not None)
+        lay = self._layouts.get(key)
+        if lay is None or not self._copy(lay, frame, command, tau_fb, tau_total, states, reference, s, tick_us,
+                                         late_us):
+            self._generic(key, frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us)
         if frame is not None and (frame.scans or frame.faults):
             self._frame_extras(frame)
+
+    def _copy(self, lay, frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us) -> bool:
+        """The fast path: False when this tick's arrays are not the layout's (or the ring is full)."""
+        if not lay.fill(frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us, self._names):
+            return False
+        ring = self._ring
+        v = tick_copy.emit(ring.ctrl, ring.hdr, ring.pay, lay.buf, ring.seq, ring.v)
+        if v < 0:
+            return False
+        ring.published(lay.rows, v)
+        lay.hits += 1
+        self._fast += 1
+        return True
+
+    def _generic(self, key, frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us) -> None:
+        """Each record packed on its own, then one ring copy; the layout for the next tick."""
+        names = self._names
+        slots = []  # (record, pack's output, parts, object, arguments, name id) of each record
+        if frame is not None:
+            slots.append((FRAME, _pk_frame(frame, names), _pt_frame(frame, names), "frame", None, ""))
+        if command is not None:
+            slots.append((COMMAND, _pk_command(command, names, tau_fb, tau_total),
+                          _pt_command(command, names, tau_fb, tau_total), "command", None, ""))
+        if states:
+            for j, (name, st) in enumerate(states.items()):
+                slots.append((STATE, _pk_state(st, names, name), _pt_state(st, names, name),
+                              f"st{j}", None, str(names(name))))
+        if reference is not None:
+            slots.append((REFERENCE, _pk_reference(reference, names), _pt_reference(reference, names),
+                          "reference", None, ""))
+        if tick_us is not None:
+            slots.append((TIMING, _pk_timing(None, names, s, tick_us, late_us), ((s,), (tick_us, late_us), ()),
+                          "", {"stamp_ns": "stamp"}, ""))
+        hs, arrays, n = [], [], 0
+        for _r, (h, a, k), *_ in slots:
+            hs.append(h)
+            arrays.extend(a)
+            n += k
+        if n > self._w:
+            self._wide(hs, arrays)
+            return
+        if hs:
+            self._put(hs, arrays, n)
+        old = self._layouts.get(key)
+        misses = 0 if old is not None and old.hits else self._misses.get(key, 0)
+        if misses < MAX_LAYOUT_MISSES:  # (a kind of tick whose arrays change each time: not again)
+            self._misses[key] = misses + 1
+            state_names = tuple(states) if states else ()
+            built = [(r, h, a, p, obj, args, name) for r, (h, a, _k), p, obj, args, name in slots]
+            self._layouts[key] = tick_copy.TickLayout.build(built, state_names, old)
 
     def log_array(self, topic: str, stamp_ns: int, array) -> None:
         """Any numeric array (up to 2-D) on its own topic, as ``footfall.Array``."""
@@ -330,7 +366,10 @@ class Recorder:
 
     # ------------------------------------------------------------------ closing
     def stats(self) -> dict:
-        return {"records": self._ring.seq, "dropped": self._ring.dropped, "slow_items": self._n_slow}
+        """Records put in the ring, dropped (the ring full), slow items, and ``log_tick`` calls
+        copied by the fast path (``fast_ticks``)."""
+        return {"records": self._ring.seq, "dropped": self._ring.dropped, "slow_items": self._n_slow,
+                "fast_ticks": self._fast}
 
     def close(self, timeout: float = 60.0) -> dict | None:
         """Flush everything and finish the file (idempotent). Returns the writer's summary."""

@@ -161,6 +161,24 @@ class RingWriter:
         self.ctrl[C_WRITE] = seq
         return True
 
+    # the ring's arrays and place, for a compiled copy (``tick_copy.emit``) that publishes itself
+    @property
+    def hdr(self):
+        return self._hdr
+
+    @property
+    def pay(self):
+        return self._pay
+
+    @property
+    def v(self) -> int:
+        return self._v
+
+    def published(self, k: int, v: int) -> None:
+        """k records were published by a compiled copy; ``v``: the payload's virtual offset after them."""
+        self.seq += k
+        self._v = int(v)
+
     def slow_put(self) -> int:
         """A slow item is put now: note its place (the write sequence number); returns it."""
         k = int(self.ctrl[C_SLOW_PUT])
