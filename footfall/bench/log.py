@@ -5,7 +5,9 @@ runs it (off in the loop; young objects collected once a second, outside a tick'
 tick does a fixed amount of controller-like numpy work (``work_us``, calibrated at start; ~400
 us is what a HyQ tick costs here: pybullet step, EKF, VMC QP) and, in the logging blocks, logs
 what the real loop logs: the sensor frame, the joint command with its feedback and total
-torques, the estimate, the truth, the reference and the tick timing. Blocks with and without logging alternate (0.5 s each) so
+torques, the estimate, the truth, the reference and the tick timing (a new frame each tick and
+the estimate's covariance a copy, as a walk's backend and estimator hand them over). Blocks with
+and without logging alternate (0.5 s each, each round of blocks in a random order) so
 that background load hits both alike. Reported: tick cost (work + log calls) median and p99
 for each, their ratio, the cost of the log calls alone, and the file's size per minute of
 logging (``encoding``: protobuf or JSON; the synthetic numbers change every tick in every digit,
@@ -160,8 +162,13 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
         k = 0
         nxt = time.perf_counter()
         last_tick_us = 0.0
+        # each round of blocks (one of each variant) in a random order: a disturbance of the machine
+        # that comes once a second (seen here: ticks slow for ~0.3 s of every second) would
+        # otherwise fall on the same variant's blocks every time
+        order = np.concatenate([np.random.default_rng(7 + r).permutation(kinds)
+                                for r in range(n_blocks // kinds + 1)])[:n_blocks]
         for b in range(n_blocks):
-            variant = b % kinds
+            variant = int(order[b])
             logging = variant > 0
             if client is not None and variant in (0, 2):
                 client.stdin.write("sub\n" if variant == 2 else "unsub\n")
@@ -172,7 +179,11 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
                 ns = k * 1_000_000
                 # fake sensing and control: fill the same arrays a real loop fills
                 y = step(n_work)
-                frame.stamp_ns = frame.joints.stamp_ns = frame.imu.stamp_ns = frame.load_cells.stamp_ns = ns
+                # as a walk hands them over: a backend's new frame each tick, the estimate's
+                # covariance a copy (the recorder's fast path gathers such arrays each tick)
+                frame = SensorFrame(ns, JointStates(), ImuSample(), LoadCellSample())
+                est.covariance = est.covariance.copy()
+                frame.joints.stamp_ns = frame.imu.stamp_ns = frame.load_cells.stamp_ns = ns
                 _fill(y, k, frame, cmd, est, truth, ref, tau_fb, tau_total)
                 cmd.stamp_ns = est.stamp_ns = truth.stamp_ns = ref.stamp_ns = ns
                 if logging:
