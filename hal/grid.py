@@ -76,9 +76,9 @@ class PayloadGrid:
         self.at_bits, self.bits = np.flatnonzero(steps < 0), -steps[steps < 0]
 
     def __call__(self, p, f32: bool) -> np.ndarray:
-        out = np.array(p, dtype=np.float64)
+        out = np.array(p, dtype=np.float64)  # (a payload, or rows of payloads)
         if len(self.at_step):
-            out[self.at_step] = np.rint(out[self.at_step] / self.step) * self.step
+            out[..., self.at_step] = np.rint(out[..., self.at_step] / self.step) * self.step
         if len(self.at_bits):
-            out[self.at_bits] = snap_bits(out[self.at_bits], self.bits)
+            out[..., self.at_bits] = snap_bits(out[..., self.at_bits], self.bits)
         return out.astype(np.float32).astype(np.float64) if f32 else out

@@ -565,3 +565,12 @@ def test_the_fast_copy_logs_what_the_generic_copy_logs(tmp_path):
                     assert all(np.array_equal(a[x], b[x]) for x in a), (k, ta, key)
                 else:
                     assert np.array_equal(a, b, equal_nan=True) if isinstance(a, np.ndarray) else a == b, (k, ta, key)
+
+
+def test_the_writer_process_starts_without_numba():
+    """The writer imports the recorder's package; the compiled fast path stays in the controller's process."""
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-c", "import sys, footfall.recorder.writer; print('numba' in sys.modules)"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "False", out.stdout + out.stderr

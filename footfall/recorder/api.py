@@ -22,7 +22,6 @@ from footfall.hal.log.proto import ENCODINGS, PROTOBUF
 
 from footfall.hal.log.tick_parts import parts_function
 
-from . import tick_copy
 from .live import parse_address
 from .ring import C_CLOSING, DEFAULT_SLOTS, DEFAULT_WIDTH, RingWriter, create_memory
 
@@ -100,6 +99,9 @@ class Recorder:
         self._layouts: dict = {}  # kind of tick -> tick_copy.TickLayout (or None: generic copies)
         self._misses: dict = {}
         self._fast = 0  # ticks copied by the fast path
+        # (imported here, not by the module: the writer process imports this package, without numba)
+        from . import tick_copy
+        self._tick_copy, self._emit_tick = tick_copy, tick_copy.emit
         tick_copy.warm()  # compiled now (cached after the first run), not in the first tick
         cmd = [sys.executable, "-m", "footfall.recorder.writer", "--child", str(fd_mem), str(fd_file),
                str(n_slots), str(int(width)), repr(float(flush_s)), "1" if viz else "0",
@@ -255,7 +257,7 @@ class Recorder:
         if not lay.fill(frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us, self._names):
             return False
         ring = self._ring
-        v = tick_copy.emit(ring.ctrl, ring.hdr, ring.pay, lay.buf, ring.seq, ring.v)
+        v = self._emit_tick(ring.ctrl, ring.hdr, ring.pay, lay.buf, ring.seq, ring.v)
         if v < 0:
             return False
         ring.published(lay.rows, v)
@@ -298,7 +300,7 @@ class Recorder:
             self._misses[key] = misses + 1
             state_names = tuple(states) if states else ()
             built = [(r, h, a, p, obj, args, name) for r, (h, a, _k), p, obj, args, name in slots]
-            self._layouts[key] = tick_copy.TickLayout.build(built, state_names, old)
+            self._layouts[key] = self._tick_copy.TickLayout.build(built, state_names, old)
 
     def log_array(self, topic: str, stamp_ns: int, array) -> None:
         """Any numeric array (up to 2-D) on its own topic, as ``footfall.Array``."""

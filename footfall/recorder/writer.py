@@ -41,6 +41,7 @@ from footfall.hal.log.proto import PROTOBUF, Codec
 from footfall.hal.log.records import (ARRAY, BY_SCHEMA, COMMAND, DTYPE_CODE, EVENT, FAULTS, FRAME, PLAN,
                                       PRECISION_GRID, PRECISION_KEY, REFERENCE, RING_RECORDS, SCAN, SCHEMAS,
                                       STATE, array_message, event_message, faults_message, plan_message)
+from footfall.hal.log.tick_parts import exprs
 
 from .ring import RingReader
 from .views import Views
@@ -88,6 +89,7 @@ class LogWriter:
         self.batches: dict[str, Batch] = {}
         self.name_of = str  # the ring's name table (the reader's, set with the first record)
         self.live_channels: dict[str, int] = {}
+        self._data_cols: dict = {}
         self.seq: dict[int, int] = {}
         self.chunk_lo: int | None = None
         self.chunk_hi: int | None = None
@@ -162,15 +164,25 @@ class LogWriter:
             self.live.log(cid, data, t)
 
     def _batch(self, rec, topic: str, h, p, robot_ns: int) -> int:
-        """A 1 kHz record into its topic's batch (written when full, or with the chunk); its log time."""
+        """A 1 kHz record (its payload as the ring holds it) into its topic's batch, which puts
+        its rows on the record's grids at once (``file_payload``) and is written when full or with
+        the chunk; the record's log time."""
         t = self._log_time(robot_ns)
         n = int(h[2])
+        data_cols = self._data_cols.get(rec)
+        if data_cols is None:  # the header's columns that change from record to record
+            data_cols = self._data_cols[rec] = 3 + len(exprs(rec)[1]) - 1
+        layout = tuple(int(x) for x in h[data_cols:8])  # dimensions, optional fields present
         b = self.batches.get(topic)
-        if b is not None and not b.fits(n):
+        if b is not None and not b.fits(n, layout):
             self._write_batch(topic)
             b = None
         if b is None:
-            b = self.batches[topic] = Batch(rec.schema_name, n)
+            prepare = None
+            if rec.f32 or rec.gridded:
+                h0 = np.array(h[:8], dtype=np.int64)
+                prepare = lambda rows, rec=rec, h0=h0: rec.file_payload(h0, rows)  # noqa: E731
+            b = self.batches[topic] = Batch(rec.schema_name, n, layout, prepare)
         b.add(t, h, p[:n], [h[i] for i in rec.name_slots])
         if b.full:
             self._write_batch(topic)
@@ -237,17 +249,18 @@ class LogWriter:
         name = rec.name_in(h, name_of) if rec is STATE or rec is ARRAY else None
         topic = f"/state/{name}" if rec is STATE else name if rec is ARRAY else rec.topic
         if self.codec.encoding == PROTOBUF:
-            if rec.f32 or rec.gridded:  # what the file holds (grids, float32): the views show the same
-                p = rec.file_payload(h, p)
-            if self.batched and rec in BATCHED:
-                self.name_of = name_of
+            if self.batched and rec in BATCHED:  # (the batch puts its rows on the grids; the views
+                self.name_of = name_of         # show the state as computed, on display grids)
                 t = self._batch(rec, topic, h, p, at)
                 if self.live is not None:
-                    self._live(topic, rec.schema_name, t, rec.unpack_raw(h, p, name_of))
+                    fp = rec.file_payload(h, p) if rec.f32 or rec.gridded else p
+                    self._live(topic, rec.schema_name, t, rec.unpack_raw(h, fp, name_of))
                 if v is None or not (rec is STATE or rec is FRAME):
                     return
                 msg = rec.unpack_raw(h, p, name_of)
             else:
+                if rec.f32 or rec.gridded:  # what the file holds (grids, float32): the views show the same
+                    p = rec.file_payload(h, p)
                 msg = rec.unpack_raw(h, p, name_of)
                 self.put(topic, rec.schema_name, at, msg)
         else:

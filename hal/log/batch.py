@@ -144,16 +144,18 @@ class Batch:
     """Rows of one channel being gathered: ``add`` a record; ``full``; ``message()`` the batch
     as a dict of the ``footfall.RecordBatch`` fields (and the first row's log time)."""
 
-    __slots__ = ("record", "width", "headers", "payloads", "max_name")
+    __slots__ = ("record", "width", "layout", "prepare", "headers", "payloads", "max_name")
 
-    def __init__(self, record: str, width: int):
-        self.record, self.width = record, int(width)
+    def __init__(self, record: str, width: int, layout=None, prepare=None):
+        """``layout``: what rows of one batch share (beside the width); ``prepare``: rows of
+        payloads -> what the file holds (a record's grids), applied once to the whole batch."""
+        self.record, self.width, self.layout, self.prepare = record, int(width), layout, prepare
         self.headers: list = []
         self.payloads: list = []
         self.max_name = -1
 
-    def fits(self, width: int) -> bool:
-        return width == self.width and len(self.headers) < BATCH
+    def fits(self, width: int, layout=None) -> bool:
+        return width == self.width and layout == self.layout and len(self.headers) < BATCH
 
     def add(self, log_time: int, header, payload, name_ids=()) -> None:
         self.headers.append((log_time, *(int(v) for v in header[:8])))
@@ -169,6 +171,8 @@ class Batch:
         h = np.array(self.headers, dtype=np.int64)
         p = (np.array(self.payloads, dtype=np.float64).reshape(len(self.headers), self.width)
              if self.width else np.zeros((len(self.headers), 0)))
+        if self.prepare is not None and self.width:
+            p = self.prepare(p)
         return int(h[0, 0]), {"record": self.record, "count": len(self.headers), "width": self.width,
                               "names": [name_of(i) for i in range(self.max_name + 1)],
                               "header": pack_int_columns(h), "payload": pack_columns(p)}

@@ -240,14 +240,15 @@ class Record:
         return v.astype(np.float32).astype(np.float64) if self.f32 else v
 
     def file_payload(self, h, p) -> np.ndarray:
-        """A ring record's payload (float64, ``h`` its header) as a protobuf log holds it: a new
-        array, each gridded field on its grid, 32-bit floats in an ``f32`` record."""
+        """A ring record's payload (float64, ``h`` its header; or rows of payloads of that layout)
+        as a protobuf log holds it: a new array, each gridded field on its grid, 32-bit floats in
+        an ``f32`` record."""
         n = int(h[2])
         key = (n, *(int(v) for v in h[3:3 + N_HEADER_INTS]))
         g = self._layouts.get(key)
         if g is None:
             g = self._layouts[key] = PayloadGrid(self._steps(h, n))
-        return g(p[:n], self.f32)
+        return g(p[..., :n], self.f32)
 
     def _steps(self, h, n: int) -> np.ndarray:
         """Each payload number's grid (``PayloadGrid``'s ``steps``) for a record of this header:
