@@ -9,7 +9,8 @@ torques, the estimate, the truth, the reference and the tick timing (a new frame
 the estimate's covariance a copy, as a walk's backend and estimator hand them over). Blocks with
 and without logging alternate (0.5 s each, each round of blocks in a random order) so
 that background load hits both alike. Reported: tick cost (work + log calls) median and p99
-for each, their ratio, the cost of the log calls alone, and the file's size per minute of
+for each, their ratio (and the p99 ratio paired by round: the median over rounds of each
+round's own ratio, which the machine's slow stretches move less), the cost of the log calls alone, and the file's size per minute of
 logging (``encoding``: protobuf or JSON; the synthetic numbers change every tick in every digit,
 as a real walk's do, the frame's on the frame grid as the HAL hands it over).
 
@@ -104,6 +105,22 @@ def _stats(v) -> dict:
     return summary(v, "ns")
 
 
+def _paired_p99_ratio(ticks: dict, block_of: list, per_block: int) -> float | None:
+    """The median over rounds (a block of each variant, in a random order) of the round's p99
+    with logging over its p99 without: the same figure, each round against its own conditions
+    (the machine's speed drifts over seconds; a pooled p99 is what the slowest stretch made it)."""
+    rounds, cur = [], {}
+    for variant, start in block_of:
+        if variant in cur:
+            rounds.append(cur)
+            cur = {}
+        cur[variant] = np.asarray(ticks[variant][start:start + per_block], dtype=float)
+    rounds.append(cur)
+    r = [np.percentile(c[1], 99) / np.percentile(c[0], 99) for c in rounds if 0 in c and 1 in c
+         and len(c[0]) and len(c[1])]
+    return float(np.median(r)) if r else None
+
+
 def _client(address: str):
     return subprocess.Popen([sys.executable, "-m", "footfall.bench.ws_client", f"ws://{address}"],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
@@ -138,6 +155,7 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
     tau_fb, tau_total = np.zeros(12), np.zeros(12)
     states, est_only = {"estimate": est, "truth": truth}, {"estimate": est}
     ticks = {0: [], 1: [], 2: []}  # without logging, logging, logging with a live client
+    block_of: list = []  # each block's variant and where its ticks start in that variant's list
     log_calls = []
     # the robot named: the writer adds its link transforms and joint states, as in footfall run
     rec = Recorder(log_path, metadata={"bench": "log", "robot": "hyq", "mass_kg": "86.8"}, handle_signals=False,
@@ -173,6 +191,7 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
             if client is not None and variant in (0, 2):
                 client.stdin.write("sub\n" if variant == 2 else "unsub\n")
                 client.stdin.flush()
+            block_of.append((variant, len(ticks[variant])))
             for _ in range(per_block):
                 nxt += period_s
                 t_a = time.perf_counter_ns()
@@ -228,10 +247,12 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
         os.remove(log_path)
         os.rmdir(tmpdir)
     wo, wi = _stats(ticks[0]), _stats(ticks[1])
+    paired = _paired_p99_ratio(ticks, block_of, per_block)
     logged_s = (len(ticks[1]) + len(ticks[2])) * period_s
     res = {"seconds_each": seconds, "fused": fused, "work_us": work_us, "encoding": encoding,
            "without": wo, "with": wi, "log_calls": _stats(log_calls),
            "median_ratio": wi["median_us"] / wo["median_us"], "p99_ratio": wi["p99_us"] / wo["p99_us"],
+           "p99_ratio_paired": paired,
            "dropped": rec_stats["dropped"], "records": rec_stats["records"],
            "messages": (summary or {}).get("messages"), "log_bytes": size,
            "mb_per_min": size / 1e6 / logged_s * 60.0 if logged_s else 0.0,
@@ -263,7 +284,9 @@ def format_bench(r: dict) -> str:
     lines += [
         f"  log calls alone: median {r['log_calls']['median_us']:7.1f} us   p99 {r['log_calls']['p99_us']:7.1f} us"
         f"  (6 records per tick, {'one log_tick call' if r.get('fused') else 'six log_* calls'})",
-        f"  p99 ratio {r['p99_ratio']:.3f}  median ratio {r['median_ratio']:.3f}  dropped {r['dropped']}  "
+        f"  p99 ratio {r['p99_ratio']:.3f}  median ratio {r['median_ratio']:.3f}"
+        + (f"  (paired by round: p99 ratio {r['p99_ratio_paired']:.3f})" if r.get("p99_ratio_paired") else "")
+        + f"  dropped {r['dropped']}  "
         f"messages {r['messages']}  file {r['log_bytes'] / 1e6:.1f} MB = {r['mb_per_min']:.1f} MB per minute logged"
         f"  (writer process: {r.get('writer_cpu_per_s', 0.0):.2f} CPU s per s logged)",
         ("  PASS: logging adds <= 5 % at p99" + (", a live client <= 5 % more" if live else "")) if r["ok"] else

@@ -172,7 +172,7 @@ class LogWriter:
         data_cols = self._data_cols.get(rec)
         if data_cols is None:  # the header's columns that change from record to record
             data_cols = self._data_cols[rec] = 3 + len(exprs(rec)[1]) - 1
-        layout = tuple(int(x) for x in h[data_cols:8])  # dimensions, optional fields present
+        layout = tuple(h[data_cols:8].tolist())  # dimensions, optional fields present
         b = self.batches.get(topic)
         if b is not None and not b.fits(n, layout):
             self._write_batch(topic)

@@ -144,12 +144,13 @@ class Batch:
     """Rows of one channel being gathered: ``add`` a record; ``full``; ``message()`` the batch
     as a dict of the ``footfall.RecordBatch`` fields (and the first row's log time)."""
 
-    __slots__ = ("record", "width", "layout", "prepare", "headers", "payloads", "max_name")
+    __slots__ = ("record", "width", "layout", "prepare", "times", "headers", "payloads", "max_name")
 
     def __init__(self, record: str, width: int, layout=None, prepare=None):
         """``layout``: what rows of one batch share (beside the width); ``prepare``: rows of
         payloads -> what the file holds (a record's grids), applied once to the whole batch."""
         self.record, self.width, self.layout, self.prepare = record, int(width), layout, prepare
+        self.times: list = []
         self.headers: list = []
         self.payloads: list = []
         self.max_name = -1
@@ -158,17 +159,21 @@ class Batch:
         return width == self.width and layout == self.layout and len(self.headers) < BATCH
 
     def add(self, log_time: int, header, payload, name_ids=()) -> None:
-        self.headers.append((log_time, *(int(v) for v in header[:8])))
+        """A row: its log time, ring header (``kind, stamp, n, a0 .. a4``) and payload."""
+        self.times.append(log_time)
+        self.headers.append(header[:8])
         self.payloads.append(payload)
-        for i in name_ids:
-            self.max_name = max(self.max_name, int(i))
+        if name_ids:
+            self.max_name = max(self.max_name, *(int(i) for i in name_ids))
 
     @property
     def full(self) -> bool:
         return len(self.headers) >= BATCH
 
     def message(self, name_of) -> tuple[int, dict]:
-        h = np.array(self.headers, dtype=np.int64)
+        h = np.empty((len(self.headers), 9), dtype=np.int64)
+        h[:, 0] = self.times
+        h[:, 1:] = self.headers
         p = (np.array(self.payloads, dtype=np.float64).reshape(len(self.headers), self.width)
              if self.width else np.zeros((len(self.headers), 0)))
         if self.prepare is not None and self.width:
