@@ -11,7 +11,7 @@ from mcap.reader import make_reader
 
 from footfall.hal import grid
 from footfall.hal.log import records
-from footfall.hal.log.proto import proto_able, record_file
+from footfall.hal.log.proto import PROTOBUF, Codec, proto_able, record_file
 from log_decode import batch_records, batch_rows, decode
 from test_log_recorder import OFFICIAL, read_all, strict, validate, write_log
 
@@ -219,3 +219,24 @@ def test_foxglove_s_typescript_readers_decode_every_protobuf_message(both):
     rows = batch_rows(cmd["record"], cmd["count"], cmd["width"], cmd["names"], base64.b64decode(cmd["header"]),
                       base64.b64decode(cmd["payload"]))
     assert rows[0][1]["tau_total"] == pytest.approx(first["/control/command"]["tau_total"], rel=1e-7)
+
+
+def test_the_base_pose_written_directly_is_the_dict_builders_message():
+    """``foxglove_wire``'s bytes of ``/tf`` and ``/pose/*``, decoded by Foxglove's own classes,
+    are the messages ``foxglove.state_messages`` builds (zeros, negative, large values, both frames)."""
+    from footfall.hal.log import foxglove, foxglove_wire
+    from footfall.hal.log.proto import foxglove_class
+    rng = np.random.default_rng(5)
+    codec = Codec(PROTOBUF, records.BY_SCHEMA, records.SCHEMAS)
+    for k in range(200):
+        p = [0.0, -0.0, 1e6][k % 3:k % 3 + 1] + list(rng.standard_normal(2))
+        q = list(rng.standard_normal(4)) if k % 5 else [0.0, 0.0, 0.0, 1.0]
+        ns = int(rng.integers(0, 2 ** 62)) if k % 7 else 1_800_000_000 * 10 ** 9
+        name = ("estimate", "truth")[k % 2]
+        want = {t: foxglove_class(s).FromString(codec.encoder(s)(m))
+                for t, s, m in foxglove.state_messages(name, ns, {"position": p, "orientation": q})}
+        child = foxglove.base_frame(name).encode()
+        tf = foxglove_class("foxglove.FrameTransform").FromString(
+            foxglove_wire.frame_transform(ns, b"world", child, p, q))
+        pose = foxglove_class("foxglove.PoseInFrame").FromString(foxglove_wire.pose_in_frame(ns, b"world", p, q))
+        assert tf == want["/tf"] and pose == want[f"/pose/{name}"], k

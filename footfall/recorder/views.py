@@ -16,7 +16,7 @@ import sys
 import numpy as np
 
 from footfall.hal import grid
-from footfall.hal.log import foxglove
+from footfall.hal.log import foxglove, foxglove_wire
 
 VIZ_PERIOD_NS = 4_000_000 - 500_000  # joint states and link transforms at 250 Hz (a 1 kHz tick's jitter allowed)
 CONTACT_PERIOD_NS = 20_000_000 - 500_000  # contact arrows at 50 Hz
@@ -44,9 +44,13 @@ class Views:
     (``grid.VIEW_*``: the zero low bits of those doubles compress away). Joint states come from
     the frames, which the HAL has put on the frame grid already."""
 
-    def __init__(self, put, epoch, compact: bool = False):
+    def __init__(self, put, epoch, compact: bool = False, put_bytes=None):
+        """``put_bytes(topic, schema, robot_ns, data)``: a protobuf message already encoded (the
+        base's transform and pose, ``foxglove_wire``), where the log is protobuf."""
         self.put, self.epoch = put, epoch
         self.compact = compact
+        self.put_bytes = put_bytes
+        self._frames: dict[str, bytes] = {}  # a state's base frame id, UTF-8
         self.robot = None  # RobotFrames, once the metadata names the robot
         self.joint_names: tuple = ()
         self.last: dict[str, int] = {}  # when each lower-rate view was last written (robot clock)
@@ -85,12 +89,15 @@ class Views:
         self.put(ROBOT_DESCRIPTION, foxglove.ROBOT_DESCRIPTION_SCHEMA, now, foxglove.robot_description_message(urdf))
 
     def state(self, name: str, stamp: int, at: int, msg: dict) -> None:
-        shown = msg
-        if self.compact:  # the base's transform and pose on the display grids
-            shown = {"position": _on_grid(msg["position"], grid.VIEW_LENGTH),
-                     "orientation": _on_grid(msg["orientation"], grid.VIEW_ORIENTATION)}
-        for topic, schema, m in foxglove.state_messages(name, self.epoch(stamp), shown):
-            self.put(topic, schema, at, m)
+        if self.put_bytes is not None:
+            self._base_bytes(name, stamp, at, msg["position"], msg["orientation"])
+        else:
+            shown = msg
+            if self.compact:  # the base's transform and pose on the display grids
+                shown = {"position": _on_grid(msg["position"], grid.VIEW_LENGTH),
+                         "orientation": _on_grid(msg["orientation"], grid.VIEW_ORIENTATION)}
+            for topic, schema, m in foxglove.state_messages(name, self.epoch(stamp), shown):
+                self.put(topic, schema, at, m)
         if self.robot is not None and self._due(name, stamp):
             p, o = msg["position"], msg["orientation"]
             if all(isinstance(v, float) and math.isfinite(v) for v in (*p, *o)):
@@ -105,6 +112,21 @@ class Views:
         if name == "estimate" and self._due("contacts", stamp, CONTACT_PERIOD_NS):
             self.put("/contacts", "foxglove.SceneUpdate", at, foxglove.contact_message(
                 self.epoch(stamp), msg["feet"], msg["contacts"], self.forces, self.weight))
+
+    def _base_bytes(self, name: str, stamp: int, at: int, p, o) -> None:
+        """``/tf`` and ``/pose/<name>`` as ``state_messages`` builds them, on the display grids,
+        encoded directly (none while the pose is not finite)."""
+        if not all(math.isfinite(v) for v in (*p, *o)):
+            return
+        sl, so = grid.VIEW_LENGTH, grid.VIEW_ORIENTATION
+        ps = [round(v / sl) * sl for v in p]  # (round: half to even, as the grid's np.rint)
+        qs = [round(v / so) * so for v in o]
+        child = self._frames.get(name)
+        if child is None:
+            child = self._frames[name] = foxglove.base_frame(name).encode()
+        t = self.epoch(stamp)
+        self.put_bytes("/tf", "foxglove.FrameTransform", at, foxglove_wire.frame_transform(t, b"world", child, ps, qs))
+        self.put_bytes(f"/pose/{name}", "foxglove.PoseInFrame", at, foxglove_wire.pose_in_frame(t, b"world", ps, qs))
 
     def frame(self, stamp: int, at: int, msg: dict) -> None:
         lc = msg["load_cells"]

@@ -81,7 +81,8 @@ class LogWriter:
         self.t_first = self.t_last = None
         self.flush_s = flush_s
         # what the log adds for Foxglove (on the output grids beside a protobuf log's states)
-        self.views = Views(self.put, self.epoch, compact=encoding == PROTOBUF) if viz else None
+        self.views = (Views(self.put, self.epoch, compact=encoding == PROTOBUF,
+                            put_bytes=self.put_bytes if encoding == PROTOBUF else None) if viz else None)
         self.schema_ids: dict[str, int] = {}
         self.channels: dict[str, int] = {}
         # a protobuf log gathers its 1 kHz records in batches (``footfall.hal.log.batch``): topic -> Batch
@@ -159,6 +160,14 @@ class LogWriter:
         cid = self.channel(topic, schema)
         t = self._log_time(robot_ns)
         data = self.encoders[cid](msg)
+        self._write(cid, t, data)
+        if self.live is not None:
+            self.live.log(cid, data, t)
+
+    def put_bytes(self, topic: str, schema: str, robot_ns: int, data: bytes) -> None:
+        """An already encoded (protobuf) message, as ``put`` writes one."""
+        cid = self.channel(topic, schema)
+        t = self._log_time(robot_ns)
         self._write(cid, t, data)
         if self.live is not None:
             self.live.log(cid, data, t)

@@ -59,6 +59,11 @@ def _v3(p):
     return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
 
 
+def base_frame(name: str) -> str:
+    """The frame a state's base pose is published as: the truth's ``base``, others' ``base_<name>``."""
+    return "base" if name == "truth" else f"base_{name}"
+
+
 def state_messages(name: str, stamp_ns: int, msg: dict):
     """``(topic, schema, message)`` for a ``footfall.RobotState`` message: the base's transform
     and pose in the world (none while the pose is not finite)."""
@@ -68,7 +73,7 @@ def state_messages(name: str, stamp_ns: int, msg: dict):
     pos, ori = _v3(p), {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])}
     return [("/tf", "foxglove.FrameTransform",
              {"timestamp": stamp(stamp_ns), "parent_frame_id": "world",
-              "child_frame_id": "base" if name == "truth" else f"base_{name}", "translation": pos, "rotation": ori}),
+              "child_frame_id": base_frame(name), "translation": pos, "rotation": ori}),
             (f"/pose/{name}", "foxglove.PoseInFrame",
              {"timestamp": stamp(stamp_ns), "frame_id": "world", "pose": {"position": pos, "orientation": ori}})]
 
