@@ -240,3 +240,18 @@ def test_the_base_pose_written_directly_is_the_dict_builders_message():
             foxglove_wire.frame_transform(ns, b"world", child, p, q))
         pose = foxglove_class("foxglove.PoseInFrame").FromString(foxglove_wire.pose_in_frame(ns, b"world", p, q))
         assert tf == want["/tf"] and pose == want[f"/pose/{name}"], k
+
+
+def test_the_links_written_directly_are_the_dict_builders_message():
+    from footfall.hal.log import foxglove, foxglove_wire
+    from footfall.hal.log.proto import foxglove_class
+    rng = np.random.default_rng(6)
+    codec = Codec(PROTOBUF, records.BY_SCHEMA, records.SCHEMAS)
+    cls = foxglove_class("foxglove.FrameTransforms")
+    names: dict = {}
+    for k in range(50):
+        rows = [("world" if i == 0 else f"link_{i - 1}", f"link_{i}", list(rng.standard_normal(3)),
+                 list(rng.standard_normal(4))) for i in range(1 + k % 14)]
+        ns = int(rng.integers(0, 2 ** 62))
+        want = cls.FromString(codec.encoder("foxglove.FrameTransforms")(foxglove.frame_transforms_message(ns, rows)))
+        assert cls.FromString(foxglove_wire.frame_transforms(ns, rows, names)) == want, k

@@ -10,7 +10,7 @@ def wrap(cls, name, key=None):
         t = time.perf_counter_ns(); r = f(self, *a, **k); d = time.perf_counter_ns() - t
         e = T.setdefault(key, [0, 0, 0]); e[0] += 1; e[1] += d; e[2] = max(e[2], d)
         if key == "Emulator.step" and e[0] % 1000 == 0:
-            with open(f"/tmp/emu_prof.json", "w") as fh: json.dump({"pid": os.getpid(), **T}, fh)
+            with open("/tmp/emu_prof.json", "w") as fh: json.dump({"pid": os.getpid(), **T}, fh)
         return r
     setattr(cls, name, g)
 for n in ("step", "_send_due", "_drain_wall", "_send_sensors", "_emit"): wrap(CE.Emulator, n)

@@ -51,6 +51,7 @@ class Views:
         self.compact = compact
         self.put_bytes = put_bytes
         self._frames: dict[str, bytes] = {}  # a state's base frame id, UTF-8
+        self._names: dict = {}  # the links' frame ids, encoded (foxglove_wire)
         self.robot = None  # RobotFrames, once the metadata names the robot
         self.joint_names: tuple = ()
         self.last: dict[str, int] = {}  # when each lower-rate view was last written (robot clock)
@@ -107,8 +108,12 @@ class Views:
                     ts = _on_grid([r[2] for r in rows], grid.VIEW_LENGTH)
                     rs = _on_grid([r[3] for r in rows], grid.VIEW_ORIENTATION)
                     rows = [(a, b, t, r) for (a, b, _t, _r), t, r in zip(rows, ts, rs)]
-                self.put(f"/tf/links/{name}", "foxglove.FrameTransforms", at,
-                         foxglove.frame_transforms_message(self.epoch(stamp), rows))
+                if self.put_bytes is not None:
+                    self.put_bytes(f"/tf/links/{name}", "foxglove.FrameTransforms", at,
+                                   foxglove_wire.frame_transforms(self.epoch(stamp), rows, self._names))
+                else:
+                    self.put(f"/tf/links/{name}", "foxglove.FrameTransforms", at,
+                             foxglove.frame_transforms_message(self.epoch(stamp), rows))
         if name == "estimate" and self._due("contacts", stamp, CONTACT_PERIOD_NS):
             self.put("/contacts", "foxglove.SceneUpdate", at, foxglove.contact_message(
                 self.epoch(stamp), msg["feet"], msg["contacts"], self.forces, self.weight))

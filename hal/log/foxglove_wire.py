@@ -1,7 +1,9 @@
-"""The base's ``foxglove.FrameTransform`` and ``foxglove.PoseInFrame`` in protobuf bytes, written directly.
+"""The base's ``foxglove.FrameTransform`` and ``foxglove.PoseInFrame``, and the links'
+``foxglove.FrameTransforms``, in protobuf bytes, written directly.
 
-A protobuf log adds both for every state record, 1,250 a second in a walk: built as dicts and
-encoded through the protobuf classes they cost the writer process a third of its time. Here each
+A protobuf log adds the first two for every state record, 1,250 a second in a walk, and the
+links' transforms at 250 Hz for each state: built as dicts and encoded through the protobuf
+classes they cost the writer process a good part of its time. Here each
 is one ``struct.pack`` of the wire format of Foxglove's schemas (field numbers as in
 ``foxglove-schemas-protobuf``, checked against its descriptors at import; every field written,
 zeros too, which any protobuf decoder reads as the same message): the same message the dict
@@ -51,6 +53,23 @@ def frame_transform(stamp_ns: int, parent: bytes, child: bytes, p, q) -> bytes:
             + b"\x22\x1b" + _vec3(p) + b"\x2a\x24" + _quat(q))
 
 
+def frame_transforms(stamp_ns: int, rows, names: dict) -> bytes:
+    """A ``foxglove.FrameTransforms`` (field 1: each transform) from ``(parent, child, translation,
+    rotation)`` rows, as ``foxglove.frame_transforms_message``; ``names``: a cache of the frame
+    names' encoded fields."""
+    ts = _timestamp(stamp_ns)
+    out = []
+    for parent, child, p, q in rows:
+        a, b = names.get((2, parent)), names.get((3, child))  # (a parent's field, a child's)
+        if a is None:
+            a = names[(2, parent)] = _string(2, parent.encode())
+        if b is None:
+            b = names[(3, child)] = _string(3, child.encode())
+        body = ts + a + b + b"\x22\x1b" + _vec3(p) + b"\x2a\x24" + _quat(q)
+        out.append(b"\x0a" + _varint(len(body)) + body)
+    return b"".join(out)
+
+
 def pose_in_frame(stamp_ns: int, frame: bytes, p, q) -> bytes:
     """A ``foxglove.PoseInFrame``: the pose (position ``p``, orientation ``q``) in ``frame``."""
     return _timestamp(stamp_ns) + _string(2, frame) + b"\x1a\x43\x0a\x1b" + _vec3(p) + b"\x12\x24" + _quat(q)
@@ -63,8 +82,9 @@ def _check_field_numbers() -> None:
         from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
     except ImportError:  # pragma: no cover - protobuf logs need the package anyway
         return
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
     want = {FrameTransform: ("timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"),
-            PoseInFrame: ("timestamp", "frame_id", "pose")}
+            PoseInFrame: ("timestamp", "frame_id", "pose"), FrameTransforms: ("transforms",)}
     for cls, names in want.items():
         got = tuple(f.name for f in sorted(cls.DESCRIPTOR.fields, key=lambda f: f.number))
         assert got == names and [f.number for f in cls.DESCRIPTOR.fields] == list(range(1, len(names) + 1)), cls
