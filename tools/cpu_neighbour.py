@@ -69,13 +69,7 @@ def main(argv) -> int:
                 bl._fill(y, k, frame, cmd, est, truth, ref, tau_fb, tau_total)
                 ticks[v].append(time.perf_counter_ns() - t0)
                 k += 1
-                if k % 1000 == 0:
-                    gc.collect(0)
-                d = nxt - time.perf_counter()
-                if d > 0:
-                    time.sleep(d)
-                elif d < -0.05:
-                    nxt = time.perf_counter()
+                nxt = bl.next_tick(k, nxt)
     finally:
         burn.kill()
         gc.enable()

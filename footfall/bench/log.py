@@ -101,6 +101,20 @@ def _fill(y, k, frame, cmd, est, truth, ref, tau_fb, tau_total) -> None:
     ref.q_des[:] = cmd.q_des
 
 
+def next_tick(k: int, nxt: float) -> float:
+    """After tick ``k``: young objects collected once a second (outside the tick's timing), then
+    a sleep to the absolute deadline ``nxt``; far behind it (a loaded machine), the deadline
+    re-anchored to now instead of a burst of ticks. Returns the deadline to go on from."""
+    if k % 1000 == 0:
+        gc.collect(0)
+    d = nxt - time.perf_counter()
+    if d > 0:
+        time.sleep(d)
+    elif d < -0.05:
+        return time.perf_counter()
+    return nxt
+
+
 def _stats(v) -> dict:
     return summary(v, "ns")
 
@@ -222,13 +236,7 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
                 ticks[variant].append(t_b - t_a)
                 last_tick_us = (t_b - t_a) / 1e3
                 k += 1
-                if k % 1000 == 0:
-                    gc.collect(0)
-                d = nxt - time.perf_counter()
-                if d > 0:
-                    time.sleep(d)
-                elif d < -0.05:  # far behind (a loaded machine): re-anchor, don't burst
-                    nxt = time.perf_counter()
+                nxt = next_tick(k, nxt)
         rec_stats = rec.stats()
     finally:
         if gc_was:
