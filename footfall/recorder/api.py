@@ -246,27 +246,32 @@ class Recorder:
         key = (frame is not None, command is not None, tuple(states) if states else (), reference is not None,
                tick_us is not None)
         lay = self._layouts.get(key)
-        if lay is None or not self._copy(lay, frame, command, tau_fb, tau_total, states, reference, s, tick_us,
-                                         late_us):
-            self._generic(key, frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us)
+        done = lay is not None and self._copy(lay, frame, command, tau_fb, tau_total, states, reference, s,
+                                              tick_us, late_us)
+        if not done:  # (a full ring: the generic copy drops or waits as told, the layout stays)
+            self._generic(key, frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us,
+                          relayout=done is not None)
         if frame is not None and (frame.scans or frame.faults):
             self._frame_extras(frame)
 
-    def _copy(self, lay, frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us) -> bool:
-        """The fast path: False when this tick's arrays are not the layout's (or the ring is full)."""
+    def _copy(self, lay, frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us):
+        """The fast path: True when copied; False when this tick's arrays are not the layout's;
+        None when the ring is full."""
         if not lay.fill(frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us, self._names):
             return False
         ring = self._ring
         v = self._emit_tick(ring.ctrl, ring.hdr, ring.pay, lay.buf, ring.seq, ring.v)
         if v < 0:
-            return False
+            return None
         ring.published(lay.rows, v)
         lay.hits += 1
         self._fast += 1
         return True
 
-    def _generic(self, key, frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us) -> None:
-        """Each record packed on its own, then one ring copy; the layout for the next tick."""
+    def _generic(self, key, frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us,
+                 relayout: bool = True) -> None:
+        """Each record packed on its own, then one ring copy; the layout for the next tick (unless
+        ``relayout`` is False: the layout was right, the ring full)."""
         names = self._names
         slots = []  # (record, pack's output, parts, object, arguments, name id) of each record
         if frame is not None:
@@ -294,6 +299,8 @@ class Recorder:
             return
         if hs:
             self._put(hs, arrays, n)
+        if not relayout:
+            return
         old = self._layouts.get(key)
         misses = 0 if old is not None and old.hits else self._misses.get(key, 0)
         if misses < MAX_LAYOUT_MISSES:  # (a kind of tick whose arrays change each time: not again)
