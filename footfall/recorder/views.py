@@ -55,7 +55,8 @@ class Views:
         self.robot = None  # RobotFrames, once the metadata names the robot
         self.joint_names: tuple = ()
         self.last: dict[str, int] = {}  # when each lower-rate view was last written (robot clock)
-        self.forces = None  # the latest frame's foot forces (load cells), for the contact arrows
+        self._frame = None  # the latest frame's message, or a function that builds it (its foot
+        # forces are read for the contact arrows, its joints for the joint states: not every frame)
         self.weight = 0.0  # the robot's weight [N], from the metadata's mass_kg
 
     def _due(self, view: str, stamp: int, period: int = VIZ_PERIOD_NS) -> bool:
@@ -116,7 +117,7 @@ class Views:
                              foxglove.frame_transforms_message(self.epoch(stamp), rows))
         if name == "estimate" and self._due("contacts", stamp, CONTACT_PERIOD_NS):
             self.put("/contacts", "foxglove.SceneUpdate", at, foxglove.contact_message(
-                self.epoch(stamp), msg["feet"], msg["contacts"], self.forces, self.weight))
+                self.epoch(stamp), msg["feet"], msg["contacts"], self.forces(), self.weight))
 
     def _base_bytes(self, name: str, stamp: int, at: int, p, o) -> None:
         """``/tf`` and ``/pose/<name>`` as ``state_messages`` builds them, on the display grids,
@@ -133,11 +134,26 @@ class Views:
         self.put_bytes("/tf", "foxglove.FrameTransform", at, foxglove_wire.frame_transform(t, b"world", child, ps, qs))
         self.put_bytes(f"/pose/{name}", "foxglove.PoseInFrame", at, foxglove_wire.pose_in_frame(t, b"world", ps, qs))
 
-    def frame(self, stamp: int, at: int, msg: dict) -> None:
-        lc = msg["load_cells"]
-        self.forces = lc["values"] if lc.get("kind") == "foot_force" else None
+    def _frame_msg(self):
+        m = self._frame
+        if callable(m):
+            m = self._frame = m()
+        return m
+
+    def forces(self):
+        """The latest frame's foot forces (its load cells, when they are foot forces), or None."""
+        m = self._frame_msg()
+        if m is None:
+            return None
+        lc = m["load_cells"]
+        return lc["values"] if lc.get("kind") == "foot_force" else None
+
+    def frame(self, stamp: int, at: int, msg) -> None:
+        """A sensor frame: ``msg`` its message, or a function that builds it (called only when a
+        view needs it)."""
+        self._frame = msg
         if self.robot is not None and self._due("joints", stamp):
-            j = msg["joints"]
+            j = self._frame_msg()["joints"]
             self.put(JOINT_STATES, "foxglove.JointStates", at, foxglove.joint_states_message(
                 self.epoch(stamp), self.joint_names, j["q"], j["dq"], j["tau"]))
 

@@ -266,6 +266,9 @@ class LogWriter:
                     self._live(topic, rec.schema_name, t, rec.unpack_raw(h, fp, name_of))
                 if v is None or not (rec is STATE or rec is FRAME):
                     return
+                if rec is FRAME:  # (its message built only when a view reads it)
+                    v.frame(stamp, at, lambda: rec.unpack_raw(h, p, name_of))
+                    return
                 msg = rec.unpack_raw(h, p, name_of)
             else:
                 if rec.f32 or rec.gridded:  # what the file holds (grids, float32): the views show the same
