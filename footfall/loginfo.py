@@ -74,7 +74,7 @@ def info(path, strict: bool = False) -> dict:
             d = chans[c.id] = {"topic": c.topic, "schema": c.record_name, "schema_encoding": c.schema_encoding,
                                "message_encoding": c.message_encoding, "batched": c.batched, "count": 0,
                                "messages": 0, "bytes": 0, "first_ns": t, "last_ns": t}
-        times = c.log_times(t, data) if c.batched else (t,)
+        times = c.log_times(t, data)
         d["count"] += len(times)
         d["messages"] += 1
         d["bytes"] += len(data)

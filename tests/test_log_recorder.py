@@ -574,3 +574,28 @@ def test_the_writer_process_starts_without_numba():
     out = subprocess.run([sys.executable, "-c", "import sys, footfall.recorder.writer; print('numba' in sys.modules)"],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and out.stdout.strip() == "False", out.stdout + out.stderr
+
+
+def test_a_fresh_frame_of_other_dimensions_is_logged_as_it_is(tmp_path):
+    """The fast path gathers a backend's new arrays each tick; a frame whose arrays change shape
+    (11 joints and 9 load cells: as many numbers as 12 and 4) goes the generic way, not into the
+    layout of the frames before it."""
+    from footfall.hal.log.reader import load_frames
+    path = tmp_path / "dims.mcap"
+    rec = Recorder(path, handle_signals=False)
+
+    def frame(i, nj=12, nl=4):
+        return SensorFrame(i * 1_000_000, JointStates(q=np.arange(nj) + i * 1.0, dq=np.zeros(nj), tau=np.zeros(nj),
+                                                      temperature=np.zeros(nj), fault=np.zeros(nj, dtype=np.int32)),
+                           ImuSample(), LoadCellSample(values=np.arange(nl) + 0.5))
+    c, fb = synthetic_command(0)[:2]
+    for i in range(6):
+        rec.log_tick(frame(i), c, fb, None, None, None, tick_us=1.0)
+    rec.log_tick(frame(6, 11, 9), c, fb, None, None, None, tick_us=1.0)
+    rec.log_tick(frame(7), c, fb, None, None, None, tick_us=1.0)
+    assert rec.stats()["fast_ticks"] >= 4
+    rec.close()
+    frames = load_frames(path)
+    assert [len(f.joints.q) for f in frames] == [12] * 6 + [11, 12]
+    assert np.array_equal(frames[6].joints.q, np.arange(11) + 6.0)
+    assert np.array_equal(frames[6].load_cells.values, np.arange(9) + 0.5)

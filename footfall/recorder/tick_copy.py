@@ -129,7 +129,7 @@ class TickLayout:
                 kind = _KINDS.get(a.dtype)
                 if kind is None or a.ndim != 1 or not np.shares_memory(a, slot[0]) or a.strides[0] % a.itemsize:
                     return None  # a copy of its own, or a type the kernel does not read
-                slot[3] = (a, o)
+                slot[3] = (a, o, kind)
                 o += a.shape[0]
             if fi != len(p_floats) or ai != len(present) or o - base != h[2]:
                 return None
@@ -146,12 +146,12 @@ class TickLayout:
         for i, (x, _e, _f, place) in enumerate(arrays):
             if place is None:
                 continue
-            a, o = place
+            a, o, kind = place
             if i in self.dynamic:  # from the scratch, where fill gathered it
                 tab.append((self.scratch[k:].__array_interface__["data"][0], a.shape[0], 1, F64, o))
                 k += a.shape[0]
             else:
-                tab.append((a.__array_interface__["data"][0], a.shape[0], a.strides[0] // a.itemsize, kind_of(a), o))
+                tab.append((a.__array_interface__["data"][0], a.shape[0], a.strides[0] // a.itemsize, kind, o))
         parts = [np.array(tab, dtype=np.int64).reshape(-1), np.array(tmpl, dtype=np.int64).reshape(-1),
                  np.array(ispots, dtype=np.int64).reshape(-1), np.zeros(len(ispots), dtype=np.int64),
                  np.array(fspots, dtype=np.int64), np.zeros(len(fspots), dtype=np.int64)]
@@ -164,30 +164,30 @@ class TickLayout:
         return self
 
 
-def kind_of(a) -> int:
-    return _KINDS[a.dtype]
-
-
 def _fill_function(code, ints, floats, arrays, dynamic, isc, fsc, scratch):
     """``fill(frame, command, tau_fb, tau_total, states, reference, stamp, tick_us, late_us,
-    name_id)``: False when a static array is not the one the layout holds (or a dynamic one does
-    not fit); else the dynamic arrays gathered, the tick's integers and floats written for
-    ``emit``. Straight-line code: no step per static array but a comparison."""
+    name_id)``: False when a static array is not the one the layout holds, or a dynamic one is
+    not of the layout's shape (its header's dimensions would be wrong); else the dynamic arrays
+    gathered, the tick's integers and floats written for ``emit``. Straight-line code: no step
+    per array but a comparison."""
     env = {f"A{i}": x for i, (x, _e, _f, _p) in enumerate(arrays)}
     env.update(isc=isc, fsc=fsc, scratch=scratch, np=np, _cat=np.concatenate)
-    checks = " or ".join(f"{e} is not A{i}" for i, (_x, e, _f, _p) in enumerate(arrays) if i not in dynamic)
+    checks = [f"{e} is not A{i}" for i, (_x, e, _f, _p) in enumerate(arrays) if i not in dynamic]
     body = list(code)
+    items = []
+    for i in dynamic:
+        x, e, fld, _p = arrays[i]
+        body.append(f"D{i} = {e}")
+        env[f"S{i}"] = x.shape
+        checks.append(f"D{i} is None or D{i}.shape != S{i}")
+        if fld.prep is not None:
+            env[f"P{i}"] = fld.prep
+            items.append(f"P{i}(D{i})")
+        else:
+            items.append(f"D{i}.reshape(-1)" if len(fld.shape) > 1 else f"D{i}")
     if checks:
-        body += [f"if {checks}:", "    return False"]
-    if dynamic:
-        items = []
-        for i in dynamic:
-            _x, e, fld, _p = arrays[i]
-            if fld.prep is not None:
-                env[f"P{i}"] = fld.prep
-                items.append(f"P{i}({e})")
-            else:
-                items.append(f"{e}.reshape(-1)" if len(fld.shape) > 1 else e)
+        body += [f"if {' or '.join(checks)}:", "    return False"]
+    if items:
         body += ["try:", f"    _cat(({''.join(f'{x}, ' for x in items)}), out=scratch)",
                  "except (ValueError, TypeError):", "    return False"]
     body.append(f"isc[:] = ({''.join(f'{x}, ' for x in ints)})")

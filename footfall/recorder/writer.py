@@ -41,7 +41,6 @@ from footfall.hal.log.proto import PROTOBUF, Codec
 from footfall.hal.log.records import (ARRAY, BY_SCHEMA, COMMAND, DTYPE_CODE, EVENT, FAULTS, FRAME, PLAN,
                                       PRECISION_GRID, PRECISION_KEY, REFERENCE, RING_RECORDS, SCAN, SCHEMAS,
                                       STATE, array_message, event_message, faults_message, plan_message)
-from footfall.hal.log.tick_parts import exprs
 
 from .ring import RingReader
 from .views import Views
@@ -90,7 +89,6 @@ class LogWriter:
         self.batches: dict[str, Batch] = {}
         self.name_of = str  # the ring's name table (the reader's, set with the first record)
         self.live_channels: dict[str, int] = {}
-        self._data_cols: dict = {}
         self.seq: dict[int, int] = {}
         self.chunk_lo: int | None = None
         self.chunk_hi: int | None = None
@@ -178,10 +176,7 @@ class LogWriter:
         the chunk; the record's log time."""
         t = self._log_time(robot_ns)
         n = int(h[2])
-        data_cols = self._data_cols.get(rec)
-        if data_cols is None:  # the header's columns that change from record to record
-            data_cols = self._data_cols[rec] = 3 + len(exprs(rec)[1]) - 1
-        layout = tuple(h[data_cols:8].tolist())  # dimensions, optional fields present
+        layout = tuple(h[rec.layout_cols:8].tolist())  # dimensions, optional fields present
         b = self.batches.get(topic)
         if b is not None and not b.fits(n, layout):
             self._write_batch(topic)

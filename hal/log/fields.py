@@ -288,6 +288,7 @@ class Record:
         # the ring header's columns that hold interned names (a named record's name, string fields)
         kinds = (["s"] if self.named else []) + [x.type for _p, x, _a in hdr]
         self.name_slots = tuple(3 + j for j, k in enumerate(kinds) if k == "s")
+        self.layout_cols = 3 + len(kinds)  # from here the header holds dimensions and presence flags
         env = {"np": np, "fl": fl, "f": f}
         self.pack_source = _pack_source(self, flat, dims, optional, hdr, env)
         self.unpack_source = _unpack_source(self, flat, dims, optional, hdr)
