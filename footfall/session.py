@@ -37,8 +37,10 @@ class EkfEstimator:
         self.state = RobotState()
 
     def reset(self, state: RobotState) -> None:
-        """Start again from ``state`` (the first frame after the motors are enabled)."""
+        """Start again from ``state`` (the first frame after the motors are enabled); the output
+        state holds that start until the first update (the recorder's layout is built from it)."""
         self.ekf.reset(state)
+        self.ekf.state(self.state)
 
     @property
     def fault(self) -> str | None:
@@ -119,6 +121,18 @@ class Session:
                 ev = dict(log[self._events_seen])
                 self.recorder.log_event(ev.pop("kind"), ev.pop("t_ns"), **ev)
                 self._events_seen += 1
+
+    def prepare_log(self, frame) -> None:
+        """The recorder's layout of this session's ticks (``Recorder.prepare_tick``), built now
+        from a frame of the backend's and the estimator's output: before the loop's first
+        deadline, not in its first tick."""
+        rec, state = self.recorder, getattr(self.estimator, "state", None)
+        if rec is None or not isinstance(state, RobotState):
+            return
+        ctl = self.controller
+        for tick_us in (None, 0.0):  # the first tick has no tick before it to time
+            rec.prepare_tick(frame, ctl.cmd, ctl.tau_fb, self._tau_total, {"estimate": state}, ctl.ref,
+                             stamp_ns=frame.stamp_ns, tick_us=tick_us)
 
     def on_tick(self, t_ns, frame, state, cmd) -> None:
         """1 kHz, after the write: hand the tick to the recorder (a copy into its ring, no encoding)."""

@@ -87,6 +87,7 @@ class Walk:
         self.planner_info, self.planner_details, self.map_info = {}, {}, None
         self.rec = self.meter = self.est_rec = self.injector = None
         self.start = None  # the EKF's start state (the first frame's, once enabled)
+        self.first_frame = None  # the first frame after the motors are on
 
     # ------------------------------------------------------------------ the parts, in order
     def run(self, observe=None) -> dict:
@@ -136,6 +137,7 @@ class Walk:
         t_wall = time.perf_counter()
         if self.map_info is None:
             self.enable()
+        self.session.prepare_log(self.first_frame)
         if self.rec is not None:  # the estimator's start is the first frame's: known now
             self.rec.log_event("session_start", 0, start=state_to_dict(self.start) if opt.state == "ekf" else None,
                                replayable=self.map_info is None, gain_ramp_s=GAIN_RAMP_S)
@@ -224,7 +226,7 @@ class Walk:
         hal = self.hal
         if getattr(hal, "enable", None) is not None and not getattr(hal, "enabled", False):
             hal.enable()  # a HAL with an explicit bring-up; the others are ready once built
-        first = hal.read()  # the first frame (bus backends: devices answered, truth published)
+        first = self.first_frame = hal.read()  # the first frame (bus backends: devices answered, truth published)
         if self.opt.state == "ekf":
             self.start.q, self.start.dq = first.joints.q, first.joints.dq
             self.start.stamp_ns = first.stamp_ns  # the robot's clock, not the configure-time truth's

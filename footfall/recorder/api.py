@@ -235,9 +235,10 @@ class Recorder:
         """Everything one control tick produced, in one ring copy (the cheapest way to log).
 
         ``states``: {name: RobotState}, e.g. {"estimate": est, "truth": truth}. ``tick_us``
-        (with ``stamp_ns``, default the frame's stamp) logs a timing record. While a tick hands
-        over the same arrays as the tick before (preallocated, filled in place), one compiled
-        call copies it all (``tick_copy``); otherwise each record is packed on its own."""
+        (with ``stamp_ns``, default the frame's stamp) logs a timing record. While a tick's arrays
+        are of the types and shapes of the kind's first tick (filled in place or new), one
+        compiled call copies it all (``tick_copy``); otherwise each record is packed on its own.
+        ``prepare_tick`` builds that layout ahead of the first tick."""
         if self._closed:
             return
         if frame is not None:
@@ -254,24 +255,37 @@ class Recorder:
         if frame is not None and (frame.scans or frame.faults):
             self._frame_extras(frame)
 
+    def prepare_tick(self, frame=None, command=None, tau_fb=None, tau_total=None, states=None, reference=None,
+                     stamp_ns=None, tick_us=None, late_us: float = 0.0) -> None:
+        """Build the fast path's layout for this kind of tick now (~1 ms: before the motors are on
+        or the loop's first deadline, not in its first tick), from objects of the types and
+        shapes ``log_tick`` will be handed (the same ones or others like them). Logs nothing."""
+        if self._closed:
+            return
+        s = stamp_ns if stamp_ns is not None else (frame.stamp_ns if frame is not None else 0)
+        key = (frame is not None, command is not None, tuple(states) if states else (), reference is not None,
+               tick_us is not None)
+        if self._layouts.get(key) is None:
+            self._generic(key, frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us, put=False)
+
     def _copy(self, lay, frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us):
-        """The fast path: True when copied; False when this tick's arrays are not the layout's;
-        None when the ring is full."""
-        if not lay.fill(frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us, self._names):
-            return False
+        """The fast path: True when copied; False when this tick's arrays are not of the layout's
+        types and shapes; None when the ring is full."""
+        arrays = lay.fill(frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us, self._names)
         ring = self._ring
         v = self._emit_tick(ring.ctrl, ring.hdr, ring.pay, lay.buf, ring.seq, ring.v)
+        del arrays  # (held while emit read them)
         if v < 0:
-            return None
+            return None if v == -1 else False
         ring.published(lay.rows, v)
         lay.hits += 1
         self._fast += 1
         return True
 
     def _generic(self, key, frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us,
-                 relayout: bool = True) -> None:
-        """Each record packed on its own, then one ring copy; the layout for the next tick (unless
-        ``relayout`` is False: the layout was right, the ring full)."""
+                 relayout: bool = True, put: bool = True) -> None:
+        """Each record packed on its own, then one ring copy (unless ``put`` is False); the layout
+        for the next tick (unless ``relayout`` is False: the layout was right, the ring full)."""
         names = self._names
         slots = []  # (record, pack's output, parts, object, arguments, name id) of each record
         if frame is not None:
@@ -295,9 +309,10 @@ class Recorder:
             arrays.extend(a)
             n += k
         if n > self._w:
-            self._wide(hs, arrays)
+            if put:
+                self._wide(hs, arrays)
             return
-        if hs:
+        if hs and put:
             self._put(hs, arrays, n)
         if not relayout:
             return
@@ -307,7 +322,7 @@ class Recorder:
             self._misses[key] = misses + 1
             state_names = tuple(states) if states else ()
             built = [(r, h, a, p, obj, args, name) for r, (h, a, _k), p, obj, args, name in slots]
-            self._layouts[key] = self._tick_copy.TickLayout.build(built, state_names, old)
+            self._layouts[key] = self._tick_copy.TickLayout.build(built, state_names)
 
     def log_array(self, topic: str, stamp_ns: int, array) -> None:
         """Any numeric array (up to 2-D) on its own topic, as ``footfall.Array``."""

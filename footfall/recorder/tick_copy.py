@@ -2,14 +2,19 @@
 
 ``Recorder.log_tick`` reads each record's parts (``footfall.hal.log.tick_parts``): the header
 integers and float scalars that change each tick, and the arrays its payload is made of. A
-:class:`TickLayout` is built from a first, generic copy (the records' ``pack``): the headers as a
-template, where each changing integer and float goes, and each array's address, length, stride
-and type. While a tick hands over the very same arrays (the usual case: the controller, the
-estimator and a backend fill preallocated arrays), :func:`emit` reserves room in the ring,
-copies every array, writes the headers and publishes them -- what ``RingWriter.emit`` does,
-without a Python step per array. Anything else (other arrays, a dtype or layout it does not
-take, a full ring) goes the generic way, so the file is the same either way
-(``tests/test_log_recorder.py``).
+:class:`TickLayout` is built once for a kind of tick (which records, which optional fields, the
+arrays' types and shapes), from a generic copy of one such tick (the records' ``pack``): the
+headers as a template, where each changing integer and float goes, and for each array its type,
+shape, how its numbers are read (as they lie, row by row, or a covariance's diagonal) and where
+they go. Each tick a generated ``fill`` writes the tick's integers, floats and the arrays'
+identities (``id``: the address of the array's C struct); :func:`emit` checks every array's type,
+dtype and shape from that struct, reserves room in the ring, copies the numbers (whatever the
+strides), writes the headers and publishes them -- what ``RingWriter.emit`` does, without a
+Python step per array. So a tick whose arrays are new each time (a backend's fresh frame, a
+copied covariance) or filled in place copies alike. Anything else (an array of another shape or
+dtype, a full ring) goes the generic way, so the file is the same either way
+(``tests/test_log_recorder.py``). Where this interpreter's array struct is not the one
+:func:`emit` reads (checked at import: ``BY_ID``), every tick goes the generic way.
 """
 from __future__ import annotations
 
@@ -19,12 +24,18 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
+from footfall.hal.log.records import diagonal
 from footfall.hal.log.tick_parts import exprs
 
 from .ring import C_READ, C_WRITE, HDR_W
 
 F64, I32, U8 = 0, 1, 2  # an array's element type in the table
 _KINDS = {np.dtype(np.float64): F64, np.dtype(np.int32): I32, np.dtype(np.bool_): U8}
+PLAIN, ROWS, DIAGONAL, ABSENT = 0, 1, 2, 3  # how an array is read (ABSENT: an optional one, None)
+
+# numpy's array struct (PyArrayObject_fields) in 8-byte words: the type, data, nd, dimensions,
+# strides and descr pointers (the same in numpy 1 and 2 on 64-bit CPython)
+W_TYPE, W_DATA, W_ND, W_DIMS, W_STRIDES, W_DESCR = 1, 2, 3, 4, 5, 7
 
 
 @intrinsic
@@ -35,20 +46,85 @@ def _pointer(typingctx, address):
     return types.voidptr(address), codegen
 
 
-# the layout buffer's head: counts and offsets of its parts (int64 each)
-N_TAB, N_ROWS, N_ISC, N_FSC, O_TAB, O_TMPL, O_ISP, O_ISC, O_FSP, O_FSC = range(10)
-HEAD = 10
-TAB_W = 5  # address, length, stride (elements), type, payload offset
+# the layout buffer's head: counts and offsets of its parts (int64 each), the ids of numpy's array
+# type and of None
+N_TAB, N_ROWS, N_ISC, N_FSC, O_TAB, O_TMPL, O_ISP, O_ISC, O_FSP, O_FSC, ID_NDARRAY, ID_NONE = range(12)
+HEAD = 12
+# how read, element type, nd, shape (2), the dtype's id, payload offset, count; the array the
+# layout holds (its id, data address, element strides); this tick's array (data, strides)
+TAB_W = 15
+T_HELD, T_DATA = 8, 12
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
+def _struct(address):
+    return numba.carray(_pointer(address), (8,), np.int64)
+
+
+@numba.njit(cache=True)
+def _checked(buf, a, t):
+    """Whether the object ``a`` (its id) is the array table row ``t`` describes: its element
+    strides (row, column), or (-1, 0) when it is not (another type, dtype or shape, a negative
+    or odd stride)."""
+    how = buf[t]
+    if how == ABSENT:
+        return (0, 0) if a == buf[ID_NONE] else (-1, 0)
+    if numba.carray(_pointer(a), (2,), np.int64)[W_TYPE] != buf[ID_NDARRAY]:
+        return -1, 0
+    s = _struct(a)
+    nd = s[W_ND] & 0xFFFFFFFF
+    if nd != buf[t + 2] or s[W_DESCR] != buf[t + 5]:
+        return -1, 0
+    dims = numba.carray(_pointer(s[W_DIMS]), (nd,), np.int64)
+    st = numba.carray(_pointer(s[W_STRIDES]), (nd,), np.int64)
+    item = 8 if buf[t + 1] == F64 else 4 if buf[t + 1] == I32 else 1
+    s0, s1 = 0, 0
+    for d in range(nd):
+        if dims[d] != buf[t + 3 + d] or st[d] < 0 or st[d] % item:
+            return -1, 0
+    s0 = st[0] // item
+    if nd == 2:
+        s1 = st[1] // item
+    return s0, s1
+
+
+@numba.njit(cache=True)
+def _copy(pay, o, src, n0, s0, n1, s1):
+    for i in range(n0):
+        for j in range(n1):
+            pay[o] = src[i * s0 + j * s1]
+            o += 1
+
+
+@numba.njit(cache=True)
+def _this_tick(buf, a, t):
+    """Table row ``t``'s array this tick (``a``: its id) into the row's last three words: its
+    data address and element strides. False when it is not as the layout has it. The array the
+    layout holds (alive, so no other object has its id) is known already."""
+    if a == buf[t + T_HELD]:
+        buf[t + T_DATA], buf[t + T_DATA + 1], buf[t + T_DATA + 2] = buf[t + 9], buf[t + 10], buf[t + 11]
+        return True
+    s0, s1 = _checked(buf, a, t)
+    if s0 < 0:
+        return False
+    if buf[t] != ABSENT:
+        buf[t + T_DATA], buf[t + T_DATA + 1], buf[t + T_DATA + 2] = _struct(a)[W_DATA], s0, s1
+    return True
+
+
+@numba.njit(cache=True)
 def emit(ctrl, hdr, pay, buf, seq, v):
-    """Copy a tick's records into the ring as ``buf`` lays them out (:class:`TickLayout`):
-    -1 when there is no room (nothing written), else the virtual payload offset after them."""
+    """Copy a tick's records into the ring as ``buf`` lays them out (:class:`TickLayout`): -2
+    when an array is not as the layout has it, -1 when there is no room (nothing written either
+    way), else the virtual payload offset after them."""
     n_slots, n_pay = hdr.shape[0], pay.shape[0]
     m, k, q, r = buf[N_TAB], buf[N_ROWS], buf[N_ISC], buf[N_FSC]
     o_tab, o_tmpl, o_isp, o_isc, o_fsp = buf[O_TAB], buf[O_TMPL], buf[O_ISP], buf[O_ISC], buf[O_FSP]
     fsc = buf[buf[O_FSC]:buf[O_FSC] + r].view(np.float64)
+    ids = o_isc + q
+    for i in range(m):
+        if not _this_tick(buf, buf[ids + i], o_tab + i * TAB_W):
+            return -2
     n = 0
     for i in range(k):
         n += buf[o_tmpl + i * HDR_W + 2]
@@ -61,19 +137,21 @@ def emit(ctrl, hdr, pay, buf, seq, v):
         return -1
     for i in range(m):
         t = o_tab + i * TAB_W
-        a, cnt, st, kind, o = buf[t], buf[t + 1], buf[t + 2], buf[t + 3], phys + buf[t + 4]
+        how, kind, nd = buf[t], buf[t + 1], buf[t + 2]
+        if how == ABSENT:
+            continue
+        data, s0, s1 = buf[t + T_DATA], buf[t + T_DATA + 1], buf[t + T_DATA + 2]
+        n0, n1 = buf[t + 3], buf[t + 4] if nd == 2 else 1
+        if how == DIAGONAL:  # a covariance's diagonal
+            s0, n0, n1 = s0 + s1, min(n0, n1), 1
+        span = (n0 - 1) * s0 + (n1 - 1) * s1 + 1
+        o = phys + buf[t + 6]
         if kind == F64:
-            src = numba.carray(_pointer(a), ((cnt - 1) * st + 1,), np.float64)
-            for j in range(cnt):
-                pay[o + j] = src[j * st]
+            _copy(pay, o, numba.carray(_pointer(data), (span,), np.float64), n0, s0, n1, s1)
         elif kind == I32:
-            s32 = numba.carray(_pointer(a), ((cnt - 1) * st + 1,), np.int32)
-            for j in range(cnt):
-                pay[o + j] = s32[j * st]
+            _copy(pay, o, numba.carray(_pointer(data), (span,), np.int32), n0, s0, n1, s1)
         else:
-            s8 = numba.carray(_pointer(a), ((cnt - 1) * st + 1,), np.uint8)
-            for j in range(cnt):
-                pay[o + j] = s8[j * st]
+            _copy(pay, o, numba.carray(_pointer(data), (span,), np.uint8), n0, s0, n1, s1)
     for i in range(r):
         pay[phys + buf[o_fsp + i]] = fsc[i]
     for i in range(k):
@@ -87,23 +165,45 @@ def emit(ctrl, hdr, pay, buf, seq, v):
     return v + n
 
 
-class TickLayout:
-    """How one kind of tick (which records, which arrays) is copied: ``fill(...)`` (generated for
-    it) checks that the tick's arrays are the layout's own, gathers those that are new each tick
-    (``dynamic``: a backend's fresh frame, a copied covariance) into ``scratch`` with one
-    ``np.concatenate`` and writes the tick's integers and floats into ``buf``, which :func:`emit`
-    then follows. ``build`` returns None for a tick it cannot copy this way."""
+@numba.njit(cache=True)
+def _probe(a):
+    s = _struct(a)
+    nd = s[W_ND] & 0xFFFFFFFF
+    out = np.empty(3 + 2 * nd, dtype=np.int64)
+    out[0], out[1], out[2] = s[W_TYPE], s[W_DATA], s[W_DESCR]
+    for d in range(nd):
+        out[3 + d] = numba.carray(_pointer(s[W_DIMS]), (nd,), np.int64)[d]
+        out[3 + nd + d] = numba.carray(_pointer(s[W_STRIDES]), (nd,), np.int64)[d]
+    return out
 
-    __slots__ = ("buf", "rows", "fill", "hits", "source", "arrays", "dynamic", "scratch")
+
+def _struct_as_expected() -> bool:
+    """Whether :func:`emit` reads this interpreter's arrays right (a strided 2-D view probed)."""
+    a = np.zeros((5, 6))[1:, ::2]
+    try:
+        got = _probe(id(a)).tolist()
+    except Exception:  # noqa: BLE001 - a build it cannot read: the generic copy for every tick
+        return False
+    return got == [id(np.ndarray), a.__array_interface__["data"][0], id(a.dtype), *a.shape, *a.strides]
+
+
+class TickLayout:
+    """How one kind of tick (which records, the arrays' types and shapes) is copied:
+    ``fill(...)`` (generated for it) writes the tick's integers, floats and arrays' ids into
+    ``buf``, which :func:`emit` then follows; it returns the arrays, which the caller holds while
+    :func:`emit` reads them. ``build`` returns None for a tick it cannot copy this way."""
+
+    __slots__ = ("buf", "rows", "fill", "hits", "source", "held")
 
     @classmethod
-    def build(cls, slots: list, state_names=(), before=None):
+    def build(cls, slots: list, state_names=()):
         """``slots``: per record ``(rec, header, pack_items, parts, obj, args, name)``: the record's
         declaration, what ``pack`` and ``parts`` gave for this tick, and the expressions the
         generated ``fill`` reads it by (``tick_parts.exprs``; the states as ``st0``, ``st1`` ...
-        for ``state_names``). ``before``: the layout this tick missed: its dynamic arrays stay
-        dynamic, and so does every array that is not the one it held."""
-        tab, tmpl, ispots, fspots, arrays, ints, floats = [], [], [], [], [], [], []
+        for ``state_names``)."""
+        if not BY_ID:
+            return None
+        tab, tmpl, ispots, fspots, arrays, ints, floats, held = [], [], [], [], [], [], [], []
         code = [f"st{j} = states[{name!r}]" for j, name in enumerate(state_names)]
         base = 0
         for row, (rec, h, items, (p_ints, p_floats, p_arrays), obj, args, name) in enumerate(slots):
@@ -113,9 +213,7 @@ class TickLayout:
             floats += e_floats
             tmpl.append([*h[:HDR_W - 1], base])
             ispots += [(row, 1)] + [(row, 3 + j) for j in range(len(p_ints) - 1)]
-            first = len(arrays)
-            arrays += [[x, e, fld, None] for x, (e, fld) in zip(p_arrays, e_arrays)]
-            present = [s for s in arrays[first:] if s[0] is not None]
+            present = [(x, e, fld) for x, (e, fld) in zip(p_arrays, e_arrays) if x is not None]
             o, fi, ai = base, 0, 0
             for item in items:
                 if isinstance(item, tuple):  # scalars
@@ -123,77 +221,70 @@ class TickLayout:
                     o += len(item)
                     fi += len(item)
                     continue
-                slot = present[ai]
+                if ai == len(present):
+                    return None
+                x, e, fld = present[ai]
                 ai += 1
-                a = np.asarray(item)
-                kind = _KINDS.get(a.dtype)
-                if kind is None or a.ndim != 1 or not np.shares_memory(a, slot[0]) or a.strides[0] % a.itemsize:
-                    return None  # a copy of its own, or a type the kernel does not read
-                slot[3] = (a, o, kind)
-                o += a.shape[0]
+                entry = _entry(x, fld, np.asarray(item).shape[0], o)
+                if entry is None:
+                    return None  # a type or a prep the kernel does not read
+                tab.append(entry)
+                arrays.append(e)
+                held.append(x)
+                o += entry[7]  # its count
             if fi != len(p_floats) or ai != len(present) or o - base != h[2]:
                 return None
+            for x, (e, _fld) in zip(p_arrays, e_arrays):
+                if x is None:  # an optional array absent: it must stay so
+                    tab.append((ABSENT,) + (0,) * (TAB_W - 1))
+                    arrays.append(e)
             base = o
         self = cls()
         self.hits, self.rows = 0, len(slots)
-        old = before.arrays if before is not None and len(before.arrays) == len(arrays) else None
-        self.dynamic = [i for i, (x, _e, _f, _p) in enumerate(arrays)
-                        if x is not None and old is not None and (i in before.dynamic or x is not old[i])]
-        self.arrays = [x for x, _e, _f, _p in arrays]
-        n_dyn = sum(arrays[i][3][0].shape[0] for i in self.dynamic)
-        self.scratch = np.zeros(n_dyn)
-        k = 0
-        for i, (x, _e, _f, place) in enumerate(arrays):
-            if place is None:
-                continue
-            a, o, kind = place
-            if i in self.dynamic:  # from the scratch, where fill gathered it
-                tab.append((self.scratch[k:].__array_interface__["data"][0], a.shape[0], 1, F64, o))
-                k += a.shape[0]
-            else:
-                tab.append((a.__array_interface__["data"][0], a.shape[0], a.strides[0] // a.itemsize, kind, o))
+        self.held = held  # the arrays of the tick it was built from (their ids, data and dtypes in the table)
         parts = [np.array(tab, dtype=np.int64).reshape(-1), np.array(tmpl, dtype=np.int64).reshape(-1),
-                 np.array(ispots, dtype=np.int64).reshape(-1), np.zeros(len(ispots), dtype=np.int64),
+                 np.array(ispots, dtype=np.int64).reshape(-1), np.zeros(len(ispots) + len(arrays), dtype=np.int64),
                  np.array(fspots, dtype=np.int64), np.zeros(len(fspots), dtype=np.int64)]
         offs = np.cumsum([HEAD] + [len(x) for x in parts])[:-1]
-        self.buf = np.concatenate([np.array([len(tab), len(tmpl), len(ispots), len(fspots), *offs],
-                                            dtype=np.int64), *parts])
-        isc = self.buf[offs[3]:offs[3] + len(ispots)]
+        self.buf = np.concatenate([np.array([len(tab), len(tmpl), len(ispots), len(fspots), *offs,
+                                             id(np.ndarray), id(None)], dtype=np.int64), *parts])
+        isc = self.buf[offs[3]:offs[3] + len(ispots) + len(arrays)]
         fsc = self.buf[offs[5]:offs[5] + len(fspots)].view(np.float64)
-        self.fill, self.source = _fill_function(code, ints, floats, arrays, self.dynamic, isc, fsc, self.scratch)
+        self.fill, self.source = _fill_function(code, ints, floats, arrays, isc, fsc)
         return self
 
 
-def _fill_function(code, ints, floats, arrays, dynamic, isc, fsc, scratch):
+def _entry(x, fld, n: int, o: int):
+    """An array's table row (read as the record's field packs it, ``n`` numbers at payload
+    offset ``o``), or None where :func:`emit` cannot read it so."""
+    kind = _KINDS.get(getattr(x, "dtype", None))
+    if type(x) is not np.ndarray or kind is None or x.ndim not in (1, 2):
+        return None
+    if fld.prep is None:
+        how = PLAIN if x.ndim == 1 else ROWS
+    elif fld.prep is diagonal:
+        how = DIAGONAL if x.ndim == 2 else PLAIN
+    else:
+        return None
+    count = min(x.shape) if how == DIAGONAL else x.size
+    if count != n or any(st < 0 or st % x.itemsize for st in x.strides):
+        return None
+    s0, s1 = x.strides[0] // x.itemsize, x.strides[1] // x.itemsize if x.ndim == 2 else 0
+    return (how, kind, x.ndim, x.shape[0], x.shape[1] if x.ndim == 2 else 0, id(x.dtype), o, count,
+            id(x), x.__array_interface__["data"][0], s0, s1, 0, 0, 0)
+
+
+def _fill_function(code, ints, floats, arrays, isc, fsc):
     """``fill(frame, command, tau_fb, tau_total, states, reference, stamp, tick_us, late_us,
-    name_id)``: False when a static array is not the one the layout holds, or a dynamic one is
-    not of the layout's shape (its header's dimensions would be wrong); else the dynamic arrays
-    gathered, the tick's integers and floats written for ``emit``. Straight-line code: no step
-    per array but a comparison."""
-    env = {f"A{i}": x for i, (x, _e, _f, _p) in enumerate(arrays)}
-    env.update(isc=isc, fsc=fsc, scratch=scratch, np=np, _cat=np.concatenate)
-    checks = [f"{e} is not A{i}" for i, (_x, e, _f, _p) in enumerate(arrays) if i not in dynamic]
+    name_id)``: the tick's integers, then its arrays' ids, into ``isc``, its floats into ``fsc``;
+    returns the arrays (held by the caller while :func:`emit` reads them). Straight-line code."""
+    env = {"isc": isc, "fsc": fsc, "_id": id}
     body = list(code)
-    items = []
-    for i in dynamic:
-        x, e, fld, _p = arrays[i]
-        body.append(f"D{i} = {e}")
-        env[f"S{i}"] = x.shape
-        checks.append(f"D{i} is None or D{i}.shape != S{i}")
-        if fld.prep is not None:
-            env[f"P{i}"] = fld.prep
-            items.append(f"P{i}(D{i})")
-        else:
-            items.append(f"D{i}.reshape(-1)" if len(fld.shape) > 1 else f"D{i}")
-    if checks:
-        body += [f"if {' or '.join(checks)}:", "    return False"]
-    if items:
-        body += ["try:", f"    _cat(({''.join(f'{x}, ' for x in items)}), out=scratch)",
-                 "except (ValueError, TypeError):", "    return False"]
-    body.append(f"isc[:] = ({''.join(f'{x}, ' for x in ints)})")
+    body.append(f"A = ({''.join(f'{e}, ' for e in arrays)})")
+    body.append(f"isc[:] = ({''.join(f'{x}, ' for x in ints)}*map(_id, A))")
     if floats:
         body.append(f"fsc[:] = ({''.join(f'{x}, ' for x in floats)})")
-    body.append("return True")
+    body.append("return A")
     src = ("def fill(frame, command, tau_fb, tau_total, states, reference, stamp, tick_us, late_us, name_id):\n"
            + "".join(f"    {ln}\n" for ln in body))
     exec(compile(src, "<tick_copy.fill>", "exec"), env)
@@ -203,9 +294,14 @@ def _fill_function(code, ints, floats, arrays, dynamic, isc, fsc, scratch):
 def warm() -> None:
     """Compile ``emit`` (from the cache after the first time) before any tick: on a scratch ring."""
     src = np.ones(3)
-    parts = [np.array([src.__array_interface__["data"][0], 3, 1, F64, 0], dtype=np.int64),
+    row = [PLAIN, F64, 1, 3, 0, id(src.dtype), 0, 3, 0, 0, 0, 0, 0, 0, 0]
+    parts = [np.array(row + [ABSENT] + [0] * (TAB_W - 1), dtype=np.int64),
              np.array([0, 0, 4, 0, 0, 0, 0, 0, 0], dtype=np.int64), np.array([0, 1], dtype=np.int64),
-             np.zeros(1, dtype=np.int64), np.array([3], dtype=np.int64), np.zeros(1, dtype=np.int64)]
+             np.array([0, id(src), id(None)], dtype=np.int64), np.array([3], dtype=np.int64),
+             np.zeros(1, dtype=np.int64)]
     offs = np.cumsum([HEAD] + [len(x) for x in parts])[:-1]
-    buf = np.concatenate([np.array([1, 1, 1, 1, *offs], dtype=np.int64), *parts])
+    buf = np.concatenate([np.array([2, 1, 1, 1, *offs, id(np.ndarray), id(None)], dtype=np.int64), *parts])
     emit(np.zeros(8, dtype=np.int64), np.zeros((4, HDR_W), dtype=np.int64), np.zeros(64), buf, 0, 0)
+
+
+BY_ID = _struct_as_expected()

@@ -32,7 +32,7 @@ PRECISION_KEY, PRECISION_GRID = "footfall.precision", "grid"
 K_FRAME, K_COMMAND, K_STATE, K_REFERENCE, K_TIMING, K_ARRAY, K_SCAN = 1, 2, 3, 4, 5, 6, 7
 
 
-def _diagonal(cov):
+def diagonal(cov):
     """A covariance's diagonal (a vector is taken as the diagonal already)."""
     return cov.diagonal() if cov.ndim == 2 else cov.reshape(-1)
 
@@ -68,7 +68,7 @@ STATE = Record(K_STATE, "footfall.RobotState", "/state/{name}", cls=RobotState, 
     F("linear_velocity", "f", (3,), grid=g.SPEED), F("angular_velocity", "f", (3,), grid=g.SPEED),
     F("q", "f", ("nj",), grid=g.ANGLE), F("dq", "f", ("nj",), grid=g.JOINT_RATE),
     F("feet", "f", ("nf", 3), grid=g.LENGTH), F("contacts", "b", ("nf",)),
-    F("covariance_diag", "f", ("ncov",), attr="covariance", optional=True, prep=_diagonal, bits=g.COVARIANCE_BITS),
+    F("covariance_diag", "f", ("ncov",), attr="covariance", optional=True, prep=diagonal, bits=g.COVARIANCE_BITS),
 ))
 
 REFERENCE = Record(K_REFERENCE, "footfall.Reference", "/control/reference", cls=Reference, f32=True,
