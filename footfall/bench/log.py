@@ -181,6 +181,8 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
         if live:
             client = _client(rec.live_address)
             time.sleep(0.5)
+        for st in (states, est_only):  # the fast path's layouts, as a walk builds them before its loop
+            rec.prepare_tick(frame, cmd, tau_fb, tau_total, st, ref, tick_us=0.0)
         if placement is not None:  # the loop: its CPU, SCHED_FIFO
             placement.update(rt.place({placement["cpu"]}, rt.HOST_PRIORITY))
         kinds = 3 if live else 2
