@@ -94,6 +94,7 @@ class Recorder:
                                 alive=lambda: self._proc.poll() is None, error=RecorderError)
         self._w = self._ring.width
         self._put = self._ring.emit
+        self._ctrl, self._hdr, self._pay = self._ring.ctrl, self._ring.hdr, self._ring.pay  # (the fast path's)
         self._names = self._ring.name_id
         self._n_slow = 0
         self._layouts: dict = {}  # kind of tick -> tick_copy.TickLayout (or None: generic copies)
@@ -247,11 +248,20 @@ class Recorder:
         key = (frame is not None, command is not None, tuple(states) if states else (), reference is not None,
                tick_us is not None)
         lay = self._layouts.get(key)
-        done = lay is not None and self._copy(lay, frame, command, tau_fb, tau_total, states, reference, s,
-                                              tick_us, late_us)
-        if not done:  # (a full ring: the generic copy drops or waits as told, the layout stays)
+        v = -2
+        if lay is not None:  # the fast path
+            ring = self._ring
+            arrays = lay.fill(frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us, self._names)
+            v = self._emit_tick(self._ctrl, self._hdr, self._pay, lay.buf, ring.seq, ring.v)
+            del arrays  # (held while emit read them)
+            if v >= 0:
+                ring.published(lay.rows, v)
+                lay.hits += 1
+                self._fast += 1
+        if v < 0:  # -2: the arrays not of the layout's types and shapes; -1: a full ring (the generic
+            # copy drops or waits as told, the layout stays)
             self._generic(key, frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us,
-                          relayout=done is not None)
+                          relayout=v != -1)
         if frame is not None and (frame.scans or frame.faults):
             self._frame_extras(frame)
 
@@ -267,20 +277,6 @@ class Recorder:
                tick_us is not None)
         if self._layouts.get(key) is None:
             self._generic(key, frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us, put=False)
-
-    def _copy(self, lay, frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us):
-        """The fast path: True when copied; False when this tick's arrays are not of the layout's
-        types and shapes; None when the ring is full."""
-        arrays = lay.fill(frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us, self._names)
-        ring = self._ring
-        v = self._emit_tick(ring.ctrl, ring.hdr, ring.pay, lay.buf, ring.seq, ring.v)
-        del arrays  # (held while emit read them)
-        if v < 0:
-            return None if v == -1 else False
-        ring.published(lay.rows, v)
-        lay.hits += 1
-        self._fast += 1
-        return True
 
     def _generic(self, key, frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us,
                  relayout: bool = True, put: bool = True) -> None:

@@ -177,7 +177,7 @@ class RingWriter:
     def published(self, k: int, v: int) -> None:
         """k records were published by a compiled copy; ``v``: the payload's virtual offset after them."""
         self.seq += k
-        self._v = int(v)
+        self._v = v
 
     def slow_put(self) -> int:
         """A slow item is put now: note its place (the write sequence number); returns it."""

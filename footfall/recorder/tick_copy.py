@@ -6,17 +6,20 @@ integers and float scalars that change each tick, and the arrays its payload is 
 arrays' types and shapes), from a generic copy of one such tick (the records' ``pack``): the
 headers as a template, where each changing integer and float goes, and for each array its type,
 shape, how its numbers are read (as they lie, row by row, or a covariance's diagonal) and where
-they go. Each tick a generated ``fill`` writes the tick's integers, floats and the arrays'
-identities (``id``: the address of the array's C struct); :func:`emit` checks every array's type,
-dtype and shape from that struct, reserves room in the ring, copies the numbers (whatever the
-strides), writes the headers and publishes them -- what ``RingWriter.emit`` does, without a
-Python step per array. So a tick whose arrays are new each time (a backend's fresh frame, a
-copied covariance) or filled in place copies alike. Anything else (an array of another shape or
+they go. The layout holds the arrays it was built from. Each tick a generated ``fill`` writes
+the tick's integers and floats and, unless every array is the layout's own (filled in place),
+the arrays' identities (``id``: the address of the array's C struct); :func:`emit` then checks
+each array's type, dtype and shape from that struct, reserves room in the ring, copies the
+numbers (whatever the strides), writes the headers and publishes them -- what
+``RingWriter.emit`` does, without a Python step per array. So a tick whose arrays are new each
+time (a backend's fresh frame, a copied covariance) or filled in place copies alike. Anything else (an array of another shape or
 dtype, a full ring) goes the generic way, so the file is the same either way
 (``tests/test_log_recorder.py``). Where this interpreter's array struct is not the one
 :func:`emit` reads (checked at import: ``BY_ID``), every tick goes the generic way.
 """
 from __future__ import annotations
+
+import operator
 
 import numba
 import numpy as np
@@ -121,10 +124,12 @@ def emit(ctrl, hdr, pay, buf, seq, v):
     m, k, q, r = buf[N_TAB], buf[N_ROWS], buf[N_ISC], buf[N_FSC]
     o_tab, o_tmpl, o_isp, o_isc, o_fsp = buf[O_TAB], buf[O_TMPL], buf[O_ISP], buf[O_ISC], buf[O_FSP]
     fsc = buf[buf[O_FSC]:buf[O_FSC] + r].view(np.float64)
-    ids = o_isc + q
-    for i in range(m):
-        if not _this_tick(buf, buf[ids + i], o_tab + i * TAB_W):
-            return -2
+    own = buf[o_isc + q] == 0  # the layout's own arrays (fill saw them all), else each one's id
+    ids = o_isc + q + 1
+    if not own:
+        for i in range(m):
+            if not _this_tick(buf, buf[ids + i], o_tab + i * TAB_W):
+                return -2
     n = 0
     for i in range(k):
         n += buf[o_tmpl + i * HDR_W + 2]
@@ -140,7 +145,8 @@ def emit(ctrl, hdr, pay, buf, seq, v):
         how, kind, nd = buf[t], buf[t + 1], buf[t + 2]
         if how == ABSENT:
             continue
-        data, s0, s1 = buf[t + T_DATA], buf[t + T_DATA + 1], buf[t + T_DATA + 2]
+        c = t + 9 if own else t + T_DATA
+        data, s0, s1 = buf[c], buf[c + 1], buf[c + 2]
         n0, n1 = buf[t + 3], buf[t + 4] if nd == 2 else 1
         if how == DIAGONAL:  # a covariance's diagonal
             s0, n0, n1 = s0 + s1, min(n0, n1), 1
@@ -189,8 +195,8 @@ def _struct_as_expected() -> bool:
 
 class TickLayout:
     """How one kind of tick (which records, the arrays' types and shapes) is copied:
-    ``fill(...)`` (generated for it) writes the tick's integers, floats and arrays' ids into
-    ``buf``, which :func:`emit` then follows; it returns the arrays, which the caller holds while
+    ``fill(...)`` (generated for it) writes the tick's integers, floats and (unless they are all
+    the ``held`` ones) arrays' ids into ``buf``, which :func:`emit` then follows; it returns the arrays, which the caller holds while
     :func:`emit` reads them. ``build`` returns None for a tick it cannot copy this way."""
 
     __slots__ = ("buf", "rows", "fill", "hits", "source", "held")
@@ -238,19 +244,20 @@ class TickLayout:
                 if x is None:  # an optional array absent: it must stay so
                     tab.append((ABSENT,) + (0,) * (TAB_W - 1))
                     arrays.append(e)
+                    held.append(None)
             base = o
         self = cls()
         self.hits, self.rows = 0, len(slots)
         self.held = held  # the arrays of the tick it was built from (their ids, data and dtypes in the table)
         parts = [np.array(tab, dtype=np.int64).reshape(-1), np.array(tmpl, dtype=np.int64).reshape(-1),
-                 np.array(ispots, dtype=np.int64).reshape(-1), np.zeros(len(ispots) + len(arrays), dtype=np.int64),
+                 np.array(ispots, dtype=np.int64).reshape(-1), np.zeros(len(ispots) + 1 + len(arrays), dtype=np.int64),
                  np.array(fspots, dtype=np.int64), np.zeros(len(fspots), dtype=np.int64)]
         offs = np.cumsum([HEAD] + [len(x) for x in parts])[:-1]
         self.buf = np.concatenate([np.array([len(tab), len(tmpl), len(ispots), len(fspots), *offs,
                                              id(np.ndarray), id(None)], dtype=np.int64), *parts])
-        isc = self.buf[offs[3]:offs[3] + len(ispots) + len(arrays)]
+        isc = self.buf[offs[3]:offs[3] + len(ispots) + 1 + len(arrays)]
         fsc = self.buf[offs[5]:offs[5] + len(fspots)].view(np.float64)
-        self.fill, self.source = _fill_function(code, ints, floats, arrays, isc, fsc)
+        self.fill, self.source = _fill_function(code, ints, floats, arrays, tuple(held), isc, fsc)
         return self
 
 
@@ -274,14 +281,18 @@ def _entry(x, fld, n: int, o: int):
             id(x), x.__array_interface__["data"][0], s0, s1, 0, 0, 0)
 
 
-def _fill_function(code, ints, floats, arrays, isc, fsc):
+def _fill_function(code, ints, floats, arrays, held, isc, fsc):
     """``fill(frame, command, tau_fb, tau_total, states, reference, stamp, tick_us, late_us,
-    name_id)``: the tick's integers, then its arrays' ids, into ``isc``, its floats into ``fsc``;
-    returns the arrays (held by the caller while :func:`emit` reads them). Straight-line code."""
-    env = {"isc": isc, "fsc": fsc, "_id": id}
+    name_id)``: the tick's integers into ``isc``, then 0 where its arrays are all the layout's
+    own (``held``), else 1 and their ids; its floats into ``fsc``; returns the arrays (held by
+    the caller while :func:`emit` reads them). Straight-line code."""
+    env = {"isc": isc, "fsc": fsc, "_id": id, "_is": operator.is_, "H": held, "q": len(ints)}
     body = list(code)
     body.append(f"A = ({''.join(f'{e}, ' for e in arrays)})")
-    body.append(f"isc[:] = ({''.join(f'{x}, ' for x in ints)}*map(_id, A))")
+    body += ["if all(map(_is, A, H)):",
+             f"    isc[:q + 1] = ({''.join(f'{x}, ' for x in ints)}0)",
+             "else:",
+             f"    isc[:] = ({''.join(f'{x}, ' for x in ints)}1, *map(_id, A))"]
     if floats:
         body.append(f"fsc[:] = ({''.join(f'{x}, ' for x in floats)})")
     body.append("return A")
@@ -297,7 +308,7 @@ def warm() -> None:
     row = [PLAIN, F64, 1, 3, 0, id(src.dtype), 0, 3, 0, 0, 0, 0, 0, 0, 0]
     parts = [np.array(row + [ABSENT] + [0] * (TAB_W - 1), dtype=np.int64),
              np.array([0, 0, 4, 0, 0, 0, 0, 0, 0], dtype=np.int64), np.array([0, 1], dtype=np.int64),
-             np.array([0, id(src), id(None)], dtype=np.int64), np.array([3], dtype=np.int64),
+             np.array([0, 1, id(src), id(None)], dtype=np.int64), np.array([3], dtype=np.int64),
              np.zeros(1, dtype=np.int64)]
     offs = np.cumsum([HEAD] + [len(x) for x in parts])[:-1]
     buf = np.concatenate([np.array([2, 1, 1, 1, *offs, id(np.ndarray), id(None)], dtype=np.int64), *parts])
