@@ -93,3 +93,21 @@ def test_prepare_tick_builds_the_layout_and_logs_nothing(tmp_path):
     assert rec.stats()["fast_ticks"] == 5
     rec.close()
     assert [m["stamp_ns"] for _t, _l, m in decoded(path, {"/timing"})] == [synthetic_frame(i).stamp_ns for i in range(5)]
+
+
+def test_empty_arrays_copy_too(tmp_path):
+    """A frame without load cells (an empty array) goes the fast way and reads back empty."""
+    from footfall.hal.types import LoadCellSample
+    paths = {k: tmp_path / f"{k}.mcap" for k in ("fast", "separate")}
+    recs = {k: Recorder(p, handle_signals=False, start_wall_ns=1_800_000_000 * 10 ** 9) for k, p in paths.items()}
+    for i in range(6):
+        f = synthetic_frame(i)
+        f.load_cells = LoadCellSample(values=np.zeros(0), stamp_ns=f.stamp_ns)
+        recs["fast"].log_tick(f, None, None, None, None, None, tick_us=1.0)
+        recs["separate"].log_frame(f)
+        recs["separate"].log_timing(f.stamp_ns, 1.0)
+    assert recs["fast"].stats()["fast_ticks"] == 5
+    for r in recs.values():
+        r.close()
+    got = list(decoded(paths["fast"], {"/hal/frame", "/timing"}))
+    _same(got, list(decoded(paths["separate"], {"/hal/frame", "/timing"})))

@@ -150,6 +150,8 @@ def emit(ctrl, hdr, pay, buf, seq, v):
         n0, n1 = buf[t + 3], buf[t + 4] if nd == 2 else 1
         if how == DIAGONAL:  # a covariance's diagonal
             s0, n0, n1 = s0 + s1, min(n0, n1), 1
+        if n0 == 0 or n1 == 0:
+            continue
         span = (n0 - 1) * s0 + (n1 - 1) * s1 + 1
         o = phys + buf[t + 6]
         if kind == F64:
