@@ -19,8 +19,6 @@ dtype, a full ring) goes the generic way, so the file is the same either way
 """
 from __future__ import annotations
 
-import operator
-
 import numba
 import numpy as np
 from numba import types
@@ -286,18 +284,22 @@ def _entry(x, fld, n: int, o: int):
 def _fill_function(code, ints, floats, arrays, held, isc, fsc):
     """``fill(frame, command, tau_fb, tau_total, states, reference, stamp, tick_us, late_us,
     name_id)``: the tick's integers into ``isc``, then 0 where its arrays are all the layout's
-    own (``held``), else 1 and their ids; its floats into ``fsc``; returns the arrays (held by
-    the caller while :func:`emit` reads them). Straight-line code."""
-    env = {"isc": isc, "fsc": fsc, "_id": id, "_is": operator.is_, "H": held, "q": len(ints)}
+    own (``held``: one identity test each, as the code reads them), else 1 and every array's id;
+    its floats into ``fsc``. Returns None, or the arrays whose ids it wrote (the caller holds
+    them while :func:`emit` reads them). Straight-line code."""
+    env = {f"H{i}": x for i, x in enumerate(held)}
+    env.update(isc=isc, head=isc[:len(ints) + 1], fsc=fsc, _id=id)
+    ints_src = "".join(f"{x}, " for x in ints)
     body = list(code)
-    body.append(f"A = ({''.join(f'{e}, ' for e in arrays)})")
-    body += ["if all(map(_is, A, H)):",
-             f"    isc[:q + 1] = ({''.join(f'{x}, ' for x in ints)}0)",
-             "else:",
-             f"    isc[:] = ({''.join(f'{x}, ' for x in ints)}1, *map(_id, A))"]
     if floats:
         body.append(f"fsc[:] = ({''.join(f'{x}, ' for x in floats)})")
-    body.append("return A")
+    if arrays:
+        body += [f"if {' and '.join(f'{e} is H{i}' for i, e in enumerate(arrays))}:",
+                 f"    head[:] = ({ints_src}0)",
+                 "    return None"]
+    body += [f"A = ({''.join(f'{e}, ' for e in arrays)})",
+             f"isc[:] = ({ints_src}1, *map(_id, A))",
+             "return A"]
     src = ("def fill(frame, command, tau_fb, tau_total, states, reference, stamp, tick_us, late_us, name_id):\n"
            + "".join(f"    {ln}\n" for ln in body))
     exec(compile(src, "<tick_copy.fill>", "exec"), env)
