@@ -23,11 +23,12 @@ def _rpy_quat(r: float, p: float, y: float) -> np.ndarray:
                      cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy])
 
 
-def _qmul(a, b) -> np.ndarray:
+def _qmul(a, b) -> tuple:
+    """Quaternions (x, y, z, w) multiplied, as Python floats (a few of them: no arrays)."""
     ax, ay, az, aw = a
     bx, by, bz, bw = b
-    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
+    return (aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz)
 
 
 def _rotate(q, v) -> np.ndarray:
@@ -69,6 +70,9 @@ class RobotFrames:
         self.links = [lk.get("name") for lk in root.findall("link")]
         index = {n: i for i, n in enumerate(joint_names)}
         self._index = [index.get(j.name) for j in self.joints]
+        # each joint's origin, rotation and axis as Python floats (one joint at a time is a few
+        # floats: arithmetic on them beats making arrays)
+        self._lists = [(j.xyz.tolist(), j.quat.tolist(), j.axis.tolist()) for j in self.joints]
 
     def transforms(self, position, orientation, q, prefix: str = "") -> list:
         """The base in ``world`` and every joint's child link in its parent (rows for
@@ -76,17 +80,17 @@ class RobotFrames:
         is shown at 0."""
         rows = [("world", prefix + self.base_link, [float(v) for v in position[:3]],
                  [float(v) for v in orientation[:4]])]
-        for j, i in zip(self.joints, self._index):
+        n = len(q)
+        for j, i, (t, r, ax) in zip(self.joints, self._index, self._lists):
             x = 0.0
-            if i is not None and i < len(q) and isinstance(q[i], float) and math.isfinite(q[i]):
+            if i is not None and i < n and isinstance(q[i], float) and math.isfinite(q[i]):
                 x = q[i]
-            t, r = j.xyz, j.quat
-            if j.kind in ("revolute", "continuous") and x:
+            if x and j.kind in ("revolute", "continuous"):
                 s = math.sin(x / 2)
-                r = _qmul(r, (j.axis[0] * s, j.axis[1] * s, j.axis[2] * s, math.cos(x / 2)))
-            elif j.kind == "prismatic" and x:
-                t = t + _rotate(r, j.axis * x)
-            rows.append((prefix + j.parent, prefix + j.child, t.tolist(), r.tolist()))
+                r = list(_qmul(r, (ax[0] * s, ax[1] * s, ax[2] * s, math.cos(x / 2))))
+            elif x and j.kind == "prismatic":
+                t = (j.xyz + _rotate(j.quat, j.axis * x)).tolist()
+            rows.append((prefix + j.parent, prefix + j.child, t, r))
         return rows
 
 

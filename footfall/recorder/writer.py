@@ -131,17 +131,26 @@ class LogWriter:
 
     def _log_time(self, robot_ns: int) -> int:
         """The log time of a message at ``robot_ns``; a chunk spanning a second is closed first."""
-        t = max(self.epoch(robot_ns), self.floor)
-        if self.chunk_lo is None:
-            self.chunk_lo = self.chunk_hi = t
-        elif max(self.chunk_hi, t) - min(self.chunk_lo, t) > FLUSH_LOG_NS:
-            self.flush()  # keep every chunk within one second of log time
+        t = self.epoch(robot_ns)
+        if t < self.floor:
+            t = self.floor
+        lo, hi = self.chunk_lo, self.chunk_hi
+        if lo is None:
             self.chunk_lo = self.chunk_hi = t
         else:
-            self.chunk_lo, self.chunk_hi = min(self.chunk_lo, t), max(self.chunk_hi, t)
+            if t < lo:
+                lo = t
+            elif t > hi:
+                hi = t
+            if hi - lo > FLUSH_LOG_NS:
+                self.flush()  # keep every chunk within one second of log time
+                self.chunk_lo = self.chunk_hi = t
+            else:
+                self.chunk_lo, self.chunk_hi = lo, hi
         if self.t_first is None:
             self.t_first = t
-        self.t_last = max(self.t_last or t, t)
+        if self.t_last is None or t > self.t_last:
+            self.t_last = t
         return t
 
     def _write(self, cid: int, t: int, data: bytes) -> None:
@@ -151,7 +160,8 @@ class LogWriter:
 
     def epoch(self, robot_ns: int) -> int:
         """Unix-epoch ns of a time on the robot's clock."""
-        return self.start_wall_ns + max(int(robot_ns), 0)
+        robot_ns = int(robot_ns)
+        return self.start_wall_ns + robot_ns if robot_ns > 0 else self.start_wall_ns
 
     def put(self, topic: str, schema: str, robot_ns: int, msg: dict) -> None:
         """Write ``msg`` at ``robot_ns`` on the robot's clock (log time: that as Unix time)."""

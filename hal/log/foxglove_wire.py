@@ -12,6 +12,7 @@ official classes.
 """
 from __future__ import annotations
 
+import functools
 import struct
 
 _VEC3 = struct.Struct("<BdBdBd")  # x, y, z: fields 1-3, doubles (tag = number << 3 | 1)
@@ -19,6 +20,8 @@ _QUAT = struct.Struct("<BdBdBdBd")  # x, y, z, w: fields 1-4
 
 
 def _varint(v: int) -> bytes:
+    if v < 0x80:
+        return _ONE_BYTE[v]
     out = bytearray()
     while v >= 0x80:
         out.append((v & 0x7F) | 0x80)
@@ -27,6 +30,10 @@ def _varint(v: int) -> bytes:
     return bytes(out)
 
 
+_ONE_BYTE = [bytes((v,)) for v in range(0x80)]
+
+
+@functools.lru_cache(maxsize=16)  # (a state's /tf, /pose and links share their stamp)
 def _timestamp(ns: int) -> bytes:
     """``google.protobuf.Timestamp`` (seconds: field 1, nanos: field 2) of Unix-epoch ns, as a field 1."""
     sec, nsec = divmod(max(int(ns), 0), 1_000_000_000)
