@@ -17,6 +17,8 @@ import struct
 
 _VEC3 = struct.Struct("<BdBdBd")  # x, y, z: fields 1-3, doubles (tag = number << 3 | 1)
 _QUAT = struct.Struct("<BdBdBdBd")  # x, y, z, w: fields 1-4
+# a transform's translation (field 4, 27 bytes) and rotation (field 5, 36 bytes), tags included
+_POSE = struct.Struct("<BBBdBdBdBBBdBdBdBd")
 
 
 def _varint(v: int) -> bytes:
@@ -62,18 +64,18 @@ def frame_transform(stamp_ns: int, parent: bytes, child: bytes, p, q) -> bytes:
 
 def frame_transforms(stamp_ns: int, rows, names: dict) -> bytes:
     """A ``foxglove.FrameTransforms`` (field 1: each transform) from ``(parent, child, translation,
-    rotation)`` rows, as ``foxglove.frame_transforms_message``; ``names``: a cache of the frame
-    names' encoded fields."""
+    rotation)`` rows, as ``foxglove.frame_transforms_message``; ``names``: a cache of each pair
+    of frame names' encoded fields (and of a transform's head for a timestamp of that length)."""
     ts = _timestamp(stamp_ns)
+    n_ts = len(ts)
     out = []
     for parent, child, p, q in rows:
-        a, b = names.get((2, parent)), names.get((3, child))  # (a parent's field, a child's)
-        if a is None:
-            a = names[(2, parent)] = _string(2, parent.encode())
-        if b is None:
-            b = names[(3, child)] = _string(3, child.encode())
-        body = ts + a + b + b"\x22\x1b" + _vec3(p) + b"\x2a\x24" + _quat(q)
-        out.append(b"\x0a" + _varint(len(body)) + body)
+        head = names.get((parent, child, n_ts))
+        if head is None:  # the transform's tag and length, its timestamp's place, then the names
+            ab = _string(2, parent.encode()) + _string(3, child.encode())
+            head = names[(parent, child, n_ts)] = (b"\x0a" + _varint(n_ts + len(ab) + _POSE.size), ab)
+        out += (head[0], ts, head[1], _POSE.pack(0x22, 0x1b, 0x09, p[0], 0x11, p[1], 0x19, p[2],
+                                                0x2a, 0x24, 0x09, q[0], 0x11, q[1], 0x19, q[2], 0x21, q[3]))
     return b"".join(out)
 
 
