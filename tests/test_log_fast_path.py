@@ -14,6 +14,9 @@ TOPICS = {"/hal/frame", "/control/command", "/state/estimate", "/control/referen
 
 
 def _same(got, want):
+    """The same messages (those of one log time in topic order: where chunks close, on the
+    writer's wall clock, decides a tick's batched records' order against its /timing message)."""
+    got, want = (sorted(x, key=lambda m: (m[1], m[0])) for x in (got, want))
     assert len(got) == len(want) and got
     for (ta, la, ma), (tb, lb, mb) in zip(got, want):
         assert ta == tb and la == lb and ma.keys() == mb.keys(), ta

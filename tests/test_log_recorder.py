@@ -552,10 +552,12 @@ def test_the_fast_copy_logs_what_the_generic_copy_logs(tmp_path):
     for r in recs.values():
         r.close()
     topics = {"/hal/frame", "/control/command", "/state/estimate", "/state/truth", "/control/reference", "/timing"}
-    want = list(decoded(paths["separate"], topics))
+    # (messages of one log time in topic order: where chunks close, on the writer's wall clock,
+    # decides the order of a tick's batched records against its /timing message)
+    want = sorted(decoded(paths["separate"], topics), key=lambda m: (m[1], m[0]))
     assert len(want) > 6000
     for k in ("in_place", "fresh"):
-        got = list(decoded(paths[k], topics))
+        got = sorted(decoded(paths[k], topics), key=lambda m: (m[1], m[0]))
         assert len(got) == len(want), k
         for (ta, la, ma), (tb, lb, mb) in zip(got, want):
             assert ta == tb and la == lb and ma.keys() == mb.keys(), (k, ta)

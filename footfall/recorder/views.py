@@ -90,10 +90,17 @@ class Views:
     def robot_description(self, now: int, urdf: str) -> None:
         self.put(ROBOT_DESCRIPTION, foxglove.ROBOT_DESCRIPTION_SCHEMA, now, foxglove.robot_description_message(urdf))
 
-    def state(self, name: str, stamp: int, at: int, msg: dict) -> None:
+    def state(self, name: str, stamp: int, at: int, msg, pose=None) -> None:
+        """A state: ``msg`` its message, or a function that builds it (called only when a view
+        reads more than the base's ``pose``, ``(position, orientation)``: given, or from ``msg``)."""
+        if callable(msg):
+            build, msg = msg, None
+        p, o = pose if pose is not None else (msg["position"], msg["orientation"])
         if self.put_bytes is not None:
-            self._base_bytes(name, stamp, at, msg["position"], msg["orientation"])
+            self._base_bytes(name, stamp, at, p, o)
         else:
+            if msg is None:
+                msg = build()
             shown = msg
             if self.compact:  # the base's transform and pose on the display grids
                 shown = {"position": _on_grid(msg["position"], grid.VIEW_LENGTH),
@@ -101,7 +108,8 @@ class Views:
             for topic, schema, m in foxglove.state_messages(name, self.epoch(stamp), shown):
                 self.put(topic, schema, at, m)
         if self.robot is not None and self._due(name, stamp):
-            p, o = msg["position"], msg["orientation"]
+            if msg is None:
+                msg = build()
             if all(isinstance(v, float) and math.isfinite(v) for v in (*p, *o)):
                 # the estimate's links by their URDF names, other states' prefixed <name>/
                 rows = self.robot.transforms(p, o, msg["q"], prefix="" if name == "estimate" else f"{name}/")
@@ -116,6 +124,8 @@ class Views:
                     self.put(f"/tf/links/{name}", "foxglove.FrameTransforms", at,
                              foxglove.frame_transforms_message(self.epoch(stamp), rows))
         if name == "estimate" and self._due("contacts", stamp, CONTACT_PERIOD_NS):
+            if msg is None:
+                msg = build()
             self.put("/contacts", "foxglove.SceneUpdate", at, foxglove.contact_message(
                 self.epoch(stamp), msg["feet"], msg["contacts"], self.forces(), self.weight))
 

@@ -52,6 +52,10 @@ DRAIN_MAX = 2048  # ring records per pass between reads of the pipe
 # a protobuf log's 1 kHz records in record batches; ``/timing`` stays one message a tick (two
 # numbers: a Foxglove plot of every tick's time, what the layout shows)
 BATCHED = (FRAME, COMMAND, STATE, REFERENCE)
+# a state's payload starts with the base's position and orientation: the views read them there
+if [(x.name, x.shape, x.optional) for _p, x, _a in STATE.flat_fields()][1:3] != [
+        ("position", (3,), False), ("orientation", (4,), False)]:
+    raise ImportError("footfall.recorder.writer: a RobotState record no longer starts with position, orientation")
 LIVE_IDS = 1 << 20  # the live view's own channel ids (a batched topic's records, one message each)
 
 
@@ -274,7 +278,9 @@ class LogWriter:
                 if rec is FRAME:  # (its message built only when a view reads it)
                     v.frame(stamp, at, lambda: rec.unpack_raw(h, p, name_of))
                     return
-                msg = rec.unpack_raw(h, p, name_of)
+                # a state's too: the base's pose (its first numbers, as computed) is all it shows at 1 kHz
+                v.state(name, stamp, at, lambda: rec.unpack_raw(h, p, name_of), (p[:3].tolist(), p[3:7].tolist()))
+                return
             else:
                 if rec.f32 or rec.gridded:  # what the file holds (grids, float32): the views show the same
                     p = rec.file_payload(h, p)
