@@ -36,6 +36,12 @@ class WalkMonitor:
         """The centre of mass over the ground (x, y) of a body state."""
         return (state.position + quat_to_matrix(state.orientation) @ self.off)[:2]
 
+    def prepare_log(self) -> None:
+        """The recorder's layout of the truth's record, built now (before the loop's first
+        deadline) from the backend's truth: not at the first monitor tick."""
+        if self.rec is not None:
+            self.rec.prepare_tick(states={"truth": self.backend.truth(feet=False)})
+
     def __call__(self, t, frame, state) -> bool:
         backend, ctl, meter, rec = self.backend, self.ctl, self.meter, self.rec
         if self.est_rec is not None:
@@ -47,7 +53,7 @@ class WalkMonitor:
             if ctl.traj.current.swing_leg == RH:  # a gait cycle starts with each RH swing
                 meter.mark_cycle(self.cog_xy(state))
         if rec is not None:
-            rec.log_state("truth", state)
+            rec.log_tick(states={"truth": state})  # (the fast path: a third of log_state's cost)
             if meter is not None:
                 i = motor_current(frame.joints.tau, meter.motor)
                 watts = meter.motor.resistance * i * i + np.maximum(frame.joints.tau * frame.joints.dq, 0.0)

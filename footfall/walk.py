@@ -138,6 +138,7 @@ class Walk:
         if self.map_info is None:
             self.enable()
         self.session.prepare_log(self.first_frame)
+        self.monitor.prepare_log()
         if self.rec is not None:  # the estimator's start is the first frame's: known now
             self.rec.log_event("session_start", 0, start=state_to_dict(self.start) if opt.state == "ekf" else None,
                                replayable=self.map_info is None, gain_ramp_s=GAIN_RAMP_S)
