@@ -196,8 +196,9 @@ def _struct_as_expected() -> bool:
 class TickLayout:
     """How one kind of tick (which records, the arrays' types and shapes) is copied:
     ``fill(...)`` (generated for it) writes the tick's integers, floats and (unless they are all
-    the ``held`` ones) arrays' ids into ``buf``, which :func:`emit` then follows; it returns the arrays, which the caller holds while
-    :func:`emit` reads them. ``build`` returns None for a tick it cannot copy this way."""
+    the ``held`` ones) arrays' ids into ``buf``, which :func:`emit` then follows; it returns the
+    arrays whose ids it wrote, which the caller holds while :func:`emit` reads them. ``build``
+    returns None for a tick it cannot copy this way."""
 
     __slots__ = ("buf", "rows", "fill", "hits", "source", "held")
 
@@ -248,7 +249,7 @@ class TickLayout:
             base = o
         self = cls()
         self.hits, self.rows = 0, len(slots)
-        self.held = held  # the arrays of the tick it was built from (their ids, data and dtypes in the table)
+        self.held = held  # the arrays of the tick it was built from (the table holds their ids, data, dtypes)
         parts = [np.array(tab, dtype=np.int64).reshape(-1), np.array(tmpl, dtype=np.int64).reshape(-1),
                  np.array(ispots, dtype=np.int64).reshape(-1), np.zeros(len(ispots) + 1 + len(arrays), dtype=np.int64),
                  np.array(fspots, dtype=np.int64), np.zeros(len(fspots), dtype=np.int64)]
