@@ -82,6 +82,24 @@ class LegKinematics:
         m = np.minimum(q - self.q_min, self.q_max - q).min(axis=-1)
         return np.where(ok, m, -np.inf)
 
+    def shank_lean(self, feet_world: np.ndarray, cog: np.ndarray, rpy: np.ndarray) -> np.ndarray:
+        """How far each shank leans from the vertical towards its knee's side [rad], per leg
+        (..., 4), seen along the body's heading: a front leg whose knee points back leans back
+        over the ground behind its foot (a step's edge when it stands one step down), a knee that
+        points forward over the ground ahead. Same arguments as :meth:`joint_margin`."""
+        feet_world = np.asarray(feet_world, float)
+        R = _rpy_matrix(np.asarray(rpy, float))
+        base = np.asarray(cog, float) - np.einsum("...ij,j->...i", R, self.com_offset)
+        fb = np.einsum("...ji,...lj->...li", R, feet_world - base[..., None, :])
+        q, _ = self.ik(fb)
+        sig = -(q[..., 1] + q[..., 2])  # knee -> foot, from the leg's "down" towards base x
+        a = -self.haa_sign * q[..., 0]  # the leg plane's roll
+        s = np.stack([np.sin(sig), np.cos(sig) * np.sin(a), -np.cos(sig) * np.cos(a)], axis=-1)
+        w = np.einsum("...ij,...lj->...li", R, s)  # in the world
+        yaw = np.asarray(rpy, float)[..., 2:3]
+        fwd = w[..., 0] * np.cos(yaw) + w[..., 1] * np.sin(yaw)
+        return -self.knee_sign * np.arctan2(fwd, -w[..., 2])
+
 
 def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:
     r, p, y = rpy[..., 0], rpy[..., 1], rpy[..., 2]
