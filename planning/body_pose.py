@@ -46,6 +46,14 @@ class BodyPoseParams:
     # re-planned (other CoG points in the shrunk triangle, a lower or higher body); None: off
     joint_margin: float | None = 0.05
     height_steps: tuple = (0.0, -0.03, 0.03, -0.06)  # body height variants tried for reach [m]
+    # shank clearance over a step down: a front leg (knee pointing back) whose foot stands more
+    # than shank_step below the hind feet has its shank leaning back over the edge behind it;
+    # a body that leans it more than shank_lean [rad] from the vertical is re-planned like one
+    # short of joint margin (planner._reach_arrays: further forward, higher). None: the robot's
+    # [planning] shank_lean, else off. HyQ's shanks lean 0.80 rad at its nominal stance: one
+    # step (15 cm) down they came down on the edge, lifting the front feet
+    shank_lean: float | None = None
+    shank_step: float = 0.08  # [m]
     com_offset: tuple = (0.0, 0.0)  # CoG minus base origin, base frame x, y [m]
 
 

@@ -100,6 +100,22 @@ class LegKinematics:
         fwd = w[..., 0] * np.cos(yaw) + w[..., 1] * np.sin(yaw)
         return -self.knee_sign * np.arctan2(fwd, -w[..., 2])
 
+    def shank_margin(self, feet_world: np.ndarray, cog: np.ndarray, rpy: np.ndarray, lean_max: float,
+                     step: float) -> np.ndarray:
+        """``lean_max`` less :meth:`shank_lean` [rad], per leg (..., 4), for the legs whose knee
+        points back and whose foot stands more than ``step`` below the mean of the other legs'
+        feet (a front foot one step down a stair: its shank leans over the edge behind it);
+        +inf for the others."""
+        feet_world = np.asarray(feet_world, float)
+        back, fwd = self.knee_sign < 0, self.knee_sign > 0
+        if not back.any() or not fwd.any():
+            return np.full(feet_world.shape[:-1], np.inf)
+        low = feet_world[..., 2] < feet_world[..., fwd, 2].mean(axis=-1)[..., None] - step
+        low &= back
+        if not low.any():
+            return np.full(feet_world.shape[:-1], np.inf)
+        return np.where(low, lean_max - self.shank_lean(feet_world, cog, rpy), np.inf)
+
 
 def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:
     r, p, y = rpy[..., 0], rpy[..., 1], rpy[..., 2]

@@ -123,17 +123,24 @@ def _shift_body(cur: np.ndarray, nxt: np.ndarray, q: np.ndarray, robot_cfg, bp: 
     return a
 
 
-def _reach(lk, cur: np.ndarray, nxt: np.ndarray, bodies: list) -> np.ndarray:
+def _reach(lk, cur: np.ndarray, nxt: np.ndarray, bodies: list, bp: BodyPoseParams | None = None) -> np.ndarray:
     """Worst joint margin over the stance before and after the swing, for each body."""
-    return _reach_arrays(lk, cur, nxt, np.array([b.position for b in bodies]), np.array([b.rpy for b in bodies]))
+    return _reach_arrays(lk, cur, nxt, np.array([b.position for b in bodies]), np.array([b.rpy for b in bodies]), bp)
 
 
-def _reach_arrays(lk, cur: np.ndarray, nxt: np.ndarray, C: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """:func:`_reach` for bodies given as positions ``C`` (n, 3) and attitudes ``P`` (n, 3)."""
+def _reach_arrays(lk, cur: np.ndarray, nxt: np.ndarray, C: np.ndarray, P: np.ndarray,
+                  bp: BodyPoseParams | None = None) -> np.ndarray:
+    """:func:`_reach` for bodies given as positions ``C`` (n, 3) and attitudes ``P`` (n, 3). With
+    ``bp.shank_lean`` a front shank one step down that leans back more than that counts as a
+    joint that far beyond its margin (:meth:`LegKinematics.shank_margin`)."""
     n = len(C)
     feet = np.empty((2, n, 4, 3))  # both stances in one call: numpy's per-call cost dominates here
     feet[0], feet[1] = cur, nxt
-    jm = lk.joint_margin(feet, np.broadcast_to(C, (2, n, 3)), np.broadcast_to(P, (2, n, 3))).min(axis=2)
+    C2, P2 = np.broadcast_to(C, (2, n, 3)), np.broadcast_to(P, (2, n, 3))
+    jm = lk.joint_margin(feet, C2, P2)
+    if bp is not None and bp.shank_lean is not None:
+        jm = np.minimum(jm, bp.joint_margin + lk.shank_margin(feet, C2, P2, bp.shank_lean, bp.shank_step))
+    jm = jm.min(axis=2)
     return np.minimum(jm[0], jm[1])
 
 
@@ -149,7 +156,7 @@ def _shift(cur: np.ndarray, leg: int, nxt: np.ndarray, margin: float, robot_cfg,
     lk = leg_kinematics(robot_cfg) if jm_min is not None else None
     if lk is None:
         return q, m, fits, body
-    jm = float(_reach(lk, cur, nxt, [body])[0])
+    jm = float(_reach(lk, cur, nxt, [body], bp)[0])
     if jm >= jm_min:
         return q, m, fits, body
     pts, margins = reach_candidates(cur, leg, nxt)
@@ -168,7 +175,7 @@ def _shift(cur: np.ndarray, leg: int, nxt: np.ndarray, margin: float, robot_cfg,
     C[:, 1] = np.tile(pts[:, 1] + ref.position[1], n_z)
     C[:, 2] = np.repeat(ref.position[2] + dzs, n_p)
     P = np.broadcast_to(ref.rpy, C.shape)
-    r = _reach_arrays(lk, cur, nxt, C, P)
+    r = _reach_arrays(lk, cur, nxt, C, P, bp)
     # the closest-to-preferred reachable point: least CoG and height change from the first choice
     cost = np.tile(np.hypot(pts[:, 0] - q[0], pts[:, 1] - q[1]), n_z) + np.abs(C[:, 2] - body.position[2])
     ok = np.flatnonzero(r >= jm_min)
@@ -269,14 +276,14 @@ def feet_on_slope(search, stance: np.ndarray, slope_min: float) -> bool:
 
 
 def _robot_slope_tilt(o: PlannerOptions, robot_cfg) -> PlannerOptions:
-    """``o`` with ``body_pose.slope_tilt`` from the robot's ``[planning]`` where the options leave it None."""
-    if o.body_pose.slope_tilt is not None:
-        return o
-    tilt = (getattr(robot_cfg, "planning", None) or {}).get("slope_tilt")
-    if tilt is None:
-        return o
+    """``o`` with ``body_pose.slope_tilt`` and ``body_pose.shank_lean`` from the robot's
+    ``[planning]`` where the options leave them None."""
     from dataclasses import replace
-    return replace(o, body_pose=replace(o.body_pose, slope_tilt=float(tilt)))
+    cfg = getattr(robot_cfg, "planning", None) or {}
+    for name in ("slope_tilt", "shank_lean"):
+        if getattr(o.body_pose, name) is None and cfg.get(name) is not None:
+            o = replace(o, body_pose=replace(o.body_pose, **{name: float(cfg[name])}))
+    return o
 
 
 def _slope_options(o: PlannerOptions) -> PlannerOptions:
