@@ -86,6 +86,16 @@ class FootstepParams:
     # lidar map's sparse stripes that leaves unobserved cells (cost_unknown) as the only choice
     # near a pallet's far edge (HyQ fell stepping there with the foot's radius, 2.2 cm)
     mark_clearance: float = 0.0
+    # shank clearance over a step down (legs whose knee points back, the front legs): the shank
+    # leans back from the foot over the ground behind it, shank_lean [rad] from the vertical, and
+    # a cell whose ground behind (along the heading, within the shank's reach) rises into that
+    # shank, less shank_radius and shank_margin, costs w_edge more and is never a pick or a
+    # shortened step (HyQ's shanks came down on a 15 cm stair's edge with the feet 16 cm past
+    # it). None: off (the planner sets it from the robot's [planning] shank_lean_foothold)
+    shank_lean: float | None = None
+    shank_radius: float = 0.02  # [m]
+    shank_margin: float = 0.01  # [m]
+    shank_free: float = 0.06  # the shank's last this much before the foot never touches [m] (the foot does)
     selector_cost_max: float = 10.0  # a selector pick on a costlier cell (a step edge: 6-17 with the
     # default weights; flat cells 1-4) falls back to the search
 
@@ -179,8 +189,12 @@ class FootholdSearch:
     """Chooses footholds on a map; shared by the initial planner and the re-planner."""
 
     def __init__(self, height_map: HeightMap, cost_map: CostMap, stance_xy: np.ndarray, leg_length: float,
-                 foot_radius: float, params: FootstepParams, gaps: GapMap | None = None):
+                 foot_radius: float, params: FootstepParams, gaps: GapMap | None = None,
+                 knee_sign=None, shank: float = 0.0):
         self.hm = height_map
+        self.knee_back = (np.zeros(4, bool) if knee_sign is None or params.shank_lean is None or shank <= 0.0
+                          else np.asarray(knee_sign, float) < 0.0)
+        self.shank = float(shank)  # knee to foot [m]
         self.gaps = gaps if gaps is not None else find_gaps(height_map, leg_length, GapParams())
         self.no_foot = self.gaps.no_foot if self.gaps.any else None
         self.gap_stride = self.gaps.max_gap + 2.0 * self.gaps.clearance + params.gap_slack
@@ -189,6 +203,7 @@ class FootholdSearch:
         self.origin = height_map.origin
         self.hc = contact_heights(height_map, foot_radius)
         self.edge = near_edges(height_map, params.edge_clearance, params.edge_height)
+        self.h_raw = _fill_nan(np.asarray(height_map.heights, float))[0]
         self.marked = marked_footprints(height_map, params.mark_clearance)  # None: the map has no marks
         self.foot_z = float(foot_radius)  # foot frame = sphere centre, one radius above ground
         self.stance = np.asarray(stance_xy, float)
@@ -226,11 +241,32 @@ class FootholdSearch:
             return None
         if self.marked is not None and self.marked[i, j]:
             return None
+        x, y = self.origin[0] + i * self.res, self.origin[1] + j * self.res
+        if self.shank_hit(leg, feet, np.array([x]), np.array([y]), np.array([z]))[0]:
+            return None
         if self.no_foot is not None:
             o = feet if origin is None else np.asarray([origin] * 4, float)
             if self.no_foot[i, j] or self._crosses_too_far(leg, o, np.array([[xy[0]]]), np.array([[xy[1]]]))[0, 0]:
                 return None
         return np.array([self.origin[0] + i * self.res, self.origin[1] + j * self.res, z])
+
+    def shank_hit(self, leg: int, feet: np.ndarray, X: np.ndarray, Y: np.ndarray, Z: np.ndarray) -> np.ndarray:
+        """(…) bool: a foot (sphere centre) at (X, Y, Z) would have its shank, leaning back
+        ``shank_lean`` along the heading (the feet's hind -> front direction), on the ground
+        behind it; all False for a leg whose knee does not point back."""
+        if not self.knee_back[leg]:
+            return np.zeros(np.shape(X), dtype=bool)
+        th = float(self.p.shank_lean)
+        hx = 0.5 * float(feet[0, 0] + feet[1, 0] - feet[2, 0] - feet[3, 0])
+        hy = 0.5 * float(feet[0, 1] + feet[1, 1] - feet[2, 1] - feet[3, 1])
+        n = max(math.hypot(hx, hy), 1e-9)
+        ux, uy = hx / n, hy / n
+        drop = self.p.shank_radius / max(math.sin(th), 1e-3) + self.p.shank_margin
+        hit = np.zeros(np.shape(X), dtype=bool)
+        for d in np.arange(max(self.res, self.p.shank_free * math.sin(th)), self.shank * math.sin(th) + 1e-9, self.res):
+            i, j = self.hm.index(X - d * ux, Y - d * uy)
+            hit |= self.h_raw[i, j] > Z + d / math.tan(th) - drop
+        return hit
 
     def _crossing(self, leg: int, feet: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
         """(…) bool: the step from the leg's foot to (X, Y) crosses a gap."""
@@ -296,6 +332,8 @@ class FootholdSearch:
         rise = np.maximum(np.abs(Z - feet[leg, 2]) - self.rise_free, 0.0) / self.p.rise_ref
         cf = (self.p.w_terrain * ct + self.p.w_bias * bias + self.p.w_support * supp
               + self.p.w_rollpitch * rp + self.p.w_rise * rise + self.p.w_edge * self.edge[i0:i1, j0:j1])
+        if self.knee_back[leg]:
+            cf = cf + self.p.w_edge * self.shank_hit(leg, feet, X, Y, Z)
         zref = np.mean([feet[m, 2] for m in range(4) if m != leg])
         cf = np.where(np.abs(Z - zref) <= self.max_step, cf, np.inf)
         if self.marked is not None:
@@ -316,6 +354,12 @@ class FootholdSearch:
         if not np.isfinite(cf.flat[a]):
             return None, math.inf
         ai, aj = np.unravel_index(a, cf.shape)
+        if half is None and self.knee_back[leg] and self.shank_hit(leg, feet, X[ai:ai + 1, aj], Y[ai:ai + 1, aj],
+                                                                    Z[ai:ai + 1, aj])[0]:
+            # every cell of the area puts the shank on an edge behind: look twice as far
+            f2, c2 = self.best(leg, centre, feet, next_leg, stride, 2.0 * self.p.search_half, crossing, nearest)
+            if f2 is not None and c2 < float(cf.flat[a]):
+                return f2, c2
         return np.array([X[ai, aj], Y[ai, aj], Z[ai, aj]]), float(cf.flat[a])
 
 

@@ -276,13 +276,15 @@ def feet_on_slope(search, stance: np.ndarray, slope_min: float) -> bool:
 
 
 def _robot_slope_tilt(o: PlannerOptions, robot_cfg) -> PlannerOptions:
-    """``o`` with ``body_pose.slope_tilt`` and ``body_pose.shank_lean`` from the robot's
-    ``[planning]`` where the options leave them None."""
+    """``o`` with ``body_pose.slope_tilt``, ``body_pose.shank_lean`` and ``footsteps.shank_lean``
+    (``shank_lean_foothold``) from the robot's ``[planning]`` where the options leave them None."""
     from dataclasses import replace
     cfg = getattr(robot_cfg, "planning", None) or {}
     for name in ("slope_tilt", "shank_lean"):
         if getattr(o.body_pose, name) is None and cfg.get(name) is not None:
             o = replace(o, body_pose=replace(o.body_pose, **{name: float(cfg[name])}))
+    if o.footsteps.shank_lean is None and cfg.get("shank_lean_foothold") is not None:
+        o = replace(o, footsteps=replace(o.footsteps, shank_lean=float(cfg["shank_lean_foothold"])))
     return o
 
 
@@ -342,8 +344,9 @@ def plan_with_info(height_map: HeightMap, robot_cfg, start_xyyaw, goal_xy, optio
     path, bmap = plan_body_path(height_map, cost_map, stance_xy, robot_cfg.leg_length, start[:2], goal,
                                 o.body_path, gaps)
     t2 = time.perf_counter()
+    lk = leg_kinematics(robot_cfg)
     search = FootholdSearch(height_map, cost_map, stance_xy, robot_cfg.leg_length, robot_cfg.foot_radius,
-                            o.footsteps, gaps)
+                            o.footsteps, gaps, robot_cfg.knee_sign, lk.shank if lk is not None else 0.0)
     c, s = math.cos(start[2]), math.sin(start[2])
     feet0_xy = start[:2] + stance_xy @ np.array([[c, -s], [s, c]]).T
     feet0 = np.column_stack([feet0_xy, search.ground(feet0_xy)])
