@@ -46,6 +46,9 @@ class BodyPoseParams:
     # re-planned (other CoG points in the shrunk triangle, a lower or higher body); None: off
     joint_margin: float | None = 0.05
     height_steps: tuple = (0.0, -0.03, 0.03, -0.06)  # body height variants tried for reach [m]
+    # body pitch variants tried for reach [rad], positive nose down (clamped at max_tilt): a front
+    # foot one step down that no level-ish body reaches (HyQ: the front hips 0.75 m above it)
+    pitch_steps: tuple = (0.0,)
     # shank clearance over a step down: a front leg (knee pointing back) whose foot stands more
     # than shank_step below the hind feet has its shank leaning back over the edge behind it;
     # a body that leans it more than shank_lean [rad] from the vertical is re-planned like one

@@ -168,16 +168,19 @@ def _shift(cur: np.ndarray, leg: int, nxt: np.ndarray, margin: float, robot_cfg,
     # alone, its xy is the CoG point less the (rotated) CoG offset -- so build them as arrays
     # (bit-identical to _shift_body per point; ~100 candidates, the slow part of a re-plan)
     ref = _shift_body(cur, nxt, np.zeros(2), robot_cfg, bp)  # xy: minus the rotated offset
-    dzs = np.asarray(bp.height_steps, float)
+    dps = np.asarray(bp.pitch_steps, float)  # each height with each pitch variant
+    dzs, dps = np.repeat(np.asarray(bp.height_steps, float), len(dps)), np.tile(dps, len(bp.height_steps))
     n_p, n_z = len(pts), len(dzs)
     C = np.empty((n_z * n_p, 3))
     C[:, 0] = np.tile(pts[:, 0] + ref.position[0], n_z)
     C[:, 1] = np.tile(pts[:, 1] + ref.position[1], n_z)
     C[:, 2] = np.repeat(ref.position[2] + dzs, n_p)
-    P = np.broadcast_to(ref.rpy, C.shape)
+    P = np.repeat(ref.rpy[None], n_z * n_p, axis=0)
+    P[:, 1] = np.clip(P[:, 1] + np.repeat(dps, n_p), -bp.max_tilt, bp.max_tilt)
     r = _reach_arrays(lk, cur, nxt, C, P, bp)
-    # the closest-to-preferred reachable point: least CoG and height change from the first choice
-    cost = np.tile(np.hypot(pts[:, 0] - q[0], pts[:, 1] - q[1]), n_z) + np.abs(C[:, 2] - body.position[2])
+    # the closest-to-preferred reachable point: least CoG, height and pitch change from the first choice
+    cost = (np.tile(np.hypot(pts[:, 0] - q[0], pts[:, 1] - q[1]), n_z) + np.abs(C[:, 2] - body.position[2])
+            + 0.5 * np.abs(P[:, 1] - ref.rpy[1]))
     ok = np.flatnonzero(r >= jm_min)
     k = int(ok[np.argmin(cost[ok])]) if ok.size else int(np.argmax(r))
     if r[k] <= jm:
@@ -185,7 +188,7 @@ def _shift(cur: np.ndarray, leg: int, nxt: np.ndarray, margin: float, robot_cfg,
     if info is not None:
         info["reach_replans"] = info.get("reach_replans", 0) + 1
     i = k % n_p
-    return pts[i].copy(), float(margins[i]), float(margins[i]) >= margin, BodyPose(C[k].copy(), ref.rpy.copy())
+    return pts[i].copy(), float(margins[i]), float(margins[i]) >= margin, BodyPose(C[k].copy(), P[k].copy())
 
 
 def _swing_state(robot_cfg, o: PlannerOptions, prev: np.ndarray, stance: np.ndarray, leg: int,
@@ -283,6 +286,8 @@ def _robot_slope_tilt(o: PlannerOptions, robot_cfg) -> PlannerOptions:
     for name in ("slope_tilt", "shank_lean"):
         if getattr(o.body_pose, name) is None and cfg.get(name) is not None:
             o = replace(o, body_pose=replace(o.body_pose, **{name: float(cfg[name])}))
+    if cfg.get("pitch_steps") is not None and o.body_pose.pitch_steps == (0.0,):
+        o = replace(o, body_pose=replace(o.body_pose, pitch_steps=tuple(map(float, cfg["pitch_steps"]))))
     if o.footsteps.shank_lean is None and cfg.get("shank_lean_foothold") is not None:
         o = replace(o, footsteps=replace(o.footsteps, shank_lean=float(cfg["shank_lean_foothold"])))
     return o
