@@ -96,6 +96,11 @@ class FootstepParams:
     shank_radius: float = 0.02  # [m]
     shank_margin: float = 0.01  # [m]
     shank_free: float = 0.06  # the shank's last this much before the foot never touches [m] (the foot does)
+    # after a front foot (knee back, shank rule on) steps down past an edge, its side's hind leg
+    # searches this much further ahead [m] on its next step: the front footholds lie past the
+    # edges (for the shank), and with the hind feet at their nominal the stance grew too long for
+    # any body inside the support triangle to reach the next step down
+    shank_lead: float = 0.2
     selector_cost_max: float = 10.0  # a selector pick on a costlier cell (a step edge: 6-17 with the
     # default weights; flat cells 1-4) falls back to the search
 
@@ -395,6 +400,7 @@ def plan_footsteps(search: FootholdSearch, path: np.ndarray, start_feet: np.ndar
     if n_cycles > p.max_cycles:
         n_cycles = p.max_cycles
     r_min = margin + 0.03
+    lead = np.zeros(4)  # hind legs' search centres moved ahead along the heading [m]
     for k in range(n_cycles + 1):
         s = min(k * d, sampler.length)
         cog, yaw = sampler.pos(s), sampler.yaw(s)
@@ -407,6 +413,7 @@ def plan_footsteps(search: FootholdSearch, path: np.ndarray, start_feet: np.ndar
             picks = nominal + off @ np.array([[c_, -s_], [s_, c_]]).T
             if stats is not None:
                 stats["select_time_s"] += time.perf_counter() - t0
+        fwd = np.array([math.cos(yaw), math.sin(yaw)])
         remaining = list(sequence)
         while remaining:
             leg = remaining[0]
@@ -420,8 +427,9 @@ def plan_footsteps(search: FootholdSearch, path: np.ndarray, start_feet: np.ndar
                 if stats is not None and f is None:
                     stats["fallbacks"] += 1
             picked = f is not None
+            centre = nominal[leg] + lead[leg] * fwd
             if f is None:
-                f, c = search.best(leg, nominal[leg], feet, nxt, stride=True)
+                f, c = search.best(leg, centre, feet, nxt, stride=True)
             if f is None and p.max_stride is not None:  # out of stride: search nearer the foot
                 f, c = search.best(leg, feet[leg, :2] + 0.6 * (nominal[leg] - feet[leg, :2]), feet, nxt,
                                    stride=True)
@@ -433,6 +441,10 @@ def plan_footsteps(search: FootholdSearch, path: np.ndarray, start_feet: np.ndar
             short = p.gap_slack if gap else p.min_step
             if np.hypot(*(f[:2] - feet[leg, :2])) < short and abs(f[2] - feet[leg, 2]) < p.min_step:
                 continue
+            if leg in FRONT and search.knee_back[leg]:  # a step down past an edge leads its hind leg
+                lead[leg + 2] = p.shank_lead if f[2] < feet[leg, 2] - 0.08 else 0.0
+            elif leg >= 2:
+                lead[leg] = 0.0
             feet[leg] = f
             steps.append(Step(leg, f.copy(), cog.copy(), yaw, c))
             if picked and stats is not None:
