@@ -87,3 +87,20 @@ def test_hyq_planning_limits_are_the_urdf_limits(hyq, lk):
     np.testing.assert_array_equal(lk.q_min.ravel(), hyq.q_min)
     np.testing.assert_array_equal(lk.q_max.ravel(), hyq.q_max)
     assert lk.lateral is None
+
+
+def test_reach_replan_pitches_the_body_for_a_front_foot_one_step_down(lk):
+    """HyQ on a stair's landing, RF one 15 cm step down ahead: no level body reaches it from the
+    support triangle; with pitch variants (nose down) the re-plan finds one that does."""
+    cfg = load_robot("hyq")
+    top, low = 0.62335, 0.47295
+    cur = np.array([[3.36, 0.33, top], [3.36, -0.33, top], [2.52, 0.33, top], [2.78, -0.33, top]])
+    nxt = cur.copy()
+    nxt[1] = [3.67, -0.33, low]
+    level = BodyPoseParams(joint_margin=0.05, margin=0.07, pitch_steps=(0.0,))
+    pitched = BodyPoseParams(joint_margin=0.05, margin=0.07, pitch_steps=(0.0, 0.1, 0.2))
+    _, _, _, b_level = _shift(cur, 1, nxt, 0.07, cfg, level)
+    _, _, _, b_pitch = _shift(cur, 1, nxt, 0.07, cfg, pitched)
+    jm = lambda b: lk.joint_margin(nxt, b.position, b.rpy)[1]  # noqa: E731
+    assert jm(b_level) < 0.0 <= jm(b_pitch)
+    assert b_pitch.rpy[1] > b_level.rpy[1] + 0.05  # nose down
