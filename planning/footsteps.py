@@ -230,11 +230,12 @@ class FootholdSearch:
         i, j = self.hm.index(xy[:, 0], xy[:, 1])
         return self.hc[i, j] + self.foot_z
 
-    def at(self, leg: int, xy, feet: np.ndarray, cost_max: float, origin=None) -> np.ndarray | None:
+    def at(self, leg: int, xy, feet: np.ndarray, cost_max: float, origin=None, shank: bool = True) -> np.ndarray | None:
         """The foothold (3,) on the cell at ``xy`` when it is usable: on the map, within reach of
         the other feet (``max_step``), of terrain cost at most ``cost_max`` and clear of high
         step edges, marked cells, gaps and their clearance, and no longer than a gap step may be when the step
-        from ``origin`` (default: the leg's foot in ``feet``) crosses a gap; else None."""
+        from ``origin`` (default: the leg's foot in ``feet``) crosses a gap; else None. With
+        ``shank`` (default) also clear of :meth:`shank_hit`."""
         nx, ny = self.cost.shape
         i = int(round((xy[0] - self.origin[0]) / self.res))
         j = int(round((xy[1] - self.origin[1]) / self.res))
@@ -247,7 +248,7 @@ class FootholdSearch:
         if self.marked is not None and self.marked[i, j]:
             return None
         x, y = self.origin[0] + i * self.res, self.origin[1] + j * self.res
-        if self.shank_hit(leg, feet, np.array([x]), np.array([y]), np.array([z]))[0]:
+        if shank and self.shank_hit(leg, feet, np.array([x]), np.array([y]), np.array([z]))[0]:
             return None
         if self.no_foot is not None:
             o = feet if origin is None else np.asarray([origin] * 4, float)

@@ -218,9 +218,10 @@ def _shorten_step(robot_cfg, o: PlannerOptions, stances: list, legs: list, i: in
     if jm >= 0.0:
         return q, m, fits, body
     start, target = cur[leg], nxt[leg]
-    for a in o.shorten_steps:
+    # shank-clear cells first; a foot no body reaches puts its shank on the edge anyway
+    for a, shank in [(a, sh) for sh in (True, False) for a in o.shorten_steps]:
         xy = start[:2] + a * (target[:2] - start[:2])
-        f = search.at(leg, xy, nxt, search.p.selector_cost_max, origin=start)
+        f = search.at(leg, xy, nxt, search.p.selector_cost_max, origin=start, shank=shank)
         if f is None:
             continue
         cand = nxt.copy()
