@@ -100,7 +100,7 @@ class FootstepParams:
     # searches this much further ahead [m] on its next step: the front footholds lie past the
     # edges (for the shank), and with the hind feet at their nominal the stance grew too long for
     # any body inside the support triangle to reach the next step down
-    shank_lead: float = 0.2
+    shank_lead: float = 0.25
     selector_cost_max: float = 10.0  # a selector pick on a costlier cell (a step edge: 6-17 with the
     # default weights; flat cells 1-4) falls back to the search
 
