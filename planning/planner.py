@@ -123,17 +123,24 @@ def _shift_body(cur: np.ndarray, nxt: np.ndarray, q: np.ndarray, robot_cfg, bp: 
     return a
 
 
-def _reach(lk, cur: np.ndarray, nxt: np.ndarray, bodies: list) -> np.ndarray:
+def _reach(lk, cur: np.ndarray, nxt: np.ndarray, bodies: list, bp: BodyPoseParams | None = None) -> np.ndarray:
     """Worst joint margin over the stance before and after the swing, for each body."""
-    return _reach_arrays(lk, cur, nxt, np.array([b.position for b in bodies]), np.array([b.rpy for b in bodies]))
+    return _reach_arrays(lk, cur, nxt, np.array([b.position for b in bodies]), np.array([b.rpy for b in bodies]), bp)
 
 
-def _reach_arrays(lk, cur: np.ndarray, nxt: np.ndarray, C: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """:func:`_reach` for bodies given as positions ``C`` (n, 3) and attitudes ``P`` (n, 3)."""
+def _reach_arrays(lk, cur: np.ndarray, nxt: np.ndarray, C: np.ndarray, P: np.ndarray,
+                  bp: BodyPoseParams | None = None) -> np.ndarray:
+    """:func:`_reach` for bodies given as positions ``C`` (n, 3) and attitudes ``P`` (n, 3). With
+    ``bp.shank_lean`` a front shank one step down that leans back more than that counts as a
+    joint that far beyond its margin (:meth:`LegKinematics.shank_margin`)."""
     n = len(C)
     feet = np.empty((2, n, 4, 3))  # both stances in one call: numpy's per-call cost dominates here
     feet[0], feet[1] = cur, nxt
-    jm = lk.joint_margin(feet, np.broadcast_to(C, (2, n, 3)), np.broadcast_to(P, (2, n, 3))).min(axis=2)
+    C2, P2 = np.broadcast_to(C, (2, n, 3)), np.broadcast_to(P, (2, n, 3))
+    jm = lk.joint_margin(feet, C2, P2)
+    if bp is not None and bp.shank_lean is not None:
+        jm = np.minimum(jm, bp.joint_margin + lk.shank_margin(feet, C2, P2, bp.shank_lean, bp.shank_step))
+    jm = jm.min(axis=2)
     return np.minimum(jm[0], jm[1])
 
 
@@ -149,7 +156,7 @@ def _shift(cur: np.ndarray, leg: int, nxt: np.ndarray, margin: float, robot_cfg,
     lk = leg_kinematics(robot_cfg) if jm_min is not None else None
     if lk is None:
         return q, m, fits, body
-    jm = float(_reach(lk, cur, nxt, [body])[0])
+    jm = float(_reach(lk, cur, nxt, [body], bp)[0])
     if jm >= jm_min:
         return q, m, fits, body
     pts, margins = reach_candidates(cur, leg, nxt)
@@ -161,16 +168,19 @@ def _shift(cur: np.ndarray, leg: int, nxt: np.ndarray, margin: float, robot_cfg,
     # alone, its xy is the CoG point less the (rotated) CoG offset -- so build them as arrays
     # (bit-identical to _shift_body per point; ~100 candidates, the slow part of a re-plan)
     ref = _shift_body(cur, nxt, np.zeros(2), robot_cfg, bp)  # xy: minus the rotated offset
-    dzs = np.asarray(bp.height_steps, float)
+    dps = np.asarray(bp.pitch_steps, float)  # each height with each pitch variant
+    dzs, dps = np.repeat(np.asarray(bp.height_steps, float), len(dps)), np.tile(dps, len(bp.height_steps))
     n_p, n_z = len(pts), len(dzs)
     C = np.empty((n_z * n_p, 3))
     C[:, 0] = np.tile(pts[:, 0] + ref.position[0], n_z)
     C[:, 1] = np.tile(pts[:, 1] + ref.position[1], n_z)
     C[:, 2] = np.repeat(ref.position[2] + dzs, n_p)
-    P = np.broadcast_to(ref.rpy, C.shape)
-    r = _reach_arrays(lk, cur, nxt, C, P)
-    # the closest-to-preferred reachable point: least CoG and height change from the first choice
-    cost = np.tile(np.hypot(pts[:, 0] - q[0], pts[:, 1] - q[1]), n_z) + np.abs(C[:, 2] - body.position[2])
+    P = np.repeat(ref.rpy[None], n_z * n_p, axis=0)
+    P[:, 1] = np.clip(P[:, 1] + np.repeat(dps, n_p), -bp.max_tilt, bp.max_tilt)
+    r = _reach_arrays(lk, cur, nxt, C, P, bp)
+    # the closest-to-preferred reachable point: least CoG, height and pitch change from the first choice
+    cost = (np.tile(np.hypot(pts[:, 0] - q[0], pts[:, 1] - q[1]), n_z) + np.abs(C[:, 2] - body.position[2])
+            + 0.5 * np.abs(P[:, 1] - ref.rpy[1]))
     ok = np.flatnonzero(r >= jm_min)
     k = int(ok[np.argmin(cost[ok])]) if ok.size else int(np.argmax(r))
     if r[k] <= jm:
@@ -178,7 +188,7 @@ def _shift(cur: np.ndarray, leg: int, nxt: np.ndarray, margin: float, robot_cfg,
     if info is not None:
         info["reach_replans"] = info.get("reach_replans", 0) + 1
     i = k % n_p
-    return pts[i].copy(), float(margins[i]), float(margins[i]) >= margin, BodyPose(C[k].copy(), ref.rpy.copy())
+    return pts[i].copy(), float(margins[i]), float(margins[i]) >= margin, BodyPose(C[k].copy(), P[k].copy())
 
 
 def _swing_state(robot_cfg, o: PlannerOptions, prev: np.ndarray, stance: np.ndarray, leg: int,
@@ -208,9 +218,10 @@ def _shorten_step(robot_cfg, o: PlannerOptions, stances: list, legs: list, i: in
     if jm >= 0.0:
         return q, m, fits, body
     start, target = cur[leg], nxt[leg]
-    for a in o.shorten_steps:
+    # shank-clear cells first; a foot no body reaches puts its shank on the edge anyway
+    for a, shank in [(a, sh) for sh in (True, False) for a in o.shorten_steps]:
         xy = start[:2] + a * (target[:2] - start[:2])
-        f = search.at(leg, xy, nxt, search.p.selector_cost_max, origin=start)
+        f = search.at(leg, xy, nxt, search.p.selector_cost_max, origin=start, shank=shank)
         if f is None:
             continue
         cand = nxt.copy()
@@ -269,14 +280,18 @@ def feet_on_slope(search, stance: np.ndarray, slope_min: float) -> bool:
 
 
 def _robot_slope_tilt(o: PlannerOptions, robot_cfg) -> PlannerOptions:
-    """``o`` with ``body_pose.slope_tilt`` from the robot's ``[planning]`` where the options leave it None."""
-    if o.body_pose.slope_tilt is not None:
-        return o
-    tilt = (getattr(robot_cfg, "planning", None) or {}).get("slope_tilt")
-    if tilt is None:
-        return o
+    """``o`` with ``body_pose.slope_tilt``, ``body_pose.shank_lean`` and ``footsteps.shank_lean``
+    (``shank_lean_foothold``) from the robot's ``[planning]`` where the options leave them None."""
     from dataclasses import replace
-    return replace(o, body_pose=replace(o.body_pose, slope_tilt=float(tilt)))
+    cfg = getattr(robot_cfg, "planning", None) or {}
+    for name in ("slope_tilt", "shank_lean"):
+        if getattr(o.body_pose, name) is None and cfg.get(name) is not None:
+            o = replace(o, body_pose=replace(o.body_pose, **{name: float(cfg[name])}))
+    if cfg.get("pitch_steps") is not None and o.body_pose.pitch_steps == (0.0,):
+        o = replace(o, body_pose=replace(o.body_pose, pitch_steps=tuple(map(float, cfg["pitch_steps"]))))
+    if o.footsteps.shank_lean is None and cfg.get("shank_lean_foothold") is not None:
+        o = replace(o, footsteps=replace(o.footsteps, shank_lean=float(cfg["shank_lean_foothold"])))
+    return o
 
 
 def _slope_options(o: PlannerOptions) -> PlannerOptions:
@@ -335,8 +350,9 @@ def plan_with_info(height_map: HeightMap, robot_cfg, start_xyyaw, goal_xy, optio
     path, bmap = plan_body_path(height_map, cost_map, stance_xy, robot_cfg.leg_length, start[:2], goal,
                                 o.body_path, gaps)
     t2 = time.perf_counter()
+    lk = leg_kinematics(robot_cfg)
     search = FootholdSearch(height_map, cost_map, stance_xy, robot_cfg.leg_length, robot_cfg.foot_radius,
-                            o.footsteps, gaps)
+                            o.footsteps, gaps, robot_cfg.knee_sign, lk.shank if lk is not None else 0.0)
     c, s = math.cos(start[2]), math.sin(start[2])
     feet0_xy = start[:2] + stance_xy @ np.array([[c, -s], [s, c]]).T
     feet0 = np.column_stack([feet0_xy, search.ground(feet0_xy)])
