@@ -248,13 +248,14 @@ class FootholdSearch:
         if self.marked is not None and self.marked[i, j]:
             return None
         x, y = self.origin[0] + i * self.res, self.origin[1] + j * self.res
-        if shank and self.shank_hit(leg, feet, np.array([x]), np.array([y]), np.array([z]))[0]:
+        if shank and self.knee_back[leg] and self.shank_hit(leg, feet, np.array([x]), np.array([y]),
+                                                            np.array([z]))[0]:
             return None
         if self.no_foot is not None:
             o = feet if origin is None else np.asarray([origin] * 4, float)
             if self.no_foot[i, j] or self._crosses_too_far(leg, o, np.array([[xy[0]]]), np.array([[xy[1]]]))[0, 0]:
                 return None
-        return np.array([self.origin[0] + i * self.res, self.origin[1] + j * self.res, z])
+        return np.array([x, y, z])
 
     def shank_hit(self, leg: int, feet: np.ndarray, X: np.ndarray, Y: np.ndarray, Z: np.ndarray) -> np.ndarray:
         """(…) bool: a foot (sphere centre) at (X, Y, Z) would have its shank, leaning back

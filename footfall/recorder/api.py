@@ -34,6 +34,14 @@ _pt_frame, _pt_command, _pt_state, _pt_reference = (
 MAX_LAYOUT_MISSES = 16  # a kind of tick whose arrays change 16 times running stays on the generic copy
 
 
+def _tick_kind(frame, command, states, reference, stamp_ns, tick_us):
+    """A tick's kind (which records it holds: its layout's key) and its timing stamp (default the
+    frame's)."""
+    s = stamp_ns if stamp_ns is not None else (frame.stamp_ns if frame is not None else 0)
+    return (frame is not None, command is not None, tuple(states) if states else (), reference is not None,
+            tick_us is not None), s
+
+
 class RecorderError(RuntimeError):
     """The recorder could not open its file or its writer process failed."""
 
@@ -244,9 +252,7 @@ class Recorder:
             return
         if frame is not None:
             self._now = frame.stamp_ns
-        s = stamp_ns if stamp_ns is not None else (frame.stamp_ns if frame is not None else 0)
-        key = (frame is not None, command is not None, tuple(states) if states else (), reference is not None,
-               tick_us is not None)
+        key, s = _tick_kind(frame, command, states, reference, stamp_ns, tick_us)
         lay = self._layouts.get(key)
         v = -2
         if lay is not None:  # the fast path
@@ -272,9 +278,7 @@ class Recorder:
         shapes ``log_tick`` will be handed (the same ones or others like them). Logs nothing."""
         if self._closed:
             return
-        s = stamp_ns if stamp_ns is not None else (frame.stamp_ns if frame is not None else 0)
-        key = (frame is not None, command is not None, tuple(states) if states else (), reference is not None,
-               tick_us is not None)
+        key, s = _tick_kind(frame, command, states, reference, stamp_ns, tick_us)
         if self._layouts.get(key) is None:
             self._generic(key, frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us, put=False)
 

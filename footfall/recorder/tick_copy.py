@@ -54,7 +54,7 @@ HEAD = 12
 # how read, element type, nd, shape (2), the dtype's id, payload offset, count; the array the
 # layout holds (its id, data address, element strides); this tick's array (data, strides)
 TAB_W = 15
-T_HELD, T_DATA = 8, 12
+T_HELD, T_HELD_DATA, T_DATA = 8, 9, 12  # the held array's id, its data and strides; this tick's
 
 
 @numba.njit(cache=True)
@@ -79,7 +79,7 @@ def _checked(buf, a, t):
     dims = numba.carray(_pointer(s[W_DIMS]), (nd,), np.int64)
     st = numba.carray(_pointer(s[W_STRIDES]), (nd,), np.int64)
     item = 8 if buf[t + 1] == F64 else 4 if buf[t + 1] == I32 else 1
-    s0, s1 = 0, 0
+    s1 = 0
     for d in range(nd):
         if dims[d] != buf[t + 3 + d] or st[d] < 0 or st[d] % item:
             return -1, 0
@@ -103,7 +103,7 @@ def _this_tick(buf, a, t):
     data address and element strides. False when it is not as the layout has it. The array the
     layout holds (alive, so no other object has its id) is known already."""
     if a == buf[t + T_HELD]:
-        buf[t + T_DATA], buf[t + T_DATA + 1], buf[t + T_DATA + 2] = buf[t + 9], buf[t + 10], buf[t + 11]
+        buf[t + T_DATA:t + T_DATA + 3] = buf[t + T_HELD_DATA:t + T_HELD_DATA + 3]
         return True
     s0, s1 = _checked(buf, a, t)
     if s0 < 0:
@@ -143,7 +143,7 @@ def emit(ctrl, hdr, pay, buf, seq, v):
         how, kind, nd = buf[t], buf[t + 1], buf[t + 2]
         if how == ABSENT:
             continue
-        c = t + 9 if own else t + T_DATA
+        c = t + (T_HELD_DATA if own else T_DATA)
         data, s0, s1 = buf[c], buf[c + 1], buf[c + 2]
         n0, n1 = buf[t + 3], buf[t + 4] if nd == 2 else 1
         if how == DIAGONAL:  # a covariance's diagonal

@@ -55,11 +55,16 @@ def _quat(q) -> bytes:
     return _QUAT.pack(0x09, q[0], 0x11, q[1], 0x19, q[2], 0x21, q[3])
 
 
+def _transform_pose(p, q) -> bytes:
+    """A transform's translation (field 4) and rotation (field 5), tags and lengths included."""
+    return _POSE.pack(0x22, 0x1b, 0x09, p[0], 0x11, p[1], 0x19, p[2],
+                      0x2a, 0x24, 0x09, q[0], 0x11, q[1], 0x19, q[2], 0x21, q[3])
+
+
 def frame_transform(stamp_ns: int, parent: bytes, child: bytes, p, q) -> bytes:
     """A ``foxglove.FrameTransform``: ``parent`` -> ``child`` (UTF-8), translation ``p``, rotation
     ``q`` (x, y, z, w)."""
-    return (_timestamp(stamp_ns) + _string(2, parent) + _string(3, child)
-            + b"\x22\x1b" + _vec3(p) + b"\x2a\x24" + _quat(q))
+    return _timestamp(stamp_ns) + _string(2, parent) + _string(3, child) + _transform_pose(p, q)
 
 
 def frame_transforms(stamp_ns: int, rows, names: dict) -> bytes:
@@ -74,8 +79,7 @@ def frame_transforms(stamp_ns: int, rows, names: dict) -> bytes:
         if head is None:  # the transform's tag and length, its timestamp's place, then the names
             ab = _string(2, parent.encode()) + _string(3, child.encode())
             head = names[(parent, child, n_ts)] = (b"\x0a" + _varint(n_ts + len(ab) + _POSE.size), ab)
-        out += (head[0], ts, head[1], _POSE.pack(0x22, 0x1b, 0x09, p[0], 0x11, p[1], 0x19, p[2],
-                                                0x2a, 0x24, 0x09, q[0], 0x11, q[1], 0x19, q[2], 0x21, q[3]))
+        out += (head[0], ts, head[1], _transform_pose(p, q))
     return b"".join(out)
 
 
