@@ -114,3 +114,33 @@ def test_empty_arrays_copy_too(tmp_path):
         r.close()
     got = list(decoded(paths["fast"], {"/hal/frame", "/timing"}))
     _same(got, list(decoded(paths["separate"], {"/hal/frame", "/timing"})))
+
+
+def test_numbers_of_numpy_types_copy_the_fast_way_and_a_refused_value_raises_as_the_generic_path_does(tmp_path):
+    """The fast path packs a tick's integers and floats with ``struct``: numpy scalars copy as
+    Python's do; a value it refuses (a stamp given as a float) goes the generic way, which
+    refuses it with the same error as ``log_timing``, and the next tick goes the fast way again."""
+    import struct
+
+    import pytest
+    paths = {k: tmp_path / f"{k}.mcap" for k in ("fast", "separate")}
+    recs = {k: Recorder(p, handle_signals=False, start_wall_ns=1_800_000_000 * 10 ** 9) for k, p in paths.items()}
+    for i in range(8):
+        ref = synthetic_reference(i)
+        ref.swing_phase = np.float64(0.1 * i)
+        ref.swing_leg = np.int64(i % 4)
+        if i == 5:
+            for call in (lambda: recs["fast"].log_tick(None, None, None, None, None, ref, stamp_ns=float(ref.stamp_ns),
+                                                        tick_us=2.5),
+                         lambda: recs["separate"].log_timing(float(ref.stamp_ns), 2.5)):
+                with pytest.raises(struct.error):
+                    call()
+            continue
+        recs["fast"].log_tick(None, None, None, None, None, ref, stamp_ns=ref.stamp_ns, tick_us=np.float32(2.5))
+        recs["separate"].log_reference(ref)
+        recs["separate"].log_timing(ref.stamp_ns, np.float32(2.5))
+    assert recs["fast"].stats()["fast_ticks"] == 6  # all but the first and the refused one
+    for r in recs.values():
+        r.close()
+    topics = {"/control/reference", "/timing"}
+    _same(list(decoded(paths["fast"], topics)), list(decoded(paths["separate"], topics)))

@@ -257,9 +257,11 @@ class Recorder:
         v = -2
         if lay is not None:  # the fast path
             ring = self._ring
-            arrays = lay.fill(frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us, self._names)
-            v = self._emit_tick(self._ctrl, self._hdr, self._pay, lay.buf, ring.seq, ring.v)
-            del arrays  # (held while emit read them)
+            try:
+                lay.fill(frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us, self._names)
+                v = self._emit_tick(self._ctrl, self._hdr, self._pay, lay.buf, ring.seq, ring.v)
+            except (TypeError, OverflowError, struct.error):  # a value struct refuses: packed the generic way
+                v = -1
             if v >= 0:
                 ring.published(lay.rows, v)
                 lay.hits += 1

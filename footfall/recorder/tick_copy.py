@@ -6,18 +6,22 @@ integers and float scalars that change each tick, and the arrays its payload is 
 arrays' types and shapes), from a generic copy of one such tick (the records' ``pack``): the
 headers as a template, where each changing integer and float goes, and for each array its type,
 shape, how its numbers are read (as they lie, row by row, or a covariance's diagonal) and where
-they go. The layout holds the arrays it was built from. Each tick a generated ``fill`` writes
-the tick's integers and floats and, unless every array is the layout's own (filled in place),
-the arrays' identities (``id``: the address of the array's C struct); :func:`emit` then checks
-each array's type, dtype and shape from that struct, reserves room in the ring, copies the
-numbers (whatever the strides), writes the headers and publishes them -- what
-``RingWriter.emit`` does, without a Python step per array. So a tick whose arrays are new each
-time (a backend's fresh frame, a copied covariance) or filled in place copies alike. Anything else (an array of another shape or
-dtype, a full ring) goes the generic way, so the file is the same either way
-(``tests/test_log_recorder.py``). Where this interpreter's array struct is not the one
-:func:`emit` reads (checked at import: ``BY_ID``), every tick goes the generic way.
+they go. The layout holds the arrays it was built from. Each tick a generated ``fill`` packs the
+tick's integers and floats into the layout's buffer (one ``struct`` call) and puts the tick's
+arrays into the layout's list (``objects``, one slice assignment: no Python object is made per
+array); :func:`emit` then reads each array's C struct through that list's own item pointers,
+checks its type, dtype and shape (an array the layout holds by one comparison), reserves room in
+the ring, copies the numbers (whatever the strides), writes the headers and publishes them --
+what ``RingWriter.emit`` does, without a Python step per array. So a tick whose arrays are new
+each time (a backend's fresh frame, a copied covariance) or filled in place copies alike. Anything
+else (an array of another shape or dtype, a value ``struct`` refuses, a full ring) goes the
+generic way, so the file is the same either way (``tests/test_log_recorder.py``). Where this
+interpreter's array or list struct is not the one :func:`emit` reads (checked at import:
+``BY_ID``), every tick goes the generic way.
 """
 from __future__ import annotations
+
+import struct
 
 import numba
 import numpy as np
@@ -35,8 +39,10 @@ _KINDS = {np.dtype(np.float64): F64, np.dtype(np.int32): I32, np.dtype(np.bool_)
 PLAIN, ROWS, DIAGONAL, ABSENT = 0, 1, 2, 3  # how an array is read (ABSENT: an optional one, None)
 
 # numpy's array struct (PyArrayObject_fields) in 8-byte words: the type, data, nd, dimensions,
-# strides and descr pointers (the same in numpy 1 and 2 on 64-bit CPython)
+# strides and descr pointers (the same in numpy 1 and 2 on 64-bit CPython); a list's
+# (PyListObject) item pointer
 W_TYPE, W_DATA, W_ND, W_DIMS, W_STRIDES, W_DESCR = 1, 2, 3, 4, 5, 7
+W_LIST_ITEMS = 3
 
 
 @intrinsic
@@ -47,10 +53,11 @@ def _pointer(typingctx, address):
     return types.voidptr(address), codegen
 
 
-# the layout buffer's head: counts and offsets of its parts (int64 each), the ids of numpy's array
-# type and of None
-N_TAB, N_ROWS, N_ISC, N_FSC, O_TAB, O_TMPL, O_ISP, O_ISC, O_FSP, O_FSC, ID_NDARRAY, ID_NONE = range(12)
-HEAD = 12
+# the layout buffer's head: counts and offsets of its parts (int64 each; the floats follow the
+# integers, so that one ``struct`` call packs both), the ids of numpy's array type, of None and of
+# the list the tick's arrays are put in
+N_TAB, N_ROWS, N_ISC, N_FSC, O_TAB, O_TMPL, O_ISP, O_ISC, O_FSP, O_FSC, ID_NDARRAY, ID_NONE, ID_LIST = range(13)
+HEAD = 13
 # how read, element type, nd, shape (2), the dtype's id, payload offset, count; the array the
 # layout holds (its id, data address, element strides); this tick's array (data, strides)
 TAB_W = 15
@@ -91,6 +98,12 @@ def _checked(buf, a, t):
 
 @numba.njit(cache=True)
 def _copy(pay, o, src, n0, s0, n1, s1):
+    """``n0`` x ``n1`` numbers of ``src`` (element strides ``s0``, ``s1``) to ``pay[o:]``."""
+    if n1 == 1 or (s1 == 1 and s0 == n1):  # one run of equally spaced numbers (most arrays)
+        n, s = n0 * n1, s0 if n1 == 1 else 1
+        for i in range(n):
+            pay[o + i] = src[i * s]
+        return
     for i in range(n0):
         for j in range(n1):
             pay[o] = src[i * s0 + j * s1]
@@ -98,13 +111,10 @@ def _copy(pay, o, src, n0, s0, n1, s1):
 
 
 @numba.njit(cache=True)
-def _this_tick(buf, a, t):
-    """Table row ``t``'s array this tick (``a``: its id) into the row's last three words: its
-    data address and element strides. False when it is not as the layout has it. The array the
-    layout holds (alive, so no other object has its id) is known already."""
-    if a == buf[t + T_HELD]:
-        buf[t + T_DATA:t + T_DATA + 3] = buf[t + T_HELD_DATA:t + T_HELD_DATA + 3]
-        return True
+def _fresh(buf, a, t):
+    """Table row ``t``'s array this tick, ``a`` (its id), not the one the layout holds, into the
+    row's last three words: its data address and element strides. False when it is not as the
+    layout has it."""
     s0, s1 = _checked(buf, a, t)
     if s0 < 0:
         return False
@@ -122,12 +132,16 @@ def emit(ctrl, hdr, pay, buf, seq, v):
     m, k, q, r = buf[N_TAB], buf[N_ROWS], buf[N_ISC], buf[N_FSC]
     o_tab, o_tmpl, o_isp, o_isc, o_fsp = buf[O_TAB], buf[O_TMPL], buf[O_ISP], buf[O_ISC], buf[O_FSP]
     fsc = buf[buf[O_FSC]:buf[O_FSC] + r].view(np.float64)
-    own = buf[o_isc + q] == 0  # the layout's own arrays (fill saw them all), else each one's id
-    ids = o_isc + q + 1
-    if not own:
-        for i in range(m):
-            if not _this_tick(buf, buf[ids + i], o_tab + i * TAB_W):
-                return -2
+    # the tick's arrays: the pointers held by the layout's list (fill put them there)
+    objs = numba.carray(_pointer(numba.carray(_pointer(buf[ID_LIST]), (W_LIST_ITEMS + 1,), np.int64)[W_LIST_ITEMS]),
+                        (m,), np.int64)
+    for i in range(m):  # where each array's numbers are this tick
+        t = o_tab + i * TAB_W
+        if objs[i] == buf[t + T_HELD]:  # the array the layout holds (alive: no other object has its id)
+            buf[t + T_DATA], buf[t + T_DATA + 1], buf[t + T_DATA + 2] = (
+                buf[t + T_HELD_DATA], buf[t + T_HELD_DATA + 1], buf[t + T_HELD_DATA + 2])
+        elif not _fresh(buf, objs[i], t):
+            return -2
     n = 0
     for i in range(k):
         n += buf[o_tmpl + i * HDR_W + 2]
@@ -143,8 +157,7 @@ def emit(ctrl, hdr, pay, buf, seq, v):
         how, kind, nd = buf[t], buf[t + 1], buf[t + 2]
         if how == ABSENT:
             continue
-        c = t + (T_HELD_DATA if own else T_DATA)
-        data, s0, s1 = buf[c], buf[c + 1], buf[c + 2]
+        data, s0, s1 = buf[t + T_DATA], buf[t + T_DATA + 1], buf[t + T_DATA + 2]
         n0, n1 = buf[t + 3], buf[t + 4] if nd == 2 else 1
         if how == DIAGONAL:  # a covariance's diagonal
             s0, n0, n1 = s0 + s1, min(n0, n1), 1
@@ -183,24 +196,34 @@ def _probe(a):
     return out
 
 
+@numba.njit(cache=True)
+def _list_items(a, n):
+    return numba.carray(_pointer(numba.carray(_pointer(a), (W_LIST_ITEMS + 1,), np.int64)[W_LIST_ITEMS]),
+                        (n,), np.int64).copy()
+
+
 def _struct_as_expected() -> bool:
-    """Whether :func:`emit` reads this interpreter's arrays right (a strided 2-D view probed)."""
+    """Whether :func:`emit` reads this interpreter's arrays and lists right (a strided 2-D view
+    probed; a list's items after a slice assignment of the same length)."""
     a = np.zeros((5, 6))[1:, ::2]
+    objs = [None, None, None]
+    objs[:] = (a, None, objs)
     try:
         got = _probe(id(a)).tolist()
+        items = _list_items(id(objs), 3).tolist()
     except Exception:  # noqa: BLE001 - a build it cannot read: the generic copy for every tick
         return False
-    return got == [id(np.ndarray), a.__array_interface__["data"][0], id(a.dtype), *a.shape, *a.strides]
+    return (got == [id(np.ndarray), a.__array_interface__["data"][0], id(a.dtype), *a.shape, *a.strides]
+            and items == [id(a), id(None), id(objs)])
 
 
 class TickLayout:
     """How one kind of tick (which records, the arrays' types and shapes) is copied:
-    ``fill(...)`` (generated for it) writes the tick's integers, floats and (unless they are all
-    the ``held`` ones) arrays' ids into ``buf``, which :func:`emit` then follows; it returns the
-    arrays whose ids it wrote, which the caller holds while :func:`emit` reads them. ``build``
-    returns None for a tick it cannot copy this way."""
+    ``fill(...)`` (generated for it) packs the tick's integers and floats into ``buf`` and puts
+    its arrays into ``objects``, which :func:`emit` then follows (the list holds them until the
+    next tick's fill). ``build`` returns None for a tick it cannot copy this way."""
 
-    __slots__ = ("buf", "rows", "fill", "hits", "source", "held")
+    __slots__ = ("buf", "rows", "fill", "hits", "source", "held", "objects")
 
     @classmethod
     def build(cls, slots: list, state_names=()):
@@ -250,15 +273,22 @@ class TickLayout:
         self = cls()
         self.hits, self.rows = 0, len(slots)
         self.held = held  # the arrays of the tick it was built from (the table holds their ids, data, dtypes)
-        parts = [np.array(tab, dtype=np.int64).reshape(-1), np.array(tmpl, dtype=np.int64).reshape(-1),
-                 np.array(ispots, dtype=np.int64).reshape(-1), np.zeros(len(ispots) + 1 + len(arrays), dtype=np.int64),
-                 np.array(fspots, dtype=np.int64), np.zeros(len(fspots), dtype=np.int64)]
-        offs = np.cumsum([HEAD] + [len(x) for x in parts])[:-1]
-        self.buf = np.concatenate([np.array([len(tab), len(tmpl), len(ispots), len(fspots), *offs,
-                                             id(np.ndarray), id(None)], dtype=np.int64), *parts])
-        isc = self.buf[offs[3]:offs[3] + len(ispots) + 1 + len(arrays)]
-        fsc = self.buf[offs[5]:offs[5] + len(fspots)].view(np.float64)
-        self.fill, self.source = _fill_function(code, ints, floats, arrays, tuple(held), isc, fsc)
+        self.objects = list(held)  # each tick's arrays (fill's slice assignment keeps its length)
+        tab, tmpl = np.array(tab, dtype=np.int64).reshape(-1), np.array(tmpl, dtype=np.int64).reshape(-1)
+        isp, fsp = np.array(ispots, dtype=np.int64).reshape(-1), np.array(fspots, dtype=np.int64)
+        o_tab = HEAD
+        o_tmpl = o_tab + len(tab)
+        o_isp = o_tmpl + len(tmpl)
+        o_fsp = o_isp + len(isp)
+        o_isc = o_fsp + len(fsp)
+        o_fsc = o_isc + len(ispots)  # (the floats right after the integers: one struct packs both)
+        self.buf = np.concatenate([np.array([len(tab) // TAB_W, len(tmpl) // HDR_W, len(ispots), len(fspots),
+                                             o_tab, o_tmpl, o_isp, o_isc, o_fsp, o_fsc,
+                                             id(np.ndarray), id(None), id(self.objects)], dtype=np.int64),
+                                   tab, tmpl, isp, fsp, np.zeros(len(ispots) + len(fspots), dtype=np.int64)])
+        pack = struct.Struct(f"={len(ispots)}q{len(fspots)}d").pack_into
+        self.fill, self.source = _fill_function(code, ints, floats, arrays, self.objects, pack,
+                                                memoryview(self.buf).cast("B"), o_isc * 8)
         return self
 
 
@@ -282,25 +312,17 @@ def _entry(x, fld, n: int, o: int):
             id(x), x.__array_interface__["data"][0], s0, s1, 0, 0, 0)
 
 
-def _fill_function(code, ints, floats, arrays, held, isc, fsc):
+def _fill_function(code, ints, floats, arrays, objects, pack, mem, offset):
     """``fill(frame, command, tau_fb, tau_total, states, reference, stamp, tick_us, late_us,
-    name_id)``: the tick's integers into ``isc``, then 0 where its arrays are all the layout's
-    own (``held``: one identity test each, as the code reads them), else 1 and every array's id;
-    its floats into ``fsc``. Returns None, or the arrays whose ids it wrote (the caller holds
-    them while :func:`emit` reads them). Straight-line code."""
-    env = {f"H{i}": x for i, x in enumerate(held)}
-    env.update(isc=isc, head=isc[:len(ints) + 1], fsc=fsc, _id=id)
-    ints_src = "".join(f"{x}, " for x in ints)
+    name_id)``: the tick's integers and floats packed at ``offset`` of ``mem`` (one ``pack``
+    call: ``struct``'s, which refuses what is not a number as the generic copy would), its arrays
+    put into ``objects`` (one slice assignment of the same length: the list's item pointers stay
+    where :func:`emit` reads them). Straight-line code; returns None."""
+    env = {"_objs": objects, "_pack": pack, "_mem": mem}
     body = list(code)
-    if floats:
-        body.append(f"fsc[:] = ({''.join(f'{x}, ' for x in floats)})")
     if arrays:
-        body += [f"if {' and '.join(f'{e} is H{i}' for i, e in enumerate(arrays))}:",
-                 f"    head[:] = ({ints_src}0)",
-                 "    return None"]
-    body += [f"A = ({''.join(f'{e}, ' for e in arrays)})",
-             f"isc[:] = ({ints_src}1, *map(_id, A))",
-             "return A"]
+        body.append(f"_objs[:] = ({''.join(f'{e}, ' for e in arrays)})")
+    body.append(f"_pack(_mem, {offset}, {''.join(f'{x}, ' for x in ints + floats)})")
     src = ("def fill(frame, command, tau_fb, tau_total, states, reference, stamp, tick_us, late_us, name_id):\n"
            + "".join(f"    {ln}\n" for ln in body))
     exec(compile(src, "<tick_copy.fill>", "exec"), env)
@@ -310,14 +332,18 @@ def _fill_function(code, ints, floats, arrays, held, isc, fsc):
 def warm() -> None:
     """Compile ``emit`` (from the cache after the first time) before any tick: on a scratch ring."""
     src = np.ones(3)
-    row = [PLAIN, F64, 1, 3, 0, id(src.dtype), 0, 3, 0, 0, 0, 0, 0, 0, 0]
-    parts = [np.array(row + [ABSENT] + [0] * (TAB_W - 1), dtype=np.int64),
-             np.array([0, 0, 4, 0, 0, 0, 0, 0, 0], dtype=np.int64), np.array([0, 1], dtype=np.int64),
-             np.array([0, 1, id(src), id(None)], dtype=np.int64), np.array([3], dtype=np.int64),
-             np.zeros(1, dtype=np.int64)]
-    offs = np.cumsum([HEAD] + [len(x) for x in parts])[:-1]
-    buf = np.concatenate([np.array([2, 1, 1, 1, *offs, id(np.ndarray), id(None)], dtype=np.int64), *parts])
+    objects = [src, None]
+    tab = [PLAIN, F64, 1, 3, 0, id(src.dtype), 0, 3, 0, 0, 0, 0, 0, 0, 0] + [ABSENT] + [0] * (TAB_W - 1)
+    tmpl, isp, fsp = [0, 0, 4, 0, 0, 0, 0, 0, 0], [0, 1], [3]
+    o_tab = HEAD
+    o_tmpl = o_tab + len(tab)
+    o_isp = o_tmpl + len(tmpl)
+    o_fsp = o_isp + len(isp)
+    o_isc = o_fsp + len(fsp)
+    buf = np.array([2, 1, 1, 1, o_tab, o_tmpl, o_isp, o_isc, o_fsp, o_isc + 1, id(np.ndarray), id(None), id(objects),
+                    *tab, *tmpl, *isp, *fsp, 0, 0], dtype=np.int64)
     emit(np.zeros(8, dtype=np.int64), np.zeros((4, HDR_W), dtype=np.int64), np.zeros(64), buf, 0, 0)
+    del objects
 
 
 BY_ID = _struct_as_expected()
