@@ -35,10 +35,10 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 from footfall.hal.types import HeightMap
 
+from .foot_grid import contact_heights, inradius, marked_footprints, near_edges  # noqa: F401 (imported from here)
 from .gaps import GapMap, GapParams, find_gaps
 from .terrain_cost import CostMap, _fill_nan
 
@@ -101,6 +101,21 @@ class FootstepParams:
     # edges (for the shank), and with the hind feet at their nominal the stance grew too long for
     # any body inside the support triangle to reach the next step down
     shank_lead: float = 0.25
+    # a leg whose search (and gap step) around its nominal foothold finds nothing has fallen behind:
+    # a step from its foot across a gap is longer than a gap step may be. It searches around these
+    # points on the way from its foot to the nominal foothold instead (fractions of the way,
+    # farthest first), so that it catches up over the stones in shorter steps; skipped otherwise,
+    # it stayed behind for good while the body went on, until no body reached (Pegasus on 20 cm
+    # stones 10 cm apart: a front foot left 1.3 m behind its nominal). (): off
+    catch_up: tuple = (0.75, 0.5, 0.25)
+    # the search takes the cheapest cell that the body of the shift before the swing reaches (every
+    # joint of both stances in range, planner's reach re-plan included): up to reach_tries cells in
+    # cost order, each reach_spacing [m] from those tried, else the cheapest. The robot's [planning]
+    # footstep_reach sets it (Pegasus: steps across stones' gaps of 20-29 cm, often no body reached)
+    reach_check: bool = False
+    reach_tries: int = 8
+    reach_spacing: float = 0.04
+    end_cycles: int = 4  # at most this many more cycles at the path's end while a left-behind leg comes on
     selector_cost_max: float = 10.0  # a selector pick on a costlier cell (a step edge: 6-17 with the
     # default weights; flat cells 1-4) falls back to the search
 
@@ -146,50 +161,6 @@ class PathSampler:
         return float(self.start_yaw + blend * wrap(t - self.start_yaw))
 
 
-def inradius(a, b, c):
-    """Inscribed-circle radius of triangles (broadcast over leading axes of (…, 2) points)."""
-    ab, bc, ca = b - a, c - b, a - c
-    area = 0.5 * np.abs(ab[..., 0] * (-ca[..., 1]) - ab[..., 1] * (-ca[..., 0]))
-    per = np.linalg.norm(ab, axis=-1) + np.linalg.norm(bc, axis=-1) + np.linalg.norm(ca, axis=-1)
-    return 2.0 * area / np.maximum(per, 1e-9)
-
-
-def contact_heights(height_map: HeightMap, foot_radius: float) -> np.ndarray:
-    """Height a foot sphere rests at: the highest cell under its footprint."""
-    h, _ = _fill_nan(np.asarray(height_map.heights, float))
-    r = int(round(foot_radius / height_map.resolution))
-    if r < 1:
-        return h
-    g = np.arange(-r, r + 1)
-    disk = (g[:, None] ** 2 + g[None, :] ** 2) <= r * r
-    return ndimage.maximum_filter(h, footprint=disk, mode="nearest")
-
-
-def marked_footprints(height_map: HeightMap, clearance: float) -> np.ndarray | None:
-    """(nx, ny) bool: marked cells and the cells within ``clearance`` of one; None: no marks."""
-    if not height_map.any_marked:
-        return None
-    m = np.asarray(height_map.marked, dtype=bool)
-    r = int(round(clearance / height_map.resolution))
-    if r < 1:
-        return m.copy()
-    g = np.arange(-r, r + 1)
-    return ndimage.binary_dilation(m, structure=(g[:, None] ** 2 + g[None, :] ** 2) <= r * r)
-
-
-def near_edges(height_map: HeightMap, clearance: float, height: float) -> np.ndarray:
-    """(nx, ny) bool: cells within ``clearance`` of a height change larger than ``height``."""
-    h, _ = _fill_nan(np.asarray(height_map.heights, float))
-    r = int(round(clearance / height_map.resolution))
-    if r < 1 or not np.isfinite(height):
-        return np.zeros(h.shape, dtype=bool)
-    g = np.arange(-r, r + 1)
-    disk = (g[:, None] ** 2 + g[None, :] ** 2) <= r * r
-    hi = ndimage.maximum_filter(h, footprint=disk, mode="nearest")
-    lo = ndimage.minimum_filter(h, footprint=disk, mode="nearest")
-    return (hi - lo) > height
-
-
 class FootholdSearch:
     """Chooses footholds on a map; shared by the initial planner and the re-planner."""
 
@@ -213,6 +184,7 @@ class FootholdSearch:
         self.foot_z = float(foot_radius)  # foot frame = sphere centre, one radius above ground
         self.stance = np.asarray(stance_xy, float)
         self.p = params
+        self.reach = None  # callable(feet, leg, foothold) -> whether a body reaches it (planner._step_reach)
         self.max_step = params.max_step if params.max_step is not None else 0.5 * leg_length
         self.rise_free = params.rise_free * leg_length
         self.width = float(np.mean(np.abs(self.stance[[0, 2], 1] - self.stance[[1, 3], 1])))
@@ -274,6 +246,22 @@ class FootholdSearch:
             i, j = self.hm.index(X - d * ux, Y - d * uy)
             hit |= self.h_raw[i, j] > Z + d / math.tan(th) - drop
         return hit
+
+    def _reachable(self, leg: int, feet: np.ndarray, cf: np.ndarray, X, Y, Z, a: int) -> int:
+        """Flat index of the cheapest cell of ``cf`` that a body reaches (``self.reach``), trying
+        at most ``reach_tries`` cells in cost order, each ``reach_spacing`` from those tried; ``a``
+        (the cheapest) when none does."""
+        tried = []
+        for k in np.argsort(cf, axis=None, kind="stable"):
+            if len(tried) >= self.p.reach_tries or not np.isfinite(cf.flat[k]):
+                break
+            x, y = float(X.flat[k]), float(Y.flat[k])
+            if any(math.hypot(x - u, y - v) < self.p.reach_spacing for u, v in tried):
+                continue
+            if self.reach(feet, leg, np.array([x, y, float(Z.flat[k])])):
+                return int(k)
+            tried.append((x, y))
+        return a
 
     def _crossing(self, leg: int, feet: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
         """(…) bool: the step from the leg's foot to (X, Y) crosses a gap."""
@@ -360,6 +348,8 @@ class FootholdSearch:
         a = int(np.argmin(cf))
         if not np.isfinite(cf.flat[a]):
             return None, math.inf
+        if self.reach is not None:
+            a = self._reachable(leg, feet, cf, X, Y, Z, a)
         ai, aj = np.unravel_index(a, cf.shape)
         if half is None and self.knee_back[leg] and self.shank_hit(leg, feet, X[ai:ai + 1, aj], Y[ai:ai + 1, aj],
                                                                     Z[ai:ai + 1, aj])[0]:
@@ -403,8 +393,10 @@ def plan_footsteps(search: FootholdSearch, path: np.ndarray, start_feet: np.ndar
         n_cycles = p.max_cycles
     r_min = margin + 0.03
     lead = np.zeros(4)  # hind legs' search centres moved ahead along the heading [m]
-    for k in range(n_cycles + 1):
+    behind = False  # a leg caught up (or could not): cycles at the path's end bring it on
+    for k in range(n_cycles + 1 + p.end_cycles):
         s = min(k * d, sampler.length)
+        n_steps = len(steps)
         cog, yaw = sampler.pos(s), sampler.yaw(s)
         nominal = search.nominal(cog, yaw)
         picks = None
@@ -438,6 +430,11 @@ def plan_footsteps(search: FootholdSearch, path: np.ndarray, start_feet: np.ndar
             gap = f is None and search.no_foot is not None
             if gap:  # the area lies on a gap: across it, or to the bank's edge
                 f, c = search.gap_step(leg, nominal[leg], feet, nxt)
+            if f is None and gap:  # fallen behind: catch up in shorter steps
+                f, c = _catch_up(search, leg, nominal[leg], feet, nxt)
+                behind = True
+                if stats is not None:
+                    stats["catch_ups"] = stats.get("catch_ups", 0) + 1
             if f is None:
                 continue
             short = p.gap_slack if gap else p.min_step
@@ -451,9 +448,25 @@ def plan_footsteps(search: FootholdSearch, path: np.ndarray, start_feet: np.ndar
             steps.append(Step(leg, f.copy(), cog.copy(), yaw, c))
             if picked and stats is not None:
                 stats["picks"] += 1
-        if s >= sampler.length:
+        if s >= sampler.length and not (behind and len(steps) > n_steps):
             break
     return steps
+
+
+def _catch_up(search: FootholdSearch, leg: int, nominal: np.ndarray, feet: np.ndarray, nxt: int):
+    """(foothold, cost) of a shorter step towards ``nominal``: the search (a gap step where there
+    are gaps) around the points ``catch_up`` of the way from the foot, farthest first, the first
+    usable one that a body reaches (``reach``; None: any); (None, inf) when there is none."""
+    foot = feet[leg, :2]
+    for a in search.p.catch_up:
+        centre = foot + a * (nominal - foot)
+        if search.no_foot is not None:
+            f, c = search.gap_step(leg, centre, feet, nxt)
+        else:
+            f, c = search.best(leg, centre, feet, nxt, stride=True)
+        if f is not None and np.hypot(*(f[:2] - foot)) >= search.p.min_step:
+            return f, c
+    return None, math.inf
 
 
 def _choose_leg(search: FootholdSearch, feet: np.ndarray, nominal: np.ndarray, remaining: list,
