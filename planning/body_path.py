@@ -302,3 +302,35 @@ def plan_body_path(height_map: HeightMap, cost_map: CostMap, stance_xy: np.ndarr
     pts[0] = start_xy
     pts[-1] = goal_xy
     return _smooth_resample(pts, p.smooth, p.spacing), bmap
+
+
+def wrap(a):
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+class PathSampler:
+    """Position and yaw along a polyline by arc length."""
+
+    def __init__(self, path: np.ndarray, start_yaw: float, yaw_blend: float = 0.5):
+        self.path = np.asarray(path, float)
+        seg = np.linalg.norm(np.diff(self.path, axis=0), axis=1) if len(self.path) > 1 else np.zeros(0)
+        self.s = np.concatenate([[0.0], np.cumsum(seg)])
+        self.length = float(self.s[-1])
+        self.start_yaw = float(start_yaw)
+        self.yaw_blend = yaw_blend
+
+    def pos(self, s: float) -> np.ndarray:
+        s = min(max(s, 0.0), self.length)
+        return np.array([np.interp(s, self.s, self.path[:, 0]), np.interp(s, self.s, self.path[:, 1])])
+
+    def tangent_yaw(self, s: float, h: float = 0.15) -> float:
+        if self.length < 1e-6:
+            return self.start_yaw
+        a, b = self.pos(max(0.0, s - h)), self.pos(min(self.length, s + h))
+        d = b - a
+        return math.atan2(d[1], d[0]) if np.hypot(*d) > 1e-6 else self.start_yaw
+
+    def yaw(self, s: float) -> float:
+        t = self.tangent_yaw(s)
+        blend = 1.0 if self.yaw_blend <= 0 else min(1.0, s / self.yaw_blend)
+        return float(self.start_yaw + blend * wrap(t - self.start_yaw))

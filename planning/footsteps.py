@@ -38,6 +38,7 @@ import numpy as np
 
 from footfall.hal.types import HeightMap
 
+from .body_path import PathSampler
 from .foot_grid import contact_heights, inradius, marked_footprints, near_edges  # noqa: F401 (imported from here)
 from .gaps import GapMap, GapParams, find_gaps
 from .terrain_cost import CostMap, _fill_nan
@@ -108,6 +109,10 @@ class FootstepParams:
     # it stayed behind for good while the body went on, until no body reached (Pegasus on 20 cm
     # stones 10 cm apart: a front foot left 1.3 m behind its nominal). (): off
     catch_up: tuple = (0.75, 0.5, 0.25)
+    # a foot stands at least this fraction of the nominal stance width to its own side of the other
+    # foot of its pair (Pegasus on stones put both hind feet on one stone, 3 cm apart, and rolled
+    # over); None: off (the planner sets it from the robot's [planning] footstep_min_width)
+    min_width: float | None = None
     # the search takes the cheapest cell that the body of the shift before the swing reaches (every
     # joint of both stances in range, planner's reach re-plan included): up to reach_tries cells in
     # cost order, each reach_spacing [m] from those tried, else the cheapest. The robot's [planning]
@@ -127,38 +132,6 @@ class Step:
     cog: np.ndarray  # (2,) virtual CoG it was chosen for
     yaw: float
     cost: float
-
-
-def wrap(a):
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
-
-
-class PathSampler:
-    """Position and yaw along a polyline by arc length."""
-
-    def __init__(self, path: np.ndarray, start_yaw: float, yaw_blend: float = 0.5):
-        self.path = np.asarray(path, float)
-        seg = np.linalg.norm(np.diff(self.path, axis=0), axis=1) if len(self.path) > 1 else np.zeros(0)
-        self.s = np.concatenate([[0.0], np.cumsum(seg)])
-        self.length = float(self.s[-1])
-        self.start_yaw = float(start_yaw)
-        self.yaw_blend = yaw_blend
-
-    def pos(self, s: float) -> np.ndarray:
-        s = min(max(s, 0.0), self.length)
-        return np.array([np.interp(s, self.s, self.path[:, 0]), np.interp(s, self.s, self.path[:, 1])])
-
-    def tangent_yaw(self, s: float, h: float = 0.15) -> float:
-        if self.length < 1e-6:
-            return self.start_yaw
-        a, b = self.pos(max(0.0, s - h)), self.pos(min(self.length, s + h))
-        d = b - a
-        return math.atan2(d[1], d[0]) if np.hypot(*d) > 1e-6 else self.start_yaw
-
-    def yaw(self, s: float) -> float:
-        t = self.tangent_yaw(s)
-        blend = 1.0 if self.yaw_blend <= 0 else min(1.0, s / self.yaw_blend)
-        return float(self.start_yaw + blend * wrap(t - self.start_yaw))
 
 
 class FootholdSearch:
@@ -220,6 +193,8 @@ class FootholdSearch:
         if self.marked is not None and self.marked[i, j]:
             return None
         x, y = self.origin[0] + i * self.res, self.origin[1] + j * self.res
+        if self.too_narrow(leg, feet, x, y):
+            return None
         if shank and self.knee_back[leg] and self.shank_hit(leg, feet, np.array([x]), np.array([y]),
                                                             np.array([z]))[0]:
             return None
@@ -236,10 +211,7 @@ class FootholdSearch:
         if not self.knee_back[leg]:
             return np.zeros(np.shape(X), dtype=bool)
         th = float(self.p.shank_lean)
-        hx = 0.5 * float(feet[0, 0] + feet[1, 0] - feet[2, 0] - feet[3, 0])
-        hy = 0.5 * float(feet[0, 1] + feet[1, 1] - feet[2, 1] - feet[3, 1])
-        n = max(math.hypot(hx, hy), 1e-9)
-        ux, uy = hx / n, hy / n
+        ux, uy = _heading(feet)
         drop = self.p.shank_radius / max(math.sin(th), 1e-3) + self.p.shank_margin
         hit = np.zeros(np.shape(X), dtype=bool)
         for d in np.arange(max(self.res, self.p.shank_free * math.sin(th)), self.shank * math.sin(th) + 1e-9, self.res):
@@ -262,6 +234,17 @@ class FootholdSearch:
                 return int(k)
             tried.append((x, y))
         return a
+
+    def too_narrow(self, leg: int, feet: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        """(…) bool: a foot at (X, Y) would stand less than ``min_width`` of the nominal width to
+        its own side of the other foot of its pair (front or hind, across the heading); all False
+        with ``min_width`` None."""
+        if self.p.min_width is None:
+            return np.zeros(np.shape(X), dtype=bool)
+        ux, uy = _heading(feet)
+        other, side = leg ^ 1, (1.0 if leg in LEFT else -1.0)
+        lat = side * (-(np.asarray(X) - feet[other, 0]) * uy + (np.asarray(Y) - feet[other, 1]) * ux)
+        return lat < self.p.min_width * self.width
 
     def _crossing(self, leg: int, feet: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
         """(…) bool: the step from the leg's foot to (X, Y) crosses a gap."""
@@ -330,7 +313,7 @@ class FootholdSearch:
         if self.knee_back[leg]:
             cf = cf + self.p.w_edge * self.shank_hit(leg, feet, X, Y, Z)
         zref = np.mean([feet[m, 2] for m in range(4) if m != leg])
-        cf = np.where(np.abs(Z - zref) <= self.max_step, cf, np.inf)
+        cf = np.where((np.abs(Z - zref) <= self.max_step) & ~self.too_narrow(leg, feet, X, Y), cf, np.inf)
         if self.marked is not None:
             cf = np.where(self.marked[i0:i1, j0:j1], np.inf, cf)
         if self.no_foot is not None:
@@ -358,6 +341,14 @@ class FootholdSearch:
             if f2 is not None and c2 < float(cf.flat[a]):
                 return f2, c2
         return np.array([X[ai, aj], Y[ai, aj], Z[ai, aj]]), float(cf.flat[a])
+
+
+def _heading(feet: np.ndarray) -> tuple[float, float]:
+    """Unit vector of the feet's hind -> front direction."""
+    hx = 0.5 * float(feet[0, 0] + feet[1, 0] - feet[2, 0] - feet[3, 0])
+    hy = 0.5 * float(feet[0, 1] + feet[1, 1] - feet[2, 1] - feet[3, 1])
+    n = max(math.hypot(hx, hy), 1e-9)
+    return hx / n, hy / n
 
 
 def _support_radius(feet: np.ndarray, swing: int) -> float:

@@ -204,7 +204,8 @@ def feet_on_slope(search, stance: np.ndarray, slope_min: float) -> bool:
 
 def _robot_slope_tilt(o: PlannerOptions, robot_cfg) -> PlannerOptions:
     """``o`` with ``body_pose.slope_tilt``, ``body_pose.shank_lean`` and ``footsteps.shank_lean``
-    (``shank_lean_foothold``) from the robot's ``[planning]`` where the options leave them None."""
+    (``shank_lean_foothold``) from the robot's ``[planning]`` where the options leave them None,
+    and with the robot's ``[planning.footsteps]`` (FootstepParams fields) where they leave the default."""
     from dataclasses import replace
     cfg = getattr(robot_cfg, "planning", None) or {}
     for name in ("slope_tilt", "shank_lean"):
@@ -214,8 +215,12 @@ def _robot_slope_tilt(o: PlannerOptions, robot_cfg) -> PlannerOptions:
         o = replace(o, body_pose=replace(o.body_pose, pitch_steps=tuple(map(float, cfg["pitch_steps"]))))
     if o.footsteps.shank_lean is None and cfg.get("shank_lean_foothold") is not None:
         o = replace(o, footsteps=replace(o.footsteps, shank_lean=float(cfg["shank_lean_foothold"])))
-    if cfg.get("footstep_reach"):
-        o = replace(o, footsteps=replace(o.footsteps, reach_check=True))
+    fs, default = cfg.get("footsteps") or {}, FootstepParams()
+    for name, v in fs.items():
+        if not hasattr(default, name):
+            raise ValueError(f"{robot_cfg.name}: unknown [planning.footsteps] entry '{name}'")
+        if getattr(o.footsteps, name) == getattr(default, name):
+            o = replace(o, footsteps=replace(o.footsteps, **{name: tuple(v) if isinstance(v, list) else v}))
     return o
 
 

@@ -98,3 +98,31 @@ def test_a_foot_left_behind_on_a_stone_catches_up_in_shorter_steps():
     assert f is not None and np.isfinite(c)
     assert rows[1] + gaps.clearance - 1e-9 <= f[0] <= rows[1] + side - gaps.clearance + 1e-9  # the next row
     assert np.hypot(*(f[:2] - feet[0, :2])) <= search.gap_stride + 1e-9
+
+
+def test_a_foot_keeps_to_its_own_side_of_the_other_foot_of_its_pair():
+    """min_width: the left hind foot's search centred 14 cm to the left of the right hind foot
+    takes no cell closer than half the nominal width (20 cm) to its left, nor the cell under it."""
+    cfg = load_robot("pegasus")
+    hm = HeightMap(np.zeros((300, 200)), 0.01, (0.0, -1.0))
+    feet = np.zeros((4, 3))
+    feet[:, :2] = np.array([1.5, 0.0]) + np.asarray(cfg.stance)
+    feet[:, 2] = cfg.foot_radius
+    width = float(np.ptp(np.asarray(cfg.stance)[:, 1]))
+    for mw, ok in ((None, False), (0.5, True)):
+        search = FootholdSearch(hm, terrain_cost(hm), cfg.stance, cfg.leg_length, cfg.foot_radius,
+                                FootstepParams(min_width=mw))
+        f, _ = search.best(2, feet[3, :2] + np.array([0.0, 0.14]), feet, 1)
+        assert (f[1] - feet[3, 1] >= 0.5 * width - 1e-9) == ok, (mw, f)
+        assert (search.at(2, feet[3, :2], feet, np.inf) is None) == ok
+
+
+def test_the_robot_files_set_the_footstep_rules():
+    from footfall.planning.planner import PlannerOptions, _robot_slope_tilt
+    peg = _robot_slope_tilt(PlannerOptions(), load_robot("pegasus")).footsteps
+    assert peg.reach_check and peg.min_width == 0.5
+    hyq = _robot_slope_tilt(PlannerOptions(), load_robot("hyq")).footsteps
+    assert not hyq.reach_check and hyq.min_width is None
+    # options a caller sets win over the robot's
+    own = _robot_slope_tilt(PlannerOptions.from_dict({"footsteps": {"min_width": 0.3}}), load_robot("pegasus"))
+    assert own.footsteps.min_width == 0.3
