@@ -67,7 +67,7 @@ def test_footholds_on_the_stones_keep_clear_of_their_edges_and_are_reached(pegas
             assert not pit[i - r:i + r + 1, j - r:j + r + 1].any(), (t.seed, f)  # 5 cm clear of the rim
             jm = lk.joint_margin(s.stance[None], s.body.position[None], s.body.rpy[None])[0]
             out_of_reach += int(jm.min() < 0.0)
-        assert out_of_reach <= 2, (t.seed, out_of_reach)  # 32 (seed 1) and 20 (seed 3) before
+        assert out_of_reach <= 1, (t.seed, out_of_reach)  # 32 (seed 1) and 20 (seed 3) before
 
 
 def test_a_foot_left_behind_on_a_stone_catches_up_in_shorter_steps():
