@@ -35,10 +35,11 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 from footfall.hal.types import HeightMap
 
+from .body_path import PathSampler
+from .foot_grid import contact_heights, inradius, marked_footprints, near_edges  # noqa: F401 (imported from here)
 from .gaps import GapMap, GapParams, find_gaps
 from .terrain_cost import CostMap, _fill_nan
 
@@ -101,6 +102,25 @@ class FootstepParams:
     # edges (for the shank), and with the hind feet at their nominal the stance grew too long for
     # any body inside the support triangle to reach the next step down
     shank_lead: float = 0.25
+    # a leg whose search (and gap step) around its nominal foothold finds nothing has fallen behind:
+    # a step from its foot across a gap is longer than a gap step may be. It searches around these
+    # points on the way from its foot to the nominal foothold instead (fractions of the way,
+    # farthest first), so that it catches up over the stones in shorter steps; skipped otherwise,
+    # it stayed behind for good while the body went on, until no body reached (Pegasus on 20 cm
+    # stones 10 cm apart: a front foot left 1.3 m behind its nominal). (): off
+    catch_up: tuple = (0.75, 0.5, 0.25)
+    # a foot stands at least this fraction of the nominal stance width to its own side of the other
+    # foot of its pair (Pegasus on stones put both hind feet on one stone, 3 cm apart, and rolled
+    # over); None: off (the planner sets it from the robot's [planning] footstep_min_width)
+    min_width: float | None = None
+    # the search takes the cheapest cell that the body of the shift before the swing reaches (every
+    # joint of both stances in range, planner's reach re-plan included): up to reach_tries cells in
+    # cost order, each reach_spacing [m] from those tried, else the cheapest. The robot's [planning]
+    # footstep_reach sets it (Pegasus: steps across stones' gaps of 20-29 cm, often no body reached)
+    reach_check: bool = False
+    reach_tries: int = 8
+    reach_spacing: float = 0.04
+    end_cycles: int = 4  # at most this many more cycles at the path's end while a left-behind leg comes on
     selector_cost_max: float = 10.0  # a selector pick on a costlier cell (a step edge: 6-17 with the
     # default weights; flat cells 1-4) falls back to the search
 
@@ -112,82 +132,6 @@ class Step:
     cog: np.ndarray  # (2,) virtual CoG it was chosen for
     yaw: float
     cost: float
-
-
-def wrap(a):
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
-
-
-class PathSampler:
-    """Position and yaw along a polyline by arc length."""
-
-    def __init__(self, path: np.ndarray, start_yaw: float, yaw_blend: float = 0.5):
-        self.path = np.asarray(path, float)
-        seg = np.linalg.norm(np.diff(self.path, axis=0), axis=1) if len(self.path) > 1 else np.zeros(0)
-        self.s = np.concatenate([[0.0], np.cumsum(seg)])
-        self.length = float(self.s[-1])
-        self.start_yaw = float(start_yaw)
-        self.yaw_blend = yaw_blend
-
-    def pos(self, s: float) -> np.ndarray:
-        s = min(max(s, 0.0), self.length)
-        return np.array([np.interp(s, self.s, self.path[:, 0]), np.interp(s, self.s, self.path[:, 1])])
-
-    def tangent_yaw(self, s: float, h: float = 0.15) -> float:
-        if self.length < 1e-6:
-            return self.start_yaw
-        a, b = self.pos(max(0.0, s - h)), self.pos(min(self.length, s + h))
-        d = b - a
-        return math.atan2(d[1], d[0]) if np.hypot(*d) > 1e-6 else self.start_yaw
-
-    def yaw(self, s: float) -> float:
-        t = self.tangent_yaw(s)
-        blend = 1.0 if self.yaw_blend <= 0 else min(1.0, s / self.yaw_blend)
-        return float(self.start_yaw + blend * wrap(t - self.start_yaw))
-
-
-def inradius(a, b, c):
-    """Inscribed-circle radius of triangles (broadcast over leading axes of (…, 2) points)."""
-    ab, bc, ca = b - a, c - b, a - c
-    area = 0.5 * np.abs(ab[..., 0] * (-ca[..., 1]) - ab[..., 1] * (-ca[..., 0]))
-    per = np.linalg.norm(ab, axis=-1) + np.linalg.norm(bc, axis=-1) + np.linalg.norm(ca, axis=-1)
-    return 2.0 * area / np.maximum(per, 1e-9)
-
-
-def contact_heights(height_map: HeightMap, foot_radius: float) -> np.ndarray:
-    """Height a foot sphere rests at: the highest cell under its footprint."""
-    h, _ = _fill_nan(np.asarray(height_map.heights, float))
-    r = int(round(foot_radius / height_map.resolution))
-    if r < 1:
-        return h
-    g = np.arange(-r, r + 1)
-    disk = (g[:, None] ** 2 + g[None, :] ** 2) <= r * r
-    return ndimage.maximum_filter(h, footprint=disk, mode="nearest")
-
-
-def marked_footprints(height_map: HeightMap, clearance: float) -> np.ndarray | None:
-    """(nx, ny) bool: marked cells and the cells within ``clearance`` of one; None: no marks."""
-    if not height_map.any_marked:
-        return None
-    m = np.asarray(height_map.marked, dtype=bool)
-    r = int(round(clearance / height_map.resolution))
-    if r < 1:
-        return m.copy()
-    g = np.arange(-r, r + 1)
-    return ndimage.binary_dilation(m, structure=(g[:, None] ** 2 + g[None, :] ** 2) <= r * r)
-
-
-def near_edges(height_map: HeightMap, clearance: float, height: float) -> np.ndarray:
-    """(nx, ny) bool: cells within ``clearance`` of a height change larger than ``height``."""
-    h, _ = _fill_nan(np.asarray(height_map.heights, float))
-    r = int(round(clearance / height_map.resolution))
-    if r < 1 or not np.isfinite(height):
-        return np.zeros(h.shape, dtype=bool)
-    g = np.arange(-r, r + 1)
-    disk = (g[:, None] ** 2 + g[None, :] ** 2) <= r * r
-    hi = ndimage.maximum_filter(h, footprint=disk, mode="nearest")
-    lo = ndimage.minimum_filter(h, footprint=disk, mode="nearest")
-    return (hi - lo) > height
 
 
 class FootholdSearch:
@@ -213,6 +157,7 @@ class FootholdSearch:
         self.foot_z = float(foot_radius)  # foot frame = sphere centre, one radius above ground
         self.stance = np.asarray(stance_xy, float)
         self.p = params
+        self.reach = None  # callable(feet, leg, foothold) -> whether a body reaches it (planner._step_reach)
         self.max_step = params.max_step if params.max_step is not None else 0.5 * leg_length
         self.rise_free = params.rise_free * leg_length
         self.width = float(np.mean(np.abs(self.stance[[0, 2], 1] - self.stance[[1, 3], 1])))
@@ -248,6 +193,8 @@ class FootholdSearch:
         if self.marked is not None and self.marked[i, j]:
             return None
         x, y = self.origin[0] + i * self.res, self.origin[1] + j * self.res
+        if self.too_narrow(leg, feet, x, y):
+            return None
         if shank and self.knee_back[leg] and self.shank_hit(leg, feet, np.array([x]), np.array([y]),
                                                             np.array([z]))[0]:
             return None
@@ -264,16 +211,40 @@ class FootholdSearch:
         if not self.knee_back[leg]:
             return np.zeros(np.shape(X), dtype=bool)
         th = float(self.p.shank_lean)
-        hx = 0.5 * float(feet[0, 0] + feet[1, 0] - feet[2, 0] - feet[3, 0])
-        hy = 0.5 * float(feet[0, 1] + feet[1, 1] - feet[2, 1] - feet[3, 1])
-        n = max(math.hypot(hx, hy), 1e-9)
-        ux, uy = hx / n, hy / n
+        ux, uy = _heading(feet)
         drop = self.p.shank_radius / max(math.sin(th), 1e-3) + self.p.shank_margin
         hit = np.zeros(np.shape(X), dtype=bool)
         for d in np.arange(max(self.res, self.p.shank_free * math.sin(th)), self.shank * math.sin(th) + 1e-9, self.res):
             i, j = self.hm.index(X - d * ux, Y - d * uy)
             hit |= self.h_raw[i, j] > Z + d / math.tan(th) - drop
         return hit
+
+    def _reachable(self, leg: int, feet: np.ndarray, cf: np.ndarray, X, Y, Z, a: int) -> int:
+        """Flat index of the cheapest cell of ``cf`` that a body reaches (``self.reach``), trying
+        at most ``reach_tries`` cells in cost order, each ``reach_spacing`` from those tried; ``a``
+        (the cheapest) when none does."""
+        tried = []
+        for k in np.argsort(cf, axis=None, kind="stable"):
+            if len(tried) >= self.p.reach_tries or not np.isfinite(cf.flat[k]):
+                break
+            x, y = float(X.flat[k]), float(Y.flat[k])
+            if any(math.hypot(x - u, y - v) < self.p.reach_spacing for u, v in tried):
+                continue
+            if self.reach(feet, leg, np.array([x, y, float(Z.flat[k])])):
+                return int(k)
+            tried.append((x, y))
+        return a
+
+    def too_narrow(self, leg: int, feet: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        """(…) bool: a foot at (X, Y) would stand less than ``min_width`` of the nominal width to
+        its own side of the other foot of its pair (front or hind, across the heading); all False
+        with ``min_width`` None."""
+        if self.p.min_width is None:
+            return np.zeros(np.shape(X), dtype=bool)
+        ux, uy = _heading(feet)
+        other, side = leg ^ 1, (1.0 if leg in LEFT else -1.0)
+        lat = side * (-(np.asarray(X) - feet[other, 0]) * uy + (np.asarray(Y) - feet[other, 1]) * ux)
+        return lat < self.p.min_width * self.width
 
     def _crossing(self, leg: int, feet: np.ndarray, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
         """(…) bool: the step from the leg's foot to (X, Y) crosses a gap."""
@@ -342,7 +313,7 @@ class FootholdSearch:
         if self.knee_back[leg]:
             cf = cf + self.p.w_edge * self.shank_hit(leg, feet, X, Y, Z)
         zref = np.mean([feet[m, 2] for m in range(4) if m != leg])
-        cf = np.where(np.abs(Z - zref) <= self.max_step, cf, np.inf)
+        cf = np.where((np.abs(Z - zref) <= self.max_step) & ~self.too_narrow(leg, feet, X, Y), cf, np.inf)
         if self.marked is not None:
             cf = np.where(self.marked[i0:i1, j0:j1], np.inf, cf)
         if self.no_foot is not None:
@@ -360,6 +331,8 @@ class FootholdSearch:
         a = int(np.argmin(cf))
         if not np.isfinite(cf.flat[a]):
             return None, math.inf
+        if self.reach is not None:
+            a = self._reachable(leg, feet, cf, X, Y, Z, a)
         ai, aj = np.unravel_index(a, cf.shape)
         if half is None and self.knee_back[leg] and self.shank_hit(leg, feet, X[ai:ai + 1, aj], Y[ai:ai + 1, aj],
                                                                     Z[ai:ai + 1, aj])[0]:
@@ -368,6 +341,14 @@ class FootholdSearch:
             if f2 is not None and c2 < float(cf.flat[a]):
                 return f2, c2
         return np.array([X[ai, aj], Y[ai, aj], Z[ai, aj]]), float(cf.flat[a])
+
+
+def _heading(feet: np.ndarray) -> tuple[float, float]:
+    """Unit vector of the feet's hind -> front direction."""
+    hx = 0.5 * float(feet[0, 0] + feet[1, 0] - feet[2, 0] - feet[3, 0])
+    hy = 0.5 * float(feet[0, 1] + feet[1, 1] - feet[2, 1] - feet[3, 1])
+    n = max(math.hypot(hx, hy), 1e-9)
+    return hx / n, hy / n
 
 
 def _support_radius(feet: np.ndarray, swing: int) -> float:
@@ -403,8 +384,10 @@ def plan_footsteps(search: FootholdSearch, path: np.ndarray, start_feet: np.ndar
         n_cycles = p.max_cycles
     r_min = margin + 0.03
     lead = np.zeros(4)  # hind legs' search centres moved ahead along the heading [m]
-    for k in range(n_cycles + 1):
+    behind = False  # a leg caught up (or could not): cycles at the path's end bring it on
+    for k in range(n_cycles + 1 + p.end_cycles):
         s = min(k * d, sampler.length)
+        n_steps = len(steps)
         cog, yaw = sampler.pos(s), sampler.yaw(s)
         nominal = search.nominal(cog, yaw)
         picks = None
@@ -438,6 +421,11 @@ def plan_footsteps(search: FootholdSearch, path: np.ndarray, start_feet: np.ndar
             gap = f is None and search.no_foot is not None
             if gap:  # the area lies on a gap: across it, or to the bank's edge
                 f, c = search.gap_step(leg, nominal[leg], feet, nxt)
+            if f is None and gap:  # fallen behind: catch up in shorter steps
+                f, c = _catch_up(search, leg, nominal[leg], feet, nxt)
+                behind = True
+                if stats is not None:
+                    stats["catch_ups"] = stats.get("catch_ups", 0) + 1
             if f is None:
                 continue
             short = p.gap_slack if gap else p.min_step
@@ -451,9 +439,25 @@ def plan_footsteps(search: FootholdSearch, path: np.ndarray, start_feet: np.ndar
             steps.append(Step(leg, f.copy(), cog.copy(), yaw, c))
             if picked and stats is not None:
                 stats["picks"] += 1
-        if s >= sampler.length:
+        if s >= sampler.length and not (behind and len(steps) > n_steps):
             break
     return steps
+
+
+def _catch_up(search: FootholdSearch, leg: int, nominal: np.ndarray, feet: np.ndarray, nxt: int):
+    """(foothold, cost) of a shorter step towards ``nominal``: the search (a gap step where there
+    are gaps) around the points ``catch_up`` of the way from the foot, farthest first, the first
+    usable one that a body reaches (``reach``; None: any); (None, inf) when there is none."""
+    foot = feet[leg, :2]
+    for a in search.p.catch_up:
+        centre = foot + a * (nominal - foot)
+        if search.no_foot is not None:
+            f, c = search.gap_step(leg, centre, feet, nxt)
+        else:
+            f, c = search.best(leg, centre, feet, nxt, stride=True)
+        if f is not None and np.hypot(*(f[:2] - foot)) >= search.p.min_step:
+            return f, c
+    return None, math.inf
 
 
 def _choose_leg(search: FootholdSearch, feet: np.ndarray, nominal: np.ndarray, remaining: list,
