@@ -111,12 +111,12 @@ class FootstepParams:
     catch_up: tuple = (0.75, 0.5, 0.25)
     # a foot stands at least this fraction of the nominal stance width to its own side of the other
     # foot of its pair (Pegasus on stones put both hind feet on one stone, 3 cm apart, and rolled
-    # over); None: off (the planner sets it from the robot's [planning] footstep_min_width)
+    # over); None: off (a robot's [planning.footsteps] sets it: Pegasus 0.5)
     min_width: float | None = None
     # the search takes the cheapest cell that the body of the shift before the swing reaches (every
     # joint of both stances in range, planner's reach re-plan included): up to reach_tries cells in
-    # cost order, each reach_spacing [m] from those tried, else the cheapest. The robot's [planning]
-    # footstep_reach sets it (Pegasus: steps across stones' gaps of 20-29 cm, often no body reached)
+    # cost order, each reach_spacing [m] from those tried, else the cheapest. A robot's
+    # [planning.footsteps] sets it (Pegasus: steps across stones' gaps of 20-29 cm, often no body reached)
     reach_check: bool = False
     reach_tries: int = 8
     reach_spacing: float = 0.04
