@@ -321,8 +321,12 @@ class BusManager(WireFaults):
             self._count_sent(bs, len(bs.joints))
 
     def _begin(self) -> None:
-        if self.peer is None and not self.replies_async:  # in process, the last gather took
-            self.drain(gathering=False)  # everything; whatever is still queued belongs to an earlier cycle
+        if self.peer is None:  # (in process, the last gather took everything)
+            # whatever is queued already is taken before the pending requests are clamped below:
+            # in lock-step it belongs to an earlier cycle (late); on the wall clock it is the next
+            # read's (a gather ends once every motor answered, so replies of a drive catching up
+            # wait in the socket, and clamped first they would count as a second device's)
+            self.drain(gathering=self.replies_async)
         if self._log is not None:
             self._log.cycle(self.cycles)
         self._echo_set[:] = 0
