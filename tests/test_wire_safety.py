@@ -202,11 +202,12 @@ class HandDevices:
             b.shutdown()
 
 
-def hand_rig():
+def hand_rig(stepped_clock: bool = True):
     cfg = can_config("pegasus", interface="virtual", channels=channels("hd"), reply_timeout_s=0.002)
     dev = HandDevices(cfg)
-    rob = CanRobot(cfg, limits())
+    rob = CanRobot(cfg, limits(), stepped_clock=stepped_clock)
     rob.enabled = True  # the handshake is played by hand below: skip it
+    rob.bus.replies_async = not stepped_clock  # (as enable() sets it)
     return cfg, dev, rob
 
 
@@ -261,6 +262,34 @@ def test_can_late_reply_of_the_previous_cycle_is_not_a_fault():
 
 
 # --------------------------------------------------------------------------- CAN, device watchdog
+def test_can_drive_catching_up_on_two_late_replies_is_not_a_second_device():
+    """A drive that stalls for two cycles and then answers both commands at once, before the host's
+    next cycle starts, is late, not a second device: replies already waiting are taken before a
+    cycle clamps the pending requests (read after the clamp, the older one counted as a second
+    device's: Pegasus over can-udp in a slow hour). A reply beyond that is still a duplicate. On
+    the wall clock (a slow reply is the next read's); in lock-step the waiting replies were always
+    taken first."""
+    cfg, dev, rob = hand_rig(stepped_clock=False)
+    try:
+        for _ in range(5):
+            cycle(rob, dev)
+        cycle(rob, dev, skip=(J,))  # J stalls: no reply to two commands
+        cycle(rob, dev, skip=(J,))
+        dev.reply(J)  # it catches up: both answers come before the next cycle
+        dev.reply(J)
+        for _ in range(3):
+            cycle(rob, dev)
+        s = rob.stats()
+        assert s["duplicate"] == 0 and not rob.has_error, (s["duplicate"], rob.fault_reasons)
+        dev.reply(J)
+        dev.reply(J)  # two answers to one command between cycles: a second device
+        cycle(rob, dev)
+        cycle(rob, dev)
+        assert rob.has_error and any("two devices answer as motor id 2" in r for r in rob.fault_reasons)
+    finally:
+        close_all(rob, dev)
+
+
 def test_can_drive_watchdog_lock_stepped_counts_physics_steps():
     cfg, phys, emu, rob = can_rig(cmd_timeout_s=0.05)
     try:

@@ -12,7 +12,9 @@ decode them (vectorized). Every frame seen is accounted:
   devices answer as one motor id), or a reply to a command never sent. Each command frame
   allows one reply, in its own cycle or ``late`` (drained when the next cycle starts, or the
   second reply of the next cycle): a request left unanswered stays pending for one more cycle,
-  no longer, so a lost reply never licenses a second device for good. A wire fault, not noise:
+  no longer, so a lost reply never licenses a second device for good (what came before a cycle
+  starts is taken before its requests are clamped: a drive catching up is late, not a second
+  device, whenever the host reads its replies). A wire fault, not noise:
   :class:`CanRobot` latches on it; the joint's value of that cycle is not used;
 - ``foreign``: a command frame this process did not send -- a second commander on the bus;
   ``foreign_sources``: datagrams a udp_multicast bus dropped because their source is not on its
