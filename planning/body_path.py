@@ -28,6 +28,7 @@ from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra as _cs_dijkstra
 
+from footfall.hal.spatial import wrap_angle
 from footfall.hal.types import HeightMap
 
 from .gaps import GapMap, blocking_feature
@@ -304,10 +305,6 @@ def plan_body_path(height_map: HeightMap, cost_map: CostMap, stance_xy: np.ndarr
     return _smooth_resample(pts, p.smooth, p.spacing), bmap
 
 
-def wrap(a):
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
-
-
 class PathSampler:
     """Position and yaw along a polyline by arc length."""
 
@@ -333,4 +330,4 @@ class PathSampler:
     def yaw(self, s: float) -> float:
         t = self.tangent_yaw(s)
         blend = 1.0 if self.yaw_blend <= 0 else min(1.0, s / self.yaw_blend)
-        return float(self.start_yaw + blend * wrap(t - self.start_yaw))
+        return float(self.start_yaw + blend * wrap_angle(t - self.start_yaw))

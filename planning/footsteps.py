@@ -157,7 +157,7 @@ class FootholdSearch:
         self.foot_z = float(foot_radius)  # foot frame = sphere centre, one radius above ground
         self.stance = np.asarray(stance_xy, float)
         self.p = params
-        self.reach = None  # callable(feet, leg, foothold) -> whether a body reaches it (planner._step_reach)
+        self.reach = None  # callable(feet, leg, foothold) -> whether a body reaches it (shift.step_reach)
         self.max_step = params.max_step if params.max_step is not None else 0.5 * leg_length
         self.rise_free = params.rise_free * leg_length
         self.width = float(np.mean(np.abs(self.stance[[0, 2], 1] - self.stance[[1, 3], 1])))

@@ -70,6 +70,13 @@ def _struct(address):
 
 
 @numba.njit(cache=True)
+def _items(address, n):
+    """The item pointers (ids) of the list at ``address``, its first ``n``."""
+    return numba.carray(_pointer(numba.carray(_pointer(address), (W_LIST_ITEMS + 1,), np.int64)[W_LIST_ITEMS]),
+                        (n,), np.int64)
+
+
+@numba.njit(cache=True)
 def _checked(buf, a, t):
     """Whether the object ``a`` (its id) is the array table row ``t`` describes: its element
     strides (row, column), or (-1, 0) when it is not (another type, dtype or shape, a negative
@@ -132,9 +139,7 @@ def emit(ctrl, hdr, pay, buf, seq, v):
     m, k, q, r = buf[N_TAB], buf[N_ROWS], buf[N_ISC], buf[N_FSC]
     o_tab, o_tmpl, o_isp, o_isc, o_fsp = buf[O_TAB], buf[O_TMPL], buf[O_ISP], buf[O_ISC], buf[O_FSP]
     fsc = buf[buf[O_FSC]:buf[O_FSC] + r].view(np.float64)
-    # the tick's arrays: the pointers held by the layout's list (fill put them there)
-    objs = numba.carray(_pointer(numba.carray(_pointer(buf[ID_LIST]), (W_LIST_ITEMS + 1,), np.int64)[W_LIST_ITEMS]),
-                        (m,), np.int64)
+    objs = _items(buf[ID_LIST], m)  # the tick's arrays (fill put them in the layout's list)
     for i in range(m):  # where each array's numbers are this tick
         t = o_tab + i * TAB_W
         if objs[i] == buf[t + T_HELD]:  # the array the layout holds (alive: no other object has its id)
@@ -196,12 +201,6 @@ def _probe(a):
     return out
 
 
-@numba.njit(cache=True)
-def _list_items(a, n):
-    return numba.carray(_pointer(numba.carray(_pointer(a), (W_LIST_ITEMS + 1,), np.int64)[W_LIST_ITEMS]),
-                        (n,), np.int64).copy()
-
-
 def _struct_as_expected() -> bool:
     """Whether :func:`emit` reads this interpreter's arrays and lists right (a strided 2-D view
     probed; a list's items after a slice assignment of the same length)."""
@@ -210,7 +209,7 @@ def _struct_as_expected() -> bool:
     objs[:] = (a, None, objs)
     try:
         got = _probe(id(a)).tolist()
-        items = _list_items(id(objs), 3).tolist()
+        items = _items(id(objs), 3).copy().tolist()
     except Exception:  # noqa: BLE001 - a build it cannot read: the generic copy for every tick
         return False
     return (got == [id(np.ndarray), a.__array_interface__["data"][0], id(a.dtype), *a.shape, *a.strides]
@@ -274,22 +273,28 @@ class TickLayout:
         self.hits, self.rows = 0, len(slots)
         self.held = held  # the arrays of the tick it was built from (the table holds their ids, data, dtypes)
         self.objects = list(held)  # each tick's arrays (fill's slice assignment keeps its length)
-        tab, tmpl = np.array(tab, dtype=np.int64).reshape(-1), np.array(tmpl, dtype=np.int64).reshape(-1)
-        isp, fsp = np.array(ispots, dtype=np.int64).reshape(-1), np.array(fspots, dtype=np.int64)
-        o_tab = HEAD
-        o_tmpl = o_tab + len(tab)
-        o_isp = o_tmpl + len(tmpl)
-        o_fsp = o_isp + len(isp)
-        o_isc = o_fsp + len(fsp)
-        o_fsc = o_isc + len(ispots)  # (the floats right after the integers: one struct packs both)
-        self.buf = np.concatenate([np.array([len(tab) // TAB_W, len(tmpl) // HDR_W, len(ispots), len(fspots),
-                                             o_tab, o_tmpl, o_isp, o_isc, o_fsp, o_fsc,
-                                             id(np.ndarray), id(None), id(self.objects)], dtype=np.int64),
-                                   tab, tmpl, isp, fsp, np.zeros(len(ispots) + len(fspots), dtype=np.int64)])
+        self.buf = _layout_buffer(tab, tmpl, ispots, fspots, self.objects)
         pack = struct.Struct(f"={len(ispots)}q{len(fspots)}d").pack_into
         self.fill, self.source = _fill_function(code, ints, floats, arrays, self.objects, pack,
-                                                memoryview(self.buf).cast("B"), o_isc * 8)
+                                                memoryview(self.buf).cast("B"), int(self.buf[O_ISC]) * 8)
         return self
+
+
+def _layout_buffer(tab, tmpl, ispots, fspots, objects) -> np.ndarray:
+    """A layout's buffer: the head, the array table (``TAB_W`` words a row), the header template
+    (``HDR_W`` a row), the integers' and floats' spots, then room for the tick's integers and, right
+    after them (one ``struct`` packs both), its floats; ``objects``: the list fill puts arrays in."""
+    tab, tmpl = np.array(tab, dtype=np.int64).reshape(-1), np.array(tmpl, dtype=np.int64).reshape(-1)
+    isp, fsp = np.array(ispots, dtype=np.int64).reshape(-1), np.array(fspots, dtype=np.int64).reshape(-1)
+    n_isc = len(isp) // 2
+    o_tmpl = HEAD + len(tab)
+    o_isp = o_tmpl + len(tmpl)
+    o_fsp = o_isp + len(isp)
+    o_isc = o_fsp + len(fsp)
+    head = [len(tab) // TAB_W, len(tmpl) // HDR_W, n_isc, len(fsp), HEAD, o_tmpl, o_isp, o_isc, o_fsp, o_isc + n_isc,
+            id(np.ndarray), id(None), id(objects)]
+    return np.concatenate([np.array(head, dtype=np.int64), tab, tmpl, isp, fsp,
+                           np.zeros(n_isc + len(fsp), dtype=np.int64)])
 
 
 def _entry(x, fld, n: int, o: int):
@@ -333,17 +338,9 @@ def warm() -> None:
     """Compile ``emit`` (from the cache after the first time) before any tick: on a scratch ring."""
     src = np.ones(3)
     objects = [src, None]
-    tab = [PLAIN, F64, 1, 3, 0, id(src.dtype), 0, 3, 0, 0, 0, 0, 0, 0, 0] + [ABSENT] + [0] * (TAB_W - 1)
-    tmpl, isp, fsp = [0, 0, 4, 0, 0, 0, 0, 0, 0], [0, 1], [3]
-    o_tab = HEAD
-    o_tmpl = o_tab + len(tab)
-    o_isp = o_tmpl + len(tmpl)
-    o_fsp = o_isp + len(isp)
-    o_isc = o_fsp + len(fsp)
-    buf = np.array([2, 1, 1, 1, o_tab, o_tmpl, o_isp, o_isc, o_fsp, o_isc + 1, id(np.ndarray), id(None), id(objects),
-                    *tab, *tmpl, *isp, *fsp, 0, 0], dtype=np.int64)
-    emit(np.zeros(8, dtype=np.int64), np.zeros((4, HDR_W), dtype=np.int64), np.zeros(64), buf, 0, 0)
-    del objects
+    tab = [[PLAIN, F64, 1, 3, 0, id(src.dtype), 0, 3, 0, 0, 0, 0, 0, 0, 0], [ABSENT] + [0] * (TAB_W - 1)]
+    emit(np.zeros(8, dtype=np.int64), np.zeros((4, HDR_W), dtype=np.int64), np.zeros(64),
+         _layout_buffer(tab, [[0, 0, 4, 0, 0, 0, 0, 0, 0]], [(0, 1)], [3], objects), 0, 0)
 
 
 BY_ID = _struct_as_expected()
