@@ -102,7 +102,6 @@ class Recorder:
                                 alive=lambda: self._proc.poll() is None, error=RecorderError)
         self._w = self._ring.width
         self._put = self._ring.emit
-        self._ctrl, self._hdr, self._pay = self._ring.ctrl, self._ring.hdr, self._ring.pay  # (the fast path's)
         self._names = self._ring.name_id
         self._n_slow = 0
         self._layouts: dict = {}  # kind of tick -> tick_copy.TickLayout (or None: generic copies)
@@ -110,7 +109,7 @@ class Recorder:
         self._fast = 0  # ticks copied by the fast path
         # (imported here, not by the module: the writer process imports this package, without numba)
         from . import tick_copy
-        self._tick_copy, self._emit_tick = tick_copy, tick_copy.emit
+        self._tick_copy = tick_copy
         tick_copy.warm()  # compiled now (cached after the first run), not in the first tick
         cmd = [sys.executable, "-m", "footfall.recorder.writer", "--child", str(fd_mem), str(fd_file),
                str(n_slots), str(int(width)), repr(float(flush_s)), "1" if viz else "0",
@@ -256,14 +255,11 @@ class Recorder:
         lay = self._layouts.get(key)
         v = -2
         if lay is not None:  # the fast path
-            ring = self._ring
             try:
-                lay.fill(frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us, self._names)
-                v = self._emit_tick(self._ctrl, self._hdr, self._pay, lay.buf, ring.seq, ring.v)
+                v = lay.copy(frame, command, tau_fb, tau_total, states, reference, s, tick_us, late_us)
             except (TypeError, OverflowError, struct.error):  # a value struct refuses: packed the generic way
                 v = -1
             if v >= 0:
-                ring.published(lay.rows, v)
                 lay.hits += 1
                 self._fast += 1
         if v < 0:  # -2: the arrays not of the layout's types and shapes; -1: a full ring (the generic
@@ -324,7 +320,7 @@ class Recorder:
             self._misses[key] = misses + 1
             state_names = tuple(states) if states else ()
             built = [(r, h, a, p, obj, args, name) for r, (h, a, _k), p, obj, args, name in slots]
-            self._layouts[key] = self._tick_copy.TickLayout.build(built, state_names)
+            self._layouts[key] = self._tick_copy.TickLayout.build(built, state_names, self._ring)
 
     def log_array(self, topic: str, stamp_ns: int, array) -> None:
         """Any numeric array (up to 2-D) on its own topic, as ``footfall.Array``."""

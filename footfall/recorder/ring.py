@@ -97,8 +97,9 @@ class RingWriter:
         self._o_hdr = layout(n_slots)[3]
         self._n, self.width, self._p = n_slots, width, n_slots * FLOATS_PER_SLOT
         self._name_ids: dict[str, int] = {}
+        self.known_name = self._name_ids.get  # a name's id, None for one not yet given one (name_id gives it)
         self.seq = 0
-        self._v = 0  # virtual payload offset of the next record
+        self.v = 0  # virtual payload offset of the next record
         self._block, self._alive, self._error = block, alive, error
         self.dropped = 0
 
@@ -118,7 +119,7 @@ class RingWriter:
         """Room for k records holding n floats: (seq, virtual offset), or None (dropped)."""
         N, P = self._n, self._p
         while True:
-            seq, v = self.seq, self._v
+            seq, v = self.seq, self.v
             phys = v % P
             if phys + n > P:  # never split a block: skip the tail of the ring
                 v += P - phys
@@ -156,12 +157,13 @@ class RingWriter:
                 for i in range(k):
                     _HDR1.pack_into(self._mm, self._o_hdr + ((seq + i) % self._n) * _HDR_BYTES,
                                     *rows[i * HDR_W:(i + 1) * HDR_W])
-        self._v = v + (n if k == 1 else 0)
+        self.v = v + (n if k == 1 else 0)
         self.seq = seq = seq + k
         self.ctrl[C_WRITE] = seq
         return True
 
-    # the ring's arrays and place, for a compiled copy (``tick_copy.emit``) that publishes itself
+    # the ring's arrays, for a compiled copy (``tick_copy``) that publishes itself and moves
+    # ``seq`` and ``v`` on
     @property
     def hdr(self):
         return self._hdr
@@ -169,15 +171,6 @@ class RingWriter:
     @property
     def pay(self):
         return self._pay
-
-    @property
-    def v(self) -> int:
-        return self._v
-
-    def published(self, k: int, v: int) -> None:
-        """k records were published by a compiled copy; ``v``: the payload's virtual offset after them."""
-        self.seq += k
-        self._v = v
 
     def slow_put(self) -> int:
         """A slow item is put now: note its place (the write sequence number); returns it."""

@@ -25,6 +25,7 @@ import struct
 
 import numba
 import numpy as np
+from llvmlite import ir
 from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
@@ -45,159 +46,207 @@ W_TYPE, W_DATA, W_ND, W_DIMS, W_STRIDES, W_DESCR = 1, 2, 3, 4, 5, 7
 W_LIST_ITEMS = 3
 
 
+def _load(kind):
+    """An intrinsic that reads one number of numba type ``kind`` at an int64 address."""
+    @intrinsic
+    def load(typingctx, address):
+        def codegen(context, builder, sig, args):
+            ptr = builder.inttoptr(args[0], context.get_data_type(kind).as_pointer())
+            return builder.load(ptr)
+        return kind(types.int64), codegen
+    return load
+
+
+_i64, _i32, _u8, _f64 = _load(types.int64), _load(types.int32), _load(types.uint8), _load(types.float64)
+
+
 @intrinsic
-def _pointer(typingctx, address):
-    """An int64 address as a pointer (for ``numba.carray``)."""
+def _put(typingctx, address, value):
+    """Store the float64 ``value`` at an int64 address."""
     def codegen(context, builder, sig, args):
-        return builder.inttoptr(args[0], cgutils.voidptr_t)
-    return types.voidptr(address), codegen
+        builder.store(args[1], builder.inttoptr(args[0], ir.DoubleType().as_pointer()))
+        return context.get_dummy_value()
+    return types.none(types.int64, types.float64), codegen
+
+
+@intrinsic
+def _set(typingctx, address, value):
+    """Store the int64 ``value`` at an int64 address."""
+    def codegen(context, builder, sig, args):
+        builder.store(args[1], builder.inttoptr(args[0], ir.IntType(64).as_pointer()))
+        return context.get_dummy_value()
+    return types.none(types.int64, types.int64), codegen
+
+
+@intrinsic
+def _publish(typingctx, address, value):
+    """Store the int64 ``value`` at an int64 address after every store before it (release)."""
+    def codegen(context, builder, sig, args):
+        builder.store_atomic(args[1], builder.inttoptr(args[0], ir.IntType(64).as_pointer()), "release", 8)
+        return context.get_dummy_value()
+    return types.none(types.int64, types.int64), codegen
+
+
+@intrinsic
+def _acquire(typingctx, address):
+    """The int64 at an address, read before any load after it (acquire)."""
+    def codegen(context, builder, sig, args):
+        return builder.load_atomic(builder.inttoptr(args[0], ir.IntType(64).as_pointer()), "acquire", 8)
+    return types.int64(types.int64), codegen
+
+
+@intrinsic
+def _memcpy(typingctx, dst, src, nbytes):
+    """Copy ``nbytes`` bytes from the int64 address ``src`` to ``dst`` (not overlapping)."""
+    def codegen(context, builder, sig, args):
+        cgutils.raw_memcpy(builder, builder.inttoptr(args[0], cgutils.voidptr_t),
+                           builder.inttoptr(args[1], cgutils.voidptr_t), args[2], 1)
+        return context.get_dummy_value()
+    return types.none(types.int64, types.int64, types.int64), codegen
+
+
+@intrinsic
+def _address(typingctx, array):
+    """An array's data address as int64."""
+    def codegen(context, builder, sig, args):
+        ary = context.make_array(sig.args[0])(context, builder, args[0])
+        return builder.ptrtoint(ary.data, cgutils.intp_t)
+    return types.int64(array), codegen
 
 
 # the layout buffer's head: counts and offsets of its parts (int64 each; the floats follow the
 # integers, so that one ``struct`` call packs both), the ids of numpy's array type, of None and of
 # the list the tick's arrays are put in
-N_TAB, N_ROWS, N_ISC, N_FSC, O_TAB, O_TMPL, O_ISP, O_ISC, O_FSP, O_FSC, ID_NDARRAY, ID_NONE, ID_LIST = range(13)
-HEAD = 13
+# and where the ring's control words, headers and payload lie (addresses, and their sizes)
+(N_TAB, N_ROWS, N_ISC, N_FSC, O_TAB, O_TMPL, O_ISP, O_ISC, O_FSP, O_FSC, ID_NDARRAY, ID_NONE, ID_LIST,
+ A_CTRL, A_HDR, A_PAY, N_SLOTS, N_PAY) = range(18)
+HEAD = 18
 # how read, element type, nd, shape (2), the dtype's id, payload offset, count; the array the
 # layout holds (its id, data address, element strides); this tick's array (data, strides)
 TAB_W = 15
 T_HELD, T_HELD_DATA, T_DATA = 8, 9, 12  # the held array's id, its data and strides; this tick's
 
 
-@numba.njit(cache=True)
-def _struct(address):
-    return numba.carray(_pointer(address), (8,), np.int64)
+@numba.njit(cache=True, inline="always")
+def _items(address):
+    """The address of the list at ``address``'s item pointers (ids)."""
+    return _i64(address + 8 * W_LIST_ITEMS)
 
 
-@numba.njit(cache=True)
-def _items(address, n):
-    """The item pointers (ids) of the list at ``address``, its first ``n``."""
-    return numba.carray(_pointer(numba.carray(_pointer(address), (W_LIST_ITEMS + 1,), np.int64)[W_LIST_ITEMS]),
-                        (n,), np.int64)
-
-
-@numba.njit(cache=True)
-def _checked(buf, a, t):
-    """Whether the object ``a`` (its id) is the array table row ``t`` describes: its element
-    strides (row, column), or (-1, 0) when it is not (another type, dtype or shape, a negative
-    or odd stride)."""
-    how = buf[t]
+@numba.njit(cache=True, inline="always")
+def _fresh(b, a, t):
+    """Whether the object ``a`` (its id) is the array the table row at address ``t`` (of the
+    layout at ``b``) describes: its type, dtype and shape, no negative or odd stride. If so its
+    data address and element strides (row, column) go to the row's last three words."""
+    how = _i64(t)
     if how == ABSENT:
-        return (0, 0) if a == buf[ID_NONE] else (-1, 0)
-    if numba.carray(_pointer(a), (2,), np.int64)[W_TYPE] != buf[ID_NDARRAY]:
-        return -1, 0
-    s = _struct(a)
-    nd = s[W_ND] & 0xFFFFFFFF
-    if nd != buf[t + 2] or s[W_DESCR] != buf[t + 5]:
-        return -1, 0
-    dims = numba.carray(_pointer(s[W_DIMS]), (nd,), np.int64)
-    st = numba.carray(_pointer(s[W_STRIDES]), (nd,), np.int64)
-    item = 8 if buf[t + 1] == F64 else 4 if buf[t + 1] == I32 else 1
-    s1 = 0
-    for d in range(nd):
-        if dims[d] != buf[t + 3 + d] or st[d] < 0 or st[d] % item:
-            return -1, 0
-    s0 = st[0] // item
-    if nd == 2:
-        s1 = st[1] // item
-    return s0, s1
-
-
-@numba.njit(cache=True)
-def _copy(pay, o, src, n0, s0, n1, s1):
-    """``n0`` x ``n1`` numbers of ``src`` (element strides ``s0``, ``s1``) to ``pay[o:]``."""
-    if n1 == 1 or (s1 == 1 and s0 == n1):  # one run of equally spaced numbers (most arrays)
-        n, s = n0 * n1, s0 if n1 == 1 else 1
-        for i in range(n):
-            pay[o + i] = src[i * s]
-        return
-    for i in range(n0):
-        for j in range(n1):
-            pay[o] = src[i * s0 + j * s1]
-            o += 1
-
-
-@numba.njit(cache=True)
-def _fresh(buf, a, t):
-    """Table row ``t``'s array this tick, ``a`` (its id), not the one the layout holds, into the
-    row's last three words: its data address and element strides. False when it is not as the
-    layout has it."""
-    s0, s1 = _checked(buf, a, t)
-    if s0 < 0:
+        return a == _i64(b + 8 * ID_NONE)
+    if _i64(a + 8 * W_TYPE) != _i64(b + 8 * ID_NDARRAY):
         return False
-    if buf[t] != ABSENT:
-        buf[t + T_DATA], buf[t + T_DATA + 1], buf[t + T_DATA + 2] = _struct(a)[W_DATA], s0, s1
+    nd = _i32(a + 8 * W_ND)
+    if nd != _i64(t + 16) or _i64(a + 8 * W_DESCR) != _i64(t + 40):
+        return False
+    dims, st = _i64(a + 8 * W_DIMS), _i64(a + 8 * W_STRIDES)
+    kind = _i64(t + 8)
+    item = 8 if kind == F64 else 4 if kind == I32 else 1
+    s0 = s1 = 0
+    for d in range(nd):
+        n_d, s_d = _i64(dims + 8 * d), _i64(st + 8 * d)
+        if n_d != _i64(t + 8 * (3 + d)) or s_d < 0 or s_d % item:
+            return False
+        if d == 0:
+            s0 = s_d // item
+        else:
+            s1 = s_d // item
+    _set(t + 8 * T_DATA, _i64(a + 8 * W_DATA))
+    _set(t + 8 * (T_DATA + 1), s0)
+    _set(t + 8 * (T_DATA + 2), s1)
     return True
 
 
+@numba.njit(cache=True, inline="always")
+def _copy(dst, src, kind, n0, s0, n1, s1):
+    """``n0`` x ``n1`` numbers of type ``kind`` at ``src`` (element strides ``s0``, ``s1``) as
+    float64s to the address ``dst``."""
+    if kind == F64 and (s0 == 1 and n1 == 1 or s1 == 1 and s0 == n1):  # contiguous: one memcpy
+        _memcpy(dst, src, 8 * n0 * n1)
+        return
+    item = 8 if kind == F64 else 4 if kind == I32 else 1
+    for i in range(n0):
+        for j in range(n1):
+            a = src + item * (i * s0 + j * s1)
+            _put(dst, _f64(a) if kind == F64 else float(_i32(a)) if kind == I32 else float(_u8(a)))
+            dst += 8
+
+
 @numba.njit(cache=True)
-def emit(ctrl, hdr, pay, buf, seq, v):
-    """Copy a tick's records into the ring as ``buf`` lays them out (:class:`TickLayout`): -2
-    when an array is not as the layout has it, -1 when there is no room (nothing written either
-    way), else the virtual payload offset after them."""
-    n_slots, n_pay = hdr.shape[0], pay.shape[0]
-    m, k, q, r = buf[N_TAB], buf[N_ROWS], buf[N_ISC], buf[N_FSC]
-    o_tab, o_tmpl, o_isp, o_isc, o_fsp = buf[O_TAB], buf[O_TMPL], buf[O_ISP], buf[O_ISC], buf[O_FSP]
-    fsc = buf[buf[O_FSC]:buf[O_FSC] + r].view(np.float64)
-    objs = _items(buf[ID_LIST], m)  # the tick's arrays (fill put them in the layout's list)
+def emit(b, seq, v):
+    """Copy a tick's records into the ring as the layout buffer at address ``b`` lays them out
+    (:class:`TickLayout`), the ring's next record ``seq`` and payload offset ``v``: -2 when an
+    array is not as the layout has it, -1 when there is no room (nothing written either way),
+    else the virtual payload offset after them (the records published)."""
+    m, k, q, r = _i64(b + 8 * N_TAB), _i64(b + 8 * N_ROWS), _i64(b + 8 * N_ISC), _i64(b + 8 * N_FSC)
+    tab, tmpl = b + 8 * _i64(b + 8 * O_TAB), b + 8 * _i64(b + 8 * O_TMPL)
+    isp, isc = b + 8 * _i64(b + 8 * O_ISP), b + 8 * _i64(b + 8 * O_ISC)
+    fsp, fsc = b + 8 * _i64(b + 8 * O_FSP), b + 8 * _i64(b + 8 * O_FSC)
+    ctrl, hdr, pay = _i64(b + 8 * A_CTRL), _i64(b + 8 * A_HDR), _i64(b + 8 * A_PAY)
+    n_slots, n_pay = _i64(b + 8 * N_SLOTS), _i64(b + 8 * N_PAY)
+    items = _items(_i64(b + 8 * ID_LIST))  # the tick's arrays (fill put them in the layout's list)
+    row_w = 8 * TAB_W
     for i in range(m):  # where each array's numbers are this tick
-        t = o_tab + i * TAB_W
-        if objs[i] == buf[t + T_HELD]:  # the array the layout holds (alive: no other object has its id)
-            buf[t + T_DATA], buf[t + T_DATA + 1], buf[t + T_DATA + 2] = (
-                buf[t + T_HELD_DATA], buf[t + T_HELD_DATA + 1], buf[t + T_HELD_DATA + 2])
-        elif not _fresh(buf, objs[i], t):
+        t = tab + i * row_w
+        a = _i64(items + 8 * i)
+        if a == _i64(t + 8 * T_HELD):  # the array the layout holds (alive: no other object has its id)
+            _memcpy(t + 8 * T_DATA, t + 8 * T_HELD_DATA, 24)
+        elif not _fresh(b, a, t):
             return -2
     n = 0
     for i in range(k):
-        n += buf[o_tmpl + i * HDR_W + 2]
+        n += _i64(tmpl + 8 * (i * HDR_W + 2))
     phys = v % n_pay
     if phys + n > n_pay:  # never split a block: skip the ring's tail
         v += n_pay - phys
         phys = 0
-    rd = ctrl[C_READ]
-    if seq + k - rd > n_slots or (rd != seq and v + n - hdr[rd % n_slots, 8] > n_pay):
+    rd = _acquire(ctrl + 8 * C_READ)
+    if seq + k - rd > n_slots or (rd != seq and v + n - _i64(hdr + 8 * ((rd % n_slots) * HDR_W + 8)) > n_pay):
         return -1
+    dst = pay + 8 * phys
     for i in range(m):
-        t = o_tab + i * TAB_W
-        how, kind, nd = buf[t], buf[t + 1], buf[t + 2]
+        t = tab + i * row_w
+        how, nd = _i64(t), _i64(t + 16)
         if how == ABSENT:
             continue
-        data, s0, s1 = buf[t + T_DATA], buf[t + T_DATA + 1], buf[t + T_DATA + 2]
-        n0, n1 = buf[t + 3], buf[t + 4] if nd == 2 else 1
+        s0, s1 = _i64(t + 8 * (T_DATA + 1)), _i64(t + 8 * (T_DATA + 2))
+        n0, n1 = _i64(t + 24), _i64(t + 32) if nd == 2 else 1
         if how == DIAGONAL:  # a covariance's diagonal
             s0, n0, n1 = s0 + s1, min(n0, n1), 1
-        if n0 == 0 or n1 == 0:
-            continue
-        span = (n0 - 1) * s0 + (n1 - 1) * s1 + 1
-        o = phys + buf[t + 6]
-        if kind == F64:
-            _copy(pay, o, numba.carray(_pointer(data), (span,), np.float64), n0, s0, n1, s1)
-        elif kind == I32:
-            _copy(pay, o, numba.carray(_pointer(data), (span,), np.int32), n0, s0, n1, s1)
-        else:
-            _copy(pay, o, numba.carray(_pointer(data), (span,), np.uint8), n0, s0, n1, s1)
+        if n0 > 0 and n1 > 0:
+            _copy(dst + 8 * _i64(t + 48), _i64(t + 8 * T_DATA), _i64(t + 8), n0, s0, n1, s1)
     for i in range(r):
-        pay[phys + buf[o_fsp + i]] = fsc[i]
+        _put(dst + 8 * _i64(fsp + 8 * i), _f64(fsc + 8 * i))
     for i in range(k):
-        row = (seq + i) % n_slots
-        for c in range(HDR_W - 1):
-            hdr[row, c] = buf[o_tmpl + i * HDR_W + c]
-        hdr[row, HDR_W - 1] = v + buf[o_tmpl + i * HDR_W + HDR_W - 1]
+        row = hdr + 8 * HDR_W * ((seq + i) % n_slots)
+        _memcpy(row, tmpl + 8 * HDR_W * i, 8 * (HDR_W - 1))
+        _set(row + 8 * (HDR_W - 1), v + _i64(tmpl + 8 * (HDR_W * i + HDR_W - 1)))
     for i in range(q):
-        hdr[(seq + buf[o_isp + 2 * i]) % n_slots, buf[o_isp + 2 * i + 1]] = buf[o_isc + i]
-    ctrl[C_WRITE] = seq + k
+        _set(hdr + 8 * (HDR_W * ((seq + _i64(isp + 16 * i)) % n_slots) + _i64(isp + 16 * i + 8)), _i64(isc + 8 * i))
+    _publish(ctrl + 8 * C_WRITE, seq + k)
     return v + n
 
 
 @numba.njit(cache=True)
-def _probe(a):
-    s = _struct(a)
-    nd = s[W_ND] & 0xFFFFFFFF
-    out = np.empty(3 + 2 * nd, dtype=np.int64)
-    out[0], out[1], out[2] = s[W_TYPE], s[W_DATA], s[W_DESCR]
+def _probe(a, objs, n):
+    """What :func:`emit` reads of the array at ``a`` (its type, data, dtype, shape and strides)
+    and the first ``n`` item pointers of the list at ``objs``."""
+    nd = _i32(a + 8 * W_ND)
+    out = np.empty(3 + 2 * nd + n, dtype=np.int64)
+    out[0], out[1], out[2] = _i64(a + 8 * W_TYPE), _i64(a + 8 * W_DATA), _i64(a + 8 * W_DESCR)
     for d in range(nd):
-        out[3 + d] = numba.carray(_pointer(s[W_DIMS]), (nd,), np.int64)[d]
-        out[3 + nd + d] = numba.carray(_pointer(s[W_STRIDES]), (nd,), np.int64)[d]
+        out[3 + d] = _i64(_i64(a + 8 * W_DIMS) + 8 * d)
+        out[3 + nd + d] = _i64(_i64(a + 8 * W_STRIDES) + 8 * d)
+    items = _items(objs)
+    for i in range(n):
+        out[3 + 2 * nd + i] = _i64(items + 8 * i)
     return out
 
 
@@ -208,12 +257,11 @@ def _struct_as_expected() -> bool:
     objs = [None, None, None]
     objs[:] = (a, None, objs)
     try:
-        got = _probe(id(a)).tolist()
-        items = _items(id(objs), 3).copy().tolist()
+        got = _probe(id(a), id(objs), 3).tolist()
     except Exception:  # noqa: BLE001 - a build it cannot read: the generic copy for every tick
         return False
-    return (got == [id(np.ndarray), a.__array_interface__["data"][0], id(a.dtype), *a.shape, *a.strides]
-            and items == [id(a), id(None), id(objs)])
+    return got == [id(np.ndarray), a.__array_interface__["data"][0], id(a.dtype), *a.shape, *a.strides,
+                   id(a), id(None), id(objs)]
 
 
 class TickLayout:
@@ -222,21 +270,22 @@ class TickLayout:
     its arrays into ``objects``, which :func:`emit` then follows (the list holds them until the
     next tick's fill). ``build`` returns None for a tick it cannot copy this way."""
 
-    __slots__ = ("buf", "rows", "fill", "hits", "source", "held", "objects")
+    __slots__ = ("buf", "addr", "rows", "copy", "hits", "source", "held", "objects", "ring")
 
     @classmethod
-    def build(cls, slots: list, state_names=()):
+    def build(cls, slots: list, state_names, ring):
         """``slots``: per record ``(rec, header, pack_items, parts, obj, args, name)``: the record's
         declaration, what ``pack`` and ``parts`` gave for this tick, and the expressions the
         generated ``fill`` reads it by (``tick_parts.exprs``; the states as ``st0``, ``st1`` ...
-        for ``state_names``)."""
+        for ``state_names``); ``ring``: the recorder's ``RingWriter``, whose arrays (control
+        words, headers, payload) :func:`emit` copies into and whose place ``copy`` moves on."""
         if not BY_ID:
             return None
         tab, tmpl, ispots, fspots, arrays, ints, floats, held = [], [], [], [], [], [], [], []
         code = [f"st{j} = states[{name!r}]" for j, name in enumerate(state_names)]
         base = 0
         for row, (rec, h, items, (p_ints, p_floats, p_arrays), obj, args, name) in enumerate(slots):
-            lines, e_ints, e_floats, e_arrays = exprs(rec, obj, f"g{row}_", args, name)
+            lines, e_ints, e_floats, e_arrays = exprs(rec, obj, f"g{row}_", args, name, as_index=True)
             code += lines
             ints += e_ints
             floats += e_floats
@@ -273,17 +322,22 @@ class TickLayout:
         self.hits, self.rows = 0, len(slots)
         self.held = held  # the arrays of the tick it was built from (the table holds their ids, data, dtypes)
         self.objects = list(held)  # each tick's arrays (fill's slice assignment keeps its length)
-        self.buf = _layout_buffer(tab, tmpl, ispots, fspots, self.objects)
+        self.ring = ring  # (its arrays, which emit writes to, held while the layout lives)
+        self.buf = _layout_buffer(tab, tmpl, ispots, fspots, self.objects, (ring.ctrl, ring.hdr, ring.pay))
+        self.addr = self.buf.__array_interface__["data"][0]  # what emit is given
         pack = struct.Struct(f"={len(ispots)}q{len(fspots)}d").pack_into
-        self.fill, self.source = _fill_function(code, ints, floats, arrays, self.objects, pack,
-                                                memoryview(self.buf).cast("B"), int(self.buf[O_ISC]) * 8)
+        self.copy, self.source = _copy_function(code, ints, floats, arrays, self.objects, pack,
+                                                memoryview(self.buf).cast("B"), int(self.buf[O_ISC]) * 8,
+                                                self.addr, len(slots), ring)
         return self
 
 
-def _layout_buffer(tab, tmpl, ispots, fspots, objects) -> np.ndarray:
+def _layout_buffer(tab, tmpl, ispots, fspots, objects, ring) -> np.ndarray:
     """A layout's buffer: the head, the array table (``TAB_W`` words a row), the header template
     (``HDR_W`` a row), the integers' and floats' spots, then room for the tick's integers and, right
-    after them (one ``struct`` packs both), its floats; ``objects``: the list fill puts arrays in."""
+    after them (one ``struct`` packs both), its floats; ``objects``: the list fill puts arrays in;
+    ``ring``: the ring's control words, headers and payload (C-contiguous arrays)."""
+    ctrl, hdr, pay = ring
     tab, tmpl = np.array(tab, dtype=np.int64).reshape(-1), np.array(tmpl, dtype=np.int64).reshape(-1)
     isp, fsp = np.array(ispots, dtype=np.int64).reshape(-1), np.array(fspots, dtype=np.int64).reshape(-1)
     n_isc = len(isp) // 2
@@ -292,7 +346,9 @@ def _layout_buffer(tab, tmpl, ispots, fspots, objects) -> np.ndarray:
     o_fsp = o_isp + len(isp)
     o_isc = o_fsp + len(fsp)
     head = [len(tab) // TAB_W, len(tmpl) // HDR_W, n_isc, len(fsp), HEAD, o_tmpl, o_isp, o_isc, o_fsp, o_isc + n_isc,
-            id(np.ndarray), id(None), id(objects)]
+            id(np.ndarray), id(None), id(objects), *(x.__array_interface__["data"][0] for x in ring),
+            hdr.shape[0], pay.shape[0]]
+    assert all(x.flags.c_contiguous for x in ring) and hdr.shape[1] == HDR_W
     return np.concatenate([np.array(head, dtype=np.int64), tab, tmpl, isp, fsp,
                            np.zeros(n_isc + len(fsp), dtype=np.int64)])
 
@@ -317,21 +373,26 @@ def _entry(x, fld, n: int, o: int):
             id(x), x.__array_interface__["data"][0], s0, s1, 0, 0, 0)
 
 
-def _fill_function(code, ints, floats, arrays, objects, pack, mem, offset):
-    """``fill(frame, command, tau_fb, tau_total, states, reference, stamp, tick_us, late_us,
-    name_id)``: the tick's integers and floats packed at ``offset`` of ``mem`` (one ``pack``
-    call: ``struct``'s, which refuses what is not a number as the generic copy would), its arrays
-    put into ``objects`` (one slice assignment of the same length: the list's item pointers stay
-    where :func:`emit` reads them). Straight-line code; returns None."""
-    env = {"_objs": objects, "_pack": pack, "_mem": mem}
+def _copy_function(code, ints, floats, arrays, objects, pack, mem, offset, addr, rows, ring):
+    """``copy(frame, command, tau_fb, tau_total, states, reference, stamp, tick_us, late_us)``:
+    the tick's integers and floats packed at ``offset`` of ``mem`` (one ``pack`` call:
+    ``struct``'s, which refuses what is not a number as the generic copy would; a name is given
+    its id by ``ring.known_name``, None for one not yet known, which ``struct`` refuses too), its
+    arrays put into ``objects`` (one slice assignment of the same length: the list's item pointers
+    stay where :func:`emit` reads them), then :func:`emit` on the layout at ``addr``; when it
+    copied, the ring's place moves on by its ``rows`` records. Straight-line code; returns what
+    ``emit`` returned."""
+    env = {"_objs": objects, "_pack": pack, "_mem": mem, "_emit": emit, "_ring": ring, "name_id": ring.known_name}
     body = list(code)
     if arrays:
         body.append(f"_objs[:] = ({''.join(f'{e}, ' for e in arrays)})")
     body.append(f"_pack(_mem, {offset}, {''.join(f'{x}, ' for x in ints + floats)})")
-    src = ("def fill(frame, command, tau_fb, tau_total, states, reference, stamp, tick_us, late_us, name_id):\n"
+    body += [f"v = _emit({addr}, _ring.seq, _ring.v)", "if v >= 0:", f"    _ring.seq += {rows}", "    _ring.v = v",
+             "return v"]
+    src = ("def copy(frame, command, tau_fb, tau_total, states, reference, stamp, tick_us, late_us):\n"
            + "".join(f"    {ln}\n" for ln in body))
-    exec(compile(src, "<tick_copy.fill>", "exec"), env)
-    return env["fill"], src
+    exec(compile(src, "<tick_copy.copy>", "exec"), env)
+    return env["copy"], src
 
 
 def warm() -> None:
@@ -339,8 +400,9 @@ def warm() -> None:
     src = np.ones(3)
     objects = [src, None]
     tab = [[PLAIN, F64, 1, 3, 0, id(src.dtype), 0, 3, 0, 0, 0, 0, 0, 0, 0], [ABSENT] + [0] * (TAB_W - 1)]
-    emit(np.zeros(8, dtype=np.int64), np.zeros((4, HDR_W), dtype=np.int64), np.zeros(64),
-         _layout_buffer(tab, [[0, 0, 4, 0, 0, 0, 0, 0, 0]], [(0, 1)], [3], objects), 0, 0)
+    ring = (np.zeros(8, dtype=np.int64), np.zeros((4, HDR_W), dtype=np.int64), np.zeros(64))
+    buf = _layout_buffer(tab, [[0, 0, 4, 0, 0, 0, 0, 0, 0]], [(0, 1)], [3], objects, ring)
+    emit(buf.__array_interface__["data"][0], 0, 0)
 
 
 BY_ID = _struct_as_expected()

@@ -15,10 +15,13 @@ after tick, the payload is the same memory read again (``footfall.recorder.tick_
 from __future__ import annotations
 
 
-def exprs(rec, obj: str = "o", prefix: str = "g", args: dict | None = None, name: str = "name_id(name)"):
+def exprs(rec, obj: str = "o", prefix: str = "g", args: dict | None = None, name: str = "name_id(name)",
+          as_index: bool = False):
     """The parts as Python expressions: ``(lines, ints, floats, arrays)``, ``lines`` binding the
     groups (``g0 = o.joints``), each array with its field. ``obj``: the record's object; ``args``: an argument field's
-    expression (default its name); ``name``: a named record's name id."""
+    expression (default its name); ``name``: a named record's name id. ``as_index``: an integer
+    field as it is, not through ``int()`` (for ``struct``, which takes any integer -- an int, an
+    ``IntEnum``, numpy's -- and refuses anything else)."""
     args = args or {}
     groups: dict[str, str] = {}
     lines = []
@@ -39,7 +42,8 @@ def exprs(rec, obj: str = "o", prefix: str = "g", args: dict | None = None, name
     for p, x, a in flat[1:]:
         v = access(p, x, a)
         if x.in_header:
-            ints.append({"t": v, "i": f"int({v})", "b": f"int(bool({v}))", "s": f"name_id({v})"}[x.type])
+            ints.append({"t": v, "i": v if as_index else f"int({v})", "b": f"int(bool({v}))",
+                         "s": f"name_id({v})"}[x.type])
         elif not x.shape:
             floats.append(v)
         else:
