@@ -280,7 +280,8 @@ def test_bench_smoke():
     from footfall.bench.log import format_bench, run_bench
     r = run_bench(seconds=0.4, work_us=100.0)
     assert r["with"]["n"] == r["without"]["n"] >= 300 and r["dropped"] == 0
-    n = r["with"]["n"]
+    n = r["ticks_logged"]  # (the first 20 ms of each 0.1 s block logged, not timed)
+    assert n == 400
     # per tick: timing, /tf, /pose/estimate, and a 25th of a batch of each of frame, command,
     # estimate, reference; at 250 Hz the truth (a 25th of its batch, /tf, pose), both robots'
     # links and the joint states; contacts at 50 Hz (and the batches cut when a chunk closes)

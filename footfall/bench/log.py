@@ -7,8 +7,12 @@ us is what a HyQ tick costs here: pybullet step, EKF, VMC QP) and, in the loggin
 what the real loop logs: the sensor frame, the joint command with its feedback and total
 torques, the estimate, the truth, the reference and the tick timing (a new frame each tick and
 the estimate's covariance a copy, as a walk's backend and estimator hand them over). Blocks with
-and without logging alternate (0.5 s each, each round of blocks in a random order) so
-that background load hits both alike. Reported: tick cost (work + log calls) median and p99
+and without logging alternate (``block_s``, 0.1 s each, each round of blocks in a random order)
+so that the machine's slow stretches hit both alike: this VM's speed drifts over seconds (the
+same loop's median 363 us in one 20 s run, 835 us in the next, a minute later), and with 0.5 s
+blocks whichever variant a slow stretch fell on decided the pooled p99. The first ``settle_s``
+(20 ms) of each block is not counted: the writer process, which polls every 10 ms, is still
+finishing the block before, and the caches hold what the block before left. Reported: tick cost (work + log calls) median and p99
 for each, their ratio (and the p99 ratio paired by round: the median over rounds of each
 round's own ratio, which the machine's slow stretches move less), the cost of the log calls alone, and the file's size per minute of
 logging (``encoding``: protobuf or JSON; the synthetic numbers change every tick in every digit,
@@ -140,8 +144,8 @@ def _client(address: str):
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
 
 
-def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1e-3, block_s: float = 0.5,
-              log_path=None, keep_log: bool = False, fused: bool = True, encoding: str = "protobuf",
+def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1e-3, block_s: float = 0.1,
+              settle_s: float = 0.02, log_path=None, keep_log: bool = False, fused: bool = True, encoding: str = "protobuf",
               live: bool = False, cpu: int | None = None) -> dict:
     """Run ``seconds`` of each variant (alternating blocks); return the figures.
 
@@ -171,6 +175,7 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
     ticks = {0: [], 1: [], 2: []}  # without logging, logging, logging with a live client
     block_of: list = []  # each block's variant and where its ticks start in that variant's list
     log_calls = []
+    n_logged = 0  # ticks logged (counted or not)
     # the robot named: the writer adds its link transforms and joint states, as in footfall run
     rec = Recorder(log_path, metadata={"bench": "log", "robot": "hyq", "mass_kg": "86.8"}, handle_signals=False,
                    encoding=encoding,
@@ -193,6 +198,7 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
         gc.disable()
         n_blocks = max(kinds, int(round(kinds * seconds / block_s)))
         per_block = int(round(block_s / period_s))
+        settle = min(per_block - 1, int(round(settle_s / period_s)))  # ticks of a block not counted
         k = 0
         nxt = time.perf_counter()
         last_tick_us = 0.0
@@ -208,7 +214,7 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
                 client.stdin.write("sub\n" if variant == 2 else "unsub\n")
                 client.stdin.flush()
             block_of.append((variant, len(ticks[variant])))
-            for _ in range(per_block):
+            for j in range(per_block):
                 nxt += period_s
                 t_a = time.perf_counter_ns()
                 ns = k * 1_000_000
@@ -234,8 +240,10 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
                         rec.log_command(cmd, tau_fb, tau_total)
                         rec.log_timing(ns, last_tick_us)
                     log_calls.append(time.perf_counter_ns() - t_l)
+                    n_logged += 1
                 t_b = time.perf_counter_ns()
-                ticks[variant].append(t_b - t_a)
+                if j >= settle:
+                    ticks[variant].append(t_b - t_a)
                 last_tick_us = (t_b - t_a) / 1e3
                 k += 1
                 nxt = next_tick(k, nxt)
@@ -257,13 +265,14 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
         os.remove(log_path)
         os.rmdir(tmpdir)
     wo, wi = _stats(ticks[0]), _stats(ticks[1])
-    paired = _paired_p99_ratio(ticks, block_of, per_block)
-    logged_s = (len(ticks[1]) + len(ticks[2])) * period_s
-    res = {"seconds_each": seconds, "fused": fused, "work_us": work_us, "encoding": encoding,
+    paired = _paired_p99_ratio(ticks, block_of, per_block - settle)
+    logged_s = n_logged * period_s
+    res = {"seconds_each": seconds, "block_s": block_s, "settle_s": settle_s, "fused": fused, "work_us": work_us,
+           "encoding": encoding,
            "without": wo, "with": wi, "log_calls": _stats(log_calls),
            "median_ratio": wi["median_us"] / wo["median_us"], "p99_ratio": wi["p99_us"] / wo["p99_us"],
            "p99_ratio_paired": paired,
-           "dropped": rec_stats["dropped"], "records": rec_stats["records"],
+           "ticks_logged": n_logged, "dropped": rec_stats["dropped"], "records": rec_stats["records"],
            "messages": (summary or {}).get("messages"), "log_bytes": size,
            "mb_per_min": size / 1e6 / logged_s * 60.0 if logged_s else 0.0,
            "writer_cpu_per_s": (summary or {}).get("cpu_s", 0.0) / logged_s if logged_s else 0.0,
@@ -283,6 +292,8 @@ def format_bench(r: dict) -> str:
     lines = [
         f"1 kHz loop, {r['work_us']:.0f} us of work per tick, {r['seconds_each']:.1f} s with and without logging"
         + (" and with a live client" if live else "") + f" ({r.get('encoding', 'protobuf')} log)"
+        + f", alternating every {r.get('block_s', 0.5) * 1e3:.0f} ms (the first {r.get('settle_s', 0.0) * 1e3:.0f} ms"
+        " of each not counted)"
         + (f"; loop on CPU {r['placement']['cpu']} (SCHED_FIFO {'granted' if r['placement'].get('sched_fifo') else 'refused'}), "
            f"writer on CPUs {r['placement']['others']}" if r.get("placement") else ""),
         f"  without logging: median {r['without']['median_us']:7.1f} us   p99 {r['without']['p99_us']:7.1f} us",
