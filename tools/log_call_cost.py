@@ -8,7 +8,7 @@ timing) with ``log_tick``; MODE ``base`` does the same work without logging. Onl
 ``sorted`` as its key function), so the recorder's start, the writer process and the interpreter's
 start are not: (Collected of ``tick`` - Collected of ``base``) / TICKS is the log call's
 instructions, a figure this VM's speed from hour to hour does not move (2026-12-18, 1,000 ticks:
-76.9 k on b77b233, 39.0 k since the list hand-over). Run each mode twice and take the second:
+76.9 k on b77b233, 39.0 k since the list hand-over, 23.4 k since emit takes addresses). Run each mode twice and take the second:
 a first run after a change compiles the fast path's kernels, and numba's compiler sorts too.
 Without valgrind it runs and prints nothing but the recorder's counts.
 """
