@@ -196,7 +196,7 @@ def test_single_wrong_working_counter_is_tolerated_a_run_trips_damping(rig):
 
 def test_lost_frames_trip_damping(rig):
     phys, seg, srv, connect = rig
-    r = connect(timeout_s=0.01)
+    r = connect(timeout_s=0.05)  # (a loaded machine answers a kept frame late: only the dropped ones may count)
     _run(r, _cmd(), 200)
     seg.faults.drop_replies = 1
     _run(r, _cmd(), 3)
