@@ -49,6 +49,8 @@ import numpy as np
 from footfall.hal.spatial import quat_to_matrix
 from footfall.hal.types import HeightMap, LidarScan
 
+from .scan_sides import edge_sides, scan_edges, scan_line_direction  # noqa: F401 (scan_edges: re-exported)
+
 
 @dataclass
 class ElevationMapParams:
@@ -71,8 +73,16 @@ class ElevationMapParams:
     min_returns: int = 1
     lip_gap: float = math.inf  # m: the lip test of scan_edges (inf: off; 0.04 marks more, see README)
     face_beams: int = 6  # baseline (beams) of the face test of scan_edges
-    face_slope: float = 0.7  # steeper than this (height / horizontal distance, 35 deg) is a face
+    face_slope: float = 0.7  # steeper than this (height / distance along the scan line, 35 deg) is a face
     neighbour_marks: bool = True
+    # each return against the edges its scan line crosses (estimation/scan_sides.py): returns on a
+    # face are dropped, the others kept only where their cell's centre is on their side of the edge
+    sides: bool = True
+    drop_gap: float = 0.04  # m: a change of level between two neighbouring returns
+    level_sigmas: float = 1.5  # a return within this many sigmas (of a difference) of a side's level is on it
+    side_window: int = 12  # beams on either side of a change of level whose returns are checked
+    side_margin: float = 0.002  # m: a kept return's cell centre lies this far on its side of the edge
+    side_min_dz: float = 0.1  # beams flatter than this (vertical component) are not moved onto their level
 
 
 def scan_points(scan: LidarScan, base_pose=None, range_min: float = 0.0, range_max: float | None = None):
@@ -99,36 +109,6 @@ def scan_points(scan: LidarScan, base_pose=None, range_min: float = 0.0, range_m
     return pts, r[ok], dirs, o, np.flatnonzero(ok)
 
 
-def scan_edges(pts: np.ndarray, beams: np.ndarray, var: np.ndarray, p: ElevationMapParams) -> np.ndarray:
-    """(N,) bool: the returns of one scan (in beam order) that lie on a step's face or its lip.
-
-    Face: the return ``p.face_beams`` beams on (or back) rises or drops more steeply than
-    ``p.face_slope`` (height over horizontal distance) by more than ``p.gate`` sigmas, both
-    returns flagged. Lip: the next return is more than ``p.lip_gap`` (and ``gate`` sigmas)
-    lower, the higher one flagged (the last return on a step before the shadow behind it).
-    Returns further apart in beam index than twice the baseline (a dropout) are not compared.
-    """
-    n = len(pts)
-    edge = np.zeros(n, dtype=bool)
-    sd = np.sqrt(var)
-    for m, face in ((int(p.face_beams), True), (1, False)):
-        if n <= m:
-            continue
-        a, b = np.arange(n - m), np.arange(m, n)
-        near = beams[b] - beams[a] <= 2 * m
-        dz = pts[b, 2] - pts[a, 2]
-        sig = np.abs(dz) > p.gate * np.hypot(sd[a], sd[b])
-        if face:
-            dxy = np.hypot(pts[b, 0] - pts[a, 0], pts[b, 1] - pts[a, 1])
-            hit = near & sig & (np.abs(dz) > p.face_slope * dxy)
-            edge[a[hit]] = True
-            edge[b[hit]] = True
-        else:
-            hit = near & sig & (np.abs(dz) > p.lip_gap)
-            edge[np.where(dz[hit] < 0, a[hit], b[hit])] = True
-    return edge
-
-
 class ElevationMapper:
     """Fuses scans into a (nx, ny) grid; ``height_map()`` returns a :class:`HeightMap`."""
 
@@ -146,6 +126,7 @@ class ElevationMapper:
         self.vsum = np.zeros(self.shape)
         self.edge_hits = np.zeros(self.shape, dtype=np.int64)  # returns a scan found on a face or lip
         self.n_points = 0
+        self.dropped = 0  # returns on a face, or whose cell lies across an edge from them (scan_sides.py)
         self.n_scans = 0
         self.rejected = 0  # non-finite points or poses
 
@@ -186,7 +167,16 @@ class ElevationMapper:
             tilt2 = tilt2 + float(max(C[6, 6], C[7, 7]))
         if tilt2 > 0:
             var = var + tilt2 * (r * np.hypot(dirs[:, 0], dirs[:, 1])) ** 2
-        edge = scan_edges(pts, beams, var, pm)
+        if pm.sides:
+            line = scan_line_direction(dirs)
+            face, keep, xy = edge_sides(pts, beams, var, dirs, o, self.origin, pm.resolution, pm, line)
+            # the lip test (off by default) still marks; the face test's returns are dropped or sided
+            edge = scan_edges(pts, beams, var, pm, line, faces=False)
+            pts = np.column_stack([xy, pts[:, 2]])[keep]
+            var, edge = var[keep], edge[keep]
+            self.dropped += int((~keep).sum())
+        else:  # the map before the sides (the face test over the whole horizontal distance)
+            edge = scan_edges(pts, beams, var, pm)
         if pm.exclude_radius > 0:
             c = o if base_pose is None else np.asarray(base_pose[0], dtype=float)
             keep = np.hypot(pts[:, 0] - c[0], pts[:, 1] - c[1]) > pm.exclude_radius
