@@ -1,5 +1,6 @@
-"""The lidar map knows its edges: cells that hold two levels are marked (HeightMap.marked), the
-marks reach the map's Foxglove grid, and the footstep planner never puts a foot on one."""
+"""The lidar map knows its edges: a return vouches only for cells on its side of an edge its scan
+line crosses (estimation/scan_sides.py), cells that hold two levels are marked (HeightMap.marked),
+the marks reach the map's Foxglove grid, and the footstep planner never puts a foot on one."""
 import base64
 import math
 import os
@@ -16,32 +17,40 @@ BOX_HALF = (0.4, 0.6, 0.06)  # a 12 cm step
 BOX_CENTER = (1.3, 0.0, 0.06)
 
 
-@pytest.fixture(scope="module")
-def yawed_step():
-    """One lidar rotation over a yawed 12 cm box, mapped at 1 cm cells."""
+def _yawed_box_scans(yaw, seed=3):
+    """One lidar rotation from 0.75 m over a 12 cm box yawed by ``yaw``."""
     import pybullet as p
     cid = p.connect(p.DIRECT)
     try:
         p.createMultiBody(0, p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid), physicsClientId=cid)
         box = p.createCollisionShape(p.GEOM_BOX, halfExtents=BOX_HALF, physicsClientId=cid)
-        p.createMultiBody(0, box, basePosition=BOX_CENTER, baseOrientation=p.getQuaternionFromEuler([0, 0, YAW]),
+        p.createMultiBody(0, box, basePosition=BOX_CENTER, baseOrientation=p.getQuaternionFromEuler([0, 0, yaw]),
                           physicsClientId=cid)
         mount = (np.array([0.0, 0.0, 0.75]), np.array([0.0, 0.0, 0.0, 1.0]))
-        lid = RotatingLidar(cid, lambda: mount, seed=3)  # 1 cm range noise
-        scans = lid.rotation()
+        return RotatingLidar(cid, lambda: mount, seed=seed).rotation()  # 1 cm range noise
     finally:
         p.disconnect(cid)
-    mp = _mapped(scans)
+
+
+def _box_truth(mp, yaw):
+    """The box's height at each cell centre and the centre's distance to the box's outline."""
     xs = mp.origin[0] + np.arange(mp.shape[0]) * mp.params.resolution
     ys = mp.origin[1] + np.arange(mp.shape[1]) * mp.params.resolution
     X, Y = np.meshgrid(xs, ys, indexing="ij")
-    c, s = math.cos(YAW), math.sin(YAW)
+    c, s = math.cos(yaw), math.sin(yaw)
     u, v = c * (X - BOX_CENTER[0]) + s * (Y - BOX_CENTER[1]), -s * (X - BOX_CENTER[0]) + c * (Y - BOX_CENTER[1])
     inside = (np.abs(u) <= BOX_HALF[0]) & (np.abs(v) <= BOX_HALF[1])
-    # distance of each cell centre to the box's outline
     d_edge = np.where(inside, np.minimum(BOX_HALF[0] - np.abs(u), BOX_HALF[1] - np.abs(v)),
                       np.hypot(np.maximum(np.abs(u) - BOX_HALF[0], 0), np.maximum(np.abs(v) - BOX_HALF[1], 0)))
-    true_h = np.where(inside, 2 * BOX_HALF[2], 0.0)
+    return np.where(inside, 2 * BOX_HALF[2], 0.0), d_edge
+
+
+@pytest.fixture(scope="module")
+def yawed_step():
+    """One lidar rotation over a yawed 12 cm box, mapped at 1 cm cells."""
+    scans = _yawed_box_scans(YAW)
+    mp = _mapped(scans)
+    true_h, d_edge = _box_truth(mp, YAW)
     return mp, true_h, d_edge, scans
 
 
@@ -52,8 +61,13 @@ def _mapped(scans, **params):
     return mp
 
 
-def test_a_yawed_steps_edge_cells_are_marked_and_the_rest_is_within_1cm(yawed_step):
-    mp, true_h, d_edge, scans = yawed_step
+def _rms(e):
+    return math.sqrt(np.mean(e ** 2))
+
+
+def test_without_the_sides_a_yawed_steps_edge_cells_are_marked_and_the_rest_is_within_1cm(yawed_step):
+    _, true_h, d_edge, scans = yawed_step
+    mp = _mapped(scans, sides=False)  # every return fused into the cell it fell in (the map before scan_sides)
     hm = mp.height_map()
     seen = mp.observed
     assert hm.marked is not None and hm.marked.shape == hm.heights.shape
@@ -64,16 +78,51 @@ def test_a_yawed_steps_edge_cells_are_marked_and_the_rest_is_within_1cm(yawed_st
     err = hm.heights - true_h
     unmarked = seen & ~hm.marked
     assert unmarked.sum() > 0.95 * seen.sum()  # 4.1 % marked
-    assert math.sqrt(np.mean(err[unmarked] ** 2)) < 0.01  # 0.68 cm
+    assert _rms(err[unmarked]) < 0.01  # 0.68 cm
     # without the marks the edge band is far off (one height cannot hold both levels)
     band = seen & (d_edge < 0.02)
-    rms_band = math.sqrt(np.mean(err[band] ** 2))
+    rms_band = _rms(err[band])
     assert rms_band > 0.05
-    assert math.sqrt(np.mean(err[band & ~hm.marked] ** 2)) < 0.7 * rms_band
+    assert _rms(err[band & ~hm.marked]) < 0.7 * rms_band
     # the lip test (off by default, README) marks the far edge's last returns too
-    lip = _mapped(scans, lip_gap=0.04).height_map()
+    lip = _mapped(scans, lip_gap=0.04, sides=False).height_map()
     assert lip.marked[crossed].mean() > 0.95 and lip.marked.sum() < 0.06 * seen.sum()
-    assert math.sqrt(np.mean(err[band & ~lip.marked] ** 2)) < 0.4 * rms_band
+    assert _rms(err[band & ~lip.marked]) < 0.4 * rms_band
+
+
+def test_a_return_vouches_only_for_cells_on_its_side_of_the_yawed_steps_edges(yawed_step):
+    mp, true_h, d_edge, scans = yawed_step
+    hm = mp.height_map()
+    seen = mp.observed
+    err = hm.heights - true_h
+    unmarked = seen & ~hm.marked
+    assert mp.dropped > 0 and not (hm.marked & ~seen).any()
+    assert hm.marked[seen].mean() <= 0.05
+    assert _rms(err[unmarked]) < 0.01  # 0.55 cm (0.68 without the sides)
+    # the cells the outline crosses: left unobserved, or their height is their centre's level's
+    crossed = seen & (d_edge < 0.5 * mp.params.resolution)
+    assert crossed.sum() < 10 and not (crossed & ~hm.marked & (np.abs(err) > 0.01)).any()
+    # within 2 cm of the outline the unmarked cells are within a centimetre (4.1 cm RMS without the
+    # sides); most of that band is left unobserved (27 cells observed there, 282 without the sides)
+    band = seen & (d_edge < 0.02)
+    assert band.sum() > 20 and _rms(err[band & ~hm.marked]) < 0.01
+    # the planner's map (holes filled, filled holes between two levels marked) is nearer the truth too
+    before = _mapped(scans, sides=False)
+    for m in (mp, before):
+        pm = m.height_map(fill_holes=3)
+        known = np.isfinite(pm.heights) & ~pm.marked
+        m.planner_rms = _rms((pm.heights - true_h)[known])
+    assert mp.planner_rms < before.planner_rms  # 0.91 cm against 1.26
+
+
+@pytest.mark.parametrize("yaw", [0.8, -0.5])
+def test_other_yaws_unmarked_cells_within_1cm(yaw):
+    mp = _mapped(_yawed_box_scans(yaw))
+    true_h, _ = _box_truth(mp, yaw)
+    hm = mp.height_map()
+    seen = mp.observed
+    assert hm.marked[seen].mean() <= 0.05
+    assert _rms((hm.heights - true_h)[seen & ~hm.marked]) < 0.01  # 0.59 cm at both (0.68, 0.82 without the sides)
 
 
 def test_marks_from_the_spread_of_a_cells_returns_and_from_few_returns():
@@ -190,9 +239,12 @@ def _course(name, tmp_path_factory):
     return cfg, make_terrain(name, 0, cfg)
 
 
-# what the marks reach today (tools/lidar_map_check.py prints these figures): unmarked RMS [m],
-# marked share of the observed cells; issue 17 asks for < 1 cm and <= 5 % on all three
-REACHED = {"pallet": (0.012, 0.07), "two-pallets": (0.019, 0.13), "stairs": (0.013, 0.18)}
+# what the map reaches (tools/lidar_map_check.py prints these figures): unmarked RMS [m], marked
+# share of the observed cells; issue 17 asks for < 1 cm and <= 5 % on all three. Two-pallets is not
+# there: one scan line runs along the top pallet's side edge, 2-4 mm inside it, and its 1 cm cells
+# reach past the edge (README: the lidar map)
+REACHED = {"pallet": (0.009, 0.01), "two-pallets": (0.014, 0.01), "stairs": (0.007, 0.01)}
+BEFORE = {"pallet": (0.0108, 0.057), "two-pallets": (0.0173, 0.115), "stairs": (0.0117, 0.158)}  # sides=False
 
 
 @pytest.fixture(scope="module")
@@ -201,23 +253,28 @@ def course_maps(tmp_path_factory):
     out = {}
     for name in REACHED:
         cfg, t = _course(name, tmp_path_factory)
-        mapper, x0 = standing_survey(cfg, t, 0)
-        out[name] = map_accuracy(mapper.height_map(), t.true_map.heights, x0)
+        for sides in (True, False):
+            mapper, x0 = standing_survey(cfg, t, 0, ElevationMapParams(sides=sides))
+            out[name, sides] = map_accuracy(mapper.height_map(), t.true_map.heights, x0,
+                                            planner=mapper.height_map(fill_holes=3))
     return out
 
 
 @pytest.mark.parametrize("name", list(REACHED))
 def test_the_courses_maps_unmarked_cells_are_near_the_truth(course_maps, name):
-    r = course_maps[name]
+    r, b = course_maps[name, True], course_maps[name, False]
     rms_max, share_max = REACHED[name]
     assert r["rms_height_error_unmarked_m"] < rms_max and r["marked_fraction"] < share_max, r
-    assert r["rms_height_error_unmarked_m"] < 0.25 * r["rms_height_error_at_edges_m"]  # the marks take the edges out
-    assert r["rms_height_error_marked_m"] > 4 * r["rms_height_error_unmarked_m"]
+    assert b["rms_height_error_unmarked_m"] == pytest.approx(BEFORE[name][0], abs=5e-4), b  # the map before
+    assert b["marked_fraction"] == pytest.approx(BEFORE[name][1], abs=0.003), b
+    assert r["rms_height_error_unmarked_m"] < b["rms_height_error_unmarked_m"]
+    assert r["rms_height_error_at_edges_m"] < 0.7 * b["rms_height_error_at_edges_m"]  # the edges' cells
+    assert r["marked_fraction_planner_map"] < b["marked_fraction_planner_map"]
 
 
-@pytest.mark.xfail(strict=True, reason="issue 17 item 6 not reached: 1 cm cells see a face or a lip as one "
-                                       "scan line, and a sliver of a top as a top (README: the lidar map)")
-@pytest.mark.parametrize("name", list(REACHED))
+@pytest.mark.parametrize("name", [n if n != "two-pallets" else pytest.param(n, marks=pytest.mark.xfail(
+    strict=True, reason="a scan line runs along the top pallet's side edge, just inside it: its cells' centres "
+                        "are off the top (README: the lidar map)")) for n in REACHED])
 def test_issue_17_criterion(course_maps, name):
-    r = course_maps[name]
+    r = course_maps[name, True]
     assert r["rms_height_error_unmarked_m"] < 0.01 and r["marked_fraction"] <= 0.05, r
