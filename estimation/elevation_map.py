@@ -6,8 +6,11 @@ it falls in with variance
     var = (sigma_range * d_z)^2 + sigma_z0^2 + var_pose_z + (r_h * sigma_tilt)^2
 
 (d_z the beam's vertical direction component, r_h its horizontal reach, var_pose_z and
-sigma_tilt the pose estimate's height and roll/pitch uncertainty). Per scan the points of a
-cell are first reduced: points well below the highest point of the cell (the side of a step
+sigma_tilt the pose estimate's height and roll/pitch uncertainty). With ``sides`` (the default)
+each scan's returns are first checked against the edges its line crosses
+(:func:`footfall.estimation.scan_sides.edge_sides`): returns on a step's face are dropped, and a
+return next to an edge is moved along its beam onto its level and kept only where its cell's
+centre lies on its side of the edge. Per scan the points of a cell are then reduced: points well below the highest point of the cell (the side of a step
 seen through the same cell) are dropped, the rest are fused as one information-weighted
 measurement. That measurement then meets the cell's estimate in the manner of Fankhauser et
 al. (2014): a measurement far *above* the estimate (Mahalanobis distance > ``gate``) replaces
@@ -31,8 +34,8 @@ included, also those a measurement far above has since replaced). A cell is
   more than ``gate`` sigmas of the two cells' variances: at 1 cm cells a step's vertical face
   is seen by one scan line at one height per cell, so the cells an edge crosses rarely see both
   levels themselves; they read a height between the two, and their neighbours tell, or
-- a scan found one of its returns on a step's face, or (``lip_gap``, off by default) on a
-  step's lip (:func:`scan_edges`), or
+- a scan found one of its returns on a step's lip (``lip_gap``, off by default), or, with
+  ``sides=False``, on a step's face (:func:`scan_edges`), or
 - it got fewer than ``min_returns`` returns.
 
 A hole filled by ``height_map(fill_holes=k)`` is marked when the cells it is filled from spread
@@ -49,7 +52,7 @@ import numpy as np
 from footfall.hal.spatial import quat_to_matrix
 from footfall.hal.types import HeightMap, LidarScan
 
-from .scan_sides import edge_sides, scan_edges, scan_line_direction  # noqa: F401 (scan_edges: re-exported)
+from .scan_sides import edge_sides, scan_edges, scan_line_direction
 
 
 @dataclass
@@ -169,7 +172,7 @@ class ElevationMapper:
             var = var + tilt2 * (r * np.hypot(dirs[:, 0], dirs[:, 1])) ** 2
         if pm.sides:
             line = scan_line_direction(dirs)
-            face, keep, xy = edge_sides(pts, beams, var, dirs, o, self.origin, pm.resolution, pm, line)
+            _, keep, xy = edge_sides(pts, beams, var, dirs, o, self.origin, pm.resolution, pm, line)
             # the lip test (off by default) still marks; the face test's returns are dropped or sided
             edge = scan_edges(pts, beams, var, pm, line, faces=False)
             pts = np.column_stack([xy, pts[:, 2]])[keep]
