@@ -113,9 +113,9 @@ class BatchFrames:
     """Mixed into the emulator (its ``_batch``, a :class:`BatchBuses`): the batch paths of its
     frame intake, its replies and its sensor frames."""
 
-    def _take_batch(self, b: int, bus):
-        """A lean udp bus's waiting datagrams, taken in one compiled pass (``take``);
-        yields as :meth:`_frames` does."""
+    def _take_batch(self, b: int, bus, cmds, specials) -> None:
+        """A lean udp bus's waiting datagrams, taken in one compiled pass (``take``); the joints
+        go to ``cmds`` and ``specials`` as in :meth:`_take`."""
         k0, n = bus.take_rows()
         if n <= k0:
             return
@@ -125,31 +125,43 @@ class BatchFrames:
         c[:] = 0
         now = time.monotonic()
         m = take(rx.out, rx.mem, rx.slots0, k0, n, bb.cmd_map[b], bb.device_id, self._rows, self.got,
-                           self.last_cmd_wall, now, bb.res_j, bb.res_kind, c)
-        if c[N_FOREIGN] or c[N_OWN]:
-            bus.count_dropped(int(c[N_FOREIGN]), int(c[N_OWN]))
-        for i, why in REJECTS:
-            if c[i]:
-                self.rejected[why] += int(c[i])
-        self.ignored += int(c[REJ_WRONG_LENGTH])
-        if c[N_COMMANDS]:
-            self.commands += int(c[N_COMMANDS])
+                 self.last_cmd_wall, now, bb.res_j, bb.res_kind, c)
+        cl = c.tolist()
+        n_cmd = cl[N_COMMANDS]
+        if n_cmd != n - k0:  # anything but commands: counted here
+            if cl[N_FOREIGN] or cl[N_OWN]:
+                bus.count_dropped(cl[N_FOREIGN], cl[N_OWN])
+            for i, why in REJECTS:
+                if cl[i]:
+                    self.rejected[why] += cl[i]
+            self.ignored += cl[REJ_WRONG_LENGTH]
+        if n_cmd:
+            self.commands += n_cmd
             if self._first_cmd_wall is None:
                 self._first_cmd_wall = now
             self._last_cmd_wall = now
+        if m == n_cmd:  # commands only (a cycle's burst): their joints in one go
+            if cmds is not None and m:
+                cmds += bb.res_j[:m].tolist()
+            return
         res_j, res_kind = bb.res_j, bb.res_kind
         for i in range(m):
             kind, j = int(res_kind[i]), int(res_j[i])
             if kind == COMMAND:
-                yield j, False
+                if cmds is not None:
+                    cmds.append(j)
             elif kind == GENERAL_ROW:
                 msg = bus.decode_row(j)
                 h = None if msg is None else self._handle(b, msg)
-                if h is not None:
-                    yield h
+                if h is None:
+                    continue
+                if h[1]:
+                    specials.append(h[0])
+                elif cmds is not None:
+                    cmds.append(h[0])
             else:
                 self._special(j, SPECIAL_NAMES[kind], now)
-                yield j, True
+                specials.append(j)
 
     # what a frame the devices do not act on is, in the order a controller's filter sees it
     REJECT_REASONS = ("extended", "remote", "error_frame", "fd", "wrong_length", "unknown_id", "device_traffic")
@@ -177,18 +189,15 @@ class BatchFrames:
         """:meth:`_emit` on lean udp buses: every reply queued in one compiled call, one
         ``sendmmsg`` a bus."""
         bb = self._batch
+        if rnd is not None:  # entry k lost where rnd[k] < drop
+            kept = [j for k, j in enumerate(joints) if not rnd[k] < drop]
+            self.dropped_replies += len(joints) - len(kept)
+            joints = kept
+        m = len(joints)
         sel = bb.sel
-        m = 0
-        for k, j in enumerate(joints):
-            if rnd is not None and rnd[k] < drop:
-                self.dropped_replies += 1
-                continue
-            if m == len(sel):  # more replies than ever before at once
-                grown = np.zeros(2 * m, dtype=np.int64)
-                grown[:m] = sel
-                sel = bb.sel = grown
-            sel[m] = j
-            m += 1
+        if m > len(sel):  # more replies than ever before at once
+            sel = bb.sel = np.zeros(max(m, 2 * len(sel)), dtype=np.int64)
+        sel[:m] = joints
         if m:
             bb.reply_buf[:] = raw  # the kernel's one array type, whatever the payloads came as
             bb.group.queue(sel, m, bb.bus_of_joint, bb.reply_aid, bb.reply_rows, self._reply_len)

@@ -204,10 +204,12 @@ class RunLoops:
             self._bus_error = e
 
     def _drain_wall(self, due: float) -> None:
-        """Wall clock: take every waiting frame; each frame to a motor gets its reply at ``due``."""
-        q = self._due
-        for j, special in self._frames():
-            q.append((due, j, special))
+        """Wall clock: take every waiting frame; each frame to a motor gets its reply at ``due``
+        (one entry of ``_due`` for the drain: its command joints, its special ones)."""
+        cmds, specials = [], []
+        self._take(cmds, specials)
+        if cmds or specials:
+            self._due.append((due, cmds, specials))
 
     def _service(self) -> None:
         """Wall clock, between the parts of a device cycle: take the frames that came and send
@@ -232,13 +234,12 @@ class RunLoops:
         self._n_batches += 1
         oldest = now - self.cfg.period_s
         while q and q[0][0] <= now:
-            due, j, special = q.popleft()
-            if special:
-                specials.append(j)
-            elif due >= oldest:
-                cmds.append(j)
+            due, c, s = q.popleft()
+            specials += s
+            if due >= oldest:
+                cmds += c
             else:
-                self.stale_replies += 1
+                self.stale_replies += len(c)
         if specials:
             self._emit(specials)
         if len(cmds) > 1 and len(set(cmds)) < len(cmds):

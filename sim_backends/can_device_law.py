@@ -1,7 +1,8 @@
 """The emulated MIT-mode drives' arithmetic for all motors at once, compiled: the newest command
 frames decoded into the command registers, the on-device law with its watchdog, the torque and
 current limits and the winding's heating. One call each per device cycle instead of some sixty
-numpy calls on 12-element arrays (most of a device cycle's own Python time).
+numpy calls on 12-element arrays (most of a device cycle's own Python time); :func:`device_cycle`
+runs them all (and the motor positions, the hold, the physics' command) in one call.
 
 Bit for bit what the numpy form gave (tests/test_can_bus.py holds the decode to
 ``mit.Ranges.to_float`` and the law to its numpy reference): float32 in the firmware's order for
@@ -79,6 +80,57 @@ def limits_and_heat(tau, t_max, kt_out, i_max, resistance, temperature, ambient,
             error[j] = 1
 
 
+@njit(cache=True)
+def device_cycle(rows, got_in, got, lo, full, span, cmd, t_dev, last_cmd_t, armed, enabled, q, dq, direction,
+                 offset, zero, p, v, t_ref, last_ref, timeout_s, tripped, timed_out, timeout_kd, error, tau,
+                 held, hold_kp, hold_kd, hold_p0, t_max, kt_out, i_max, resistance, temperature, ambient, r_th,
+                 c_th, dt, temp_limit, current, tau_motor, kp_out, kd_out, tau_ff, out) -> None:
+    """One device cycle's arithmetic, in the order the emulator's numpy form had it: the commands
+    that came (``got_in``, moved to ``got`` and cleared) decoded, their motors' command time set
+    (``last_cmd_t = t_dev``) and armed where enabled; the motor positions ``p, v`` from the joints
+    ``q, dq``; the law (watchdog against ``t_ref - last_ref``); the held joints (``held``, cleared
+    once their motor is armed and enabled: PD ``hold_kp, hold_kd`` to ``hold_p0``; ``held`` of length
+    0: none); limits and heat; the physics' command (``kp_out = kd_out = 0``, ``tau_ff = direction
+    tau_motor``). ``out``: [commands taken, watchdog trips, joints still held]."""
+    n = q.shape[0]
+    n_got = 0
+    for j in range(n):
+        g = got_in[j]
+        got[j] = g
+        got_in[j] = False
+        if g:
+            n_got += 1
+    if n_got:
+        decode_commands(rows, got, lo, full, span, cmd)
+        for j in range(n):
+            if got[j]:
+                last_cmd_t[j] = t_dev
+                armed[j] = armed[j] | enabled[j]
+    for j in range(n):
+        p[j] = direction[j] * (q[j] - offset[j]) - zero[j]
+        v[j] = direction[j] * dq[j]
+    out[1] = law(cmd, p, v, t_ref, last_ref, timeout_s, armed, tripped, timed_out, timeout_kd, enabled, error, tau)
+    n_held = 0
+    if held.shape[0]:
+        for j in range(n):
+            if held[j] and armed[j] and enabled[j]:
+                held[j] = False
+            if held[j]:
+                n_held += 1
+        if n_held:
+            for j in range(n):
+                if held[j]:
+                    tau[j] = hold_kp[j] * (hold_p0[j] - p[j]) - hold_kd[j] * v[j]
+    out[0] = n_got
+    out[2] = n_held
+    limits_and_heat(tau, t_max, kt_out, i_max, resistance, temperature, ambient, r_th, c_th, dt, temp_limit, error,
+                    current, tau_motor)
+    for j in range(n):
+        kp_out[j] = 0.0
+        kd_out[j] = 0.0
+        tau_ff[j] = direction[j] * tau_motor[j]
+
+
 def warm_up(ranges) -> None:
     """Compile (or load from the cache) the three kernels on scratch arrays of the real types."""
     n = ranges.n
@@ -88,3 +140,11 @@ def warm_up(ranges) -> None:
     law(np.zeros((5, n)), z, z, 0.0, z.copy(), 0.05, b.copy(), b.copy(), b.copy(), 1.0, b.copy(), e, z.copy())
     limits_and_heat(z.copy(), z + 1.0, z + 1.0, z + 1.0, z, z + 25.0, 25.0, 1.5, 150.0, 1e-3, 100.0, e.copy(),
                     z.copy(), z.copy())
+    f = [np.zeros(n) for _ in range(20)]
+    bl = [np.zeros(n, dtype=np.bool_) for _ in range(7)]
+    for held in (bl[6], np.zeros(0, dtype=np.bool_)):
+        device_cycle(np.zeros((n, 8), dtype=np.uint8), bl[0], bl[1], ranges._lo5, ranges._full5, ranges._span5,
+                     np.zeros((5, n)), 0.0, f[0], bl[2], bl[3], f[1], f[2], f[3] + 1.0, f[4], f[5], f[6], f[7], 0.0,
+                     f[8], 0.05, bl[4], bl[5], 1.0, e.copy(), f[9], held, f[10], f[11], f[12], f[13] + 1.0,
+                     f[14] + 1.0, f[15] + 1.0, f[16], f[17] + 25.0, 25.0, 1.5, 150.0, 1e-3, 100.0, f[18], f[19],
+                     np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(3, dtype=np.int64))

@@ -124,7 +124,7 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         self.hold_until_enabled = hold_until_enabled
         self._hold_gains = (hold_kp, hold_kd)
         self._holding = None  # wall clock: joints not yet driven, held where they started
-        self._due: deque = deque()  # wall clock: (due time, joint, special) replies to send
+        self._due: deque = deque()  # wall clock: (due time, command joints, special joints) of each drain
         self._reply_late = np.zeros(4096)  # wall clock: how late each batch of replies went [s]
         self._n_batches = 0
         self.ticker: WallTicker | None = None
@@ -146,6 +146,10 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         self.current = np.zeros(n)
         self.tau_motor = np.zeros(n)
         self._tau = np.zeros(n)  # the law's torque before the limits
+        self._p, self._v = np.zeros(n), np.zeros(n)  # the motor positions the law saw
+        self._out = np.zeros(3, dtype=np.int64)  # device_cycle's counts
+        self._no_hold = np.zeros(0, dtype=bool)
+        self._hold_law = (np.zeros(n), np.zeros(n), np.zeros(n))  # wall clock: gains, positions of the hold
         self.timed_out = np.zeros(n, dtype=bool)
         self.got = np.zeros(n, dtype=bool)  # a command came since the last cycle
         self._got_step = np.zeros(n, dtype=bool)  # ... the ones the running cycle acts on
@@ -237,9 +241,10 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         else:
             self.zero[j] += self._motor_pos(j)[0]
 
-    def _frames(self):
-        """Take every frame waiting on the buses; yields (joint, special) for each frame to a motor.
-        Buses with a descriptor are asked first, in one ``select``, which of them have frames."""
+    def _take(self, cmds: list | None, specials: list) -> None:
+        """Take every frame waiting on the buses: each command frame's joint appended to ``cmds``
+        (None: not wanted), each enter/exit/zero frame's to ``specials``, in arrival order. Buses
+        with a descriptor are asked first, in one ``select``, which of them have frames."""
         buses = self.buses
         fds = self._fds
         if fds is not None:
@@ -248,26 +253,29 @@ class Emulator(RunLoops, can_batch.BatchFrames):
                 return
             if len(ready) < len(fds):
                 buses = [bus if fd in ready else None for bus, fd in zip(buses, fds)]
-        batch = self._batch is not None
+        if self._batch is not None:
+            for b, bus in enumerate(buses):
+                if bus is not None:
+                    self._take_batch(b, bus, cmds, specials)
+            return
         for b, bus in enumerate(buses):
             if bus is None:
-                continue
-            if batch:
-                yield from self._take_batch(b, bus)
                 continue
             while True:
                 msg = bus.recv(0.0)
                 if msg is None:
                     break
                 h = self._handle(b, msg)
-                if h is not None:
-                    yield h
+                if h is None:
+                    continue
+                if h[1]:
+                    specials.append(h[0])
+                elif cmds is not None:
+                    cmds.append(h[0])
 
     def _drain(self) -> None:
         """Lock-step: take every waiting frame; enter/exit/zero frames are answered at once."""
-        for j, special in self._frames():
-            if special:
-                self._reply_now.append(j)
+        self._take(None, self._reply_now)
         if self._reply_now:
             self._send_replies_now()
 
@@ -276,46 +284,40 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         """One device cycle: the PD law on every motor, one physics step, the sensor frames, then
         (lock-step) the replies of the commanded motors. ``wall``: a tick of the wall clock
         (replies go on their own; held joints stay held)."""
-        got = self._got_step
         lock = self._lock  # the wall clock's bus thread (None: this thread does the bus I/O)
-        if lock is not None:
-            lock.acquire()
-        try:
-            got[:] = self.got  # the commands of this cycle: frames taken during it count for the next
-            self.got[:] = False
-            self._first_cmd_wall = None
-            if wall and not got.any():
-                self.free_steps += 1  # no command came since the last tick
-            if got.any():
-                rg = self.ranges
-                law.decode_commands(self._rows, got, rg._lo5, rg._full5, rg._span5, self._cmd5)
-                self.last_cmd_t[got] = self.time
-                self.armed[got] |= self.enabled[got]
-                if not got.all() and not wall:
-                    self.partial_steps += 1
-        finally:
-            if lock is not None:
-                lock.release()
-        p, v = self._motor_pos()
-        tau = self._tau
         if self._wall_clock:  # the watchdog's clock
             t_ref, last = time.monotonic(), self.last_cmd_wall
         else:
             t_ref, last = self.time, self.last_cmd_t
-        self.watchdog_trips += law.law(self._cmd5, p, v, t_ref, last, self.cmd_timeout_s, self.armed,
-                                       self.tripped, self.timed_out, self.timeout_kd, self.enabled,
-                                       self.error, tau)
-        if wall and self._holding is not None:
-            tau[:] = self._hold(tau, p, v)
+        held = self._holding if wall and self._holding is not None else self._no_hold
+        hold_kp, hold_kd, hold_p0 = self._hold_law
+        joints = self.frame.joints
+        cmd, out = self._cmd, self._out
         dt = self.cfg.period_s
-        law.limits_and_heat(tau, self.t_max, self.kt_out, self.i_max, self.resistance, self.temperature,
-                            self.ambient, self.r_th, self.c_th, dt, self.temp_limit, self.error,
-                            self.current, self.tau_motor)
-        cmd = self._cmd
+        if lock is not None:
+            lock.acquire()
+        try:  # the commands of this cycle: frames taken during it count for the next
+            law.device_cycle(self._rows, self.got, self._got_step, self.ranges._lo5, self.ranges._full5,
+                             self.ranges._span5, self._cmd5, self.time, self.last_cmd_t, self.armed, self.enabled,
+                             joints.q, joints.dq, self.direction, self.offset, self.zero, self._p, self._v, t_ref,
+                             last, self.cmd_timeout_s, self.tripped, self.timed_out, self.timeout_kd, self.error,
+                             self._tau, held, hold_kp, hold_kd, hold_p0, self.t_max, self.kt_out, self.i_max,
+                             self.resistance, self.temperature, self.ambient, self.r_th, self.c_th, dt,
+                             self.temp_limit, self.current, self.tau_motor, cmd.kp, cmd.kd, cmd.tau_ff, out)
+            self._first_cmd_wall = None
+        finally:
+            if lock is not None:
+                lock.release()
+        n_got, trips, n_held = out.tolist()
+        self.watchdog_trips += trips
+        if n_got == 0:
+            if wall:
+                self.free_steps += 1  # no command came since the last tick
+        elif n_got < N_JOINTS and not wall:
+            self.partial_steps += 1
+        if held is self._holding and n_held == 0:
+            self._holding = None  # every joint driven: nothing held from now on
         cmd.mode = CommandMode.NORMAL
-        cmd.kp[:] = 0.0
-        cmd.kd[:] = 0.0
-        np.multiply(self.direction, self.tau_motor, out=cmd.tau_ff)
         cmd.stamp_ns = int(round(self.time * 1e9))
         self._apply(cmd)
         if lock is not None:  # the bus thread answers from the new state on, sends its sensor frames
@@ -331,20 +333,10 @@ class Emulator(RunLoops, can_batch.BatchFrames):
             self._service()
         # the sensor frames first, the replies last (one sendmmsg where queued): a host that has all its
         # replies has this cycle's sensor frames too, whatever the bus (udp_multicast, socketcan)
-        replies = got.any() and not wall
+        replies = n_got > 0 and not wall
         self._send_sensors(flush=not replies)
         if replies:
-            self._send_replies(got)
-
-    def _hold(self, tau: np.ndarray, p: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Wall clock: joints whose motor has not been driven yet stay where they started."""
-        held = self._holding
-        held &= ~(self.armed & self.enabled)  # released by its first command after enter
-        if not held.any():
-            self._holding = None
-            return tau
-        kp, kd, p0 = self._hold_law
-        return np.where(held, kp * (p0 - p) - kd * v, tau)
+            self._send_replies(self._got_step)
 
     def _start_hold(self) -> None:
         if not self.hold_until_enabled:
@@ -358,7 +350,7 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         p0 = self._motor_pos()[0].copy()
         self._hold_law = (np.broadcast_to(np.asarray(kp, float), (N_JOINTS,)).copy(),
                           np.broadcast_to(np.asarray(kd, float), (N_JOINTS,)).copy(), p0)
-        self._holding = ~(self.armed & self.enabled)
+        self._holding = ~(self.armed & self.enabled)  # released by its motor's first command after enter
 
     def _send_replies(self, mask: np.ndarray) -> None:
         drop = self.drop_reply_prob
