@@ -26,6 +26,7 @@ from footfall.hal.types import (ImuSample, JointCommand, JointStates, LoadCellSa
 from .terrain import Terrain
 
 GRAVITY = 9.81
+_G_UP = np.array([0.0, 0.0, GRAVITY])  # added to the base's acceleration (never written)
 
 
 @dataclass
@@ -95,6 +96,7 @@ class PybulletRobot(RobotInterface):
             name_to_idx["link:" + info[12].decode()] = j
         self.jidx = [name_to_idx[n] for n in cfg.joint_names]
         self.foot_links = [name_to_idx["link:" + f] for f in cfg.foot_frames]
+        self._foot_of_link = {link: k for k, link in reversed(list(enumerate(self.foot_links)))}  # first wins
         # the trunk: the base and whatever is welded to it (HyQ's base_link -> trunk)
         self.trunk_links = {-1} | {j for j in range(p.getNumJoints(self.robot, physicsClientId=c))
                                    if p.getJointInfo(self.robot, j, physicsClientId=c)[2] == p.JOINT_FIXED
@@ -203,16 +205,16 @@ class PybulletRobot(RobotInterface):
         """The truth of this instant (pose, velocities, joints, foot forces), kept apart from
         what the sensors report; the specific force is differenced once per physics step."""
         c, r = self.cid, self.robot
-        js = p.getJointStates(r, self.jidx, physicsClientId=c)
-        q = np.array([s[0] for s in js])
-        dq = np.array([s[1] for s in js])
+        js = tuple(zip(*p.getJointStates(r, self.jidx, physicsClientId=c)))  # (positions, velocities, ...)
+        q = np.array(js[0])
+        dq = np.array(js[1])
         pos, quat = p.getBasePositionAndOrientation(r, physicsClientId=c)
         lin, ang = p.getBaseVelocity(r, physicsClientId=c)
         lin = np.asarray(lin)
         if self._acc_t_ns != self.t_ns:  # a new step: difference the velocity once (a second
             # read of the same instant -- the truth published to another process, then the
             # HAL frame -- must not see zero acceleration)
-            self._acc_world = (lin - self._last_lin_vel) / self.opt.dt + np.array([0.0, 0.0, GRAVITY])
+            self._acc_world = (lin - self._last_lin_vel) / self.opt.dt + _G_UP
             self._last_lin_vel = lin
             self._acc_t_ns = self.t_ns
         self._truth = (np.asarray(pos), np.asarray(quat), lin, np.asarray(ang), q, dq, self._foot_forces())
@@ -279,12 +281,14 @@ class PybulletRobot(RobotInterface):
         return self._contact_points
 
     def _foot_forces(self) -> np.ndarray:
-        f = np.zeros(4)
+        """Each foot's normal forces summed in contact order (Python floats: numpy's sums)."""
+        f = [0.0] * len(self.foot_links)
+        foot = self._foot_of_link
         for cp in self._contacts():
-            link = cp[3]
-            if link in self.foot_links:
-                f[self.foot_links.index(link)] += cp[9]
-        return f
+            k = foot.get(cp[3])
+            if k is not None:
+                f[k] += cp[9]
+        return np.array(f)
 
     def ground_truth(self, feet: bool = True) -> RobotState:
         """The simulator's truth now (from the last read's snapshot when nothing moved since)."""

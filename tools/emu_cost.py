@@ -67,9 +67,7 @@ def _under_callgrind(args) -> int:
     print(f"{args.robot} {args.clock}: {total / args.cycles:,.0f} instructions {what}a device cycle "
           f"({total:,} in {args.cycles} cycles; {out})")
     calls = _calls_of(text, TOGGLE)  # each reduce call a cycle's: one more (numba compiling) toggles counting
-    if args.only:
-        print(f"{args.only}: {calls / args.cycles:.2f} calls a cycle")
-    elif calls != args.cycles:
+    if not args.only and calls != args.cycles:
         print(f"warning: {TOGGLE} called {calls} times, not {args.cycles}: the figure is not the cycles' alone "
               f"(numba compiling in a cycle? run again)")
     ann = subprocess.run(["callgrind_annotate", out], capture_output=True, text=True).stdout
@@ -175,6 +173,7 @@ def main() -> int:
             cmd.stamp_ns = k * 1_000_000
             host.write(cmd)
             host.read()
+        peer.measure = False  # (the exit frames of close() are not a cycle)
         s = host.stats()
         print(f"{args.robot} {args.clock}: {counted[0]} device cycles counted after {args.warm}; host: missing "
               f"{s.get('missing')}, late {s.get('late')}, faults {host.fault_reasons[:1]}; devices: "
