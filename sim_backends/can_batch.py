@@ -27,13 +27,20 @@ REJECTS = ((REJ_EXTENDED, "extended"), (REJ_WRONG_LENGTH, "wrong_length"), (REJ_
            (REJ_DEVICE, "device_traffic"))
 
 
+UNKNOWN, DEVICE = -1, -2  # lookup's entries for an id no motor answers to: anyone's, the devices' own
+
+
 @njit(cache=True)
-def take(out, mem, slots0, k0, n, cmd_map, device_id, rows, got, last_wall, now, res_j, res_kind, counts) -> int:
+def take(out, mem, slots0, k0, n, lookup, b, rows, got, last_wall, now, scratch) -> int:
     """Rows ``k0 .. n - 1`` of a receiver's ``out`` (datagrams in ``mem``, slots from ``slots0``)
-    on one bus: ``cmd_map[id]`` the joint commanded by a standard id (-1: none), ``device_id[id]``
-    the devices' own ids. A command's payload goes to ``rows[j]`` (``got[j]``, ``last_wall[j] =
-    now``); returns the number of entries (``res_j``, ``res_kind``): COMMAND (joint), ENTER /
-    EXIT / ZERO (joint), GENERAL_ROW (row index). ``counts`` (N_COUNTS) is added to."""
+    on bus ``b``: ``lookup[b, id]`` the joint commanded by a standard id, else UNKNOWN or DEVICE
+    (the devices' own ids). A command's payload goes to ``rows[j]`` (``got[j]``, ``last_wall[j] =
+    now``); returns the number of entries (``scratch[0]`` their joint or row, ``scratch[1]`` their
+    kind): COMMAND (joint), ENTER / EXIT / ZERO (joint), GENERAL_ROW (row index). ``scratch[2,
+    :N_COUNTS]`` (the counts) is added to. One scratch array and one lookup: each array argument
+    costs a compiled call ~650 instructions."""
+    res_j, res_kind, counts = scratch[0], scratch[1], scratch[2]
+    cmd_map = lookup[b]
     m = 0
     for k in range(k0, n):
         r = out[k]
@@ -54,7 +61,7 @@ def take(out, mem, slots0, k0, n, cmd_map, device_id, rows, got, last_wall, now,
             continue
         j = cmd_map[aid]
         if j < 0:
-            counts[REJ_DEVICE if device_id[aid] else REJ_UNKNOWN_ID] += 1
+            counts[REJ_DEVICE if j == DEVICE else REJ_UNKNOWN_ID] += 1
             continue
         if r[DLC] != 8:
             counts[REJ_WRONG_LENGTH] += 1
@@ -86,17 +93,15 @@ class BatchBuses:
     def __init__(self, cfg, buses, group, device_ids):
         nb = len(buses)
         self.buses, self.group = buses, group
-        self.cmd_map = np.full((nb, 0x800), -1, dtype=np.int64)
-        for j in range(len(cfg.motor_id)):
-            self.cmd_map[int(cfg.bus_of_joint[j]), int(cfg.motor_id[j])] = j
-        self.device_id = np.zeros(0x800, dtype=np.bool_)
+        self.lookup = np.full((nb, 0x800), UNKNOWN, dtype=np.int64)
         for aid in device_ids:
             if 0 <= aid < 0x800:
-                self.device_id[aid] = True
+                self.lookup[:, aid] = DEVICE
+        for j in range(len(cfg.motor_id)):
+            self.lookup[int(cfg.bus_of_joint[j]), int(cfg.motor_id[j])] = j
         self.depth = max(bus.batch_receiver.depth for bus in buses)
-        self.res_j = np.zeros(self.depth, dtype=np.int64)
-        self.res_kind = np.zeros(self.depth, dtype=np.int64)
-        self.counts = np.zeros(N_COUNTS, dtype=np.int64)
+        self.scratch = np.zeros((3, max(self.depth, N_COUNTS)), dtype=np.int64)  # take's entries, counts
+        self.res_j, self.res_kind, self.counts = self.scratch[0], self.scratch[1], self.scratch[2, :N_COUNTS]
         # the frames to queue: replies (row j = joint j) and the sensor nodes' (row k = k-th frame)
         n = len(cfg.motor_id)
         self.bus_of_joint = np.asarray(cfg.bus_of_joint, dtype=np.int64)
@@ -124,8 +129,8 @@ class BatchFrames:
         c = bb.counts
         c[:] = 0
         now = time.monotonic()
-        m = take(rx.out, rx.mem, rx.slots0, k0, n, bb.cmd_map[b], bb.device_id, self._rows, self.got,
-                 self.last_cmd_wall, now, bb.res_j, bb.res_kind, c)
+        m = take(rx.out, rx.mem, rx.slots0, k0, n, bb.lookup, b, self._rows, self.got, self.last_cmd_wall, now,
+                 bb.scratch)
         cl = c.tolist()
         n_cmd = cl[N_COMMANDS]
         if n_cmd != n - k0:  # anything but commands: counted here
@@ -218,6 +223,6 @@ class BatchFrames:
 def warm_up() -> None:
     """Compile (or load) :func:`take` now, not when the first frame comes."""
     out = np.zeros((2, 9), dtype=np.int64)
-    take(out, np.zeros(SLOT, dtype=np.uint8), 0, 0, 0, np.full(0x800, -1, dtype=np.int64),
-         np.zeros(0x800, dtype=np.bool_), np.zeros((1, 8), dtype=np.uint8), np.zeros(1, dtype=np.bool_),
-         np.zeros(1), 0.0, np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros(N_COUNTS, dtype=np.int64))
+    take(out, np.zeros(SLOT, dtype=np.uint8), 0, 0, 0, np.full((1, 0x800), UNKNOWN, dtype=np.int64), 0,
+         np.zeros((1, 8), dtype=np.uint8), np.zeros(1, dtype=np.bool_), np.zeros(1), 0.0,
+         np.zeros((3, N_COUNTS), dtype=np.int64))

@@ -80,18 +80,29 @@ def limits_and_heat(tau, t_max, kt_out, i_max, resistance, temperature, ambient,
             error[j] = 1
 
 
+# device_cycle's arrays: each array argument of a compiled call costs ~650 instructions (a
+# small-array kernel's whole work), so the per-motor registers travel as rows of three arrays
+FLAG_ROWS = ("got", "_got_step", "armed", "enabled", "tripped", "timed_out")  # bool
+STATE_ROWS = ("last_cmd_t", "last_cmd_wall", "zero", "temperature", "current", "tau_motor", "_tau", "_p", "_v")
+CONST_ROWS = ("direction", "offset", "t_max", "kt_out", "i_max", "resistance")
+
+
 @njit(cache=True)
-def device_cycle(rows, got_in, got, lo, full, span, cmd, t_dev, last_cmd_t, armed, enabled, q, dq, direction,
-                 offset, zero, p, v, t_ref, last_ref, timeout_s, tripped, timed_out, timeout_kd, error, tau,
-                 held, hold_kp, hold_kd, hold_p0, t_max, kt_out, i_max, resistance, temperature, ambient, r_th,
-                 c_th, dt, temp_limit, current, tau_motor, kp_out, kd_out, tau_ff, out) -> None:
+def device_cycle(rows, flags, lo, full, span, cmd, st, const, error, q, dq, hold, held, jc, t_dev, t_ref,
+                 wall_watchdog, timeout_s, timeout_kd, ambient, r_th, c_th, dt, temp_limit, out) -> None:
     """One device cycle's arithmetic, in the order the emulator's numpy form had it: the commands
-    that came (``got_in``, moved to ``got`` and cleared) decoded, their motors' command time set
-    (``last_cmd_t = t_dev``) and armed where enabled; the motor positions ``p, v`` from the joints
-    ``q, dq``; the law (watchdog against ``t_ref - last_ref``); the held joints (``held``, cleared
-    once their motor is armed and enabled: PD ``hold_kp, hold_kd`` to ``hold_p0``; ``held`` of length
-    0: none); limits and heat; the physics' command (``kp_out = kd_out = 0``, ``tau_ff = direction
-    tau_motor``). ``out``: [commands taken, watchdog trips, joints still held]."""
+    that came (flags ``got``, moved to ``_got_step`` and cleared) decoded into ``cmd``, their motors'
+    command time set (``last_cmd_t = t_dev``) and armed where enabled; the motor positions ``_p,
+    _v`` from the joints ``q, dq``; the law (watchdog: ``t_ref`` against ``last_cmd_wall`` where
+    ``wall_watchdog``, else ``last_cmd_t``); the held joints (``held``, cleared once their motor is
+    armed and enabled: PD ``hold[0], hold[1]`` to ``hold[2]``; ``held`` of length 0: none); limits
+    and heat; the physics' command ``jc`` (JointCommand rows q_des, dq_des, kp, kd, tau_ff: kp = kd
+    = 0, tau_ff = direction tau_motor). Rows: FLAG_ROWS, STATE_ROWS, CONST_ROWS. ``out``:
+    [commands taken, watchdog trips, joints still held]."""
+    got_in, got, armed, enabled, tripped, timed_out = flags[0], flags[1], flags[2], flags[3], flags[4], flags[5]
+    last_cmd_t, last_wall, zero, temperature = st[0], st[1], st[2], st[3]
+    current, tau_motor, tau, p, v = st[4], st[5], st[6], st[7], st[8]
+    direction, offset, t_max, kt_out, i_max, resistance = const[0], const[1], const[2], const[3], const[4], const[5]
     n = q.shape[0]
     n_got = 0
     for j in range(n):
@@ -109,6 +120,7 @@ def device_cycle(rows, got_in, got, lo, full, span, cmd, t_dev, last_cmd_t, arme
     for j in range(n):
         p[j] = direction[j] * (q[j] - offset[j]) - zero[j]
         v[j] = direction[j] * dq[j]
+    last_ref = last_wall if wall_watchdog else last_cmd_t
     out[1] = law(cmd, p, v, t_ref, last_ref, timeout_s, armed, tripped, timed_out, timeout_kd, enabled, error, tau)
     n_held = 0
     if held.shape[0]:
@@ -120,15 +132,15 @@ def device_cycle(rows, got_in, got, lo, full, span, cmd, t_dev, last_cmd_t, arme
         if n_held:
             for j in range(n):
                 if held[j]:
-                    tau[j] = hold_kp[j] * (hold_p0[j] - p[j]) - hold_kd[j] * v[j]
+                    tau[j] = hold[0, j] * (hold[2, j] - p[j]) - hold[1, j] * v[j]
     out[0] = n_got
     out[2] = n_held
     limits_and_heat(tau, t_max, kt_out, i_max, resistance, temperature, ambient, r_th, c_th, dt, temp_limit, error,
                     current, tau_motor)
     for j in range(n):
-        kp_out[j] = 0.0
-        kd_out[j] = 0.0
-        tau_ff[j] = direction[j] * tau_motor[j]
+        jc[2, j] = 0.0
+        jc[3, j] = 0.0
+        jc[4, j] = direction[j] * tau_motor[j]
 
 
 def warm_up(ranges) -> None:
@@ -140,11 +152,9 @@ def warm_up(ranges) -> None:
     law(np.zeros((5, n)), z, z, 0.0, z.copy(), 0.05, b.copy(), b.copy(), b.copy(), 1.0, b.copy(), e, z.copy())
     limits_and_heat(z.copy(), z + 1.0, z + 1.0, z + 1.0, z, z + 25.0, 25.0, 1.5, 150.0, 1e-3, 100.0, e.copy(),
                     z.copy(), z.copy())
-    f = [np.zeros(n) for _ in range(20)]
-    bl = [np.zeros(n, dtype=np.bool_) for _ in range(7)]
-    for held in (bl[6], np.zeros(0, dtype=np.bool_)):
-        device_cycle(np.zeros((n, 8), dtype=np.uint8), bl[0], bl[1], ranges._lo5, ranges._full5, ranges._span5,
-                     np.zeros((5, n)), 0.0, f[0], bl[2], bl[3], f[1], f[2], f[3] + 1.0, f[4], f[5], f[6], f[7], 0.0,
-                     f[8], 0.05, bl[4], bl[5], 1.0, e.copy(), f[9], held, f[10], f[11], f[12], f[13] + 1.0,
-                     f[14] + 1.0, f[15] + 1.0, f[16], f[17] + 25.0, 25.0, 1.5, 150.0, 1e-3, 100.0, f[18], f[19],
-                     np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(3, dtype=np.int64))
+    const = np.ones((len(CONST_ROWS), n))
+    for held in (np.zeros(n, dtype=np.bool_), np.zeros(0, dtype=np.bool_)):
+        device_cycle(np.zeros((n, 8), dtype=np.uint8), np.zeros((len(FLAG_ROWS), n), dtype=np.bool_), ranges._lo5,
+                     ranges._full5, ranges._span5, np.zeros((5, n)), np.zeros((len(STATE_ROWS), n)), const, e.copy(),
+                     z.copy(), z.copy(), np.zeros((3, n)), held, np.zeros((5, n)), 0.0, 0.0, True, 0.05, 1.0, 25.0,
+                     1.5, 150.0, 1e-3, 100.0, np.zeros(3, dtype=np.int64))

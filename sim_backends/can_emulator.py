@@ -111,9 +111,11 @@ class Emulator(RunLoops, can_batch.BatchFrames):
             self.kt_out = np.full(n, 1.0)
             self.i_max = np.full(n, np.inf)
             self.resistance = np.zeros(n)
-        self.r_th, self.c_th, self.ambient, self.temp_limit = thermal_resistance, thermal_capacity, ambient_c, temp_limit_c
-        self.timeout_kd = cfg.damping_kd if timeout_kd is None else timeout_kd
-        self.cmd_timeout_s = cmd_timeout_s
+        # floats: the compiled cycle is compiled (or loaded) for floats once, at start
+        self.r_th, self.c_th = float(thermal_resistance), float(thermal_capacity)
+        self.ambient, self.temp_limit = float(ambient_c), float(temp_limit_c)
+        self.timeout_kd = float(cfg.damping_kd if timeout_kd is None else timeout_kd)
+        self.cmd_timeout_s = float(cmd_timeout_s)
         self.gather_timeout_s = gather_timeout_s
         self.clock = resolve_clock(clock, free_run, "wall")
         self.free_run = self.clock == "wall"  # the older name
@@ -149,7 +151,7 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         self._p, self._v = np.zeros(n), np.zeros(n)  # the motor positions the law saw
         self._out = np.zeros(3, dtype=np.int64)  # device_cycle's counts
         self._no_hold = np.zeros(0, dtype=bool)
-        self._hold_law = (np.zeros(n), np.zeros(n), np.zeros(n))  # wall clock: gains, positions of the hold
+        self._hold_law = np.zeros((3, n))  # wall clock: the hold's kp, kd, positions
         self.timed_out = np.zeros(n, dtype=bool)
         self.got = np.zeros(n, dtype=bool)  # a command came since the last cycle
         self._got_step = np.zeros(n, dtype=bool)  # ... the ones the running cycle acts on
@@ -159,7 +161,16 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         self._raw = None  # the 12 replies' payloads for the current state (None: pack anew)
         # wall clock with a bus thread: its lock (commands, state, buses) and its wake-up
         self.bus_thread, self._lock, self._wake = bus_thread, None, None
-        self._cmd = JointCommand()
+        # the per-motor registers as rows of one array each (law.FLAG_ROWS, STATE_ROWS, CONST_ROWS), the
+        # attributes views of them: one argument each for the compiled cycle
+        self._flags = np.array([getattr(self, k) for k in law.FLAG_ROWS], dtype=bool)
+        self._st = np.array([getattr(self, k) for k in law.STATE_ROWS], dtype=float)
+        self._const = np.array([getattr(self, k) for k in law.CONST_ROWS], dtype=float)
+        for arr, names in ((self._flags, law.FLAG_ROWS), (self._st, law.STATE_ROWS), (self._const, law.CONST_ROWS)):
+            for k, row in zip(names, arr):
+                setattr(self, k, row)
+        self._jc = np.zeros((5, n))  # the physics' command: q_des, dq_des, kp, kd, tau_ff
+        self._cmd = JointCommand(*self._jc)
         self.time = 0.0  # device (= physics) time [s]
         # the world behind the devices: without the HAL edge's checks (it must never latch; the
         # host checks what the devices report); any other physics object through its read/write
@@ -285,25 +296,18 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         (lock-step) the replies of the commanded motors. ``wall``: a tick of the wall clock
         (replies go on their own; held joints stay held)."""
         lock = self._lock  # the wall clock's bus thread (None: this thread does the bus I/O)
-        if self._wall_clock:  # the watchdog's clock
-            t_ref, last = time.monotonic(), self.last_cmd_wall
-        else:
-            t_ref, last = self.time, self.last_cmd_t
+        t_ref = time.monotonic() if self._wall_clock else self.time  # the watchdog's clock
         held = self._holding if wall and self._holding is not None else self._no_hold
-        hold_kp, hold_kd, hold_p0 = self._hold_law
         joints = self.frame.joints
-        cmd, out = self._cmd, self._out
+        cmd, out, rg = self._cmd, self._out, self.ranges
         dt = self.cfg.period_s
         if lock is not None:
             lock.acquire()
         try:  # the commands of this cycle: frames taken during it count for the next
-            law.device_cycle(self._rows, self.got, self._got_step, self.ranges._lo5, self.ranges._full5,
-                             self.ranges._span5, self._cmd5, self.time, self.last_cmd_t, self.armed, self.enabled,
-                             joints.q, joints.dq, self.direction, self.offset, self.zero, self._p, self._v, t_ref,
-                             last, self.cmd_timeout_s, self.tripped, self.timed_out, self.timeout_kd, self.error,
-                             self._tau, held, hold_kp, hold_kd, hold_p0, self.t_max, self.kt_out, self.i_max,
-                             self.resistance, self.temperature, self.ambient, self.r_th, self.c_th, dt,
-                             self.temp_limit, self.current, self.tau_motor, cmd.kp, cmd.kd, cmd.tau_ff, out)
+            law.device_cycle(self._rows, self._flags, rg._lo5, rg._full5, rg._span5, self._cmd5, self._st, self._const,
+                             self.error, joints.q, joints.dq, self._hold_law, held, self._jc, self.time, t_ref,
+                             self._wall_clock, self.cmd_timeout_s, self.timeout_kd, self.ambient, self.r_th, self.c_th,
+                             dt, self.temp_limit, out)
             self._first_cmd_wall = None
         finally:
             if lock is not None:
@@ -348,8 +352,8 @@ class Emulator(RunLoops, can_batch.BatchFrames):
             kp = rc.kp if kp is None else kp
             kd = rc.kd if kd is None else kd
         p0 = self._motor_pos()[0].copy()
-        self._hold_law = (np.broadcast_to(np.asarray(kp, float), (N_JOINTS,)).copy(),
-                          np.broadcast_to(np.asarray(kd, float), (N_JOINTS,)).copy(), p0)
+        self._hold_law = np.array([np.broadcast_to(np.asarray(kp, float), (N_JOINTS,)),
+                                   np.broadcast_to(np.asarray(kd, float), (N_JOINTS,)), p0])
         self._holding = ~(self.armed & self.enabled)  # released by its motor's first command after enter
 
     def _send_replies(self, mask: np.ndarray) -> None:
