@@ -17,16 +17,48 @@ from pathlib import Path
 
 import numpy as np
 import pybullet as p
+from numba import njit
 
 from footfall.hal.interface import JointLimits, RobotInterface
 from footfall.hal.spatial import quat_to_matrix
-from footfall.hal.types import (ImuSample, JointCommand, JointStates, LoadCellSample, RobotState,
+from footfall.hal.types import (CommandMode, ImuSample, JointCommand, JointStates, LoadCellSample, RobotState,
                                 SensorFrame, hybrid_torque)
 
 from .terrain import Terrain
 
 GRAVITY = 9.81
 _G_UP = np.array([0.0, 0.0, GRAVITY])  # added to the base's acceleration (never written)
+
+
+_A = "float64[::1]"
+
+
+@njit(f"void({_A}, {_A}, {_A}, {_A}, {_A}, {_A}, {_A}, {_A}, {_A})", cache=True)
+def _normal_torque(tau_ff, kp, q_des, q, kd, dq_des, dq, tau_max, out):
+    """``hybrid_torque`` of a NORMAL command into ``out``, bit for bit: the same operations in
+    numpy's order, ``np.minimum`` / ``np.maximum``'s rules (a NaN stays, ties keep the torque)."""
+    for j in range(out.shape[0]):
+        t = tau_ff[j] + kp[j] * (q_des[j] - q[j]) + kd[j] * (dq_des[j] - dq[j])
+        m = tau_max[j]
+        if not (t <= m or t != t):
+            t = m
+        m = -m
+        if not (t >= m or t != t):
+            t = m
+        out[j] = t
+
+
+def drive_torque(cmd: JointCommand, q: np.ndarray, dq: np.ndarray, tau_max: np.ndarray) -> np.ndarray:
+    """``hal.types.hybrid_torque(cmd, q, dq, tau_max)``: a NORMAL command of float64 arrays in one
+    compiled call (eight numpy calls less), anything else through ``hybrid_torque`` itself."""
+    if cmd.mode == CommandMode.NORMAL:
+        out = np.empty(q.shape[0])
+        try:
+            _normal_torque(cmd.tau_ff, cmd.kp, cmd.q_des, q, cmd.kd, cmd.dq_des, dq, tau_max, out)
+            return out
+        except TypeError:  # not all float64 and contiguous: numpy's way
+            pass
+    return hybrid_torque(cmd, q, dq, tau_max)
 
 
 @dataclass
@@ -244,7 +276,7 @@ class PybulletRobot(RobotInterface):
         if self._truth is None:  # lock-step: the state of the last read is the state now
             self._snapshot()
         q, dq = self._truth[4], self._truth[5]
-        self._tau = hybrid_torque(cmd, q, dq, self.limits.tau_max)
+        self._tau = drive_torque(cmd, q, dq, self.limits.tau_max)
         p.setJointMotorControlArray(r, self.jidx, p.TORQUE_CONTROL, forces=self._tau.tolist(),
                                     physicsClientId=c)
         p.stepSimulation(physicsClientId=c)

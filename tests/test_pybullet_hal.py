@@ -90,3 +90,30 @@ def test_the_accelerometer_sees_the_motion_when_the_truth_is_read_first(hyq):
     finally:
         a.close()
         b.close()
+
+
+def test_drive_torque_is_hybrid_torque_bit_for_bit():
+    """The backend's compiled drive law (a NORMAL command in one call) against hal.types.hybrid_torque,
+    byte for byte, NaN, infinite limits and signed zeros included; other modes and other dtypes go
+    through hybrid_torque itself."""
+    from footfall.hal.types import CommandMode, JointCommand, hybrid_torque
+    from footfall.sim_backends.pybullet_backend import drive_torque
+    rng = np.random.default_rng(7)
+    for k in range(3000):
+        c = JointCommand(*(rng.standard_normal((5, 12)) * rng.choice([1e-3, 1.0, 100.0, 1e6], size=(5, 12))))
+        q, dq = 3.0 * rng.standard_normal(12), 30.0 * rng.standard_normal(12)
+        tau_max = 50.0 * np.abs(rng.standard_normal(12))
+        if k % 7 == 0:
+            q[k % 12] = np.nan
+        if k % 11 == 0:
+            c.kp[:] = 0.0
+            c.kd[:] = 0.0
+            c.tau_ff[k % 12] = -0.0
+        if k % 13 == 0:
+            tau_max[3] = np.inf
+        if k % 17 == 0:
+            c.mode = CommandMode.DAMPING if k % 2 else CommandMode.OFF
+        assert drive_torque(c, q, dq, tau_max).tobytes() == hybrid_torque(c, q, dq, tau_max).tobytes(), k
+    c = JointCommand(q_des=np.zeros(12, dtype=np.float32))  # not float64: numpy's way, same result
+    assert np.array_equal(drive_torque(c, np.ones(12), np.ones(12), np.full(12, 5.0)),
+                          hybrid_torque(c, np.ones(12), np.ones(12), np.full(12, 5.0)))
