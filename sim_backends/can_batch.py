@@ -110,7 +110,6 @@ class BatchBuses:
         self.reply_buf = memoryview(self.reply_rows).cast("B")
         self.sel = np.zeros(max(4 * n, 64), dtype=np.int64)
         self.sens_data = np.zeros((16, 8), dtype=np.uint8)
-        self.sens_sel = np.arange(16, dtype=np.int64)
         warm_up()
 
 
@@ -214,8 +213,11 @@ class BatchFrames:
         """The sensor nodes' frames of a cycle packed and queued in compiled calls; sent now
         (``flush``, one ``sendmmsg``) or with the replies that follow."""
         bb, nodes = self._batch, self.nodes
-        n = nodes.pack(self.frame, bb.sens_data)
-        bb.group.queue(bb.sens_sel, n, nodes.bus, nodes.aid, bb.sens_data, nodes.lens)
+        n = len(nodes.lens)
+        done = nodes.pack_queue(self.frame, bb.sens_data, bb.group)
+        if done < n:  # a bus's slots were full: those sent, the rest queued (as SendGroup.queue does)
+            bb.group.flush()
+            bb.group.queue(nodes.sel[done:], n - done, nodes.bus, nodes.aid, bb.sens_data, nodes.lens)
         if flush:
             bb.group.flush()
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from footfall.hal.can.mit_kernel import pack_replies
+
 
 @njit(cache=True)
 def decode_commands(rows, got, lo, full, span, cmd) -> None:
@@ -143,6 +145,24 @@ def device_cycle(rows, flags, lo, full, span, cmd, st, const, error, q, dq, hold
         jc[4, j] = direction[j] * tau_motor[j]
 
 
+@njit(cache=True)
+def reply_rows(q, dq, st, const, flags, error, err_watchdog, ids, lo, hi, full, span, temp_offset, rows) -> int:
+    """Every motor's reply payload for the joints' state ``q, dq`` into ``rows`` (n, 8): the motor
+    positions as the law sees them, the winding's torque and temperature, the error byte (a tripped
+    watchdog as ``err_watchdog`` where no other error). ``mit_kernel.pack_replies``' result: -1,
+    or where a non-finite value is (nothing packed then)."""
+    n = q.shape[0]
+    direction, offset, zero = const[0], const[1], st[2]
+    p, v, err = np.empty(n), np.empty(n), np.empty(n, dtype=np.int64)
+    tripped = flags[4]
+    for j in range(n):
+        p[j] = direction[j] * (q[j] - offset[j]) - zero[j]
+        v[j] = direction[j] * dq[j]
+        e = error[j]
+        err[j] = err_watchdog if tripped[j] and e == 0 else e
+    return pack_replies(ids, p, v, st[5], st[3], err, lo, hi, full, span, temp_offset, rows)
+
+
 def warm_up(ranges) -> None:
     """Compile (or load from the cache) the three kernels on scratch arrays of the real types."""
     n = ranges.n
@@ -153,6 +173,9 @@ def warm_up(ranges) -> None:
     limits_and_heat(z.copy(), z + 1.0, z + 1.0, z + 1.0, z, z + 25.0, 25.0, 1.5, 150.0, 1e-3, 100.0, e.copy(),
                     z.copy(), z.copy())
     const = np.ones((len(CONST_ROWS), n))
+    reply_rows(z, z, np.zeros((len(STATE_ROWS), n)), const, np.zeros((len(FLAG_ROWS), n), dtype=np.bool_), e, 8,
+               np.zeros(n, dtype=np.int64), ranges._rlo, ranges._rhi, ranges._rfull, ranges._rspan, 0.0,
+               np.zeros((n, 8), dtype=np.uint8))
     for held in (np.zeros(n, dtype=np.bool_), np.zeros(0, dtype=np.bool_)):
         device_cycle(np.zeros((n, 8), dtype=np.uint8), np.zeros((len(FLAG_ROWS), n), dtype=np.bool_), ranges._lo5,
                      ranges._full5, ranges._span5, np.zeros((5, n)), np.zeros((len(STATE_ROWS), n)), const, e.copy(),

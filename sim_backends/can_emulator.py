@@ -158,6 +158,8 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         self._rows = np.zeros((n, 8), dtype=np.uint8)
         self._rowbuf = memoryview(self._rows).cast("B")
         self._reply_now: list = []
+        self._reply_rows = np.zeros((n, 8), dtype=np.uint8)  # the replies' payloads (row j: joint j's)
+        self._reply_mv = memoryview(self._reply_rows).cast("B")
         self._raw = None  # the 12 replies' payloads for the current state (None: pack anew)
         # wall clock with a bus thread: its lock (commands, state, buses) and its wake-up
         self.bus_thread, self._lock, self._wake = bus_thread, None, None
@@ -366,11 +368,7 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         last cycle; entry k is lost where ``rnd[k] < drop_reply_prob``."""
         raw = self._raw
         if raw is None:  # the replies' payloads change only with the state: packed once per change
-            p, v = self._motor_pos()
-            err = self.error
-            if self.tripped.any():  # a tripped watchdog shows in the error byte (cubemars replies)
-                err = np.where(self.tripped & (err == 0), ERR_WATCHDOG, err)
-            raw = self._raw = self.ranges.pack_replies(self.ids, p, v, self.tau_motor, self.temperature, err)
+            raw = self._raw = self._pack_replies()
         drop = self.drop_reply_prob
         if self._batch is not None:
             self._emit_batch(joints, raw, rnd, drop)
@@ -387,6 +385,16 @@ class Emulator(RunLoops, can_batch.BatchFrames):
             self.replies += 1
         self._flush()
         self.last_reply_wall = time.monotonic()
+
+    def _pack_replies(self):
+        """Every motor's reply payload for the current state, in one compiled call (a tripped watchdog
+        shows in the error byte: cubemars replies); the 8-byte rows as a memoryview."""
+        rg, j = self.ranges, self.frame.joints
+        if law.reply_rows(j.q, j.dq, self._st, self._const, self._flags, self.error, ERR_WATCHDOG, self.ids, rg._rlo,
+                          rg._rhi, rg._rfull, rg._rspan, float(mit.TEMP_OFFSET), self._reply_rows) >= 0:
+            p, v = self._motor_pos()  # a non-finite value: the packer's own error says which
+            self.ranges.pack_replies(self.ids, p, v, self.tau_motor, self.temperature, self.error)
+        return self._reply_mv
 
     def _flush(self) -> None:
         for flush in self._flushes:

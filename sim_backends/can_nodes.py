@@ -5,6 +5,8 @@ import numpy as np
 from numba import njit
 
 from footfall.hal.can import nodes
+from footfall.hal.can.udp_pack import queue_frames
+from footfall.hal.can.udp_wire import SLOT
 from footfall.hal.can.buses import frame
 from footfall.hal.can.config import CanConfig
 from footfall.hal.types import N_LEGS, SensorFrame
@@ -29,9 +31,12 @@ class SensorNodes:
         self._sched = np.array([nodes.IMU_KINDS[k] for k in cfg.imu_schedule], dtype=np.int64)
         by_kind = {nodes.IMU_KINDS[k]: aid for k, aid in cfg.imu_ids().items()}
         self._imu_aid = np.array([by_kind.get(k, -1) for k in range(3)], dtype=np.int64)
-        self.bus = np.array([cfg.imu_bus] + [int(b) for b in cfg.loadcell_bus], dtype=np.int64)
-        self.aid = np.array([0] + [cfg.loadcell_id(leg) for leg in range(N_LEGS)], dtype=np.int64)
-        self.lens = np.array([nodes.IMU_DLC] + [nodes.LOADCELL_DLC] * N_LEGS, dtype=np.int64)
+        # rows of one table (one argument for the compiled pack_queue)
+        self._table = np.array([[cfg.imu_bus] + [int(b) for b in cfg.loadcell_bus],
+                                [0] + [cfg.loadcell_id(leg) for leg in range(N_LEGS)],
+                                [nodes.IMU_DLC] + [nodes.LOADCELL_DLC] * N_LEGS], dtype=np.int64)
+        self.bus, self.aid, self.lens = self._table
+        self.sel = np.arange(1 + N_LEGS, dtype=np.int64)
         self._state = np.zeros(2, dtype=np.int64)  # the schedule's index, the rolling counter
         self._sums = np.zeros((2, 3))  # gyro, accel sums since their last frames
         self._ns = np.zeros(2, dtype=np.int64)
@@ -43,6 +48,11 @@ class SensorNodes:
         z3 = np.zeros(3)
         _pack_cycle(self._state.copy(), self._sched, self._imu_aid, self._sums.copy(), self._ns.copy(),
                     np.array([0.0, 0.0, 0.0, 1.0]), z3, z3, np.zeros(N_LEGS), np.zeros((1 + N_LEGS, 8), np.uint8))
+        nb = 1  # a send group's buffers, full: nothing is queued
+        _pack_queue(self._state.copy(), self._sched, self._imu_aid, self._sums.copy(), self._ns.copy(),
+                    np.array([0.0, 0.0, 0.0, 1.0]), z3, z3, np.zeros(N_LEGS), np.zeros((16, 8), np.uint8),
+                    self._table.copy(), self.sel, np.zeros((nb, 1, SLOT), np.uint8), np.zeros((nb, 1, 2), np.uint64),
+                    np.ones(nb, np.int64), np.zeros((nb, 256), np.uint8), np.zeros(nb, np.int64))
 
     def pack(self, f: SensorFrame, data: np.ndarray) -> int:
         """One cycle's frames from the sensor frame ``f`` in one compiled call (hal/can/nodes.py's
@@ -54,6 +64,14 @@ class SensorNodes:
                                   imu.orientation, imu.angular_velocity, imu.linear_acceleration,
                                   f.load_cells.values, data)
         return len(self.lens)
+
+    def pack_queue(self, f: SensorFrame, data: np.ndarray, group) -> int:
+        """:meth:`pack` and ``group.queue`` of every frame (a :class:`footfall.hal.can.udp_pack.SendGroup`)
+        in one compiled call; returns how many were queued (fewer: a bus's slots were full)."""
+        imu = f.imu
+        return _pack_queue(self._state, self._sched, self._imu_aid, self._sums, self._ns, imu.orientation,
+                           imu.angular_velocity, imu.linear_acceleration, f.load_cells.values, data, self._table,
+                           self.sel, group.slots, group.iov, group.queued, group.chan, group.chan_n)
 
     def send(self, f: SensorFrame, send) -> None:
         """One cycle's frames from the sensor frame ``f``; ``send[b](msg)`` puts a frame on bus b."""
@@ -124,3 +142,11 @@ def _pack_cycle(state, sched, imu_aid, sums, ns, quat, gyro, accel, loads, data)
         r[2] = np.uint8(c)
         r[3] = np.uint8(status)
     return imu_aid[kind]
+
+
+@njit(cache=True)
+def _pack_queue(state, sched, imu_aid, sums, ns, quat, gyro, accel, loads, data, table, sel, slots, iov, queued,
+                chan, chan_n) -> int:
+    """:func:`_pack_cycle` then ``udp_pack.queue_frames`` of its frames (``table``: bus, id, length rows)."""
+    table[1, 0] = _pack_cycle(state, sched, imu_aid, sums, ns, quat, gyro, accel, loads, data)
+    return queue_frames(slots, iov, queued, sel, sel.shape[0], table[0], table[1], data, table[2], chan, chan_n)
