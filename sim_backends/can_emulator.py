@@ -59,6 +59,7 @@ from footfall.sim_backends.emulator_process import (DEFAULT_MAX_CATCHUP, DEFAULT
 from footfall.sim_backends.emulator_process import emulate_main as _shell_main
 
 __all__ = ["Emulator", "IntegratorPhysics", "build_devices", "emulate_main", "spawn_emulator"]
+_NO_HOLD = np.zeros(0, dtype=bool)  # device_cycle's held joints where none are held
 
 
 class Emulator(RunLoops, can_batch.BatchFrames):
@@ -149,17 +150,15 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         self.tau_motor = np.zeros(n)
         self._tau = np.zeros(n)  # the law's torque before the limits
         self._p, self._v = np.zeros(n), np.zeros(n)  # the motor positions the law saw
-        self._out = np.zeros(3, dtype=np.int64)  # device_cycle's counts
-        self._no_hold = np.zeros(0, dtype=bool)
-        self._hold_law = np.zeros((3, n))  # wall clock: the hold's kp, kd, positions
+        self._out, self._hold_law = np.zeros(3, dtype=np.int64), np.zeros((3, n))  # device_cycle's counts; the hold
         self.timed_out = np.zeros(n, dtype=bool)
         self.got = np.zeros(n, dtype=bool)  # a command came since the last cycle
         self._got_step = np.zeros(n, dtype=bool)  # ... the ones the running cycle acts on
         self._rows = np.zeros((n, 8), dtype=np.uint8)
         self._rowbuf = memoryview(self._rows).cast("B")
         self._reply_now: list = []
-        self._reply_rows = np.zeros((n, 8), dtype=np.uint8)  # the replies' payloads (row j: joint j's)
-        self._reply_mv = memoryview(self._reply_rows).cast("B")
+        self._reply_rows = np.zeros((n, 8), dtype=np.uint8)  # the replies' payloads (row j: joint j's) ...
+        self._reply_mv = memoryview(self._reply_rows).cast("B")  # ... as _raw holds them
         self._raw = None  # the 12 replies' payloads for the current state (None: pack anew)
         # wall clock with a bus thread: its lock (commands, state, buses) and its wake-up
         self.bus_thread, self._lock, self._wake = bus_thread, None, None
@@ -169,8 +168,7 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         self._st = np.array([getattr(self, k) for k in law.STATE_ROWS], dtype=float)
         self._const = np.array([getattr(self, k) for k in law.CONST_ROWS], dtype=float)
         for arr, names in ((self._flags, law.FLAG_ROWS), (self._st, law.STATE_ROWS), (self._const, law.CONST_ROWS)):
-            for k, row in zip(names, arr):
-                setattr(self, k, row)
+            self.__dict__.update(zip(names, arr))
         self._jc = np.zeros((5, n))  # the physics' command: q_des, dq_des, kp, kd, tau_ff
         self._cmd = JointCommand(*self._jc)
         self.time = 0.0  # device (= physics) time [s]
@@ -183,11 +181,8 @@ class Emulator(RunLoops, can_batch.BatchFrames):
                                   is_extended_id=False) for j in range(n)]
         self.nodes = SensorNodes(cfg)
         law.warm_up(self.ranges)  # compiled (or loaded) now: nothing is compiled once commands come
-        self.steps = 0
-        self.commands = 0
-        self.specials = 0
-        self.replies = 0
-        self.dropped_replies = 0
+        self.steps = self.commands = self.specials = 0  # counters (stats())
+        self.replies = self.dropped_replies = 0
         self.stale_replies = 0  # wall clock: replies dropped, more than a period overdue or superseded
         self.partial_steps = 0
         self.free_steps = 0
@@ -299,7 +294,7 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         (replies go on their own; held joints stay held)."""
         lock = self._lock  # the wall clock's bus thread (None: this thread does the bus I/O)
         t_ref = time.monotonic() if self._wall_clock else self.time  # the watchdog's clock
-        held = self._holding if wall and self._holding is not None else self._no_hold
+        held = self._holding if wall and self._holding is not None else _NO_HOLD
         joints = self.frame.joints
         cmd, out, rg = self._cmd, self._out, self.ranges
         dt = self.cfg.period_s
