@@ -27,13 +27,20 @@ REJECTS = ((REJ_EXTENDED, "extended"), (REJ_WRONG_LENGTH, "wrong_length"), (REJ_
            (REJ_DEVICE, "device_traffic"))
 
 
+UNKNOWN, DEVICE = -1, -2  # lookup's entries for an id no motor answers to: anyone's, the devices' own
+
+
 @njit(cache=True)
-def take(out, mem, slots0, k0, n, cmd_map, device_id, rows, got, last_wall, now, res_j, res_kind, counts) -> int:
+def take(out, mem, slots0, k0, n, lookup, b, rows, got, last_wall, now, scratch) -> int:
     """Rows ``k0 .. n - 1`` of a receiver's ``out`` (datagrams in ``mem``, slots from ``slots0``)
-    on one bus: ``cmd_map[id]`` the joint commanded by a standard id (-1: none), ``device_id[id]``
-    the devices' own ids. A command's payload goes to ``rows[j]`` (``got[j]``, ``last_wall[j] =
-    now``); returns the number of entries (``res_j``, ``res_kind``): COMMAND (joint), ENTER /
-    EXIT / ZERO (joint), GENERAL_ROW (row index). ``counts`` (N_COUNTS) is added to."""
+    on bus ``b``: ``lookup[b, id]`` the joint commanded by a standard id, else UNKNOWN or DEVICE
+    (the devices' own ids). A command's payload goes to ``rows[j]`` (``got[j]``, ``last_wall[j] =
+    now``); returns the number of entries (``scratch[0]`` their joint or row, ``scratch[1]`` their
+    kind): COMMAND (joint), ENTER / EXIT / ZERO (joint), GENERAL_ROW (row index). ``scratch[2,
+    :N_COUNTS]`` (the counts) is added to. One scratch array and one lookup: each array argument
+    costs a compiled call ~650 instructions."""
+    res_j, res_kind, counts = scratch[0], scratch[1], scratch[2]
+    cmd_map = lookup[b]
     m = 0
     for k in range(k0, n):
         r = out[k]
@@ -54,7 +61,7 @@ def take(out, mem, slots0, k0, n, cmd_map, device_id, rows, got, last_wall, now,
             continue
         j = cmd_map[aid]
         if j < 0:
-            counts[REJ_DEVICE if device_id[aid] else REJ_UNKNOWN_ID] += 1
+            counts[REJ_DEVICE if j == DEVICE else REJ_UNKNOWN_ID] += 1
             continue
         if r[DLC] != 8:
             counts[REJ_WRONG_LENGTH] += 1
@@ -86,17 +93,15 @@ class BatchBuses:
     def __init__(self, cfg, buses, group, device_ids):
         nb = len(buses)
         self.buses, self.group = buses, group
-        self.cmd_map = np.full((nb, 0x800), -1, dtype=np.int64)
-        for j in range(len(cfg.motor_id)):
-            self.cmd_map[int(cfg.bus_of_joint[j]), int(cfg.motor_id[j])] = j
-        self.device_id = np.zeros(0x800, dtype=np.bool_)
+        self.lookup = np.full((nb, 0x800), UNKNOWN, dtype=np.int64)
         for aid in device_ids:
             if 0 <= aid < 0x800:
-                self.device_id[aid] = True
+                self.lookup[:, aid] = DEVICE
+        for j in range(len(cfg.motor_id)):
+            self.lookup[int(cfg.bus_of_joint[j]), int(cfg.motor_id[j])] = j
         self.depth = max(bus.batch_receiver.depth for bus in buses)
-        self.res_j = np.zeros(self.depth, dtype=np.int64)
-        self.res_kind = np.zeros(self.depth, dtype=np.int64)
-        self.counts = np.zeros(N_COUNTS, dtype=np.int64)
+        self.scratch = np.zeros((3, max(self.depth, N_COUNTS)), dtype=np.int64)  # take's entries, counts
+        self.res_j, self.res_kind, self.counts = self.scratch[0], self.scratch[1], self.scratch[2, :N_COUNTS]
         # the frames to queue: replies (row j = joint j) and the sensor nodes' (row k = k-th frame)
         n = len(cfg.motor_id)
         self.bus_of_joint = np.asarray(cfg.bus_of_joint, dtype=np.int64)
@@ -105,7 +110,6 @@ class BatchBuses:
         self.reply_buf = memoryview(self.reply_rows).cast("B")
         self.sel = np.zeros(max(4 * n, 64), dtype=np.int64)
         self.sens_data = np.zeros((16, 8), dtype=np.uint8)
-        self.sens_sel = np.arange(16, dtype=np.int64)
         warm_up()
 
 
@@ -113,9 +117,9 @@ class BatchFrames:
     """Mixed into the emulator (its ``_batch``, a :class:`BatchBuses`): the batch paths of its
     frame intake, its replies and its sensor frames."""
 
-    def _take_batch(self, b: int, bus):
-        """A lean udp bus's waiting datagrams, taken in one compiled pass (``take``);
-        yields as :meth:`_frames` does."""
+    def _take_batch(self, b: int, bus, cmds, specials) -> None:
+        """A lean udp bus's waiting datagrams, taken in one compiled pass (``take``); the joints
+        go to ``cmds`` and ``specials`` as in :meth:`_take`."""
         k0, n = bus.take_rows()
         if n <= k0:
             return
@@ -124,32 +128,44 @@ class BatchFrames:
         c = bb.counts
         c[:] = 0
         now = time.monotonic()
-        m = take(rx.out, rx.mem, rx.slots0, k0, n, bb.cmd_map[b], bb.device_id, self._rows, self.got,
-                           self.last_cmd_wall, now, bb.res_j, bb.res_kind, c)
-        if c[N_FOREIGN] or c[N_OWN]:
-            bus.count_dropped(int(c[N_FOREIGN]), int(c[N_OWN]))
-        for i, why in REJECTS:
-            if c[i]:
-                self.rejected[why] += int(c[i])
-        self.ignored += int(c[REJ_WRONG_LENGTH])
-        if c[N_COMMANDS]:
-            self.commands += int(c[N_COMMANDS])
+        m = take(rx.out, rx.mem, rx.slots0, k0, n, bb.lookup, b, self._rows, self.got, self.last_cmd_wall, now,
+                 bb.scratch)
+        cl = c.tolist()
+        n_cmd = cl[N_COMMANDS]
+        if n_cmd != n - k0:  # anything but commands: counted here
+            if cl[N_FOREIGN] or cl[N_OWN]:
+                bus.count_dropped(cl[N_FOREIGN], cl[N_OWN])
+            for i, why in REJECTS:
+                if cl[i]:
+                    self.rejected[why] += cl[i]
+            self.ignored += cl[REJ_WRONG_LENGTH]
+        if n_cmd:
+            self.commands += n_cmd
             if self._first_cmd_wall is None:
                 self._first_cmd_wall = now
             self._last_cmd_wall = now
+        if m == n_cmd:  # commands only (a cycle's burst): their joints in one go
+            if cmds is not None and m:
+                cmds += bb.res_j[:m].tolist()
+            return
         res_j, res_kind = bb.res_j, bb.res_kind
         for i in range(m):
             kind, j = int(res_kind[i]), int(res_j[i])
             if kind == COMMAND:
-                yield j, False
+                if cmds is not None:
+                    cmds.append(j)
             elif kind == GENERAL_ROW:
                 msg = bus.decode_row(j)
                 h = None if msg is None else self._handle(b, msg)
-                if h is not None:
-                    yield h
+                if h is None:
+                    continue
+                if h[1]:
+                    specials.append(h[0])
+                elif cmds is not None:
+                    cmds.append(h[0])
             else:
                 self._special(j, SPECIAL_NAMES[kind], now)
-                yield j, True
+                specials.append(j)
 
     # what a frame the devices do not act on is, in the order a controller's filter sees it
     REJECT_REASONS = ("extended", "remote", "error_frame", "fd", "wrong_length", "unknown_id", "device_traffic")
@@ -177,18 +193,15 @@ class BatchFrames:
         """:meth:`_emit` on lean udp buses: every reply queued in one compiled call, one
         ``sendmmsg`` a bus."""
         bb = self._batch
+        if rnd is not None:  # entry k lost where rnd[k] < drop
+            kept = [j for k, j in enumerate(joints) if not rnd[k] < drop]
+            self.dropped_replies += len(joints) - len(kept)
+            joints = kept
+        m = len(joints)
         sel = bb.sel
-        m = 0
-        for k, j in enumerate(joints):
-            if rnd is not None and rnd[k] < drop:
-                self.dropped_replies += 1
-                continue
-            if m == len(sel):  # more replies than ever before at once
-                grown = np.zeros(2 * m, dtype=np.int64)
-                grown[:m] = sel
-                sel = bb.sel = grown
-            sel[m] = j
-            m += 1
+        if m > len(sel):  # more replies than ever before at once
+            sel = bb.sel = np.zeros(max(m, 2 * len(sel)), dtype=np.int64)
+        sel[:m] = joints
         if m:
             bb.reply_buf[:] = raw  # the kernel's one array type, whatever the payloads came as
             bb.group.queue(sel, m, bb.bus_of_joint, bb.reply_aid, bb.reply_rows, self._reply_len)
@@ -200,8 +213,11 @@ class BatchFrames:
         """The sensor nodes' frames of a cycle packed and queued in compiled calls; sent now
         (``flush``, one ``sendmmsg``) or with the replies that follow."""
         bb, nodes = self._batch, self.nodes
-        n = nodes.pack(self.frame, bb.sens_data)
-        bb.group.queue(bb.sens_sel, n, nodes.bus, nodes.aid, bb.sens_data, nodes.lens)
+        n = len(nodes.lens)
+        done = nodes.pack_queue(self.frame, bb.sens_data, bb.group)
+        if done < n:  # a bus's slots were full: those sent, the rest queued (as SendGroup.queue does)
+            bb.group.flush()
+            bb.group.queue(nodes.sel[done:], n - done, nodes.bus, nodes.aid, bb.sens_data, nodes.lens)
         if flush:
             bb.group.flush()
 
@@ -209,6 +225,6 @@ class BatchFrames:
 def warm_up() -> None:
     """Compile (or load) :func:`take` now, not when the first frame comes."""
     out = np.zeros((2, 9), dtype=np.int64)
-    take(out, np.zeros(SLOT, dtype=np.uint8), 0, 0, 0, np.full(0x800, -1, dtype=np.int64),
-         np.zeros(0x800, dtype=np.bool_), np.zeros((1, 8), dtype=np.uint8), np.zeros(1, dtype=np.bool_),
-         np.zeros(1), 0.0, np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros(N_COUNTS, dtype=np.int64))
+    take(out, np.zeros(SLOT, dtype=np.uint8), 0, 0, 0, np.full((1, 0x800), UNKNOWN, dtype=np.int64), 0,
+         np.zeros((1, 8), dtype=np.uint8), np.zeros(1, dtype=np.bool_), np.zeros(1), 0.0,
+         np.zeros((3, N_COUNTS), dtype=np.int64))

@@ -59,6 +59,7 @@ from footfall.sim_backends.emulator_process import (DEFAULT_MAX_CATCHUP, DEFAULT
 from footfall.sim_backends.emulator_process import emulate_main as _shell_main
 
 __all__ = ["Emulator", "IntegratorPhysics", "build_devices", "emulate_main", "spawn_emulator"]
+_NO_HOLD = np.zeros(0, dtype=bool)  # device_cycle's held joints where none are held
 
 
 class Emulator(RunLoops, can_batch.BatchFrames):
@@ -111,9 +112,11 @@ class Emulator(RunLoops, can_batch.BatchFrames):
             self.kt_out = np.full(n, 1.0)
             self.i_max = np.full(n, np.inf)
             self.resistance = np.zeros(n)
-        self.r_th, self.c_th, self.ambient, self.temp_limit = thermal_resistance, thermal_capacity, ambient_c, temp_limit_c
-        self.timeout_kd = cfg.damping_kd if timeout_kd is None else timeout_kd
-        self.cmd_timeout_s = cmd_timeout_s
+        # floats: the compiled cycle is compiled (or loaded) for floats once, at start
+        self.r_th, self.c_th = float(thermal_resistance), float(thermal_capacity)
+        self.ambient, self.temp_limit = float(ambient_c), float(temp_limit_c)
+        self.timeout_kd = float(cfg.damping_kd if timeout_kd is None else timeout_kd)
+        self.cmd_timeout_s = float(cmd_timeout_s)
         self.gather_timeout_s = gather_timeout_s
         self.clock = resolve_clock(clock, free_run, "wall")
         self.free_run = self.clock == "wall"  # the older name
@@ -124,7 +127,7 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         self.hold_until_enabled = hold_until_enabled
         self._hold_gains = (hold_kp, hold_kd)
         self._holding = None  # wall clock: joints not yet driven, held where they started
-        self._due: deque = deque()  # wall clock: (due time, joint, special) replies to send
+        self._due: deque = deque()  # wall clock: (due time, command joints, special joints) of each drain
         self._reply_late = np.zeros(4096)  # wall clock: how late each batch of replies went [s]
         self._n_batches = 0
         self.ticker: WallTicker | None = None
@@ -146,16 +149,28 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         self.current = np.zeros(n)
         self.tau_motor = np.zeros(n)
         self._tau = np.zeros(n)  # the law's torque before the limits
+        self._p, self._v = np.zeros(n), np.zeros(n)  # the motor positions the law saw
+        self._out, self._hold_law = np.zeros(3, dtype=np.int64), np.zeros((3, n))  # device_cycle's counts; the hold
         self.timed_out = np.zeros(n, dtype=bool)
         self.got = np.zeros(n, dtype=bool)  # a command came since the last cycle
         self._got_step = np.zeros(n, dtype=bool)  # ... the ones the running cycle acts on
         self._rows = np.zeros((n, 8), dtype=np.uint8)
         self._rowbuf = memoryview(self._rows).cast("B")
         self._reply_now: list = []
+        self._reply_rows = np.zeros((n, 8), dtype=np.uint8)  # the replies' payloads (row j: joint j's) ...
+        self._reply_mv = memoryview(self._reply_rows).cast("B")  # ... as _raw holds them
         self._raw = None  # the 12 replies' payloads for the current state (None: pack anew)
         # wall clock with a bus thread: its lock (commands, state, buses) and its wake-up
         self.bus_thread, self._lock, self._wake = bus_thread, None, None
-        self._cmd = JointCommand()
+        # the per-motor registers as rows of one array each (law.FLAG_ROWS, STATE_ROWS, CONST_ROWS), the
+        # attributes views of them: one argument each for the compiled cycle
+        self._flags = np.array([getattr(self, k) for k in law.FLAG_ROWS], dtype=bool)
+        self._st = np.array([getattr(self, k) for k in law.STATE_ROWS], dtype=float)
+        self._const = np.array([getattr(self, k) for k in law.CONST_ROWS], dtype=float)
+        for arr, names in ((self._flags, law.FLAG_ROWS), (self._st, law.STATE_ROWS), (self._const, law.CONST_ROWS)):
+            self.__dict__.update(zip(names, arr))
+        self._jc = np.zeros((5, n))  # the physics' command: q_des, dq_des, kp, kd, tau_ff
+        self._cmd = JointCommand(*self._jc)
         self.time = 0.0  # device (= physics) time [s]
         # the world behind the devices: without the HAL edge's checks (it must never latch; the
         # host checks what the devices report); any other physics object through its read/write
@@ -166,11 +181,8 @@ class Emulator(RunLoops, can_batch.BatchFrames):
                                   is_extended_id=False) for j in range(n)]
         self.nodes = SensorNodes(cfg)
         law.warm_up(self.ranges)  # compiled (or loaded) now: nothing is compiled once commands come
-        self.steps = 0
-        self.commands = 0
-        self.specials = 0
-        self.replies = 0
-        self.dropped_replies = 0
+        self.steps = self.commands = self.specials = 0  # counters (stats())
+        self.replies = self.dropped_replies = 0
         self.stale_replies = 0  # wall clock: replies dropped, more than a period overdue or superseded
         self.partial_steps = 0
         self.free_steps = 0
@@ -237,9 +249,10 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         else:
             self.zero[j] += self._motor_pos(j)[0]
 
-    def _frames(self):
-        """Take every frame waiting on the buses; yields (joint, special) for each frame to a motor.
-        Buses with a descriptor are asked first, in one ``select``, which of them have frames."""
+    def _take(self, cmds: list | None, specials: list) -> None:
+        """Take every frame waiting on the buses: each command frame's joint appended to ``cmds``
+        (None: not wanted), each enter/exit/zero frame's to ``specials``, in arrival order. Buses
+        with a descriptor are asked first, in one ``select``, which of them have frames."""
         buses = self.buses
         fds = self._fds
         if fds is not None:
@@ -248,26 +261,29 @@ class Emulator(RunLoops, can_batch.BatchFrames):
                 return
             if len(ready) < len(fds):
                 buses = [bus if fd in ready else None for bus, fd in zip(buses, fds)]
-        batch = self._batch is not None
+        if self._batch is not None:
+            for b, bus in enumerate(buses):
+                if bus is not None:
+                    self._take_batch(b, bus, cmds, specials)
+            return
         for b, bus in enumerate(buses):
             if bus is None:
-                continue
-            if batch:
-                yield from self._take_batch(b, bus)
                 continue
             while True:
                 msg = bus.recv(0.0)
                 if msg is None:
                     break
                 h = self._handle(b, msg)
-                if h is not None:
-                    yield h
+                if h is None:
+                    continue
+                if h[1]:
+                    specials.append(h[0])
+                elif cmds is not None:
+                    cmds.append(h[0])
 
     def _drain(self) -> None:
         """Lock-step: take every waiting frame; enter/exit/zero frames are answered at once."""
-        for j, special in self._frames():
-            if special:
-                self._reply_now.append(j)
+        self._take(None, self._reply_now)
         if self._reply_now:
             self._send_replies_now()
 
@@ -276,46 +292,33 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         """One device cycle: the PD law on every motor, one physics step, the sensor frames, then
         (lock-step) the replies of the commanded motors. ``wall``: a tick of the wall clock
         (replies go on their own; held joints stay held)."""
-        got = self._got_step
         lock = self._lock  # the wall clock's bus thread (None: this thread does the bus I/O)
+        t_ref = time.monotonic() if self._wall_clock else self.time  # the watchdog's clock
+        held = self._holding if wall and self._holding is not None else _NO_HOLD
+        joints = self.frame.joints
+        cmd, out, rg = self._cmd, self._out, self.ranges
+        dt = self.cfg.period_s
         if lock is not None:
             lock.acquire()
-        try:
-            got[:] = self.got  # the commands of this cycle: frames taken during it count for the next
-            self.got[:] = False
+        try:  # the commands of this cycle: frames taken during it count for the next
+            law.device_cycle(self._rows, self._flags, rg._lo5, rg._full5, rg._span5, self._cmd5, self._st, self._const,
+                             self.error, joints.q, joints.dq, self._hold_law, held, self._jc, self.time, t_ref,
+                             self._wall_clock, self.cmd_timeout_s, self.timeout_kd, self.ambient, self.r_th, self.c_th,
+                             dt, self.temp_limit, out)
             self._first_cmd_wall = None
-            if wall and not got.any():
-                self.free_steps += 1  # no command came since the last tick
-            if got.any():
-                rg = self.ranges
-                law.decode_commands(self._rows, got, rg._lo5, rg._full5, rg._span5, self._cmd5)
-                self.last_cmd_t[got] = self.time
-                self.armed[got] |= self.enabled[got]
-                if not got.all() and not wall:
-                    self.partial_steps += 1
         finally:
             if lock is not None:
                 lock.release()
-        p, v = self._motor_pos()
-        tau = self._tau
-        if self._wall_clock:  # the watchdog's clock
-            t_ref, last = time.monotonic(), self.last_cmd_wall
-        else:
-            t_ref, last = self.time, self.last_cmd_t
-        self.watchdog_trips += law.law(self._cmd5, p, v, t_ref, last, self.cmd_timeout_s, self.armed,
-                                       self.tripped, self.timed_out, self.timeout_kd, self.enabled,
-                                       self.error, tau)
-        if wall and self._holding is not None:
-            tau[:] = self._hold(tau, p, v)
-        dt = self.cfg.period_s
-        law.limits_and_heat(tau, self.t_max, self.kt_out, self.i_max, self.resistance, self.temperature,
-                            self.ambient, self.r_th, self.c_th, dt, self.temp_limit, self.error,
-                            self.current, self.tau_motor)
-        cmd = self._cmd
+        n_got, trips, n_held = out.tolist()
+        self.watchdog_trips += trips
+        if n_got == 0:
+            if wall:
+                self.free_steps += 1  # no command came since the last tick
+        elif n_got < N_JOINTS and not wall:
+            self.partial_steps += 1
+        if held is self._holding and n_held == 0:
+            self._holding = None  # every joint driven: nothing held from now on
         cmd.mode = CommandMode.NORMAL
-        cmd.kp[:] = 0.0
-        cmd.kd[:] = 0.0
-        np.multiply(self.direction, self.tau_motor, out=cmd.tau_ff)
         cmd.stamp_ns = int(round(self.time * 1e9))
         self._apply(cmd)
         if lock is not None:  # the bus thread answers from the new state on, sends its sensor frames
@@ -331,20 +334,10 @@ class Emulator(RunLoops, can_batch.BatchFrames):
             self._service()
         # the sensor frames first, the replies last (one sendmmsg where queued): a host that has all its
         # replies has this cycle's sensor frames too, whatever the bus (udp_multicast, socketcan)
-        replies = got.any() and not wall
+        replies = n_got > 0 and not wall
         self._send_sensors(flush=not replies)
         if replies:
-            self._send_replies(got)
-
-    def _hold(self, tau: np.ndarray, p: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Wall clock: joints whose motor has not been driven yet stay where they started."""
-        held = self._holding
-        held &= ~(self.armed & self.enabled)  # released by its first command after enter
-        if not held.any():
-            self._holding = None
-            return tau
-        kp, kd, p0 = self._hold_law
-        return np.where(held, kp * (p0 - p) - kd * v, tau)
+            self._send_replies(self._got_step)
 
     def _start_hold(self) -> None:
         if not self.hold_until_enabled:
@@ -356,9 +349,9 @@ class Emulator(RunLoops, can_batch.BatchFrames):
             kp = rc.kp if kp is None else kp
             kd = rc.kd if kd is None else kd
         p0 = self._motor_pos()[0].copy()
-        self._hold_law = (np.broadcast_to(np.asarray(kp, float), (N_JOINTS,)).copy(),
-                          np.broadcast_to(np.asarray(kd, float), (N_JOINTS,)).copy(), p0)
-        self._holding = ~(self.armed & self.enabled)
+        self._hold_law = np.array([np.broadcast_to(np.asarray(kp, float), (N_JOINTS,)),
+                                   np.broadcast_to(np.asarray(kd, float), (N_JOINTS,)), p0])
+        self._holding = ~(self.armed & self.enabled)  # released by its motor's first command after enter
 
     def _send_replies(self, mask: np.ndarray) -> None:
         drop = self.drop_reply_prob
@@ -370,11 +363,7 @@ class Emulator(RunLoops, can_batch.BatchFrames):
         last cycle; entry k is lost where ``rnd[k] < drop_reply_prob``."""
         raw = self._raw
         if raw is None:  # the replies' payloads change only with the state: packed once per change
-            p, v = self._motor_pos()
-            err = self.error
-            if self.tripped.any():  # a tripped watchdog shows in the error byte (cubemars replies)
-                err = np.where(self.tripped & (err == 0), ERR_WATCHDOG, err)
-            raw = self._raw = self.ranges.pack_replies(self.ids, p, v, self.tau_motor, self.temperature, err)
+            raw = self._raw = self._pack_replies()
         drop = self.drop_reply_prob
         if self._batch is not None:
             self._emit_batch(joints, raw, rnd, drop)
@@ -391,6 +380,16 @@ class Emulator(RunLoops, can_batch.BatchFrames):
             self.replies += 1
         self._flush()
         self.last_reply_wall = time.monotonic()
+
+    def _pack_replies(self):
+        """Every motor's reply payload for the current state, in one compiled call (a tripped watchdog
+        shows in the error byte: cubemars replies); the 8-byte rows as a memoryview."""
+        rg, j = self.ranges, self.frame.joints
+        if law.reply_rows(j.q, j.dq, self._st, self._const, self._flags, self.error, ERR_WATCHDOG, self.ids, rg._rlo,
+                          rg._rhi, rg._rfull, rg._rspan, float(mit.TEMP_OFFSET), self._reply_rows) >= 0:
+            p, v = self._motor_pos()  # a non-finite value: the packer's own error says which
+            self.ranges.pack_replies(self.ids, p, v, self.tau_motor, self.temperature, self.error)
+        return self._reply_mv
 
     def _flush(self) -> None:
         for flush in self._flushes:

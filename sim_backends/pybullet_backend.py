@@ -17,15 +17,48 @@ from pathlib import Path
 
 import numpy as np
 import pybullet as p
+from numba import njit
 
 from footfall.hal.interface import JointLimits, RobotInterface
 from footfall.hal.spatial import quat_to_matrix
-from footfall.hal.types import (ImuSample, JointCommand, JointStates, LoadCellSample, RobotState,
+from footfall.hal.types import (CommandMode, ImuSample, JointCommand, JointStates, LoadCellSample, RobotState,
                                 SensorFrame, hybrid_torque)
 
 from .terrain import Terrain
 
 GRAVITY = 9.81
+_G_UP = np.array([0.0, 0.0, GRAVITY])  # added to the base's acceleration (never written)
+
+
+_A = "float64[::1]"
+
+
+@njit(f"void({_A}, {_A}, {_A}, {_A}, {_A}, {_A}, {_A}, {_A}, {_A})", cache=True)
+def _normal_torque(tau_ff, kp, q_des, q, kd, dq_des, dq, tau_max, out):
+    """``hybrid_torque`` of a NORMAL command into ``out``, bit for bit: the same operations in
+    numpy's order, ``np.minimum`` / ``np.maximum``'s rules (a NaN stays, ties keep the torque)."""
+    for j in range(out.shape[0]):
+        t = tau_ff[j] + kp[j] * (q_des[j] - q[j]) + kd[j] * (dq_des[j] - dq[j])
+        m = tau_max[j]
+        if not (t <= m or t != t):
+            t = m
+        m = -m
+        if not (t >= m or t != t):
+            t = m
+        out[j] = t
+
+
+def drive_torque(cmd: JointCommand, q: np.ndarray, dq: np.ndarray, tau_max: np.ndarray) -> np.ndarray:
+    """``hal.types.hybrid_torque(cmd, q, dq, tau_max)``: a NORMAL command of float64 arrays in one
+    compiled call (eight numpy calls less), anything else through ``hybrid_torque`` itself."""
+    if cmd.mode == CommandMode.NORMAL:
+        out = np.empty(q.shape[0])
+        try:
+            _normal_torque(cmd.tau_ff, cmd.kp, cmd.q_des, q, cmd.kd, cmd.dq_des, dq, tau_max, out)
+            return out
+        except TypeError:  # not all float64 and contiguous: numpy's way
+            pass
+    return hybrid_torque(cmd, q, dq, tau_max)
 
 
 @dataclass
@@ -95,6 +128,7 @@ class PybulletRobot(RobotInterface):
             name_to_idx["link:" + info[12].decode()] = j
         self.jidx = [name_to_idx[n] for n in cfg.joint_names]
         self.foot_links = [name_to_idx["link:" + f] for f in cfg.foot_frames]
+        self._foot_of_link = {link: k for k, link in reversed(list(enumerate(self.foot_links)))}  # first wins
         # the trunk: the base and whatever is welded to it (HyQ's base_link -> trunk)
         self.trunk_links = {-1} | {j for j in range(p.getNumJoints(self.robot, physicsClientId=c))
                                    if p.getJointInfo(self.robot, j, physicsClientId=c)[2] == p.JOINT_FIXED
@@ -203,16 +237,16 @@ class PybulletRobot(RobotInterface):
         """The truth of this instant (pose, velocities, joints, foot forces), kept apart from
         what the sensors report; the specific force is differenced once per physics step."""
         c, r = self.cid, self.robot
-        js = p.getJointStates(r, self.jidx, physicsClientId=c)
-        q = np.array([s[0] for s in js])
-        dq = np.array([s[1] for s in js])
+        js = tuple(zip(*p.getJointStates(r, self.jidx, physicsClientId=c)))  # (positions, velocities, ...)
+        q = np.array(js[0])
+        dq = np.array(js[1])
         pos, quat = p.getBasePositionAndOrientation(r, physicsClientId=c)
         lin, ang = p.getBaseVelocity(r, physicsClientId=c)
         lin = np.asarray(lin)
         if self._acc_t_ns != self.t_ns:  # a new step: difference the velocity once (a second
             # read of the same instant -- the truth published to another process, then the
             # HAL frame -- must not see zero acceleration)
-            self._acc_world = (lin - self._last_lin_vel) / self.opt.dt + np.array([0.0, 0.0, GRAVITY])
+            self._acc_world = (lin - self._last_lin_vel) / self.opt.dt + _G_UP
             self._last_lin_vel = lin
             self._acc_t_ns = self.t_ns
         self._truth = (np.asarray(pos), np.asarray(quat), lin, np.asarray(ang), q, dq, self._foot_forces())
@@ -242,7 +276,7 @@ class PybulletRobot(RobotInterface):
         if self._truth is None:  # lock-step: the state of the last read is the state now
             self._snapshot()
         q, dq = self._truth[4], self._truth[5]
-        self._tau = hybrid_torque(cmd, q, dq, self.limits.tau_max)
+        self._tau = drive_torque(cmd, q, dq, self.limits.tau_max)
         p.setJointMotorControlArray(r, self.jidx, p.TORQUE_CONTROL, forces=self._tau.tolist(),
                                     physicsClientId=c)
         p.stepSimulation(physicsClientId=c)
@@ -279,12 +313,14 @@ class PybulletRobot(RobotInterface):
         return self._contact_points
 
     def _foot_forces(self) -> np.ndarray:
-        f = np.zeros(4)
+        """Each foot's normal forces summed in contact order (Python floats: numpy's sums)."""
+        f = [0.0] * len(self.foot_links)
+        foot = self._foot_of_link
         for cp in self._contacts():
-            link = cp[3]
-            if link in self.foot_links:
-                f[self.foot_links.index(link)] += cp[9]
-        return f
+            k = foot.get(cp[3])
+            if k is not None:
+                f[k] += cp[9]
+        return np.array(f)
 
     def ground_truth(self, feet: bool = True) -> RobotState:
         """The simulator's truth now (from the last read's snapshot when nothing moved since)."""
