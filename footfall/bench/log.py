@@ -28,6 +28,7 @@ from __future__ import annotations
 import gc
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -146,13 +147,19 @@ def _client(address: str):
 
 def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1e-3, block_s: float = 0.1,
               settle_s: float = 0.02, log_path=None, keep_log: bool = False, fused: bool = True, encoding: str = "protobuf",
-              live: bool = False, cpu: int | None = None) -> dict:
+              live: bool = False, cpu: int | None = None, pause_writer: str | None = None) -> dict:
     """Run ``seconds`` of each variant (alternating blocks); return the figures.
 
     ``fused``: log with one ``log_tick`` call per tick (the recommended way) instead of six
     separate ``log_*`` calls. ``live``: a third variant, logging with a live client. ``cpu``:
     placed as ``footfall run --realtime --cpu`` places a walk -- the writer and the client on the
-    other CPUs, the loop on ``cpu`` at SCHED_FIFO (what was granted is in ``placement``)."""
+    other CPUs, the loop on ``cpu`` at SCHED_FIFO (what was granted is in ``placement``).
+    ``pause_writer`` (a diagnosis): ``"logging"`` stops the writer process (SIGSTOP) through every
+    logging block and lets it run through the others, so that it drains each logging block's
+    records after it; ``"idle"`` the other way round. The ratios then tell the log calls' cost
+    from what the writer's concurrent work does to the loop."""
+    if pause_writer not in (None, "logging", "idle"):
+        raise ValueError(f"pause_writer must be None, 'logging' or 'idle', not {pause_writer!r}")
     from footfall.hal import rt
     saved = rt.snapshot()
     placement = None
@@ -214,6 +221,8 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
                 client.stdin.write("sub\n" if variant == 2 else "unsub\n")
                 client.stdin.flush()
             block_of.append((variant, len(ticks[variant])))
+            if pause_writer is not None:
+                os.kill(rec.writer_pid, signal.SIGSTOP if (variant > 0) == (pause_writer == "logging") else signal.SIGCONT)
             for j in range(per_block):
                 nxt += period_s
                 t_a = time.perf_counter_ns()
@@ -249,6 +258,11 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
                 nxt = next_tick(k, nxt)
         rec_stats = rec.stats()
     finally:
+        if pause_writer is not None:
+            try:
+                os.kill(rec.writer_pid, signal.SIGCONT)  # (before close: the writer must finish the file)
+            except ProcessLookupError:
+                pass
         if gc_was:
             gc.enable()
         gc.unfreeze()
@@ -268,7 +282,7 @@ def run_bench(seconds: float = 10.0, work_us: float = 400.0, period_s: float = 1
     paired = _paired_p99_ratio(ticks, block_of, per_block - settle)
     logged_s = n_logged * period_s
     res = {"seconds_each": seconds, "block_s": block_s, "settle_s": settle_s, "fused": fused, "work_us": work_us,
-           "encoding": encoding,
+           "encoding": encoding, "pause_writer": pause_writer,
            "without": wo, "with": wi, "log_calls": _stats(log_calls),
            "median_ratio": wi["median_us"] / wo["median_us"], "p99_ratio": wi["p99_us"] / wo["p99_us"],
            "p99_ratio_paired": paired,
