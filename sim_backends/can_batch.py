@@ -117,6 +117,17 @@ class BatchFrames:
     """Mixed into the emulator (its ``_batch``, a :class:`BatchBuses`): the batch paths of its
     frame intake, its replies and its sensor frames."""
 
+    def _file(self, b: int, msg, cmds, specials) -> None:
+        """One frame from bus ``b`` handled (``_handle``): its joint appended to ``specials`` (an
+        enter/exit/zero frame) or to ``cmds`` (a command; None: not wanted), or nothing."""
+        h = self._handle(b, msg)
+        if h is None:
+            return
+        if h[1]:
+            specials.append(h[0])
+        elif cmds is not None:
+            cmds.append(h[0])
+
     def _take_batch(self, b: int, bus, cmds, specials) -> None:
         """A lean udp bus's waiting datagrams, taken in one compiled pass (``take``); the joints
         go to ``cmds`` and ``specials`` as in :meth:`_take`."""
@@ -156,13 +167,8 @@ class BatchFrames:
                     cmds.append(j)
             elif kind == GENERAL_ROW:
                 msg = bus.decode_row(j)
-                h = None if msg is None else self._handle(b, msg)
-                if h is None:
-                    continue
-                if h[1]:
-                    specials.append(h[0])
-                elif cmds is not None:
-                    cmds.append(h[0])
+                if msg is not None:
+                    self._file(b, msg, cmds, specials)
             else:
                 self._special(j, SPECIAL_NAMES[kind], now)
                 specials.append(j)

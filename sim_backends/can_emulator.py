@@ -273,13 +273,7 @@ class Emulator(RunLoops, can_batch.BatchFrames):
                 msg = bus.recv(0.0)
                 if msg is None:
                     break
-                h = self._handle(b, msg)
-                if h is None:
-                    continue
-                if h[1]:
-                    specials.append(h[0])
-                elif cmds is not None:
-                    cmds.append(h[0])
+                self._file(b, msg, cmds, specials)
 
     def _drain(self) -> None:
         """Lock-step: take every waiting frame; enter/exit/zero frames are answered at once."""
