@@ -322,8 +322,10 @@ class TickLayout:
         self.hits, self.rows = 0, len(slots)
         self.held = held  # the arrays of the tick it was built from (the table holds their ids, data, dtypes)
         self.objects = list(held)  # each tick's arrays (fill's slice assignment keeps its length)
-        self.ring = ring  # (its arrays, which emit writes to, held while the layout lives)
-        self.buf = _layout_buffer(tab, tmpl, ispots, fspots, self.objects, (ring.ctrl, ring.hdr, ring.pay))
+        # the ring's arrays emit writes to by address, held while the layout lives: their mmap then
+        # stays mapped even after the ring's close (which finds it exported), as numpy's views keep it
+        self.ring = (ring.ctrl, ring.hdr, ring.pay)
+        self.buf = _layout_buffer(tab, tmpl, ispots, fspots, self.objects, self.ring)
         self.addr = self.buf.__array_interface__["data"][0]  # what emit is given
         pack = struct.Struct(f"={len(ispots)}q{len(fspots)}d").pack_into
         self.copy, self.source = _copy_function(code, ints, floats, arrays, self.objects, pack,
