@@ -6,13 +6,15 @@ integers and float scalars that change each tick, and the arrays its payload is 
 arrays' types and shapes), from a generic copy of one such tick (the records' ``pack``): the
 headers as a template, where each changing integer and float goes, and for each array its type,
 shape, how its numbers are read (as they lie, row by row, or a covariance's diagonal) and where
-they go. The layout holds the arrays it was built from. Each tick a generated ``fill`` packs the
-tick's integers and floats into the layout's buffer (one ``struct`` call) and puts the tick's
+they go. The layout holds the arrays it was built from. Each tick a generated ``copy`` packs the
+tick's integers and floats into the layout's buffer (one ``struct`` call), puts the tick's
 arrays into the layout's list (``objects``, one slice assignment: no Python object is made per
-array); :func:`emit` then reads each array's C struct through that list's own item pointers,
-checks its type, dtype and shape (an array the layout holds by one comparison), reserves room in
-the ring, copies the numbers (whatever the strides), writes the headers and publishes them --
-what ``RingWriter.emit`` does, without a Python step per array. So a tick whose arrays are new
+array) and calls :func:`emit` with the buffer's address: it reads each array's C struct through
+that list's own item pointers, checks its type, dtype and shape (an array the layout holds by one
+comparison), reserves room in the ring, copies the numbers (whatever the strides; a contiguous
+run by one ``memcpy``), writes the headers and publishes them -- what ``RingWriter.emit`` does,
+without a Python step per array and, given addresses and integers only, without numba's
+per-array argument handling. So a tick whose arrays are new
 each time (a backend's fresh frame, a copied covariance) or filled in place copies alike. Anything
 else (an array of another shape or dtype, a value ``struct`` refuses, a full ring) goes the
 generic way, so the file is the same either way (``tests/test_log_recorder.py``). Where this
@@ -191,7 +193,7 @@ def emit(b, seq, v):
     fsp, fsc = b + 8 * _i64(b + 8 * O_FSP), b + 8 * _i64(b + 8 * O_FSC)
     ctrl, hdr, pay = _i64(b + 8 * A_CTRL), _i64(b + 8 * A_HDR), _i64(b + 8 * A_PAY)
     n_slots, n_pay = _i64(b + 8 * N_SLOTS), _i64(b + 8 * N_PAY)
-    items = _items(_i64(b + 8 * ID_LIST))  # the tick's arrays (fill put them in the layout's list)
+    items = _items(_i64(b + 8 * ID_LIST))  # the tick's arrays (copy put them in the layout's list)
     row_w = 8 * TAB_W
     for i in range(m):  # where each array's numbers are this tick
         t = tab + i * row_w
@@ -266,9 +268,10 @@ def _struct_as_expected() -> bool:
 
 class TickLayout:
     """How one kind of tick (which records, the arrays' types and shapes) is copied:
-    ``fill(...)`` (generated for it) packs the tick's integers and floats into ``buf`` and puts
-    its arrays into ``objects``, which :func:`emit` then follows (the list holds them until the
-    next tick's fill). ``build`` returns None for a tick it cannot copy this way."""
+    ``copy(...)`` (generated for it) packs the tick's integers and floats into ``buf``, puts its
+    arrays into ``objects`` (the list holds them until the next tick's copy), which :func:`emit`
+    then follows, and moves the ring's place on. ``build`` returns None for a tick it cannot copy
+    this way."""
 
     __slots__ = ("buf", "addr", "rows", "copy", "hits", "source", "held", "objects", "ring")
 
@@ -276,7 +279,7 @@ class TickLayout:
     def build(cls, slots: list, state_names, ring):
         """``slots``: per record ``(rec, header, pack_items, parts, obj, args, name)``: the record's
         declaration, what ``pack`` and ``parts`` gave for this tick, and the expressions the
-        generated ``fill`` reads it by (``tick_parts.exprs``; the states as ``st0``, ``st1`` ...
+        generated ``copy`` reads it by (``tick_parts.exprs``; the states as ``st0``, ``st1`` ...
         for ``state_names``); ``ring``: the recorder's ``RingWriter``, whose arrays (control
         words, headers, payload) :func:`emit` copies into and whose place ``copy`` moves on."""
         if not BY_ID:
@@ -321,7 +324,7 @@ class TickLayout:
         self = cls()
         self.hits, self.rows = 0, len(slots)
         self.held = held  # the arrays of the tick it was built from (the table holds their ids, data, dtypes)
-        self.objects = list(held)  # each tick's arrays (fill's slice assignment keeps its length)
+        self.objects = list(held)  # each tick's arrays (copy's slice assignment keeps its length)
         # the ring's arrays emit writes to by address, held while the layout lives: their mmap then
         # stays mapped even after the ring's close (which finds it exported), as numpy's views keep it
         self.ring = (ring.ctrl, ring.hdr, ring.pay)
@@ -337,7 +340,7 @@ class TickLayout:
 def _layout_buffer(tab, tmpl, ispots, fspots, objects, ring) -> np.ndarray:
     """A layout's buffer: the head, the array table (``TAB_W`` words a row), the header template
     (``HDR_W`` a row), the integers' and floats' spots, then room for the tick's integers and, right
-    after them (one ``struct`` packs both), its floats; ``objects``: the list fill puts arrays in;
+    after them (one ``struct`` packs both), its floats; ``objects``: the list copy puts arrays in;
     ``ring``: the ring's control words, headers and payload (C-contiguous arrays)."""
     ctrl, hdr, pay = ring
     tab, tmpl = np.array(tab, dtype=np.int64).reshape(-1), np.array(tmpl, dtype=np.int64).reshape(-1)
