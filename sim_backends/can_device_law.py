@@ -82,6 +82,15 @@ def limits_and_heat(tau, t_max, kt_out, i_max, resistance, temperature, ambient,
             error[j] = 1
 
 
+@njit(cache=True, inline="always")
+def motor_positions(q, dq, direction, offset, zero, p, v) -> None:
+    """The motors' positions and velocities ``p, v`` as the drives measure them, from the joints'
+    ``q, dq`` (each motor's direction, its mounting offset and the zero set on it)."""
+    for j in range(q.shape[0]):
+        p[j] = direction[j] * (q[j] - offset[j]) - zero[j]
+        v[j] = direction[j] * dq[j]
+
+
 # device_cycle's arrays: each array argument of a compiled call costs ~650 instructions (a
 # small-array kernel's whole work), so the per-motor registers travel as rows of three arrays
 FLAG_ROWS = ("got", "_got_step", "armed", "enabled", "tripped", "timed_out")  # bool
@@ -119,9 +128,7 @@ def device_cycle(rows, flags, lo, full, span, cmd, st, const, error, q, dq, hold
             if got[j]:
                 last_cmd_t[j] = t_dev
                 armed[j] = armed[j] | enabled[j]
-    for j in range(n):
-        p[j] = direction[j] * (q[j] - offset[j]) - zero[j]
-        v[j] = direction[j] * dq[j]
+    motor_positions(q, dq, direction, offset, zero, p, v)
     last_ref = last_wall if wall_watchdog else last_cmd_t
     out[1] = law(cmd, p, v, t_ref, last_ref, timeout_s, armed, tripped, timed_out, timeout_kd, enabled, error, tau)
     n_held = 0
@@ -154,10 +161,9 @@ def reply_rows(q, dq, st, const, flags, error, err_watchdog, ids, lo, hi, full, 
     n = q.shape[0]
     direction, offset, zero = const[0], const[1], st[2]
     p, v, err = np.empty(n), np.empty(n), np.empty(n, dtype=np.int64)
+    motor_positions(q, dq, direction, offset, zero, p, v)
     tripped = flags[4]
     for j in range(n):
-        p[j] = direction[j] * (q[j] - offset[j]) - zero[j]
-        v[j] = direction[j] * dq[j]
         e = error[j]
         err[j] = err_watchdog if tripped[j] and e == 0 else e
     return pack_replies(ids, p, v, st[5], st[3], err, lo, hi, full, span, temp_offset, rows)

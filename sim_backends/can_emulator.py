@@ -203,9 +203,8 @@ class Emulator(RunLoops, can_batch.BatchFrames):
 
     # ----------------------------------------------------------------- frames in
     def _motor_pos(self, j=None):
-        q, dq = self.frame.joints.q, self.frame.joints.dq
-        p = self.direction * (q - self.offset) - self.zero
-        v = self.direction * dq
+        p, v = np.empty(N_JOINTS), np.empty(N_JOINTS)
+        law.motor_positions(self.frame.joints.q, self.frame.joints.dq, self.direction, self.offset, self.zero, p, v)
         return (p, v) if j is None else (p[j], v[j])
 
     def _handle(self, b: int, msg):
